@@ -1,0 +1,1 @@
+"""Runnable applications: one per use, each a thin layer over library functions."""

@@ -1,0 +1,110 @@
+"""Trocar coordinates of a rigid instrument through a remote centre of motion (DESIGN §2).
+
+A shaft through the trocar point p_WT has four degrees of freedom:
+
+- roll ρ about the shaft,
+- depression θ, the shaft angle below horizontal,
+- heading ψ, the azimuth of the shaft's horizontal projection,
+- depth d, the distance from the trocar point to the tip along the shaft.
+
+The tip frame E has its z axis along the shaft pointing into the body, s = [cosθ cosψ, cosθ sinψ, −sinθ].
+At zero roll its x axis is the horizontal h = [−sinψ, cosψ, 0]; roll turns x about z. Roll and
+depression are gravity-referenced (what the IMU measures without the magnetometer); heading is not.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from pydrake.math import RigidTransform, RotationMatrix
+
+
+@dataclasses.dataclass(frozen=True)
+class TrocarCoordinates:
+    roll: float
+    depression: float
+    heading: float
+    depth: float
+
+    def as_array(self) -> np.ndarray:
+        return np.array([self.roll, self.depression, self.heading, self.depth])
+
+    @staticmethod
+    def from_array(x) -> "TrocarCoordinates":
+        return TrocarCoordinates(*map(float, x))
+
+
+def shaft_direction(depression: float, heading: float) -> np.ndarray:
+    """Unit shaft direction s_W (into the body) for a depression and heading."""
+    c = np.cos(depression)
+    return np.array([c * np.cos(heading), c * np.sin(heading), -np.sin(depression)])
+
+
+def rotation_from_trocar(roll: float, depression: float, heading: float) -> RotationMatrix:
+    """R_WE of the tip frame."""
+    z = shaft_direction(depression, heading)
+    h = np.array([-np.sin(heading), np.cos(heading), 0.0])
+    y_ref = np.cross(z, h)
+    x = np.cos(roll) * h + np.sin(roll) * y_ref
+    y = np.cross(z, x)
+    return RotationMatrix(np.column_stack([x, y, z]))
+
+
+def tip_pose_from_trocar(p_WT: np.ndarray, coords: TrocarCoordinates) -> RigidTransform:
+    """X_WE of the tip for trocar coordinates about the trocar point p_WT."""
+    R_WE = rotation_from_trocar(coords.roll, coords.depression, coords.heading)
+    p_WE = np.asarray(p_WT, float) + coords.depth * R_WE.col(2)
+    return RigidTransform(R_WE, p_WE)
+
+
+def trocar_from_rotation(R_WE: RotationMatrix) -> tuple[float, float, float]:
+    """(roll, depression, heading) of a tip-frame orientation."""
+    R = R_WE.matrix()
+    z = R[:, 2]
+    depression = float(np.arcsin(np.clip(-z[2], -1.0, 1.0)))
+    heading = float(np.arctan2(z[1], z[0]))
+    h = np.array([-np.sin(heading), np.cos(heading), 0.0])
+    y_ref = np.cross(z, h)
+    roll = float(np.arctan2(R[:, 0] @ y_ref, R[:, 0] @ h))
+    return roll, depression, heading
+
+
+def trocar_from_tip_pose(p_WT: np.ndarray, X_WE: RigidTransform) -> TrocarCoordinates:
+    """Trocar coordinates of a tip pose. Depth is measured along the shaft (signed)."""
+    roll, depression, heading = trocar_from_rotation(X_WE.rotation())
+    depth = float((X_WE.translation() - np.asarray(p_WT, float)) @ X_WE.rotation().col(2))
+    return TrocarCoordinates(roll, depression, heading, depth)
+
+
+def trocar_from_tip_position(p_WT: np.ndarray, p_WE: np.ndarray, roll: float) -> TrocarCoordinates:
+    """Trocar coordinates that put the tip at p_WE with the given roll (the RCM fixes the rest)."""
+    r = np.asarray(p_WE, float) - np.asarray(p_WT, float)
+    depth = float(np.linalg.norm(r))
+    depression = float(np.arcsin(np.clip(-r[2] / depth, -1.0, 1.0)))
+    heading = float(np.arctan2(r[1], r[0]))
+    return TrocarCoordinates(roll, depression, heading, depth)
+
+
+def rcm_error(p_WT: np.ndarray, p_WS: np.ndarray, s_W: np.ndarray) -> float:
+    """Distance from the trocar point to the shaft line through p_WS along unit s_W (metres)."""
+    r = np.asarray(p_WT, float) - np.asarray(p_WS, float)
+    return float(np.linalg.norm(r - (r @ s_W) * s_W))
+
+
+def wrap_angle(a):
+    """Wraps angles to (−π, π]."""
+    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+
+
+def tip_deltas_in_anchor_frame(X_WE_anchor: RigidTransform, p_WE: np.ndarray, roll: np.ndarray,
+                               roll_anchor: float) -> np.ndarray:
+    """Chunk labels (Δx, Δy, Δz, Δρ) of tip positions p_WE (N, 3) relative to the anchor tip frame.
+
+    Positions are expressed in the anchor's tool frame, so labels are invariant to the heading zero and
+    to the trocar location (DESIGN §2).
+    """
+    R_EW = X_WE_anchor.rotation().inverse().matrix()
+    dp = (np.asarray(p_WE).reshape(-1, 3) - X_WE_anchor.translation()) @ R_EW.T
+    droll = wrap_angle(np.asarray(roll).reshape(-1) - roll_anchor)
+    return np.column_stack([dp, droll])

@@ -1,0 +1,1 @@
+"""lapdrake.systems."""
