@@ -1,0 +1,209 @@
+"""The chunk executor: turns policy action chunks into per-arm trocar targets (DESIGN §2, §5)."""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from lapdrake.chunks import ACTION_INDEX, ActionChunk
+from lapdrake.contract import ARMS, CHUNK_LENGTH, jaw_command_port
+from lapdrake.geometry import trocar_from_rotation, trocar_from_tip_pose, trocar_from_tip_position
+
+
+def tip_pose_port(arm: str) -> str:
+    """AbstractValue[RigidTransform] input: the measured tip pose X_WE."""
+    return f"{arm}_tip_pose"
+
+
+def trocar_target_port(arm: str) -> str:
+    """BasicVector(4) output: roll, depression, heading, depth (rad, rad, rad, m) for the RCM IK."""
+    return f"{arm}_trocar_target"
+
+
+ENERGY_REQUEST = "energy_request"
+
+
+@dataclasses.dataclass
+class ChunkExecutorParams:
+    """Scenario parameters (loaded with `yaml_load_typed`, hence a plain, non-frozen dataclass).
+
+    period_s: the executor rate (100 Hz).
+    action_period_s: the chunk's step period (10 Hz).
+    n_exec: actions committed per chunk, per channel group.
+    j0_tip, j0_roll, j0_jaw, j0_energy: first committed index per group (tip Δx Δy Δz; roll Δρ; jaw;
+        energy); they absorb observation age, arm latency and inference time (paper in vivo 2, 2, 1, 1).
+    initial_jaw_aperture: jaw command before any usable chunk (0 closed … 1 open).
+    """
+
+    period_s: float = 0.01
+    action_period_s: float = 0.1
+    n_exec: int = 3
+    j0_tip: int = 2
+    j0_roll: int = 2
+    j0_jaw: int = 1
+    j0_energy: int = 1
+    initial_jaw_aperture: float = 0.0
+
+
+@dataclasses.dataclass(frozen=True)
+class _ExecutorState:
+    chunk: ActionChunk = ActionChunk()  # The chunk being executed (default: none).
+    received_s: float = -np.inf  # Executor time at which `chunk` was first seen.
+    usable: bool = False  # Valid, finite, and its anchor tip poses were finite.
+    X_WE_anchor: tuple = ()  # Per arm in ARMS order: the measured tip pose latched at `received_s`.
+    targets: np.ndarray | None = None  # (len(ARMS), 4) trocar targets; None before the first tick.
+    jaw: tuple = ()  # Per arm jaw commands.
+    energy: float = 0.0
+
+    def __deepcopy__(self, memo):
+        return self  # Immutable: every update builds a new one.
+
+
+def _is_finite_pose(X: RigidTransform) -> bool:
+    return bool(np.all(np.isfinite(X.GetAsMatrix4())))
+
+
+class ChunkExecutor(LeafSystem):
+    """
+    .. pydrake_system::
+
+        name: ChunkExecutor
+        input_ports:
+        - action_chunk
+        - left_tip_pose
+        - right_tip_pose
+        output_ports:
+        - left_trocar_target
+        - right_trocar_target
+        - left_jaw_command
+        - right_jaw_command
+        - energy_request
+
+    Every `period_s` (default 10 ms) it executes the latest ActionChunk (`action_chunk`). When the
+    chunk's anchor time changes it latches the measured tip poses X_WE (`{arm}_tip_pose`) as the chunk's
+    anchor frames, so the chunk is unwound in the robot's own measured tip frame and the demonstration
+    trocar needs no registration. At time t it uses, per channel group g (tip, roll, jaw, energy),
+    step `j0_g + min(floor((t − t_received) / action_period_s), n_exec − 1)`.
+
+    Tip deltas (Δx, Δy, Δz) are expressed in the anchor tip frame: p_WE = X_WE_anchor · Δp; with
+    roll = anchor roll + Δρ this gives `{arm}_trocar_target` = (roll, depression, heading, depth) about
+    the arm's trocar point p_WT, which the RCM IK tracks. Roll is not wrapped (no ±π jump mid-chunk).
+    `{arm}_jaw_command` is the absolute jaw aperture, clipped to [0, 1]; `energy_request` is the
+    right arm's energy channel clipped to [0, 1]: a request for the EnergyInterlock, never a grant.
+
+    Hold: before any chunk, for a chunk with `valid=False`, any non-finite action anywhere in it (a
+    policy that emits a NaN is not trusted for any of its chunk), or a non-finite anchor pose, the
+    targets stay at their last value (the first tick initialises them from the measured poses), the
+    jaws are unchanged and the energy request is 0. Outputs come from state only (no feedthrough).
+    The update is also a forced event (for `ExecuteForcedEvents`).
+    """
+
+    def __init__(self, params: ChunkExecutorParams, trocar_points: dict[str, np.ndarray]):
+        LeafSystem.__init__(self)
+        self._params = copy.deepcopy(params)
+        p = self._params
+        for name in ("j0_tip", "j0_roll", "j0_jaw", "j0_energy"):
+            j0 = getattr(p, name)
+            if not (0 <= j0 and j0 + p.n_exec <= CHUNK_LENGTH and p.n_exec >= 1):
+                raise ValueError(f"{name}={j0} with n_exec={p.n_exec} does not fit a "
+                                 f"{CHUNK_LENGTH}-step chunk")
+        self._p_WT = {arm: np.asarray(trocar_points[arm], float).reshape(3) for arm in ARMS}
+
+        self._chunk_port = self.DeclareAbstractInputPort("action_chunk", AbstractValue.Make(ActionChunk()))
+        self._tip_ports = [self.DeclareAbstractInputPort(tip_pose_port(arm),
+                                                         AbstractValue.Make(RigidTransform()))
+                           for arm in ARMS]
+
+        default = _ExecutorState(jaw=tuple(p.initial_jaw_aperture for _ in ARMS))
+        self._state_index = self.DeclareAbstractState(AbstractValue.Make(default))
+        ticket = {self.abstract_state_ticket(self._state_index)}
+        for i, arm in enumerate(ARMS):
+            self.DeclareVectorOutputPort(
+                trocar_target_port(arm), 4,
+                lambda context, output, i=i: output.SetFromVector(self._targets(context)[i]),
+                prerequisites_of_calc=ticket)
+        for i, arm in enumerate(ARMS):
+            self.DeclareVectorOutputPort(
+                jaw_command_port(arm), 1,
+                lambda context, output, i=i: output.SetAtIndex(0, self._state(context).jaw[i]),
+                prerequisites_of_calc=ticket)
+        self.DeclareVectorOutputPort(
+            ENERGY_REQUEST, 1, lambda context, output: output.SetAtIndex(0, self._state(context).energy),
+            prerequisites_of_calc=ticket)
+
+        self.DeclareInitializationUnrestrictedUpdateEvent(self._initialize)
+        self.DeclarePeriodicUnrestrictedUpdateEvent(p.period_s, 0.0, self._update)
+        self.DeclareForcedUnrestrictedUpdateEvent(self._update)
+
+    def step_indices(self, elapsed_s: float) -> dict[str, int]:
+        """The chunk step each channel group uses `elapsed_s` after the chunk was received."""
+        p = self._params
+        # The 1e-6 keeps a tick that lands exactly on a step boundary on the new step despite rounding.
+        step = int(min(max(np.floor(elapsed_s / p.action_period_s + 1e-6), 0), p.n_exec - 1))
+        return {"tip": p.j0_tip + step, "roll": p.j0_roll + step, "jaw": p.j0_jaw + step,
+                "energy": p.j0_energy + step}
+
+    def _measured_poses(self, context) -> list[RigidTransform]:
+        return [port.Eval(context) for port in self._tip_ports]
+
+    def _measured_targets(self, context, old: np.ndarray | None) -> np.ndarray:
+        """Trocar coordinates of the measured tip poses; an arm with a non-finite pose keeps `old`
+        (zeros when there is none)."""
+        targets = np.zeros((len(ARMS), 4)) if old is None else np.array(old)
+        for i, (arm, X_WE) in enumerate(zip(ARMS, self._measured_poses(context))):
+            if _is_finite_pose(X_WE):
+                targets[i] = trocar_from_tip_pose(self._p_WT[arm], X_WE).as_array()
+        return targets
+
+    def _initialize(self, context, state):
+        old = self._state(context)
+        new = dataclasses.replace(old, targets=self._frozen(self._measured_targets(context, None)))
+        state.get_mutable_abstract_state(self._state_index).set_value(new)
+
+    @staticmethod
+    def _frozen(a: np.ndarray) -> np.ndarray:
+        a = np.array(a, float)
+        a.flags.writeable = False
+        return a
+
+    def _update(self, context, state):
+        t = float(context.get_time())
+        old = self._state(context)
+        chunk = self._chunk_port.Eval(context)
+        s = old
+        if chunk.anchor_time_s != old.chunk.anchor_time_s:
+            poses = tuple(RigidTransform(X) for X in self._measured_poses(context))
+            usable = chunk.is_usable() and all(_is_finite_pose(X) for X in poses)
+            s = dataclasses.replace(s, chunk=chunk, received_s=t, usable=usable, X_WE_anchor=poses)
+        if s.targets is None:
+            s = dataclasses.replace(s, targets=self._frozen(self._measured_targets(context, None)))
+
+        if not s.usable:
+            s = dataclasses.replace(s, energy=0.0)
+        else:
+            k = self.step_indices(t - s.received_s)
+            a = s.chunk.actions
+            targets, jaw = [], []
+            for arm, X_WE_anchor in zip(ARMS, s.X_WE_anchor):
+                dp_E = np.array([a[k["tip"], ACTION_INDEX[f"{arm}.{c}"]] for c in ("dx", "dy", "dz")])
+                p_WE = X_WE_anchor.multiply(dp_E)
+                roll_anchor = trocar_from_rotation(X_WE_anchor.rotation())[0]
+                roll = roll_anchor + a[k["roll"], ACTION_INDEX[f"{arm}.droll"]]
+                targets.append(trocar_from_tip_position(self._p_WT[arm], p_WE, roll).as_array())
+                jaw.append(float(np.clip(a[k["jaw"], ACTION_INDEX[f"{arm}.jaw"]], 0.0, 1.0)))
+            energy = float(np.clip(a[k["energy"], ACTION_INDEX["right.energy"]], 0.0, 1.0))
+            s = dataclasses.replace(s, targets=self._frozen(np.array(targets)), jaw=tuple(jaw),
+                                    energy=energy)
+        state.get_mutable_abstract_state(self._state_index).set_value(s)
+
+    def _state(self, context) -> _ExecutorState:
+        return context.get_abstract_state(self._state_index).get_value()
+
+    def _targets(self, context) -> np.ndarray:
+        targets = self._state(context).targets
+        return np.zeros((len(ARMS), 4)) if targets is None else targets

@@ -1,0 +1,196 @@
+"""ChunkExecutor: chunks unwound in the measured anchor tip frame, j0/n_exec indexing, holds."""
+
+import numpy as np
+import pytest
+from pydrake.math import RigidTransform
+from pydrake.systems.analysis import Simulator
+
+from lapdrake.chunks import ACTION_INDEX, ActionChunk, NUM_ACTIONS
+from lapdrake.contract import ARMS, CHUNK_LENGTH
+from lapdrake.geometry import TrocarCoordinates, tip_pose_from_trocar, trocar_from_tip_pose
+from lapdrake.systems.chunk_executor import ChunkExecutor, ChunkExecutorParams
+
+P_WT = {"left": np.array([0.45, 0.12, 0.30]), "right": np.array([0.45, -0.12, 0.30])}
+TIP = {"left": TrocarCoordinates(0.3, 0.9, 2.8, 0.08), "right": TrocarCoordinates(-0.5, 1.0, -2.6, 0.1)}
+PARAMS = ChunkExecutorParams()  # In vivo: j0 = tip 2, roll 2, jaw 1, energy 1; n_exec 3.
+EXECUTOR = ChunkExecutor(PARAMS, P_WT)
+TOL_M = 1e-12  # Pure geometry, no sensors: round-off only.
+
+
+def _X_WE(arm, coords=None):
+    return tip_pose_from_trocar(P_WT[arm], coords or TIP[arm])
+
+
+class Rig:
+    def __init__(self, executor=EXECUTOR):
+        self.executor = executor
+        self.context = executor.CreateDefaultContext()
+        self.poses = {arm: _X_WE(arm) for arm in ARMS}
+        self.chunk = ActionChunk()
+
+    def tick(self, t, chunk=None, poses=None):
+        if chunk is not None:
+            self.chunk = chunk
+        self.poses.update(poses or {})
+        self.executor.GetInputPort("action_chunk").FixValue(self.context, self.chunk)
+        for arm in ARMS:
+            self.executor.GetInputPort(f"{arm}_tip_pose").FixValue(self.context, self.poses[arm])
+        self.context.SetTime(t)
+        self.executor.ExecuteForcedEvents(self.context)
+
+    def target(self, arm):
+        return self.executor.GetOutputPort(f"{arm}_trocar_target").Eval(self.context).copy()
+
+    def jaw(self, arm):
+        return self.executor.GetOutputPort(f"{arm}_jaw_command").Eval(self.context)[0]
+
+    @property
+    def energy(self):
+        return self.executor.GetOutputPort("energy_request").Eval(self.context)[0]
+
+
+def _chunk(anchor, **columns):
+    actions = np.zeros((CHUNK_LENGTH, NUM_ACTIONS))
+    for name, values in columns.items():
+        actions[:, ACTION_INDEX[name.replace("_", ".", 1)]] = values
+    return ActionChunk(anchor, actions, True)
+
+
+def test_chunk_moves_trocar_target_in_measured_tip_frame():
+    rig = Rig()
+    rig.tick(0.0)  # Before any chunk: hold at the measured pose.
+    for arm in ARMS:
+        np.testing.assert_allclose(rig.target(arm), TIP[arm].as_array(), atol=TOL_M)
+    dp_E = {"left": np.array([0.004, -0.002, 0.010]), "right": np.array([-0.003, 0.005, -0.006])}
+    droll = {"left": 0.2, "right": -0.1}
+    columns = {}
+    for arm in ARMS:
+        for c, v in zip(("dx", "dy", "dz"), dp_E[arm]):
+            columns[f"{arm}_{c}"] = np.arange(CHUNK_LENGTH) * v / PARAMS.j0_tip  # Index j0 holds dp_E.
+        columns[f"{arm}_droll"] = np.arange(CHUNK_LENGTH) * droll[arm] / PARAMS.j0_roll
+    # The robot's measured anchor differs from where the demonstration was: deltas follow the robot.
+    anchor = {"left": TrocarCoordinates(0.1, 0.8, 2.9, 0.07), "right": TrocarCoordinates(0.4, 1.1, -2.5, 0.09)}
+    rig.tick(0.01, _chunk(1.0, **columns), poses={arm: _X_WE(arm, anchor[arm]) for arm in ARMS})
+    for arm in ARMS:
+        X_WE_anchor = _X_WE(arm, anchor[arm])
+        target = TrocarCoordinates.from_array(rig.target(arm))
+        X_WE_target = tip_pose_from_trocar(P_WT[arm], target)
+        np.testing.assert_allclose(X_WE_target.translation(), X_WE_anchor.multiply(dp_E[arm]), atol=TOL_M)
+        assert target.roll == pytest.approx(anchor[arm].roll + droll[arm], abs=1e-12)
+        # Deltas are in the anchor tip frame: the same delta from another anchor lands elsewhere in W.
+        assert np.linalg.norm(X_WE_target.translation() - _X_WE(arm).multiply(dp_E[arm])) > 1e-3
+    # The measured pose moving during the chunk does not move the anchor.
+    before = rig.target("left")
+    rig.tick(0.02, poses={"left": _X_WE("left")})
+    np.testing.assert_allclose(rig.target("left"), before, atol=TOL_M)
+
+
+@pytest.mark.parametrize("j0, n_exec", [((2, 2, 1, 1), 3), ((0, 3, 5, 7), 2), ((4, 0, 0, 2), 5)])
+def test_step_indexing_per_channel_group(j0, n_exec):
+    params = ChunkExecutorParams(j0_tip=j0[0], j0_roll=j0[1], j0_jaw=j0[2], j0_energy=j0[3],
+                                 n_exec=n_exec)
+    rig = Rig(ChunkExecutor(params, P_WT))
+    steps = np.arange(CHUNK_LENGTH, dtype=float)
+    rig.tick(0.0)
+    # Values encode the index: dz = index mm, droll = index × 0.01 rad, jaw and energy = index / 20.
+    chunk = _chunk(5.0, right_dz=steps * 1e-3, right_droll=steps * 0.01, right_jaw=steps / 20,
+                   right_energy=steps / 20)
+    X_WE_anchor = rig.poses["right"]
+    roll_anchor = trocar_from_tip_pose(P_WT["right"], X_WE_anchor).roll
+    t_received = 0.3
+    for t in np.arange(t_received, t_received + 0.1 * (n_exec + 2), 0.01):
+        rig.tick(t, chunk)
+        step = min(int(np.floor((t - t_received) / 0.1 + 1e-6)), n_exec - 1)
+        target = TrocarCoordinates.from_array(rig.target("right"))
+        p_WE = tip_pose_from_trocar(P_WT["right"], target).translation()
+        dz = (p_WE - X_WE_anchor.translation()) @ X_WE_anchor.rotation().col(2)
+        assert dz == pytest.approx((j0[0] + step) * 1e-3, abs=1e-12)
+        assert target.roll - roll_anchor == pytest.approx((j0[1] + step) * 0.01, abs=1e-12)
+        assert rig.jaw("right") == pytest.approx((j0[2] + step) / 20)
+        assert rig.energy == pytest.approx((j0[3] + step) / 20)
+    assert EXECUTOR.step_indices(0.099) == {"tip": 2, "roll": 2, "jaw": 1, "energy": 1}
+    assert EXECUTOR.step_indices(0.1) == {"tip": 3, "roll": 3, "jaw": 2, "energy": 2}
+    assert EXECUTOR.step_indices(10.0) == {"tip": 4, "roll": 4, "jaw": 3, "energy": 3}
+
+
+def test_new_chunk_restarts_indexing_and_relatches_anchor():
+    rig = Rig()
+    chunk = _chunk(1.0, left_dx=np.full(CHUNK_LENGTH, 0.01), left_jaw=np.arange(CHUNK_LENGTH) / 20)
+    rig.tick(0.0, chunk)
+    rig.tick(0.25, chunk)
+    assert rig.jaw("left") == pytest.approx(3 / 20)
+    moved = _X_WE("left", TrocarCoordinates(0.3, 0.9, 2.8, 0.09))
+    rig.tick(0.26, _chunk(1.2, left_dx=np.full(CHUNK_LENGTH, 0.01), left_jaw=np.arange(CHUNK_LENGTH) / 20),
+             poses={"left": moved})
+    assert rig.jaw("left") == pytest.approx(1 / 20)
+    p_WE = tip_pose_from_trocar(P_WT["left"], TrocarCoordinates.from_array(rig.target("left"))).translation()
+    np.testing.assert_allclose(p_WE, moved.multiply([0.01, 0.0, 0.0]), atol=TOL_M)
+
+
+@pytest.mark.parametrize("spoil", ["invalid", "nan_unused_row", "inf_energy", "nan_pose"])
+def test_holds_on_invalid_or_non_finite_chunk(spoil):
+    rig = Rig()
+    good = _chunk(1.0, left_dz=np.full(CHUNK_LENGTH, 0.01), left_jaw=np.full(CHUNK_LENGTH, 0.7),
+                  right_jaw=np.full(CHUNK_LENGTH, 0.3), right_energy=np.ones(CHUNK_LENGTH))
+    rig.tick(0.0, good)
+    held = {arm: rig.target(arm) for arm in ARMS}
+    assert rig.energy == 1.0
+    actions = np.array(good.actions)
+    poses = None
+    valid = True
+    if spoil == "invalid":
+        valid = False
+    elif spoil == "nan_unused_row":
+        actions[15, ACTION_INDEX["left.dx"]] = np.nan
+    elif spoil == "inf_energy":
+        actions[:, ACTION_INDEX["right.energy"]] = np.inf
+    else:
+        poses = {"right": RigidTransform(np.full(3, np.nan))}
+    actions[:, ACTION_INDEX["left.dz"]] = 0.05  # What a usable chunk would have moved to.
+    actions[:, ACTION_INDEX["left.jaw"]] = 0.0
+    for t in (0.1, 0.2, 0.5):
+        rig.tick(t, ActionChunk(2.0, actions, valid), poses=poses)
+        for arm in ARMS:
+            np.testing.assert_allclose(rig.target(arm), held[arm], atol=0)
+        assert (rig.jaw("left"), rig.jaw("right")) == (0.7, 0.3)
+        assert rig.energy == 0.0
+
+
+def test_hold_before_any_chunk_uses_measured_pose_and_initial_jaw():
+    executor = ChunkExecutor(ChunkExecutorParams(initial_jaw_aperture=1.0), P_WT)
+    simulator = Simulator(executor)
+    context = simulator.get_mutable_context()
+    for arm in ARMS:
+        executor.GetInputPort(f"{arm}_tip_pose").FixValue(context, _X_WE(arm))
+    executor.GetInputPort("action_chunk").FixValue(context, ActionChunk())
+    simulator.Initialize()  # The initialization event sets targets before the first tick.
+    for arm in ARMS:
+        np.testing.assert_allclose(executor.GetOutputPort(f"{arm}_trocar_target").Eval(context),
+                                   TIP[arm].as_array(), atol=TOL_M)
+        assert executor.GetOutputPort(f"{arm}_jaw_command").Eval(context)[0] == 1.0
+    simulator.AdvanceTo(0.05)
+    assert executor.GetOutputPort("energy_request").Eval(context)[0] == 0.0
+    assert not any(executor.HasDirectFeedthrough(i, o) for i in range(3) for o in range(5))
+
+
+def test_energy_is_only_a_request():
+    rig = Rig()
+    rig.tick(0.0, _chunk(1.0, right_energy=np.full(CHUNK_LENGTH, 0.62)))
+    assert rig.energy == pytest.approx(0.62)  # Passed on as a value, not thresholded into a grant.
+    rig.tick(0.1, _chunk(1.1, right_energy=np.full(CHUNK_LENGTH, 1.7)))
+    assert rig.energy == 1.0  # Clipped to the request range.
+    assert "energy_command" not in [EXECUTOR.get_output_port(i).get_name()
+                                    for i in range(EXECUTOR.num_output_ports())]
+
+
+def test_rejects_j0_beyond_chunk():
+    with pytest.raises(ValueError, match="j0_jaw"):
+        ChunkExecutor(ChunkExecutorParams(j0_jaw=14, n_exec=3), P_WT)
+
+
+def test_action_chunk_is_immutable():
+    chunk = _chunk(1.0, left_dx=np.ones(CHUNK_LENGTH))
+    with pytest.raises(ValueError):
+        chunk.actions[0, 0] = 2.0
+    assert chunk.column("left.dx").shape == (CHUNK_LENGTH,)
+    assert not ActionChunk().is_usable()
