@@ -194,3 +194,10 @@ def test_action_chunk_is_immutable():
         chunk.actions[0, 0] = 2.0
     assert chunk.column("left.dx").shape == (CHUNK_LENGTH,)
     assert not ActionChunk().is_usable()
+
+
+def test_params_load_from_scenario_yaml():
+    from pydrake.common.yaml import yaml_load_typed
+
+    params = yaml_load_typed(schema=ChunkExecutorParams, data="{j0_tip: 1, n_exec: 4}")
+    assert (params.j0_tip, params.n_exec, params.j0_jaw) == (1, 4, 1)

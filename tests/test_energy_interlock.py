@@ -157,3 +157,10 @@ def test_interlock_never_grants_unsafely(sequence):
 def test_interlock_log_defaults_are_empty():
     log = InterlockLog()
     assert log.entries == () and log.num_denials == 0 and log.granted_s == 0.0
+
+
+def test_params_load_from_scenario_yaml():
+    from pydrake.common.yaml import yaml_load_typed
+
+    params = yaml_load_typed(schema=EnergyInterlockParams, data="{jaw_closed_max: 0.15}")
+    assert (params.jaw_closed_max, params.period_s) == (0.15, 0.1)

@@ -210,3 +210,10 @@ def test_governor_initialises_from_measured_q_and_runs_at_100hz():
     assert status.time_s == pytest.approx(0.05)  # Ticks every 10 ms.
     np.testing.assert_array_equal(governor.GetOutputPort("position_command").Eval(context), q_measured)
     assert not any(governor.HasDirectFeedthrough(i, o) for i in range(5) for o in range(3))
+
+
+def test_params_load_from_scenario_yaml():
+    from pydrake.common.yaml import yaml_load_typed
+
+    params = yaml_load_typed(schema=SafetyGovernorParams, data="{abort_rcm_error_m: 0.01}")
+    assert (params.abort_rcm_error_m, params.stale_after_s) == (0.01, 0.25)
