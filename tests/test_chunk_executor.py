@@ -199,5 +199,5 @@ def test_action_chunk_is_immutable():
 def test_params_load_from_scenario_yaml():
     from pydrake.common.yaml import yaml_load_typed
 
-    params = yaml_load_typed(schema=ChunkExecutorParams, data="{j0_tip: 1, n_exec: 4}")
+    params = yaml_load_typed(schema=ChunkExecutorParams, data="j0_tip: 1\nn_exec: 4\n")
     assert (params.j0_tip, params.n_exec, params.j0_jaw) == (1, 4, 1)

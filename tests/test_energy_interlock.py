@@ -162,5 +162,5 @@ def test_interlock_log_defaults_are_empty():
 def test_params_load_from_scenario_yaml():
     from pydrake.common.yaml import yaml_load_typed
 
-    params = yaml_load_typed(schema=EnergyInterlockParams, data="{jaw_closed_max: 0.15}")
+    params = yaml_load_typed(schema=EnergyInterlockParams, data="jaw_closed_max: 0.15\n")
     assert (params.jaw_closed_max, params.period_s) == (0.15, 0.1)

@@ -215,5 +215,5 @@ def test_governor_initialises_from_measured_q_and_runs_at_100hz():
 def test_params_load_from_scenario_yaml():
     from pydrake.common.yaml import yaml_load_typed
 
-    params = yaml_load_typed(schema=SafetyGovernorParams, data="{abort_rcm_error_m: 0.01}")
+    params = yaml_load_typed(schema=SafetyGovernorParams, data="abort_rcm_error_m: 0.01\n")
     assert (params.abort_rcm_error_m, params.stale_after_s) == (0.01, 0.25)

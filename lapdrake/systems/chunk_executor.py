@@ -1,7 +1,6 @@
 """The chunk executor: turns policy action chunks into per-arm trocar targets (DESIGN §2, §5)."""
 
-from __future__ import annotations
-
+# No `from __future__ import annotations`: yaml_load_typed needs real field types, not strings.
 import copy
 import dataclasses
 

@@ -1,7 +1,6 @@
 """The energy interlock: five gates between the policy's energy request and the generator (DESIGN §6)."""
 
-from __future__ import annotations
-
+# No `from __future__ import annotations`: yaml_load_typed needs real field types, not strings.
 import copy
 import dataclasses
 

@@ -1,7 +1,6 @@
 """The per-arm safety governor between the RCM IK and the station (DESIGN §6)."""
 
-from __future__ import annotations
-
+# No `from __future__ import annotations`: yaml_load_typed needs real field types, not strings.
 import copy
 import dataclasses
 from typing import Callable, Optional
