@@ -14,19 +14,31 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-depth", type=int, default=2, help="diagram nesting depth drawn (default: %(default)s)")
 
 
+class ScenarioFailure(RuntimeError):
+    """The scenario file is missing or invalid (the message says which key)."""
+
+
 def build_from_scenario(path: str):
     """The Diagram that `lapdrake.builder.build_diagram` builds from the scenario file (no Meshcat)."""
     from lapdrake.builder import build_diagram
-    from lapdrake.scenario import load_scenario
+    from lapdrake.scenario import ScenarioError, load_scenario
 
-    built = build_diagram(load_scenario(path))
+    try:
+        scenario = load_scenario(path)
+    except ScenarioError as e:
+        raise ScenarioFailure(str(e)) from e
+    built = build_diagram(scenario)
     if isinstance(built, tuple):  # (diagram, handles)
         return built[0]
     return getattr(built, "diagram", built)
 
 
 def run(args: argparse.Namespace) -> int:
-    diagram = build_from_scenario(args.scenario)
+    try:
+        diagram = build_from_scenario(args.scenario)
+    except ScenarioFailure as e:
+        print(f"lapdrake diagram: {e}", file=sys.stderr)
+        return 2
     try:
         out = render_diagram(diagram, args.out, max_depth=args.max_depth)
     except GraphvizNotFound as e:

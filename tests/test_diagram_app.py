@@ -61,3 +61,13 @@ def test_cli_without_dot_exits_2(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr("lapdrake.diagram_render.shutil.which", lambda name: None)
     assert cli.main(["diagram", "--out", str(tmp_path / "x.svg")]) == 2
     assert "dot" in capsys.readouterr().err
+
+
+
+def test_cli_reports_a_bad_scenario(tmp_path, monkeypatch, capsys):
+    def fail(path):
+        raise diagram_app.ScenarioFailure(f"scenario file not found: {path}")
+
+    monkeypatch.setattr(diagram_app, "build_from_scenario", fail)
+    assert cli.main(["diagram", "--scenario", "nope.yaml", "--out", str(tmp_path / "x.svg")]) == 2
+    assert "scenario file not found: nope.yaml" in capsys.readouterr().err
