@@ -1,0 +1,1 @@
+"""Controller-side models: kinematics of an arm and its instrument about a trocar (RCM)."""

@@ -1,0 +1,432 @@
+"""Differential inverse kinematics of one FR3 + instrument that keeps the shaft through its trocar."""
+
+
+import dataclasses
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform
+from pydrake.solvers import (ClarabelSolver, MathematicalProgram, MathematicalProgramResult,
+                             OsqpSolver, SolverOptions)
+from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
+
+from lapdrake import geometry
+from lapdrake.control.rcm_kinematics import RcmKinematics, RcmSnapshot
+
+NUM_ARM_JOINTS = 7
+MAX_PERIOD_S = 0.01  # The controller must run at 100 Hz or faster.
+
+# Status discrete-state slots.
+_INITIALISED, _QP_FAILURES, _RESYNCS = range(3)
+
+
+@dataclasses.dataclass
+class RcmIkParams:
+    """Scenario parameters of RcmDifferentialIK (plain dataclass for `yaml_load_typed`).
+
+    period_s: update period (≤ 0.01 s, i.e. ≥ 100 Hz).
+    solver: "osqp" or "clarabel".
+    tip_gain_per_s, roll_gain_per_s: proportional gains turning the tip position and roll errors into
+        the desired tip velocity and roll rate, then clipped to max_tip_speed_m_s / max_roll_rate_rad_s.
+    rcm_gain_per_s: k_rcm; the RCM error decays as (1 − k_rcm·period_s) per update
+        (k_rcm·period_s must be ≤ 1).
+    roll_weight_m: the roll row of the task cost is scaled by this length, so 1 rad/s of roll-rate
+        error costs like roll_weight_m m/s of tip-velocity error.
+    posture_weight, posture_gain_per_s: regulariser pulling q toward the posture target with joint
+        velocity posture_gain_per_s·(q_posture − q), projected onto the null space of the tip and RCM
+        rows (so it never fights the task).
+    damping_weight: weight of |v|² (rad²/s²) against the task cost (m²/s²); keeps the QP strictly
+        convex and the joint speeds bounded near singularities.
+    joint_margin_rad: commanded q stays within [q_min + margin, q_max − margin].
+    velocity_limit_fraction: joint speeds are bounded by this fraction of the FR3 velocity limits.
+    min_depth_m, max_depth_m: insertion depth kept within this range (targets are clamped, and the
+        commanded depth is bounded in the QP). max_depth_m ≤ 0 means "the shaft length − 0.03 m".
+    slowdown_tolerance_rad, resync_tolerance_rad: the kinematics is linearised at the commanded q
+        (smooth, free of sensor noise and of the arm's tracking lag, and on the RCM), not at the
+        measured q. When the measured q is available, its gap to the command (∞-norm) is watched:
+        above slowdown_tolerance_rad the desired tip speed and roll rate are scaled down linearly, to
+        zero at resync_tolerance_rad, so the command waits for a lagging arm without leaving the RCM;
+        above resync_tolerance_rad (a stalled or blocked arm) the command is blended to the measured q —
+        pulled onto the ball of that radius about it — before the step, so it cannot run away.
+        Blends are counted in `resync_count`.
+    q_nominal: posture target (7 joints); empty means the initial command.
+    osqp_eps: OSQP absolute and relative tolerance.
+    rcm_drift_compensation: the RCM rows are exact only to first order in the step: a step of joint
+        velocity v moves the trocar offset by −J_rcm v dt + δ, with δ = O(|v|² dt²) from the curvature
+        of the arm's motion (≈ 50 µm per 5 ms step at the wrist speeds of a 110 mm/s tip motion in a
+        wrist-heavy branch). With compensation on, each step observes the last step's δ (the offset
+        it finds minus the linear prediction, kept in discrete state) and pre-cancels it in the
+        equality's right-hand side, as δ changes slowly along a smooth motion. Reset after a resync.
+    max_rcm_drift_m: bound on the compensated drift per step (a safety clip, not normally active).
+    """
+
+    period_s: float = 0.005
+    solver: str = "osqp"
+    tip_gain_per_s: float = 20.0
+    roll_gain_per_s: float = 20.0
+    max_tip_speed_m_s: float = 0.15
+    max_roll_rate_rad_s: float = 2.0
+    rcm_gain_per_s: float = 100.0
+    roll_weight_m: float = 0.1
+    posture_weight: float = 1e-3
+    posture_gain_per_s: float = 1.0
+    damping_weight: float = 1e-4
+    joint_margin_rad: float = 0.05
+    velocity_limit_fraction: float = 0.5
+    min_depth_m: float = 0.02
+    max_depth_m: float = 0.0
+    slowdown_tolerance_rad: float = 0.03
+    resync_tolerance_rad: float = 0.1
+    q_nominal: list[float] = dataclasses.field(default_factory=list)
+    osqp_eps: float = 1e-6
+    rcm_drift_compensation: bool = True
+    max_rcm_drift_m: float = 2e-4
+
+
+@dataclasses.dataclass(frozen=True)
+class TipTarget:
+    """What one update tracks: the tip position p_WE (on a shaft line through the trocar) and roll."""
+
+    p_WE: np.ndarray
+    roll: float
+
+
+class RcmDifferentialIK(LeafSystem):
+    """
+    .. pydrake_system::
+
+        name: RcmDifferentialIK
+        input_ports:
+        - robot_state
+        - trocar_target
+        - tip_pose_target
+        output_ports:
+        - position_command
+        - rcm_error
+        - tip_pose
+        - trocar_state
+        - inverse_condition
+
+    Joint-position commands for one arm that move the instrument tip toward a target while the shaft
+    stays through the trocar point p_WT (the remote centre of motion), at 1 / params.period_s Hz.
+
+    Inputs: ``robot_state`` BasicVector(14), measured q then v of the 7 arm joints (optional; unconnected
+    or non-finite means "no robot" — the controller then runs on its own command); ``trocar_target``
+    BasicVector(4), (roll, depression, heading, depth) about p_WT; ``tip_pose_target``
+    AbstractValue[RigidTransform], X_WE. The controller tracks ``trocar_target`` when it is connected,
+    otherwise ``tip_pose_target``, otherwise holds the tip. Only the tip position and the roll of a target
+    are tracked: with the shaft through the trocar, the tip position fixes the shaft direction.
+
+    Outputs: ``position_command`` BasicVector(7), the commanded q (discrete state); ``rcm_error``
+    BasicVector(1), metres; ``tip_pose`` AbstractValue[RigidTransform], X_WE; ``trocar_state``
+    BasicVector(4), (roll, depression, heading, depth); ``inverse_condition`` BasicVector(1)
+    (RcmKinematics.inverse_condition). The last four come from the measured q (from the command where
+    there is no robot).
+
+    Each update solves one QP in the joint velocity v (7), built once and updated in place:
+
+        min |W (J_task v − V_des)|² + w_post |P_N (v − v_post)|² + w_damp |v|²
+        s.t. R_perp J_S v = R_perp (k_rcm e_W + δ̂/dt)    (2 rows: RCM, existing error decays)
+             d_min ≤ depth + dt s·J_E v ≤ d_max            (insertion depth)
+             q_min + m ≤ q + v dt ≤ q_max − m, |v| ≤ f v_max
+
+    J_task = [tip translation; trocar-coordinate roll rate], V_des = gains × error clipped to the speed
+    limits, J_S the Jacobian of the instrument point currently nearest the trocar, e_W = p_WT − p_WS,
+    P_N the projector onto the null space of [J_task; R_perp J_S], v_post = k_post (q_posture − q),
+    δ̂ the last step's observed non-linear drift of e_W (RcmIkParams.rcm_drift_compensation).
+    Where a bound is already violated, that bound is relaxed to allow v = 0. If the QP fails the arm holds
+    (v = 0) and the failure is counted. Then q_cmd ← q_cmd + v dt.
+    """
+
+    def __init__(self, kinematics: RcmKinematics, params: RcmIkParams | None = None):
+        LeafSystem.__init__(self)
+        params = params or RcmIkParams()
+        if not 0.0 < params.period_s <= MAX_PERIOD_S:
+            raise ValueError(f"RcmDifferentialIK period_s {params.period_s} s: must be in (0, {MAX_PERIOD_S}] "
+                             "(the controller runs at 100 Hz or faster)")
+        if params.rcm_gain_per_s * params.period_s > 1.0:
+            raise ValueError("rcm_gain_per_s × period_s must be ≤ 1 (a larger step overshoots the trocar)")
+        if params.solver not in ("osqp", "clarabel"):
+            raise ValueError(f"RcmIkParams.solver {params.solver!r}: expected 'osqp' or 'clarabel'")
+        if params.q_nominal and len(params.q_nominal) != NUM_ARM_JOINTS:
+            raise ValueError("RcmIkParams.q_nominal needs 7 joint positions (or none)")
+        self._kin = kinematics
+        self._params = params
+        self._dt = params.period_s
+        self._q_lo = kinematics.q_min + params.joint_margin_rad
+        self._q_hi = kinematics.q_max - params.joint_margin_rad
+        self._v_max = params.velocity_limit_fraction * kinematics.v_max
+        self._min_depth = params.min_depth_m
+        self._max_depth = (params.max_depth_m if params.max_depth_m > 0
+                           else kinematics.geometry.shaft_length_m - 0.03)
+        self._W = np.diag([1.0, 1.0, 1.0, params.roll_weight_m ** 2])
+
+        self._robot_state = self.DeclareVectorInputPort("robot_state", 2 * NUM_ARM_JOINTS)
+        self._trocar_target = self.DeclareVectorInputPort("trocar_target", 4)
+        self._tip_pose_target = self.DeclareAbstractInputPort(
+            "tip_pose_target", AbstractValue.Make(RigidTransform()))
+
+        q_default = np.asarray(params.q_nominal, float) if params.q_nominal else np.zeros(NUM_ARM_JOINTS)
+        self._q_cmd_index = self.DeclareDiscreteState(q_default)
+        self._posture_index = self.DeclareDiscreteState(q_default)
+        self._status_index = self.DeclareDiscreteState(3)
+        # The trocar offset e_W predicted (to first order) for the current command; NaN: unknown.
+        self._e_predicted_index = self.DeclareDiscreteState(np.full(3, np.nan))
+        self.DeclareInitializationDiscreteUpdateEvent(self._initialize)
+        self.DeclarePeriodicDiscreteUpdateEvent(self._dt, 0.0, self._update)
+
+        xd = {self.xd_ticket()}
+        measured = {self.xd_ticket(), self._robot_state.ticket()}
+        self.DeclareVectorOutputPort("position_command", NUM_ARM_JOINTS, self._calc_position_command,
+                                     prerequisites_of_calc=xd)
+        self.DeclareVectorOutputPort("rcm_error", 1, self._calc_rcm_error, prerequisites_of_calc=measured)
+        self.DeclareAbstractOutputPort("tip_pose", lambda: AbstractValue.Make(RigidTransform()),
+                                       self._calc_tip_pose, prerequisites_of_calc=measured)
+        self.DeclareVectorOutputPort("trocar_state", 4, self._calc_trocar_state,
+                                     prerequisites_of_calc=measured)
+        self.DeclareVectorOutputPort("inverse_condition", 1, self._calc_inverse_condition,
+                                     prerequisites_of_calc=measured)
+        self._build_qp()
+
+    # ---------------------------------------------------------------- the QP (built once)
+    def _build_qp(self):
+        n = NUM_ARM_JOINTS
+        prog = MathematicalProgram()
+        self._v = prog.NewContinuousVariables(n, "v")
+        self._cost = prog.AddQuadraticCost(np.eye(n), np.zeros(n), self._v, is_convex=True)
+        self._rcm = prog.AddLinearEqualityConstraint(np.zeros((2, n)), np.zeros(2), self._v)
+        self._depth = prog.AddLinearConstraint(np.zeros((1, n)), [-1.0], [1.0], self._v)
+        self._bounds = prog.AddBoundingBoxConstraint(-self._v_max, self._v_max, self._v)
+        self._prog = prog
+        self._options = SolverOptions()
+        if self._params.solver == "osqp":
+            self._solver = OsqpSolver()
+            for key in ("eps_abs", "eps_rel"):
+                self._options.SetOption(OsqpSolver.id(), key, self._params.osqp_eps)
+        else:
+            self._solver = ClarabelSolver()
+        self._result = MathematicalProgramResult()
+        self._guess = np.zeros(n)
+
+    @property
+    def solver(self):
+        return self._solver
+
+    @property
+    def program(self) -> MathematicalProgram:
+        return self._prog
+
+    @property
+    def kinematics(self) -> RcmKinematics:
+        return self._kin
+
+    @property
+    def params(self) -> RcmIkParams:
+        return self._params
+
+    def update_qp(self, snap: RcmSnapshot, target: TipTarget, q_posture: np.ndarray,
+                  drift_W: np.ndarray | None = None, speed_scale: float = 1.0) -> None:
+        """Writes the QP coefficients for one step at the linearisation `snap` (in place).
+
+        drift_W: the expected non-linear change of the trocar offset e_W over this step, cancelled by
+        the RCM rows (see RcmIkParams.rcm_drift_compensation); None for none.
+        speed_scale: factor (0 … 1) on the desired tip velocity and roll rate.
+        """
+        p, dt = self._params, self._dt
+        n = NUM_ARM_JOINTS
+        q = snap.q
+        # Desired tip velocity and roll rate.
+        dp = target.p_WE - snap.X_WE.translation()
+        v_tip = p.tip_gain_per_s * dp
+        speed = float(np.linalg.norm(v_tip))
+        if speed > p.max_tip_speed_m_s:
+            v_tip *= p.max_tip_speed_m_s / speed
+        droll = float(geometry.wrap_angle(target.roll - snap.coords.roll))
+        roll_rate = float(np.clip(p.roll_gain_per_s * droll, -p.max_roll_rate_rad_s, p.max_roll_rate_rad_s))
+        V_des = speed_scale * np.append(v_tip, roll_rate)
+
+        J_task = snap.J_task
+        J_rcm = snap.J_rcm
+        # Null-space projector of the task and RCM rows (1-D for 7 joints and 6 rows).
+        _, sigma, Vt = np.linalg.svd(np.vstack([J_task, J_rcm]))
+        rank = int(np.sum(sigma > 1e-6 * max(sigma[0], 1e-12)))
+        N = Vt[rank:].T
+        P_null = N @ N.T
+        v_post = p.posture_gain_per_s * (q_posture - q)
+        JtW = J_task.T @ self._W
+        H = JtW @ J_task + p.posture_weight * P_null + p.damping_weight * np.eye(n)
+        g = -(JtW @ V_des + p.posture_weight * P_null @ v_post)
+        self._cost.evaluator().UpdateCoefficients(2.0 * H, 2.0 * g, 0.0, True)
+
+        rcm_rate = p.rcm_gain_per_s * snap.e_W
+        if drift_W is not None:
+            rcm_rate = rcm_rate + drift_W / dt
+        self._rcm.evaluator().UpdateCoefficients(J_rcm, snap.R_perp @ rcm_rate)
+
+        depth = snap.coords.depth
+        depth_lo = min((self._min_depth - depth) / dt, 0.0)
+        depth_hi = max((self._max_depth - depth) / dt, 0.0)
+        self._depth.evaluator().UpdateCoefficients((snap.s_W @ snap.Jv_WE).reshape(1, n),
+                                                    [depth_lo], [depth_hi])
+
+        lo = np.maximum(-self._v_max, np.minimum((self._q_lo - q) / dt, 0.0))
+        hi = np.minimum(self._v_max, np.maximum((self._q_hi - q) / dt, 0.0))
+        self._bounds.evaluator().set_bounds(lo, hi)
+
+    def solve_qp(self) -> np.ndarray | None:
+        """Solves the QP as last written; the joint velocity, or None if the solver failed."""
+        self._solver.Solve(self._prog, self._guess, self._options, self._result)
+        if not self._result.is_success():
+            return None
+        v = self._result.GetSolution(self._v)
+        if not np.all(np.isfinite(v)):
+            return None
+        return v
+
+    def step(self, q_cmd: np.ndarray, target: TipTarget | None, q_posture: np.ndarray,
+             e_predicted_W: np.ndarray | None = None, speed_scale: float = 1.0):
+        """One controller step from the linearisation point q_cmd.
+
+        e_predicted_W: the trocar offset that the last step's linearisation predicted for q_cmd (None
+        or NaN: unknown); the difference from the actual offset is the drift to pre-cancel.
+        Returns (new q_cmd, QP succeeded, the linear prediction of the trocar offset at the new q_cmd).
+        """
+        snap = self._kin.snapshot(q_cmd)
+        if target is None:
+            target = TipTarget(snap.X_WE.translation(), snap.coords.roll)
+        drift_W = None
+        if (self._params.rcm_drift_compensation and e_predicted_W is not None
+                and np.all(np.isfinite(e_predicted_W))):
+            drift_W = snap.e_W - e_predicted_W
+            drift_W -= (drift_W @ snap.s_W) * snap.s_W
+            norm = float(np.linalg.norm(drift_W))
+            if norm > self._params.max_rcm_drift_m:
+                drift_W *= self._params.max_rcm_drift_m / norm
+        self.update_qp(snap, target, q_posture, drift_W, speed_scale)
+        v = self.solve_qp()
+        if v is None:
+            return np.array(q_cmd, float), False, snap.e_W.copy()
+        self._guess = v
+        e_linear_W = snap.e_W - self._dt * snap.R_perp.T @ (snap.J_rcm @ v)
+        return q_cmd + v * self._dt, True, e_linear_W
+
+    # ---------------------------------------------------------------- targets and measurements
+    def _clamped(self, p_WE: np.ndarray, roll: float) -> TipTarget:
+        """The target with its depth (distance from the trocar) within [min_depth, max_depth]."""
+        r = p_WE - self._kin.p_WT
+        depth = float(np.linalg.norm(r))
+        if depth < 1e-9:
+            return TipTarget(p_WE, roll)  # Direction undefined; the QP's depth bound takes over.
+        clamped = float(np.clip(depth, self._min_depth, self._max_depth))
+        return TipTarget(self._kin.p_WT + r * (clamped / depth), roll)
+
+    def target(self, context) -> TipTarget | None:
+        """The tip target of this tick (trocar_target wins over tip_pose_target), or None to hold."""
+        if self._trocar_target.HasValue(context):
+            x = self._trocar_target.Eval(context)
+            if np.all(np.isfinite(x)):
+                coords = geometry.TrocarCoordinates.from_array(x)
+                X_WE = geometry.tip_pose_from_trocar(self._kin.p_WT, coords)
+                return self._clamped(X_WE.translation(), coords.roll)
+            return None
+        if self._tip_pose_target.HasValue(context):
+            X_WE = self._tip_pose_target.Eval(context)
+            p_WE = X_WE.translation()
+            if not np.all(np.isfinite(p_WE)):
+                return None
+            roll, _, _ = geometry.trocar_from_rotation(X_WE.rotation())
+            return self._clamped(np.array(p_WE), roll)
+        return None
+
+    def _measured_q(self, context) -> np.ndarray | None:
+        if not self._robot_state.HasValue(context):
+            return None
+        q = self._robot_state.Eval(context)[:NUM_ARM_JOINTS]
+        return np.array(q) if np.all(np.isfinite(q)) else None
+
+    def _reported_q(self, context) -> np.ndarray:
+        q = self._measured_q(context)
+        return q if q is not None else context.get_discrete_state(self._q_cmd_index).get_value()
+
+    # ---------------------------------------------------------------- state
+    def set_initial_command(self, context, q0) -> None:
+        """Starts the command (and, unless params.q_nominal is set, the posture target) at q0."""
+        q0 = np.asarray(q0, float).reshape(NUM_ARM_JOINTS)
+        context.get_mutable_discrete_state(self._q_cmd_index).set_value(q0)
+        if not self._params.q_nominal:
+            context.get_mutable_discrete_state(self._posture_index).set_value(q0)
+        context.get_mutable_discrete_state(self._e_predicted_index).set_value(np.full(3, np.nan))
+        status = context.get_mutable_discrete_state(self._status_index)
+        status.SetAtIndex(_INITIALISED, 1.0)
+
+    def qp_failure_count(self, context) -> int:
+        return int(context.get_discrete_state(self._status_index).GetAtIndex(_QP_FAILURES))
+
+    def resync_count(self, context) -> int:
+        return int(context.get_discrete_state(self._status_index).GetAtIndex(_RESYNCS))
+
+    def is_initialised(self, context) -> bool:
+        return bool(context.get_discrete_state(self._status_index).GetAtIndex(_INITIALISED))
+
+    def _try_initialise(self, context, discrete_state) -> bool:
+        status = discrete_state.get_mutable_vector(self._status_index)
+        if status.GetAtIndex(_INITIALISED):
+            return True
+        q = self._measured_q(context)
+        if q is None:
+            return False
+        discrete_state.get_mutable_vector(self._q_cmd_index).set_value(q)
+        if not self._params.q_nominal:
+            discrete_state.get_mutable_vector(self._posture_index).set_value(q)
+        status.SetAtIndex(_INITIALISED, 1.0)
+        return True
+
+    def _initialize(self, context, discrete_state):
+        self._try_initialise(context, discrete_state)
+        return EventStatus.Succeeded()
+
+    def _update(self, context, discrete_state):
+        if not self._try_initialise(context, discrete_state):
+            return EventStatus.DidNothing()  # No command and no measurement yet: nothing to hold.
+        status = discrete_state.get_mutable_vector(self._status_index)
+        # discrete_state arrives holding the current state (plus any initialisation just above).
+        q_cmd = np.array(discrete_state.get_vector(self._q_cmd_index).get_value())
+        q_meas = self._measured_q(context)
+        if q_meas is not None:
+            lead = q_cmd - q_meas
+            gap = float(np.max(np.abs(lead)))
+        e_predicted = np.array(discrete_state.get_vector(self._e_predicted_index).get_value())
+        speed_scale = 1.0
+        if q_meas is not None:
+            p = self._params
+            lead = q_cmd - q_meas
+            gap = float(np.max(np.abs(lead)))
+            if gap > p.resync_tolerance_rad:
+                q_cmd = q_meas + lead * (p.resync_tolerance_rad / gap)
+                status.SetAtIndex(_RESYNCS, status.GetAtIndex(_RESYNCS) + 1)
+                e_predicted[:] = np.nan  # The command jumped: the last prediction says nothing.
+            span = max(p.resync_tolerance_rad - p.slowdown_tolerance_rad, 1e-9)
+            speed_scale = float(np.clip((p.resync_tolerance_rad - gap) / span, 0.0, 1.0))
+        q_posture = np.array(discrete_state.get_vector(self._posture_index).get_value())
+        q_next, ok, e_next = self.step(q_cmd, self.target(context), q_posture, e_predicted, speed_scale)
+        if not ok:
+            status.SetAtIndex(_QP_FAILURES, status.GetAtIndex(_QP_FAILURES) + 1)
+        discrete_state.get_mutable_vector(self._q_cmd_index).set_value(q_next)
+        discrete_state.get_mutable_vector(self._e_predicted_index).set_value(e_next)
+        return EventStatus.Succeeded()
+
+    # ---------------------------------------------------------------- outputs
+    def _calc_position_command(self, context, output: BasicVector):
+        output.SetFromVector(context.get_discrete_state(self._q_cmd_index).get_value())
+
+    def _calc_rcm_error(self, context, output: BasicVector):
+        output.SetAtIndex(0, self._kin.rcm_error(self._reported_q(context)))
+
+    def _calc_tip_pose(self, context, output):
+        output.set_value(self._kin.tip_pose(self._reported_q(context)))
+
+    def _calc_trocar_state(self, context, output: BasicVector):
+        output.SetFromVector(self._kin.trocar_coordinates(self._reported_q(context)).as_array())
+
+    def _calc_inverse_condition(self, context, output: BasicVector):
+        output.SetAtIndex(0, self._kin.inverse_condition(self._reported_q(context)))
