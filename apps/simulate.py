@@ -1,0 +1,65 @@
+"""`lapdrake simulate`: simulated bimanual appendectomy episodes (scripted surgeon or a trained policy)."""
+
+from __future__ import annotations
+
+import json
+import sys
+
+from lapdrake.scenario import ScenarioError, load_scenario
+
+
+def add_arguments(parser):
+    parser.add_argument("--scenario", default=None, help="scenario YAML (default: diagrams/sim.yaml)")
+    parser.add_argument("--duration", type=float, default=None, help="seconds per episode (default: scenario, 15)")
+    parser.add_argument("--seed", type=int, default=None, help="first episode seed (default: scenario seed)")
+    parser.add_argument("--episodes", type=int, default=1)
+    parser.add_argument("--meshcat", action="store_true", help="visualise in Meshcat (prints the URL)")
+    parser.add_argument("--record", default=None, metavar="RUN.mcap", help="record an MCAP of the run")
+    parser.add_argument("--summary", default=None, metavar="OUT.json", help="write the summary JSON")
+    parser.add_argument("--policy", default=None, metavar="CKPT.pt", help="drive with a trained policy")
+    parser.add_argument("--phase", default=None, choices=("manual", "tcn", "oracle"),
+                        help="phase source for the policy (default: scenario, oracle)")
+
+
+def run(args) -> int:
+    from lapdrake.simulation import run_episodes, write_summary
+
+    try:
+        scenario = load_scenario(args.scenario)
+    except ScenarioError as e:
+        print(f"lapdrake simulate: {e}", file=sys.stderr)
+        return 2
+    if args.policy:
+        scenario.control.driver = "policy"
+        scenario.control.policy_checkpoint = args.policy
+    if args.phase:
+        scenario.control.phase_source = args.phase
+    meshcat = None
+    if args.meshcat:
+        from pydrake.geometry import StartMeshcat
+        meshcat = StartMeshcat()
+        print(f"Meshcat: {meshcat.web_url()}", flush=True)
+    first = scenario.seed if args.seed is None else args.seed
+    try:
+        summary = run_episodes(scenario, range(first, first + args.episodes), args.duration,
+                               meshcat=meshcat, record_path=args.record)
+    except ScenarioError as e:
+        print(f"lapdrake simulate: {e}", file=sys.stderr)
+        return 2
+    for ep in summary["episodes"]:
+        reached = [name for name, ok in ep["stages"].items() if ok]
+        print(f"seed {ep['seed']}: stages {reached or 'none'}; violation {ep['trocar_violation']}; "
+              f"peak RCM left {ep['max_rcm_error_mm']['left']:.3f} mm right {ep['max_rcm_error_mm']['right']:.3f} mm; "
+              f"energy {ep['energy']['granted_s']:.2f} s; real-time factor {ep['realtime_factor']:.2f}")
+    if args.summary:
+        write_summary(summary, args.summary)
+        print(f"summary: {args.summary}")
+    if args.meshcat:
+        print("Meshcat recording published; press Ctrl-C to exit.", flush=True)
+        try:
+            import time
+            while sys.stdin is not None and sys.stdin.isatty():
+                time.sleep(1)
+        except KeyboardInterrupt:
+            pass
+    return 0

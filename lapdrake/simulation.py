@@ -1,0 +1,112 @@
+"""Runs simulated appendectomy episodes and summarises them (the library behind `lapdrake simulate`)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import EventStatus
+
+from lapdrake.builder import build_diagram
+from lapdrake.contract import ARMS
+from lapdrake.scenario import Scenario
+from lapdrake.systems.stage_monitor import STAGES
+
+SCORED_STAGES = STAGES[:5]
+
+
+def run_episode(scenario: Scenario, seed: int, duration_s: float | None = None, meshcat=None,
+                record_path: str | None = None, progress=None, realtime_rate: float = 0.0) -> dict:
+    """Simulates one episode; returns its summary (the `episodes[i]` object of the summary JSON).
+
+    A trocar violation (RCM error > control.trocar_violation_m) ends the episode early, as in the
+    paper's protocol. `progress` is an optional callable(sim_time_s) for a progress bar.
+    """
+    duration_s = scenario.duration_s if duration_s is None else duration_s
+    built = build_diagram(scenario, meshcat=meshcat, seed=seed, record_path=record_path)
+    diagram = built.diagram
+    simulator = Simulator(diagram)
+    context = simulator.get_mutable_context()
+    built.initialize_context(context)
+    simulator.set_target_realtime_rate(realtime_rate)
+    monitor = built.systems["stage_monitor"]
+    monitor_context = monitor.GetMyContextFromRoot(context)
+
+    def stop_on_violation(root_context):
+        if progress is not None:
+            progress(root_context.get_time())
+        if monitor.GetOutputPort("stages").Eval(monitor_context)[STAGES.index("trocar_violation")] > 0.5:
+            return EventStatus.ReachedTermination(diagram, "trocar violation")
+        return EventStatus.Succeeded()
+
+    simulator.set_monitor(stop_on_violation)
+    if meshcat is not None:
+        meshcat.StartRecording(set_visualizations_while_recording=True)
+    simulator.Initialize()
+    wall0 = time.perf_counter()
+    status = simulator.AdvanceTo(duration_s)
+    wall = time.perf_counter() - wall0
+    if meshcat is not None:
+        meshcat.StopRecording()
+        meshcat.PublishRecording()
+    if "mcap_recorder" in built.systems:
+        built.systems["mcap_recorder"].close()
+    sim_s = context.get_time()
+    flags = monitor.GetOutputPort("stages").Eval(monitor_context)
+    times = monitor.GetOutputPort("stage_times").Eval(monitor_context)
+    rcm = monitor.GetOutputPort("max_rcm_error").Eval(monitor_context)
+    log = built.systems["energy_interlock"].GetOutputPort("log").Eval(
+        built.systems["energy_interlock"].GetMyContextFromRoot(context))
+    return {
+        "seed": int(seed),
+        "stages": {name: bool(flags[i] > 0.5) for i, name in enumerate(SCORED_STAGES)},
+        "stage_times_s": {name: times[name] for name in SCORED_STAGES},
+        "trocar_violation": bool(flags[STAGES.index("trocar_violation")] > 0.5),
+        "max_rcm_error_mm": {arm: float(rcm[i] * 1e3) for i, arm in enumerate(ARMS)},
+        "energy": {
+            "granted_s": float(log.granted_s),
+            "granted_with_jaw_open_s": float(log.granted_with_jaw_open_s),
+            "denials": {reason: int(n) for reason, n in log.denial_counts},
+        },
+        "sim_s": float(sim_s),
+        "wall_s": float(wall),
+        "realtime_factor": float(sim_s / wall) if wall > 0 else float("inf"),
+        "ended_by": status.message() if status.reason() != status.reason().kReachedBoundaryTime else "duration",
+    }
+
+
+def run_episodes(scenario: Scenario, seeds, duration_s=None, meshcat=None, record_path=None,
+                 show_progress: bool = True) -> dict:
+    """Runs several episodes with a progress bar over total simulated time; returns the summary."""
+    from tqdm import tqdm
+
+    duration_s = scenario.duration_s if duration_s is None else duration_s
+    seeds = list(seeds)
+    episodes = []
+    with tqdm(total=duration_s * len(seeds), unit="sim s", disable=not show_progress,
+              bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} sim s [{elapsed}<{remaining}]") as bar:
+        for k, seed in enumerate(seeds):
+            bar.set_description(f"episode {k + 1}/{len(seeds)} seed {seed}")
+            base = bar.n
+
+            def progress(t, base=base):
+                bar.n = min(base + t, bar.total)
+                bar.refresh() if int(t * 10) % 5 == 0 else None
+
+            path = None
+            if record_path:
+                path = record_path if len(seeds) == 1 else str(Path(record_path).with_suffix("")) + f"_seed{seed}.mcap"
+            episodes.append(run_episode(scenario, seed, duration_s, meshcat=meshcat, record_path=path,
+                                        progress=progress))
+            bar.n = base + duration_s
+            bar.refresh()
+    return {"episodes": episodes}
+
+
+def write_summary(summary: dict, path) -> None:
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    Path(path).write_text(json.dumps(summary, indent=2))

@@ -1,0 +1,269 @@
+"""SimStation: two FR3s with instruments through trocars, a deformable appendix, an endoscope.
+
+It exposes the station port contract of lapdrake.contract (identical for Sim/Replay/Hardware stations)
+plus simulation-only ports the evaluation systems read (`body_poses`, `deformable_configuration`,
+`{arm}_instrument_state`, `energy_state`). The FR3s are position controlled by SAP's implicit PD on the
+actuators (stable at any gain), with gravity compensated the way the real robot does it internally
+(gravity disabled on the arms and instruments, enabled for tissue).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tempfile
+from pathlib import Path
+
+import numpy as np
+from pydrake.geometry import (Box, CollisionFilterDeclaration, Cylinder, GeometryInstance,
+                              GeometrySet, IllustrationProperties, MakePhongIllustrationProperties,
+                              Mesh, ProximityProperties, RenderEngineVtkParams, MakeRenderEngineVtk,
+                              SceneGraph, AddContactMaterial)
+from pydrake.geometry import ColorRenderCamera, RenderCameraCore, ClippingRange, DepthRange
+from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
+from pydrake.multibody.fem import DeformableBodyConfig
+from pydrake.multibody.plant import (AddMultibodyPlant, CoulombFriction, MultibodyPlant,
+                                     MultibodyPlantConfig)
+from pydrake.multibody.tree import PdControllerGains, SpatialInertia
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import MatrixGain, PassThrough
+from pydrake.systems.sensors import CameraInfo, RgbdSensor
+
+from lapdrake import contract
+from lapdrake.modeling.appendix import boundary_faces, tube_tet_mesh, write_vtk
+from lapdrake.modeling.rig import ArmHandles, add_arm_with_instrument
+from lapdrake.scenario import ArmConfig, SimStationConfig
+from lapdrake.systems.command_interpolator import CommandInterpolator
+from lapdrake.systems.endoscope_capture import EndoscopeCapture
+from lapdrake.systems.instrument_state_sensor import InstrumentStateSensor
+
+SUPPORT_TOP_Z = 0.0
+
+
+@dataclasses.dataclass
+class AppendixInstance:
+    """The appendix as built for one episode (randomised pose and stiffness)."""
+
+    X_WA: RigidTransform          # appendix frame: origin at the base centre, +x along the appendix
+    radius_m: float
+    length_m: float
+    youngs_modulus_pa: float
+    body_id: object = None
+    geometry_id: object = None
+    reference_vertices_W: np.ndarray = None   # (N, 3)
+    surface_faces: np.ndarray = None          # (M, 3)
+
+    def point_on_axis(self, fraction: float) -> np.ndarray:
+        return self.X_WA @ np.array([fraction * self.length_m, 0.0, 0.0])
+
+    @property
+    def axis_W(self) -> np.ndarray:
+        return self.X_WA.rotation().col(0)
+
+
+@dataclasses.dataclass
+class SimStationHandles:
+    plant: MultibodyPlant
+    scene_graph: SceneGraph
+    arms: dict                    # arm name -> ArmHandles
+    trocars: dict                 # arm name -> p_WT
+    appendix: AppendixInstance
+    camera_pose: RigidTransform | None
+    interpolators: dict = dataclasses.field(default_factory=dict)   # arm -> CommandInterpolator
+
+
+def _base_pose(cfg: ArmConfig) -> RigidTransform:
+    return RigidTransform(RollPitchYaw(0, 0, cfg.base_yaw_rad), cfg.base_xyz)
+
+
+def sample_appendix(config: SimStationConfig, rng: np.random.Generator) -> AppendixInstance:
+    a = config.appendix
+    r = config.randomization
+    xyz = np.array(a.base_xyz, float)
+    yaw = a.yaw_rad
+    E = a.youngs_modulus_pa
+    if r.enabled:
+        xyz[:2] += rng.uniform(-r.appendix_xy_m, r.appendix_xy_m, 2)
+        yaw += rng.uniform(-r.appendix_yaw_rad, r.appendix_yaw_rad)
+        E = rng.uniform(*r.youngs_modulus_range_pa)
+    return AppendixInstance(X_WA=RigidTransform(RollPitchYaw(0, 0, yaw), xyz), radius_m=a.radius_m,
+                            length_m=a.length_m, youngs_modulus_pa=float(E))
+
+
+def _add_scene(plant: MultibodyPlant, trocars: dict):
+    """Supporting tissue (rigid bed + cecum), abdominal wall with trocar ports (visual)."""
+    world = plant.world_body()
+    props = ProximityProperties()
+    AddContactMaterial(dissipation=5.0, point_stiffness=2e4, friction=CoulombFriction(0.5, 0.5),
+                       properties=props)
+    bed = Box(0.16, 0.12, 0.02)
+    X_bed = RigidTransform([0.0, 0.0, SUPPORT_TOP_Z - 0.01])
+    plant.RegisterCollisionGeometry(world, X_bed, bed, "tissue_bed", props)
+    plant.RegisterVisualGeometry(world, X_bed, bed, "tissue_bed", [0.78, 0.45, 0.42, 1.0])
+    plant.RegisterVisualGeometry(world, RigidTransform([-0.045, 0.0, 0.008]), Box(0.04, 0.05, 0.016),
+                                 "cecum", [0.85, 0.55, 0.5, 1.0])
+    for arm, p_WT in trocars.items():
+        plant.RegisterVisualGeometry(world, RigidTransform(p_WT), Cylinder(0.0045, 0.012),
+                                     f"{arm}_trocar", [0.15, 0.35, 0.8, 1.0])
+    z_wall = float(np.mean([p[2] for p in trocars.values()]))
+    plant.RegisterVisualGeometry(world, RigidTransform([0.09, 0.02, z_wall]), Box(0.16, 0.22, 0.004),
+                                 "abdominal_wall", [0.95, 0.8, 0.7, 0.15])
+
+
+def _add_appendix(plant: MultibodyPlant, config: SimStationConfig, appendix: AppendixInstance,
+                  mesh_dir: Path) -> None:
+    a = config.appendix
+    vertices, tets = tube_tet_mesh(a.radius_m, a.length_m, a.rings, a.sectors, a.layers)
+    path = write_vtk(mesh_dir / f"appendix_{a.rings}x{a.sectors}x{a.layers}.vtk", vertices, tets)
+    body = DeformableBodyConfig()
+    body.set_youngs_modulus(appendix.youngs_modulus_pa)
+    body.set_poissons_ratio(a.poissons_ratio)
+    body.set_mass_density(a.mass_density_kg_m3)
+    body.set_stiffness_damping_coefficient(a.stiffness_damping_s)
+    instance = GeometryInstance(appendix.X_WA, Mesh(str(path)), "appendix")
+    props = ProximityProperties()
+    props.AddProperty("material", "coulomb_friction", CoulombFriction(0.6, 0.6))
+    instance.set_proximity_properties(props)
+    instance.set_illustration_properties(MakePhongIllustrationProperties([0.9, 0.55, 0.5, 1.0]))
+    model = plant.mutable_deformable_model()
+    appendix.body_id = model.RegisterDeformableBody(instance, body, a.resolution_hint_m)
+    # The base is attached to the cecum: fix every vertex within 3 mm of the base plane.
+    p_WQ = appendix.X_WA @ np.array([0.003, 0.0, 0.0])
+    model.SetWallBoundaryCondition(appendix.body_id, p_WQ, -appendix.axis_W)
+    appendix.geometry_id = model.GetGeometryId(appendix.body_id)
+    appendix.reference_vertices_W = (appendix.X_WA @ vertices.T).T
+    appendix.surface_faces = boundary_faces(tets)
+
+
+def _camera_pose(cfg) -> RigidTransform:
+    """Camera frame C: z along the view direction, y down in the image (Drake's RgbdSensor convention)."""
+    p = np.array(cfg.xyz, float)
+    z = np.array(cfg.target_xyz, float) - p
+    z /= np.linalg.norm(z)
+    x = np.cross(z, [0.0, 0.0, 1.0])
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    return RigidTransform(RotationMatrix(np.column_stack([x, y, z])), p)
+
+
+def add_sim_station(builder: DiagramBuilder, config: SimStationConfig, seed: int,
+                    mesh_dir: Path | None = None):
+    """Adds the plant, scene graph, command interfaces, sensors; returns (ports dict, handles).
+
+    The returned dict maps each station port name (contract names plus sim-only ones) to the
+    InputPort/OutputPort inside `builder`, so a caller can export them or wire the control stack.
+    """
+    rng = np.random.default_rng(seed)
+    mesh_dir = Path(mesh_dir or tempfile.mkdtemp(prefix="lapdrake_mesh_"))
+    plant, scene_graph = AddMultibodyPlant(
+        MultibodyPlantConfig(time_step=config.time_step_s,
+                             discrete_contact_approximation=config.contact_approximation), builder)
+    arm_cfgs = {"left": config.left, "right": config.right}
+    trocars = {arm: np.array(cfg.trocar_xyz, float) for arm, cfg in arm_cfgs.items()}
+    arms: dict[str, ArmHandles] = {}
+    for arm, cfg in arm_cfgs.items():
+        arms[arm] = add_arm_with_instrument(plant, arm, _base_pose(cfg), cfg.instrument)
+        plant.set_gravity_enabled(arms[arm].arm, False)
+        plant.set_gravity_enabled(arms[arm].instrument, False)
+    _add_scene(plant, trocars)
+    appendix = sample_appendix(config, rng)
+    _add_appendix(plant, config, appendix, mesh_dir)
+    plant.Finalize()
+
+    ports = {}
+    for arm, h in arms.items():
+        for index in plant.GetJointActuatorIndices(h.arm):
+            actuator = plant.get_joint_actuator(index)
+            k = int(actuator.joint().name()[-1]) - 1
+            actuator.set_controller_gains(PdControllerGains(p=config.arm_kp[k], d=config.arm_kd[k]))
+        for index in plant.GetJointActuatorIndices(h.instrument):
+            plant.get_joint_actuator(index).set_controller_gains(
+                PdControllerGains(p=config.jaw_kp, d=config.jaw_kd))
+        # Position command -> desired state by a first-order hold at the command period (driver-style).
+        interpolator = builder.AddNamedSystem(
+            f"{arm}_command_interpolator",
+            CommandInterpolator(contract.NUM_JOINTS, config.command_period_s))
+        builder.Connect(interpolator.get_output_port(), plant.get_desired_state_input_port(h.arm))
+        ports[contract.position_command_port(arm)] = interpolator.get_input_port()
+        # Jaw aperture -> both jaw joints at the half opening, zero velocity.
+        h_max = h.geometry.max_half_opening_m
+        jaw = builder.AddNamedSystem(f"{arm}_jaw_actuation", MatrixGain(np.array([[h_max], [h_max], [0.0], [0.0]])))
+        builder.Connect(jaw.get_output_port(), plant.get_desired_state_input_port(h.instrument))
+        ports[contract.jaw_command_port(arm)] = jaw.get_input_port()
+        ports[contract.robot_state_port(arm)] = plant.get_state_output_port(h.arm)
+        X_BE = h.tip_frame.GetFixedPoseInBodyFrame()
+        sensor = builder.AddNamedSystem(
+            f"{arm}_instrument_state_sensor",
+            InstrumentStateSensor(h.tip_frame.body().index(), X_BE, trocars[arm], h_max))
+        builder.Connect(plant.get_body_poses_output_port(), sensor.get_input_port(0))
+        builder.Connect(plant.get_state_output_port(h.instrument), sensor.get_input_port(1))
+        ports[f"{arm}_instrument_state"] = sensor.get_output_port()
+        ports[f"{arm}_interpolator"] = interpolator
+        ports[f"{arm}_instrument_sensor"] = sensor
+
+    energy = builder.AddNamedSystem("energy_passthrough", PassThrough(1))
+    ports[contract.ENERGY_COMMAND] = energy.get_input_port()
+    ports["energy_state"] = energy.get_output_port()
+    ports["body_poses"] = plant.get_body_poses_output_port()
+    ports["deformable_configuration"] = plant.get_deformable_body_configuration_output_port()
+    ports["query_object"] = scene_graph.get_query_output_port()
+
+    camera_pose = None
+    if config.camera.enabled:
+        cam = config.camera
+        scene_graph.AddRenderer("vtk", MakeRenderEngineVtk(RenderEngineVtkParams()))
+        core = RenderCameraCore("vtk", CameraInfo(cam.width, cam.height, cam.fov_y_rad),
+                                ClippingRange(0.005, 2.0), RigidTransform())
+        camera_pose = _camera_pose(cam)
+        sensor = builder.AddNamedSystem("endoscope", RgbdSensor(
+            scene_graph.world_frame_id(), camera_pose, ColorRenderCamera(core, False),
+            _depth_camera(core)))
+        builder.Connect(scene_graph.get_query_output_port(), sensor.query_object_input_port())
+        capture = builder.AddNamedSystem(
+            "endoscope_capture", EndoscopeCapture(cam.rate_hz, cam.capture_latency_ms / 1000.0))
+        builder.Connect(sensor.color_image_output_port(), capture.get_input_port())
+        ports[contract.ENDOSCOPE_IMAGE] = capture.get_output_port()
+
+    handles = SimStationHandles(plant=plant, scene_graph=scene_graph, arms=arms, trocars=trocars,
+                                appendix=appendix, camera_pose=camera_pose)
+    return ports, handles
+
+
+def _depth_camera(core):
+    from pydrake.geometry import DepthRenderCamera
+    return DepthRenderCamera(core, DepthRange(0.01, 1.9))
+
+
+def set_initial_arm_positions(plant: MultibodyPlant, arms: dict, q0: dict, open_jaws: bool = True):
+    """Sets the plant's default arm positions (and open jaws) before a context is created."""
+    for arm, h in arms.items():
+        plant.SetDefaultPositions(h.arm, np.asarray(q0[arm], float))
+        if open_jaws:
+            half = h.geometry.max_half_opening_m
+            plant.SetDefaultPositions(h.instrument, [half, half])
+
+
+def make_sim_station(config: SimStationConfig, seed: int, mesh_dir: Path | None = None):
+    """The SimStation as one Diagram exporting the contract ports (and the sim-only ones) by name.
+
+    Returns (station_diagram, handles). The contract ports are identical to ReplayStation's and
+    HardwareStation's; sim-only outputs are `body_poses`, `deformable_configuration`, `query_object`,
+    `{arm}_instrument_state` and `energy_state`.
+    """
+    builder = DiagramBuilder()
+    ports, handles = add_sim_station(builder, config, seed, mesh_dir)
+    for name, port in ports.items():
+        if name.endswith(("_interpolator", "_instrument_sensor")):
+            continue
+        if _is_input(port):
+            builder.ExportInput(port, name)
+        else:
+            builder.ExportOutput(port, name)
+    station = builder.Build()
+    station.set_name("sim_station")
+    handles.interpolators = {arm: ports[f"{arm}_interpolator"] for arm in contract.ARMS}
+    return station, handles
+
+
+def _is_input(port) -> bool:
+    from pydrake.systems.framework import InputPort
+    return isinstance(port, InputPort)

@@ -1,0 +1,147 @@
+"""The scripted surgeon's plan: the four phases of the appendectomy as timed tip waypoints.
+
+The plan is made once per episode from what a surgeon sees (the appendix pose) and the trocars, with
+human-like variability drawn from a seeded generator: peak speeds up to `max_speed_m_s` (the in-vivo
+demonstrations reach ~110 mm/s at p99), minimum-jerk segments, small physiological tremor (8–12 Hz).
+Motions follow laparoscopic habit: approach along the shaft line (a pure depth change) and turn the jaw
+closing axis across the appendix before closing.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from lapdrake.geometry import rotation_from_trocar, trocar_from_rotation, trocar_from_tip_position, wrap_angle
+from lapdrake.scenario import SurgeonConfig
+
+UP = np.array([0.0, 0.0, 1.0])
+
+
+@dataclasses.dataclass(frozen=True)
+class Waypoint:
+    time_s: float
+    p_WE: np.ndarray
+    roll: float
+    jaw: float
+
+
+@dataclasses.dataclass
+class SurgeonPlan:
+    waypoints: dict                  # arm -> list[Waypoint], increasing time
+    energy_intervals: list           # [(t_on, t_off)] of the energy request
+    phase_boundaries_s: np.ndarray   # len(PHASES) + 1
+    trocars: dict
+    tremor: dict                     # arm -> (amplitudes (3, k), frequencies (k,), phases (3, k))
+
+    def sample(self, arm: str, t: float):
+        """(p_WE, roll, jaw) of an arm at time t: minimum-jerk between waypoints, plus tremor."""
+        wps = self.waypoints[arm]
+        if t <= wps[0].time_s:
+            a = b = wps[0]
+            s = 0.0
+        elif t >= wps[-1].time_s:
+            a = b = wps[-1]
+            s = 0.0
+        else:
+            k = next(i for i in range(1, len(wps)) if wps[i].time_s >= t)
+            a, b = wps[k - 1], wps[k]
+            tau = (t - a.time_s) / max(b.time_s - a.time_s, 1e-9)
+            s = tau ** 3 * (10 - 15 * tau + 6 * tau ** 2)
+        p = a.p_WE + s * (b.p_WE - a.p_WE)
+        roll = a.roll + s * wrap_angle(b.roll - a.roll)
+        jaw = a.jaw + s * (b.jaw - a.jaw)
+        amp, freq, phase = self.tremor[arm]
+        p = p + (amp * np.sin(2 * np.pi * freq * t + phase)).sum(axis=1)
+        return p, float(roll), float(jaw)
+
+    def energy_request(self, t: float) -> float:
+        return float(any(on <= t < off for on, off in self.energy_intervals))
+
+
+def _min_jerk_duration(distance: float, peak_speed: float, minimum: float = 0.35) -> float:
+    # A minimum-jerk segment's peak speed is 1.875 × its mean speed.
+    return max(minimum, 1.875 * distance / peak_speed)
+
+
+def _jaw_roll(p_WT, p_WE, axis_W, roll_now: float) -> float:
+    """Roll that turns the jaw-closing axis (tip x) across the appendix axis, nearest the current roll."""
+    c = trocar_from_tip_position(p_WT, p_WE, 0.0)
+    z = rotation_from_trocar(0.0, c.depression, c.heading).col(2)
+    x = np.cross(z, axis_W)
+    x /= np.linalg.norm(x)
+    best = None
+    for sign in (1.0, -1.0):
+        R = np.column_stack([sign * x, np.cross(z, sign * x), z])
+        from pydrake.math import RotationMatrix
+        roll = trocar_from_rotation(RotationMatrix(R))[0]
+        if best is None or abs(wrap_angle(roll - roll_now)) < abs(wrap_angle(best - roll_now)):
+            best = roll
+    return float(roll_now + wrap_angle(best - roll_now))
+
+
+def plan_appendectomy(appendix, trocars: dict, start: dict, config: SurgeonConfig, duration_s: float,
+                      rng: np.random.Generator) -> SurgeonPlan:
+    """start: arm -> (p_WE, roll) of the tip at t = 0."""
+
+    def speed():
+        return config.max_speed_m_s * rng.uniform(1.0 - 2 * config.speed_variability, 1.0)
+
+    def pause(lo=0.15, hi=0.45):
+        return rng.uniform(lo, hi)
+
+    axis = appendix.axis_W
+    # Grasp the top half of the appendix near its free end; cut near the base.
+    grasp = appendix.point_on_axis(config.grasp_fraction + rng.uniform(-0.03, 0.03)) + UP * 0.0012
+    lift = grasp + UP * config.lift_m + axis * 0.004
+    # The lifted appendix raises the cut site a little (cantilever shape ~ x²(3L − x)).
+    r = config.cut_fraction / config.grasp_fraction
+    cut = appendix.point_on_axis(config.cut_fraction + rng.uniform(-0.02, 0.02)) \
+        + UP * (0.0012 + config.lift_m * r * r * (3 - r) / 2)
+
+    def approach(arm, target, t0, roll0):
+        """Waypoints: turn and move to a point 15 mm back along the shaft line, then go in along it."""
+        p_WT = trocars[arm]
+        s = (target - p_WT) / np.linalg.norm(target - p_WT)
+        pre = target - 0.015 * s
+        roll = _jaw_roll(p_WT, target, axis, roll0)
+        p0 = wps[arm][-1].p_WE
+        t1 = t0 + _min_jerk_duration(np.linalg.norm(pre - p0), speed())
+        t2 = t1 + pause(0.1, 0.3)
+        t3 = t2 + _min_jerk_duration(0.015, 0.4 * speed())
+        wps[arm] += [Waypoint(t1, pre, roll, 1.0), Waypoint(t2, pre, roll, 1.0), Waypoint(t3, target, roll, 1.0)]
+        return t3, roll
+
+    wps = {arm: [Waypoint(0.0, np.asarray(p, float), float(roll), 1.0)] for arm, (p, roll) in start.items()}
+    # Grasp approach (left).
+    t, roll_l = approach("left", grasp, pause(0.2, 0.5), start["left"][1])
+    t_close = t + pause(0.1, 0.25)
+    t = t_close + rng.uniform(0.5, 0.7)
+    wps["left"] += [Waypoint(t_close, grasp, roll_l, 1.0), Waypoint(t, grasp, roll_l, 0.0)]
+    t_lift = t + pause(0.2, 0.4)
+    # Lift (left), slower: the surgeon feels the tissue.
+    t = t_lift + _min_jerk_duration(np.linalg.norm(lift - grasp), 0.35 * speed(), minimum=0.8)
+    wps["left"] += [Waypoint(t_lift, grasp, roll_l, 0.0), Waypoint(t, lift, roll_l, 0.0)]
+    t_cut_approach = t + pause(0.1, 0.3)
+    # Cut approach (right): jaws across the appendix at the cut site, then close on it.
+    wps["right"].append(Waypoint(t_cut_approach, wps["right"][0].p_WE, wps["right"][0].roll, 1.0))
+    t, roll_r = approach("right", cut, t_cut_approach, start["right"][1])
+    t_close = t + pause(0.1, 0.25)
+    t = t_close + rng.uniform(0.5, 0.7)
+    wps["right"] += [Waypoint(t_close, cut, roll_r, 1.0), Waypoint(t, cut, roll_r, 0.0)]
+    t_cut = t + pause(0.15, 0.3)
+    energy = [(t_cut, t_cut + rng.uniform(1.4, 1.8))]
+    end = max(duration_s, energy[0][1] + 0.5)
+    for arm in wps:
+        last = wps[arm][-1]
+        wps[arm].append(Waypoint(end, last.p_WE, last.roll, last.jaw))
+    boundaries = np.array([0.0, t_lift, t_cut_approach, t_cut, end])
+
+    tremor = {}
+    for arm in wps:
+        k = 3
+        tremor[arm] = (rng.uniform(0.3, 1.0, (3, k)) * config.tremor_amplitude_m / k,
+                       rng.uniform(8.0, 12.0, k), rng.uniform(0, 2 * np.pi, (3, k)))
+    return SurgeonPlan(waypoints=wps, energy_intervals=energy, phase_boundaries_s=boundaries,
+                       trocars=trocars, tremor=tremor)

@@ -1,0 +1,177 @@
+"""StageMonitor: scores an episode's progress from the plant state (the paper's simulator protocol)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.geometry import GeometryConfigurationVector
+from pydrake.math import RigidTransform
+from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
+
+from lapdrake.contract import ARMS
+from lapdrake.geometry import rcm_error
+
+STAGES = ("grasp", "lift", "at_site", "jaw_on_tissue", "cut", "trocar_violation")
+
+
+@dataclasses.dataclass(frozen=True)
+class StageMonitorParams:
+    lift_m: float = 0.010            # paper: lift ≥ 10 mm
+    at_site_radius_m: float = 0.006
+    jaw_closed_on_tissue_max: float = 0.8   # aperture below which a jaw is closing on what it holds
+    cut_energy_s: float = 0.5        # energy delivered with the cutting jaw closed on tissue
+    trocar_violation_m: float = 0.010
+    period_s: float = 0.01
+
+
+@dataclasses.dataclass(frozen=True)
+class ArmGeometry:
+    tip_body_index: int
+    X_BE: RigidTransform
+    p_WT: np.ndarray
+    max_half_opening_m: float
+    jaw_thickness_m: float
+    jaw_width_m: float
+    jaw_length_m: float
+
+
+class StageMonitor(LeafSystem):
+    """Latches the stages grasp, lift ≥ 10 mm, at site, jaw on tissue, cut, and a trocar violation.
+
+    .. pydrake_system::
+
+        name: StageMonitor
+        input_ports:
+        - body_poses
+        - deformable_configuration
+        - left_instrument_state
+        - right_instrument_state
+        - energy_state
+        output_ports:
+        - stages
+        - stage_times
+        - max_rcm_error
+        - oracle_phase
+
+    At `period_s` (100 Hz): tissue is *held* by a jaw when appendix vertices lie between its jaws (in the
+    tip frame) with the aperture below `jaw_closed_on_tissue_max`. grasp = the left jaw holds tissue;
+    lift = while held, the held vertices are ≥ lift_m above their rest height; at_site = the right tip
+    within at_site_radius_m of the (deformed) cut site; jaw_on_tissue = the right jaw holds tissue; cut =
+    energy delivered for ≥ cut_energy_s with the right jaw holding tissue; trocar_violation = the distance
+    from a trocar to its shaft line exceeded trocar_violation_m (it ends the episode).
+    `stages` is a 0/1 vector in STAGES order, `stage_times` a dict of first times, `max_rcm_error`
+    [left, right] in metres, `oracle_phase` [ordinal, fraction, time_to_boundary] from the stages.
+    """
+
+    def __init__(self, params: StageMonitorParams, arms: dict, appendix_geometry_id,
+                 reference_vertices_W: np.ndarray, cut_site_vertices: np.ndarray,
+                 nominal_phase_durations_s=(3.0, 1.5, 3.0, 2.0)):
+        super().__init__()
+        self._p = params
+        self._arms = arms
+        self._gid = appendix_geometry_id
+        self._ref = np.asarray(reference_vertices_W, float)
+        self._cut_site = np.asarray(cut_site_vertices, int)
+        self._durations = np.asarray(nominal_phase_durations_s, float)
+        self.DeclareAbstractInputPort("body_poses", AbstractValue.Make([RigidTransform()]))
+        self.DeclareAbstractInputPort("deformable_configuration",
+                                      AbstractValue.Make(GeometryConfigurationVector()))
+        for arm in ARMS:
+            self.DeclareVectorInputPort(f"{arm}_instrument_state", 5)
+        self.DeclareVectorInputPort("energy_state", 1)
+        # Discrete state: stage flags (6), first times (6), max RCM (2), cut energy time (1),
+        # time each phase began (4).
+        n = len(STAGES)
+        self._flags = self.DeclareDiscreteState(np.zeros(n))
+        self._times = self.DeclareDiscreteState(np.full(n, -1.0))
+        self._rcm = self.DeclareDiscreteState(np.zeros(2))
+        self._cut_time = self.DeclareDiscreteState(np.zeros(1))
+        self.DeclarePeriodicDiscreteUpdateEvent(params.period_s, 0.0, self._update)
+        self.DeclareVectorOutputPort("stages", n, lambda c, o: o.SetFromVector(
+            c.get_discrete_state(self._flags).value()))
+        self.DeclareAbstractOutputPort("stage_times", lambda: AbstractValue.Make({}), self._stage_times)
+        self.DeclareVectorOutputPort("max_rcm_error", 2, lambda c, o: o.SetFromVector(
+            c.get_discrete_state(self._rcm).value()))
+        self.DeclareVectorOutputPort("oracle_phase", 3, self._oracle_phase,
+                                     prerequisites_of_calc={self.time_ticket(), self.all_state_ticket()})
+
+    # Geometry helpers, public so tests and the surgeon's evaluation can use them.
+    def vertices(self, context) -> np.ndarray:
+        config = self.get_input_port(1).Eval(context)
+        return np.asarray(config.value(self._gid)).reshape(-1, 3)
+
+    def tip_pose(self, context, arm: str) -> RigidTransform:
+        g = self._arms[arm]
+        return self.get_input_port(0).Eval(context)[g.tip_body_index] @ g.X_BE
+
+    def held_vertices(self, context, arm: str, vertices: np.ndarray) -> np.ndarray:
+        """Indices of vertices between the jaws of an arm when its jaw is closed on them."""
+        g = self._arms[arm]
+        aperture = self.get_input_port(2 if arm == "left" else 3).Eval(context)[4]
+        if aperture > self._p.jaw_closed_on_tissue_max:
+            return np.zeros(0, int)
+        X_EW = self.tip_pose(context, arm).inverse()
+        p_E = (X_EW.rotation().matrix() @ vertices.T).T + X_EW.translation()
+        half = aperture * g.max_half_opening_m + g.jaw_thickness_m
+        inside = ((np.abs(p_E[:, 0]) <= half + 0.0005) & (np.abs(p_E[:, 1]) <= g.jaw_width_m / 2 + 0.002)
+                  & (np.abs(p_E[:, 2]) <= g.jaw_length_m / 2 + 0.001))
+        return np.flatnonzero(inside)
+
+    def _update(self, context, discrete_state):
+        t = context.get_time()
+        flags = context.get_discrete_state(self._flags).value().copy()
+        times = context.get_discrete_state(self._times).value().copy()
+        rcm = context.get_discrete_state(self._rcm).value().copy()
+        cut_time = context.get_discrete_state(self._cut_time).value()[0]
+        v = self.vertices(context)
+        now = np.zeros(len(STAGES), bool)
+        for i, arm in enumerate(ARMS):
+            X = self.tip_pose(context, arm)
+            rcm[i] = max(rcm[i], rcm_error(self._arms[arm].p_WT, X.translation(), X.rotation().col(2)))
+        held_left = self.held_vertices(context, "left", v)
+        now[0] = len(held_left) >= 1
+        now[1] = now[0] and np.mean(v[held_left, 2] - self._ref[held_left, 2]) >= self._p.lift_m
+        X_right = self.tip_pose(context, "right")
+        site = v[self._cut_site].mean(axis=0)
+        now[2] = np.linalg.norm(X_right.translation() - site) <= self._p.at_site_radius_m
+        held_right = self.held_vertices(context, "right", v)
+        now[3] = len(held_right) >= 1
+        energy = self.get_input_port(4).Eval(context)[0] >= 0.5
+        if energy and now[3]:
+            cut_time += self._p.period_s
+        now[4] = cut_time >= self._p.cut_energy_s
+        now[5] = rcm.max() > self._p.trocar_violation_m
+        newly = now & (flags < 0.5)
+        times[newly] = t
+        flags = np.maximum(flags, now.astype(float))
+        discrete_state.get_mutable_vector(self._flags).SetFromVector(flags)
+        discrete_state.get_mutable_vector(self._times).SetFromVector(times)
+        discrete_state.get_mutable_vector(self._rcm).SetFromVector(rcm)
+        discrete_state.get_mutable_vector(self._cut_time).SetFromVector([cut_time])
+        return EventStatus.Succeeded()
+
+    def _stage_times(self, context, output):
+        times = context.get_discrete_state(self._times).value()
+        output.set_value({name: (float(t) if t >= 0 else None) for name, t in zip(STAGES, times)})
+
+    def _oracle_phase(self, context, output: BasicVector):
+        """Phase from what has happened: grasp approach until grasped, lift until lifted, cut approach
+        until the cutting jaw is on tissue, then cut. Timing channels use nominal phase durations."""
+        flags = context.get_discrete_state(self._flags).value()
+        times = context.get_discrete_state(self._times).value()
+        t = context.get_time()
+        if flags[3] > 0.5:
+            phase, start = 3, times[3]
+        elif flags[1] > 0.5:
+            phase, start = 2, times[1]
+        elif flags[0] > 0.5:
+            phase, start = 1, times[0]
+        else:
+            phase, start = 0, 0.0
+        from lapdrake.phases import TIME_TO_BOUNDARY_NORM_S
+        duration = self._durations[phase]
+        fraction = float(np.clip((t - start) / duration, 0.0, 1.0))
+        ttb = float(np.clip((start + duration - t) / TIME_TO_BOUNDARY_NORM_S, 0.0, 1.0))
+        output.SetFromVector([phase, fraction, ttb])
