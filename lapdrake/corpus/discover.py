@@ -1,0 +1,53 @@
+"""Finding episodes on disk: an in-vivo episode folder, an ex-vivo session folder, or a tree of them."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Callable
+
+from lapdrake.corpus.episode import CorpusError, Episode
+from lapdrake.corpus.exvivo import ExvivoSession, is_exvivo_session
+from lapdrake.corpus.invivo import is_invivo_episode, read_invivo_episode
+
+
+@dataclasses.dataclass(frozen=True)
+class EpisodeSource:
+    """An episode that can be loaded; `load` raises CorpusError with the reason when it cannot."""
+
+    name: str
+    path: Path
+    load: Callable[[], Episode]
+
+
+def episode_sources(path: str | Path, _prefix: str | None = None) -> list[EpisodeSource]:
+    """Every episode under `path`, in sorted (recording) order.
+
+    Names are paths relative to `path` (`session/clip` for an ex-vivo clip; the folder's own name when
+    `path` is itself an episode or session).
+    """
+    path = Path(path)
+    if not path.is_dir():
+        raise CorpusError(f"{path} is not a folder")
+    prefix = path.name if _prefix is None else _prefix
+    if is_exvivo_session(path):
+        session = ExvivoSession(path)
+        return [EpisodeSource(f"{prefix}/{name}", path, lambda name=name: session.episode(name))
+                for name in session.episode_names]
+    if is_invivo_episode(path):
+        return [EpisodeSource(prefix, path, lambda: read_invivo_episode(path))]
+    sources = []
+    for child in sorted(p for p in path.iterdir() if p.is_dir()):
+        sources += episode_sources(child, child.name if _prefix is None else f"{_prefix}/{child.name}")
+    return sources
+
+
+def load_episode(path: str | Path, name: str | None = None) -> Episode:
+    """One episode: an in-vivo folder, or clip `name` of an ex-vivo session (its first clip if None)."""
+    path = Path(path)
+    if is_exvivo_session(path):
+        session = ExvivoSession(path)
+        if not session.episode_names:
+            raise CorpusError(f"{path} lists no clips")
+        return session.episode(name or session.episode_names[0])
+    return read_invivo_episode(path)

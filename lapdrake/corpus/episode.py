@@ -1,0 +1,113 @@
+"""The in-memory episode every corpus reader returns and every writer takes.
+
+Times are host times (seconds, the recording host's clock at the earliest receive point), exactly as
+stored; `Episode.start_time_s` is the origin a ReplayStation rebases them to.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+
+from lapdrake.contract import ARMS, LOGGER_CHANNELS, PHASES, LoggerChannelSamples
+
+
+class CorpusError(Exception):
+    """An episode that cannot be read; the message is the reason a batch reports before skipping it."""
+
+
+@dataclasses.dataclass
+class Episode:
+    """One recorded attempt at the procedure.
+
+    loggers: arm -> {channel: LoggerChannelSamples} with channels keyed as contract.LOGGER_CHANNELS.
+    frame_times_s: host capture time of each endoscope frame (frame i is video frame i).
+    video_path: the endoscope video, or None when the episode has none (no-video replay).
+    pedal_times_s, pedal_pressed: host time of each pedal change and the state after it.
+    phase_boundaries_s: len(PHASES) + 1 host times, phase i spans [b_i, b_{i+1}); None when unlabelled.
+    metadata: generation-specific facts the compensator needs: `shaft_length_m` (arm -> m),
+        `imu_mount_roll_rad` (the IMU's mount roll about the shaft), `board_ids` (arm -> id),
+        `side_source`, `source` (path read from).
+    extras: arm -> {name: array} layout fields lapdrake does not interpret but writes back unchanged.
+    issues: problems the reader found and repaired or could not (e.g. "truncated: ..."); the quality
+        filter turns them into reasons.
+    """
+
+    name: str
+    generation: str
+    loggers: dict
+    frame_times_s: np.ndarray
+    video_path: Path | None = None
+    pedal_times_s: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
+    pedal_pressed: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, bool))
+    phase_boundaries_s: np.ndarray | None = None
+    metadata: dict = dataclasses.field(default_factory=dict)
+    extras: dict = dataclasses.field(default_factory=dict)
+    issues: tuple = ()
+
+    @property
+    def start_time_s(self) -> float:
+        """The earliest stamp of any stream (frames and logger samples)."""
+        times = [self.frame_times_s[:1]] + [
+            c.host_time_s[:1] for arm in self.loggers.values() for c in arm.values()]
+        times = np.concatenate(times)
+        return float(np.min(times)) if len(times) else 0.0
+
+    @property
+    def end_time_s(self) -> float:
+        times = [self.frame_times_s[-1:]] + [
+            c.host_time_s[-1:] for arm in self.loggers.values() for c in arm.values()]
+        times = np.concatenate(times)
+        return float(np.max(times)) if len(times) else 0.0
+
+    @property
+    def duration_s(self) -> float:
+        return self.end_time_s - self.start_time_s
+
+    def shaft_length_m(self, arm: str) -> float:
+        return float(self.metadata.get("shaft_length_m", {}).get(arm, DEFAULT_SHAFT_LENGTH_M))
+
+    @property
+    def imu_mount_roll_rad(self) -> float:
+        return float(self.metadata.get("imu_mount_roll_rad", 0.0))
+
+    def pedal_at(self, t_s: np.ndarray) -> np.ndarray:
+        """Pedal state (0/1) at host times t_s: the state after the last change at or before t."""
+        t_s = np.asarray(t_s, float)
+        if len(self.pedal_times_s) == 0:
+            return np.zeros(t_s.shape)
+        i = np.searchsorted(self.pedal_times_s, t_s, side="right") - 1
+        pressed = np.asarray(self.pedal_pressed, float)
+        return np.where(i >= 0, pressed[np.clip(i, 0, None)], 0.0)
+
+
+# Board-to-tip shaft length ℓ when a recording does not say (a 330 mm laparoscopic instrument with the
+# board about 30 mm above the handle end of the shaft).
+DEFAULT_SHAFT_LENGTH_M = 0.30
+
+
+def check_phase_boundaries(boundaries) -> np.ndarray | None:
+    """The boundaries as an array if they are a complete, increasing labelling, else None."""
+    if boundaries is None:
+        return None
+    b = np.asarray(boundaries, float).reshape(-1)
+    if len(b) != len(PHASES) + 1 or not np.all(np.isfinite(b)) or np.any(np.diff(b) < 0):
+        return None
+    return b
+
+
+def equal_length_prefix(arrays: dict, what: str) -> tuple[dict, list[str]]:
+    """Cuts a dict of per-sample arrays to their shortest length; reports a truncation if they differ."""
+    lengths = {k: len(v) for k, v in arrays.items()}
+    n = min(lengths.values()) if lengths else 0
+    issues = []
+    if len(set(lengths.values())) > 1:
+        detail = ", ".join(f"{k} {v}" for k, v in lengths.items())
+        issues.append(f"truncated: datasets of unequal length in {what} ({detail}); kept the first {n}")
+    return {k: v[:n] for k, v in arrays.items()}, issues
+
+
+def channels_template() -> dict:
+    return {arm: {name: LoggerChannelSamples.empty(name) for name in LOGGER_CHANNELS} for arm in ARMS}

@@ -1,0 +1,105 @@
+"""Training pairs from an episode: latency-matched observations and 16-step action chunks (paper III-C).
+
+Per endoscope frame k (camera time t_k): the observation from `compensate_frames` (the function the
+LatencyCompensator runs), and the action chunk of steps j = 0 … 15 at t_k + j / ACTION_RATE_HZ, anchored
+at step 0 (the newest observation, UMI's convention): per arm the tip displacement (Δx, Δy, Δz) and roll
+change Δρ in the anchor's tip frame (geometry.tip_deltas_in_anchor_frame; the tip is placed on the shaft
+line through a trocar at the origin — labels are invariant to it), the absolute jaw aperture, then the
+right arm's absolute energy channel (the pedal, read like a zero-latency channel: at t − L_endoscope).
+Chunk steps past the last frame repeat the last frame's state.
+
+`export_arrays` returns the npz entries `lapdrake replay --export` writes and lapdrake.learning.dataset
+reads: t (N,) camera time since the episode start, frame_index (N,), obs (N, 8) + obs_names,
+actions (N, 16, 11) + action_names, phase (N,), phase_fraction (N,), time_to_boundary (N,), valid (N,),
+tip_state (N, 2, 4), t0_s, and video (path of the episode's video relative to the npz, when it has one).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from lapdrake.contract import ACTION_NAMES, ACTION_RATE_HZ, ARMS, CHUNK_LENGTH, OBS_NAMES
+from lapdrake.corpus.episode import CorpusError, Episode
+from lapdrake.geometry import wrap_angle
+from lapdrake.latency import LatencyTable
+from lapdrake.phases import phase_channels
+from lapdrake.systems.latency_compensator import LatencyCompensatorParams, compensate_frames
+
+
+def params_for_episode(episode: Episode, **overrides) -> LatencyCompensatorParams:
+    """Compensator parameters with the episode's shaft lengths and IMU mount."""
+    return LatencyCompensatorParams(
+        shaft_length_m=tuple(episode.shaft_length_m(arm) for arm in ARMS),
+        imu_mount_roll_rad=episode.imu_mount_roll_rad, **overrides)
+
+
+def chunk_deltas(tip_state: np.ndarray) -> np.ndarray:
+    """(N, 16, 4) anchor-frame (Δx, Δy, Δz, Δρ) of one arm's chunk tip states (N, 16, 4), anchor = step 0.
+
+    geometry.tip_deltas_in_anchor_frame of geometry.tip_pose_from_trocar (trocar at the origin),
+    batched over all anchors (the per-anchor Drake calls cost 60 µs each; tests check they agree).
+    """
+    roll, depression, heading, depth = np.moveaxis(tip_state, -1, 0)
+    c = np.cos(depression)
+    s_W = np.stack([c * np.cos(heading), c * np.sin(heading), -np.sin(depression)], axis=-1)
+    p_WE = depth[..., None] * s_W
+    # Anchor tip frame columns, as geometry.rotation_from_trocar builds them.
+    z = s_W[:, 0]
+    h = np.stack([-np.sin(heading[:, 0]), np.cos(heading[:, 0]), np.zeros(len(z))], axis=-1)
+    y_ref = np.cross(z, h)
+    x = np.cos(roll[:, :1]) * h + np.sin(roll[:, :1]) * y_ref
+    y = np.cross(z, x)
+    R_EW = np.stack([x, y, z], axis=1)  # rows are the anchor frame's axes in W
+    dp = np.einsum("nij,nkj->nki", R_EW, p_WE - p_WE[:, :1])
+    return np.concatenate([dp, wrap_angle(roll - roll[:, :1])[..., None]], axis=-1)
+
+
+def export_arrays(episode: Episode, table: LatencyTable, params: LatencyCompensatorParams | None = None,
+                  out_dir: str | Path | None = None) -> dict:
+    """The npz entries of one episode (see the module docstring). Raises CorpusError if unlabelled."""
+    if episode.phase_boundaries_s is None:
+        raise CorpusError("missing phase labels")
+    params = params or params_for_episode(episode)
+    t = np.asarray(episode.frame_times_s, float)
+    n = len(t)
+    if n == 0:
+        raise CorpusError("truncated: no camera frames")
+    t_chunk = np.minimum(t[:, None] + np.arange(CHUNK_LENGTH) / ACTION_RATE_HZ, t[-1])
+    obs, tip_state, jaw, _, valid = compensate_frames(episode.loggers, t_chunk.reshape(-1), table, params)
+    obs = obs.reshape(n, CHUNK_LENGTH, -1)[:, 0]
+    tip_state = tip_state.reshape(n, CHUNK_LENGTH, len(ARMS), 4)
+    jaw = jaw.reshape(n, CHUNK_LENGTH, len(ARMS))
+    per_arm = [np.concatenate([chunk_deltas(tip_state[:, :, a]), jaw[:, :, a, None]], axis=-1)
+               for a in range(len(ARMS))]
+    energy = episode.pedal_at(t_chunk - table.endoscope_ms / 1000.0)[..., None]
+    actions = np.concatenate(per_arm + [energy], axis=-1)
+    phase, fraction, to_boundary = phase_channels(t, episode.phase_boundaries_s)
+    t0 = episode.start_time_s
+    arrays = {
+        "t": t - t0, "t0_s": np.float64(t0), "frame_index": np.arange(n, dtype=np.int64),
+        "obs": obs, "obs_names": np.array(OBS_NAMES), "actions": actions,
+        "action_names": np.array(ACTION_NAMES), "phase": phase.astype(np.int64),
+        "phase_fraction": fraction, "time_to_boundary": to_boundary,
+        "valid": valid.reshape(n, CHUNK_LENGTH)[:, 0] & np.all(np.isfinite(actions), axis=(1, 2)),
+        "tip_state": tip_state[:, 0],
+    }
+    if episode.video_path is not None:
+        video = Path(episode.video_path)
+        arrays["video"] = np.array(os.path.relpath(video, out_dir) if out_dir is not None else str(video))
+    return arrays
+
+
+def export_path(out_dir: str | Path, episode_name: str) -> Path:
+    """OUT/<episode name>.npz; an ex-vivo `session/clip` name becomes a subfolder (order preserved)."""
+    return Path(out_dir) / f"{episode_name}.npz"
+
+
+def export_episode(episode: Episode, table: LatencyTable, out_path: str | Path,
+                   params: LatencyCompensatorParams | None = None) -> Path:
+    out_path = Path(out_path)
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    np.savez(out_path, **export_arrays(episode, table, params, out_dir=out_path.parent))
+    return out_path

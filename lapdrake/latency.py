@@ -1,0 +1,108 @@
+"""The per-channel latency table (DESIGN §3–§4): produced by `lapdrake identify`, consumed by compensation.
+
+Each logger channel reaches the log late by `H(jω) = e^(−jωL) / (1 + jωT)`: a transport delay `L_ms` and
+a first-order lag `T_ms` (low-frequency delay `L + T`). The endoscope image reaches the host `endoscope_ms`
+after the moment it shows. The file is YAML with exactly these keys::
+
+    attitude: {L_ms: 25.0, T_ms: 0.0}
+    depth: {L_ms: 24.0, T_ms: 325.0}
+    jaw: {L_ms: 79.0, T_ms: 0.0}
+    endoscope_ms: 42.0
+
+Sign convention (UMI's sample-ahead rule): a sample stamped at host time h shows the event at h − L − T
+(low frequency), an image stamped t_img shows the event at t_img − endoscope. So the value of a channel
+for an image is the channel's signal at host time `t_img + shift_s`, with
+`shift_s = (L + T − endoscope) / 1000` (ex-vivo: −17, +307, +37 ms for attitude, depth, jaw). When the
+lag is inverted instead of shifted over, only `L` remains: `shift_s = (L − endoscope) / 1000`.
+"""
+
+import dataclasses
+import typing
+from pathlib import Path
+
+from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
+
+# Logger channel (contract.LOGGER_CHANNELS key) -> latency-table field.
+CHANNEL_FIELDS = {"imu": "attitude", "tof": "depth", "hall": "jaw"}
+
+
+@dataclasses.dataclass(frozen=True)
+class ChannelLatency:
+    """Transport delay L and first-order lag T of one channel, milliseconds."""
+
+    L_ms: float = 0.0
+    T_ms: float = 0.0
+
+    @property
+    def total_ms(self) -> float:
+        """The low-frequency delay L + T."""
+        return self.L_ms + self.T_ms
+
+
+@dataclasses.dataclass(frozen=True)
+class LatencyTable:
+    attitude: ChannelLatency = ChannelLatency()
+    depth: ChannelLatency = ChannelLatency()
+    jaw: ChannelLatency = ChannelLatency()
+    endoscope_ms: float = 0.0
+
+    def channel(self, name: str) -> ChannelLatency:
+        """The latency of a logger channel by its contract name ("imu", "tof", "hall")."""
+        return getattr(self, CHANNEL_FIELDS[name])
+
+    def shift_s(self, name: str, invert_lag: bool = False) -> float:
+        """Host-time offset, relative to an image's stamp, at which to read a logger channel (seconds).
+
+        With `invert_lag` the lag T has been undone on the samples (see corpus.align) and only L is
+        shifted over.
+        """
+        c = self.channel(name)
+        return ((c.L_ms if invert_lag else c.total_ms) - self.endoscope_ms) / 1000.0
+
+
+# The paper's measured numbers (Sec. III-B). In-vivo depth: 57 / 63 ms in two batches, split here as a
+# 20 ms transport delay and the 40 ms five-sample moving average.
+EXVIVO = LatencyTable(attitude=ChannelLatency(25.0, 0.0), depth=ChannelLatency(24.0, 325.0),
+                      jaw=ChannelLatency(79.0, 0.0), endoscope_ms=42.0)
+INVIVO = LatencyTable(attitude=ChannelLatency(6.0, 0.0), depth=ChannelLatency(20.0, 40.0),
+                      jaw=ChannelLatency(43.0, 0.0), endoscope_ms=55.0)
+DEFAULTS = {"exvivo": EXVIVO, "invivo": INVIVO}
+
+
+def _mutable(schema):
+    """A non-frozen twin of a frozen dataclass (yaml_load_typed assigns fields one by one)."""
+    fields = []
+    for name, ftype in typing.get_type_hints(schema).items():
+        if dataclasses.is_dataclass(ftype):
+            fields.append((name, _mutable(ftype), dataclasses.field(default_factory=_mutable(ftype))))
+        else:
+            fields.append((name, ftype, dataclasses.field(default=0.0)))
+    return dataclasses.make_dataclass(schema.__name__, fields)
+
+
+def _frozen(schema, value):
+    return schema(**{
+        name: _frozen(ftype, getattr(value, name)) if dataclasses.is_dataclass(ftype)
+        else float(getattr(value, name))
+        for name, ftype in typing.get_type_hints(schema).items()})
+
+
+_LatencyTableSchema = _mutable(LatencyTable)
+
+
+def load_latency_table(filename: str | Path) -> LatencyTable:
+    """Loads a latency table; unknown keys are rejected, missing ones stay zero."""
+    return _frozen(LatencyTable, yaml_load_typed(schema=_LatencyTableSchema, filename=str(filename)))
+
+
+def loads_latency_table(data: str) -> LatencyTable:
+    return _frozen(LatencyTable, yaml_load_typed(schema=_LatencyTableSchema, data=data))
+
+
+def save_latency_table(table: LatencyTable, filename: str | Path) -> None:
+    Path(filename).write_text(yaml_dump_typed(table))
+
+
+def default_latency_table(generation: str) -> LatencyTable:
+    """The shipped table of a logger generation ("exvivo" or "invivo")."""
+    return DEFAULTS[generation]
