@@ -10,6 +10,7 @@ import functools
 
 import numpy as np
 import pytest
+from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import BasicVector, DiagramBuilder, LeafSystem
@@ -189,7 +190,6 @@ def test_target_outside_workspace_respects_limits_and_holds_rcm():
 class ConstantPose(LeafSystem):
     def __init__(self, X_WE: RigidTransform):
         LeafSystem.__init__(self)
-        from pydrake.common.value import AbstractValue
         self.DeclareAbstractOutputPort("X_WE", lambda: AbstractValue.Make(RigidTransform()),
                                        lambda context, out: out.set_value(X_WE))
 
@@ -304,3 +304,22 @@ def test_lagging_arm_slows_the_command_which_stays_on_the_rcm():
     assert ik.resync_count(ik_context) == 0
     final = geometry.tip_pose_from_trocar(P_WT_LEFT, waypoints[-1]).translation()
     assert np.linalg.norm(kin.tip_pose(q_cmd[:, -1]).translation() - final) <= 1e-3
+
+
+class SteppedTargets(LeafSystem):
+    """A new trocar target every 100 ms (the action rate), jumping up to 1 rad roll and ~15 mm tip."""
+
+    def __init__(self):
+        LeafSystem.__init__(self)
+        self.DeclareVectorOutputPort("trocar_target", 4, self._calc)
+
+    def _calc(self, context, output: BasicVector):
+        k = int(context.get_time() / 0.1)
+        jump = np.random.default_rng(k).uniform(-1, 1, 4) * [1.0, 0.15, 0.15, 0.03]
+        output.SetFromVector(START.as_array() + (jump if k % 2 else 0.0))
+
+
+def test_stepped_targets_keep_rcm_within_0p1_mm():
+    kin, ik, ik_context, data = _run(SteppedTargets(), 2.0)
+    assert data["rcm_error"].data().max() <= RCM_BOUND_M
+    assert ik.qp_failure_count(ik_context) == 0

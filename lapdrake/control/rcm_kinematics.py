@@ -100,7 +100,8 @@ class RcmKinematics:
     """Kinematics of one arm + instrument about the trocar point p_WT (see module docstring).
 
     Holds its own scratch context of the control plant and caches the last evaluated configuration,
-    so repeated queries at the same q (pose, Jacobians, error) cost one kinematics pass.
+    so repeated queries at the same q (pose, Jacobians, error) cost one kinematics pass. Snapshot
+    arrays are shared with the cache: treat them as read-only.
     """
 
     def __init__(self, plant: MultibodyPlant, handles: ArmHandles, p_WT):
@@ -121,7 +122,9 @@ class RcmKinematics:
         self.v_max = plant.GetVelocityUpperLimits()[self._v_index].copy()
         self._tip_frame = handles.tip_frame
         self._world = plant.world_frame()
-        self._cache: RcmSnapshot | None = None
+        # The two most recent snapshots: a controller alternates between its command and the
+        # measurement, so two entries keep both warm.
+        self._cache: list[RcmSnapshot] = []
 
     @staticmethod
     def build(name: str, X_WB: RigidTransform, instrument: str, p_WT) -> "RcmKinematics":
@@ -142,10 +145,11 @@ class RcmKinematics:
         return q
 
     def snapshot(self, q7) -> RcmSnapshot:
-        """Pose, trocar quantities and Jacobians at q7 (cached for the last q7)."""
+        """Pose, trocar quantities and Jacobians at q7 (cached for the last two q7)."""
         q7 = np.asarray(q7, float).reshape(-1)
-        if self._cache is not None and np.array_equal(self._cache.q, q7):
-            return self._cache
+        for cached in self._cache:
+            if np.array_equal(cached.q, q7):
+                return cached
         plant, context = self.plant, self._context
         plant.SetPositions(context, self.full_positions(q7))
         X_WE = self._tip_frame.CalcPoseInWorld(context)
@@ -167,9 +171,12 @@ class RcmKinematics:
         rho_xy = s_W[0] ** 2 + s_W[1] ** 2
         J_heading = (s_W[0] * Js[1] - s_W[1] * Js[0]) / max(rho_xy, 1e-12)
         J_roll = (s_W @ Jw_WE + (-s_W[2]) * J_heading).reshape(1, -1)
-        self._cache = RcmSnapshot(q=q7.copy(), X_WE=X_WE, s_W=s_W, p_WS=p_WS, e_W=e_W, coords=coords,
-                                  Jw_WE=Jw_WE, Jv_WE=Jv_WE, Jv_WS=Jv_WS, J_roll=J_roll)
-        return self._cache
+        snap = RcmSnapshot(q=q7.copy(), X_WE=X_WE, s_W=s_W, p_WS=p_WS, e_W=e_W, coords=coords,
+                           Jw_WE=Jw_WE, Jv_WE=Jv_WE, Jv_WS=Jv_WS, J_roll=J_roll)
+        for value in (snap.q, s_W, p_WS, e_W, Jw_WE, Jv_WE, Jv_WS, J_roll):
+            value.flags.writeable = False
+        self._cache = [snap] + self._cache[:1]
+        return snap
 
     def tip_pose(self, q7) -> RigidTransform:
         """X_WE."""

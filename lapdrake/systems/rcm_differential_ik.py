@@ -53,7 +53,7 @@ class RcmIkParams:
     osqp_eps: OSQP absolute and relative tolerance.
     rcm_drift_compensation: the RCM rows are exact only to first order in the step: a step of joint
         velocity v moves the trocar offset by −J_rcm v dt + δ, with δ = O(|v|² dt²) from the curvature
-        of the arm's motion (≈ 50 µm per 5 ms step at the wrist speeds of a 110 mm/s tip motion in a
+        of the arm's motion (≈ 20 µm per 5 ms step at the joint speeds of a 110 mm/s tip motion in a
         wrist-heavy branch). With compensation on, each step observes the last step's δ (the offset
         it finds minus the linear prediction, kept in discrete state) and pre-cancels it in the
         equality's right-hand side, as δ changes slowly along a smooth motion. Reset after a resync.
