@@ -19,7 +19,7 @@ from lapdrake.contract import ARMS
 from lapdrake.control.rcm_kinematics import RcmKinematics, solve_initial_configuration
 from lapdrake.geometry import trocar_from_tip_position, TrocarCoordinates
 from lapdrake.scenario import Scenario
-from lapdrake.stations.sim_station import make_sim_station, set_initial_arm_positions, _base_pose
+from lapdrake.stations.sim_station import SUPPORT_TOP_Z, make_sim_station, set_initial_arm_positions, _base_pose
 from lapdrake.surgeon_plan import plan_appendectomy
 from lapdrake.systems.energy_interlock import EnergyInterlock
 from lapdrake.systems.rcm_differential_ik import RcmDifferentialIK
@@ -118,7 +118,9 @@ def build_diagram(scenario: Scenario, meshcat: Meshcat | None = None, seed: int 
     plan = None
     if control.driver == "scripted":
         plan = plan_appendectomy(station.appendix, station.trocars, start, control.surgeon,
-                                 scenario.duration_s, rng)
+                                 scenario.duration_s, rng,
+                                 {arm: station.arms[arm].geometry.jaw_length_m / 2 for arm in ARMS},
+                                 bed_z=SUPPORT_TOP_Z)
         driver = builder.AddNamedSystem("scripted_surgeon", ScriptedSurgeon(plan))
         for arm in ARMS:
             builder.Connect(driver.GetOutputPort(f"{arm}_trocar_target"),

@@ -91,8 +91,8 @@ class SimStationConfig:
         default_factory=lambda: [2e4, 2e4, 2e4, 2e4, 1e4, 1e4, 1e4])
     arm_kd: list[float] = dataclasses.field(
         default_factory=lambda: [220.0, 220.0, 190.0, 190.0, 90.0, 90.0, 90.0])
-    jaw_kp: float = 2000.0
-    jaw_kd: float = 20.0
+    jaw_kp: float = 2e4
+    jaw_kd: float = 40.0
 
 
 @dataclasses.dataclass

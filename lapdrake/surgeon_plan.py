@@ -82,8 +82,10 @@ def _jaw_roll(p_WT, p_WE, axis_W, roll_now: float) -> float:
 
 
 def plan_appendectomy(appendix, trocars: dict, start: dict, config: SurgeonConfig, duration_s: float,
-                      rng: np.random.Generator) -> SurgeonPlan:
-    """start: arm -> (p_WE, roll) of the tip at t = 0."""
+                      rng: np.random.Generator, jaw_half_lengths: dict | None = None,
+                      bed_z: float = 0.0) -> SurgeonPlan:
+    """start: arm -> (p_WE, roll) of the tip at t = 0; jaw_half_lengths: arm -> half jaw length (m)."""
+    jaw_half_lengths = jaw_half_lengths or {arm: 0.0 for arm in trocars}
 
     def speed():
         return config.max_speed_m_s * rng.uniform(1.0 - 2 * config.speed_variability, 1.0)
@@ -93,7 +95,7 @@ def plan_appendectomy(appendix, trocars: dict, start: dict, config: SurgeonConfi
 
     axis = appendix.axis_W
     # Grasp the top half of the appendix near its free end; cut near the base.
-    grasp = appendix.point_on_axis(config.grasp_fraction + rng.uniform(-0.03, 0.03)) + UP * 0.0012
+    grasp = appendix.point_on_axis(config.grasp_fraction + rng.uniform(-0.03, 0.03)) + UP * 0.0008
     lift = grasp + UP * config.lift_m + axis * 0.004
     # The lifted appendix raises the cut site a little (cantilever shape ~ x²(3L − x)).
     r = config.cut_fraction / config.grasp_fraction
@@ -103,6 +105,10 @@ def plan_appendectomy(appendix, trocars: dict, start: dict, config: SurgeonConfi
     def approach(arm, target, t0, roll0):
         """Waypoints: turn and move to a point 15 mm back along the shaft line, then go in along it."""
         p_WT = trocars[arm]
+        # Keep the jaw ends clear of the tissue bed below the appendix.
+        s = (target - p_WT) / np.linalg.norm(target - p_WT)
+        clearance = jaw_half_lengths[arm] * abs(s[2]) + 0.0005 + bed_z
+        target = np.array([target[0], target[1], max(target[2], clearance)])
         s = (target - p_WT) / np.linalg.norm(target - p_WT)
         pre = target - 0.015 * s
         roll = _jaw_roll(p_WT, target, axis, roll0)
@@ -121,7 +127,7 @@ def plan_appendectomy(appendix, trocars: dict, start: dict, config: SurgeonConfi
     wps["left"] += [Waypoint(t_close, grasp, roll_l, 1.0), Waypoint(t, grasp, roll_l, 0.0)]
     t_lift = t + pause(0.2, 0.4)
     # Lift (left), slower: the surgeon feels the tissue.
-    t = t_lift + _min_jerk_duration(np.linalg.norm(lift - grasp), 0.35 * speed(), minimum=0.8)
+    t = t_lift + _min_jerk_duration(np.linalg.norm(lift - grasp), 0.2 * speed(), minimum=1.2)
     wps["left"] += [Waypoint(t_lift, grasp, roll_l, 0.0), Waypoint(t, lift, roll_l, 0.0)]
     t_cut_approach = t + pause(0.1, 0.3)
     # Cut approach (right): jaws across the appendix at the cut site, then close on it.

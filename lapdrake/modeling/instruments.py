@@ -20,12 +20,12 @@ class InstrumentGeometry:
     adapter_length_m: float = 0.06   # flange to shaft start (robot adapter and handle)
     shaft_length_m: float = 0.33     # 5 mm shaft, 300–360 mm for laparoscopic instruments
     shaft_radius_m: float = 0.0025
-    jaw_length_m: float = 0.016
+    jaw_length_m: float = 0.012
     jaw_width_m: float = 0.005
     jaw_thickness_m: float = 0.002
     max_half_opening_m: float = 0.006
     board_to_tip_m: float = 0.36     # ℓ of DESIGN §2: shaft length from the logger board to the tip
-    jaw_force_limit_n: float = 12.0
+    jaw_force_limit_n: float = 20.0
     rgba: str = "0.2 0.2 0.22 1"
     jaw_rgba: str = "0.7 0.7 0.75 1"
 
@@ -40,7 +40,7 @@ class InstrumentGeometry:
 
 
 GRASPER = InstrumentGeometry(name="grasper")
-DISSECTOR = InstrumentGeometry(name="dissector", jaw_width_m=0.0035, jaw_length_m=0.018,
+DISSECTOR = InstrumentGeometry(name="dissector", jaw_width_m=0.0035, jaw_length_m=0.012,
                                max_half_opening_m=0.005, jaw_rgba="0.85 0.75 0.55 1")
 INSTRUMENTS = {"grasper": GRASPER, "dissector": DISSECTOR}
 
@@ -52,7 +52,7 @@ _FRICTION = """
           </drake:proximity_properties>"""
 
 
-def instrument_sdf(g: InstrumentGeometry, jaw_friction: float = 0.6) -> str:
+def instrument_sdf(g: InstrumentGeometry, jaw_friction: float = 1.0) -> str:
     shaft_mid = g.adapter_length_m + g.shaft_length_m / 2
     shaft_end = g.adapter_length_m + g.shaft_length_m
     tip = g.tip_offset_m

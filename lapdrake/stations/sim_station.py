@@ -121,7 +121,7 @@ def _add_appendix(plant: MultibodyPlant, config: SimStationConfig, appendix: App
     body.set_stiffness_damping_coefficient(a.stiffness_damping_s)
     instance = GeometryInstance(appendix.X_WA, Mesh(str(path)), "appendix")
     props = ProximityProperties()
-    props.AddProperty("material", "coulomb_friction", CoulombFriction(0.6, 0.6))
+    props.AddProperty("material", "coulomb_friction", CoulombFriction(1.0, 1.0))
     instance.set_proximity_properties(props)
     instance.set_illustration_properties(MakePhongIllustrationProperties([0.9, 0.55, 0.5, 1.0]))
     model = plant.mutable_deformable_model()

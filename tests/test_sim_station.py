@@ -1,0 +1,78 @@
+"""The SimStation port contract and short closed-loop runs of the simulated appendectomy."""
+
+import numpy as np
+import pytest
+
+from lapdrake import contract
+from lapdrake.scenario import DEFAULT_SCENARIO, load_scenario
+from lapdrake.stations.sim_station import make_sim_station
+
+
+@pytest.fixture(scope="module")
+def scenario():
+    return load_scenario(DEFAULT_SCENARIO)
+
+
+def test_sim_station_exposes_the_station_port_contract(scenario):
+    station, _ = make_sim_station(scenario.station, seed=0)
+    outputs = {station.get_output_port(i).get_name() for i in range(station.num_output_ports())}
+    inputs = {station.get_input_port(i).get_name() for i in range(station.num_input_ports())}
+    for arm in contract.ARMS:
+        assert contract.robot_state_port(arm) in outputs
+        assert station.GetOutputPort(contract.robot_state_port(arm)).size() == 14
+        assert station.GetInputPort(contract.position_command_port(arm)).size() == 7
+        assert station.GetInputPort(contract.jaw_command_port(arm)).size() == 1
+    assert contract.ENDOSCOPE_IMAGE in outputs
+    assert contract.ENERGY_COMMAND in inputs
+
+
+def test_endoscope_renders_320x192_frames_late_by_the_capture_latency(scenario):
+    from pydrake.systems.analysis import Simulator
+    from lapdrake.builder import build_diagram
+    built = build_diagram(scenario, seed=0)
+    sim = Simulator(built.diagram)
+    built.initialize_context(sim.get_mutable_context())
+    sim.AdvanceTo(0.2)
+    station = built.systems["station"]
+    frame = station.GetOutputPort(contract.ENDOSCOPE_IMAGE).Eval(station.GetMyContextFromRoot(sim.get_context()))
+    assert frame.rgb.shape == (192, 320, 3)
+    assert frame.rgb.std() > 5  # the scene is in view, not a blank frame
+    latency = scenario.station.camera.capture_latency_ms / 1000
+    assert frame.capture_time_s <= 0.2 + 1e-9
+    assert frame.capture_time_s >= 0.2 - latency - 2 / scenario.station.camera.rate_hz
+
+
+def test_short_episode_keeps_both_trocars_and_reports_a_summary(scenario):
+    from lapdrake.simulation import run_episode
+    ep = run_episode(scenario, seed=1, duration_s=1.5)
+    assert ep["sim_s"] == pytest.approx(1.5)
+    assert not ep["trocar_violation"]
+    # Free motion before any contact: the plant follows the RCM-consistent commands closely.
+    assert ep["max_rcm_error_mm"]["left"] < 0.3 and ep["max_rcm_error_mm"]["right"] < 0.3
+    assert ep["energy"]["granted_with_jaw_open_s"] == 0.0
+    assert set(ep["stages"]) == {"grasp", "lift", "at_site", "jaw_on_tissue", "cut"}
+
+
+def test_scripted_surgeon_is_seeded_and_within_its_speed(scenario):
+    from lapdrake.builder import build_diagram
+    a = build_diagram(scenario, seed=3).surgeon_plan
+    b = build_diagram(scenario, seed=3).surgeon_plan
+    c = build_diagram(scenario, seed=4).surgeon_plan
+    np.testing.assert_array_equal(a.phase_boundaries_s, b.phase_boundaries_s)
+    assert not np.allclose(a.phase_boundaries_s, c.phase_boundaries_s)
+    t = np.arange(0.0, 12.0, 0.002)
+    p = np.array([a.sample("left", ti)[0] for ti in t])
+    speed = np.linalg.norm(np.diff(p, axis=0), axis=1) / 0.002
+    # Peak of minimum-jerk segments ≤ max speed; the tremor adds < 2πfA ≈ 15 mm/s.
+    assert speed.max() <= scenario.control.surgeon.max_speed_m_s + 0.015
+    assert list(np.diff(a.phase_boundaries_s) > 0) == [True] * 4
+
+
+@pytest.mark.slow
+def test_full_fifteen_second_episode(scenario):
+    from lapdrake.simulation import run_episode
+    ep = run_episode(scenario, seed=0)
+    assert ep["sim_s"] == pytest.approx(15.0) or ep["trocar_violation"]
+    assert ep["stages"]["grasp"]
+    assert not ep["trocar_violation"]
+    assert ep["energy"]["granted_with_jaw_open_s"] == 0.0
