@@ -55,9 +55,9 @@ def bench(solver: str, steps: int, kin: RcmKinematics, q0: np.ndarray) -> dict:
     qp_times, update_times, rcm = [], [], []
     solve_qp = ik.solve_qp
 
-    def timed_solve_qp():  # The QP solve inside each update, timed where it happens.
+    def timed_solve_qp(v_guess=None):  # The QP solve inside each update, timed where it happens.
         start = time.perf_counter()
-        v = solve_qp()
+        v = solve_qp(v_guess)
         qp_times.append(time.perf_counter() - start)
         return v
 

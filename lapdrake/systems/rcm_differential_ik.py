@@ -172,6 +172,8 @@ class RcmDifferentialIK(LeafSystem):
         self._status_index = self.DeclareDiscreteState(3)
         # The trocar offset e_W predicted (to first order) for the current command; NaN: unknown.
         self._e_predicted_index = self.DeclareDiscreteState(np.full(3, np.nan))
+        # The last step's joint velocity (the QP's warm start).
+        self._v_last_index = self.DeclareDiscreteState(NUM_ARM_JOINTS)
         self.DeclareInitializationDiscreteUpdateEvent(self._initialize)
         self.DeclarePeriodicDiscreteUpdateEvent(self._dt, 0.0, self._update)
 
@@ -205,8 +207,7 @@ class RcmDifferentialIK(LeafSystem):
                 self._options.SetOption(OsqpSolver.id(), key, self._params.osqp_eps)
         else:
             self._solver = ClarabelSolver()
-        self._result = MathematicalProgramResult()
-        self._guess = np.zeros(n)
+        self._result = MathematicalProgramResult()  # Scratch, overwritten by every solve.
 
     @property
     def solver(self):
@@ -273,9 +274,9 @@ class RcmDifferentialIK(LeafSystem):
         hi = np.minimum(self._v_max, np.maximum((self._q_hi - q) / dt, 0.0))
         self._bounds.evaluator().set_bounds(lo, hi)
 
-    def solve_qp(self) -> np.ndarray | None:
+    def solve_qp(self, v_guess: np.ndarray | None = None) -> np.ndarray | None:
         """Solves the QP as last written; the joint velocity, or None if the solver failed."""
-        self._solver.Solve(self._prog, self._guess, self._options, self._result)
+        self._solver.Solve(self._prog, v_guess, self._options, self._result)
         if not self._result.is_success():
             return None
         v = self._result.GetSolution(self._v)
@@ -284,11 +285,13 @@ class RcmDifferentialIK(LeafSystem):
         return v
 
     def step(self, q_cmd: np.ndarray, target: TipTarget | None, q_posture: np.ndarray,
-             e_predicted_W: np.ndarray | None = None, speed_scale: float = 1.0):
+             e_predicted_W: np.ndarray | None = None, speed_scale: float = 1.0,
+             v_guess: np.ndarray | None = None):
         """One controller step from the linearisation point q_cmd.
 
         e_predicted_W: the trocar offset that the last step's linearisation predicted for q_cmd (None
         or NaN: unknown); the difference from the actual offset is the drift to pre-cancel.
+        v_guess: the solver's starting point (the last step's joint velocity).
         Returns (new q_cmd, QP succeeded, the linear prediction of the trocar offset at the new q_cmd).
         """
         snap = self._kin.snapshot(q_cmd)
@@ -303,10 +306,9 @@ class RcmDifferentialIK(LeafSystem):
             if norm > self._params.max_rcm_drift_m:
                 drift_W *= self._params.max_rcm_drift_m / norm
         self.update_qp(snap, target, q_posture, drift_W, speed_scale)
-        v = self.solve_qp()
+        v = self.solve_qp(v_guess)
         if v is None:
             return np.array(q_cmd, float), False, snap.e_W.copy()
-        self._guess = v
         e_linear_W = snap.e_W - self._dt * snap.R_perp.T @ (snap.J_rcm @ v)
         return q_cmd + v * self._dt, True, e_linear_W
 
@@ -356,6 +358,7 @@ class RcmDifferentialIK(LeafSystem):
         if not self._params.q_nominal:
             context.get_mutable_discrete_state(self._posture_index).set_value(q0)
         context.get_mutable_discrete_state(self._e_predicted_index).set_value(np.full(3, np.nan))
+        context.get_mutable_discrete_state(self._v_last_index).set_value(np.zeros(NUM_ARM_JOINTS))
         status = context.get_mutable_discrete_state(self._status_index)
         status.SetAtIndex(_INITIALISED, 1.0)
 
@@ -408,7 +411,10 @@ class RcmDifferentialIK(LeafSystem):
             span = max(p.resync_tolerance_rad - p.slowdown_tolerance_rad, 1e-9)
             speed_scale = float(np.clip((p.resync_tolerance_rad - gap) / span, 0.0, 1.0))
         q_posture = np.array(discrete_state.get_vector(self._posture_index).get_value())
-        q_next, ok, e_next = self.step(q_cmd, self.target(context), q_posture, e_predicted, speed_scale)
+        v_last = np.array(discrete_state.get_vector(self._v_last_index).get_value())
+        q_next, ok, e_next = self.step(q_cmd, self.target(context), q_posture, e_predicted, speed_scale,
+                                       v_last)
+        discrete_state.get_mutable_vector(self._v_last_index).set_value((q_next - q_cmd) / self._dt)
         if not ok:
             status.SetAtIndex(_QP_FAILURES, status.GetAtIndex(_QP_FAILURES) + 1)
         discrete_state.get_mutable_vector(self._q_cmd_index).set_value(q_next)
