@@ -1,0 +1,390 @@
+"""Simulated instrument-state logger firmware: sensors, firmware loop and link, vectorised (DESIGN §3).
+
+The latency of each channel is not a parameter here: it emerges from the parts, as on the real board.
+
+Timeline (all firmware events run on the board clock, which has an offset and a drift against the host):
+
+- **Main loop** every 1/`link.rate_hz` (ex vivo 60 Hz, in vivo the BLE notification rate). Each
+  iteration reads the newest of each sensor and emits one packet stamped with the board time.
+- **ToF** ranges back to back every `tof.ranging_period_s`, integrating over `tof.timing_budget_s`, so a
+  range describes the middle of its integration window (budget/2 old when ready). The loop reads the
+  newest finished range at its next iteration and passes it through the firmware filter. Between reads
+  the filter output is held and re-sent, which adds half a ranging period on average (sample and hold).
+  Ex vivo: EMA α = 0.1 per 34 ms range, a first-order lag of T = −P/ln(1−α) ≈ 323 ms, plus the
+  integration and read/hold delays (≈ 17 + 17 ms) and the USB transfer. In vivo: a five-range moving
+  average, (5−1)/2·20 ms = 40 ms, plus 10 ms integration and 10 ms sample and hold.
+- **IMU** (BNO085 rotation vector) publishes every `imu.report_period_s` an attitude that is
+  `imu.fusion_delay_s` old; the loop sends the newest report (half a report period older on average).
+- **Hall** jaw: an ADC timer samples the WSH137 at 200 Hz into a ring buffer; the loop sends the mean of
+  the last `hall.window_samples` counts, whose group delay is (N−1)/2 ADC periods (ex vivo 30 samples:
+  72.5 ms; in vivo 16: 37.5 ms), plus half an ADC period of hold and the link: ≈ 79 / 43 ms.
+- **Link**: USB (the host polls each 1 ms frame) or BLE (a notification waits for the next connection
+  event and is resent after a CRC failure); the host adds one-sided scheduling jitter and stamps the
+  packet on arrival, in order. Some packets are lost.
+
+Noise is derived deterministically from each event's index (counter-based), so running the same
+firmware offline in one call or online in 5 ms chunks gives the same samples.
+
+`simulate_logger` is the offline entry point; `advance` is the chunked core used by the Drake system
+`lapdrake.systems.instrument_logger_model.InstrumentLoggerModel`.
+"""
+
+import dataclasses
+
+import numpy as np
+from scipy.signal import lfilter
+from scipy.spatial.transform import Rotation
+
+from lapdrake.contract import LOGGER_CHANNELS, LoggerChannelSamples
+from lapdrake.logger.params import LoggerParams
+
+GRAVITY_M_S2 = 9.81
+_BLOCK = 512          # counter-based noise: one generator per (seed, stream, index // _BLOCK).
+_INDEX_BIAS = 1 << 20  # keeps indices of events before the first loop iteration non-negative.
+_GYRO_DIFF_S = 0.001   # central difference for the board's angular velocity.
+_TOF_INTEGRATION_POINTS = 5
+
+# Noise streams.
+_S_ATT, _S_GYRO, _S_ACC, _S_TOF, _S_HALL, _S_JIT, _S_LOSS, _S_RETX, _S_CAM = range(9)
+
+
+def _noise_blocks(seed, stream, idx, draw):
+    idx = np.asarray(idx, dtype=np.int64) + _INDEX_BIAS
+    blocks = idx // _BLOCK
+    out = None
+    for b in np.unique(blocks):
+        vals = draw(np.random.default_rng([int(seed), stream, int(b)]))
+        if out is None:
+            out = np.empty((len(idx),) + vals.shape[1:])
+        m = blocks == b
+        out[m] = vals[idx[m] - b * _BLOCK]
+    if out is None:
+        out = np.empty((0,) + draw(np.random.default_rng(0)).shape[1:])
+    return out
+
+
+def counter_normal(seed, stream, idx, width=1):
+    """Standard normal draws (len(idx), width), a fixed function of (seed, stream, index)."""
+    return _noise_blocks(seed, stream, idx, lambda g: g.standard_normal((_BLOCK, width)))
+
+
+def counter_uniform(seed, stream, idx):
+    return _noise_blocks(seed, stream, idx, lambda g: g.random(_BLOCK))
+
+
+def counter_gamma(seed, stream, idx, shape):
+    return _noise_blocks(seed, stream, idx, lambda g: g.gamma(shape, 1.0, _BLOCK))
+
+
+# ---- ground truth ----------------------------------------------------------------------------------
+
+@dataclasses.dataclass(frozen=True)
+class Truth:
+    """The true instrument state against host time: trocar coordinates (roll unwrapped) and jaw 0..1."""
+
+    t: np.ndarray
+    roll: np.ndarray
+    depression: np.ndarray
+    heading: np.ndarray
+    depth: np.ndarray
+    jaw: np.ndarray
+
+    FIELDS = ("roll", "depression", "heading", "depth", "jaw")
+
+    def at(self, name: str, t) -> np.ndarray:
+        return np.interp(t, self.t, getattr(self, name))
+
+    def appended(self, t: float, state, keep_s: float) -> "Truth":
+        """A copy with one sample appended (roll unwrapped against the previous one), trimmed to keep_s."""
+        state = np.asarray(state, float)
+        roll = state[0]
+        if len(self.t):
+            prev = self.roll[-1]
+            roll = prev + (roll - prev + np.pi) % (2 * np.pi) - np.pi
+        values = [roll, *state[1:5]]
+        keep = self.t >= t - keep_s
+        return Truth(np.append(self.t[keep], t),
+                     *[np.append(getattr(self, f)[keep], v) for f, v in zip(self.FIELDS, values)])
+
+    @staticmethod
+    def empty() -> "Truth":
+        return Truth(*[np.zeros(0)] * 6)
+
+
+def rotations_from_trocar(roll, depression, heading) -> Rotation:
+    """R_WE of the tip frame for arrays of trocar angles (geometry.rotation_from_trocar, vectorised)."""
+    roll, depression, heading = (np.asarray(a, float) for a in (roll, depression, heading))
+    cd, sd, ch, sh = np.cos(depression), np.sin(depression), np.cos(heading), np.sin(heading)
+    z = np.stack([cd * ch, cd * sh, -sd], axis=-1)
+    h = np.stack([-sh, ch, np.zeros_like(sh)], axis=-1)
+    y_ref = np.cross(z, h)
+    x = np.cos(roll)[:, None] * h + np.sin(roll)[:, None] * y_ref
+    y = np.cross(z, x)
+    return Rotation.from_matrix(np.stack([x, y, z], axis=-1))
+
+
+def board_rotations(truth: Truth, t, imu_params) -> Rotation:
+    """R_WB of the board at host times t: the tip frame turned by the mount roll, heading drifted."""
+    R_WE = rotations_from_trocar(truth.at("roll", t), truth.at("depression", t), truth.at("heading", t))
+    R_EB = Rotation.from_rotvec([0.0, 0.0, imu_params.mount_roll_rad])
+    drift = Rotation.from_rotvec(np.outer(imu_params.heading_drift_rad_s * np.asarray(t), [0, 0, 1.0]))
+    return drift * R_WE * R_EB
+
+
+# ---- Hall sensor ----------------------------------------------------------------------------------
+
+def hall_volts(aperture, hall) -> np.ndarray:
+    """WSH137 output for a jaw aperture (before noise and ADC)."""
+    gap = hall.gap_closed_m + np.asarray(aperture, float) * hall.travel_m
+    field = hall.field_closed_gauss * (hall.gap_closed_m / gap) ** 3
+    return hall.supply_v / 2 + hall.sensitivity_v_per_gauss * field
+
+
+def hall_counts(volts, hall) -> np.ndarray:
+    full = 2 ** hall.adc_bits - 1
+    return np.clip(np.round(np.asarray(volts) / hall.supply_v * full), 0, full)
+
+
+def hall_aperture_from_counts(counts, hall) -> np.ndarray:
+    """The firmware's inversion of the field model (its calibration), clipped to 0..1."""
+    volts = np.asarray(counts, float) / (2 ** hall.adc_bits - 1) * hall.supply_v
+    field = np.maximum((volts - hall.supply_v / 2) / hall.sensitivity_v_per_gauss, 1e-3)
+    gap = hall.gap_closed_m * np.cbrt(hall.field_closed_gauss / field)
+    return np.clip((gap - hall.gap_closed_m) / hall.travel_m, 0.0, 1.0)
+
+
+# ---- firmware state and the chunked core ----------------------------------------------------------
+
+@dataclasses.dataclass(frozen=True)
+class FirmwareState:
+    """Everything the firmware and link carry from one chunk to the next (board-clock phases fixed)."""
+
+    seed: int
+    tick0_board_s: float      # board time of main-loop iteration 0
+    tof0_board_s: float       # board time at which range 0 starts integrating
+    imu0_board_s: float       # board time of IMU report 0
+    adc0_board_s: float       # board time of ADC sample 0
+    ce0_board_s: float        # board time of BLE connection event 0
+    next_tick: int = 0
+    last_tof_read: int = -(1 << 30)
+    tof_memory: tuple = ()    # EMA: (y,); moving average: the last N−1 ranges
+    tof_output: float = float("nan")
+    next_adc: int = 0
+    hall_memory: tuple = ()   # the last window−1 ADC counts
+    hall_output: float = float("nan")
+    last_host_s: float = -np.inf
+
+
+def board_time(params: LoggerParams, t_host):
+    c = params.clock
+    return c.offset_s + (1.0 + c.drift_ppm * 1e-6) * np.asarray(t_host, float)
+
+
+def host_time_of_board(params: LoggerParams, b):
+    c = params.clock
+    return (np.asarray(b, float) - c.offset_s) / (1.0 + c.drift_ppm * 1e-6)
+
+
+def initial_state(params: LoggerParams, seed: int, t_start_s: float) -> FirmwareState:
+    """Board boot at host time t_start_s with random phases of the loop, ranging, hub, ADC and radio."""
+    g = np.random.default_rng([int(seed), 99])
+    b0 = float(board_time(params, t_start_s))
+    u = g.random(5)
+    return FirmwareState(
+        seed=int(seed),
+        tick0_board_s=b0 + u[0] / params.link.rate_hz,
+        tof0_board_s=b0 + u[1] * params.tof.ranging_period_s,
+        imu0_board_s=b0 + u[2] * params.imu.report_period_s,
+        adc0_board_s=b0 + u[3] / params.hall.sample_rate_hz,
+        ce0_board_s=b0 + u[4] * params.link.frame_s)
+
+
+@dataclasses.dataclass(frozen=True)
+class Packets:
+    """What arrived at the host from one chunk: one row per delivered packet, in arrival order."""
+
+    host_s: np.ndarray
+    board_s: np.ndarray
+    imu: np.ndarray       # (n, 10) qw qx qy qz gx gy gz ax ay az
+    tof: np.ndarray       # (n, 1) range_m (NaN before the first range)
+    hall: np.ndarray      # (n, 2) aperture, raw_adc
+
+    def __len__(self):
+        return len(self.host_s)
+
+    def samples(self) -> dict:
+        """A dict of contract.LoggerChannelSamples (ToF rows before the first range are left out)."""
+        ok = np.isfinite(self.tof[:, 0])
+        return {
+            "imu": LoggerChannelSamples(self.host_s, self.board_s, self.imu),
+            "tof": LoggerChannelSamples(self.host_s[ok], self.board_s[ok], self.tof[ok]),
+            "hall": LoggerChannelSamples(self.host_s, self.board_s, self.hall),
+        }
+
+
+def _imu_values(params, state, truth, b_tick):
+    imu = params.imu
+    j = np.floor((b_tick - imu.read_time_s - state.imu0_board_s) / imu.report_period_s).astype(np.int64)
+    t_att = host_time_of_board(params, state.imu0_board_s + j * imu.report_period_s) - imu.fusion_delay_s
+    R_WB = board_rotations(truth, t_att, imu)
+    noise = Rotation.from_rotvec(imu.attitude_noise_std_rad * counter_normal(state.seed, _S_ATT, j, 3))
+    q_xyzw = (R_WB * noise).as_quat()
+    q = np.column_stack([q_xyzw[:, 3], q_xyzw[:, :3]])
+    q *= np.where(q[:, :1] < 0, -1.0, 1.0)
+    if imu.quaternion_quantum > 0:
+        q = np.round(q / imu.quaternion_quantum) * imu.quaternion_quantum
+    h = _GYRO_DIFF_S
+    w_W = (board_rotations(truth, t_att + h, imu) * board_rotations(truth, t_att - h, imu).inv()
+           ).as_rotvec() / (2 * h)
+    w_B = R_WB.inv().apply(w_W) + imu.gyro_noise_std_rad_s * counter_normal(state.seed, _S_GYRO, j, 3)
+    f_B = R_WB.inv().apply(np.tile([0.0, 0.0, GRAVITY_M_S2], (len(j), 1)))
+    f_B += imu.accel_noise_std_m_s2 * counter_normal(state.seed, _S_ACC, j, 3)
+    return np.column_stack([q, w_B, f_B])
+
+
+def _tof_filter(tof, memory, x):
+    """Runs the firmware filter over new ranges x; returns (outputs, new memory)."""
+    if len(x) == 0:
+        return np.zeros(0), memory
+    if tof.filter == "ema":
+        a = tof.ema_alpha
+        y_prev = memory[0] if memory else x[0]  # the firmware seeds the EMA with its first range.
+        y, _ = lfilter([a], [1.0, -(1.0 - a)], x, zi=[(1.0 - a) * y_prev])
+        return y, (float(y[-1]),)
+    if tof.filter == "moving_average":
+        n = int(tof.moving_average_samples)
+        hist = np.concatenate([np.asarray(memory, float), x])
+        c = np.concatenate([[0.0], np.cumsum(hist)])
+        end = np.arange(len(memory) + 1, len(hist) + 1)
+        start = np.maximum(end - n, 0)
+        y = (c[end] - c[start]) / (end - start)
+        return y, tuple(hist[-(n - 1):]) if n > 1 else ()
+    if tof.filter == "none":
+        return np.asarray(x, float), ()
+    raise ValueError(f"unknown ToF firmware filter {tof.filter!r}")
+
+
+def _tof_values(params, state, truth, b_tick):
+    tof = params.tof
+    P = tof.ranging_period_s
+    m = np.floor((b_tick - tof.read_time_s - state.tof0_board_s - tof.timing_budget_s) / P
+                 ).astype(np.int64)
+    newest = np.maximum.accumulate(np.concatenate([[state.last_tof_read], m]))
+    is_read = m > newest[:-1]
+    reads = m[is_read]
+    # The range integrates the true board-to-trocar distance over its timing budget.
+    frac = (np.arange(_TOF_INTEGRATION_POINTS) + 0.5) / _TOF_INTEGRATION_POINTS
+    b_int = state.tof0_board_s + reads[:, None] * P + frac[None, :] * tof.timing_budget_s
+    depth = truth.at("depth", host_time_of_board(params, b_int)).mean(axis=1) if len(reads) else np.zeros(0)
+    r_true = params.shaft_length_m - depth
+    r = tof.range_scale * r_true + tof.range_offset_m
+    r = r + tof.noise_std_m * counter_normal(state.seed, _S_TOF, reads)[:, 0]
+    if tof.quantum_m > 0:
+        r = np.round(r / tof.quantum_m) * tof.quantum_m
+    y, memory = _tof_filter(tof, state.tof_memory, r)
+    idx = np.cumsum(is_read) - 1
+    out = np.where(idx >= 0, y[np.maximum(idx, 0)] if len(y) else state.tof_output, state.tof_output)
+    last_read = int(newest[-1]) if len(m) else state.last_tof_read
+    output = float(y[-1]) if len(y) else state.tof_output
+    return out[:, None], dict(last_tof_read=last_read, tof_memory=memory, tof_output=output)
+
+
+def _hall_values(params, state, truth, b_tick):
+    hall = params.hall
+    fs = hall.sample_rate_hz
+    n_tick = np.floor((b_tick - state.adc0_board_s) * fs).astype(np.int64)
+    n_last = int(n_tick[-1])
+    n = np.arange(state.next_adc, n_last + 1)
+    t_adc = host_time_of_board(params, state.adc0_board_s + n / fs)
+    volts = hall_volts(truth.at("jaw", t_adc), hall)
+    volts = volts + hall.noise_std_v * counter_normal(state.seed, _S_HALL, n)[:, 0]
+    counts = hall_counts(volts, hall)
+    N = int(hall.window_samples)
+    hist = np.concatenate([np.asarray(state.hall_memory, float), counts])
+    c = np.concatenate([[0.0], np.cumsum(hist)])
+    end = np.arange(len(state.hall_memory) + 1, len(hist) + 1)
+    start = np.maximum(end - N, 0)
+    mean_counts = (c[end] - c[start]) / np.maximum(end - start, 1)
+    k = n_tick - state.next_adc  # index into this chunk's new samples
+    out = np.where(k >= 0, mean_counts[np.clip(k, 0, max(len(n) - 1, 0))] if len(n) else
+                   state.hall_output, state.hall_output)
+    values = np.column_stack([hall_aperture_from_counts(out, hall), out])
+    updates = dict(next_adc=max(state.next_adc, n_last + 1),
+                   hall_memory=tuple(hist[-(N - 1):]) if N > 1 else (),
+                   hall_output=float(mean_counts[-1]) if len(n) else state.hall_output)
+    return values, updates
+
+
+def _arrivals(params, state, ticks, b_tick, t_tick):
+    link = params.link
+    if link.kind == "usb":
+        leave = np.ceil(t_tick / link.frame_s) * link.frame_s
+    elif link.kind == "ble":
+        n = np.ceil((b_tick - state.ce0_board_s) / link.frame_s)
+        if link.retransmit_probability > 0:
+            u = counter_uniform(state.seed, _S_RETX, ticks)
+            n = n + np.floor(np.log(np.maximum(u, 1e-300)) / np.log(link.retransmit_probability))
+        leave = host_time_of_board(params, state.ce0_board_s + n * link.frame_s)
+    else:
+        raise ValueError(f"unknown link kind {link.kind!r}")
+    jitter = counter_gamma(state.seed, _S_JIT, ticks, link.jitter_shape) * (link.jitter_mean_s /
+                                                                           link.jitter_shape)
+    arrive = leave + link.min_delay_s + jitter
+    delivered = counter_uniform(state.seed, _S_LOSS, ticks) >= link.loss_probability
+    return arrive, delivered
+
+
+def advance(params: LoggerParams, state: FirmwareState, truth: Truth, t_until_s: float
+            ) -> tuple[FirmwareState, Packets]:
+    """Runs every main-loop iteration with host time ≤ t_until_s not yet run.
+
+    `truth` must cover the lookback of those iterations (a few ranging periods). Returns the new state
+    and the packets those iterations send, with their host arrival stamps (which may lie after
+    t_until_s; the caller delivers them when their time comes).
+    """
+    P = 1.0 / params.link.rate_hz
+    last = int(np.floor((float(board_time(params, t_until_s)) - state.tick0_board_s) / P))
+    ticks = np.arange(state.next_tick, last + 1, dtype=np.int64)
+    if len(ticks) == 0:
+        empty = np.zeros((0,))
+        return state, Packets(empty, empty, np.zeros((0, 10)), np.zeros((0, 1)), np.zeros((0, 2)))
+    b_tick = state.tick0_board_s + ticks * P
+    t_tick = host_time_of_board(params, b_tick)
+    imu = _imu_values(params, state, truth, b_tick)
+    tof, tof_updates = _tof_values(params, state, truth, b_tick)
+    hall, hall_updates = _hall_values(params, state, truth, b_tick)
+    arrive, delivered = _arrivals(params, state, ticks, b_tick, t_tick)
+    host = np.maximum.accumulate(np.concatenate([[state.last_host_s], arrive[delivered]]))[1:]
+    new_state = dataclasses.replace(
+        state, next_tick=int(ticks[-1]) + 1, **tof_updates, **hall_updates,
+        last_host_s=float(host[-1]) if len(host) else state.last_host_s)
+    packets = Packets(host, b_tick[delivered], imu[delivered], tof[delivered], hall[delivered])
+    return new_state, packets
+
+
+# Longest look back into the truth that one loop iteration needs (ToF integration + IMU report).
+def lookback_s(params: LoggerParams) -> float:
+    return (params.tof.timing_budget_s + 2 * params.tof.ranging_period_s + params.imu.report_period_s
+            + params.imu.fusion_delay_s + 2 / params.link.rate_hz + 0.02)
+
+
+def simulate_logger(t_truth, roll, depression, heading, depth, jaw, params: LoggerParams,
+                    rng: np.random.Generator) -> dict:
+    """Runs the logger over a whole ground-truth recording (host time t_truth, seconds).
+
+    roll, depression, heading (rad), depth (m, trocar to tip) and jaw (0..1) are sampled at t_truth;
+    roll may be wrapped or unwrapped. Returns {"imu", "tof", "hall"} → contract.LoggerChannelSamples,
+    stamped with host arrival time and board time. The board boots at t_truth[0] with random phases
+    drawn from rng; sensor noise, jitter and loss follow from one seed drawn from rng.
+    """
+    t = np.asarray(t_truth, float)
+    truth = Truth(t, np.unwrap(np.asarray(roll, float)), *(np.asarray(a, float) for a in
+                                                            (depression, heading, depth, jaw)))
+    seed = int(rng.integers(0, 2 ** 31 - 1))
+    state = initial_state(params, seed, t[0])
+    _, packets = advance(params, state, truth, t[-1])
+    return packets.samples()
+
+
+def channel_width(name: str) -> int:
+    return len(LOGGER_CHANNELS[name])
