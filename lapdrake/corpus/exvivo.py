@@ -213,7 +213,8 @@ def write_exvivo_session(folder: str | Path, episodes: list[Episode], video_fram
                            "boundaries_s": [float(b) for b in ep.phase_boundaries_s]})
         if video_frames and ep.name in video_frames:
             write_mp4(folder / video, video_frames[ep.name], fps)
-        elif ep.video_path is not None and Path(ep.video_path).exists():
+        elif ep.video_path is not None and Path(ep.video_path).exists() and \
+                Path(ep.video_path).resolve() != (folder / video).resolve():
             shutil.copyfile(ep.video_path, folder / video)
     (folder / "clips.jsonl").write_text("".join(json.dumps(c) + "\n" for c in clips))
     (folder / "phases.jsonl").write_text("".join(json.dumps(p) + "\n" for p in phases))

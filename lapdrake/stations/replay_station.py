@@ -1,7 +1,5 @@
 """ReplayStation: plays a recorded Episode on the station port contract, at the recorded times."""
 
-from __future__ import annotations
-
 import dataclasses
 from pathlib import Path
 
@@ -141,3 +139,12 @@ def make_replay_station(config: ReplayStationConfig) -> ReplayStation:
     from lapdrake.corpus.discover import load_episode
     episode = load_episode(Path(config.episode_path), config.episode or None)
     return ReplayStation(episode, video=config.video, logger_buffer_s=config.logger_buffer_s)
+
+
+def load_replay_station_config(filename: str | Path) -> ReplayStationConfig:
+    """The `scenario.station` section of a replay scenario file (unknown keys are rejected)."""
+    import yaml
+    from pydrake.common.yaml import yaml_load_typed
+
+    station = yaml.safe_load(Path(filename).read_text())["scenario"]["station"]
+    return yaml_load_typed(schema=ReplayStationConfig, data=yaml.safe_dump(station))

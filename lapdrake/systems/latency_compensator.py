@@ -112,8 +112,9 @@ class LatencyCompensator(LeafSystem):
     in the Context. It then emits the newest queued frame whose channels can be read at the frame's
     query times (lapdrake.corpus.align: attitude at t_img − 17 ms, depth at t_img + 307 ms, jaw at
     t_img + 37 ms with the ex-vivo table), as a CompensatedObservation on `observation` (abstract state,
-    so it holds between frames). `newest_sample_age_s` is the time since the older of the two loggers'
-    newest samples, for stale-data handling. Logger host times must be on the diagram's clock.
+    so it holds between frames). `newest_sample_age_s` is the time since the newest sample of the most
+    silent channel of either logger (inf when a channel has none), for stale-data handling. Logger host
+    times must be on the diagram's clock.
     """
 
     def __init__(self, latency_table: LatencyTable, params: LatencyCompensatorParams = LatencyCompensatorParams()):
@@ -180,5 +181,6 @@ class LatencyCompensator(LeafSystem):
         output.set_value(context.get_abstract_state(self._state).get_value().observation)
 
     def _calc_age(self, context, output: BasicVector):
-        newest = min(port.Eval(context).newest_host_time_s() for port in self._loggers)
+        newest = min(c.host_time_s[-1] if len(c) else -np.inf
+                     for port in self._loggers for c in port.Eval(context).channels.values())
         output.SetAtIndex(0, context.get_time() - newest)

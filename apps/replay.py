@@ -1,0 +1,134 @@
+"""`lapdrake replay PATH`: recorded episodes through the latency compensator, to training pairs or Meshcat.
+
+PATH is an in-vivo episode folder, an ex-vivo session folder, or a directory of either. Each episode is
+read, checked by the quality filters (DESIGN §9) and, with `--export OUT`, written as OUT/<episode>.npz
+(lapdrake.corpus.export). With `--meshcat` it is played through ReplayStation → LatencyCompensator and both
+instruments' reconstructed shafts are drawn through their trocars. Bad episodes are reported with the
+reason and skipped; the batch goes on.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from lapdrake.contract import ARMS
+from lapdrake.corpus.align import AlignParams
+from lapdrake.corpus.discover import episode_sources
+from lapdrake.corpus.episode import CorpusError, Episode
+from lapdrake.corpus.export import export_episode, export_path, params_for_episode
+from lapdrake.corpus.quality import check_episode
+from lapdrake.latency import LatencyTable, default_latency_table, load_latency_table
+
+# Where the replayed shafts are drawn: the demonstration trocars are not registered (labels do not need
+# them), so each arm gets a nominal one.
+DISPLAY_TROCARS_W = {"left": np.array([0.0, -0.06, 0.12]), "right": np.array([0.0, 0.06, 0.12])}
+SHAFT_RADIUS_M = 0.0025
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("path", type=Path, help="episode folder, ex-vivo session folder, or a directory of them")
+    parser.add_argument("--latency", type=Path, default=None,
+                        help="latency table YAML (default: diagrams/latency_<generation>.yaml values)")
+    parser.add_argument("--export", type=Path, default=None, metavar="OUT",
+                        help="write OUT/<episode>.npz training pairs")
+    parser.add_argument("--meshcat", action="store_true", help="play each episode in Meshcat")
+    parser.add_argument("--invert-lag", action="store_true",
+                        help="undo first-order channel lags before shifting (beyond the paper)")
+    parser.add_argument("--realtime", type=float, default=1.0, help="Meshcat playback rate")
+    parser.add_argument("--no-video", action="store_true", help="do not decode the endoscope video")
+
+
+def replay_in_meshcat(episode: Episode, table: LatencyTable, meshcat, align: AlignParams = AlignParams(),
+                      realtime_rate: float = 1.0, video: bool = True) -> int:
+    """Plays an episode through ReplayStation → LatencyCompensator and draws the shafts; returns frames shown."""
+    from pydrake.geometry import Cylinder, Rgba, Sphere
+    from pydrake.math import RigidTransform
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import DiagramBuilder
+
+    from lapdrake.geometry import rotation_from_trocar
+    from lapdrake.stations.replay_station import ReplayStation
+    from lapdrake.systems.latency_compensator import LatencyCompensator
+
+    builder = DiagramBuilder()
+    station = builder.AddSystem(ReplayStation(episode, video=video))
+    params = params_for_episode(episode, align=align)
+    compensator = builder.AddSystem(LatencyCompensator(table, params))
+    for port in ("endoscope_image", "left_logger", "right_logger"):
+        builder.Connect(station.GetOutputPort(port), compensator.GetInputPort(port))
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    context = simulator.get_mutable_context()
+    for port in range(station.num_input_ports()):
+        station.get_input_port(port).FixValue(station.GetMyContextFromRoot(context),
+                                              np.zeros(station.get_input_port(port).size()))
+    simulator.set_target_realtime_rate(realtime_rate)
+    colors = {"left": Rgba(0.2, 0.6, 0.9, 1.0), "right": Rgba(0.9, 0.5, 0.2, 1.0)}
+    for i, arm in enumerate(ARMS):
+        meshcat.SetObject(f"/replay/{arm}/shaft", Cylinder(SHAFT_RADIUS_M, params.shaft_length_m[i]), colors[arm])
+        meshcat.SetObject(f"/replay/{arm}/trocar", Sphere(0.006), Rgba(0.5, 0.5, 0.5, 0.6))
+        meshcat.SetTransform(f"/replay/{arm}/trocar", RigidTransform(DISPLAY_TROCARS_W[arm]))
+    observation_port = compensator.GetOutputPort("observation")
+    shown, last = 0, -1
+    for t in station.frame_times_s():
+        simulator.AdvanceTo(float(t) + 1.5 * params.update_period_s)
+        obs = observation_port.Eval(compensator.GetMyContextFromRoot(context))
+        if obs.frame_index == last or not obs.valid:
+            continue
+        last = obs.frame_index
+        for i, arm in enumerate(ARMS):
+            roll, depression, heading, depth = obs.tip_state[i]
+            R_WE = rotation_from_trocar(roll, depression, heading)
+            s_W = R_WE.col(2)
+            # The shaft spans board (depth − ℓ along s) to tip (depth along s) about the trocar.
+            center = DISPLAY_TROCARS_W[arm] + (depth - 0.5 * params.shaft_length_m[i]) * s_W
+            meshcat.SetTransform(f"/replay/{arm}/shaft", RigidTransform(R_WE, center))
+        shown += 1
+    return shown
+
+
+def run(args) -> int:
+    try:
+        sources = episode_sources(args.path)
+    except CorpusError as e:
+        print(f"replay: {e}", file=sys.stderr)
+        return 1
+    if not sources:
+        print(f"replay: no episodes under {args.path}", file=sys.stderr)
+        return 1
+    table_file = load_latency_table(args.latency) if args.latency else None
+    align = AlignParams(invert_lag=args.invert_lag)
+    meshcat = None
+    if args.meshcat:
+        from pydrake.geometry import StartMeshcat
+        meshcat = StartMeshcat()
+    from tqdm import tqdm
+
+    done, skipped = 0, []
+    start = time.perf_counter()
+    for source in tqdm(sources, desc="replay", unit="episode", file=sys.stderr):
+        try:
+            episode = source.load()
+            report = check_episode(episode)
+            if not report.ok:
+                skipped.append((source.name, str(report)))
+                continue
+            table = table_file or default_latency_table(episode.generation)
+            if args.export is not None:
+                export_episode(episode, table, export_path(args.export, source.name),
+                               params_for_episode(episode, align=align))
+            if meshcat is not None:
+                replay_in_meshcat(episode, table, meshcat, align, args.realtime, video=not args.no_video)
+            done += 1
+        except Exception as e:  # A bad episode must never end the batch: report it and go on.
+            skipped.append((source.name, f"{type(e).__name__}: {e}" if not isinstance(e, CorpusError) else str(e)))
+    for name, reason in skipped:
+        print(f"skipped {name}: {reason}")
+    print(f"replayed {done} of {len(sources)} episodes in {time.perf_counter() - start:.2f} s"
+          + (f", exported to {args.export}" if args.export is not None else ""))
+    return 0
