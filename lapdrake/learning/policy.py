@@ -1,0 +1,177 @@
+"""The diffusion policy: one class, variants by config.
+
+    condition = [encoder(frame_k) for the n_obs frames, normalised obs history (n_obs x 8),
+                 phase embedding (a linear map of the ordinal's thermometer code [p>=1, p>=2, p>=3]),
+                 normalised timing channels (phase fraction, time to boundary)]
+    eps       = ConditionalUnet1D(noisy normalised chunk (16 x 11), diffusion step, condition)
+
+Trained with the DDPM epsilon loss; sampled with 8 DDIM steps (see `diffusion.py`). The normaliser is a
+submodule, so `state_dict()` carries it; `load_policy` rebuilds a policy from a checkpoint alone.
+"""
+
+from __future__ import annotations
+
+import collections
+import os
+import typing
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from lapdrake import contract
+from lapdrake.learning.config import PolicyConfig, config_from_yaml
+from lapdrake.learning.dataset import (ACTION_DIM, NUM_PHASES, OBS_DIM, TIMING_DIM, Normalizer,
+                                       resize_rgb)
+from lapdrake.learning.diffusion import NoiseSchedule
+from lapdrake.learning.encoders import build_encoder
+from lapdrake.learning.unet import ConditionalUnet1D
+
+CHECKPOINT_FORMAT = "lapdrake.policy/1"
+
+
+def phase_thermometer(phase: torch.Tensor) -> torch.Tensor:
+    """Ordinal code of the phase: (B,) -> (B, NUM_PHASES - 1) with entry k = [phase >= k + 1]."""
+    phase = torch.as_tensor(phase).round().clamp(0, NUM_PHASES - 1)
+    levels = torch.arange(1, NUM_PHASES, device=phase.device, dtype=phase.dtype)
+    return (phase[:, None] >= levels[None, :]).float()
+
+
+def random_shift(images: torch.Tensor, pad: int) -> torch.Tensor:
+    """Translates each image (N, C, H, W) by up to `pad` pixels (replicate padding), torch's global RNG."""
+    if pad <= 0:
+        return images
+    n, _, h, w = images.shape
+    padded = F.pad(images, (pad, pad, pad, pad), mode="replicate")
+    offsets = torch.randint(0, 2 * pad + 1, (n, 2))
+    return torch.stack([padded[i, :, dy:dy + h, dx:dx + w] for i, (dy, dx) in enumerate(offsets.tolist())])
+
+
+class DiffusionPolicy(nn.Module):
+    def __init__(self, config: PolicyConfig, normalizer: typing.Optional[Normalizer] = None,
+                 load_weights: bool = True):
+        super().__init__()
+        self.config = config
+        self.encoder = build_encoder(config.encoder, load_weights=load_weights)
+        self.normalizer = normalizer if normalizer is not None else Normalizer()
+        self.phase_embed = nn.Linear(NUM_PHASES - 1, config.unet.phase_embed_dim)
+        n_obs = config.data.n_obs
+        cond_dim = n_obs * (config.encoder.feature_dim + OBS_DIM) + config.unet.phase_embed_dim + TIMING_DIM
+        self.unet = ConditionalUnet1D(ACTION_DIM, cond_dim, config.unet.down_dims, config.unet.kernel_size,
+                                      config.unet.n_groups, config.unet.step_embed_dim)
+        self.noise = NoiseSchedule(config.diffusion.num_train_timesteps, config.diffusion.num_inference_steps,
+                                   config.diffusion.clip_sample)
+
+    # -- conditioning ------------------------------------------------------------------------------
+
+    def encode_images(self, images: torch.Tensor, augment: bool = False) -> torch.Tensor:
+        """(B, n_obs, 3, H, W) uint8 or [0, 1] float -> (B, n_obs, feature_dim)."""
+        b, n = images.shape[:2]
+        flat = images.reshape(b * n, *images.shape[2:])
+        if augment:
+            flat = random_shift(flat.float() / 255.0 if flat.dtype == torch.uint8 else flat,
+                                self.config.data.random_shift_px)
+        return self.encoder(flat).reshape(b, n, -1)
+
+    def condition(self, features: torch.Tensor, obs: torch.Tensor, phase: torch.Tensor,
+                  timing: torch.Tensor) -> torch.Tensor:
+        b = features.shape[0]
+        obs_n = self.normalizer.normalize("obs", obs.float()).reshape(b, -1)
+        timing_n = self.normalizer.normalize("timing", timing.float())
+        return torch.cat([features.reshape(b, -1).float(), obs_n,
+                          self.phase_embed(phase_thermometer(phase.to(features.device))), timing_n], dim=-1)
+
+    # -- training ----------------------------------------------------------------------------------
+
+    def loss(self, batch: dict) -> torch.Tensor:
+        device = self.normalizer.actions_offset.device
+        images = batch["images"].to(device)
+        features = self.encode_images(images, augment=self.training)
+        cond = self.condition(features, batch["obs"].to(device), batch["phase"].to(device),
+                              batch["timing"].to(device))
+        x0 = self.normalizer.normalize("actions", batch["actions"].to(device).float())
+        noise = torch.randn(x0.shape).to(device)
+        t = torch.randint(0, self.noise.num_train_timesteps, (x0.shape[0],)).to(device)
+        eps = self.unet(self.noise.add_noise(x0, noise, t), t, cond)
+        return F.mse_loss(eps.float(), noise)
+
+    # -- inference ---------------------------------------------------------------------------------
+
+    @torch.no_grad()
+    def sample_from_condition(self, cond: torch.Tensor, generator: typing.Optional[torch.Generator] = None
+                              ) -> torch.Tensor:
+        """Normalised chunks (B, 16, 11) from conditions (B, C)."""
+        shape = (cond.shape[0], contract.CHUNK_LENGTH, ACTION_DIM)
+        return self.noise.sample(lambda x, t: self.unet(x, t, cond), shape, generator, device=cond.device)
+
+    @torch.no_grad()
+    def predict_actions(self, images, obs, phase, timing, generator=None) -> torch.Tensor:
+        """Raw (unnormalised) chunks (B, 16, 11) for a batch of observation windows."""
+        device = self.normalizer.actions_offset.device
+        features = self.encode_images(torch.as_tensor(images).to(device))
+        cond = self.condition(features, torch.as_tensor(obs).to(device), torch.as_tensor(phase).to(device),
+                              torch.as_tensor(timing).to(device))
+        return self.normalizer.unnormalize("actions", self.sample_from_condition(cond, generator))
+
+
+def load_checkpoint(path: str | os.PathLike, map_location="cpu") -> dict:
+    checkpoint = torch.load(path, map_location=map_location, weights_only=False)
+    if checkpoint.get("format") != CHECKPOINT_FORMAT:
+        raise ValueError(f"{path}: not a lapdrake policy checkpoint (format {checkpoint.get('format')!r})")
+    return checkpoint
+
+
+def policy_from_checkpoint(checkpoint: dict, weights: str = "ema", device="cpu") -> DiffusionPolicy:
+    config = config_from_yaml(checkpoint["config_yaml"], PolicyConfig)
+    policy = DiffusionPolicy(config, load_weights=False)
+    policy.load_state_dict(checkpoint[weights], strict=True)
+    return policy.to(device).eval()
+
+
+def load_policy(path: str | os.PathLike, device="cpu", weights: str = "ema") -> DiffusionPolicy:
+    """The policy of a checkpoint (EMA weights by default), in eval mode, from the file alone."""
+    return policy_from_checkpoint(load_checkpoint(path), weights, device)
+
+
+class PolicyRunner:
+    """One policy step, observation -> chunk, as the PolicySystem and the latency benchmark run it.
+
+    Frames arrive as (capture_time_s, rgb) of any size and are resized to the encoder input. Image
+    features are cached per capture time (the frame at t - obs_dt was already encoded one step earlier),
+    which halves the encoder cost at 10 Hz; it does not change the result.
+    """
+
+    def __init__(self, policy: DiffusionPolicy, device=None, cache_size: int = 8):
+        self.policy = policy.eval()
+        self.device = torch.device(device) if device else policy.normalizer.actions_offset.device
+        self.policy.to(self.device)
+        self.config = policy.config
+        self._cache: collections.OrderedDict = collections.OrderedDict()
+        self._cache_size = cache_size
+
+    def _features(self, frames) -> torch.Tensor:
+        data = self.config.data
+        missing = [(t, rgb) for t, rgb in frames if t not in self._cache]
+        if missing:
+            batch = np.stack([resize_rgb(rgb, data.image_height, data.image_width) for _, rgb in missing])
+            images = torch.from_numpy(batch).permute(0, 3, 1, 2).to(self.device)
+            features = self.policy.encoder(images)
+            for (t, _), f in zip(missing, features):
+                self._cache[t] = f
+                self._cache.move_to_end(t)
+            while len(self._cache) > self._cache_size:
+                self._cache.popitem(last=False)
+        return torch.stack([self._cache[t] for t, _ in frames])
+
+    @torch.no_grad()
+    def __call__(self, frames: typing.Sequence[tuple[float, np.ndarray]], obs_history: np.ndarray,
+                 phase: float, timing: typing.Sequence[float], seed: int = 0) -> np.ndarray:
+        """frames: n_obs (capture_time_s, rgb) oldest first; obs_history (n_obs, 8); -> (16, 11)."""
+        features = self._features(frames)[None]
+        obs = torch.as_tensor(np.asarray(obs_history, np.float32)[None], device=self.device)
+        cond = self.policy.condition(features, obs, torch.tensor([float(phase)], device=self.device),
+                                     torch.as_tensor(np.asarray(timing, np.float32)[None], device=self.device))
+        generator = torch.Generator(device="cpu").manual_seed(int(seed))
+        normalized = self.policy.sample_from_condition(cond, generator)
+        return self.policy.normalizer.unnormalize("actions", normalized)[0].cpu().numpy()
