@@ -1,0 +1,111 @@
+"""InstrumentLoggerModel: the simulated instrument-state logger of one arm (DESIGN §3)."""
+
+import dataclasses
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import LeafSystem
+
+from lapdrake.contract import LOGGER_CHANNELS, LoggerBuffer
+from lapdrake.logger import firmware
+from lapdrake.logger.params import LoggerParams, load_logger_params
+
+
+@dataclasses.dataclass(frozen=True)
+class _ModelState:
+    """The whole abstract state: firmware and link, recent truth, packets in flight, the host buffer."""
+
+    firmware: firmware.FirmwareState
+    truth: firmware.Truth
+    in_flight: firmware.Packets
+    buffer: LoggerBuffer
+
+
+def _concatenate(a: firmware.Packets, b: firmware.Packets) -> firmware.Packets:
+    return firmware.Packets(*[np.concatenate([getattr(a, f.name), getattr(b, f.name)])
+                              for f in dataclasses.fields(firmware.Packets)])
+
+
+def _take(p: firmware.Packets, mask) -> firmware.Packets:
+    return firmware.Packets(*[getattr(p, f.name)[mask] for f in dataclasses.fields(firmware.Packets)])
+
+
+def _empty_packets() -> firmware.Packets:
+    z = np.zeros(0)
+    return firmware.Packets(z, z, np.zeros((0, 10)), np.zeros((0, 1)), np.zeros((0, 2)))
+
+
+class InstrumentLoggerModel(LeafSystem):
+    """The logger on one instrument: IMU, ToF and Hall sensors, their firmware, the link and host stamps.
+
+    .. pydrake_system::
+
+        name: InstrumentLoggerModel
+        input_ports:
+        - instrument_state
+        output_ports:
+        - logger
+
+    `instrument_state` is the true [roll, depression, heading, depth_m, jaw_aperture] of the instrument
+    (trocar coordinates about its trocar, jaw 0..1; InstrumentStateSensor). `logger` is the
+    contract.LoggerBuffer a station publishes as `{arm}_logger`: per channel ("imu", "tof", "hall") the
+    samples that have *arrived at the host* by the context time, with host and board stamps, the newest
+    `buffer_duration_s` of them.
+
+    A periodic unrestricted update at `update_period_s` (default 5 ms, the 200 Hz Hall ADC rate) samples
+    the input into a short truth history and runs `lapdrake.logger.firmware.advance` over the firmware
+    events since the last update: the main loop, ToF ranging and its filter, IMU reports, ADC samples and
+    the link. So every latency (ToF filter lag, jaw averaging, IMU fusion, link) emerges from the firmware
+    model exactly as in the offline `simulate_logger`; noise is a function of the seed and the event
+    index, so the same seed gives the same samples in both. Packets whose host arrival lies after the
+    context time wait in the state until it comes. Everything lives in one abstract state value; the
+    output depends on that state only.
+    """
+
+    def __init__(self, params: LoggerParams | str = "invivo", seed: int = 0,
+                 buffer_duration_s: float = 2.0, update_period_s: float = 0.005,
+                 start_time_s: float = 0.0):
+        super().__init__()
+        if isinstance(params, str):
+            params = load_logger_params(generation=params)
+        self._params = params
+        self._update_period_s = float(update_period_s)
+        self._capacity = int(np.ceil(buffer_duration_s * params.link.rate_hz)) + 1
+        self._history_s = firmware.lookback_s(params) + 2 * update_period_s
+        initial = _ModelState(
+            firmware=firmware.initial_state(params, seed, start_time_s),
+            truth=firmware.Truth.empty(),
+            in_flight=_empty_packets(),
+            buffer=LoggerBuffer(generation=params.generation))
+        self._state_index = self.DeclareAbstractState(AbstractValue.Make(initial))
+        self.DeclareVectorInputPort("instrument_state", 5)
+        self.DeclareAbstractOutputPort(
+            "logger", lambda: AbstractValue.Make(LoggerBuffer(generation=params.generation)),
+            self._calc_logger, prerequisites_of_calc={self.abstract_state_ticket(self._state_index)})
+        self.DeclarePeriodicUnrestrictedUpdateEvent(self._update_period_s, 0.0, self._update)
+
+    @property
+    def params(self) -> LoggerParams:
+        return self._params
+
+    def _update(self, context, state):
+        s: _ModelState = context.get_abstract_state(self._state_index).get_value()
+        now = context.get_time()
+        x = self.get_input_port(0).Eval(context)
+        truth = s.truth.appended(now, x, self._history_s)
+        fw, packets = firmware.advance(self._params, s.firmware, truth, now)
+        in_flight = _concatenate(s.in_flight, packets)
+        arrived = in_flight.host_s <= now
+        buffer = s.buffer
+        if arrived.any():
+            new = _take(in_flight, arrived).samples()
+            buffer = LoggerBuffer(generation=buffer.generation, channels={
+                name: buffer.channels[name].appended(new[name].host_time_s, new[name].board_time_s,
+                                                     new[name].values, self._capacity)
+                for name in LOGGER_CHANNELS})
+            in_flight = _take(in_flight, ~arrived)
+        state.get_mutable_abstract_state(self._state_index).set_value(
+            _ModelState(fw, truth, in_flight, buffer))
+
+    def _calc_logger(self, context, output):
+        output.set_value(context.get_abstract_state(self._state_index).get_value().buffer)
