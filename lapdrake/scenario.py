@@ -88,9 +88,9 @@ class SimStationConfig:
     randomization: RandomizationConfig = dataclasses.field(default_factory=RandomizationConfig)
     logger_generation: str = "invivo"
     arm_kp: list[float] = dataclasses.field(
-        default_factory=lambda: [2e4, 2e4, 2e4, 2e4, 1e4, 1e4, 1e4])
+        default_factory=lambda: [8e4, 8e4, 8e4, 8e4, 4e4, 4e4, 4e4])
     arm_kd: list[float] = dataclasses.field(
-        default_factory=lambda: [220.0, 220.0, 190.0, 190.0, 90.0, 90.0, 90.0])
+        default_factory=lambda: [440.0, 440.0, 380.0, 380.0, 180.0, 180.0, 180.0])
     jaw_kp: float = 2e4
     jaw_kd: float = 40.0
 
@@ -111,6 +111,11 @@ class SurgeonConfig:
     grasp_fraction: float = 0.78   # along the appendix from its base
     cut_fraction: float = 0.24
     lift_m: float = 0.02
+    # An atraumatic grasp closes the grasper only part way: fully closed parallel jaws squeeze soft
+    # tissue out sideways.
+    grasp_jaw_aperture: float = 0.3
+    # The dissector closes to a thin gap: tissue squeezed between the jaws for the energised cut.
+    cut_jaw_aperture: float = 0.06
 
 
 @dataclasses.dataclass

@@ -107,7 +107,7 @@ def plan_appendectomy(appendix, trocars: dict, start: dict, config: SurgeonConfi
         p_WT = trocars[arm]
         # Keep the jaw ends clear of the tissue bed below the appendix.
         s = (target - p_WT) / np.linalg.norm(target - p_WT)
-        clearance = jaw_half_lengths[arm] * abs(s[2]) + 0.0005 + bed_z
+        clearance = jaw_half_lengths[arm] * abs(s[2]) + 0.0015 + bed_z
         target = np.array([target[0], target[1], max(target[2], clearance)])
         s = (target - p_WT) / np.linalg.norm(target - p_WT)
         pre = target - 0.015 * s
@@ -124,18 +124,19 @@ def plan_appendectomy(appendix, trocars: dict, start: dict, config: SurgeonConfi
     t, roll_l = approach("left", grasp, pause(0.2, 0.5), start["left"][1])
     t_close = t + pause(0.1, 0.25)
     t = t_close + rng.uniform(0.5, 0.7)
-    wps["left"] += [Waypoint(t_close, grasp, roll_l, 1.0), Waypoint(t, grasp, roll_l, 0.0)]
+    hold = config.grasp_jaw_aperture
+    wps["left"] += [Waypoint(t_close, grasp, roll_l, 1.0), Waypoint(t, grasp, roll_l, hold)]
     t_lift = t + pause(0.2, 0.4)
     # Lift (left), slower: the surgeon feels the tissue.
     t = t_lift + _min_jerk_duration(np.linalg.norm(lift - grasp), 0.2 * speed(), minimum=1.2)
-    wps["left"] += [Waypoint(t_lift, grasp, roll_l, 0.0), Waypoint(t, lift, roll_l, 0.0)]
+    wps["left"] += [Waypoint(t_lift, grasp, roll_l, hold), Waypoint(t, lift, roll_l, hold)]
     t_cut_approach = t + pause(0.1, 0.3)
     # Cut approach (right): jaws across the appendix at the cut site, then close on it.
     wps["right"].append(Waypoint(t_cut_approach, wps["right"][0].p_WE, wps["right"][0].roll, 1.0))
     t, roll_r = approach("right", cut, t_cut_approach, start["right"][1])
     t_close = t + pause(0.1, 0.25)
     t = t_close + rng.uniform(0.5, 0.7)
-    wps["right"] += [Waypoint(t_close, cut, roll_r, 1.0), Waypoint(t, cut, roll_r, 0.0)]
+    wps["right"] += [Waypoint(t_close, cut, roll_r, 1.0), Waypoint(t, cut, roll_r, config.cut_jaw_aperture)]
     t_cut = t + pause(0.15, 0.3)
     energy = [(t_cut, t_cut + rng.uniform(1.4, 1.8))]
     end = max(duration_s, energy[0][1] + 0.5)

@@ -43,8 +43,8 @@ def test_exvivo_shifts_relative_to_image_match_the_paper():
     # Paper Sec. III-B: -17, +307, +37 ms for attitude, depth, jaw relative to the image.
     shifts_ms = [1000 * query_shift_s(EXVIVO, c, AlignParams()) for c in ("imu", "tof", "hall")]
     np.testing.assert_allclose(shifts_ms, [-17.0, 307.0, 37.0], atol=1e-9)
-    # Lag inversion leaves only L (plus the regularising low-pass) to shift over.
-    inv = AlignParams(invert_lag=True, lowpass_tau_s=0.0)
+    # Lag inversion leaves only L to shift over (its smoother is zero-phase).
+    inv = AlignParams(invert_lag=True)
     assert 1000 * query_shift_s(EXVIVO, "tof", inv) == pytest.approx(24.0 - 42.0)
     assert 1000 * query_shift_s(EXVIVO, "imu", inv) == pytest.approx(-17.0)  # T = 0: shift as before
 
@@ -105,7 +105,7 @@ def test_lag_inversion_undoes_a_firmware_ema_on_a_60hz_log_of_a_30hz_filter():
     log_t = np.arange(0.0, 6.0, 1 / 60)
     logged = y[np.searchsorted(ranges_t, log_t, side="right") - 1][:, None]
     T_s = -period / np.log(1 - alpha)
-    t, x = invert_first_order_lag(log_t, log_t, logged, T_s, lowpass_tau_s=0.0)
+    t, x = invert_first_order_lag(log_t, log_t, logged, T_s, smoothing_s=0.0)
     # Each distinct logged value is placed at the first row that carries it; there it is the truth.
     source = np.searchsorted(ranges_t, t, side="right") - 1
     np.testing.assert_allclose(x[1:, 0], truth[source[1:]], atol=1e-12)  # noise-free: exact
@@ -124,3 +124,18 @@ def test_chunk_deltas_equal_geometry_tip_deltas_in_anchor_frame():
                          for s in tip_state[k]])
         ref = tip_deltas_in_anchor_frame(X_anchor, p_WE, tip_state[k, :, 0], tip_state[k, 0, 0])
         np.testing.assert_allclose(got[k], ref, atol=1e-12)
+
+
+def test_lag_inversion_beats_the_shift_on_ex_vivo_depth():
+    from lapdrake.corpus.synthetic import EXVIVO_STANDIN, make_episode
+    episode, truth = make_episode("exvivo", duration_s=12.0, seed=21)
+    t_img = episode.frame_times_s
+    true_depth = truth.tip_state(t_img - EXVIVO_STANDIN.endoscope_L_s)[:, 0, 3]
+    rms = {}
+    for name, table, params in (("none", LatencyTable(), AlignParams()), ("shift", EXVIVO, AlignParams()),
+                                ("invert", EXVIVO, AlignParams(invert_lag=True))):
+        track = align_arm(episode.loggers["left"], t_img, table, SHAFT_M, np.pi, params)
+        ok = track.valid
+        rms[name] = np.sqrt(np.mean((track.tip_state[ok, 3] - true_depth[ok]) ** 2))
+    assert rms["shift"] < 0.8 * rms["none"]
+    assert rms["invert"] < 0.5 * rms["shift"]

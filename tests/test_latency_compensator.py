@@ -141,3 +141,19 @@ def test_newest_sample_age_reports_a_silent_logger():
     # Frames whose depth never arrives are released after max_wait_s, marked invalid.
     obs = compensator.GetOutputPort("observation").Eval(compensator.GetMyContextFromRoot(context))
     assert obs.time_s > 1.0 and not obs.valid
+
+
+def test_lag_inversion_mode_live_equals_offline_and_waits_less():
+    from lapdrake.corpus.align import AlignParams
+    episode, _ = make_episode("exvivo", duration_s=2.5, seed=12)
+    align = AlignParams(invert_lag=True)
+    simulator, station, compensator = _diagram(episode, EXVIVO, align=align)
+    emitted = _emitted(simulator, station, compensator, 2.6)
+    frames = sorted(k for k, (_, o) in emitted.items() if o.valid)
+    assert len(frames) > 30
+    obs, *_ = compensate_frames(episode.loggers, episode.frame_times_s[frames], EXVIVO,
+                                params_for_episode(episode, align=align))
+    np.testing.assert_allclose([emitted[k][1].obs for k in frames], obs, atol=1e-9)
+    # Depth is read at L − L_endoscope = −18 ms, plus the smoother's 2σ = 160 ms of later samples.
+    ages = np.array([emitted[k][0] - emitted[k][1].time_s for k in frames])
+    assert np.all(ages >= 0.142) and np.median(ages) < 0.307

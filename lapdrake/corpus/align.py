@@ -13,8 +13,9 @@ outside the samples' span.
 Optional lag inversion (beyond the paper): a channel with a first-order lag T (the firmware EMA) is
 first de-lagged sample by sample, x̂_k = y_{k−1} + (y_k − y_{k−1}) / α with α = 1 − exp(−Δ/T) for the
 filter's update period Δ (the mean board-clock step between distinct values, so a 60 Hz log of a
-30 Hz filter is handled), then regularised by a first-order low-pass of time constant τ (the inversion
-amplifies noise by 1/α), and finally shifted by `L + τ − L_endoscope` only.
+30 Hz filter is handled), then regularised by a zero-phase Gaussian smoother of width σ (the inversion
+amplifies sensor noise by about 1/α; a causal low-pass would bring back a lag, the Gaussian only waits
+2σ for later samples), and finally shifted by `L − L_endoscope` only.
 
 Attitude convention: the IMU quaternion (w, x, y, z) is R_WB of the board frame B, gravity-referenced,
 with B's z axis down the shaft toward the tip. The tip frame E is B turned by −imu_mount_roll_rad about
@@ -28,7 +29,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-from scipy.signal import lfilter
+from scipy.ndimage import gaussian_filter1d
 
 from lapdrake.contract import LoggerChannelSamples
 from lapdrake.geometry import wrap_angle
@@ -45,11 +46,11 @@ class AlignParams:
     """How channels are matched.
 
     invert_lag: undo each channel's first-order lag (T > 0) before shifting by L (else shift by L + T).
-    lowpass_tau_s: regularising low-pass after lag inversion, seconds.
+    smoothing_s: σ of the zero-phase Gaussian that regularises an inverted channel, seconds.
     """
 
     invert_lag: bool = False
-    lowpass_tau_s: float = 0.03
+    smoothing_s: float = 0.08  # beat the shift at 0.3–1 Hz free motion (benchmarks/bench_compensation.py)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -58,8 +59,8 @@ class ArmTrack:
 
     tip_state: (N, 4) roll, depression, heading (rad), depth (m).
     jaw: (N,) aperture 0 closed ... 1 open.
-    reached: (N,) every observation channel has a sample at or after its query time (nothing is held
-        past the newest sample: what a live system waits for).
+    reached: (N,) every observation channel has samples up to its query time (plus the smoother's
+        support when inverted): nothing is held past the newest sample. What a live system waits for.
     valid: (N,) every observation channel has samples on both sides of its query time.
     """
 
@@ -71,10 +72,19 @@ class ArmTrack:
 
 def query_shift_s(table: LatencyTable, channel: str, params: AlignParams) -> float:
     """Offset from an image stamp to the host time at which a channel's processed samples are read."""
-    invert = params.invert_lag and table.channel(channel).T_ms > 0
-    if invert:
-        return table.shift_s(channel, invert_lag=True) + params.lowpass_tau_s
-    return table.shift_s(channel)
+    return table.shift_s(channel, invert_lag=_inverts(table, channel, params))
+
+
+def lookahead_s(table: LatencyTable, channel: str, params: AlignParams) -> float:
+    """How far past its query time a channel needs samples (the inverted channel's smoother support)."""
+    return _SUPPORT_SIGMAS * params.smoothing_s if _inverts(table, channel, params) else 0.0
+
+
+_SUPPORT_SIGMAS = 2.0  # Gaussian kernel truncated at ±2σ.
+
+
+def _inverts(table: LatencyTable, channel: str, params: AlignParams) -> bool:
+    return params.invert_lag and table.channel(channel).T_ms > 0
 
 
 def continuous_quaternions(q: np.ndarray) -> np.ndarray:
@@ -94,12 +104,12 @@ def interpolate(t_s: np.ndarray, values: np.ndarray, t_query_s: np.ndarray) -> n
 
 
 def invert_first_order_lag(host_time_s: np.ndarray, step_time_s: np.ndarray, values: np.ndarray,
-                           T_s: float, lowpass_tau_s: float) -> tuple[np.ndarray, np.ndarray]:
+                           T_s: float, smoothing_s: float) -> tuple[np.ndarray, np.ndarray]:
     """De-lags samples of a first-order-lag channel (see the module docstring).
 
     host_time_s places the samples; step_time_s (board clock, free of arrival jitter) gives the
     filter's update period. Returns the host times and values of the distinct updates, de-lagged and
-    low-passed.
+    smoothed.
     """
     if len(values) < 2 or T_s <= 0:
         return host_time_s, values
@@ -118,9 +128,8 @@ def invert_first_order_lag(host_time_s: np.ndarray, step_time_s: np.ndarray, val
     x = np.empty_like(y)
     x[0] = y[0]
     x[1:] = y[:-1] + (y[1:] - y[:-1]) / alpha
-    if lowpass_tau_s > 0:
-        beta = 1.0 - np.exp(-period_s / lowpass_tau_s)
-        x = lfilter([beta], [1.0, beta - 1.0], x, axis=0, zi=(1.0 - beta) * x[:1])[0]
+    if smoothing_s > 0:
+        x = gaussian_filter1d(x, smoothing_s / period_s, axis=0, mode="nearest", truncate=_SUPPORT_SIGMAS)
     return t, x
 
 
@@ -131,10 +140,9 @@ def read_channel(samples: LoggerChannelSamples, channel: str, t_image_s: np.ndar
     t = np.asarray(samples.host_time_s, float)
     if channel == "imu":
         values = continuous_quaternions(values)
-    T_s = table.channel(channel).T_ms / 1000.0
-    if params.invert_lag and T_s > 0:
-        t, values = invert_first_order_lag(t, np.asarray(samples.board_time_s, float), values, T_s,
-                                           params.lowpass_tau_s)
+    if _inverts(table, channel, params):
+        t, values = invert_first_order_lag(t, np.asarray(samples.board_time_s, float), values,
+                                           table.channel(channel).T_ms / 1000.0, params.smoothing_s)
     t_query = np.asarray(t_image_s, float) + query_shift_s(table, channel, params)
     out = interpolate(t, values, t_query)
     if channel == "imu":
@@ -174,8 +182,9 @@ def align_arm(channels: dict, t_image_s, table: LatencyTable, shaft_length_m: fl
                 valid[:] = False
                 continue
             t_first, t_last = samples.host_time_s[0], samples.host_time_s[-1]
-            reached &= t_query <= t_last
-            valid &= (t_query >= t_first) & (t_query <= t_last)
+            t_needed = t_query + lookahead_s(table, channel, params)
+            reached &= t_needed <= t_last
+            valid &= (t_query >= t_first) & (t_needed <= t_last)
     angles = trocar_angles_from_quaternions(read["imu"], imu_mount_roll_rad)
     depth = shaft_length_m - read["tof"][:, 0]
     valid &= np.all(np.isfinite(angles), axis=1) & np.isfinite(depth)

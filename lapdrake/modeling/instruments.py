@@ -39,7 +39,8 @@ class InstrumentGeometry:
         return self.tip_offset_m - self.board_to_tip_m
 
 
-GRASPER = InstrumentGeometry(name="grasper")
+# The grasper squeezes with a few newtons (an atraumatic grasp); the dissector closes hard to cut.
+GRASPER = InstrumentGeometry(name="grasper", jaw_force_limit_n=4.0)
 DISSECTOR = InstrumentGeometry(name="dissector", jaw_width_m=0.0035, jaw_length_m=0.012,
                                max_half_opening_m=0.005, jaw_rgba="0.85 0.75 0.55 1")
 INSTRUMENTS = {"grasper": GRASPER, "dissector": DISSECTOR}

@@ -128,7 +128,8 @@ def _add_appendix(plant: MultibodyPlant, config: SimStationConfig, appendix: App
     appendix.body_id = model.RegisterDeformableBody(instance, body, a.resolution_hint_m)
     # The base is attached to the cecum: fix every vertex within 3 mm of the base plane.
     p_WQ = appendix.X_WA @ np.array([0.003, 0.0, 0.0])
-    model.SetWallBoundaryCondition(appendix.body_id, p_WQ, -appendix.axis_W)
+    # Drake fixes the vertices V with n̂·(V − Q) < 0: the normal points away from the fixed side.
+    model.SetWallBoundaryCondition(appendix.body_id, p_WQ, appendix.axis_W)
     appendix.geometry_id = model.GetGeometryId(appendix.body_id)
     appendix.reference_vertices_W = (appendix.X_WA @ vertices.T).T
     appendix.surface_faces = boundary_faces(tets)

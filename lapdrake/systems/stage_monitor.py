@@ -114,7 +114,7 @@ class StageMonitor(LeafSystem):
             return np.zeros(0, int)
         X_EW = self.tip_pose(context, arm).inverse()
         p_E = (X_EW.rotation().matrix() @ vertices.T).T + X_EW.translation()
-        half = aperture * g.max_half_opening_m + g.jaw_thickness_m
+        half = aperture * g.max_half_opening_m  # inner jaw faces
         inside = ((np.abs(p_E[:, 0]) <= half + 0.0005) & (np.abs(p_E[:, 1]) <= g.jaw_width_m / 2 + 0.002)
                   & (np.abs(p_E[:, 2]) <= g.jaw_length_m / 2 + 0.001))
         return np.flatnonzero(inside)

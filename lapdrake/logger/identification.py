@@ -1,0 +1,277 @@
+"""Per-channel latency identification against a robot ground truth (paper Sec. III-B, DESIGN §4).
+
+For every excitation frequency of the swept-sine protocol the complex response G(jω) of a channel is
+the ratio of the phasors of its samples and of the ground truth, each obtained by least-squares
+projection of the steady window on [1, t, cos ωt, sin ωt] (the samples may be irregular in time). Over
+frequency we then fit
+
+    H(jω) = K e^(−jωL) / (1 + jωT),   L, T ≥ 0,
+
+by nonlinear least squares on the wrapped phase error and the (down-weighted) log-gain error. L is the transport delay, T the
+first-order lag, L + T the low-frequency delay; a channel with T ≈ 0 is corrected by a time shift, one
+with large T is not.
+
+The endoscope's latency comes from cross-correlating image motion energy with the IMU's angular speed
+(`endoscope_lag_s`); that lag is relative to the IMU, so the IMU's own latency is added back.
+
+`identify_logger` runs the whole protocol for a logger generation.
+"""
+
+import dataclasses
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from lapdrake.logger import decode
+from lapdrake.logger.clock import lower_envelope_fit, map_samples
+from lapdrake.logger.protocol import SweepProtocol, protocol_segments
+
+CHANNELS = ("attitude", "depth", "jaw")
+
+# Weight of log-gain against phase residuals (rad) in the fit. The delay is what compensation uses, and a
+# boxcar or sample-and-hold in the firmware droops the gain a little without any phase lag; weighting gain
+# fully would turn that droop into a spurious T. A true first-order lag shows in the phase anyway.
+GAIN_WEIGHT = 0.3
+
+
+# ---- per-frequency response -------------------------------------------------------------------------
+
+def sinusoid_phasor(t, y, frequency_hz: float) -> complex:
+    """Phasor c − j·s of y ≈ c0 + c1·(t − t̄) + c·cos ωt + s·sin ωt (least squares, irregular t)."""
+    t = np.asarray(t, float)
+    y = np.asarray(y, float)
+    w = 2 * np.pi * frequency_hz
+    A = np.column_stack([np.ones_like(t), t - t.mean(), np.cos(w * t), np.sin(w * t)])
+    coef, *_ = np.linalg.lstsq(A, y, rcond=None)
+    return complex(coef[2], -coef[3])
+
+
+@dataclasses.dataclass(frozen=True)
+class FrequencyResponse:
+    """Measured complex responses of one channel: one point per (axis, frequency)."""
+
+    frequency_hz: np.ndarray
+    response: np.ndarray   # complex
+    axis: tuple            # which truth axis each point compares (e.g. "roll", "depression")
+
+    @property
+    def gain(self) -> np.ndarray:
+        return np.abs(self.response)
+
+    @property
+    def delay_s(self) -> np.ndarray:
+        """Phase delay −∠G/ω, the phase unwrapped along frequency per axis."""
+        out = np.empty(len(self.frequency_hz))
+        for name in dict.fromkeys(self.axis):
+            idx = np.array([i for i, a in enumerate(self.axis) if a == name])
+            idx = idx[np.argsort(self.frequency_hz[idx])]
+            phase = np.unwrap(np.angle(self.response[idx]))
+            out[idx] = -phase / (2 * np.pi * self.frequency_hz[idx])
+        return out
+
+    @staticmethod
+    def concatenate(responses) -> "FrequencyResponse":
+        return FrequencyResponse(np.concatenate([r.frequency_hz for r in responses]),
+                                 np.concatenate([r.response for r in responses]),
+                                 tuple(a for r in responses for a in r.axis))
+
+
+def frequency_response(truth_t, truth_y, meas_t, meas_y, segments, axis: str = "") -> FrequencyResponse:
+    """G = Y/U per protocol segment, from the truth (truth_t, truth_y) and a channel's mapped samples."""
+    truth_t, truth_y, meas_t, meas_y = (np.asarray(a, float) for a in (truth_t, truth_y, meas_t, meas_y))
+    f, G = [], []
+    for seg in segments:
+        su = (truth_t >= seg.t_start_s) & (truth_t < seg.t_end_s)
+        sy = (meas_t >= seg.t_start_s) & (meas_t < seg.t_end_s) & np.isfinite(meas_y)
+        if su.sum() < 8 or sy.sum() < 8:
+            continue
+        U = sinusoid_phasor(truth_t[su], truth_y[su], seg.frequency_hz)
+        Y = sinusoid_phasor(meas_t[sy], meas_y[sy], seg.frequency_hz)
+        f.append(seg.frequency_hz)
+        G.append(Y / U)
+    return FrequencyResponse(np.array(f), np.array(G, complex), (axis,) * len(f))
+
+
+# ---- delay + first-order lag fit ---------------------------------------------------------------------
+
+@dataclasses.dataclass(frozen=True)
+class DelayLagFit:
+    """H(jω) = gain · e^(−jωL) / (1 + jωT)."""
+
+    L_s: float
+    T_s: float
+    gain: float = 1.0
+
+    def response(self, frequency_hz) -> np.ndarray:
+        w = 2 * np.pi * np.asarray(frequency_hz, float)
+        return self.gain * np.exp(-1j * w * self.L_s) / (1 + 1j * w * self.T_s)
+
+    def delay_s(self, frequency_hz) -> np.ndarray:
+        """Phase delay of the model: L + atan(ωT)/ω."""
+        w = 2 * np.pi * np.asarray(frequency_hz, float)
+        return self.L_s + np.arctan(w * self.T_s) / w
+
+    def gain_at(self, frequency_hz) -> np.ndarray:
+        return np.abs(self.response(frequency_hz))
+
+    def summary(self) -> dict:
+        return {"L_ms": 1e3 * self.L_s, "T_ms": 1e3 * self.T_s, "L_plus_T_ms": 1e3 * (self.L_s + self.T_s),
+                "gain_at_1hz": float(self.gain_at(1.0)), "dc_gain": self.gain}
+
+
+def fit_delay_lag(fr: FrequencyResponse) -> DelayLagFit:
+    """Nonlinear least squares of H over frequency (log-gain and wrapped phase residuals; L, T ≥ 0)."""
+    w = 2 * np.pi * fr.frequency_hz
+    G = fr.response
+    ok = np.isfinite(G) & (np.abs(G) > 0)
+    w, G = w[ok], G[ok]
+    if len(w) < 2:
+        raise ValueError("need at least two frequencies to fit a delay and a lag")
+
+    def residual(x):
+        L, T, log_k = x
+        H = np.exp(log_k - 1j * w * L) / (1 + 1j * w * T)
+        r = np.log(G / H)  # real part: log-gain error; imaginary part: wrapped phase error
+        return np.concatenate([GAIN_WEIGHT * r.real, r.imag])
+
+    low = np.argsort(w)[:3]
+    tau0 = float(np.clip(np.median(-np.angle(G[low]) / w[low]), 0.0, 2.0))
+    best = None
+    for frac in (0.0, 0.5, 0.95):
+        x0 = [tau0 * (1 - frac), tau0 * frac + 1e-4, np.log(np.abs(G[low]).mean())]
+        sol = least_squares(residual, x0, bounds=([0.0, 0.0, -5.0], [2.0, 5.0, 5.0]), x_scale=[0.05, 0.05, 0.1])
+        if best is None or sol.cost < best.cost:
+            best = sol
+    L, T, log_k = best.x
+    return DelayLagFit(float(L), float(T), float(np.exp(log_k)))
+
+
+# ---- endoscope ------------------------------------------------------------------------------------
+
+def endoscope_lag_s(motion_t, motion, gyro_t, gyro_speed, max_lag_s: float = 0.25,
+                    step_s: float = 0.0005) -> float:
+    """Lag of image motion behind the IMU's angular speed, by normalised cross-correlation.
+
+    motion_t, motion: image motion energy and its host times (e.g. endoscope.frame_difference_energy);
+    gyro_t, gyro_speed: |ω| from the IMU on host time. Positive: the image shows motion later than the
+    gyro reports it. The peak is refined by a parabola through its neighbours.
+    """
+    motion_t, motion, gyro_t, gyro_speed = (np.asarray(a, float) for a in (motion_t, motion, gyro_t,
+                                                                            gyro_speed))
+    sel = (motion_t > gyro_t[0] + max_lag_s) & (motion_t < gyro_t[-1] - max_lag_s)
+    mt, m = motion_t[sel], motion[sel]
+    m = (m - m.mean()) / (m.std() + 1e-12)
+    lags = np.arange(-max_lag_s, max_lag_s + step_s / 2, step_s)
+    g = np.interp(mt[None, :] - lags[:, None], gyro_t, gyro_speed)
+    g = (g - g.mean(axis=1, keepdims=True)) / (g.std(axis=1, keepdims=True) + 1e-12)
+    corr = (g * m[None, :]).mean(axis=1)
+    i = int(np.argmax(corr))
+    if 0 < i < len(lags) - 1:
+        c0, c1, c2 = corr[i - 1], corr[i], corr[i + 1]
+        den = c0 - 2 * c1 + c2
+        shift = 0.5 * (c0 - c2) / den if den < 0 else 0.0
+        return float(lags[i] + shift * step_s)
+    return float(lags[i])
+
+
+# ---- the whole protocol ----------------------------------------------------------------------------
+
+@dataclasses.dataclass(frozen=True)
+class ChannelIdentification:
+    fit: DelayLagFit
+    response: FrequencyResponse
+
+
+@dataclasses.dataclass(frozen=True)
+class LoggerIdentification:
+    generation: str
+    channels: dict          # name → ChannelIdentification
+    endoscope_ms: float
+    endoscope_lag_behind_imu_ms: float
+    clock_drift_ppm: float
+    truth_source: str
+
+    def report(self) -> dict:
+        return {
+            "generation": self.generation,
+            "truth_source": self.truth_source,
+            "channels": {name: {k: float(v) for k, v in c.fit.summary().items()}
+                         for name, c in self.channels.items()},
+            "endoscope_ms": float(self.endoscope_ms),
+            "endoscope_lag_behind_imu_ms": float(self.endoscope_lag_behind_imu_ms),
+            "clock_drift_ppm": float(self.clock_drift_ppm),
+        }
+
+    def latency_table(self):
+        """The table `lapdrake.latency` reads (per channel L_ms, T_ms; endoscope_ms)."""
+        from lapdrake.latency import ChannelLatency, LatencyTable
+        kw = {name: ChannelLatency(L_ms=round(1e3 * c.fit.L_s, 2), T_ms=round(1e3 * c.fit.T_s, 2))
+              for name, c in self.channels.items()}
+        return LatencyTable(**kw, endoscope_ms=round(float(self.endoscope_ms), 2))
+
+
+def identify_channels(params, t, coords, jaw, samples, segments) -> dict:
+    """Fits attitude (roll and depression pooled), depth and jaw from logger samples on host time."""
+    out = {}
+    imu = samples["imu"]
+    roll, depression, _ = decode.trocar_angles_from_quaternions(imu.values[:, :4], params.imu.mount_roll_rad)
+    fr = FrequencyResponse.concatenate([
+        frequency_response(t, coords[:, 0], imu.host_time_s, roll, segments, "roll"),
+        frequency_response(t, coords[:, 1], imu.host_time_s, depression, segments, "depression")])
+    out["attitude"] = ChannelIdentification(fit_delay_lag(fr), fr)
+    tof = samples["tof"]
+    depth = decode.depth_from_range(tof.values[:, 0], params.shaft_length_m, params.tof.range_offset_m,
+                                    params.tof.range_scale)
+    fr = frequency_response(t, coords[:, 3], tof.host_time_s, depth, segments, "depth")
+    out["depth"] = ChannelIdentification(fit_delay_lag(fr), fr)
+    hall = samples["hall"]
+    fr = frequency_response(t, jaw, hall.host_time_s, hall.values[:, 0], segments, "jaw")
+    out["jaw"] = ChannelIdentification(fit_delay_lag(fr), fr)
+    return out
+
+
+def identify_logger(generation: str, seed: int = 0, params=None, ground_truth=None,
+                    protocol: SweepProtocol = SweepProtocol(), truth_source: str = "kinematic",
+                    endoscope: bool = True, progress: bool = False) -> LoggerIdentification:
+    """Runs the swept-sine protocol for a logger generation and identifies every channel.
+
+    ground_truth: (t, coords (N, 4), jaw) of the instrument on host time; by default the kinematic
+    `protocol.swept_sine_ground_truth`. The logger is simulated on it, its board clock mapped to host
+    time by the lower envelope, and each channel fitted against the truth.
+    """
+    from tqdm import tqdm
+
+    from lapdrake.logger.endoscope import simulate_endoscope_motion
+    from lapdrake.logger.firmware import simulate_logger
+    from lapdrake.logger.params import load_logger_params
+    from lapdrake.logger.protocol import swept_sine_ground_truth
+
+    steps = tqdm(total=4, desc=f"identify {generation}", disable=not progress)
+    if params is None:
+        params = load_logger_params(generation=generation)
+    if ground_truth is None:
+        ground_truth = swept_sine_ground_truth(generation, seed, protocol)
+    t, coords, jaw = (np.asarray(a, float) for a in ground_truth)
+    segments, (free0, free1) = protocol_segments(protocol)
+    rng = np.random.default_rng(seed)
+    raw = simulate_logger(t, coords[:, 0], coords[:, 1], coords[:, 2], coords[:, 3], jaw, params, rng)
+    steps.update()
+    clock = lower_envelope_fit(raw["imu"].board_time_s, raw["imu"].host_time_s)
+    samples = {name: map_samples(s, clock) for name, s in raw.items()}
+    channels = identify_channels(params, t, coords, jaw, samples, segments)
+    steps.update()
+    lag_s = np.nan
+    if endoscope:
+        _, motion_t, motion = simulate_endoscope_motion(t, coords, jaw, params.endoscope, seed + 1)
+        steps.update()
+        # Only the free-motion part: there every axis moves at once, as in a demonstration, whereas
+        # the sweep's axes oscillate with unrelated phases and |ω| and image motion need not agree.
+        free = (motion_t > free0) & (motion_t < free1)
+        imu = samples["imu"]
+        lag_s = endoscope_lag_s(motion_t[free], motion[free], imu.host_time_s,
+                                decode.angular_speed(imu.values[:, 4:7]))
+    steps.update()
+    steps.close()
+    att = channels["attitude"].fit
+    return LoggerIdentification(generation, channels, 1e3 * (lag_s + att.L_s + att.T_s), 1e3 * lag_s,
+                                clock.drift_ppm, truth_source)

@@ -1,0 +1,270 @@
+"""PolicySystem: the diffusion policy as a periodic Drake system (DESIGN §1, §5)."""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import logging
+import os
+import threading
+import typing
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import LeafSystem
+
+from lapdrake.chunks import ActionChunk
+from lapdrake.contract import ENDOSCOPE_IMAGE, N_OBS, OBS_NAMES, TimestampedImage
+
+_log = logging.getLogger(__name__)
+_SESSIONS = itertools.count(1)
+
+
+class _Immutable:
+    """State values are never mutated: share them instead of deep-copying on every state copy."""
+
+    def __deepcopy__(self, memo):
+        return self
+
+
+@dataclasses.dataclass(frozen=True)
+class NoObservation(_Immutable):
+    """The `observation` port's model value: anything with these attributes is accepted."""
+
+    time_s: float = -np.inf
+    obs: np.ndarray = dataclasses.field(default_factory=lambda: np.full(len(OBS_NAMES), np.nan))
+    history: np.ndarray = dataclasses.field(default_factory=lambda: np.full((N_OBS, len(OBS_NAMES)), np.nan))
+    valid: bool = False
+
+
+@dataclasses.dataclass(frozen=True)
+class _Frames(_Immutable):
+    frames: tuple = ()  # (capture_time_s, rgb), oldest first
+
+
+@dataclasses.dataclass(frozen=True)
+class _Published(_Immutable):
+    chunk: ActionChunk = ActionChunk()
+    session: int = 0  # results of the worker from an earlier session (episode) are ignored
+
+
+@dataclasses.dataclass(frozen=True)
+class _Request:
+    session: int
+    anchor_time_s: float
+    frames: tuple
+    history: np.ndarray
+    phase: np.ndarray
+    seed: int
+
+
+def _hold(anchor_time_s: float) -> ActionChunk:
+    return ActionChunk(anchor_time_s=anchor_time_s, valid=False)
+
+
+class _InferenceWorker:
+    """One background thread: runs the newest submitted request, drops older pending ones."""
+
+    def __init__(self, infer: typing.Callable[[_Request], ActionChunk]):
+        self._infer = infer
+        self._cv = threading.Condition()
+        self._pending: typing.Optional[_Request] = None
+        self._latest: typing.Optional[tuple[int, ActionChunk]] = None
+        self._closed = False
+        self._busy = False
+        self._thread: typing.Optional[threading.Thread] = None
+
+    def submit(self, request: _Request) -> None:
+        with self._cv:
+            if self._thread is None:
+                self._thread = threading.Thread(target=self._loop, name="PolicySystem-inference", daemon=True)
+                self._thread.start()
+            self._pending = request
+            self._cv.notify()
+
+    def latest(self) -> typing.Optional[tuple[int, ActionChunk]]:
+        with self._cv:
+            return self._latest
+
+    def wait_idle(self, timeout_s: float = 30.0) -> bool:
+        """Blocks until no request is pending or running (tests, benchmarks)."""
+        with self._cv:
+            return self._cv.wait_for(lambda: self._pending is None and not self._busy, timeout_s)
+
+    def close(self) -> None:
+        with self._cv:
+            self._closed = True
+            self._cv.notify_all()
+        if self._thread is not None:
+            self._thread.join(timeout=10.0)
+
+    def _loop(self) -> None:
+        while True:
+            with self._cv:
+                self._cv.wait_for(lambda: self._pending is not None or self._closed)
+                if self._closed:
+                    return
+                request, self._pending = self._pending, None
+                self._busy = True
+            chunk = self._infer(request)
+            with self._cv:
+                self._latest = (request.session, chunk)
+                self._busy = False
+                self._cv.notify_all()
+
+
+class PolicySystem(LeafSystem):
+    """
+    .. pydrake_system::
+
+        name: PolicySystem
+        input_ports:
+        - observation
+        - endoscope_image
+        - phase
+        output_ports:
+        - action_chunk
+
+    Runs the diffusion policy every `period_s` (0.1 s = 10 Hz, or 0.2 s = 5 Hz as in vivo): one policy
+    step turns the observation window into a 16-step `lapdrake.chunks.ActionChunk` (8 DDIM steps).
+
+    - `observation`: any object with `time_s`, `obs` (8,), `history` (n_obs, 8) (oldest first) and
+      `valid`, e.g. the LatencyCompensator's CompensatedObservation. The chunk is anchored at `time_s`.
+    - `endoscope_image`: contract.TimestampedImage. Every `image_period_s` the newest frame is kept in the
+      Context (the last `image_history_s`); a policy step picks, for each of the n_obs observation times
+      `time_s - k obs_dt`, the newest kept frame at or before it (the rule the training windows use).
+    - `phase`: [ordinal 0..3, phase fraction, time to boundary] (PhaseSource).
+
+    With `synchronous=False` (hardware) the periodic event only submits the newest request to a worker
+    thread and publishes the newest finished chunk, so the simulation/hardware loop never waits for
+    inference; a chunk older than `max_chunk_age_s` is replaced by a hold. With `synchronous=True`
+    (deterministic simulation) the step runs inside the event and its chunk is published at once. The
+    DDIM noise is seeded from `seed` and the anchor time, so a replay gives the same chunks.
+
+    An invalid or non-finite observation, phase or image, a failed inference or a non-finite chunk
+    emits a hold: ActionChunk(valid=False). All time-varying values live in the Context's abstract state;
+    the worker thread is a resource, not state (in asynchronous mode one system serves one Context).
+    """
+
+    def __init__(self, policy, period_s: float = 0.1, synchronous: bool = False, seed: int = 0,
+                 image_period_s: float = 1.0 / 30.0, image_history_s: float = 1.0,
+                 max_chunk_age_s: float = 1.6, device: typing.Optional[str] = None):
+        LeafSystem.__init__(self)
+        from lapdrake.learning.policy import DiffusionPolicy, PolicyRunner, load_policy
+
+        if isinstance(policy, (str, os.PathLike)):
+            policy = load_policy(policy, device=device or "cpu")
+        if not isinstance(policy, DiffusionPolicy):
+            raise TypeError(f"policy must be a DiffusionPolicy or a checkpoint path, not {type(policy)}")
+        self._runner = PolicyRunner(policy, device=device)
+        data = policy.config.data
+        self._n_obs, self._obs_dt_s = data.n_obs, data.obs_dt_s
+        self._period_s, self._synchronous, self._seed = float(period_s), bool(synchronous), int(seed)
+        self._image_history_s, self._max_age_s = float(image_history_s), float(max_chunk_age_s)
+        self._runner_lock = threading.Lock()
+        self._worker = None if synchronous else _InferenceWorker(self._infer)
+        self.last_error: typing.Optional[BaseException] = None
+
+        self._observation = self.DeclareAbstractInputPort("observation", AbstractValue.Make(NoObservation()))
+        self._image = self.DeclareAbstractInputPort(ENDOSCOPE_IMAGE, AbstractValue.Make(TimestampedImage()))
+        self._phase = self.DeclareVectorInputPort("phase", 3)
+        self._frames_index = self.DeclareAbstractState(AbstractValue.Make(_Frames()))
+        self._published_index = self.DeclareAbstractState(AbstractValue.Make(_Published()))
+        self.DeclareAbstractOutputPort(
+            "action_chunk", lambda: AbstractValue.Make(ActionChunk()), self._calc_chunk,
+            prerequisites_of_calc={self.abstract_state_ticket(self._published_index)})
+        self.DeclareInitializationUnrestrictedUpdateEvent(self._initialize)
+        self.DeclarePeriodicUnrestrictedUpdateEvent(image_period_s, 0.0, self._sample_image)
+        self.DeclarePeriodicUnrestrictedUpdateEvent(self._period_s, 0.0, self._step)
+        self.DeclareForcedUnrestrictedUpdateEvent(self._step)
+
+    @property
+    def period_s(self) -> float:
+        return self._period_s
+
+    @property
+    def synchronous(self) -> bool:
+        return self._synchronous
+
+    def wait_for_inference(self, timeout_s: float = 30.0) -> bool:
+        """Asynchronous mode: blocks until the worker is idle (for tests and benchmarks)."""
+        return True if self._worker is None else self._worker.wait_idle(timeout_s)
+
+    def close(self) -> None:
+        """Stops the worker thread (it is a daemon thread, so this is optional at exit)."""
+        if self._worker is not None:
+            self._worker.close()
+
+    # -- events ------------------------------------------------------------------------------------
+
+    def _initialize(self, context, state):
+        state.get_mutable_abstract_state(self._frames_index).set_value(_Frames())
+        state.get_mutable_abstract_state(self._published_index).set_value(_Published(session=next(_SESSIONS)))
+
+    def _with_newest_image(self, context, frames: tuple) -> tuple:
+        image = self._image.Eval(context)
+        t = float(getattr(image, "capture_time_s", -np.inf))
+        if np.isfinite(t) and (not frames or t > frames[-1][0]):
+            frames = tuple(f for f in frames if f[0] >= t - self._image_history_s) + ((t, image.rgb),)
+        return frames
+
+    def _sample_image(self, context, state):
+        frames = context.get_abstract_state(self._frames_index).get_value().frames
+        new = self._with_newest_image(context, frames)
+        if new is not frames:
+            state.get_mutable_abstract_state(self._frames_index).set_value(_Frames(new))
+
+    def _step(self, context, state):
+        published = context.get_abstract_state(self._published_index).get_value()
+        frames = self._with_newest_image(context, context.get_abstract_state(self._frames_index).get_value().frames)
+        request = self._request(self._observation.Eval(context), frames, self._phase.Eval(context),
+                                published.session)
+        if isinstance(request, ActionChunk):  # nothing to infer from: hold
+            chunk = request
+        elif self._synchronous:
+            chunk = self._infer(request)
+        else:
+            self._worker.submit(request)
+            latest = self._worker.latest()
+            chunk = published.chunk
+            if latest is not None and latest[0] == published.session and \
+                    latest[1].anchor_time_s >= chunk.anchor_time_s:
+                chunk = latest[1]
+            if chunk.valid and request.anchor_time_s - chunk.anchor_time_s > self._max_age_s:
+                chunk = _hold(request.anchor_time_s)
+        if chunk is not published.chunk:
+            state.get_mutable_abstract_state(self._published_index).set_value(
+                dataclasses.replace(published, chunk=chunk))
+
+    def _calc_chunk(self, context, output):
+        output.set_value(context.get_abstract_state(self._published_index).get_value().chunk)
+
+    # -- one policy step ---------------------------------------------------------------------------
+
+    def _request(self, observation, frames: tuple, phase: np.ndarray, session: int):
+        """A request for the worker, or a hold chunk when the inputs do not allow inference."""
+        t = float(getattr(observation, "time_s", -np.inf))
+        history = np.asarray(getattr(observation, "history", np.full((self._n_obs, 8), np.nan)), dtype=float)
+        phase = np.asarray(phase, dtype=float).reshape(3)
+        if not (bool(getattr(observation, "valid", False)) and np.isfinite(t) and frames
+                and history.shape == (self._n_obs, len(OBS_NAMES)) and np.all(np.isfinite(history))
+                and np.all(np.isfinite(phase))):
+            return _hold(t)
+        times = np.array([f[0] for f in frames])
+        targets = t - self._obs_dt_s * np.arange(self._n_obs - 1, -1, -1)
+        picks = np.clip(np.searchsorted(times, targets + 1e-3, side="right") - 1, 0, len(frames) - 1)
+        seed = (self._seed * 1_000_003 + int(round(t * 1e6))) % (2**63)
+        return _Request(session, t, tuple(frames[i] for i in picks), history, phase, seed)
+
+    def _infer(self, request: _Request) -> ActionChunk:
+        try:
+            with self._runner_lock:
+                actions = self._runner(request.frames, request.history, request.phase[0], request.phase[1:],
+                                       seed=request.seed)
+        except Exception as e:  # a failed inference holds; the error is kept for inspection
+            self.last_error = e
+            _log.exception("PolicySystem inference failed; holding")
+            return _hold(request.anchor_time_s)
+        if not np.all(np.isfinite(actions)):
+            return _hold(request.anchor_time_s)
+        return ActionChunk(anchor_time_s=request.anchor_time_s, actions=actions, valid=True)
