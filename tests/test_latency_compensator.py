@@ -153,7 +153,13 @@ def test_lag_inversion_mode_live_equals_offline_and_waits_less():
     assert len(frames) > 30
     obs, *_ = compensate_frames(episode.loggers, episode.frame_times_s[frames], EXVIVO,
                                 params_for_episode(episode, align=align))
-    np.testing.assert_allclose([emitted[k][1].obs for k in frames], obs, atol=1e-9)
+    live = np.array([emitted[k][1].obs for k in frames])
+    depth = [3, 7]
+    angles = [0, 1, 2, 4, 5, 6]
+    np.testing.assert_allclose(live[:, angles], obs[:, angles], atol=1e-9)
+    # The EMA's update period is estimated from the samples at hand (a 2 s buffer live, the episode
+    # offline): depth agrees to 0.1 mm (5e-4 of d_max = 0.2 m), far below the 1 mm ToF noise.
+    np.testing.assert_allclose(live[:, depth], obs[:, depth], atol=5e-4)
     # Depth is read at L − L_endoscope = −18 ms, plus the smoother's 2σ = 160 ms of later samples.
     ages = np.array([emitted[k][0] - emitted[k][1].time_s for k in frames])
     assert np.all(ages >= 0.142) and np.median(ages) < 0.307

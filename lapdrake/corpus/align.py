@@ -15,7 +15,9 @@ first de-lagged sample by sample, x̂_k = y_{k−1} + (y_k − y_{k−1}) / α w
 filter's update period Δ (the mean board-clock step between distinct values, so a 60 Hz log of a
 30 Hz filter is handled), then regularised by a zero-phase Gaussian smoother of width σ (the inversion
 amplifies sensor noise by about 1/α; a causal low-pass would bring back a lag, the Gaussian only waits
-2σ for later samples), and finally shifted by `L − L_endoscope` only.
+2σ for later samples), and finally shifted by `L − L_endoscope` only. Δ is estimated from the samples
+given (a live buffer or a whole episode), so live and offline inverted depth agree to ~0.1 mm, not bit
+for bit as in shift mode.
 
 Attitude convention: the IMU quaternion (w, x, y, z) is R_WB of the board frame B, gravity-referenced,
 with B's z axis down the shaft toward the tip. The tip frame E is B turned by −imu_mount_roll_rad about
@@ -81,6 +83,19 @@ def lookahead_s(table: LatencyTable, channel: str, params: AlignParams) -> float
 
 
 _SUPPORT_SIGMAS = 2.0  # Gaussian kernel truncated at ±2σ.
+
+
+def reached_mask(channels: dict, t_image_s: np.ndarray, table: LatencyTable,
+                 params: AlignParams = AlignParams()) -> np.ndarray:
+    """ArmTrack.reached without aligning anything: which image stamps every observation channel covers."""
+    reached = np.ones(len(t_image_s), bool)
+    for channel in OBSERVATION_CHANNELS:
+        samples = channels[channel]
+        if len(samples) == 0:
+            return np.zeros(len(t_image_s), bool)
+        offset = query_shift_s(table, channel, params) + lookahead_s(table, channel, params)
+        reached &= np.asarray(t_image_s) + offset <= samples.host_time_s[-1]
+    return reached
 
 
 def _inverts(table: LatencyTable, channel: str, params: AlignParams) -> bool:
@@ -170,21 +185,15 @@ def align_arm(channels: dict, t_image_s, table: LatencyTable, shaft_length_m: fl
               imu_mount_roll_rad: float = 0.0, params: AlignParams = AlignParams()) -> ArmTrack:
     """One arm's latency-matched state at image stamps t_image_s (host clock). See the module docstring."""
     t_image_s = np.atleast_1d(np.asarray(t_image_s, float))
-    reached = np.ones(len(t_image_s), bool)
     valid = np.ones(len(t_image_s), bool)
     read = {}
     for channel in ("imu", "tof", "hall"):
         samples = channels[channel]
         read[channel], t_query = read_channel(samples, channel, t_image_s, table, params)
-        if channel in OBSERVATION_CHANNELS:
-            if len(samples) == 0:
-                reached[:] = False
-                valid[:] = False
-                continue
-            t_first, t_last = samples.host_time_s[0], samples.host_time_s[-1]
-            t_needed = t_query + lookahead_s(table, channel, params)
-            reached &= t_needed <= t_last
-            valid &= (t_query >= t_first) & (t_needed <= t_last)
+        if channel in OBSERVATION_CHANNELS and len(samples):
+            valid &= t_query >= samples.host_time_s[0]
+    reached = reached_mask(channels, t_image_s, table, params)
+    valid &= reached
     angles = trocar_angles_from_quaternions(read["imu"], imu_mount_roll_rad)
     depth = shaft_length_m - read["tof"][:, 0]
     valid &= np.all(np.isfinite(angles), axis=1) & np.isfinite(depth)

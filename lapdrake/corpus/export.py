@@ -9,9 +9,10 @@ right arm's absolute energy channel (the pedal, read like a zero-latency channel
 Chunk steps past the last frame repeat the last frame's state.
 
 `export_arrays` returns the npz entries `lapdrake replay --export` writes and lapdrake.learning.dataset
-reads: t (N,) camera time since the episode start, frame_index (N,), obs (N, 8) + obs_names,
-actions (N, 16, 11) + action_names, phase (N,), phase_fraction (N,), time_to_boundary (N,), valid (N,),
-tip_state (N, 2, 4), t0_s, and video (path of the episode's video relative to the npz, when it has one).
+reads: t (N,) camera time since the episode start (float64), frame_index (N,), obs (N, 8) + obs_names,
+actions (N, 16, 11) + action_names, phase (N,), phase_fraction (N,), time_to_boundary (N,) (float32, as
+training reads them), valid (N,), tip_state (N, 2, 4) (float64), t0_s, and video (path of the episode's
+video relative to the npz, when it has one).
 """
 
 from __future__ import annotations
@@ -53,7 +54,7 @@ def chunk_deltas(tip_state: np.ndarray) -> np.ndarray:
     x = np.cos(roll[:, :1]) * h + np.sin(roll[:, :1]) * y_ref
     y = np.cross(z, x)
     R_EW = np.stack([x, y, z], axis=1)  # rows are the anchor frame's axes in W
-    dp = np.einsum("nij,nkj->nki", R_EW, p_WE - p_WE[:, :1])
+    dp = np.matmul(p_WE - p_WE[:, :1], R_EW.transpose(0, 2, 1))
     return np.concatenate([dp, wrap_angle(roll - roll[:, :1])[..., None]], axis=-1)
 
 
@@ -80,9 +81,9 @@ def export_arrays(episode: Episode, table: LatencyTable, params: LatencyCompensa
     t0 = episode.start_time_s
     arrays = {
         "t": t - t0, "t0_s": np.float64(t0), "frame_index": np.arange(n, dtype=np.int64),
-        "obs": obs, "obs_names": np.array(OBS_NAMES), "actions": actions,
+        "obs": obs.astype(np.float32), "obs_names": np.array(OBS_NAMES), "actions": actions.astype(np.float32),
         "action_names": np.array(ACTION_NAMES), "phase": phase.astype(np.int64),
-        "phase_fraction": fraction, "time_to_boundary": to_boundary,
+        "phase_fraction": fraction.astype(np.float32), "time_to_boundary": to_boundary.astype(np.float32),
         "valid": valid.reshape(n, CHUNK_LENGTH)[:, 0] & np.all(np.isfinite(actions), axis=(1, 2)),
         "tip_state": tip_state[:, 0],
     }

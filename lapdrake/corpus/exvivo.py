@@ -71,7 +71,7 @@ def _read_board(path: Path) -> tuple[dict, dict, list[str]]:
             missing = [n for n in DATASETS if n not in f]
             if missing:
                 raise CorpusError(f"{path.name} lacks datasets {missing} (truncated recording?)")
-            arrays = {n: np.asarray(f[n]) for n in DATASETS}
+            arrays = {n: f[n][()] for n in DATASETS}
             attrs = dict(f.attrs)
     except CorpusError:
         raise

@@ -71,7 +71,7 @@ def _read_board(path: Path) -> tuple[dict, dict, list[str]]:
                 if group not in f:
                     raise CorpusError(f"{path.name} has no {group}/ group (truncated recording?)")
                 g = f[group]
-                arrays = {n: np.asarray(g[n]) for n in ("host_time_s", "board_time_s") + names}
+                arrays = {n: g[n][()] for n in ("host_time_s", "board_time_s") + names}
                 arrays, cut = equal_length_prefix(arrays, f"{path.name}:{group}/")
                 issues += cut
                 values = np.column_stack([arrays[n].reshape(len(arrays[n]), -1).astype(float)
@@ -129,7 +129,7 @@ def read_invivo_episode(folder: str | Path) -> Episode:
 
     try:
         with h5py.File(folder / "camera.h5", "r") as f:
-            cam, cut = equal_length_prefix({n: np.asarray(f[n]) for n in ("host_time_s", "frame_index")},
+            cam, cut = equal_length_prefix({n: f[n][()] for n in ("host_time_s", "frame_index")},
                                            "camera.h5")
             issues += cut
     except (OSError, KeyError) as e:
@@ -141,7 +141,7 @@ def read_invivo_episode(folder: str | Path) -> Episode:
     if (folder / "energy.h5").exists():
         try:
             with h5py.File(folder / "energy.h5", "r") as f:
-                e, cut = equal_length_prefix({n: np.asarray(f[n]) for n in ("host_time_s", "pressed")},
+                e, cut = equal_length_prefix({n: f[n][()] for n in ("host_time_s", "pressed")},
                                              "energy.h5")
                 issues += cut
             pedal_t, pedal_p = e["host_time_s"].astype(float), e["pressed"].astype(bool)

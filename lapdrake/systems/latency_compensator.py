@@ -10,7 +10,7 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 
 from lapdrake.contract import (ACTION_RATE_HZ, ARMS, ENDOSCOPE_IMAGE, N_OBS, OBS_NAMES, LoggerBuffer,
                                TimestampedImage, logger_port)
-from lapdrake.corpus.align import AlignParams, align_arm, observation_from_tip_state
+from lapdrake.corpus.align import AlignParams, align_arm, observation_from_tip_state, reached_mask
 from lapdrake.corpus.episode import DEFAULT_SHAFT_LENGTH_M
 from lapdrake.latency import LatencyTable
 
@@ -151,21 +151,25 @@ class LatencyCompensator(LeafSystem):
             return
         buffers = {arm: port.Eval(context).channels for arm, port in zip(ARMS, self._loggers)}
         t_pending = np.array([f[0] for f in pending])
-        obs, tip_state, jaw, reached, valid = compensate_frames(buffers, t_pending, self._table, p)
-        ready = reached if p.wait_for_samples else np.ones(len(pending), bool)
-        ready = ready | (now - t_pending > p.max_wait_s)
+        ready = np.ones(len(pending), bool)
+        if p.wait_for_samples:
+            ready = np.logical_and.reduce([reached_mask(buffers[arm], t_pending, self._table, p.align)
+                                           for arm in ARMS])
+        ready |= now - t_pending > p.max_wait_s
         if not np.any(ready):
             state.get_mutable_abstract_state(self._state).set_value(
                 dataclasses.replace(s, pending=pending, last_seen=last_seen))
             return
         k = int(np.flatnonzero(ready)[-1])
+        obs, tip_state, jaw, reached, valid = compensate_frames(buffers, t_pending[k:k + 1], self._table, p)
+        obs, tip_state, jaw, reached, valid = obs[0], tip_state[0], jaw[0], reached[0], valid[0]
         t_k = float(t_pending[k])
         horizon = t_k - p.n_obs * p.history_period_s - p.update_period_s
-        recent = tuple(r for r in s.recent if horizon <= r[0] < t_k) + ((t_k, obs[k]),)
+        recent = tuple(r for r in s.recent if horizon <= r[0] < t_k) + ((t_k, obs),)
         observation = CompensatedObservation(
-            time_s=t_k, frame_index=int(pending[k][1]), obs=obs[k],
-            history=self._history(recent, t_k), tip_state=tip_state[k], jaw=jaw[k],
-            valid=bool(valid[k] and (reached[k] or not p.wait_for_samples)), rgb=pending[k][2])
+            time_s=t_k, frame_index=int(pending[k][1]), obs=obs,
+            history=self._history(recent, t_k), tip_state=tip_state, jaw=jaw,
+            valid=bool(valid and (reached or not p.wait_for_samples)), rgb=pending[k][2])
         state.get_mutable_abstract_state(self._state).set_value(
             _State(observation=observation, pending=pending[k + 1:], recent=recent, last_seen=last_seen))
 
