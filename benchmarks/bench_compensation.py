@@ -24,7 +24,6 @@ import time
 import numpy as np
 from scipy.signal import butter, sosfiltfilt
 
-from lapdrake.contract import LoggerChannelSamples
 from lapdrake.corpus.align import AlignParams, align_arm
 from lapdrake.geometry import wrap_angle
 from lapdrake.latency import LatencyTable, default_latency_table
@@ -48,13 +47,15 @@ def free_motion(duration_s: float, band_hz: float, seed: int):
     return t, out, jaw
 
 
-def logger_samples(t, truth, jaw, seed, generation):
+def logger_samples(t, truth, jaw, seed, generation, standin=False):
     """(channels, shaft length, endoscope capture latency s, IMU mount roll, which model)."""
-    try:
-        from lapdrake.logger.firmware import simulate_logger
-        from lapdrake.logger.params import load_logger_params
-    except ImportError:
-        simulate_logger = None
+    simulate_logger = None
+    if not standin:
+        try:
+            from lapdrake.logger.firmware import simulate_logger
+            from lapdrake.logger.params import load_logger_params
+        except ImportError:
+            pass
     if simulate_logger is not None:
         params = load_logger_params(generation=generation)
         channels = simulate_logger(t, truth["roll"], truth["depression"], truth["heading"], truth["depth"],
@@ -63,15 +64,22 @@ def logger_samples(t, truth, jaw, seed, generation):
         latency = cam.exposure_s / 2 + cam.buffered_frames / cam.frame_rate_hz + cam.transfer_s
         return (channels, params.shaft_length_m, latency, params.imu.mount_roll_rad,
                 f"lapdrake.logger.firmware.simulate_logger ({generation})")
-    from lapdrake.corpus.synthetic import STANDINS, Truth, simulate_standin
+    from lapdrake.corpus.synthetic import STANDINS, simulate_standin
     p = STANDINS[generation]
 
-    def tip_state(tq):
-        return np.stack([np.interp(tq, t, truth[k]) for k in ("roll", "depression", "heading", "depth")],
-                        axis=-1)[:, None, :].repeat(2, axis=1)
-    fake = Truth(t[0], t[-1] - t[0], np.zeros((2, 4, 1, 3)), np.zeros((2, 4)), np.array([np.inf, np.inf]))
-    object.__setattr__(fake, "tip_state", tip_state)
-    channels = simulate_standin(fake, p, seed)["left"]
+    class SampledTruth:  # the stand-in samples truth through tip_state(t) / jaw(t), both arms
+        t0, duration_s = t[0], t[-1] - t[0]
+
+        @staticmethod
+        def tip_state(tq):
+            coords = [np.interp(tq, t, truth[k]) for k in ("roll", "depression", "heading", "depth")]
+            return np.repeat(np.stack(coords, axis=-1)[:, None, :], 2, axis=1)
+
+        @staticmethod
+        def jaw(tq):
+            return np.repeat(np.interp(tq, t, jaw)[:, None], 2, axis=1)
+
+    channels = simulate_standin(SampledTruth, p, seed)["left"]
     return (channels, p.shaft_length_m, p.endoscope_L_s, p.imu_mount_roll_rad,
             f"stand-in logger of lapdrake.corpus.synthetic ({generation}: EMA + delays)")
 
@@ -88,9 +96,9 @@ def errors(track, truth_at_capture):
             "depression_deg": np.degrees(rms(dep_err))}
 
 
-def run_seed(seed, duration_s, band_hz, taus, generation):
+def run_seed(seed, duration_s, band_hz, taus, generation, standin):
     t, truth, jaw = free_motion(duration_s, band_hz, seed)
-    channels, shaft_m, cam_latency_s, mount, model = logger_samples(t, truth, jaw, seed, generation)
+    channels, shaft_m, cam_latency_s, mount, model = logger_samples(t, truth, jaw, seed, generation, standin)
     table = default_latency_table(generation)
     capture = np.arange(2.0, duration_s - 1.0, 1.0 / FPS)
     t_img = capture + cam_latency_s
@@ -110,6 +118,7 @@ def main(argv=None):
     parser.add_argument("--seeds", type=int, default=5)
     parser.add_argument("--duration", type=float, default=60.0)
     parser.add_argument("--generation", default="exvivo", choices=("exvivo", "invivo"))
+    parser.add_argument("--standin", action="store_true", help="use the stand-in logger even if the firmware model exists")
     parser.add_argument("--band", type=float, nargs="+", default=[0.3, 0.5, 1.0],
                         help="free-motion bandwidth(s), Hz (2nd-order low-pass of white noise)")
     parser.add_argument("--sigmas", dest="taus", type=float, nargs="+", default=[0.05, AlignParams().smoothing_s, 0.12],
@@ -119,7 +128,7 @@ def main(argv=None):
     for band in args.band:
         per_seed = []
         for seed in range(args.seeds):
-            results, model = run_seed(seed, args.duration, band, args.taus, args.generation)
+            results, model = run_seed(seed, args.duration, band, args.taus, args.generation, args.standin)
             per_seed.append(results)
         print(f"\nlogger model: {model}; free motion band {band} Hz; {args.seeds} seeds × {args.duration:.0f} s;"
               f" table diagrams/latency_{args.generation}.yaml")

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from lapdrake.contract import ARMS
-from lapdrake.corpus.align import AlignParams, align_arm
+from lapdrake.corpus.align import align_arm
 from lapdrake.corpus.discover import episode_sources
 from lapdrake.corpus.episode import CorpusError
 from lapdrake.corpus.exvivo import DATASETS, ExvivoSession, read_exvivo_episode, write_exvivo_session

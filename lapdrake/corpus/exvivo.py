@@ -34,7 +34,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from lapdrake.contract import ARMS, PHASES, LoggerChannelSamples
+from lapdrake.contract import PHASES, LoggerChannelSamples
 from lapdrake.corpus.episode import (DEFAULT_SHAFT_LENGTH_M, CorpusError, Episode,
                                      check_phase_boundaries, equal_length_prefix)
 from lapdrake.corpus.video import write_mp4

@@ -118,7 +118,8 @@ def _ema_ranges(truth: Truth, arm: int, p: StandinLogger, t_start: float, t_end:
 
 
 def simulate_standin(truth: Truth, p: StandinLogger, seed: int = 0, t_end: float | None = None) -> dict:
-    """arm -> channel -> LoggerChannelSamples of the stand-in logger watching `truth`."""
+    """arm -> channel -> LoggerChannelSamples of the stand-in logger watching `truth` (anything with
+    t0, duration_s, tip_state(t) and jaw(t) as Truth has)."""
     rng = np.random.default_rng(seed + 1)
     t_start = truth.t0
     t_end = truth.t0 + truth.duration_s if t_end is None else t_end
