@@ -19,10 +19,11 @@ def test_sim_station_exposes_the_station_port_contract(scenario):
     inputs = {station.get_input_port(i).get_name() for i in range(station.num_input_ports())}
     for arm in contract.ARMS:
         assert contract.robot_state_port(arm) in outputs
+        assert contract.logger_port(arm) in outputs
         assert station.GetOutputPort(contract.robot_state_port(arm)).size() == 14
         assert station.GetInputPort(contract.position_command_port(arm)).size() == 7
         assert station.GetInputPort(contract.jaw_command_port(arm)).size() == 1
-    assert contract.ENDOSCOPE_IMAGE in outputs
+    assert contract.ENDOSCOPE_IMAGE in outputs and contract.PEDAL in outputs
     assert contract.ENERGY_COMMAND in inputs
 
 
@@ -76,3 +77,24 @@ def test_full_fifteen_second_episode(scenario):
     assert ep["stages"]["grasp"]
     assert not ep["trocar_violation"]
     assert ep["energy"]["granted_with_jaw_open_s"] == 0.0
+
+
+def test_station_logger_streams_arrive_with_host_and_board_stamps(scenario):
+    from pydrake.systems.analysis import Simulator
+    from lapdrake.builder import build_diagram
+    built = build_diagram(scenario, seed=0)
+    sim = Simulator(built.diagram)
+    built.initialize_context(sim.get_mutable_context())
+    sim.AdvanceTo(1.0)
+    station = built.systems["station"]
+    buffer = station.GetOutputPort(contract.logger_port("left")).Eval(station.GetMyContextFromRoot(sim.get_context()))
+    for channel in ("imu", "tof", "hall"):
+        samples = buffer.channels[channel]
+        assert len(samples) > 10, channel
+        assert np.all(np.diff(samples.host_time_s) >= 0)
+        assert samples.host_time_s[-1] <= 1.0 + 1e-9
+    # The ToF range is board-to-trocar, ℓ − depth; it lags the true depth by the in-vivo ~60 ms, and
+    # the tip moves at up to 110 mm/s, so within 10 mm.
+    ell = built.station.arms["left"].geometry.board_to_tip_m
+    true_depth = station.GetOutputPort("left_instrument_state").Eval(station.GetMyContextFromRoot(sim.get_context()))[3]
+    assert abs(ell - buffer.channels["tof"].values[-1, 0] - true_depth) < 0.010

@@ -34,6 +34,8 @@ from lapdrake.modeling.rig import ArmHandles, add_arm_with_instrument
 from lapdrake.scenario import ArmConfig, SimStationConfig
 from lapdrake.systems.command_interpolator import CommandInterpolator
 from lapdrake.systems.endoscope_capture import EndoscopeCapture
+from lapdrake.systems.instrument_logger_model import InstrumentLoggerModel
+from lapdrake.systems.pedal_mirror import PedalMirror
 from lapdrake.systems.instrument_state_sensor import InstrumentStateSensor
 
 SUPPORT_TOP_Z = 0.0
@@ -198,12 +200,20 @@ def add_sim_station(builder: DiagramBuilder, config: SimStationConfig, seed: int
         builder.Connect(plant.get_body_poses_output_port(), sensor.get_input_port(0))
         builder.Connect(plant.get_state_output_port(h.instrument), sensor.get_input_port(1))
         ports[f"{arm}_instrument_state"] = sensor.get_output_port()
+        # The instrument-state logger on the shaft: its firmware, link and host stamps (DESIGN §3).
+        logger = builder.AddNamedSystem(f"{arm}_instrument_logger", InstrumentLoggerModel(
+            config.logger_generation, seed=seed * 2 + (arm == "right")))
+        builder.Connect(sensor.get_output_port(), logger.get_input_port())
+        ports[contract.logger_port(arm)] = logger.get_output_port()
         ports[f"{arm}_interpolator"] = interpolator
         ports[f"{arm}_instrument_sensor"] = sensor
 
     energy = builder.AddNamedSystem("energy_passthrough", PassThrough(1))
     ports[contract.ENERGY_COMMAND] = energy.get_input_port()
     ports["energy_state"] = energy.get_output_port()
+    pedal = builder.AddNamedSystem("pedal", PedalMirror())
+    builder.Connect(energy.get_output_port(), pedal.get_input_port())
+    ports[contract.PEDAL] = pedal.get_output_port()
     ports["body_poses"] = plant.get_body_poses_output_port()
     ports["deformable_configuration"] = plant.get_deformable_body_configuration_output_port()
     ports["query_object"] = scene_graph.get_query_output_port()
