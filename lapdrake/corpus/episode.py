@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lapdrake.contract import ARMS, LOGGER_CHANNELS, PHASES, LoggerChannelSamples
+from lapdrake.contract import PHASES
 
 
 class CorpusError(Exception):
@@ -29,10 +29,11 @@ class Episode:
     phase_boundaries_s: len(PHASES) + 1 host times, phase i spans [b_i, b_{i+1}); None when unlabelled.
     metadata: generation-specific facts the compensator needs: `shaft_length_m` (arm -> m),
         `imu_mount_roll_rad` (the IMU's mount roll about the shaft), `board_ids` (arm -> id),
-        `side_source`, `source` (path read from).
+        `side_source` (where the arm ↔ board assignment came from), `repairs` (quirks repaired on
+        reading, e.g. a recovered Hall saturation), `source` (path read from).
     extras: arm -> {name: array} layout fields lapdrake does not interpret but writes back unchanged.
-    issues: problems the reader found and repaired or could not (e.g. "truncated: ..."); the quality
-        filter turns them into reasons.
+    issues: problems the reader found that make the episode unfit (e.g. "truncated: ..."); the
+        quality filter turns them into reasons.
     """
 
     name: str
@@ -108,6 +109,3 @@ def equal_length_prefix(arrays: dict, what: str) -> tuple[dict, list[str]]:
         issues.append(f"truncated: datasets of unequal length in {what} ({detail}); kept the first {n}")
     return {k: v[:n] for k, v in arrays.items()}, issues
 
-
-def channels_template() -> dict:
-    return {arm: {name: LoggerChannelSamples.empty(name) for name in LOGGER_CHANNELS} for arm in ARMS}
