@@ -144,7 +144,7 @@ def tiny_config(kind: str = "small_cnn"):
     encoder = EncoderConfig(kind=kind, feature_dim=16, small_cnn_channels=[8, 16], keypoints=8,
                             vit_embed_dim=64, vit_depth=2, vit_num_heads=4, vit_pool_heads=4,
                             trainable_blocks=1)
-    return PolicyConfig(encoder=encoder, unet=UnetConfig(down_dims=[16, 32], step_embed_dim=16, phase_embed_dim=8),
+    return PolicyConfig(encoder=encoder, unet=UnetConfig(down_dims=[32, 64], step_embed_dim=16, phase_embed_dim=8),
                         data=DataConfig(image_height=48, image_width=80, random_shift_px=2),
                         train=TrainConfig(steps=4, batch_size=8, warmup_steps=2, val_every=0, val_windows=16,
                                           checkpoint_every=0))

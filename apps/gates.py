@@ -1,0 +1,37 @@
+"""`lapdrake gates`: the paper's event-level acceptance gates of a checkpoint on held-out episodes.
+
+    lapdrake gates --ckpt ckpt.pt --data DIR [--json out.json] [--anchor-period-s 0.1]
+
+Held out = the last 5 % of episodes in recording order (sorted file names), as in training. Prints a
+table (and writes JSON with --json); the exit code is 0 when every gate passes, 1 when one fails. The
+gates and their definitions are in lapdrake.learning.gates.
+"""
+
+from __future__ import annotations
+
+import argparse
+import pathlib
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from lapdrake.learning.gates import GateParams
+
+    defaults = GateParams()
+    parser.add_argument("--ckpt", required=True, help="policy checkpoint")
+    parser.add_argument("--data", required=True, help="folder of exported episode .npz files")
+    parser.add_argument("--json", default=None, help="also write the report as JSON to this file")
+    parser.add_argument("--anchor-period-s", type=float, default=defaults.anchor_period_s,
+                        help="policy period: anchor spacing and the jaw-timing tolerance (s)")
+    parser.add_argument("--seed", type=int, default=0, help="DDIM noise seed")
+    parser.add_argument("--device", default="cpu")
+
+
+def run(args: argparse.Namespace) -> int:
+    from lapdrake.learning.gates import GateParams, evaluate_checkpoint
+
+    report = evaluate_checkpoint(args.ckpt, args.data, GateParams(anchor_period_s=args.anchor_period_s),
+                                 seed=args.seed, device=args.device)
+    print(report.table())
+    if args.json:
+        pathlib.Path(args.json).write_text(report.to_json() + "\n")
+    return 0 if report.passed else 1

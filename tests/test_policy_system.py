@@ -1,0 +1,105 @@
+"""PolicySystem: periodic policy steps, synchronous and worker-thread inference, holds on bad inputs."""
+
+import types
+
+import numpy as np
+import pytest
+import torch
+from pydrake.common.value import AbstractValue
+from pydrake.systems.analysis import Simulator
+
+from lapdrake.chunks import ActionChunk
+from lapdrake.contract import TimestampedImage
+from lapdrake.learning.policy import DiffusionPolicy
+from lapdrake.learning.synthetic import tiny_config
+from lapdrake.systems.policy_system import PolicySystem
+
+torch.set_num_threads(1)
+
+
+@pytest.fixture(scope="module")
+def policy():
+    torch.manual_seed(0)
+    return DiffusionPolicy(tiny_config()).eval()
+
+
+def observation(time_s=0.0, valid=True, history=None):
+    history = np.zeros((2, 8)) if history is None else history
+    return types.SimpleNamespace(time_s=time_s, obs=history[-1], history=history, valid=valid)
+
+
+def image(time_s=0.0, value=100):
+    return TimestampedImage(capture_time_s=time_s, rgb=np.full((192, 320, 3), value, np.uint8), frame_index=0)
+
+
+def simulate(system, obs, img, phase=(1.0, 0.5, 0.2), until=0.15):
+    simulator = Simulator(system)
+    context = simulator.get_mutable_context()
+    system.GetInputPort("observation").FixValue(context, AbstractValue.Make(obs))
+    system.GetInputPort("endoscope_image").FixValue(context, AbstractValue.Make(img))
+    system.GetInputPort("phase").FixValue(context, np.asarray(phase, float))
+    simulator.AdvanceTo(until)
+    return simulator, system.GetOutputPort("action_chunk").Eval(context)
+
+
+def test_docstring_opens_with_the_pydrake_system_block(policy):
+    doc = PolicySystem.__doc__.strip().splitlines()
+    assert doc[0] == ".. pydrake_system::"
+    system = PolicySystem(policy, synchronous=True)
+    assert [system.get_input_port(i).get_name() for i in range(system.num_input_ports())] == \
+        ["observation", "endoscope_image", "phase"]
+    assert system.get_output_port(0).get_name() == "action_chunk"
+
+
+def test_synchronous_step_publishes_a_valid_deterministic_chunk(policy):
+    chunks = [simulate(PolicySystem(policy, period_s=0.1, synchronous=True, seed=3),
+                       observation(0.05), image(0.05))[1] for _ in range(2)]
+    chunk = chunks[0]
+    assert isinstance(chunk, ActionChunk) and chunk.valid and chunk.is_usable()
+    assert chunk.anchor_time_s == 0.05 and chunk.actions.shape == (16, 11)
+    np.testing.assert_array_equal(chunks[0].actions, chunks[1].actions)  # seeded from seed + anchor time
+
+
+def test_invalid_observation_holds(policy):
+    _, chunk = simulate(PolicySystem(policy, synchronous=True), observation(0.0, valid=False), image(0.0))
+    assert not chunk.valid
+
+
+def test_non_finite_phase_or_history_or_missing_image_holds(policy):
+    system = PolicySystem(policy, synchronous=True)
+    assert not simulate(system, observation(), image(), phase=(np.nan, 0, 0))[1].valid
+    bad = np.zeros((2, 8))
+    bad[0, 3] = np.inf
+    assert not simulate(system, observation(history=bad), image())[1].valid
+    assert not simulate(system, observation(), TimestampedImage())[1].valid  # no frame captured yet
+
+
+def test_failed_or_non_finite_inference_holds(policy):
+    system = PolicySystem(policy, synchronous=True)
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("simulated inference failure")
+
+    system._runner = broken
+    _, chunk = simulate(system, observation(), image())
+    assert not chunk.valid and isinstance(system.last_error, RuntimeError)
+    system._runner = lambda *args, **kwargs: np.full((16, 11), np.nan)
+    assert not simulate(system, observation(), image())[1].valid
+
+
+def test_asynchronous_mode_publishes_the_worker_result_at_a_later_tick(policy):
+    system = PolicySystem(policy, period_s=0.1, synchronous=False)
+    simulator, chunk = simulate(system, observation(0.0), image(0.0), until=0.05)
+    assert not chunk.valid  # submitted at the t = 0 tick; nothing had finished then
+    assert system.wait_for_inference(30.0)
+    simulator.AdvanceTo(0.15)  # the t = 0.1 tick publishes the finished chunk
+    chunk = system.GetOutputPort("action_chunk").Eval(simulator.get_context())
+    assert chunk.valid and chunk.anchor_time_s == 0.0
+    system.close()
+
+
+def test_frames_are_picked_at_the_observation_history_times(policy):
+    system = PolicySystem(policy, synchronous=True)
+    frames = tuple((t, np.full((4, 4, 3), i, np.uint8)) for i, t in enumerate(np.arange(0.0, 0.5, 1 / 30)))
+    request = system._request(observation(0.4), frames, np.array([0.0, 0.0, 0.0]), session=1)
+    assert [round(t, 4) for t, _ in request.frames] == [0.3, 0.4]  # frames 9 and 12 of a 30 Hz camera
