@@ -107,3 +107,20 @@ def test_endoscope_lag_from_arrays():
     frame_t = np.arange(0.0, 30.0, 1 / 30) + 0.01
     motion = np.interp(frame_t - 0.037, t_fine, bursts) ** 1.5 + 0.02 * rng.standard_normal(len(frame_t))
     assert abs(endoscope_lag_s(frame_t, motion, gyro_t, gyro) - 0.037) < 0.003
+
+
+def test_fr3_ground_truth_follows_the_sweep_through_the_trocar():
+    # A few seconds of the FR3-in-the-loop truth: the measured tip follows the commanded sweep with the
+    # arm's tracking lag (≈ 50–65 ms here), so after shifting by it the error is small.
+    from lapdrake.logger.fr3_truth import fr3_protocol_timing, fr3_swept_sine_ground_truth
+    from lapdrake.logger.protocol import SweepProtocol, commanded_motion
+
+    t, coords, jaw = fr3_swept_sine_ground_truth("invivo", 0, duration_s=3.0)
+    assert np.allclose(np.diff(t), 0.005)  # published at 200 Hz
+    protocol = fr3_protocol_timing(SweepProtocol())
+    shift = 0.06
+    x = commanded_motion(protocol, 0, t - shift)
+    moving = t > 1.0
+    # Depression and depth are the commanded ones up to the lag (heading/roll nominal differ by frame).
+    assert np.max(np.abs(coords[moving, 1] - (x[moving, 1] - protocol.nominal[1] + coords[0, 1]))) < 0.02
+    assert np.max(np.abs(coords[moving, 3] - (x[moving, 3] - protocol.nominal[3] + coords[0, 3]))) < 0.003

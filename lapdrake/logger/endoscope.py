@@ -1,6 +1,6 @@
 """A small endoscope capture model for latency identification: frames of the instrument and their stamps.
 
-The camera is a pinhole looking at the instrument tip from another port. Each frame integrates the
+The camera is a pinhole looking at the instrument's mean tip position from the side (another port). Each frame integrates the
 scene over its exposure (three sub-renders) and is stamped by the host when the capture card hands it
 over: `buffered_frames` frame periods after the end of its exposure, plus the transfer and one-sided
 jitter. The capture latency (stamp − middle of exposure) is therefore exposure/2 + buffering + transfer;
@@ -31,19 +31,30 @@ def _look_at(p_WC, target):
     return np.column_stack([x, y, z])  # R_WC
 
 
-_P_WC = np.array([0.10, -0.13, 0.0])
-_R_WC = _look_at(_P_WC, [0.10, 0.0, -0.07])
+def camera_pose_for(coords):
+    """(p_WC, R_WC) of an endoscope beside the instrument's mean tip position (trocar at the origin).
+
+    It sits 0.13 m to the side of the mean shaft's vertical plane and 0.07 m above the tip, looking at it.
+    """
+    coords = np.atleast_2d(coords)
+    R = rotations_from_trocar(coords[:, 0], coords[:, 1], coords[:, 2]).as_matrix()
+    tip = (coords[:, 3, None] * R[:, :, 2]).mean(axis=0)
+    heading = np.arctan2(R[:, 1, 2].mean(), R[:, 0, 2].mean())
+    side = np.array([np.sin(heading), -np.cos(heading), 0.0])
+    p_WC = tip + 0.13 * side + np.array([0.0, 0.0, 0.07])
+    return p_WC, _look_at(p_WC, tip)
 
 
-def _project(p_W):
-    p_C = (p_W - _P_WC) @ _R_WC
+def _project(p_W, camera):
+    p_WC, R_WC = camera
+    p_C = (p_W - p_WC) @ R_WC
     z = np.maximum(p_C[..., 2], 1e-3)
     u = _FOCAL_PX * p_C[..., 0] / z + IMAGE_SHAPE[1] / 2
     v = _FOCAL_PX * p_C[..., 1] / z + IMAGE_SHAPE[0] / 2
     return np.stack([u, v], axis=-1)
 
 
-def _segments(coords, jaw):
+def _segments(coords, jaw, camera):
     """(n, 3, 2, 2) image segments (shaft, two jaw blades) for trocar coords (n, 4) and jaw (n,)."""
     R = rotations_from_trocar(coords[:, 0], coords[:, 1], coords[:, 2]).as_matrix()
     x, s = R[:, :, 0], R[:, :, 2]
@@ -53,12 +64,17 @@ def _segments(coords, jaw):
     blade_a = tip + _JAW_LENGTH_M * s + open_ * x
     blade_b = tip + _JAW_LENGTH_M * s - open_ * x
     pts = np.stack([np.stack([base, tip], 1), np.stack([tip, blade_a], 1), np.stack([tip, blade_b], 1)], 1)
-    return _project(pts)
+    return _project(pts, camera)
 
 
-def render(coords, jaw) -> np.ndarray:
-    """(n, H, W) float32 images of the instrument for trocar coords (n, 4) and jaw apertures (n,)."""
-    seg = _segments(np.atleast_2d(coords), np.atleast_1d(jaw))
+def render(coords, jaw, camera=None) -> np.ndarray:
+    """(n, H, W) float32 images of the instrument for trocar coords (n, 4) and jaw apertures (n,).
+
+    camera: (p_WC, R_WC) in the trocar-centred frame; default `camera_pose_for(coords)`.
+    """
+    coords = np.atleast_2d(coords)
+    camera = camera_pose_for(coords) if camera is None else camera
+    seg = _segments(coords, np.atleast_1d(jaw), camera)
     vv, uu = np.mgrid[0:IMAGE_SHAPE[0], 0:IMAGE_SHAPE[1]]
     pix = np.stack([uu.ravel(), vv.ravel()], -1).astype(float)  # (P, 2)
     a, b = seg[:, :, None, 0, :], seg[:, :, None, 1, :]           # (n, 3, 1, 2)
@@ -95,12 +111,13 @@ def simulate_endoscope_motion(t_truth, coords, jaw, params: EndoscopeParams, see
     jitter = counter_gamma(seed, _S_FRAME_JITTER, k, 1.0) * params.jitter_mean_s
     stamps = t_end + params.buffered_frames * period + params.transfer_s + jitter
     sub = (np.arange(2) + 0.5) / 2 - 1.0  # two instants across the exposure
+    camera = camera_pose_for(coords[::20])
     energies, prev = [], None
     for i0 in range(0, len(k), batch):
         kk = k[i0:i0 + batch]
         ts = (t_end[i0:i0 + batch, None] + sub[None, :] * params.exposure_s).ravel()
         c = np.column_stack([np.interp(ts, t_truth, coords[:, j]) for j in range(4)])
-        frames = render(c, np.interp(ts, t_truth, jaw)).reshape(len(kk), len(sub), *IMAGE_SHAPE).mean(axis=1)
+        frames = render(c, np.interp(ts, t_truth, jaw), camera).reshape(len(kk), len(sub), *IMAGE_SHAPE).mean(axis=1)
         frames += params.image_noise_std * counter_normal(
             seed, _S_FRAME_NOISE, kk, IMAGE_SHAPE[0] * IMAGE_SHAPE[1]).reshape(frames.shape)
         if prev is not None:

@@ -119,8 +119,19 @@ class DelayLagFit:
                 "gain_at_1hz": float(self.gain_at(1.0)), "dc_gain": self.gain}
 
 
-def fit_delay_lag(fr: FrequencyResponse) -> DelayLagFit:
-    """Nonlinear least squares of H over frequency (log-gain and wrapped phase residuals; L, T ≥ 0)."""
+PURE_DELAY_TOLERANCE_S = 0.001
+
+
+def fit_delay_lag(fr: FrequencyResponse, pure_delay_tolerance_s: float = PURE_DELAY_TOLERANCE_S
+                  ) -> DelayLagFit:
+    """Nonlinear least squares of H over frequency (wrapped phase and log-gain residuals; L, T ≥ 0).
+
+    Model choice: when a pure delay (T = 0) already explains the measured phase delays to within
+    `pure_delay_tolerance_s` RMS, T is reported as 0. Below ωT ≈ 0.3 the phase only sees L + T, and a
+    moving average or a sample-and-hold in the firmware droops the gain a little with no phase lag; the
+    free fit would split such a channel into a spurious L and T (the sum stays right), and compensation
+    would then try to invert a lag that is not there.
+    """
     w = 2 * np.pi * fr.frequency_hz
     G = fr.response
     ok = np.isfinite(G) & (np.abs(G) > 0)
@@ -128,21 +139,27 @@ def fit_delay_lag(fr: FrequencyResponse) -> DelayLagFit:
     if len(w) < 2:
         raise ValueError("need at least two frequencies to fit a delay and a lag")
 
-    def residual(x):
-        L, T, log_k = x
+    def residual(x, T_fixed=None):
+        L, T, log_k = (x[0], 0.0, x[1]) if T_fixed is not None else x
         H = np.exp(log_k - 1j * w * L) / (1 + 1j * w * T)
         r = np.log(G / H)  # real part: log-gain error; imaginary part: wrapped phase error
         return np.concatenate([GAIN_WEIGHT * r.real, r.imag])
 
     low = np.argsort(w)[:3]
     tau0 = float(np.clip(np.median(-np.angle(G[low]) / w[low]), 0.0, 2.0))
+    log_k0 = float(np.log(np.abs(G[low]).mean()))
     best = None
     for frac in (0.0, 0.5, 0.95):
-        x0 = [tau0 * (1 - frac), tau0 * frac + 1e-4, np.log(np.abs(G[low]).mean())]
+        x0 = [tau0 * (1 - frac), tau0 * frac + 1e-4, log_k0]
         sol = least_squares(residual, x0, bounds=([0.0, 0.0, -5.0], [2.0, 5.0, 5.0]), x_scale=[0.05, 0.05, 0.1])
         if best is None or sol.cost < best.cost:
             best = sol
     L, T, log_k = best.x
+    pure = least_squares(lambda x: residual(x, T_fixed=0.0), [L + T, log_k],
+                         bounds=([0.0, -5.0], [2.0, 5.0]), x_scale=[0.05, 0.1])
+    delay_rms = np.sqrt(np.mean((pure.fun[len(w):] / w) ** 2))
+    if delay_rms <= pure_delay_tolerance_s:
+        return DelayLagFit(float(pure.x[0]), 0.0, float(np.exp(pure.x[1])))
     return DelayLagFit(float(L), float(T), float(np.exp(log_k)))
 
 
@@ -232,7 +249,8 @@ def identify_channels(params, t, coords, jaw, samples, segments) -> dict:
 
 def identify_logger(generation: str, seed: int = 0, params=None, ground_truth=None,
                     protocol: SweepProtocol = SweepProtocol(), truth_source: str = "kinematic",
-                    endoscope: bool = True, progress: bool = False) -> LoggerIdentification:
+                    endoscope: bool = True, endoscope_motion=None, progress: bool = False
+                    ) -> LoggerIdentification:
     """Runs the swept-sine protocol for a logger generation and identifies every channel.
 
     ground_truth: (t, coords (N, 4), jaw) of the instrument on host time; by default the kinematic
@@ -262,12 +280,19 @@ def identify_logger(generation: str, seed: int = 0, params=None, ground_truth=No
     steps.update()
     lag_s = np.nan
     if endoscope:
-        _, motion_t, motion = simulate_endoscope_motion(t, coords, jaw, params.endoscope, seed + 1)
+        if endoscope_motion is not None:
+            et, ec, ej, (free0, free1) = endoscope_motion
+            et, ec, ej = (np.asarray(a, float) for a in (et, ec, ej))
+            raw_e = simulate_logger(et, ec[:, 0], ec[:, 1], ec[:, 2], ec[:, 3], ej, params,
+                                    np.random.default_rng(seed + 2))["imu"]
+            imu = map_samples(raw_e, lower_envelope_fit(raw_e.board_time_s, raw_e.host_time_s))
+        else:
+            et, ec, ej, imu = t, coords, jaw, samples["imu"]
+        _, motion_t, motion = simulate_endoscope_motion(et, ec, ej, params.endoscope, seed + 1)
         steps.update()
         # Only the free-motion part: there every axis moves at once, as in a demonstration, whereas
         # the sweep's axes oscillate with unrelated phases and |ω| and image motion need not agree.
         free = (motion_t > free0) & (motion_t < free1)
-        imu = samples["imu"]
         lag_s = endoscope_lag_s(motion_t[free], motion[free], imu.host_time_s,
                                 decode.angular_speed(imu.values[:, 4:7]))
     steps.update()

@@ -1,0 +1,77 @@
+"""`lapdrake identify`: per-channel logger latency by the swept-sine protocol (paper Sec. III-B).
+
+    lapdrake identify --logger exvivo|invivo [--truth fr3|kinematic] [--out latency.yaml]
+                      [--plot bode.png] [--report r.json] [--seed N]
+
+Ground truth: by default a simulated FR3 (rigid plant, RcmDifferentialIK, 1 kHz) drives the grasper
+through its trocar along the sweep and its measured tip pose at 200 Hz is the truth
+(`lapdrake.logger.fr3_truth`); `--truth kinematic` uses the commanded sweep itself
+(`lapdrake.logger.protocol.swept_sine_ground_truth`). The endoscope latency is cross-correlated on
+hand-held-like free motion (the kinematic free-motion segment), as the paper pooled demonstrations.
+
+Writes the latency table (`--out`, read by `lapdrake.latency.load_latency_table`), the Fig. 3 plot
+(`--plot`) and a JSON report (`--report`: `channels` → attitude/depth/jaw → L_ms, T_ms, L_plus_T_ms,
+gain_at_1hz; `endoscope_ms`; `truth_source`).
+"""
+
+import json
+import sys
+from pathlib import Path
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("--logger", choices=("exvivo", "invivo"), required=True, help="logger generation")
+    parser.add_argument("--truth", choices=("fr3", "kinematic"), default="fr3",
+                        help="ground-truth source (default: simulated FR3 in the loop)")
+    parser.add_argument("--out", type=Path, default=None, help="latency table YAML to write")
+    parser.add_argument("--plot", type=Path, default=None, help="delay/gain vs frequency PNG to write")
+    parser.add_argument("--report", type=Path, default=None, help="JSON report to write")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
+def identify(generation: str, truth: str = "fr3", seed: int = 0, progress: bool = True):
+    """Runs the protocol with the chosen ground truth; returns a LoggerIdentification."""
+    from lapdrake.logger.identification import identify_logger
+    from lapdrake.logger.protocol import SweepProtocol, protocol_segments, swept_sine_ground_truth
+
+    protocol = SweepProtocol()
+    kinematic = swept_sine_ground_truth(generation, seed, protocol)
+    _, free = protocol_segments(protocol)
+    hand_held = (*kinematic, free)
+    if truth == "kinematic":
+        return identify_logger(generation, seed, ground_truth=kinematic, protocol=protocol,
+                               truth_source="kinematic", endoscope_motion=hand_held, progress=progress)
+    from lapdrake.logger.fr3_truth import fr3_protocol_timing, fr3_swept_sine_ground_truth
+    ground_truth = fr3_swept_sine_ground_truth(generation, seed, protocol, progress=progress)
+    return identify_logger(generation, seed, ground_truth=ground_truth,
+                           protocol=fr3_protocol_timing(protocol), truth_source="fr3",
+                           endoscope_motion=hand_held, progress=progress)
+
+
+def run(args) -> int:
+    from lapdrake.latency import save_latency_table
+    from lapdrake.logger.plots import plot_latency
+
+    result = identify(args.logger, args.truth, args.seed, progress=not args.quiet)
+    report = result.report()
+    lines = [f"{args.logger} logger, {report['truth_source']} ground truth:"]
+    for name, c in report["channels"].items():
+        lines.append(f"  {name:9s} L = {c['L_ms']:6.1f} ms  T = {c['T_ms']:6.1f} ms  "
+                     f"L+T = {c['L_plus_T_ms']:6.1f} ms  gain(1 Hz) = {c['gain_at_1hz']:.3f}")
+    lines.append(f"  endoscope {report['endoscope_ms']:6.1f} ms")
+    print("\n".join(lines))
+    if args.out is not None:
+        save_latency_table(result.latency_table(), args.out)
+    if args.report is not None:
+        args.report.write_text(json.dumps(report, indent=2))
+    if args.plot is not None:
+        plot_latency(result, args.plot)
+    return 0
+
+
+if __name__ == "__main__":
+    import argparse
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    sys.exit(run(p.parse_args()))
