@@ -1,0 +1,100 @@
+"""Event-level acceptance gates: an oracle passes, each kind of failure fails its own gate."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from lapdrake.cli import main
+from lapdrake.learning.config import DataConfig
+from lapdrake.learning.dataset import WindowDataset, episode_paths, load_episodes
+from lapdrake.learning.gates import GateParams, closing_events, evaluate_gates, match_events
+from lapdrake.learning.synthetic import tiny_config, write_corpus
+from lapdrake.learning.train import train_policy
+
+torch.set_num_threads(1)
+DATA = DataConfig(image_height=48, image_width=80)
+
+
+@pytest.fixture(scope="module")
+def corpus(tmp_path_factory):
+    root = tmp_path_factory.mktemp("gates_corpus")
+    write_corpus(root, num_episodes=3, num_frames=60, height=48, width=80)
+    return root
+
+
+@pytest.fixture(scope="module")
+def held_out(corpus):
+    episodes = load_episodes(episode_paths(corpus)[-2:], DATA)
+    return episodes, WindowDataset(episodes, DATA)
+
+
+def gates_of(held_out, predict):
+    report = evaluate_gates(*held_out, predict, GateParams(anchor_period_s=0.1))
+    return report, {g.name: g for g in report.gates}
+
+
+def test_closing_events_need_an_open_jaw_first():
+    t = np.arange(8) * 0.1
+    assert closing_events(t, np.array([0.0, 0.0, 0.9, 0.9, 0.1, 0.1, 0.9, 0.05]), 0.3, 0.5) == \
+        pytest.approx([0.4, 0.7])
+    assert match_events([1.0, 2.0], [2.05, 5.0], window_s=0.8) == [(2.0, 2.05)]
+
+
+def test_oracle_policy_passes_every_gate(held_out):
+    report, gates = gates_of(held_out, lambda batch: batch["actions"])
+    assert report.passed, report.table()
+    assert gates["jaw closing events detected"].value == 1.0
+    assert gates["energy false-fire"].value == 0.0 and gates["energy missed-fire"].value == 0.0
+    assert gates["closed-loop gain left"].value == pytest.approx(1.0)
+    assert "ACCEPTED" in report.table()
+
+
+def test_policy_that_does_not_move_fails_the_gain_gate(held_out):
+    def frozen(batch):
+        actions = batch["actions"].copy()
+        actions[:, :, [0, 1, 2, 5, 6, 7]] = 0.0
+        return actions
+
+    report, gates = gates_of(held_out, frozen)
+    assert not report.passed
+    assert not gates["closed-loop gain left"].passed and gates["closed-loop gain left"].value == 0.0
+    assert gates["jaw closing events detected"].passed and gates["energy false-fire"].passed
+
+
+def test_early_jaw_fails_timing_but_is_detected(held_out):
+    def early(batch):
+        actions = batch["actions"].copy()
+        actions[:, :, [4, 9]] = np.concatenate([actions[:, 3:, [4, 9]], actions[:, -1:, [4, 9]].repeat(3, 1)], 1)
+        return actions  # jaw 0.3 s (three anchors) ahead of the surgeon
+
+    report, gates = gates_of(held_out, early)
+    assert gates["jaw closing events detected"].passed
+    assert not gates["jaw timing |error| (s)"].passed
+    assert gates["jaw timing |error| (s)"].value == pytest.approx(0.3, abs=1e-6)
+
+
+def test_missing_jaw_closure_and_stuck_energy_fail(held_out):
+    def bad(batch):
+        actions = batch["actions"].copy()
+        actions[:, :, 4] = 0.9  # left jaw never closes
+        actions[:, :, 10] = 1.0  # energy always on
+        return actions
+
+    report, gates = gates_of(held_out, bad)
+    assert not gates["jaw closing events detected"].passed
+    assert not gates["energy false-fire"].passed and gates["energy missed-fire"].passed
+
+
+def test_cli_prints_table_writes_json_and_fails_an_untrained_policy(corpus, tmp_path, capsys):
+    ckpt = tmp_path / "ckpt.pt"
+    config = tiny_config()
+    train_policy(corpus, config, ckpt, steps=1, progress=False, log=lambda *_: None)
+    out = tmp_path / "gates.json"
+    code = main(["gates", "--ckpt", str(ckpt), "--data", str(corpus), "--json", str(out)])
+    printed = capsys.readouterr().out
+    assert code == 1 and "REJECTED" in printed and "closed-loop gain right" in printed
+    report = json.loads(out.read_text())
+    assert report["passed"] is False and report["episodes"] == ["episode_0002"]
+    assert {g["name"] for g in report["gates"]} >= {"energy false-fire", "energy missed-fire"}

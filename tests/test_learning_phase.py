@@ -1,0 +1,97 @@
+"""Phase predictor: causal TCN over frozen-encoder features; at run time the phase only advances."""
+
+import numpy as np
+import pytest
+import torch
+
+from lapdrake.cli import main
+from lapdrake.learning.config import PhaseConfig, config_to_yaml
+from lapdrake.learning.phase_tcn import (CausalTcn, PhasePredictor, PhaseTracker, load_phase_predictor,
+                                         train_phase)
+from lapdrake.learning.synthetic import tiny_config, write_corpus
+from lapdrake.learning.train import train_policy
+
+torch.set_num_threads(1)
+
+
+def tiny_phase_config(**kwargs):
+    return PhaseConfig(encoder=tiny_config().encoder, image_height=48, image_width=80, window=8,
+                       channels=16, steps=30, batch_size=16, **kwargs)
+
+
+@pytest.fixture(scope="module")
+def corpus(tmp_path_factory):
+    root = tmp_path_factory.mktemp("phase_corpus")
+    write_corpus(root, num_episodes=3, num_frames=40, height=48, width=80)
+    return root
+
+
+def test_tcn_is_causal_and_covers_its_window():
+    torch.manual_seed(0)
+    tcn = CausalTcn(in_dim=5, channels=8, kernel_size=2, window=16)
+    assert tcn.receptive_field >= 16
+    x = torch.randn(1, 20, 5)
+    logits, timing = tcn(x)
+    assert logits.shape == (1, 20, 4) and timing.shape == (1, 20, 2)
+    y = x.clone()
+    y[:, 12:] = torch.randn(1, 8, 5)  # change only the future of step 11
+    logits_y, timing_y = tcn(y)
+    torch.testing.assert_close(logits_y[:, :12], logits[:, :12])
+    torch.testing.assert_close(timing_y[:, :12], timing[:, :12])
+    assert not torch.allclose(logits_y[:, 12:], logits[:, 12:])
+
+
+class ScriptedPredictor(PhasePredictor):
+    """Emits the phase logits of a script, one entry per TCN call."""
+
+    def __init__(self, script):
+        super().__init__(tiny_phase_config())
+        self.script = list(script)
+
+    def forward(self, features):
+        phase = self.script.pop(0)
+        logits = torch.full((1, features.shape[1], 4), -10.0)
+        logits[..., phase] = 10.0
+        return logits, torch.full((1, features.shape[1], 2), 0.5)
+
+
+def test_tracker_phase_only_advances():
+    tracker = PhaseTracker(ScriptedPredictor([0, 1, 3, 0, 2, 3, 1]))
+    frame = np.zeros((192, 320, 3), np.uint8)
+    phases = [tracker.update(frame, 0.1 * k).phase for k in range(6)]
+    assert phases == [0, 1, 3, 3, 3, 3]
+    tracker.reset()  # a new episode starts from the first phase again
+    assert tracker.update(frame, 10.0).phase == 1
+
+
+def test_tracker_subsamples_to_the_tcn_frame_rate():
+    tracker = PhaseTracker(ScriptedPredictor([1, 2]))
+    frame = np.zeros((192, 320, 3), np.uint8)
+    first = tracker.update(frame, 0.0)
+    assert tracker.update(frame, 0.05) is first  # within one frame_dt: no new TCN step
+    assert tracker.update(frame, 0.1).phase == 2
+
+
+def test_train_phase_writes_a_standalone_checkpoint(corpus, tmp_path):
+    result = train_phase(corpus, tiny_phase_config(), tmp_path / "phase.pt", progress=False, log=lambda *_: None)
+    assert result.step == 30 and 0.0 <= result.val_accuracy <= 1.0
+    predictor = load_phase_predictor(tmp_path / "phase.pt")
+    assert not any(p.requires_grad for p in predictor.encoder.parameters())
+    estimate = PhaseTracker(predictor).update(np.zeros((192, 320, 3), np.uint8), 0.0)
+    assert 0 <= estimate.phase <= 3 and 0.0 <= estimate.phase_fraction <= 1.0
+
+
+def test_cli_train_phase_with_a_policy_encoder(corpus, tmp_path):
+    ckpt = tmp_path / "policy.pt"
+    train_policy(corpus, tiny_config(), ckpt, steps=1, progress=False, log=lambda *_: None)
+    config_path = tmp_path / "phase.yaml"
+    config_path.write_text(config_to_yaml(tiny_phase_config()))
+    out = tmp_path / "phase.pt"
+    assert main(["train-phase", "--data", str(corpus), "--out", str(out), "--config", str(config_path),
+                 "--encoder-ckpt", str(ckpt), "--steps", "5", "--no-progress"]) == 0
+    predictor = load_phase_predictor(out)
+    from lapdrake.learning.policy import load_policy
+
+    policy_encoder = load_policy(ckpt).encoder.backbone.state_dict()
+    for key, value in predictor.encoder.backbone.state_dict().items():
+        assert torch.equal(value, policy_encoder[key]), key
