@@ -55,7 +55,9 @@ def run(args) -> int:
         write_summary(summary, args.summary)
         print(f"summary: {args.summary}")
     if args.meshcat:
-        print("Meshcat recording published; press Ctrl-C to exit.", flush=True)
+        # No Meshcat recording: recordings do not capture the deformable appendix, so a replay would
+        # show it frozen. The page keeps the final state.
+        print("Meshcat shows the final state; press Ctrl-C to exit.", flush=True)
         try:
             import time
             while sys.stdin is not None and sys.stdin.isatty():

@@ -7,7 +7,7 @@ scenario:
   station:
     time_step_s: 0.002          # SAP; grasp-and-lift slips at 5 ms (DESIGN §7)
     contact_approximation: sap
-    command_period_s: 0.005     # = control.rcm_ik.period_s: the FR3 driver ramps between commands
+    command_period_s: 0.01     # = control.rcm_ik.period_s: the FR3 driver ramps between commands
     logger_generation: invivo
     left:
       instrument: grasper
@@ -40,10 +40,10 @@ scenario:
     driver: scripted
     phase_source: oracle
     rcm_ik:
-      period_s: 0.005
+      period_s: 0.01
       max_tip_speed_m_s: 0.15
     governor:
-      period_s: 0.005           # at the IK rate, so commands are not re-sampled to a coarser staircase
+      period_s: 0.01           # at the IK rate, so commands are not re-sampled to a coarser staircase
       abort_rcm_error_m: 0.005
     interlock:
       period_s: 0.1

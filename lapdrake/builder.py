@@ -10,7 +10,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-from pydrake.geometry import Meshcat, MeshcatVisualizer, MeshcatVisualizerParams, Role
+from pydrake.geometry import Meshcat, MeshcatVisualizer, MeshcatVisualizerParams, Rgba, Role
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import Adder, ConstantVectorSource, MatrixGain
 
@@ -18,7 +18,7 @@ from lapdrake import contract
 from lapdrake.contract import ARMS
 from lapdrake.control.rcm_kinematics import RcmKinematics, solve_initial_configuration
 from lapdrake.geometry import trocar_from_tip_position, TrocarCoordinates
-from lapdrake.scenario import Scenario
+from lapdrake.scenario import Scenario, ScenarioError
 from lapdrake.stations.sim_station import SUPPORT_TOP_Z, make_sim_station, set_initial_arm_positions, _base_pose
 from lapdrake.surgeon_plan import plan_appendectomy
 from lapdrake.systems.energy_interlock import EnergyInterlock
@@ -95,7 +95,8 @@ def build_diagram(scenario: Scenario, meshcat: Meshcat | None = None, seed: int 
         builder.Connect(ik.GetOutputPort("position_command"), gov.GetInputPort("position_command_in"))
         builder.Connect(ik.GetOutputPort("rcm_error"), gov.GetInputPort("rcm_error"))
         builder.Connect(one.get_output_port(), gov.GetInputPort("engage"))
-        builder.Connect(fresh.get_output_port(), gov.GetInputPort("input_age_s"))
+        if control.driver == "scripted":
+            builder.Connect(fresh.get_output_port(), gov.GetInputPort("input_age_s"))
         builder.Connect(gov.GetOutputPort("position_command"), ports[contract.position_command_port(arm)])
         builder.Connect(gov.GetOutputPort("energy_inhibit"), inhibit_sum.get_input_port(i))
         systems[f"{arm}_rcm_ik"] = ik
@@ -132,7 +133,12 @@ def build_diagram(scenario: Scenario, meshcat: Meshcat | None = None, seed: int 
         jaw_command_ports = {arm: driver.GetOutputPort(f"{arm}_jaw_command") for arm in ARMS}
         phase_port = driver.GetOutputPort("phase")
     else:
-        raise NotImplementedError("the policy driver is wired by lapdrake.policy_driver (issue 4)")
+        policy = _add_policy_driver(builder, scenario, station, ports, systems, interlock)
+        energy_request_port = policy["energy_request"]
+        jaw_command_ports = policy["jaw_commands"]
+        phase_port = policy["phase"]
+        builder.Connect(policy["input_age"], systems["left_safety_governor"].GetInputPort("input_age_s"))
+        builder.Connect(policy["input_age"], systems["right_safety_governor"].GetInputPort("input_age_s"))
 
     # Evaluation: the simulator protocol's stages.
     arm_geometry = {}
@@ -156,6 +162,8 @@ def build_diagram(scenario: Scenario, meshcat: Meshcat | None = None, seed: int 
         builder.Connect(ports[f"{arm}_instrument_state"], monitor.GetInputPort(f"{arm}_instrument_state"))
     builder.Connect(ports["energy_state"], monitor.GetInputPort("energy_state"))
     systems["stage_monitor"] = monitor
+    if "phase_source" in systems:
+        builder.Connect(monitor.GetOutputPort("oracle_phase"), systems["phase_source"].GetInputPort("oracle_phase"))
 
     if meshcat is not None:
         _add_visualization(builder, meshcat, station, ports, systems, phase_port, interlock)
@@ -172,11 +180,13 @@ def build_diagram(scenario: Scenario, meshcat: Meshcat | None = None, seed: int 
 def _add_visualization(builder, meshcat, station, ports, systems, phase_port, interlock):
     from lapdrake.systems.deformable_visualizer import DeformableVisualizer
     from lapdrake.systems.status_display import StatusDisplay
+    # Look at the operative field from behind the arms, as the surgeon at the console would.
+    meshcat.SetCameraPose([0.32, -0.30, 0.28], [0.0, 0.0, 0.01])
     MeshcatVisualizer.AddToBuilder(builder, ports["query_object"], meshcat,
                                    MeshcatVisualizerParams(role=Role.kIllustration, prefix="scene"))
     deformable = builder.AddNamedSystem("deformable_visualizer", DeformableVisualizer(
         meshcat, station.plant, station.appendix.body_id, faces=station.appendix.surface_faces,
-        prefix="scene/appendix"))
+        prefix="scene/appendix", rgba=Rgba(1.0, 0.72, 0.58, 1.0)))
     builder.Connect(ports["deformable_configuration"], deformable.get_input_port())
     status = builder.AddNamedSystem("status_display", StatusDisplay(meshcat, stage_names=STAGES))
     builder.Connect(phase_port, status.GetInputPort("phase"))
@@ -207,3 +217,48 @@ def _add_recorder(builder, record_path, ports, systems, interlock, energy_reques
     if contract.ENDOSCOPE_IMAGE in ports:
         builder.Connect(ports[contract.ENDOSCOPE_IMAGE], recorder.GetInputPort(contract.ENDOSCOPE_IMAGE))
     systems["mcap_recorder"] = recorder
+
+
+def _add_policy_driver(builder, scenario, station, ports, systems, interlock) -> dict:
+    """LatencyCompensator → PolicySystem → ChunkExecutor, the same path on every station (DESIGN §1)."""
+    from lapdrake.latency import default_latency_table, load_latency_table
+    from lapdrake.systems.chunk_executor import ChunkExecutor, tip_pose_port
+    from lapdrake.systems.latency_compensator import LatencyCompensator, LatencyCompensatorParams
+    from lapdrake.systems.phase_source import PhaseSource
+    from lapdrake.systems.policy_system import PolicySystem
+
+    control = scenario.control
+    generation = scenario.station.logger_generation
+    table = load_latency_table(control.latency_table) if control.latency_table else default_latency_table(generation)
+    shaft = tuple(station.arms[arm].geometry.board_to_tip_m for arm in ARMS)
+    compensator = builder.AddNamedSystem("latency_compensator", LatencyCompensator(
+        table, LatencyCompensatorParams(shaft_length_m=shaft,
+                                        imu_mount_roll_rad=np.pi if generation == "exvivo" else 0.0)))
+    builder.Connect(ports[contract.ENDOSCOPE_IMAGE], compensator.GetInputPort(contract.ENDOSCOPE_IMAGE))
+    for arm in ARMS:
+        builder.Connect(ports[contract.logger_port(arm)], compensator.GetInputPort(contract.logger_port(arm)))
+    phase = builder.AddNamedSystem("phase_source", PhaseSource(control.phase_source))
+    systems["phase_source"] = phase
+    policy = builder.AddNamedSystem("policy", PolicySystem(
+        control.policy_checkpoint, period_s=control.policy_period_s, synchronous=control.policy_synchronous,
+        seed=scenario.seed))
+    builder.Connect(compensator.GetOutputPort("observation"), policy.GetInputPort("observation"))
+    builder.Connect(ports[contract.ENDOSCOPE_IMAGE], policy.GetInputPort(contract.ENDOSCOPE_IMAGE))
+    builder.Connect(phase.GetOutputPort("phase"), policy.GetInputPort("phase"))
+    if control.phase_source == "tcn":
+        raise ScenarioError("control.phase_source 'tcn' needs the TCN phase system, not wired into the "
+                            "simulated diagram yet; use 'oracle' or 'manual'")
+    executor = builder.AddNamedSystem("chunk_executor", ChunkExecutor(control.executor, station.trocars))
+    builder.Connect(policy.GetOutputPort("action_chunk"), executor.GetInputPort("action_chunk"))
+    jaw_commands = {}
+    for arm in ARMS:
+        ik = systems[f"{arm}_rcm_ik"]
+        builder.Connect(ik.GetOutputPort("tip_pose"), executor.GetInputPort(tip_pose_port(arm)))
+        builder.Connect(executor.GetOutputPort(f"{arm}_trocar_target"), ik.GetInputPort("trocar_target"))
+        builder.Connect(executor.GetOutputPort(f"{arm}_jaw_command"), ports[contract.jaw_command_port(arm)])
+        jaw_commands[arm] = executor.GetOutputPort(f"{arm}_jaw_command")
+    builder.Connect(executor.GetOutputPort("energy_request"), interlock.GetInputPort("energy_request"))
+    systems.update(latency_compensator=compensator, policy=policy, chunk_executor=executor, driver=policy)
+    return {"energy_request": executor.GetOutputPort("energy_request"), "jaw_commands": jaw_commands,
+            "phase": phase.GetOutputPort("phase"),
+            "input_age": compensator.GetOutputPort("newest_sample_age_s")}

@@ -14,6 +14,7 @@ import typing
 import yaml
 from pydrake.common.yaml import yaml_load_typed
 
+from lapdrake.systems.chunk_executor import ChunkExecutorParams
 from lapdrake.systems.energy_interlock import EnergyInterlockParams
 from lapdrake.systems.rcm_differential_ik import RcmIkParams
 from lapdrake.systems.safety_governor import SafetyGovernorParams
@@ -80,7 +81,7 @@ class RandomizationConfig:
 class SimStationConfig:
     time_step_s: float = 0.002
     contact_approximation: str = "sap"
-    command_period_s: float = 0.005   # the driver interpolates position commands over this period
+    command_period_s: float = 0.01    # the driver interpolates position commands over this period
     left: ArmConfig = dataclasses.field(default_factory=lambda: ArmConfig(instrument="grasper"))
     right: ArmConfig = dataclasses.field(default_factory=lambda: ArmConfig(instrument="dissector"))
     appendix: AppendixConfig = dataclasses.field(default_factory=AppendixConfig)
@@ -129,6 +130,13 @@ class ControlConfig:
     operator: OperatorConfig = dataclasses.field(default_factory=OperatorConfig)
     surgeon: SurgeonConfig = dataclasses.field(default_factory=SurgeonConfig)
     trocar_violation_m: float = 0.010
+    # Policy driver (DESIGN §5): compensator latency table ("" = diagrams/latency_{generation}.yaml),
+    # policy rate, chunk executor.
+    latency_table: str = ""
+    policy_period_s: float = 0.1
+    policy_synchronous: bool = True   # deterministic simulation; hardware runs inference off-thread
+    phase_checkpoint: str = ""        # the TCN phase predictor, for phase_source: tcn
+    executor: ChunkExecutorParams = dataclasses.field(default_factory=ChunkExecutorParams)
 
 
 @dataclasses.dataclass
@@ -158,6 +166,7 @@ _RANGES = {
     "control.governor.abort_rcm_error_m": (1e-4, 0.05),
     "control.trocar_violation_m": (1e-4, 0.1),
     "control.surgeon.max_speed_m_s": (0.005, 0.3),
+    "control.policy_period_s": (0.02, 1.0),
     "duration_s": (0.0, 3600.0),
 }
 _CHOICES = {

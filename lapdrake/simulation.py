@@ -44,15 +44,10 @@ def run_episode(scenario: Scenario, seed: int, duration_s: float | None = None, 
         return EventStatus.Succeeded()
 
     simulator.set_monitor(stop_on_violation)
-    if meshcat is not None:
-        meshcat.StartRecording(set_visualizations_while_recording=True)
     simulator.Initialize()
     wall0 = time.perf_counter()
     status = simulator.AdvanceTo(duration_s)
     wall = time.perf_counter() - wall0
-    if meshcat is not None:
-        meshcat.StopRecording()
-        meshcat.PublishRecording()
     if "mcap_recorder" in built.systems:
         built.systems["mcap_recorder"].close()
     sim_s = context.get_time()

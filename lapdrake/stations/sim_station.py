@@ -14,7 +14,7 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
-from pydrake.geometry import (Box, CollisionFilterDeclaration, Cylinder, GeometryInstance,
+from pydrake.geometry import (Box, PerceptionProperties, RenderLabel, Rgba, CollisionFilterDeclaration, Cylinder, GeometryInstance,
                               GeometrySet, IllustrationProperties, MakePhongIllustrationProperties,
                               Mesh, ProximityProperties, RenderEngineVtkParams, MakeRenderEngineVtk,
                               SceneGraph, AddContactMaterial)
@@ -100,7 +100,7 @@ def _add_scene(plant: MultibodyPlant, trocars: dict):
     bed = Box(0.16, 0.12, 0.02)
     X_bed = RigidTransform([0.0, 0.0, SUPPORT_TOP_Z - 0.01])
     plant.RegisterCollisionGeometry(world, X_bed, bed, "tissue_bed", props)
-    plant.RegisterVisualGeometry(world, X_bed, bed, "tissue_bed", [0.78, 0.45, 0.42, 1.0])
+    plant.RegisterVisualGeometry(world, X_bed, bed, "tissue_bed", [0.55, 0.22, 0.22, 1.0])
     plant.RegisterVisualGeometry(world, RigidTransform([-0.045, 0.0, 0.008]), Box(0.04, 0.05, 0.016),
                                  "cecum", [0.85, 0.55, 0.5, 1.0])
     for arm, p_WT in trocars.items():
@@ -125,7 +125,12 @@ def _add_appendix(plant: MultibodyPlant, config: SimStationConfig, appendix: App
     props = ProximityProperties()
     props.AddProperty("material", "coulomb_friction", CoulombFriction(1.0, 1.0))
     instance.set_proximity_properties(props)
-    instance.set_illustration_properties(MakePhongIllustrationProperties([0.9, 0.55, 0.5, 1.0]))
+    # Perception properties so the endoscope renders the deforming appendix (Meshcat draws it through
+    # DeformableVisualizer: this wheel's MeshcatVisualizer does not draw deformables).
+    perception = PerceptionProperties()
+    perception.AddProperty("phong", "diffuse", Rgba(1.0, 0.78, 0.62, 1.0))
+    perception.AddProperty("label", "id", RenderLabel(1))
+    instance.set_perception_properties(perception)
     model = plant.mutable_deformable_model()
     appendix.body_id = model.RegisterDeformableBody(instance, body, a.resolution_hint_m)
     # The base is attached to the cecum: fix every vertex within 3 mm of the base plane.
