@@ -103,3 +103,25 @@ def test_frames_are_picked_at_the_observation_history_times(policy):
     frames = tuple((t, np.full((4, 4, 3), i, np.uint8)) for i, t in enumerate(np.arange(0.0, 0.5, 1 / 30)))
     request = system._request(observation(0.4), frames, np.array([0.0, 0.0, 0.0]), session=1)
     assert [round(t, 4) for t, _ in request.frames] == [0.3, 0.4]  # frames 9 and 12 of a 30 Hz camera
+
+
+def test_wires_to_the_latency_compensators_observation_type_in_a_diagram(policy):
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import ConstantValueSource, ConstantVectorSource
+
+    from lapdrake.systems.latency_compensator import CompensatedObservation
+
+    builder = DiagramBuilder()
+    system = builder.AddSystem(PolicySystem(policy, period_s=0.2, synchronous=True))
+    obs = CompensatedObservation(time_s=0.0, obs=np.zeros(8), history=np.zeros((2, 8)), valid=True)
+    for name, value in (("observation", obs), ("endoscope_image", image(0.0))):
+        source = builder.AddSystem(ConstantValueSource(AbstractValue.Make(value)))
+        builder.Connect(source.get_output_port(), system.GetInputPort(name))
+    phase = builder.AddSystem(ConstantVectorSource(np.array([2.0, 0.1, 0.3])))
+    builder.Connect(phase.get_output_port(), system.GetInputPort("phase"))
+    builder.ExportOutput(system.GetOutputPort("action_chunk"), "action_chunk")
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    simulator.AdvanceTo(0.25)
+    chunk = diagram.GetOutputPort("action_chunk").Eval(simulator.get_context())
+    assert chunk.valid and chunk.anchor_time_s == 0.0

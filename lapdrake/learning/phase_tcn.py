@@ -143,7 +143,7 @@ class PhaseTracker:
 
 
 def load_phase_predictor(path: str | os.PathLike, device="cpu") -> PhasePredictor:
-    checkpoint = torch.load(path, map_location=device, weights_only=False)
+    checkpoint = torch.load(path, map_location=device, weights_only=True)
     if checkpoint.get("format") != PHASE_CHECKPOINT_FORMAT:
         raise ValueError(f"{path}: not a lapdrake phase checkpoint")
     config = config_from_yaml(checkpoint["config_yaml"], PhaseConfig)

@@ -116,7 +116,7 @@ class DiffusionPolicy(nn.Module):
 
 
 def load_checkpoint(path: str | os.PathLike, map_location="cpu") -> dict:
-    checkpoint = torch.load(path, map_location=map_location, weights_only=False)
+    checkpoint = torch.load(path, map_location=map_location, weights_only=True)
     if checkpoint.get("format") != CHECKPOINT_FORMAT:
         raise ValueError(f"{path}: not a lapdrake policy checkpoint (format {checkpoint.get('format')!r})")
     return checkpoint
@@ -142,9 +142,11 @@ class PolicyRunner:
     which halves the encoder cost at 10 Hz; it does not change the result.
     """
 
-    def __init__(self, policy: DiffusionPolicy, device=None, cache_size: int = 8):
+    def __init__(self, policy: DiffusionPolicy, device=None, cache_size: int = 8, fp16_encoder: bool = False):
         self.policy = policy.eval()
         self.device = torch.device(device) if device else policy.normalizer.actions_offset.device
+        # On CUDA the encoder may run under fp16 autocast (the paper ran DINOv3 in fp16 on the GPU).
+        self._autocast = fp16_encoder and self.device.type == "cuda"
         self.policy.to(self.device)
         self.config = policy.config
         self._cache: collections.OrderedDict = collections.OrderedDict()
@@ -156,7 +158,8 @@ class PolicyRunner:
         if missing:
             batch = np.stack([resize_rgb(rgb, data.image_height, data.image_width) for _, rgb in missing])
             images = torch.from_numpy(batch).permute(0, 3, 1, 2).to(self.device)
-            features = self.policy.encoder(images)
+            with torch.autocast("cuda", dtype=torch.float16, enabled=self._autocast):
+                features = self.policy.encoder(images).float()
             for (t, _), f in zip(missing, features):
                 self._cache[t] = f
                 self._cache.move_to_end(t)
