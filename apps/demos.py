@@ -1,0 +1,54 @@
+"""`lapdrake demos`: a synthetic demonstration corpus from the scripted surgeon, in a released layout.
+
+Each episode runs the simulated diagram with the logger generation of the layout and is written through
+the corpus writers (in vivo: OUT/demo_<seed>/ per episode; ex vivo: OUT/ is one session folder), so
+`lapdrake replay OUT` and training read it exactly as a released corpus. See lapdrake.demos.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+from lapdrake.scenario import ScenarioError, load_scenario
+
+
+def add_arguments(parser):
+    parser.add_argument("--episodes", type=int, default=1, help="number of episodes (seeds SEED, SEED+1, ...)")
+    parser.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    parser.add_argument("--layout", required=True, choices=("exvivo", "invivo"),
+                        help="released corpus layout, and the logger generation simulated")
+    parser.add_argument("--seed", type=int, default=None, help="first episode seed (default: scenario seed)")
+    parser.add_argument("--duration", type=float, default=None, help="seconds per episode (default: scenario, 15)")
+    parser.add_argument("--scenario", default=None, help="scenario YAML (default: diagrams/sim.yaml)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def run(args) -> int:
+    from lapdrake.demos import generate_demos
+
+    if args.episodes < 1:
+        print("lapdrake demos: --episodes must be at least 1", file=sys.stderr)
+        return 2
+    if args.duration is not None and args.duration <= 0:
+        print("lapdrake demos: --duration must be positive", file=sys.stderr)
+        return 2
+    try:
+        scenario = load_scenario(args.scenario)
+    except ScenarioError as e:
+        print(f"lapdrake demos: {e}", file=sys.stderr)
+        return 2
+    first = scenario.seed if args.seed is None else args.seed
+    start = time.perf_counter()
+    try:
+        written = generate_demos(scenario, args.out, args.episodes, args.layout, first,
+                                 duration_s=args.duration, progress=not args.no_progress)
+    except (ScenarioError, ValueError) as e:
+        print(f"lapdrake demos: {e}", file=sys.stderr)
+        return 2
+    elapsed = time.perf_counter() - start
+    for path in written:
+        print(path)
+    print(f"wrote {len(written)} {'session' if args.layout == 'exvivo' else 'episode'} folder(s) "
+          f"in {elapsed:.1f} s")
+    return 0 if written else 1

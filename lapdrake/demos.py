@@ -1,0 +1,350 @@
+"""Synthetic demonstration corpora from the scripted surgeon, in the released layouts (DESIGN §9).
+
+The library behind `lapdrake demos`. Each episode simulates the whole diagram (SimStation under the
+control stack, driven by the scripted surgeon) and records what a demonstration recording holds: every
+logger sample of both arms, every endoscope frame, the pedal changes and the phase labels. The episode
+is then written through the corpus writers of the layout, so `lapdrake.corpus` reads real and synthetic
+corpora with one reader:
+
+- `invivo`: one folder per episode (`<out>/demo_<seed>/`, corpus.invivo.write_invivo_episode).
+- `exvivo`: one session folder holding every episode (`<out>/`, corpus.exvivo.write_exvivo_session).
+
+How each stream is collected:
+
+- Logger: the station's `{arm}_logger` port holds only the newest ~2 s, so the simulator advances in
+  steps of half a camera period (well under the buffer) and each step appends the samples whose host time
+  is newer than the last one collected on that channel. A step that finds its last sample already
+  evicted raises: samples would have been lost.
+- A sample sent before its sensor's first reading (NaN: the firmware model's first Hall value can come
+  before the first ADC window) is not written; a logger file holds no NaN in these channels.
+- Ex vivo the logger logs one 60 Hz row per main-loop tick with the newest value of every channel
+  (`shared_log_rows`). The ex-vivo firmware model already sends one packet per tick carrying all three
+  channels, so the resampling is the identity except that the rows before the first ToF range (no
+  `dist` yet) are dropped.
+- Endoscope: one frame per new `frame_index` of `endoscope_image` (a gap raises); the mp4 is written
+  with OpenCV (corpus.video.write_mp4) as soon as the episode ends, so only one episode's frames are
+  held in memory.
+- Pedal: the station's `pedal` (the energy delivered through the interlock), one entry per change of
+  state. The interlock decides every 100 ms, so a half-camera-period step cannot miss a change.
+- Phases: the surgeon plan's `phase_boundaries_s`. The last boundary is the plan's end and may lie after
+  a short episode's end.
+
+Ex-vivo episodes share one session timeline, as on a recording day: the first keeps its simulation
+times, episode k starts `SESSION_GAP_S` after episode k−1 ends, its host times (logger, frames, labels) shifted by that offset and its board
+times by the same offset on the board clock (offset × (1 + drift)), so the board clock runs on
+continuously across the session and clips never share board rows (the reader cuts ±1 s around a clip).
+
+Metadata the readers keep: the shaft length ℓ per arm (the instrument geometry's `board_to_tip_m`), the
+board ids (`sim_<arm>`) and, through the layout, the IMU mount roll (ex vivo π, in vivo 0; the
+firmware model's mount must match what the layout's reader assumes). The ToF's uncalibrated range offset
+(`tof.range_offset_m` of the logger parameters, ex vivo +4 mm, in vivo −3 mm) is recorded as the sensor
+reports it, as in the released corpora, so `ℓ − range` reads that much off the true depth.
+
+Episodes that end in a trocar violation are not demonstrations: they are reported and not written.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import sys
+import time
+import warnings
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from lapdrake import contract
+from lapdrake.contract import ARMS, LOGGER_CHANNELS, LoggerChannelSamples
+from lapdrake.corpus import exvivo, invivo
+from lapdrake.corpus.episode import Episode
+from lapdrake.corpus.video import write_mp4
+from lapdrake.logger.params import LoggerParams, load_logger_params
+from lapdrake.scenario import Scenario
+
+LAYOUTS = ("exvivo", "invivo")
+# The IMU mount roll each layout's reader assumes (it is not stored in the files).
+READER_MOUNT_ROLL_RAD = {"exvivo": exvivo.IMU_MOUNT_ROLL_RAD, "invivo": 0.0}
+# Pause between ex-vivo clips on the session timeline: more than twice the reader's clip margin.
+SESSION_GAP_S = 2 * exvivo.CLIP_MARGIN_S + 3.0
+# Simulator step when the endoscope is off (camera on: half a frame period).
+_STEP_NO_CAMERA_S = 1.0 / 60.0
+_TROCAR_VIOLATION = "trocar_violation"
+
+
+def episode_name(seed: int) -> str:
+    return f"demo_{seed:04d}"
+
+
+def board_id(arm: str) -> str:
+    return f"sim_{arm}"
+
+
+@dataclasses.dataclass
+class DemoRecording:
+    """One simulated demonstration before it is written.
+
+    episode: the Episode as the writers take it (host times are simulation times).
+    frames: RGB uint8 endoscope frames, frame i captured at episode.frame_times_s[i].
+    fps: the endoscope frame rate.
+    truth_time_s, truth_state: the simulator's true instrument state at each step, per arm (N, 5)
+        [roll, depression, heading, depth_m, jaw] (InstrumentStateSensor), for checks against the logger.
+    ended_by: "duration" or "trocar violation".
+    sim_s: simulated seconds (the episode's length in simulation time).
+    wall_s: wall-clock seconds the simulation took.
+    """
+
+    episode: Episode
+    frames: list
+    fps: float
+    truth_time_s: np.ndarray
+    truth_state: dict
+    ended_by: str
+    sim_s: float
+    wall_s: float
+    logger_params: LoggerParams | None = None
+
+
+class _ChannelCollector:
+    """Accumulates a bounded LoggerChannelSamples stream into the whole recording, without repeats."""
+
+    def __init__(self, channel: str, where: str):
+        self.channel, self.where = channel, where
+        self.last_host_s = -np.inf
+        self._host, self._board, self._values = [], [], []
+
+    def add(self, samples: LoggerChannelSamples):
+        if len(samples) == 0:
+            return
+        host = np.asarray(samples.host_time_s, float)
+        if np.isfinite(self.last_host_s) and host[0] > self.last_host_s:
+            raise RuntimeError(
+                f"{self.where} {self.channel}: the port buffer no longer holds the last collected sample "
+                f"(t = {self.last_host_s:.4f} s, oldest now {host[0]:.4f} s); step the simulator more often")
+        new = host > self.last_host_s
+        if new.any():
+            self._host.append(host[new])
+            self._board.append(np.asarray(samples.board_time_s, float)[new])
+            self._values.append(np.asarray(samples.values, float)[new])
+            self.last_host_s = float(host[new][-1])
+
+    def samples(self) -> LoggerChannelSamples:
+        """Everything collected, less samples that carry no value yet (NaN: sent before the sensor's
+        first reading), which a logger file does not hold."""
+        if not self._host:
+            return LoggerChannelSamples.empty(self.channel)
+        values = np.concatenate(self._values)
+        ok = np.all(np.isfinite(values), axis=1)
+        return LoggerChannelSamples(np.concatenate(self._host)[ok], np.concatenate(self._board)[ok], values[ok])
+
+
+def shared_log_rows(channels: dict, row_channel: str = "imu") -> dict:
+    """Channels resampled onto shared log rows: one row per `row_channel` sample, each channel's newest
+    value at that row's host time (how the ex-vivo USB logger logs: one 60 Hz line with every channel).
+
+    Rows before every channel has a first sample are dropped. Board stamps are the row's. When the
+    channels already share host times (the ex-vivo firmware model) this only drops those leading rows.
+    """
+    rows = channels[row_channel]
+    host, board = np.asarray(rows.host_time_s, float), np.asarray(rows.board_time_s, float)
+    starts = [c.host_time_s[0] for c in channels.values() if len(c)]
+    if len(starts) < len(channels):
+        return {name: LoggerChannelSamples.empty(name) for name in channels}
+    keep = host >= max(starts)
+    host, board = host[keep], board[keep]
+    out = {}
+    for name, c in channels.items():
+        i = np.searchsorted(c.host_time_s, host, side="right") - 1
+        out[name] = LoggerChannelSamples(host, board, np.asarray(c.values)[i])
+    return out
+
+
+def _station_scenario(scenario: Scenario, layout: str, duration_s: float | None) -> Scenario:
+    if layout not in LAYOUTS:
+        raise ValueError(f"unknown layout {layout!r}; expected one of {LAYOUTS}")
+    s = copy.deepcopy(scenario)
+    s.station.logger_generation = layout
+    if duration_s is not None:
+        s.duration_s = float(duration_s)
+    if layout == "exvivo" and not s.station.camera.enabled:
+        raise ValueError("the ex-vivo layout cuts episodes by their endoscope clip: "
+                         "station.camera.enabled must be true")
+    return s
+
+
+def record_demo(scenario: Scenario, seed: int, layout: str, duration_s: float | None = None,
+                progress: Callable[[float], None] | None = None) -> DemoRecording:
+    """Simulates one scripted demonstration with the logger generation of `layout`; nothing is written."""
+    from pydrake.systems.analysis import Simulator
+
+    from lapdrake.builder import build_diagram
+    from lapdrake.systems.stage_monitor import STAGES
+
+    scenario = _station_scenario(scenario, layout, duration_s)
+    duration_s = scenario.duration_s
+    params = load_logger_params(generation=layout)
+    built = build_diagram(scenario, seed=seed)
+    _check_layout_facts(built, params, layout)
+    station, diagram = built.systems["station"], built.diagram
+    simulator = Simulator(diagram)
+    context = simulator.get_mutable_context()
+    built.initialize_context(context)
+    station_context = station.GetMyContextFromRoot(context)
+    monitor = built.systems["stage_monitor"]
+    monitor_context = monitor.GetMyContextFromRoot(context)
+    violation = STAGES.index(_TROCAR_VIOLATION)
+
+    camera = scenario.station.camera
+    has_camera = station.HasOutputPort(contract.ENDOSCOPE_IMAGE)
+    step_s = 0.5 / camera.rate_hz if has_camera else _STEP_NO_CAMERA_S
+    logger_ports = {arm: station.GetOutputPort(contract.logger_port(arm)) for arm in ARMS}
+    state_ports = {arm: station.GetOutputPort(f"{arm}_instrument_state") for arm in ARMS}
+    pedal_port = station.GetOutputPort(contract.PEDAL)
+    image_port = station.GetOutputPort(contract.ENDOSCOPE_IMAGE) if has_camera else None
+    collectors = {arm: {ch: _ChannelCollector(ch, f"{arm} logger") for ch in LOGGER_CHANNELS} for arm in ARMS}
+    frames, frame_times, last_frame = [], [], -1
+    pedal_t, pedal_p, pressed = [], [], False
+    truth_t, truth = [], {arm: [] for arm in ARMS}
+    ended_by = "duration"
+
+    simulator.Initialize()
+    wall0 = time.perf_counter()
+    n_steps = int(np.ceil(duration_s / step_s - 1e-9))
+    for k in range(1, n_steps + 1):
+        simulator.AdvanceTo(min(k * step_s, duration_s))
+        t = context.get_time()
+        for arm in ARMS:
+            buffer = logger_ports[arm].Eval(station_context)
+            for ch, collector in collectors[arm].items():
+                collector.add(buffer.channels[ch])
+            truth[arm].append(np.array(state_ports[arm].Eval(station_context), float))
+        truth_t.append(t)
+        pedal = pedal_port.Eval(station_context)
+        if bool(pedal.pressed) != pressed:
+            pressed = bool(pedal.pressed)
+            pedal_t.append(float(pedal.host_time_s))
+            pedal_p.append(pressed)
+        if image_port is not None:
+            image = image_port.Eval(station_context)
+            if image.frame_index > last_frame:
+                if image.frame_index != last_frame + 1:
+                    raise RuntimeError(f"endoscope frames {last_frame + 1}..{image.frame_index - 1} were "
+                                       "delivered between two steps and missed")
+                frames.append(np.array(image.rgb, np.uint8, copy=True))
+                frame_times.append(float(image.capture_time_s))
+                last_frame = image.frame_index
+        if progress is not None:
+            progress(t)
+        if monitor.GetOutputPort("stages").Eval(monitor_context)[violation] > 0.5:
+            ended_by = "trocar violation"
+            break
+    wall = time.perf_counter() - wall0
+
+    loggers = {arm: {ch: c.samples() for ch, c in collectors[arm].items()} for arm in ARMS}
+    if layout == "exvivo":
+        loggers = {arm: shared_log_rows(channels) for arm, channels in loggers.items()}
+    fps = float(camera.rate_hz)
+    episode = Episode(
+        name=episode_name(seed), generation=layout, loggers=loggers,
+        frame_times_s=np.asarray(frame_times, float),
+        pedal_times_s=np.asarray(pedal_t, float), pedal_pressed=np.asarray(pedal_p, bool),
+        phase_boundaries_s=np.asarray(built.surgeon_plan.phase_boundaries_s, float),
+        metadata={
+            "shaft_length_m": {arm: float(built.station.arms[arm].geometry.board_to_tip_m) for arm in ARMS},
+            "imu_mount_roll_rad": float(params.imu.mount_roll_rad),
+            "board_ids": {arm: board_id(arm) for arm in ARMS},
+            "side_source": "simulation",
+            "fps": fps,
+            "seed": int(seed),
+            "source": "lapdrake demos",
+        })
+    return DemoRecording(episode=episode, frames=frames, fps=fps, truth_time_s=np.asarray(truth_t),
+                         truth_state={arm: np.asarray(v) for arm, v in truth.items()},
+                         ended_by=ended_by, sim_s=float(context.get_time()), wall_s=wall,
+                         logger_params=params)
+
+
+def _check_layout_facts(built, params: LoggerParams, layout: str) -> None:
+    """Warns where the simulated logger disagrees with what the layout can record."""
+    for arm in ARMS:
+        ell = built.station.arms[arm].geometry.board_to_tip_m
+        if abs(ell - params.shaft_length_m) > 1e-4:
+            warnings.warn(f"{arm}: the instrument's board_to_tip_m = {ell} m differs from the logger "
+                          f"model's shaft_length_m = {params.shaft_length_m} m; ToF depth will read "
+                          f"{(params.shaft_length_m - ell) * 1e3:+.1f} mm off", stacklevel=3)
+    if abs(params.imu.mount_roll_rad - READER_MOUNT_ROLL_RAD[layout]) > 1e-6:
+        warnings.warn(f"the {layout} logger model mounts the IMU at roll {params.imu.mount_roll_rad} rad but the "
+                      f"{layout} reader assumes {READER_MOUNT_ROLL_RAD[layout]} rad", stacklevel=3)
+
+
+def _shift(episode: Episode, offset_s: float, board_scale: float) -> Episode:
+    """The episode on a later stretch of the session timeline (host + offset, board + offset × scale)."""
+    loggers = {arm: {ch: LoggerChannelSamples(c.host_time_s + offset_s, c.board_time_s + offset_s * board_scale,
+                                              c.values) for ch, c in channels.items()}
+               for arm, channels in episode.loggers.items()}
+    b = episode.phase_boundaries_s
+    return dataclasses.replace(
+        episode, loggers=loggers, frame_times_s=episode.frame_times_s + offset_s,
+        pedal_times_s=episode.pedal_times_s + offset_s, phase_boundaries_s=None if b is None else b + offset_s)
+
+
+def generate_demos(scenario: Scenario, out_dir, episodes: int, layout: str, first_seed: int,
+                   duration_s: float | None = None, progress: bool = True,
+                   on_recorded: Callable[[DemoRecording], None] | None = None) -> list[Path]:
+    """Simulates `episodes` scripted demonstrations (seeds first_seed, first_seed + 1, ...) and writes them.
+
+    Returns what was written, one entry per layout unit: in vivo the episode folders
+    (`out_dir/demo_<seed>`), ex vivo the session folder (`out_dir`, rewritten after every episode so
+    an interrupted run keeps the episodes done). `on_recorded(recording)` is called with each episode
+    after it is written (ex vivo: its recording on the session timeline), e.g. to compare with the truth.
+    """
+    from tqdm import tqdm
+
+    if layout not in LAYOUTS:
+        raise ValueError(f"unknown layout {layout!r}; expected one of {LAYOUTS}")
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    duration = scenario.duration_s if duration_s is None else float(duration_s)
+    written: list[Path] = []
+    session: list[Episode] = []
+    next_start_s = 0.0
+    with tqdm(total=duration * episodes, unit="sim s", disable=not progress, file=sys.stderr,
+              bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} sim s [{elapsed}<{remaining}]") as bar:
+        for k in range(episodes):
+            seed = first_seed + k
+            bar.set_description(f"demo {k + 1}/{episodes} seed {seed}")
+            base = k * duration
+
+            def advance(t, base=base):
+                bar.update(min(base + t, bar.total) - bar.n)  # tqdm redraws at most every 0.1 s
+
+            rec = record_demo(scenario, seed, layout, duration, progress=advance)
+            bar.update(base + duration - bar.n)
+            if rec.ended_by != "duration":
+                bar.write(f"seed {seed}: ended by {rec.ended_by} at {rec.sim_s:.2f} s; not written")
+                continue
+            if layout == "invivo":
+                folder = invivo.write_invivo_episode(out_dir / rec.episode.name, rec.episode,
+                                                     video_frames=rec.frames or None, fps=rec.fps)
+                written.append(folder)
+            else:
+                offset = next_start_s - rec.episode.start_time_s if session else 0.0
+                c = rec.logger_params.clock
+                rec.episode = _shift(rec.episode, offset, 1.0 + c.drift_ppm * 1e-6)
+                rec.truth_time_s = rec.truth_time_s + offset
+                video = out_dir / "video" / f"{rec.episode.name}.mp4"
+                video.parent.mkdir(parents=True, exist_ok=True)
+                write_mp4(video, rec.frames, rec.fps)
+                rec.episode.video_path = video
+                session.append(rec.episode)
+                exvivo.write_exvivo_session(out_dir, session)
+                next_start_s = rec.episode.end_time_s + SESSION_GAP_S
+                if out_dir not in written:
+                    written.append(out_dir)
+            rec.frames = []  # written; do not keep a whole session's video in memory
+            bar.write(f"seed {seed}: {rec.episode.name} written ({rec.wall_s:.1f} s wall for {rec.sim_s:.1f} sim s, "
+                      f"{len(rec.episode.frame_times_s)} frames)")
+            if on_recorded is not None:
+                on_recorded(rec)
+    return written
