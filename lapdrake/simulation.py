@@ -82,23 +82,24 @@ def run_episodes(scenario: Scenario, seeds, duration_s=None, meshcat=None, recor
     duration_s = scenario.duration_s if duration_s is None else duration_s
     seeds = list(seeds)
     episodes = []
-    with tqdm(total=duration_s * len(seeds), unit="sim s", disable=not show_progress,
+    with tqdm(total=duration_s * len(seeds), unit="sim s", disable=not show_progress, mininterval=0.5,
               bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} sim s [{elapsed}<{remaining}]") as bar:
         for k, seed in enumerate(seeds):
             bar.set_description(f"episode {k + 1}/{len(seeds)} seed {seed}")
             base = bar.n
 
             def progress(t, base=base):
-                bar.n = min(base + t, bar.total)
-                bar.refresh() if int(t * 10) % 5 == 0 else None
+                # The monitor runs every plant step; tqdm.update rate-limits the redraws itself.
+                step = min(base + t, bar.total) - bar.n
+                if step >= 0.05:
+                    bar.update(step)
 
             path = None
             if record_path:
                 path = record_path if len(seeds) == 1 else str(Path(record_path).with_suffix("")) + f"_seed{seed}.mcap"
             episodes.append(run_episode(scenario, seed, duration_s, meshcat=meshcat, record_path=path,
                                         progress=progress))
-            bar.n = base + duration_s
-            bar.refresh()
+            bar.update(base + duration_s - bar.n)
     return {"episodes": episodes}
 
 
