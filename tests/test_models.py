@@ -50,7 +50,8 @@ def test_appendix_mesh_is_conforming_and_positive(rings, sectors, layers, expect
     vol = np.einsum("ij,ij->i", np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), p[:, 3] - p[:, 0]) / 6
     assert np.all(vol > 0)
     # Conforming: the boundary is exactly the tube's side and two caps.
-    faces = appendix.boundary_faces(t)
+    from lapdrake.modeling.tet_mesh import boundary_faces
+    faces = boundary_faces(t)
     assert len(faces) == 2 * sectors * layers + 2 * (sectors + 2 * sectors * (rings - 1))
     polygon_area = 0.5 * sectors * (0.004 ** 2) * np.sin(2 * np.pi / sectors)
     assert vol.sum() == pytest.approx(polygon_area * 0.05, rel=1e-9)

@@ -90,18 +90,3 @@ def write_vtk(path: Path, vertices: np.ndarray, tets: np.ndarray) -> Path:
     lines += ["10"] * len(tets)
     path.write_text("\n".join(lines) + "\n")
     return path
-
-
-def boundary_faces(tets: np.ndarray) -> np.ndarray:
-    """Triangles (M, 3) that belong to exactly one tet, oriented outward (for drawing the surface)."""
-    local = ((1, 2, 3), (0, 3, 2), (0, 1, 3), (0, 2, 1))  # outward for a positively oriented tet
-    faces = {}
-    for tet in tets:
-        for f in local:
-            tri = tuple(int(tet[i]) for i in f)
-            key = tuple(sorted(tri))
-            if key in faces:
-                faces[key] = None
-            else:
-                faces[key] = tri
-    return np.array([tri for tri in faces.values() if tri is not None], dtype=int)

@@ -29,7 +29,8 @@ from pydrake.systems.primitives import MatrixGain, PassThrough
 from pydrake.systems.sensors import CameraInfo, RgbdSensor
 
 from lapdrake import contract
-from lapdrake.modeling.appendix import boundary_faces, tube_tet_mesh, write_vtk
+from lapdrake.modeling.appendix import tube_tet_mesh, write_vtk
+from lapdrake.modeling.tet_mesh import boundary_faces
 from lapdrake.modeling.rig import ArmHandles, add_arm_with_instrument
 from lapdrake.scenario import ArmConfig, SimStationConfig
 from lapdrake.systems.command_interpolator import CommandInterpolator

@@ -11,38 +11,7 @@ from pydrake.geometry import GeometryConfigurationVector, Meshcat, Rgba
 from pydrake.multibody.tree import DeformableBodyId
 from pydrake.systems.framework import LeafSystem
 
-# The tet (v0, v1, v2, v3) is positively oriented when (v1 − v0) × (v2 − v0) · (v3 − v0) > 0 (Drake's
-# VolumeMesh convention). Its four faces, each listed so that its right-handed normal points out of
-# the tet (away from the vertex it leaves out).
-_TET_FACES = np.array([[1, 2, 3], [0, 3, 2], [0, 1, 3], [0, 2, 1]])
-
-
-def boundary_faces(tets: np.ndarray, vertices: np.ndarray | None = None) -> np.ndarray:
-    """The surface of a tetrahedral mesh: the faces that belong to exactly one tet, outward.
-
-    Args:
-        tets: (T, 4) vertex indices.
-        vertices: optional (N, 3) (or 3×N) positions. When given, each tet's orientation is measured and
-            faces of negatively oriented tets are flipped, so the result is outward whatever the file's
-            convention; without it the tets are taken to be positively oriented (Drake's convention).
-
-    Returns:
-        (M, 3) int32 vertex indices, each face counter-clockwise seen from outside.
-    """
-    tets = np.asarray(tets, dtype=np.int64).reshape(-1, 4)
-    if vertices is not None:
-        p = np.asarray(vertices, dtype=float)
-        if p.shape[0] == 3 and p.shape[1] != 3:
-            p = p.T
-        a, b, c, d = (p[tets[:, i]] for i in range(4))
-        negative = np.einsum("ij,ij->i", np.cross(b - a, c - a), d - a) < 0
-        tets = tets.copy()
-        tets[negative] = tets[negative][:, [0, 2, 1, 3]]  # Swap two vertices: flips orientation.
-    faces = tets[:, _TET_FACES].reshape(-1, 3)  # (4T, 3), outward per tet.
-    keys = np.sort(faces, axis=1)
-    _, inverse, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
-    return faces[counts[inverse.ravel()] == 1].astype(np.int32)
-
+from lapdrake.modeling.tet_mesh import boundary_faces  # noqa: F401  (re-exported for callers)
 
 def reference_tetrahedra(scene_graph, geometry_id) -> np.ndarray:
     """(T, 4) connectivity of a deformable geometry's reference VolumeMesh (e.g. Drake's own meshing
