@@ -88,6 +88,9 @@ class SimStationConfig:
     camera: CameraConfig = dataclasses.field(default_factory=CameraConfig)
     randomization: RandomizationConfig = dataclasses.field(default_factory=RandomizationConfig)
     logger_generation: str = "invivo"
+    # How often the logger model releases the packets that have reached the host (their stamps are
+    # exact whatever this is; it only batches the Python work).
+    logger_update_period_s: float = 0.01
     arm_kp: list[float] = dataclasses.field(
         default_factory=lambda: [8e4, 8e4, 8e4, 8e4, 4e4, 4e4, 4e4])
     arm_kd: list[float] = dataclasses.field(
@@ -151,6 +154,7 @@ class Scenario:
 _RANGES = {
     "station.time_step_s": (1e-4, 2e-3),
     "station.command_period_s": (1e-4, 0.05),
+    "station.logger_update_period_s": (1e-3, 0.05),
     "station.appendix.youngs_modulus_pa": (1e3, 1e6),
     "station.appendix.poissons_ratio": (0.0, 0.499),
     "station.appendix.mass_density_kg_m3": (500.0, 2000.0),

@@ -208,7 +208,7 @@ def add_sim_station(builder: DiagramBuilder, config: SimStationConfig, seed: int
         ports[f"{arm}_instrument_state"] = sensor.get_output_port()
         # The instrument-state logger on the shaft: its firmware, link and host stamps (DESIGN §3).
         logger = builder.AddNamedSystem(f"{arm}_instrument_logger", InstrumentLoggerModel(
-            config.logger_generation, seed=seed * 2 + (arm == "right")))
+            config.logger_generation, seed=seed * 2 + (arm == "right"), update_period_s=config.logger_update_period_s))
         builder.Connect(sensor.get_output_port(), logger.get_input_port())
         ports[contract.logger_port(arm)] = logger.get_output_port()
         ports[f"{arm}_interpolator"] = interpolator
