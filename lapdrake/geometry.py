@@ -10,6 +10,10 @@ A shaft through the trocar point p_WT has four degrees of freedom:
 The tip frame E has its z axis along the shaft pointing into the body, s = [cosθ cosψ, cosθ sinψ, −sinθ].
 At zero roll its x axis is the horizontal h = [−sinψ, cosψ, 0]; roll turns x about z. Roll and
 depression are gravity-referenced (what the IMU measures without the magnetometer); heading is not.
+
+Each conversion has one implementation, batched over samples (`rotations_from_trocar`,
+`trocar_from_rotations`, `tip_deltas_in_anchor_frames`: what the logger model, alignment and export run
+on whole recordings); the scalar Drake-typed forms used by the systems are thin wrappers around them.
 """
 
 from __future__ import annotations
@@ -35,20 +39,26 @@ class TrocarCoordinates:
         return TrocarCoordinates(*map(float, x))
 
 
-def shaft_direction(depression: float, heading: float) -> np.ndarray:
-    """Unit shaft direction s_W (into the body) for a depression and heading."""
+def shaft_direction(depression, heading) -> np.ndarray:
+    """Unit shaft direction s_W (into the body) for a depression and heading; arrays give (..., 3)."""
     c = np.cos(depression)
-    return np.array([c * np.cos(heading), c * np.sin(heading), -np.sin(depression)])
+    return np.stack([c * np.cos(heading), c * np.sin(heading), -np.sin(depression)], axis=-1)
+
+
+def rotations_from_trocar(roll, depression, heading) -> np.ndarray:
+    """R_WE matrices (..., 3, 3) of the tip frame for arrays of trocar angles (broadcast together)."""
+    roll, depression, heading = np.broadcast_arrays(*(np.asarray(a, float) for a in (roll, depression, heading)))
+    z = shaft_direction(depression, heading)
+    h = np.stack([-np.sin(heading), np.cos(heading), np.zeros_like(heading)], axis=-1)
+    y_ref = np.cross(z, h)
+    x = np.cos(roll)[..., None] * h + np.sin(roll)[..., None] * y_ref
+    y = np.cross(z, x)
+    return np.stack([x, y, z], axis=-1)
 
 
 def rotation_from_trocar(roll: float, depression: float, heading: float) -> RotationMatrix:
-    """R_WE of the tip frame."""
-    z = shaft_direction(depression, heading)
-    h = np.array([-np.sin(heading), np.cos(heading), 0.0])
-    y_ref = np.cross(z, h)
-    x = np.cos(roll) * h + np.sin(roll) * y_ref
-    y = np.cross(z, x)
-    return RotationMatrix(np.column_stack([x, y, z]))
+    """R_WE of the tip frame (rotations_from_trocar of one pose)."""
+    return RotationMatrix(rotations_from_trocar(roll, depression, heading))
 
 
 def tip_pose_from_trocar(p_WT: np.ndarray, coords: TrocarCoordinates) -> RigidTransform:
@@ -58,16 +68,24 @@ def tip_pose_from_trocar(p_WT: np.ndarray, coords: TrocarCoordinates) -> RigidTr
     return RigidTransform(R_WE, p_WE)
 
 
-def trocar_from_rotation(R_WE: RotationMatrix) -> tuple[float, float, float]:
-    """(roll, depression, heading) of a tip-frame orientation."""
-    R = R_WE.matrix()
-    z = R[:, 2]
-    depression = float(np.arcsin(np.clip(-z[2], -1.0, 1.0)))
-    heading = float(np.arctan2(z[1], z[0]))
-    h = np.array([-np.sin(heading), np.cos(heading), 0.0])
+def trocar_from_rotations(R_WE) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(roll, depression, heading) arrays (...) of tip-frame rotation matrices R_WE (..., 3, 3).
+
+    Heading is undefined at depression ±π/2 (shaft vertical); NaN matrices give NaN angles.
+    """
+    R = np.asarray(R_WE, float)
+    x, z = R[..., :, 0], R[..., :, 2]
+    depression = np.arcsin(np.clip(-z[..., 2], -1.0, 1.0))
+    heading = np.arctan2(z[..., 1], z[..., 0])
+    h = np.stack([-np.sin(heading), np.cos(heading), np.zeros_like(heading)], axis=-1)
     y_ref = np.cross(z, h)
-    roll = float(np.arctan2(R[:, 0] @ y_ref, R[:, 0] @ h))
+    roll = np.arctan2(np.sum(x * y_ref, axis=-1), np.sum(x * h, axis=-1))
     return roll, depression, heading
+
+
+def trocar_from_rotation(R_WE: RotationMatrix) -> tuple[float, float, float]:
+    """(roll, depression, heading) of a tip-frame orientation (trocar_from_rotations of one matrix)."""
+    return tuple(float(a) for a in trocar_from_rotations(R_WE.matrix()))
 
 
 def trocar_from_tip_pose(p_WT: np.ndarray, X_WE: RigidTransform) -> TrocarCoordinates:
@@ -97,6 +115,19 @@ def wrap_angle(a):
     return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
 
 
+def tip_deltas_in_anchor_frames(R_WE_anchor, p_WE_anchor, p_WE, roll, roll_anchor) -> np.ndarray:
+    """Batched tip_deltas_in_anchor_frame: (N, K, 4) labels of K tip positions per anchor.
+
+    R_WE_anchor (N, 3, 3) and p_WE_anchor (N, 3): the anchor tip frames; p_WE (N, K, 3) and roll (N, K):
+    the tip positions and rolls to label; roll_anchor (N,).
+    """
+    R_WE_anchor = np.asarray(R_WE_anchor, float)
+    dp = np.asarray(p_WE, float) - np.asarray(p_WE_anchor, float)[:, None, :]
+    dp_E = np.matmul(dp, R_WE_anchor)  # row vectors: (R_EW · dp)^T = dp^T · R_WE
+    droll = wrap_angle(np.asarray(roll, float) - np.asarray(roll_anchor, float)[:, None])
+    return np.concatenate([dp_E, droll[..., None]], axis=-1)
+
+
 def tip_deltas_in_anchor_frame(X_WE_anchor: RigidTransform, p_WE: np.ndarray, roll: np.ndarray,
                                roll_anchor: float) -> np.ndarray:
     """Chunk labels (Δx, Δy, Δz, Δρ) of tip positions p_WE (N, 3) relative to the anchor tip frame.
@@ -104,7 +135,7 @@ def tip_deltas_in_anchor_frame(X_WE_anchor: RigidTransform, p_WE: np.ndarray, ro
     Positions are expressed in the anchor's tool frame, so labels are invariant to the heading zero and
     to the trocar location (DESIGN §2).
     """
-    R_EW = X_WE_anchor.rotation().inverse().matrix()
-    dp = (np.asarray(p_WE).reshape(-1, 3) - X_WE_anchor.translation()) @ R_EW.T
-    droll = wrap_angle(np.asarray(roll).reshape(-1) - roll_anchor)
-    return np.column_stack([dp, droll])
+    return tip_deltas_in_anchor_frames(
+        X_WE_anchor.rotation().matrix()[None], X_WE_anchor.translation()[None],
+        np.asarray(p_WE, float).reshape(1, -1, 3), np.asarray(roll, float).reshape(1, -1),
+        np.array([roll_anchor], float))[0]

@@ -22,7 +22,7 @@ for bit as in shift mode.
 Attitude convention: the IMU quaternion (w, x, y, z) is R_WB of the board frame B, gravity-referenced,
 with B's z axis down the shaft toward the tip. The tip frame E is B turned by −imu_mount_roll_rad about
 the shaft (the ex-vivo board is mounted rotated by π), so roll_E = roll_B − imu_mount_roll_rad; depression
-and heading follow geometry.trocar_from_rotation. Depth d = ℓ − r with ℓ the board-to-tip shaft length and
+and heading follow geometry.trocar_from_rotations. Depth d = ℓ − r with ℓ the board-to-tip shaft length and
 r the ToF range.
 """
 
@@ -34,7 +34,7 @@ import numpy as np
 from scipy.ndimage import gaussian_filter1d
 
 from lapdrake.contract import LoggerChannelSamples
-from lapdrake.geometry import wrap_angle
+from lapdrake.geometry import trocar_from_rotations, wrap_angle
 from lapdrake.latency import LatencyTable
 
 # The columns of each channel's value vector that compensation reads.
@@ -168,16 +168,15 @@ def read_channel(samples: LoggerChannelSamples, channel: str, t_image_s: np.ndar
 def trocar_angles_from_quaternions(q_WB: np.ndarray, imu_mount_roll_rad: float = 0.0) -> np.ndarray:
     """(N, 3) roll, depression, heading of the tip frame from board quaternions (N, 4) w, x, y, z.
 
-    Vectorised geometry.trocar_from_rotation of R_WE = R_WB · RotZ(−imu_mount_roll_rad).
+    geometry.trocar_from_rotations of R_WB (the mount roll turns about the shaft, so only roll changes:
+    roll_E = roll_B − imu_mount_roll_rad). The quaternions must be unit (NaN rows give NaN angles).
     """
     w, x, y, z = np.asarray(q_WB, float).T
-    x_B = np.stack([1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y)], axis=1)
-    z_B = np.stack([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)], axis=1)
-    depression = np.arcsin(np.clip(-z_B[:, 2], -1.0, 1.0))
-    heading = np.arctan2(z_B[:, 1], z_B[:, 0])
-    h = np.stack([-np.sin(heading), np.cos(heading), np.zeros_like(heading)], axis=1)
-    y_ref = np.cross(z_B, h)
-    roll_B = np.arctan2(np.einsum("ij,ij->i", x_B, y_ref), np.einsum("ij,ij->i", x_B, h))
+    R_WB = np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], axis=-1),
+        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], axis=-1),
+        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], axis=-1)], axis=-2)
+    roll_B, depression, heading = trocar_from_rotations(R_WB)
     return np.column_stack([wrap_angle(roll_B - imu_mount_roll_rad), depression, heading])
 
 

@@ -24,7 +24,7 @@ import numpy as np
 
 from lapdrake.contract import ACTION_NAMES, ACTION_RATE_HZ, ARMS, CHUNK_LENGTH, OBS_NAMES
 from lapdrake.corpus.episode import CorpusError, Episode
-from lapdrake.geometry import wrap_angle
+from lapdrake.geometry import rotations_from_trocar, shaft_direction, tip_deltas_in_anchor_frames
 from lapdrake.latency import LatencyTable
 from lapdrake.phases import phase_channels
 from lapdrake.systems.latency_compensator import LatencyCompensatorParams, compensate_frames
@@ -40,22 +40,13 @@ def params_for_episode(episode: Episode, **overrides) -> LatencyCompensatorParam
 def chunk_deltas(tip_state: np.ndarray) -> np.ndarray:
     """(N, 16, 4) anchor-frame (Δx, Δy, Δz, Δρ) of one arm's chunk tip states (N, 16, 4), anchor = step 0.
 
-    geometry.tip_deltas_in_anchor_frame of geometry.tip_pose_from_trocar (trocar at the origin),
-    batched over all anchors (the per-anchor Drake calls cost 60 µs each; tests check they agree).
+    geometry.tip_deltas_in_anchor_frames with the tips placed on the shaft line through a trocar at the
+    origin (geometry.tip_pose_from_trocar, batched over all anchors).
     """
     roll, depression, heading, depth = np.moveaxis(tip_state, -1, 0)
-    c = np.cos(depression)
-    s_W = np.stack([c * np.cos(heading), c * np.sin(heading), -np.sin(depression)], axis=-1)
-    p_WE = depth[..., None] * s_W
-    # Anchor tip frame columns, as geometry.rotation_from_trocar builds them.
-    z = s_W[:, 0]
-    h = np.stack([-np.sin(heading[:, 0]), np.cos(heading[:, 0]), np.zeros(len(z))], axis=-1)
-    y_ref = np.cross(z, h)
-    x = np.cos(roll[:, :1]) * h + np.sin(roll[:, :1]) * y_ref
-    y = np.cross(z, x)
-    R_EW = np.stack([x, y, z], axis=1)  # rows are the anchor frame's axes in W
-    dp = np.matmul(p_WE - p_WE[:, :1], R_EW.transpose(0, 2, 1))
-    return np.concatenate([dp, wrap_angle(roll - roll[:, :1])[..., None]], axis=-1)
+    p_WE = depth[..., None] * shaft_direction(depression, heading)
+    R_WE_anchor = rotations_from_trocar(roll[:, 0], depression[:, 0], heading[:, 0])
+    return tip_deltas_in_anchor_frames(R_WE_anchor, p_WE[:, 0], p_WE, roll, roll[:, 0])
 
 
 def export_arrays(episode: Episode, table: LatencyTable, params: LatencyCompensatorParams | None = None,

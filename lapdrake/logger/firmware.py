@@ -35,6 +35,7 @@ import numpy as np
 from scipy.signal import lfilter
 from scipy.spatial.transform import Rotation
 
+from lapdrake import geometry
 from lapdrake.contract import LOGGER_CHANNELS, LoggerChannelSamples
 from lapdrake.logger.params import LoggerParams
 
@@ -112,15 +113,8 @@ class Truth:
 
 
 def rotations_from_trocar(roll, depression, heading) -> Rotation:
-    """R_WE of the tip frame for arrays of trocar angles (geometry.rotation_from_trocar, vectorised)."""
-    roll, depression, heading = (np.asarray(a, float) for a in (roll, depression, heading))
-    cd, sd, ch, sh = np.cos(depression), np.sin(depression), np.cos(heading), np.sin(heading)
-    z = np.stack([cd * ch, cd * sh, -sd], axis=-1)
-    h = np.stack([-sh, ch, np.zeros_like(sh)], axis=-1)
-    y_ref = np.cross(z, h)
-    x = np.cos(roll)[:, None] * h + np.sin(roll)[:, None] * y_ref
-    y = np.cross(z, x)
-    return Rotation.from_matrix(np.stack([x, y, z], axis=-1))
+    """R_WE of the tip frame for arrays of trocar angles (geometry.rotations_from_trocar as a Rotation)."""
+    return Rotation.from_matrix(geometry.rotations_from_trocar(roll, depression, heading))
 
 
 def board_rotations(truth: Truth, t, imu_params) -> Rotation:
