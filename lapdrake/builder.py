@@ -228,6 +228,9 @@ def _add_policy_driver(builder, scenario, station, ports, systems, interlock) ->
     from lapdrake.systems.policy_system import PolicySystem
 
     control = scenario.control
+    if control.policy_num_threads > 0:
+        import torch
+        torch.set_num_threads(control.policy_num_threads)
     generation = scenario.station.logger_generation
     table = load_latency_table(control.latency_table) if control.latency_table else default_latency_table(generation)
     shaft = tuple(station.arms[arm].geometry.board_to_tip_m for arm in ARMS)

@@ -138,6 +138,9 @@ class ControlConfig:
     latency_table: str = ""
     policy_period_s: float = 0.1
     policy_synchronous: bool = True   # deterministic simulation; hardware runs inference off-thread
+    # Torch intra-op threads for inference. The simulation already keeps one core busy; on two cores
+    # a second torch thread oversubscribes and a policy step gets ~10× slower.
+    policy_num_threads: int = 1
     phase_checkpoint: str = ""        # the TCN phase predictor, for phase_source: tcn
     executor: ChunkExecutorParams = dataclasses.field(default_factory=ChunkExecutorParams)
 
