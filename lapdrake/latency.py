@@ -17,10 +17,11 @@ lag is inverted instead of shifted over, only `L` remains: `shift_s = (L − end
 """
 
 import dataclasses
-import typing
 from pathlib import Path
 
-from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
+from pydrake.common.yaml import yaml_dump_typed
+
+from lapdrake.yaml_io import load_frozen
 
 # Logger channel (contract.LOGGER_CHANNELS key) -> latency-table field.
 CHANNEL_FIELDS = {"imu": "attitude", "tof": "depth", "hall": "jaw"}
@@ -69,34 +70,13 @@ INVIVO = LatencyTable(attitude=ChannelLatency(6.0, 0.0), depth=ChannelLatency(20
 DEFAULTS = {"exvivo": EXVIVO, "invivo": INVIVO}
 
 
-def _mutable(schema):
-    """A non-frozen twin of a frozen dataclass (yaml_load_typed assigns fields one by one)."""
-    fields = []
-    for name, ftype in typing.get_type_hints(schema).items():
-        if dataclasses.is_dataclass(ftype):
-            fields.append((name, _mutable(ftype), dataclasses.field(default_factory=_mutable(ftype))))
-        else:
-            fields.append((name, ftype, dataclasses.field(default=0.0)))
-    return dataclasses.make_dataclass(schema.__name__, fields)
-
-
-def _frozen(schema, value):
-    return schema(**{
-        name: _frozen(ftype, getattr(value, name)) if dataclasses.is_dataclass(ftype)
-        else float(getattr(value, name))
-        for name, ftype in typing.get_type_hints(schema).items()})
-
-
-_LatencyTableSchema = _mutable(LatencyTable)
-
-
 def load_latency_table(filename: str | Path) -> LatencyTable:
-    """Loads a latency table; unknown keys are rejected, missing ones stay zero."""
-    return _frozen(LatencyTable, yaml_load_typed(schema=_LatencyTableSchema, filename=str(filename)))
+    """Loads a latency table; unknown keys are rejected, missing ones keep their defaults."""
+    return load_frozen(LatencyTable, filename=filename)
 
 
 def loads_latency_table(data: str) -> LatencyTable:
-    return _frozen(LatencyTable, yaml_load_typed(schema=_LatencyTableSchema, data=data))
+    return load_frozen(LatencyTable, data=data)
 
 
 def save_latency_table(table: LatencyTable, filename: str | Path) -> None:

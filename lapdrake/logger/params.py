@@ -5,16 +5,16 @@ connection interval); no channel latency is set by hand. The latencies that iden
 emerge from how `firmware.simulate_logger` runs these parts together.
 
 The two generations are described by `diagrams/logger_exvivo.yaml` and `diagrams/logger_invivo.yaml`,
-loaded with `load_logger_params`. The dataclasses are frozen; `pydrake.common.yaml.yaml_load_typed`
-assigns fields one by one, so loading goes through a mutable twin of the schema and then freezes it
-(unknown keys are still rejected).
+loaded with `load_logger_params`. The dataclasses are frozen; `lapdrake.yaml_io.load_frozen` loads
+them with `yaml_load_typed` (unknown keys are still rejected).
 """
 
 import dataclasses
-import typing
 from pathlib import Path
 
-from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
+from pydrake.common.yaml import yaml_dump_typed
+
+from lapdrake.yaml_io import load_frozen
 
 DIAGRAMS_DIR = Path(__file__).resolve().parents[2] / "diagrams"
 GENERATIONS = ("exvivo", "invivo")
@@ -149,48 +149,6 @@ class LoggerParams:
     endoscope: EndoscopeParams = EndoscopeParams()
 
 
-# ---- YAML loading through a mutable twin --------------------------------------------------------
-
-_TWINS: dict = {}
-
-
-def _mutable(schema):
-    """A non-frozen dataclass with the same fields and defaults (yaml_load_typed sets fields one by one)."""
-    if schema in _TWINS:
-        return _TWINS[schema]
-    defaults = schema()
-    fields = []
-    for f in dataclasses.fields(schema):
-        ftype = typing.get_type_hints(schema)[f.name]
-        if dataclasses.is_dataclass(ftype):
-            twin = _mutable(ftype)
-            fields.append((f.name, twin, dataclasses.field(
-                default_factory=lambda ft=ftype, tw=twin, v=getattr(defaults, f.name): _thaw(v, ft))))
-        else:
-            fields.append((f.name, ftype, dataclasses.field(default=getattr(defaults, f.name))))
-    _TWINS[schema] = dataclasses.make_dataclass(schema.__name__, fields)
-    return _TWINS[schema]
-
-
-def _thaw(value, schema):
-    twin = _mutable(schema)
-    kwargs = {}
-    for f in dataclasses.fields(schema):
-        ftype = typing.get_type_hints(schema)[f.name]
-        v = getattr(value, f.name)
-        kwargs[f.name] = _thaw(v, ftype) if dataclasses.is_dataclass(ftype) else v
-    return twin(**kwargs)
-
-
-def _freeze(value, schema):
-    kwargs = {}
-    for f in dataclasses.fields(schema):
-        ftype = typing.get_type_hints(schema)[f.name]
-        v = getattr(value, f.name)
-        kwargs[f.name] = _freeze(v, ftype) if dataclasses.is_dataclass(ftype) else ftype(v)
-    return schema(**kwargs)
-
-
 def load_logger_params(filename=None, *, data: str | None = None, generation: str | None = None
                        ) -> LoggerParams:
     """Loads LoggerParams from a YAML file, a YAML string, or the shipped file of a generation."""
@@ -198,16 +156,11 @@ def load_logger_params(filename=None, *, data: str | None = None, generation: st
         if generation not in GENERATIONS:
             raise ValueError(f"unknown logger generation {generation!r}; expected one of {GENERATIONS}")
         filename = DIAGRAMS_DIR / f"logger_{generation}.yaml"
-    twin = _mutable(LoggerParams)
-    if data is not None:
-        loaded = yaml_load_typed(schema=twin, data=data, allow_schema_with_no_yaml=True)
-    else:
-        loaded = yaml_load_typed(schema=twin, filename=str(filename), allow_schema_with_no_yaml=True)
-    return _freeze(loaded, LoggerParams)
+    return load_frozen(LoggerParams, filename=None if data is not None else filename, data=data)
 
 
 def dump_logger_params(params: LoggerParams) -> str:
-    return yaml_dump_typed(_thaw(params, LoggerParams))
+    return yaml_dump_typed(params)
 
 
 def replace(params, path: str, value):
