@@ -149,3 +149,22 @@ def test_chunked_firmware_equals_one_call():
     assert np.allclose(np.concatenate([c.tof for c in chunks]), whole.tof, equal_nan=True)
     assert np.allclose(np.concatenate([c.hall for c in chunks]), whole.hall)
     assert np.allclose(np.concatenate([c.imu for c in chunks]), whole.imu)
+
+
+@pytest.mark.parametrize("generation, seed", [("exvivo", 6), ("invivo", 4), ("invivo", 6)])
+def test_no_channel_publishes_a_value_before_its_sensor_has_one(generation, seed):
+    # These boot phases put the first main-loop iteration before the ADC timer's first sample: the
+    # firmware's Hall mean is still empty (NaN) then, as the ToF output is before the first range.
+    p = load_logger_params(generation=generation)
+    t = np.arange(0.0, 1.0, 1 / RATE)
+    truth = firmware.Truth(t, *_still(t))
+    state = firmware.initial_state(p, seed, 0.0)
+    _, packets = firmware.advance(p, state, truth, 0.9)
+    assert np.isnan(packets.hall[0]).all()  # the start-up case the seeds were picked for
+    published = packets.samples()
+    for name, samples in published.items():
+        assert len(samples) > 0 and np.all(np.isfinite(samples.values)), name
+    # Only the rows without a value are left out; the first Hall row follows the first ADC sample.
+    assert len(published["hall"]) == len(packets) - 1
+    first_adc = firmware.host_time_of_board(p, state.adc0_board_s)
+    assert published["hall"].host_time_s[0] > first_adc

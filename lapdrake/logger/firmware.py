@@ -201,18 +201,24 @@ class Packets:
     board_s: np.ndarray
     imu: np.ndarray       # (n, 10) qw qx qy qz gx gy gz ax ay az
     tof: np.ndarray       # (n, 1) range_m (NaN before the first range)
-    hall: np.ndarray      # (n, 2) aperture, raw_adc
+    hall: np.ndarray      # (n, 2) aperture, raw_adc (NaN before the first ADC sample)
 
     def __len__(self):
         return len(self.host_s)
 
     def samples(self) -> dict:
-        """A dict of contract.LoggerChannelSamples (ToF rows before the first range are left out)."""
-        ok = np.isfinite(self.tof[:, 0])
+        """A dict of contract.LoggerChannelSamples.
+
+        A value that does not exist yet is not published: ToF rows before the first range and Hall rows
+        before the first ADC sample (a first loop iteration can come before the ADC timer's first tick)
+        are left out.
+        """
+        tof_ok = np.isfinite(self.tof[:, 0])
+        hall_ok = np.all(np.isfinite(self.hall), axis=1)
         return {
             "imu": LoggerChannelSamples(self.host_s, self.board_s, self.imu),
-            "tof": LoggerChannelSamples(self.host_s[ok], self.board_s[ok], self.tof[ok]),
-            "hall": LoggerChannelSamples(self.host_s, self.board_s, self.hall),
+            "tof": LoggerChannelSamples(self.host_s[tof_ok], self.board_s[tof_ok], self.tof[tof_ok]),
+            "hall": LoggerChannelSamples(self.host_s[hall_ok], self.board_s[hall_ok], self.hall[hall_ok]),
         }
 
 
