@@ -9,9 +9,10 @@ through its trocar along the sweep and its measured tip pose at 200 Hz is the tr
 (`lapdrake.logger.protocol.swept_sine_ground_truth`). The endoscope latency is cross-correlated on
 hand-held-like free motion (the kinematic free-motion segment), as the paper pooled demonstrations.
 
-Writes the latency table (`--out`, read by `lapdrake.latency.load_latency_table`), the Fig. 3 plot
-(`--plot`) and a JSON report (`--report`: `channels` → attitude/depth/jaw → L_ms, T_ms, L_plus_T_ms,
-gain_at_1hz; `endoscope_ms`; `truth_source`).
+Writes the latency table (`--out`, read by `lapdrake.latency.load_latency_table`; with the depth
+calibration `depth_gain`, `depth_offset_m` the same run measures), the Fig. 3 plot (`--plot`) and a JSON
+report (`--report`: `channels` → attitude/depth/jaw → L_ms, T_ms, L_plus_T_ms, gain_at_1hz;
+`endoscope_ms`; `depth_gain`, `depth_offset_m`; `truth_source`).
 """
 
 import json
@@ -60,6 +61,8 @@ def run(args) -> int:
         lines.append(f"  {name:9s} L = {c['L_ms']:6.1f} ms  T = {c['T_ms']:6.1f} ms  "
                      f"L+T = {c['L_plus_T_ms']:6.1f} ms  gain(1 Hz) = {c['gain_at_1hz']:.3f}")
     lines.append(f"  endoscope {report['endoscope_ms']:6.1f} ms")
+    lines.append(f"  depth calibration: depth = {report['depth_gain']:.4f} · (ℓ − range) "
+                 f"{1e3 * report['depth_offset_m']:+.2f} mm")
     print("\n".join(lines))
     if args.out is not None:
         save_latency_table(result.latency_table(), args.out)

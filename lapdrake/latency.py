@@ -2,12 +2,20 @@
 
 Each logger channel reaches the log late by `H(jω) = e^(−jωL) / (1 + jωT)`: a transport delay `L_ms` and
 a first-order lag `T_ms` (low-frequency delay `L + T`). The endoscope image reaches the host `endoscope_ms`
-after the moment it shows. The file is YAML with exactly these keys::
+after the moment it shows. The table also carries the depth channel's static calibration, which the
+same identification measures: the ToF's fixed gain and offset (the firmware reports ranges with a
+part-to-part offset, ex vivo +4 mm, in vivo −3 mm), so that depth = depth_gain · (ℓ − range) +
+depth_offset_m, with ℓ the board-to-tip shaft length. The file is YAML with exactly these keys::
 
     attitude: {L_ms: 25.0, T_ms: 0.0}
     depth: {L_ms: 24.0, T_ms: 325.0}
     jaw: {L_ms: 79.0, T_ms: 0.0}
     endoscope_ms: 42.0
+    depth_gain: 1.0
+    depth_offset_m: 0.004
+
+A file without the calibration keys (written before they existed) loads as uncalibrated: gain 1,
+offset 0.
 
 Sign convention (UMI's sample-ahead rule): a sample stamped at host time h shows the event at h − L − T
 (low frequency), an image stamped t_img shows the event at t_img − endoscope. So the value of a channel
@@ -46,6 +54,12 @@ class LatencyTable:
     depth: ChannelLatency = ChannelLatency()
     jaw: ChannelLatency = ChannelLatency()
     endoscope_ms: float = 0.0
+    depth_gain: float = 1.0
+    depth_offset_m: float = 0.0
+
+    def depth_m(self, range_m, shaft_length_m: float):
+        """Calibrated insertion depth depth_gain · (ℓ − range) + depth_offset_m from ToF ranges (m)."""
+        return self.depth_gain * (shaft_length_m - range_m) + self.depth_offset_m
 
     def channel(self, name: str) -> ChannelLatency:
         """The latency of a logger channel by its contract name ("imu", "tof", "hall")."""
@@ -62,11 +76,15 @@ class LatencyTable:
 
 
 # The paper's measured numbers (Sec. III-B). In-vivo depth: 57 / 63 ms in two batches, split here as a
-# 20 ms transport delay and the 40 ms five-sample moving average.
+# 20 ms transport delay and the 40 ms five-sample moving average. The depth calibration is what
+# `lapdrake identify --seed 0` measures for the shipped logger parameters (diagrams/logger_*.yaml: ToF
+# offset +4 mm ex vivo, −3 mm in vivo). These equal diagrams/latency_*.yaml.
 EXVIVO = LatencyTable(attitude=ChannelLatency(25.0, 0.0), depth=ChannelLatency(24.0, 325.0),
-                      jaw=ChannelLatency(79.0, 0.0), endoscope_ms=42.0)
+                      jaw=ChannelLatency(79.0, 0.0), endoscope_ms=42.0,
+                      depth_gain=1.0023, depth_offset_m=0.00385)
 INVIVO = LatencyTable(attitude=ChannelLatency(6.0, 0.0), depth=ChannelLatency(20.0, 40.0),
-                      jaw=ChannelLatency(43.0, 0.0), endoscope_ms=55.0)
+                      jaw=ChannelLatency(43.0, 0.0), endoscope_ms=55.0,
+                      depth_gain=1.0001, depth_offset_m=-0.003)
 DEFAULTS = {"exvivo": EXVIVO, "invivo": INVIVO}
 
 

@@ -1,5 +1,7 @@
 """The per-channel alignment core (lapdrake.corpus.align) and the export's chunk labels."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 from pydrake.math import RotationMatrix
@@ -131,11 +133,40 @@ def test_lag_inversion_beats_the_shift_on_ex_vivo_depth():
     episode, truth = make_episode("exvivo", duration_s=12.0, seed=21)
     t_img = episode.frame_times_s
     true_depth = truth.tip_state(t_img - EXVIVO_STANDIN.endoscope_L_s)[:, 0, 3]
+    # The stand-in's ToF has no range offset, so the shipped table's depth calibration (which removes
+    # the firmware logger's +4 mm) is left out: only the latencies are under test here.
+    table = dataclasses.replace(EXVIVO, depth_gain=1.0, depth_offset_m=0.0)
     rms = {}
-    for name, table, params in (("none", LatencyTable(), AlignParams()), ("shift", EXVIVO, AlignParams()),
-                                ("invert", EXVIVO, AlignParams(invert_lag=True))):
+    for name, table, params in (("none", LatencyTable(), AlignParams()), ("shift", table, AlignParams()),
+                                ("invert", table, AlignParams(invert_lag=True))):
         track = align_arm(episode.loggers["left"], t_img, table, SHAFT_M, np.pi, params)
         ok = track.valid
         rms[name] = np.sqrt(np.mean((track.tip_state[ok, 3] - true_depth[ok]) ** 2))
     assert rms["shift"] < 0.8 * rms["none"]
     assert rms["invert"] < 0.5 * rms["shift"]
+
+
+def test_export_depth_calibration_removes_a_tof_range_offset():
+    # A logger whose ranges read 4 mm long (the ex-vivo firmware's offset): uncalibrated, exported depth
+    # sits 4 mm short of the truth; with the table's calibration the bias is gone. What remains is the
+    # compensated channel's dynamic error, zero-mean over an episode (0.5 mm allows for it).
+    from lapdrake.corpus.export import export_arrays
+    from lapdrake.corpus.synthetic import INVIVO_STANDIN, make_episode
+    from lapdrake.latency import INVIVO
+    episode, truth = make_episode("invivo", duration_s=12.0, seed=4)
+    offset_m = 0.004
+    loggers = {arm: {**channels, "tof": LoggerChannelSamples(
+        channels["tof"].host_time_s, channels["tof"].board_time_s, channels["tof"].values + offset_m)}
+        for arm, channels in episode.loggers.items()}
+    episode = dataclasses.replace(episode, loggers=loggers)
+    t_img = episode.frame_times_s
+    true_depth = truth.tip_state(t_img - INVIVO_STANDIN.endoscope_L_s)[:, :, 3]
+    uncalibrated = dataclasses.replace(INVIVO, depth_gain=1.0, depth_offset_m=0.0)
+    bias = {}
+    for name, table in (("uncalibrated", uncalibrated),
+                        ("calibrated", dataclasses.replace(uncalibrated, depth_offset_m=offset_m))):
+        arrays = export_arrays(episode, table)
+        ok = arrays["valid"]
+        bias[name] = np.mean(arrays["tip_state"][ok, :, 3] - true_depth[ok])
+    assert abs(bias["uncalibrated"] + offset_m) < 0.0005
+    assert abs(bias["calibrated"]) < 0.0005

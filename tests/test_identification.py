@@ -47,6 +47,21 @@ def test_exvivo_depth_is_a_first_order_lag_with_the_papers_gain(identified):
         assert depth["gain_at_1hz"] > 0.9                             # a 40 ms average barely attenuates
 
 
+def test_depth_calibration_measures_the_tof_offset(identified):
+    # The firmware ranges carry a fixed offset (ex vivo +4 mm, in vivo −3 mm) and unit gain; the
+    # identified line depth = g·(ℓ − range) + b must undo it. The ±20 mm sweep about 120 mm leaves g and
+    # b correlated (0.5 % of gain trades for 0.6 mm of offset), so each is checked loosely and the
+    # calibrated depth itself tightly across the sweep (ToF noise 1–1.5 mm per range, thousands of ranges).
+    generation, result = identified
+    params = load_logger_params(generation=generation)
+    table = result.latency_table()
+    assert abs(table.depth_gain - 1.0) < 0.01
+    assert abs(table.depth_offset_m - params.tof.range_offset_m) < 0.001
+    true_depth = np.array([0.10, 0.12, 0.14])
+    ranges = params.shaft_length_m - true_depth + params.tof.range_offset_m
+    np.testing.assert_allclose(table.depth_m(ranges, params.shaft_length_m), true_depth, atol=3e-4)
+
+
 def test_attitude_and_jaw_delays_do_not_depend_on_frequency(identified):
     # "Only insertion depth is frequency dependent" (Fig. 3 caption): measured phase delays of attitude
     # and jaw stay within 5 ms across the sweep (1 ms of that is the IMU report phase).

@@ -34,6 +34,18 @@ def test_table_round_trips_and_rejects_unknown_keys(tmp_path):
         loads_latency_table("depth: {L_ms: 1.0, gain: 0.4}")
 
 
+def test_table_without_depth_calibration_loads_uncalibrated(tmp_path):
+    # Files written before the calibration keys existed keep loading: gain 1, offset 0 (depth = ℓ − r).
+    old = "attitude: {L_ms: 25.0}\ndepth: {L_ms: 24.0, T_ms: 325.0}\njaw: {L_ms: 79.0}\nendoscope_ms: 42.0\n"
+    table = loads_latency_table(old)
+    assert (table.depth_gain, table.depth_offset_m) == (1.0, 0.0)
+    assert table.depth_m(0.25, 0.36) == pytest.approx(0.11)
+    calibrated = dataclasses.replace(table, depth_gain=1.002, depth_offset_m=0.004)
+    save_latency_table(calibrated, tmp_path / "latency.yaml")
+    assert load_latency_table(tmp_path / "latency.yaml") == calibrated
+    assert calibrated.depth_m(0.25, 0.36) == pytest.approx(1.002 * 0.11 + 0.004)
+
+
 def _diagram(episode, table, **param_overrides):
     builder = DiagramBuilder()
     station = builder.AddSystem(ReplayStation(episode, video=False))

@@ -22,8 +22,9 @@ for bit as in shift mode.
 Attitude convention: the IMU quaternion (w, x, y, z) is R_WB of the board frame B, gravity-referenced,
 with B's z axis down the shaft toward the tip. The tip frame E is B turned by −imu_mount_roll_rad about
 the shaft (the ex-vivo board is mounted rotated by π), so roll_E = roll_B − imu_mount_roll_rad; depression
-and heading follow geometry.trocar_from_rotations. Depth d = ℓ − r with ℓ the board-to-tip shaft length and
-r the ToF range.
+and heading follow geometry.trocar_from_rotations. Depth d = g·(ℓ − r) + b with ℓ the board-to-tip shaft
+length, r the ToF range and (g, b) the table's depth calibration (LatencyTable.depth_m; identity for a
+table without one).
 """
 
 from __future__ import annotations
@@ -194,7 +195,7 @@ def align_arm(channels: dict, t_image_s, table: LatencyTable, shaft_length_m: fl
     reached = reached_mask(channels, t_image_s, table, params)
     valid &= reached
     angles = trocar_angles_from_quaternions(read["imu"], imu_mount_roll_rad)
-    depth = shaft_length_m - read["tof"][:, 0]
+    depth = table.depth_m(read["tof"][:, 0], shaft_length_m)
     valid &= np.all(np.isfinite(angles), axis=1) & np.isfinite(depth)
     return ArmTrack(tip_state=np.column_stack([angles, depth]), jaw=read["hall"][:, 0],
                     reached=reached, valid=valid)

@@ -11,6 +11,10 @@ by nonlinear least squares on the wrapped phase error and the (down-weighted) lo
 first-order lag, L + T the low-frequency delay; a channel with T ≈ 0 is corrected by a time shift, one
 with large T is not.
 
+The depth channel's static calibration (the ToF's fixed gain and offset, `fit_depth_calibration`) comes
+from the same run: the truth depth is passed through the fitted delay and lag and the logged ℓ − range
+regressed on it over the steady windows; inverting that line gives depth ≈ gain · (ℓ − range) + offset.
+
 The endoscope's latency comes from cross-correlating image motion energy with the IMU's angular speed
 (`endoscope_lag_s`); that lag is relative to the IMU, so the IMU's own latency is added back.
 
@@ -21,6 +25,7 @@ import dataclasses
 
 import numpy as np
 from scipy.optimize import least_squares
+from scipy.signal import lfilter
 
 from lapdrake.logger import decode
 from lapdrake.logger.clock import lower_envelope_fit, map_samples
@@ -163,6 +168,41 @@ def fit_delay_lag(fr: FrequencyResponse, pure_delay_tolerance_s: float = PURE_DE
     return DelayLagFit(float(L), float(T), float(np.exp(log_k)))
 
 
+# ---- depth calibration ---------------------------------------------------------------------------
+
+@dataclasses.dataclass(frozen=True)
+class DepthCalibration:
+    """depth ≈ gain · (ℓ − range) + offset_m: what undoes the ToF's fixed gain and offset."""
+
+    gain: float = 1.0
+    offset_m: float = 0.0
+
+
+def fit_depth_calibration(truth_t, truth_depth, meas_t, raw_depth, fit: DelayLagFit, segments
+                          ) -> DepthCalibration:
+    """Static gain and offset of a depth channel whose dynamics `fit` describes.
+
+    The truth (on a regular grid) goes through the fitted lag T (exact discretisation of 1/(1 + sT)) and
+    delay L, and raw_depth = ℓ − range ≈ a · that + c is solved by least squares on the samples inside the
+    steady windows (the protocol holds one nominal depth, so the slope rests on the sweep amplitudes,
+    which the fitted dynamics account for). Returns gain 1/a and offset −c/a.
+    """
+    truth_t, truth_depth, meas_t, raw_depth = (np.asarray(a, float) for a in (truth_t, truth_depth, meas_t,
+                                                                               raw_depth))
+    lagged = truth_depth
+    if fit.T_s > 0:
+        alpha = 1.0 - np.exp(-float(np.median(np.diff(truth_t))) / fit.T_s)
+        lagged, _ = lfilter([alpha], [1.0, alpha - 1.0], truth_depth, zi=[(1.0 - alpha) * truth_depth[0]])
+    model = np.interp(meas_t - fit.L_s, truth_t, lagged)
+    steady = np.zeros(len(meas_t), bool)
+    for seg in segments:
+        steady |= (meas_t >= seg.t_start_s) & (meas_t < seg.t_end_s)
+    steady &= np.isfinite(raw_depth)
+    A = np.column_stack([model[steady], np.ones(int(steady.sum()))])
+    (a, c), *_ = np.linalg.lstsq(A, raw_depth[steady], rcond=None)
+    return DepthCalibration(gain=float(1.0 / a), offset_m=float(-c / a))
+
+
 # ---- endoscope ------------------------------------------------------------------------------------
 
 def endoscope_lag_s(motion_t, motion, gyro_t, gyro_speed, max_lag_s: float = 0.25,
@@ -207,6 +247,7 @@ class LoggerIdentification:
     endoscope_lag_behind_imu_ms: float
     clock_drift_ppm: float
     truth_source: str
+    depth_calibration: DepthCalibration = DepthCalibration()
 
     def report(self) -> dict:
         return {
@@ -217,14 +258,21 @@ class LoggerIdentification:
             "endoscope_ms": float(self.endoscope_ms),
             "endoscope_lag_behind_imu_ms": float(self.endoscope_lag_behind_imu_ms),
             "clock_drift_ppm": float(self.clock_drift_ppm),
+            "depth_gain": float(self.depth_calibration.gain),
+            "depth_offset_m": float(self.depth_calibration.offset_m),
         }
 
     def latency_table(self):
-        """The table `lapdrake.latency` reads (per channel L_ms, T_ms; endoscope_ms)."""
+        """The table `lapdrake.latency` reads (per channel L_ms, T_ms; endoscope_ms; depth calibration).
+
+        The depth gain is kept to 1e−4 and the offset to 0.01 mm (ToF noise is ~1 mm per range).
+        """
         from lapdrake.latency import ChannelLatency, LatencyTable
         kw = {name: ChannelLatency(L_ms=round(1e3 * c.fit.L_s, 2), T_ms=round(1e3 * c.fit.T_s, 2))
               for name, c in self.channels.items()}
-        return LatencyTable(**kw, endoscope_ms=round(float(self.endoscope_ms), 2))
+        return LatencyTable(**kw, endoscope_ms=round(float(self.endoscope_ms), 2),
+                            depth_gain=round(self.depth_calibration.gain, 4),
+                            depth_offset_m=round(self.depth_calibration.offset_m, 5))
 
 
 def identify_channels(params, t, coords, jaw, samples, segments) -> dict:
@@ -237,8 +285,8 @@ def identify_channels(params, t, coords, jaw, samples, segments) -> dict:
         frequency_response(t, coords[:, 1], imu.host_time_s, depression, segments, "depression")])
     out["attitude"] = ChannelIdentification(fit_delay_lag(fr), fr)
     tof = samples["tof"]
-    depth = decode.depth_from_range(tof.values[:, 0], params.shaft_length_m, params.tof.range_offset_m,
-                                    params.tof.range_scale)
+    # ℓ − range as logged, uncalibrated: the calibration is what identify_logger measures from it.
+    depth = decode.depth_from_range(tof.values[:, 0], params.shaft_length_m)
     fr = frequency_response(t, coords[:, 3], tof.host_time_s, depth, segments, "depth")
     out["depth"] = ChannelIdentification(fit_delay_lag(fr), fr)
     hall = samples["hall"]
@@ -277,6 +325,13 @@ def identify_logger(generation: str, seed: int = 0, params=None, ground_truth=No
     clock = lower_envelope_fit(raw["imu"].board_time_s, raw["imu"].host_time_s)
     samples = {name: map_samples(s, clock) for name, s in raw.items()}
     channels = identify_channels(params, t, coords, jaw, samples, segments)
+    tof = samples["tof"]
+    # Up to the velocity knee: full sweep amplitude, and the droop of the firmware's averaging and
+    # hold (which the delay + lag model leaves out) is below 0.1 % there.
+    calibration = fit_depth_calibration(t, coords[:, 3], tof.host_time_s,
+                                        decode.depth_from_range(tof.values[:, 0], params.shaft_length_m),
+                                        channels["depth"].fit,
+                                        [s for s in segments if s.frequency_hz <= protocol.velocity_knee_hz])
     steps.update()
     lag_s = np.nan
     if endoscope:
@@ -299,4 +354,4 @@ def identify_logger(generation: str, seed: int = 0, params=None, ground_truth=No
     steps.close()
     att = channels["attitude"].fit
     return LoggerIdentification(generation, channels, 1e3 * (lag_s + att.L_s + att.T_s), 1e3 * lag_s,
-                                clock.drift_ppm, truth_source)
+                                clock.drift_ppm, truth_source, calibration)
