@@ -40,5 +40,5 @@ train:
   val_every: 500
   val_windows: 128
   checkpoint_every: 500
-  num_threads: 0
+  num_threads: 1  # CPU: 1 thread; libgomp's spinning barriers make 2 threads ~15x slower when other jobs share the 2 cores
   amp: true

@@ -5,7 +5,7 @@ import torch
 
 from lapdrake.learning.config import EncoderConfig
 from lapdrake.learning.diffusion import Ema, NoiseSchedule
-from lapdrake.learning.encoders import DinoV3ViT, ImageEncoder, ResNet18, count_parameters
+from lapdrake.learning.encoders import DinoV3ViT, ImageEncoder, count_parameters
 from lapdrake.learning.policy import DiffusionPolicy, phase_thermometer
 from lapdrake.learning.synthetic import tiny_config
 from lapdrake.learning.unet import ConditionalUnet1D

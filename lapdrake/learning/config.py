@@ -94,7 +94,12 @@ class DataConfig:
 
 @dataclasses.dataclass
 class TrainConfig:
-    """Optimiser, EMA and bookkeeping. `steps` is overridden by `lapdrake train --steps`."""
+    """Optimiser, EMA and bookkeeping. `steps` is overridden by `lapdrake train --steps`.
+
+    num_threads: torch CPU threads; 0 leaves torch's default (one per core). On a CPU shared with
+      other jobs use 1: libgomp's spinning barriers slow 2 threads on 2 busy cores by an order of magnitude.
+    amp: bf16 autocast of the forward pass on CUDA (ignored on CPU).
+    """
 
     steps: int = 2000
     batch_size: int = 32
