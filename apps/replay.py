@@ -1,6 +1,8 @@
 """`lapdrake replay PATH`: recorded episodes through the latency compensator, to training pairs or Meshcat.
 
-PATH is an in-vivo episode folder, an ex-vivo session folder, or a directory of either. Each episode is
+PATH is an in-vivo episode folder, an ex-vivo session folder, a lapdrake MCAP recording (`lapdrake simulate
+--record`, or a hardware session: the raw logger streams as received, lapdrake.corpus.mcap_episode), or a
+directory of any of these. Each episode is
 read, checked by the quality filters (DESIGN §9) and, with `--export OUT`, written as OUT/<episode>.npz
 (lapdrake.corpus.export). With `--meshcat` it is played through ReplayStation → LatencyCompensator and both
 instruments' reconstructed shafts are drawn through their trocars. Bad episodes are reported with the
@@ -31,7 +33,7 @@ SHAFT_RADIUS_M = 0.0025
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("path", type=Path, help="episode folder, ex-vivo session folder, or a directory of them")
+    parser.add_argument("path", type=Path, help="episode folder, ex-vivo session folder, .mcap recording, or a directory of them")
     parser.add_argument("--latency", type=Path, default=None,
                         help="latency table YAML (default: diagrams/latency_<generation>.yaml values)")
     parser.add_argument("--export", type=Path, default=None, metavar="OUT",

@@ -48,28 +48,34 @@ def main():
     parser.add_argument("--seeds", type=int, nargs="+", default=[0])
     parser.add_argument("--no-camera", action="store_true")
     parser.add_argument("--tets", type=int, nargs=3, metavar=("RINGS", "SECTORS", "LAYERS"))
+    parser.add_argument("--approximation", choices=("sap", "similar", "lagged", "tamsi"),
+                        help="discrete contact approximation (default: the scenario's)")
     parser.add_argument("--skip-bare", action="store_true")
     args = parser.parse_args()
     scenario = load_scenario()
     if args.no_camera:
         scenario.station.camera.enabled = False
+    if args.approximation:
+        scenario.station.contact_approximation = args.approximation
     if args.tets:
         a = scenario.station.appendix
         a.rings, a.sectors, a.layers = args.tets
     a = scenario.station.appendix
     n_tets = 3 * a.layers * (a.sectors + 2 * a.sectors * (a.rings - 1))
-    full, bare, stages = [], [], []
+    full, bare, stages, rcm = [], [], [], []
     for seed in args.seeds:
         ep = run_episode(scenario, seed, args.duration)
         full.append(ep["realtime_factor"])
         stages.append(sum(ep["stages"].values()))
+        rcm.append(max(ep["max_rcm_error_mm"].values()))
         if not args.skip_bare:
             q0 = build_diagram(scenario, seed=seed).q0
             bare.append(bare_plant_rtf(scenario, seed, args.duration, q0))
     print(f"appendix {a.rings}x{a.sectors}x{a.layers} = {n_tets} tets, time step {scenario.station.time_step_s * 1e3:.1f} ms, "
+          f"{scenario.station.contact_approximation}, "
           f"camera {'on' if scenario.station.camera.enabled else 'off'}, {args.duration:.0f} s episodes, seeds {args.seeds}")
     print(f"full diagram real-time factor: median {statistics.median(full):.3f}  (all {np.round(full, 3).tolist()}); "
-          f"stages reached {stages}")
+          f"stages reached {stages}; peak RCM error (worse arm) {np.round(rcm, 3).tolist()} mm")
     if bare:
         b = statistics.median(bare)
         f = statistics.median(full)

@@ -169,7 +169,8 @@ def build_diagram(scenario: Scenario, meshcat: Meshcat | None = None, seed: int 
         _add_visualization(builder, meshcat, station, ports, systems, phase_port, interlock)
 
     if record_path:
-        _add_recorder(builder, record_path, ports, systems, interlock, energy_request_port, jaw_command_ports)
+        _add_recorder(builder, record_path, ports, systems, interlock, energy_request_port, jaw_command_ports,
+                      _recording_metadata(scenario, station, plan, seed), scenario.station.camera.rate_hz)
 
     diagram = builder.Build()
     diagram.set_name("lapdrake_sim")
@@ -197,9 +198,25 @@ def _add_visualization(builder, meshcat, station, ports, systems, phase_port, in
     systems["status_display"] = status
 
 
-def _add_recorder(builder, record_path, ports, systems, interlock, energy_request_port, jaw_command_ports):
+def _recording_metadata(scenario, station, plan, seed) -> dict:
+    """The `lapdrake.episode` record that makes a recording replayable (lapdrake.corpus.mcap_episode)."""
+    from lapdrake.corpus.mcap_episode import episode_metadata
+    from lapdrake.logger.params import load_logger_params
+    generation = scenario.station.logger_generation
+    return episode_metadata({
+        "name": f"sim_seed{seed}", "generation": generation,
+        "shaft_length_m": {arm: float(station.arms[arm].geometry.board_to_tip_m) for arm in ARMS},
+        "imu_mount_roll_rad": float(load_logger_params(generation=generation).imu.mount_roll_rad),
+        "board_ids": {arm: f"sim_{arm}" for arm in ARMS},
+        "phase_boundaries_s": None if plan is None else [float(b) for b in plan.phase_boundaries_s]})
+
+
+def _add_recorder(builder, record_path, ports, systems, interlock, energy_request_port, jaw_command_ports,
+                  metadata, camera_rate_hz):
     from lapdrake.systems.mcap_recorder import McapRecorder, tip_pose_port
-    recorder = builder.AddNamedSystem("mcap_recorder", McapRecorder(record_path, stage_names=STAGES))
+    # Twice the camera rate, so that every frame is recorded once even where delivery jitters.
+    recorder = builder.AddNamedSystem("mcap_recorder", McapRecorder(
+        record_path, stage_names=STAGES, image_period_s=0.5 / camera_rate_hz, episode_metadata=metadata))
     for arm in ARMS:
         builder.Connect(ports[contract.robot_state_port(arm)],
                         recorder.GetInputPort(contract.robot_state_port(arm)))
@@ -216,6 +233,8 @@ def _add_recorder(builder, record_path, ports, systems, interlock, energy_reques
     builder.Connect(systems["stage_monitor"].GetOutputPort("stages"), recorder.GetInputPort("stages"))
     if contract.ENDOSCOPE_IMAGE in ports:
         builder.Connect(ports[contract.ENDOSCOPE_IMAGE], recorder.GetInputPort(contract.ENDOSCOPE_IMAGE))
+    if contract.PEDAL in ports:
+        builder.Connect(ports[contract.PEDAL], recorder.GetInputPort(contract.PEDAL))
     systems["mcap_recorder"] = recorder
 
 

@@ -96,7 +96,8 @@ class LoggerChannelSamples:
     def appended(self, host_time_s: Sequence[float], board_time_s: Sequence[float],
                  values: np.ndarray, capacity: int) -> "LoggerChannelSamples":
         """Returns a new buffer with the samples appended, keeping only the newest `capacity`."""
-        values = np.asarray(values, dtype=float).reshape(len(host_time_s), -1)
+        # The buffer's own width: `-1` cannot be inferred from an empty batch.
+        values = np.asarray(values, dtype=float).reshape(len(host_time_s), self.values.shape[1])
         host = np.concatenate([self.host_time_s, host_time_s])[-capacity:]
         board = np.concatenate([self.board_time_s, board_time_s])[-capacity:]
         vals = np.concatenate([self.values, values])[-capacity:]

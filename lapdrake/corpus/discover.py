@@ -9,6 +9,7 @@ from typing import Callable
 from lapdrake.corpus.episode import CorpusError, Episode
 from lapdrake.corpus.exvivo import ExvivoSession, is_exvivo_session
 from lapdrake.corpus.invivo import is_invivo_episode, read_invivo_episode
+from lapdrake.corpus.mcap_episode import is_mcap_recording, read_mcap_episode
 
 
 @dataclasses.dataclass(frozen=True)
@@ -24,11 +25,13 @@ def episode_sources(path: str | Path, _prefix: str | None = None) -> list[Episod
     """Every episode under `path`, in sorted (recording) order.
 
     Names are paths relative to `path` (`session/clip` for an ex-vivo clip; the folder's own name when
-    `path` is itself an episode or session).
+    `path` is itself an episode or session; a recording's file name without `.mcap`).
     """
     path = Path(path)
+    if is_mcap_recording(path):
+        return [EpisodeSource(_prefix or path.stem, path, lambda: read_mcap_episode(path))]
     if not path.is_dir():
-        raise CorpusError(f"{path} is not a folder")
+        raise CorpusError(f"{path} is neither a folder nor an MCAP recording")
     prefix = path.name if _prefix is None else _prefix
     if is_exvivo_session(path):
         session = ExvivoSession(path)
@@ -37,14 +40,17 @@ def episode_sources(path: str | Path, _prefix: str | None = None) -> list[Episod
     if is_invivo_episode(path):
         return [EpisodeSource(prefix, path, lambda: read_invivo_episode(path))]
     sources = []
-    for child in sorted(p for p in path.iterdir() if p.is_dir()):
-        sources += episode_sources(child, child.name if _prefix is None else f"{_prefix}/{child.name}")
+    for child in sorted(p for p in path.iterdir() if p.is_dir() or is_mcap_recording(p)):
+        name = child.stem if child.is_file() else child.name
+        sources += episode_sources(child, name if _prefix is None else f"{_prefix}/{name}")
     return sources
 
 
 def load_episode(path: str | Path, name: str | None = None) -> Episode:
     """One episode: an in-vivo folder, or clip `name` of an ex-vivo session (its first clip if None)."""
     path = Path(path)
+    if is_mcap_recording(path):
+        return read_mcap_episode(path)
     if is_exvivo_session(path):
         session = ExvivoSession(path)
         if not session.episode_names:

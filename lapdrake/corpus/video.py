@@ -62,6 +62,51 @@ class VideoFrames:
             self._capture = None
 
 
+class McapFrames:
+    """The endoscope frames of a lapdrake MCAP recording (`/endoscope/image`, JPEG) by index.
+
+    The compressed frames are read once (an episode's JPEGs are a few MB) and decoded on demand, with
+    the same `frame(index)` / `len()` / `close()` as VideoFrames and the same memoised last frame.
+    """
+
+    def __init__(self, path: str | Path, size: tuple[int, int] | None = None, topic: str = "/endoscope/image"):
+        self.path = Path(path)
+        self.size = size
+        self._topic = topic
+        self._messages = None
+        self._cached = (-1, None)
+
+    def _load(self):
+        if self._messages is None:
+            from lapdrake.recording.mcap_reader import iter_messages
+            self._messages = [m.message for m in iter_messages(self.path, self._topic, log_time_order=False)]
+        return self._messages
+
+    def __len__(self) -> int:
+        return len(self._load())
+
+    def frame(self, index: int) -> np.ndarray | None:
+        if index == self._cached[0]:
+            return self._cached[1]
+        messages = self._load()
+        if not 0 <= index < len(messages):
+            return None
+        from lapdrake.recording.mcap_reader import decode_image
+        rgb = decode_image(messages[index])
+        if self.size is not None and (rgb.shape[1], rgb.shape[0]) != tuple(self.size):
+            rgb = cv2.resize(rgb, tuple(self.size), interpolation=cv2.INTER_AREA)
+        self._cached = (index, rgb)
+        return rgb
+
+    def close(self):
+        self._messages = None
+
+
+def open_frames(path: str | Path, size: tuple[int, int] | None = None):
+    """The frame reader for an episode's video: an mp4 (VideoFrames) or a lapdrake MCAP recording."""
+    return McapFrames(path, size) if Path(path).suffix == ".mcap" else VideoFrames(path, size)
+
+
 def write_mp4(path: str | Path, frames, fps: float) -> int:
     """Writes RGB uint8 frames to an mp4 (mp4v); returns the number written."""
     writer = None

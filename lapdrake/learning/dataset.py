@@ -98,6 +98,15 @@ def decode_video_frames(video: str | os.PathLike, frame_index: np.ndarray, heigh
     """Decodes the frames `frame_index` of `video` (RGB, resized), reading the file once in order."""
     wanted = np.asarray(frame_index, dtype=np.int64)
     out = np.empty((len(wanted), height, width, 3), np.uint8)
+    if pathlib.Path(video).suffix == ".mcap":  # a lapdrake recording: its JPEG frames by index
+        from lapdrake.corpus.video import McapFrames
+        frames = McapFrames(video)
+        for k, index in enumerate(wanted):
+            rgb = frames.frame(int(index))
+            if rgb is None:
+                raise ValueError(f"{video}: frame {index} requested but the recording has {len(frames)}")
+            out[k] = resize_rgb(rgb, height, width)
+        return out
     order = np.argsort(wanted, kind="stable")
     capture = cv2.VideoCapture(str(video))
     try:

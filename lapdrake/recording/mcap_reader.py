@@ -18,7 +18,7 @@ import cv2
 import numpy as np
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
-from mcap.records import Channel, Footer, Message, Schema
+from mcap.records import Channel, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 
 
@@ -85,9 +85,9 @@ def _iter_recovered(path, topics: set[str] | None) -> Iterator[DecodedMessage]:
 
 
 def iter_messages(path: str | os.PathLike, topics: Iterable[str] | str | None = None,
-                  recover: bool | None = None) -> Iterator[DecodedMessage]:
-    """Decoded messages of `topics` (all when None), in log-time order for a finished file and in
-    file (write) order for a recovered one.
+                  recover: bool | None = None, log_time_order: bool = True) -> Iterator[DecodedMessage]:
+    """Decoded messages of `topics` (all when None), in log-time order for a finished file (file
+    order with `log_time_order=False`) and in file (write) order for a recovered one.
 
     recover: None picks by `is_finished`; True forces the sequential recovery read.
     """
@@ -102,16 +102,41 @@ def iter_messages(path: str | os.PathLike, topics: Iterable[str] | str | None = 
         return
     with open(path, "rb") as f:
         reader = make_reader(f)
-        for schema, channel, message in reader.iter_messages(topics=topic_set, log_time_order=True):
+        for schema, channel, message in reader.iter_messages(topics=topic_set, log_time_order=log_time_order):
             yield _decode(schema, channel, message)
 
 
 def read_topics(path: str | os.PathLike, topics: Iterable[str] | str | None = None,
-                recover: bool | None = None) -> dict[str, list[DecodedMessage]]:
+                recover: bool | None = None, log_time_order: bool = True) -> dict[str, list[DecodedMessage]]:
     """All decoded messages grouped by topic."""
     out: dict[str, list[DecodedMessage]] = {}
-    for m in iter_messages(path, topics, recover):
+    for m in iter_messages(path, topics, recover, log_time_order):
         out.setdefault(m.topic, []).append(m)
+    return out
+
+
+def read_metadata(path: str | os.PathLike) -> dict[str, dict[str, str]]:
+    """Every metadata record, name -> {key: value}; also from an unfinished (recovered) file."""
+    path = os.fspath(path)
+    out: dict[str, dict[str, str]] = {}
+    if is_finished(path):
+        with open(path, "rb") as f:
+            for record in make_reader(f).iter_metadata():
+                out[record.name] = dict(record.metadata)
+        return out
+    with open(path, "rb") as f:
+        records = StreamReader(f, validate_crcs=True).records
+        while True:
+            try:
+                record = next(records)
+            except StopIteration:
+                break
+            except Exception:  # noqa: BLE001 — a cut-off record ends what can be recovered
+                break
+            if isinstance(record, Metadata):
+                out[record.name] = dict(record.metadata)
+            elif isinstance(record, Footer):
+                break
     return out
 
 

@@ -93,7 +93,11 @@ class McapWriter:
         self._last_flush = time.monotonic()
         self.message_count = 0
         for name, data in (metadata or {}).items():
-            self._writer.add_metadata(name, {str(k): str(v) for k, v in data.items()})
+            self.write_metadata(name, data)
+
+    def write_metadata(self, name: str, data: Mapping[str, Any]) -> None:
+        """One MCAP metadata record (string keys and values)."""
+        self._writer.add_metadata(name, {str(k): str(v) for k, v in data.items()})
 
     # --- lifecycle ----------------------------------------------------------------------------------
 
@@ -210,6 +214,11 @@ class McapWriter:
         return self.write("/stages", schemas.STAGE_FLAGS, {
             "timestamp": foxglove_time(time_s),
             "flags": {name: bool(flag > 0.5) for name, flag in zip(names, flags)}}, time_s)
+
+    def write_pedal(self, pressed: bool, time_s: float) -> bool:
+        """lapdrake.Pedal on `/pedal`: the pedal's new state at the host time of the change."""
+        return self.write("/pedal", schemas.PEDAL, {"timestamp": foxglove_time(time_s), "pressed": bool(pressed)},
+                          time_s)
 
     def write_logger_samples(self, arm: str, channel: str, samples: LoggerChannelSamples,
                              after_host_time_s: float = -math.inf) -> int:

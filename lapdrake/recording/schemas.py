@@ -16,6 +16,7 @@ Foxglove-style `timestamp` {sec, nsec} so that the Plot panel can use it):
     lapdrake.JointCommand    commanded q of one arm (rad) and its jaw aperture (0 closed ... 1 open)
     lapdrake.Energy          energy request and interlock command (0/1) with the interlock's reason
     lapdrake.StageFlags      named 0/1 flags of the task's stages (grasped, lifted, ...)
+    lapdrake.Pedal           the energy pedal, one message per change of state
     lapdrake.ImuSample       one raw IMU sample of an instrument logger (host and board time)
     lapdrake.TofSample       one ToF range sample, metres
     lapdrake.HallSample      one Hall jaw sample (aperture 0..1 and the raw ADC count)
@@ -79,6 +80,11 @@ ROBOT_STATE = "lapdrake.RobotState"
 JOINT_COMMAND = "lapdrake.JointCommand"
 ENERGY = "lapdrake.Energy"
 STAGE_FLAGS = "lapdrake.StageFlags"
+PEDAL = "lapdrake.Pedal"
+
+# Metadata record of an episode recording (`lapdrake.corpus.mcap_episode`): the facts a replay needs
+# that no topic carries (generation, shaft lengths, IMU mount, phase labels), as JSON strings.
+EPISODE_METADATA = "lapdrake.episode"
 
 
 def logger_schema_name(channel: str) -> str:
@@ -198,6 +204,16 @@ SCHEMAS: dict[str, dict] = {
             "flags": {"type": "object", "additionalProperties": {"type": "boolean"}},
         },
         "required": ["timestamp", "flags"],
+    },
+    PEDAL: {
+        "title": PEDAL,
+        "description": "The energy pedal: one message per change of state, stamped at the change",
+        "type": "object",
+        "properties": {
+            "timestamp": _timestamp("Host time of the change"),
+            "pressed": {"type": "boolean"},
+        },
+        "required": ["timestamp", "pressed"],
     },
 }
 

@@ -12,7 +12,7 @@ from lapdrake.contract import (ARMS, ENDOSCOPE_IMAGE, ENERGY_COMMAND, IMAGE_HEIG
                                TimestampedPedal, jaw_command_port, logger_port, position_command_port,
                                robot_state_port)
 from lapdrake.corpus.episode import Episode
-from lapdrake.corpus.video import VideoFrames
+from lapdrake.corpus.video import open_frames
 
 
 @dataclasses.dataclass
@@ -74,7 +74,7 @@ class ReplayStation(LeafSystem):
                                 for name, s in episode.loggers[arm].items()} for arm in ARMS}
         self._pedal_s = np.asarray(episode.pedal_times_s, float) - self.t0_s
         self._pedal = np.asarray(episode.pedal_pressed, bool)
-        self._video = (VideoFrames(episode.video_path, (IMAGE_WIDTH, IMAGE_HEIGHT))
+        self._video = (open_frames(episode.video_path, (IMAGE_WIDTH, IMAGE_HEIGHT))
                        if video and episode.video_path is not None else None)
         self._black = np.zeros((IMAGE_HEIGHT, IMAGE_WIDTH, 3), np.uint8)
         self._black.setflags(write=False)

@@ -33,6 +33,7 @@ class _Watermarks:
 
     logger: tuple = ()  # ((arm, channel, host_time_s), ...)
     decision_time_s: float = -math.inf
+    pedal_time_s: float = -math.inf
 
     def __deepcopy__(self, memo):
         return self  # Immutable: the Context clones state on every update.
@@ -65,6 +66,7 @@ class McapRecorder(LeafSystem):
         - energy_decision (optional)
         - stages (optional)
         - endoscope_image (optional)
+        - pedal (optional)
 
     Writes what its connected inputs carry to an MCAP file (see `lapdrake.recording.schemas` for the
     topics and schemas); an unconnected input is simply not recorded. Rates:
@@ -77,7 +79,8 @@ class McapRecorder(LeafSystem):
       AbstractValue[InterlockDecision]), `/stages` (`stages`, BasicVector of 0/1 flags named by
       `stage_names`), and the logger samples of `{arm}_logger` (AbstractValue[LoggerBuffer]) that are
       newer than those already recorded, on `/{arm}/logger/{channel}`; and each new grant or denial of
-      `energy_decision` as a foxglove.Log on `/log`;
+      `energy_decision` as a foxglove.Log on `/log`, and each change of `pedal`
+      (AbstractValue[TimestampedPedal]) on `/pedal`, stamped with the change's host time;
     - every `image_period_s` (default 1/30 s), a publish event writes `endoscope_image`
       (AbstractValue[TimestampedImage]) as JPEG on `/endoscope/image`, when its frame is new.
 
@@ -90,16 +93,27 @@ class McapRecorder(LeafSystem):
     `log_time` is the simulation time for states and commands (the host time on hardware), the
     sample's host receive time for logger samples and the frame's capture time for images.
 
+    `episode_metadata` (name -> JSON string, see `lapdrake.corpus.mcap_episode.episode_metadata`) is
+    written as the `lapdrake.episode` metadata record, which makes the file an episode that
+    `lapdrake replay` reads like the HDF5 layouts.
+
     The recorder owns the `McapWriter` it creates from a path (`close()` finishes the file; so does the
     writer's finaliser at exit); a writer passed in stays the caller's to close.
     """
 
     def __init__(self, writer: McapWriter | str | os.PathLike, *, arms: Sequence[str] = contract.ARMS,
                  stage_names: Sequence[str] = (), state_period_s: float = 0.01,
-                 image_period_s: float = 1.0 / 30.0, jpeg_quality: int = 85):
+                 image_period_s: float = 1.0 / 30.0, jpeg_quality: int = 85,
+                 episode_metadata: dict[str, str] | None = None):
         LeafSystem.__init__(self)
         self._owns_writer = not isinstance(writer, McapWriter)
-        self._writer = McapWriter(writer) if self._owns_writer else writer
+        metadata = {schemas.EPISODE_METADATA: episode_metadata} if episode_metadata else None
+        if self._owns_writer:
+            self._writer = McapWriter(writer, metadata=metadata)
+        else:
+            self._writer = writer
+            for name, data in (metadata or {}).items():
+                writer.write_metadata(name, data)
         self._arms = tuple(arms)
         self._stage_names = tuple(stage_names)
         self._jpeg_quality = int(jpeg_quality)
@@ -123,6 +137,8 @@ class McapRecorder(LeafSystem):
         self._ports[STAGES] = self.DeclareVectorInputPort(STAGES, max(len(self._stage_names), 1))
         self._ports[contract.ENDOSCOPE_IMAGE] = self.DeclareAbstractInputPort(
             contract.ENDOSCOPE_IMAGE, AbstractValue.Make(contract.TimestampedImage()))
+        self._ports[contract.PEDAL] = self.DeclareAbstractInputPort(
+            contract.PEDAL, AbstractValue.Make(contract.TimestampedPedal()))
 
         # Two abstract states, one per event rate: when both updates fall at the same time, each
         # handler writes only its own.
@@ -198,6 +214,11 @@ class McapRecorder(LeafSystem):
         if stages is not None and self._stage_names:
             w.write_stages(self._stage_names, stages, t)
 
+        if self._connected(contract.PEDAL, context):
+            pedal = self._ports[contract.PEDAL].Eval(context)
+            if pedal.host_time_s > marks.pedal_time_s:
+                w.write_pedal(pedal.pressed, pedal.host_time_s)
+
     def _advance_state_watermarks(self, context, state):
         marks = self._marks(context)
         logger = list(marks.logger)
@@ -214,8 +235,12 @@ class McapRecorder(LeafSystem):
             decision = self._ports[ENERGY_DECISION].Eval(context)
             if decision.reason != "IDLE":
                 decision_time_s = max(decision_time_s, float(decision.time_s))
+        pedal_time_s = marks.pedal_time_s
+        if self._connected(contract.PEDAL, context):
+            pedal_time_s = max(pedal_time_s, float(self._ports[contract.PEDAL].Eval(context).host_time_s))
         state.get_mutable_abstract_state(self._watermarks).set_value(
-            dataclasses.replace(marks, logger=tuple(logger), decision_time_s=decision_time_s))
+            dataclasses.replace(marks, logger=tuple(logger), decision_time_s=decision_time_s,
+                                pedal_time_s=pedal_time_s))
 
     def _publish_image(self, context):
         if self._writer.closed or not self._connected(contract.ENDOSCOPE_IMAGE, context):

@@ -1,0 +1,161 @@
+"""lapdrake's own MCAP recordings as episodes: read (and written) like the released HDF5 layouts.
+
+A recording of the live diagram (`lapdrake simulate --record`, or a hardware session through the same
+`McapRecorder`) holds the raw logger streams as they arrived: one message per sample on
+`/{arm}/logger/{imu,tof,hall}` with `log_time` = the host receive time and the board's own clock in
+`board_time_s`; the endoscope frames on `/endoscope/image` stamped with their capture time; the pedal on
+`/pedal`, one message per change. What no topic carries sits in the `lapdrake.episode` metadata record
+(JSON strings): `generation`, `shaft_length_m` and `board_ids` per arm, `imu_mount_roll_rad`, and the
+phase labels `phase_boundaries_s` when the recording has them (the scripted surgeon's plan).
+
+`read_mcap_episode` returns the same `Episode` the HDF5 readers return, with the same quirk repair
+(Hall saturation from the raw ADC) and the same truncation reporting, so `lapdrake replay run.mcap`
+goes through the quality filter, the compensator and the export exactly as an episode folder does.
+The video is the recording itself: `Episode.video_path` is the .mcap and `corpus.video.open_frames`
+decodes its JPEG frames by index. A file whose writer was killed is read as far as its last complete
+chunk (`recording.mcap_reader`) and reported as truncated.
+
+Samples are read in file (arrival) order, not re-sorted by log time, so a non-monotonic host clock
+reaches the quality filter as it happened.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from lapdrake.contract import ARMS, LOGGER_CHANNELS, LoggerChannelSamples
+from lapdrake.corpus.episode import CorpusError, Episode, check_phase_boundaries
+from lapdrake.corpus.quirks import recover_hall_saturation
+from lapdrake.recording import schemas
+
+IMAGE_TOPIC = "/endoscope/image"
+PEDAL_TOPIC = "/pedal"
+
+
+def logger_topic(arm: str, channel: str) -> str:
+    return f"/{arm}/logger/{channel}"
+
+
+def is_mcap_recording(path: Path) -> bool:
+    return Path(path).is_file() and Path(path).suffix == ".mcap"
+
+
+def episode_metadata(episode_or_fields) -> dict[str, str]:
+    """The `lapdrake.episode` metadata record (JSON-string values) for an Episode or a dict of its fields."""
+    if isinstance(episode_or_fields, Episode):
+        e = episode_or_fields
+        fields = {"name": e.name, "generation": e.generation,
+                  "shaft_length_m": {arm: e.shaft_length_m(arm) for arm in ARMS},
+                  "imu_mount_roll_rad": e.imu_mount_roll_rad,
+                  "board_ids": e.metadata.get("board_ids", {}),
+                  "phase_boundaries_s": None if e.phase_boundaries_s is None else list(e.phase_boundaries_s)}
+    else:
+        fields = dict(episode_or_fields)
+    return {key: json.dumps(value) for key, value in fields.items()}
+
+
+def read_mcap_episode(path: str | Path) -> Episode:
+    """Reads an MCAP recording into an Episode; raises CorpusError with the reason if it cannot."""
+    from mcap.exceptions import McapError
+
+    from lapdrake.recording.mcap_reader import is_finished, iter_messages, read_metadata, time_s
+
+    path = Path(path)
+    if not path.is_file():
+        raise CorpusError(f"{path} is not a file")
+    issues = []
+    try:
+        finished = is_finished(path)
+        meta_raw = read_metadata(path).get(schemas.EPISODE_METADATA)
+        if meta_raw is None:
+            raise CorpusError(f"no '{schemas.EPISODE_METADATA}' metadata record (not an episode recording)")
+        meta = {key: json.loads(value) for key, value in meta_raw.items()}
+        topics = {logger_topic(arm, ch): (arm, ch) for arm in ARMS for ch in LOGGER_CHANNELS}
+        rows = {key: ([], [], []) for key in topics.values()}
+        frame_times, pedal_t, pedal_p = [], [], []
+        for m in iter_messages(path, [*topics, IMAGE_TOPIC, PEDAL_TOPIC], log_time_order=False):
+            if m.topic == IMAGE_TOPIC:
+                frame_times.append(time_s(m.message))
+            elif m.topic == PEDAL_TOPIC:
+                pedal_t.append(time_s(m.message))
+                pedal_p.append(bool(m.message["pressed"]))
+            else:
+                arm, channel = topics[m.topic]
+                host, board, values = rows[(arm, channel)]
+                host.append(time_s(m.message))
+                board.append(float(m.message["board_time_s"]))
+                values.append([math.nan if m.message[f] is None else float(m.message[f])
+                               for f in LOGGER_CHANNELS[channel]])
+    except (McapError, OSError, ValueError, KeyError) as e:
+        raise CorpusError(f"unreadable MCAP recording: {type(e).__name__}: {e}") from e
+    if not finished:
+        issues.append("truncated: the recording was not finished (writer killed?); read up to its last "
+                      "complete chunk")
+
+    loggers, repairs = {}, []
+    for arm in ARMS:
+        loggers[arm] = {}
+        for channel, fields in LOGGER_CHANNELS.items():
+            host, board, values = rows[(arm, channel)]
+            samples = LoggerChannelSamples(np.asarray(host, float), np.asarray(board, float),
+                                           np.asarray(values, float).reshape(len(host), len(fields)))
+            if channel == "hall":
+                samples, repair = recover_hall_saturation(samples)
+                if repair:
+                    repairs.append(f"{arm}: {repair}")
+            loggers[arm][channel] = samples
+    missing = [logger_topic(arm, ch) for arm in ARMS for ch in LOGGER_CHANNELS
+               if len(loggers[arm][ch].host_time_s) == 0]
+    if missing:
+        raise CorpusError(f"missing logger channels: {', '.join(missing)}")
+    shaft = meta.get("shaft_length_m") or {}
+    return Episode(
+        name=str(meta.get("name") or path.stem),
+        generation=str(meta.get("generation", "invivo")),
+        loggers=loggers,
+        frame_times_s=np.asarray(frame_times, float),
+        video_path=path if frame_times else None,
+        pedal_times_s=np.asarray(pedal_t, float), pedal_pressed=np.asarray(pedal_p, bool),
+        phase_boundaries_s=check_phase_boundaries(meta.get("phase_boundaries_s")),
+        metadata={"shaft_length_m": {arm: float(v) for arm, v in shaft.items()},
+                  "imu_mount_roll_rad": float(meta.get("imu_mount_roll_rad", 0.0)),
+                  "board_ids": dict(meta.get("board_ids") or {}),
+                  "side_source": "recording topics",
+                  "repairs": repairs,
+                  "source": str(path)},
+        issues=tuple(issues))
+
+
+def write_mcap_episode(path: str | Path, episode: Episode, video_frames=None, jpeg_quality: int = 90) -> Path:
+    """Writes an Episode as lapdrake records it live (raw logger topics, frames, pedal, metadata).
+
+    video_frames: RGB frames, one per `episode.frame_times_s`; else the episode's own video is decoded.
+    """
+    from lapdrake.corpus.video import open_frames
+    from lapdrake.recording.mcap_writer import McapWriter
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with McapWriter(path, metadata={schemas.EPISODE_METADATA: episode_metadata(episode)},
+                    flush_period_s=None) as writer:
+        for arm in ARMS:
+            for channel, samples in episode.loggers[arm].items():
+                writer.write_logger_samples(arm, channel, samples)
+        if video_frames is None and episode.video_path is not None:
+            video_frames = open_frames(episode.video_path)
+        if video_frames is None and len(episode.frame_times_s):
+            raise ValueError(f"{episode.name}: the recording needs the endoscope frames (the camera clock "
+                             "is carried by the image messages) and the episode has no video")
+        if video_frames is not None:
+            for i, t in enumerate(episode.frame_times_s):
+                rgb = video_frames[i] if not hasattr(video_frames, "frame") else video_frames.frame(i)
+                if rgb is None:
+                    break
+                writer.write_image(IMAGE_TOPIC, rgb, float(t), jpeg_quality=jpeg_quality)
+        for t, pressed in zip(episode.pedal_times_s, episode.pedal_pressed):
+            writer.write_pedal(bool(pressed), float(t))
+    return path
