@@ -75,7 +75,7 @@ def test_the_exported_chunks_load_in_the_training_dataset(corpus, tmp_path):
 
 def test_a_path_that_is_not_a_folder_fails_cleanly(tmp_path, capsys):
     assert main(["replay", str(tmp_path / "nothing")]) == 1
-    assert "is not a folder" in capsys.readouterr().err
+    assert "is neither a folder nor an MCAP recording" in capsys.readouterr().err
 
 
 def test_meshcat_playback_draws_both_shafts(corpus):
