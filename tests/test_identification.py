@@ -139,3 +139,38 @@ def test_fr3_ground_truth_follows_the_sweep_through_the_trocar():
     # Depression and depth are the commanded ones up to the lag (heading/roll nominal differ by frame).
     assert np.max(np.abs(coords[moving, 1] - (x[moving, 1] - protocol.nominal[1] + coords[0, 1]))) < 0.02
     assert np.max(np.abs(coords[moving, 3] - (x[moving, 3] - protocol.nominal[3] + coords[0, 3]))) < 0.003
+
+
+def test_a_recorded_session_identifies_like_the_live_protocol(tmp_path):
+    """`identify --record` then `identify --from-log`: the same fit from what a lab would record."""
+    import json
+
+    from lapdrake.cli import main
+    from lapdrake.logger.sweep_recording import identify_recording
+
+    sweep = tmp_path / "sweep.mcap"
+    live_report, log_report = tmp_path / "live.json", tmp_path / "log.json"
+    assert main(["identify", "--logger", "invivo", "--truth", "kinematic", "--quiet", "--record", str(sweep),
+                 "--report", str(live_report)]) == 0
+    assert main(["identify", "--from-log", str(sweep), "--report", str(log_report)]) == 0
+    live, log = json.loads(live_report.read_text()), json.loads(log_report.read_text())
+    for name in ("attitude", "depth", "jaw"):
+        for key in ("L_ms", "T_ms", "gain_at_1hz"):
+            # the same samples; only the nanosecond log times differ
+            assert log["channels"][name][key] == pytest.approx(live["channels"][name][key], abs=0.05)
+    assert log["depth_offset_m"] == pytest.approx(live["depth_offset_m"], abs=1e-5)
+    # the recording films the session's own free motion (PNG frames), the live run a hand-held one
+    assert abs(log["endoscope_ms"] - 55.0) <= 5.0
+    assert identify_recording(sweep).generation == "invivo"
+
+
+def test_from_log_rejects_a_file_that_is_not_a_session(tmp_path, capsys):
+    from lapdrake.cli import main
+    from lapdrake.recording.mcap_writer import McapWriter
+
+    plain = tmp_path / "plain.mcap"
+    with McapWriter(plain) as w:
+        w.write_log("hello", 1.0)
+    assert main(["identify", "--from-log", str(plain)]) == 1
+    assert "not a swept-sine session" in capsys.readouterr().err
+    assert main(["identify"]) == 2

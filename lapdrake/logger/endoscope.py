@@ -97,11 +97,12 @@ def frame_difference_energy(frames, frame_times_s):
 
 
 def simulate_endoscope_motion(t_truth, coords, jaw, params: EndoscopeParams, seed: int,
-                              batch: int = 64):
+                              batch: int = 64, frames_out: list | None = None):
     """Captures the whole recording; returns (frame stamps, motion times, motion energy) on host time.
 
     Frames are rendered in batches so memory stays small; the motion signal is what
-    `frame_difference_energy` returns for the full frame sequence.
+    `frame_difference_energy` returns for the full frame sequence. frames_out: when given, every
+    frame (float32 (H, W), about 0..1) is appended to it, in stamp order.
     """
     t_truth = np.asarray(t_truth, float)
     coords = np.asarray(coords, float)
@@ -124,6 +125,8 @@ def simulate_endoscope_motion(t_truth, coords, jaw, params: EndoscopeParams, see
             frames_all = np.concatenate([prev[None], frames])
         else:
             frames_all = frames
+        if frames_out is not None:
+            frames_out.extend(frames)
         energies.append(np.abs(np.diff(frames_all, axis=0)).mean(axis=(1, 2)))
         prev = frames[-1]
     energy = np.concatenate(energies)

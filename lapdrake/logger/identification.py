@@ -275,18 +275,18 @@ class LoggerIdentification:
                             depth_offset_m=round(self.depth_calibration.offset_m, 5))
 
 
-def identify_channels(params, t, coords, jaw, samples, segments) -> dict:
+def identify_channels(shaft_length_m, imu_mount_roll_rad, t, coords, jaw, samples, segments) -> dict:
     """Fits attitude (roll and depression pooled), depth and jaw from logger samples on host time."""
     out = {}
     imu = samples["imu"]
-    roll, depression, _ = decode.trocar_angles_from_quaternions(imu.values[:, :4], params.imu.mount_roll_rad)
+    roll, depression, _ = decode.trocar_angles_from_quaternions(imu.values[:, :4], imu_mount_roll_rad)
     fr = FrequencyResponse.concatenate([
         frequency_response(t, coords[:, 0], imu.host_time_s, roll, segments, "roll"),
         frequency_response(t, coords[:, 1], imu.host_time_s, depression, segments, "depression")])
     out["attitude"] = ChannelIdentification(fit_delay_lag(fr), fr)
     tof = samples["tof"]
     # ℓ − range as logged, uncalibrated: the calibration is what identify_logger measures from it.
-    depth = decode.depth_from_range(tof.values[:, 0], params.shaft_length_m)
+    depth = decode.depth_from_range(tof.values[:, 0], shaft_length_m)
     fr = frequency_response(t, coords[:, 3], tof.host_time_s, depth, segments, "depth")
     out["depth"] = ChannelIdentification(fit_delay_lag(fr), fr)
     hall = samples["hall"]
@@ -295,15 +295,48 @@ def identify_channels(params, t, coords, jaw, samples, segments) -> dict:
     return out
 
 
+def identify_samples(generation: str, shaft_length_m: float, imu_mount_roll_rad: float, t, coords, jaw,
+                     raw: dict, segments, calibration_segments, truth_source: str,
+                     endoscope=None) -> LoggerIdentification:
+    """Identifies every channel from raw logger samples (board and host stamps) against the truth.
+
+    The core both the live protocol (`identify_logger`) and a recorded session
+    (`lapdrake.logger.sweep_recording`) go through. t, coords (N, 4), jaw: the instrument's true
+    trocar coordinates and jaw on host time. raw: channel -> LoggerChannelSamples as received. The
+    board clock is mapped to host time by the lower envelope of the IMU stamps. endoscope: optional
+    (motion times, image motion energy, imu) where `imu` is the mapped IMU stream that saw the motion
+    (None: the recording's own IMU); the endoscope latency is then the lag of image motion behind
+    the IMU's angular speed plus the attitude channel's own latency.
+    """
+    t, coords, jaw = (np.asarray(a, float) for a in (t, coords, jaw))
+    clock = lower_envelope_fit(raw["imu"].board_time_s, raw["imu"].host_time_s)
+    samples = {name: map_samples(s, clock) for name, s in raw.items()}
+    channels = identify_channels(shaft_length_m, imu_mount_roll_rad, t, coords, jaw, samples, segments)
+    tof = samples["tof"]
+    calibration = fit_depth_calibration(t, coords[:, 3], tof.host_time_s,
+                                        decode.depth_from_range(tof.values[:, 0], shaft_length_m),
+                                        channels["depth"].fit, calibration_segments)
+    lag_s = np.nan
+    if endoscope is not None:
+        motion_t, motion, imu = endoscope
+        imu = samples["imu"] if imu is None else imu
+        lag_s = endoscope_lag_s(np.asarray(motion_t, float), np.asarray(motion, float), imu.host_time_s,
+                                decode.angular_speed(imu.values[:, 4:7]))
+    att = channels["attitude"].fit
+    return LoggerIdentification(generation, channels, 1e3 * (lag_s + att.L_s + att.T_s), 1e3 * lag_s,
+                                clock.drift_ppm, truth_source, calibration)
+
+
 def identify_logger(generation: str, seed: int = 0, params=None, ground_truth=None,
                     protocol: SweepProtocol = SweepProtocol(), truth_source: str = "kinematic",
-                    endoscope: bool = True, endoscope_motion=None, progress: bool = False
-                    ) -> LoggerIdentification:
+                    endoscope: bool = True, endoscope_motion=None, progress: bool = False,
+                    raw_out: dict | None = None) -> LoggerIdentification:
     """Runs the swept-sine protocol for a logger generation and identifies every channel.
 
     ground_truth: (t, coords (N, 4), jaw) of the instrument on host time; by default the kinematic
     `protocol.swept_sine_ground_truth`. The logger is simulated on it, its board clock mapped to host
-    time by the lower envelope, and each channel fitted against the truth.
+    time by the lower envelope, and each channel fitted against the truth (`identify_samples`).
+    raw_out: when given, receives the simulated raw samples (channel -> LoggerChannelSamples).
     """
     from tqdm import tqdm
 
@@ -312,7 +345,7 @@ def identify_logger(generation: str, seed: int = 0, params=None, ground_truth=No
     from lapdrake.logger.params import load_logger_params
     from lapdrake.logger.protocol import swept_sine_ground_truth
 
-    steps = tqdm(total=4, desc=f"identify {generation}", disable=not progress)
+    steps = tqdm(total=3, desc=f"identify {generation}", disable=not progress)
     if params is None:
         params = load_logger_params(generation=generation)
     if ground_truth is None:
@@ -322,18 +355,7 @@ def identify_logger(generation: str, seed: int = 0, params=None, ground_truth=No
     rng = np.random.default_rng(seed)
     raw = simulate_logger(t, coords[:, 0], coords[:, 1], coords[:, 2], coords[:, 3], jaw, params, rng)
     steps.update()
-    clock = lower_envelope_fit(raw["imu"].board_time_s, raw["imu"].host_time_s)
-    samples = {name: map_samples(s, clock) for name, s in raw.items()}
-    channels = identify_channels(params, t, coords, jaw, samples, segments)
-    tof = samples["tof"]
-    # Up to the velocity knee: full sweep amplitude, and the droop of the firmware's averaging and
-    # hold (which the delay + lag model leaves out) is below 0.1 % there.
-    calibration = fit_depth_calibration(t, coords[:, 3], tof.host_time_s,
-                                        decode.depth_from_range(tof.values[:, 0], params.shaft_length_m),
-                                        channels["depth"].fit,
-                                        [s for s in segments if s.frequency_hz <= protocol.velocity_knee_hz])
-    steps.update()
-    lag_s = np.nan
+    motion = None
     if endoscope:
         if endoscope_motion is not None:
             et, ec, ej, (free0, free1) = endoscope_motion
@@ -342,16 +364,23 @@ def identify_logger(generation: str, seed: int = 0, params=None, ground_truth=No
                                     np.random.default_rng(seed + 2))["imu"]
             imu = map_samples(raw_e, lower_envelope_fit(raw_e.board_time_s, raw_e.host_time_s))
         else:
-            et, ec, ej, imu = t, coords, jaw, samples["imu"]
-        _, motion_t, motion = simulate_endoscope_motion(et, ec, ej, params.endoscope, seed + 1)
-        steps.update()
+            et, ec, ej, imu = t, coords, jaw, None
+        _, motion_t, energy = simulate_endoscope_motion(et, ec, ej, params.endoscope, seed + 1)
         # Only the free-motion part: there every axis moves at once, as in a demonstration, whereas
         # the sweep's axes oscillate with unrelated phases and |ω| and image motion need not agree.
         free = (motion_t > free0) & (motion_t < free1)
-        lag_s = endoscope_lag_s(motion_t[free], motion[free], imu.host_time_s,
-                                decode.angular_speed(imu.values[:, 4:7]))
+        motion = (motion_t[free], energy[free], imu)
+    steps.update()
+    result = identify_samples(generation, params.shaft_length_m, params.imu.mount_roll_rad, t, coords, jaw,
+                              raw, segments, calibration_segments(protocol, segments), truth_source, motion)
     steps.update()
     steps.close()
-    att = channels["attitude"].fit
-    return LoggerIdentification(generation, channels, 1e3 * (lag_s + att.L_s + att.T_s), 1e3 * lag_s,
-                                clock.drift_ppm, truth_source, calibration)
+    if raw_out is not None:
+        raw_out.update(raw)
+    return result
+
+
+def calibration_segments(protocol: SweepProtocol, segments):
+    """The segments the depth calibration uses: up to the velocity knee, at full sweep amplitude, where
+    the droop of the firmware's averaging and hold (which the delay + lag model leaves out) is below 0.1 %."""
+    return [s for s in segments if s.frequency_hz <= protocol.velocity_knee_hz]

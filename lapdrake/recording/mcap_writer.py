@@ -172,15 +172,18 @@ class McapWriter:
             "child_frame_id": child_frame_id, "translation": p, "rotation": q}, time_s)
 
     def write_image(self, topic: str, rgb: np.ndarray, time_s: float, frame_id: str = "endoscope",
-                    jpeg_quality: int = 85) -> bool:
-        """foxglove.CompressedImage: an RGB uint8 (H, W, 3) image as base64 JPEG."""
-        ok, jpeg = cv2.imencode(".jpg", cv2.cvtColor(np.ascontiguousarray(rgb, np.uint8), cv2.COLOR_RGB2BGR),
-                                [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)])
+                    jpeg_quality: int = 85, image_format: str = "jpeg") -> bool:
+        """foxglove.CompressedImage: an RGB uint8 (H, W, 3) image as base64 JPEG (or lossless PNG)."""
+        bgr = cv2.cvtColor(np.ascontiguousarray(rgb, np.uint8), cv2.COLOR_RGB2BGR)
+        if image_format == "png":
+            ok, data = cv2.imencode(".png", bgr)
+        else:
+            ok, data = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)])
         if not ok:
-            raise ValueError(f"JPEG encoding failed for an image of shape {np.shape(rgb)}")
+            raise ValueError(f"{image_format} encoding failed for an image of shape {np.shape(rgb)}")
         return self.write(topic, schemas.COMPRESSED_IMAGE, {
             "timestamp": foxglove_time(time_s), "frame_id": frame_id,
-            "data": base64.b64encode(jpeg.tobytes()).decode("ascii"), "format": "jpeg"}, time_s)
+            "data": base64.b64encode(data.tobytes()).decode("ascii"), "format": image_format}, time_s)
 
     def write_log(self, message: str, time_s: float, level: int = schemas.LOG_INFO, name: str = "lapdrake",
                   topic: str = "/log", file: str = "", line: int = 0) -> bool:

@@ -17,6 +17,7 @@ Foxglove-style `timestamp` {sec, nsec} so that the Plot panel can use it):
     lapdrake.Energy          energy request and interlock command (0/1) with the interlock's reason
     lapdrake.StageFlags      named 0/1 flags of the task's stages (grasped, lifted, ...)
     lapdrake.Pedal           the energy pedal, one message per change of state
+    lapdrake.InstrumentState an instrument's true trocar coordinates and jaw (robot ground truth)
     lapdrake.ImuSample       one raw IMU sample of an instrument logger (host and board time)
     lapdrake.TofSample       one ToF range sample, metres
     lapdrake.HallSample      one Hall jaw sample (aperture 0..1 and the raw ADC count)
@@ -81,10 +82,13 @@ JOINT_COMMAND = "lapdrake.JointCommand"
 ENERGY = "lapdrake.Energy"
 STAGE_FLAGS = "lapdrake.StageFlags"
 PEDAL = "lapdrake.Pedal"
+INSTRUMENT_STATE = "lapdrake.InstrumentState"
 
 # Metadata record of an episode recording (`lapdrake.corpus.mcap_episode`): the facts a replay needs
 # that no topic carries (generation, shaft lengths, IMU mount, phase labels), as JSON strings.
 EPISODE_METADATA = "lapdrake.episode"
+# Metadata record of a swept-sine identification session (`lapdrake.logger.sweep_recording`).
+SWEEP_METADATA = "lapdrake.sweep"
 
 
 def logger_schema_name(channel: str) -> str:
@@ -214,6 +218,19 @@ SCHEMAS: dict[str, dict] = {
             "pressed": {"type": "boolean"},
         },
         "required": ["timestamp", "pressed"],
+    },
+    INSTRUMENT_STATE: {
+        "title": INSTRUMENT_STATE,
+        "description": "An instrument's state in trocar coordinates from the robot's kinematics: roll, "
+                       "depression, heading (rad), depth of the tip below the trocar (m), jaw aperture "
+                       "(0 closed ... 1 open)",
+        "type": "object",
+        "properties": {
+            "timestamp": _timestamp("Host time of the joint state it was computed from"),
+            "arm": {"type": "string", "enum": ["left", "right"]},
+            **{name: {"type": "number"} for name in ("roll", "depression", "heading", "depth", "jaw")},
+        },
+        "required": ["timestamp", "arm", "roll", "depression", "heading", "depth", "jaw"],
     },
 }
 
