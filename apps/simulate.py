@@ -19,6 +19,8 @@ def add_arguments(parser):
     parser.add_argument("--policy", default=None, metavar="CKPT.pt", help="drive with a trained policy")
     parser.add_argument("--phase", default=None, choices=("manual", "tcn", "oracle"),
                         help="phase source for the policy (default: scenario, oracle)")
+    parser.add_argument("--phase-ckpt", default=None, metavar="PHASE.pt",
+                        help="TCN phase predictor checkpoint for --phase tcn (lapdrake train-phase)")
 
 
 def run(args) -> int:
@@ -34,6 +36,8 @@ def run(args) -> int:
         scenario.control.policy_checkpoint = args.policy
     if args.phase:
         scenario.control.phase_source = args.phase
+    if args.phase_ckpt:
+        scenario.control.phase_checkpoint = args.phase_ckpt
     meshcat = None
     if args.meshcat:
         from pydrake.geometry import StartMeshcat

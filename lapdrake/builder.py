@@ -268,8 +268,14 @@ def _add_policy_driver(builder, scenario, station, ports, systems, interlock) ->
     builder.Connect(ports[contract.ENDOSCOPE_IMAGE], policy.GetInputPort(contract.ENDOSCOPE_IMAGE))
     builder.Connect(phase.GetOutputPort("phase"), policy.GetInputPort("phase"))
     if control.phase_source == "tcn":
-        raise ScenarioError("control.phase_source 'tcn' needs the TCN phase system, not wired into the "
-                            "simulated diagram yet; use 'oracle' or 'manual'")
+        from lapdrake.systems.phase_predictor import PhasePredictorSystem
+        if not control.phase_checkpoint:
+            raise ScenarioError("control.phase_checkpoint: phase_source 'tcn' needs a phase predictor "
+                                "checkpoint (lapdrake train-phase)")
+        predictor = builder.AddNamedSystem("phase_predictor", PhasePredictorSystem(control.phase_checkpoint))
+        builder.Connect(ports[contract.ENDOSCOPE_IMAGE], predictor.GetInputPort(contract.ENDOSCOPE_IMAGE))
+        builder.Connect(predictor.GetOutputPort("predicted_phase"), phase.GetInputPort("predicted_phase"))
+        systems["phase_predictor"] = predictor
     executor = builder.AddNamedSystem("chunk_executor", ChunkExecutor(control.executor, station.trocars))
     builder.Connect(policy.GetOutputPort("action_chunk"), executor.GetInputPort("action_chunk"))
     jaw_commands = {}

@@ -15,8 +15,9 @@ torch.set_num_threads(1)
 
 
 def tiny_phase_config(**kwargs):
+    kwargs = {"steps": 30, **kwargs}
     return PhaseConfig(encoder=tiny_config().encoder, image_height=48, image_width=80, window=8,
-                       channels=16, steps=30, batch_size=16, **kwargs)
+                       channels=16, batch_size=16, **kwargs)
 
 
 @pytest.fixture(scope="module")
@@ -95,3 +96,53 @@ def test_cli_train_phase_with_a_policy_encoder(corpus, tmp_path):
     policy_encoder = load_policy(ckpt).encoder.backbone.state_dict()
     for key, value in predictor.encoder.backbone.state_dict().items():
         assert torch.equal(value, policy_encoder[key]), key
+
+
+def test_phase_predictor_system_feeds_each_new_frame_once_and_only_advances():
+    from pydrake.systems.analysis import Simulator
+
+    from lapdrake.contract import TimestampedImage
+    from lapdrake.systems.phase_predictor import PhasePredictorSystem
+
+    predictor = ScriptedPredictor([1, 3, 0])
+    system = PhasePredictorSystem(predictor)
+    simulator = Simulator(system)
+    context = simulator.get_mutable_context()
+    port = system.GetInputPort("endoscope_image")
+    frame = np.zeros((192, 320, 3), np.uint8)
+    port.FixValue(context, TimestampedImage(-np.inf, frame, -1))
+    simulator.Initialize()
+    out = system.GetOutputPort("predicted_phase")
+    assert np.all(np.isnan(out.Eval(context)))  # no frame yet: PhaseSource holds
+    seen = []
+    for k in range(3):
+        port.FixValue(context, TimestampedImage(0.1 * k, frame, k))
+        simulator.AdvanceTo(0.1 * k + 0.15)  # one update per frame, and one more on the same frame
+        seen.append(out.Eval(context)[0])
+    assert seen == [1, 3, 3] and predictor.script == []  # three frames, three TCN calls, never back
+
+
+def test_closed_loop_with_the_tcn_phase(corpus, tmp_path):
+    from pydrake.systems.analysis import Simulator
+
+    from lapdrake.builder import build_diagram
+    from lapdrake.scenario import ScenarioError, load_scenario
+
+    ckpt, phase_ckpt = tmp_path / "policy.pt", tmp_path / "phase.pt"
+    train_policy(corpus, tiny_config(), ckpt, steps=1, progress=False, log=lambda *_: None)
+    train_phase(corpus, tiny_phase_config(steps=2), phase_ckpt, progress=False, log=lambda *_: None)
+    scenario = load_scenario()
+    scenario.control.driver, scenario.control.policy_checkpoint = "policy", str(ckpt)
+    scenario.control.phase_source = "tcn"
+    with pytest.raises(ScenarioError, match="phase_checkpoint"):
+        build_diagram(scenario, seed=0)
+    scenario.control.phase_checkpoint = str(phase_ckpt)
+    built = build_diagram(scenario, seed=0)
+    simulator = Simulator(built.diagram)
+    built.initialize_context(simulator.get_mutable_context())
+    simulator.AdvanceTo(0.6)
+    source = built.systems["phase_source"]
+    phase = source.GetOutputPort("phase").Eval(source.GetMyContextFromRoot(simulator.get_context()))
+    predicted = built.systems["phase_predictor"].GetOutputPort("predicted_phase").Eval(
+        built.systems["phase_predictor"].GetMyContextFromRoot(simulator.get_context()))
+    assert np.all(np.isfinite(predicted)) and phase[0] == predicted[0] and 0 <= phase[0] <= 3
