@@ -103,6 +103,9 @@ class LoggerChannelSamples:
         vals = np.concatenate([self.values, values])[-capacity:]
         return LoggerChannelSamples(host, board, vals)
 
+    def __deepcopy__(self, memo):
+        return self  # Immutable (arrays are never written in place); Contexts clone state often.
+
 
 @dataclasses.dataclass(frozen=True)
 class LoggerBuffer:
@@ -119,6 +122,9 @@ class LoggerBuffer:
         times = [c.host_time_s[-1] for c in self.channels.values() if len(c)]
         return max(times) if times else -np.inf
 
+    def __deepcopy__(self, memo):
+        return self  # Immutable (arrays are never written in place); Contexts clone state often.
+
 
 @dataclasses.dataclass(frozen=True)
 class TimestampedImage:
@@ -132,6 +138,9 @@ class TimestampedImage:
         default_factory=lambda: np.zeros((IMAGE_HEIGHT, IMAGE_WIDTH, 3), np.uint8))
     frame_index: int = -1
 
+    def __deepcopy__(self, memo):
+        return self  # Immutable (arrays are never written in place); Contexts clone state often.
+
 
 @dataclasses.dataclass(frozen=True)
 class TimestampedPedal:
@@ -139,3 +148,6 @@ class TimestampedPedal:
 
     host_time_s: float = -np.inf
     pressed: bool = False
+
+    def __deepcopy__(self, memo):
+        return self  # Immutable (arrays are never written in place); Contexts clone state often.

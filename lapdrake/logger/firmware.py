@@ -30,6 +30,7 @@ firmware offline in one call or online in 5 ms chunks gives the same samples.
 """
 
 import dataclasses
+import functools
 
 import numpy as np
 from scipy.signal import lfilter
@@ -49,32 +50,46 @@ _TOF_INTEGRATION_POINTS = 5
 _S_ATT, _S_GYRO, _S_ACC, _S_TOF, _S_HALL, _S_JIT, _S_LOSS, _S_RETX, _S_CAM = range(9)
 
 
-def _noise_blocks(seed, stream, idx, draw):
+@functools.lru_cache(maxsize=512)
+def _noise_block(seed: int, stream: int, block: int, kind: str, parameter: float) -> np.ndarray:
+    """One block of draws: a fixed function of its key. Cached because a live logger asks for one or
+    two indices at a time and a generator costs more to seed than its whole block costs to draw."""
+    g = np.random.default_rng([seed, stream, block])
+    if kind == "normal":
+        values = g.standard_normal((_BLOCK, int(parameter)))
+    elif kind == "uniform":
+        values = g.random(_BLOCK)
+    else:
+        values = g.gamma(parameter, 1.0, _BLOCK)
+    values.setflags(write=False)
+    return values
+
+
+def _noise_blocks(seed, stream, idx, kind, parameter=0.0):
     idx = np.asarray(idx, dtype=np.int64) + _INDEX_BIAS
     blocks = idx // _BLOCK
-    out = None
-    for b in np.unique(blocks):
-        vals = draw(np.random.default_rng([int(seed), stream, int(b)]))
-        if out is None:
-            out = np.empty((len(idx),) + vals.shape[1:])
+    unique = np.unique(blocks)
+    if len(unique) == 1:  # the live case: every index in one block
+        return _noise_block(int(seed), stream, int(unique[0]), kind, parameter)[idx - unique[0] * _BLOCK]
+    shape = _noise_block(int(seed), stream, 0, kind, parameter).shape[1:]
+    out = np.empty((len(idx),) + shape)
+    for b in unique:
         m = blocks == b
-        out[m] = vals[idx[m] - b * _BLOCK]
-    if out is None:
-        out = np.empty((0,) + draw(np.random.default_rng(0)).shape[1:])
+        out[m] = _noise_block(int(seed), stream, int(b), kind, parameter)[idx[m] - b * _BLOCK]
     return out
 
 
 def counter_normal(seed, stream, idx, width=1):
     """Standard normal draws (len(idx), width), a fixed function of (seed, stream, index)."""
-    return _noise_blocks(seed, stream, idx, lambda g: g.standard_normal((_BLOCK, width)))
+    return _noise_blocks(seed, stream, idx, "normal", float(width))
 
 
 def counter_uniform(seed, stream, idx):
-    return _noise_blocks(seed, stream, idx, lambda g: g.random(_BLOCK))
+    return _noise_blocks(seed, stream, idx, "uniform")
 
 
 def counter_gamma(seed, stream, idx, shape):
-    return _noise_blocks(seed, stream, idx, lambda g: g.gamma(shape, 1.0, _BLOCK))
+    return _noise_blocks(seed, stream, idx, "gamma", float(shape))
 
 
 # ---- ground truth ----------------------------------------------------------------------------------
@@ -111,10 +126,36 @@ class Truth:
     def empty() -> "Truth":
         return Truth(*[np.zeros(0)] * 6)
 
+    def __deepcopy__(self, memo):
+        return self  # Immutable (arrays are never written in place); Contexts clone state often.
+
+
+# geometry.rotations_from_trocar factors as R_WE = Rz(heading) · C · Rx(depression) · Rz(roll), with C the
+# constant tip frame at zero heading and depression (x = +y_W, y = +z_W, z = +x_W). Composing unit
+# quaternions is what makes the logger model cheap per update (from_matrix costs ~150 µs a call).
+_Q_C = Rotation.from_matrix([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]).as_quat()  # x y z w
+
+
+def _quaternion_product(a, b):
+    """Hamilton products of scalar-last quaternion arrays (..., 4)."""
+    ax, ay, az, aw = np.moveaxis(a, -1, 0)
+    bx, by, bz, bw = np.moveaxis(b, -1, 0)
+    return np.stack([aw * bx + ax * bw + ay * bz - az * by,
+                     aw * by - ax * bz + ay * bw + az * bx,
+                     aw * bz + ax * by - ay * bx + az * bw,
+                     aw * bw - ax * bx - ay * by - az * bz], axis=-1)
+
 
 def rotations_from_trocar(roll, depression, heading) -> Rotation:
     """R_WE of the tip frame for arrays of trocar angles (geometry.rotations_from_trocar as a Rotation)."""
-    return Rotation.from_matrix(geometry.rotations_from_trocar(roll, depression, heading))
+    roll, depression, heading = np.broadcast_arrays(*(np.asarray(a, float) for a in (roll, depression, heading)))
+    zero = np.zeros_like(roll)
+    q_h = np.stack([zero, zero, np.sin(heading / 2), np.cos(heading / 2)], axis=-1)
+    q_d = np.stack([np.sin(depression / 2), zero, zero, np.cos(depression / 2)], axis=-1)
+    q_r = np.stack([zero, zero, np.sin(roll / 2), np.cos(roll / 2)], axis=-1)
+    q = _quaternion_product(_quaternion_product(q_h, np.broadcast_to(_Q_C, q_h.shape)),
+                            _quaternion_product(q_d, q_r))
+    return Rotation.from_quat(q.reshape(-1, 4) if q.ndim > 1 else q)
 
 
 def board_rotations(truth: Truth, t, imu_params) -> Rotation:
@@ -167,6 +208,9 @@ class FirmwareState:
     hall_memory: tuple = ()   # the last window−1 ADC counts
     hall_output: float = float("nan")
     last_host_s: float = -np.inf
+
+    def __deepcopy__(self, memo):
+        return self  # Immutable (arrays are never written in place); Contexts clone state often.
 
 
 def board_time(params: LoggerParams, t_host):
@@ -221,21 +265,26 @@ class Packets:
             "hall": LoggerChannelSamples(self.host_s[hall_ok], self.board_s[hall_ok], self.hall[hall_ok]),
         }
 
+    def __deepcopy__(self, memo):
+        return self  # Immutable (arrays are never written in place); Contexts clone state often.
+
 
 def _imu_values(params, state, truth, b_tick):
     imu = params.imu
     j = np.floor((b_tick - imu.read_time_s - state.imu0_board_s) / imu.report_period_s).astype(np.int64)
     t_att = host_time_of_board(params, state.imu0_board_s + j * imu.report_period_s) - imu.fusion_delay_s
-    R_WB = board_rotations(truth, t_att, imu)
+    h = _GYRO_DIFF_S
+    n = len(j)
+    # One call for the report instants and the central-difference instants around them.
+    R_all = board_rotations(truth, np.concatenate([t_att, t_att + h, t_att - h]), imu)
+    R_WB, R_plus, R_minus = R_all[:n], R_all[n:2 * n], R_all[2 * n:]
     noise = Rotation.from_rotvec(imu.attitude_noise_std_rad * counter_normal(state.seed, _S_ATT, j, 3))
     q_xyzw = (R_WB * noise).as_quat()
     q = np.column_stack([q_xyzw[:, 3], q_xyzw[:, :3]])
     q *= np.where(q[:, :1] < 0, -1.0, 1.0)
     if imu.quaternion_quantum > 0:
         q = np.round(q / imu.quaternion_quantum) * imu.quaternion_quantum
-    h = _GYRO_DIFF_S
-    w_W = (board_rotations(truth, t_att + h, imu) * board_rotations(truth, t_att - h, imu).inv()
-           ).as_rotvec() / (2 * h)
+    w_W = (R_plus * R_minus.inv()).as_rotvec() / (2 * h)
     w_B = R_WB.inv().apply(w_W) + imu.gyro_noise_std_rad_s * counter_normal(state.seed, _S_GYRO, j, 3)
     f_B = R_WB.inv().apply(np.tile([0.0, 0.0, GRAVITY_M_S2], (len(j), 1)))
     f_B += imu.accel_noise_std_m_s2 * counter_normal(state.seed, _S_ACC, j, 3)

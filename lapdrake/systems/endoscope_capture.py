@@ -42,6 +42,7 @@ class EndoscopeCapture(LeafSystem):
         t = context.get_time()
         pending = list(context.get_abstract_state(self._pending).get_value())
         rgb = np.array(self.get_input_port(0).Eval(context).data[:, :, :3], copy=True)
+        rgb.setflags(write=False)  # TimestampedImage is immutable: consumers copy before they write
         index = int(context.get_discrete_state(self._count).GetAtIndex(0))
         pending.append(TimestampedImage(capture_time_s=t + self._latency, rgb=rgb, frame_index=index))
         state.get_mutable_discrete_state(self._count).SetAtIndex(0, index + 1)

@@ -20,6 +20,9 @@ class _ModelState:
     in_flight: firmware.Packets
     buffer: LoggerBuffer
 
+    def __deepcopy__(self, memo):
+        return self  # Immutable (every field is): the Context clones state on every update.
+
 
 def _concatenate(a: firmware.Packets, b: firmware.Packets) -> firmware.Packets:
     return firmware.Packets(*[np.concatenate([getattr(a, f.name), getattr(b, f.name)])
