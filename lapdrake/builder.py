@@ -182,7 +182,7 @@ def _add_visualization(builder, meshcat, station, ports, systems, phase_port, in
     from lapdrake.systems.deformable_visualizer import DeformableVisualizer
     from lapdrake.systems.status_display import StatusDisplay
     # Look at the operative field from behind the arms, as the surgeon at the console would.
-    meshcat.SetCameraPose([0.32, -0.30, 0.28], [0.0, 0.0, 0.01])
+    meshcat.SetCameraPose([0.17, -0.16, 0.13], [0.0, 0.0, 0.01])
     MeshcatVisualizer.AddToBuilder(builder, ports["query_object"], meshcat,
                                    MeshcatVisualizerParams(role=Role.kIllustration, prefix="scene"))
     deformable = builder.AddNamedSystem("deformable_visualizer", DeformableVisualizer(
