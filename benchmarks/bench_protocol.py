@@ -1,6 +1,7 @@
 """The paper's simulator protocol: 16 seeded 15 s episodes, stage counts with Wilson intervals.
 
     python benchmarks/bench_protocol.py [--episodes 16] [--duration 15] [--policy CKPT] [--out summary.json]
+                                        [--tets RINGS SECTORS LAYERS] [--approximation sap|similar]
 
 Scripted surgeon by default (target: all five stages without a trocar violation in ≥ 15 of 16,
 peak RCM error ≤ 0.1 mm on both arms); with --policy the trained policy with the oracle phase.
@@ -34,8 +35,16 @@ def main():
     parser.add_argument("--policy", default=None)
     parser.add_argument("--phase", default="oracle")
     parser.add_argument("--out", default=None)
+    parser.add_argument("--tets", type=int, nargs=3, metavar=("RINGS", "SECTORS", "LAYERS"),
+                        help="appendix mesh resolution (default: the scenario's)")
+    parser.add_argument("--approximation", default=None, help="discrete contact approximation")
     args = parser.parse_args()
     scenario = load_scenario()
+    if args.tets:
+        a = scenario.station.appendix
+        a.rings, a.sectors, a.layers = args.tets
+    if args.approximation:
+        scenario.station.contact_approximation = args.approximation
     if args.policy:
         scenario.control.driver = "policy"
         scenario.control.policy_checkpoint = args.policy
@@ -43,7 +52,9 @@ def main():
     summary = run_episodes(scenario, range(args.first_seed, args.first_seed + args.episodes), args.duration)
     eps = summary["episodes"]
     n = len(eps)
-    print(f"{n} episodes of {args.duration:.0f} s, driver {scenario.control.driver}")
+    a = scenario.station.appendix
+    print(f"{n} episodes of {args.duration:.0f} s, driver {scenario.control.driver}, appendix "
+          f"{a.rings}x{a.sectors}x{a.layers}, {scenario.station.contact_approximation}")
     for stage in SCORED_STAGES:
         k = sum(1 for e in eps if e["stages"][stage] and not e["trocar_violation"])
         lo, hi = wilson(k, n)
