@@ -155,7 +155,7 @@ def build_diagram(scenario: Scenario, meshcat: Meshcat | None = None, seed: int 
     cut_site = np.flatnonzero(np.abs(fraction - cut_fraction) <= np.abs(fraction - cut_fraction).min() + 1e-9)
     monitor = builder.AddNamedSystem("stage_monitor", StageMonitor(
         StageMonitorParams(trocar_violation_m=control.trocar_violation_m), arm_geometry,
-        station.appendix.geometry_id, ref, cut_site))
+        station.appendix.geometry_id, ref, cut_site, tets=station.appendix.tets))
     builder.Connect(ports["body_poses"], monitor.GetInputPort("body_poses"))
     builder.Connect(ports["deformable_configuration"], monitor.GetInputPort("deformable_configuration"))
     for arm in ARMS:

@@ -54,6 +54,7 @@ class AppendixInstance:
     geometry_id: object = None
     reference_vertices_W: np.ndarray = None   # (N, 3)
     surface_faces: np.ndarray = None          # (M, 3)
+    tets: np.ndarray = None                   # (K, 4) vertex indices
 
     def point_on_axis(self, fraction: float) -> np.ndarray:
         return self.X_WA @ np.array([fraction * self.length_m, 0.0, 0.0])
@@ -141,6 +142,7 @@ def _add_appendix(plant: MultibodyPlant, config: SimStationConfig, appendix: App
     appendix.geometry_id = model.GetGeometryId(appendix.body_id)
     appendix.reference_vertices_W = (appendix.X_WA @ vertices.T).T
     appendix.surface_faces = boundary_faces(tets)
+    appendix.tets = np.asarray(tets, int)
 
 
 def _camera_pose(cfg) -> RigidTransform:

@@ -67,12 +67,16 @@ class StageMonitor(LeafSystem):
 
     def __init__(self, params: StageMonitorParams, arms: dict, appendix_geometry_id,
                  reference_vertices_W: np.ndarray, cut_site_vertices: np.ndarray,
-                 nominal_phase_durations_s=(3.0, 1.5, 3.0, 2.0)):
+                 nominal_phase_durations_s=(3.0, 1.5, 3.0, 2.0), tets: np.ndarray | None = None):
         super().__init__()
         self._p = params
         self._arms = arms
         self._gid = appendix_geometry_id
-        self._ref = np.asarray(reference_vertices_W, float)
+        # Material points tested against the jaws: the vertices and, given the tets, every edge's
+        # midpoint, so tissue held between two vertices (a coarse mesh spaces them ~6 mm apart, half a
+        # jaw length) still counts as held.
+        self._edges = _unique_edges(tets) if tets is not None else np.zeros((0, 2), int)
+        self._ref = self._material_points(np.asarray(reference_vertices_W, float))
         self._cut_site = np.asarray(cut_site_vertices, int)
         self._durations = np.asarray(nominal_phase_durations_s, float)
         self.DeclareAbstractInputPort("body_poses", AbstractValue.Make([RigidTransform()]))
@@ -106,8 +110,13 @@ class StageMonitor(LeafSystem):
         g = self._arms[arm]
         return self.get_input_port(0).Eval(context)[g.tip_body_index] @ g.X_BE
 
+    def _material_points(self, vertices: np.ndarray) -> np.ndarray:
+        """The vertices, then the edge midpoints (a fixed linear function of the vertices)."""
+        e = self._edges
+        return np.concatenate([vertices, 0.5 * (vertices[e[:, 0]] + vertices[e[:, 1]])])
+
     def held_vertices(self, context, arm: str, vertices: np.ndarray) -> np.ndarray:
-        """Indices of vertices between the jaws of an arm when its jaw is closed on them."""
+        """Indices of the points `vertices` between the jaws of an arm when its jaw is closed on them."""
         g = self._arms[arm]
         aperture = self.get_input_port(2 if arm == "left" else 3).Eval(context)[4]
         if aperture > self._p.jaw_closed_on_tissue_max:
@@ -130,13 +139,14 @@ class StageMonitor(LeafSystem):
         for i, arm in enumerate(ARMS):
             X = self.tip_pose(context, arm)
             rcm[i] = max(rcm[i], rcm_error(self._arms[arm].p_WT, X.translation(), X.rotation().col(2)))
-        held_left = self.held_vertices(context, "left", v)
+        points = self._material_points(v)
+        held_left = self.held_vertices(context, "left", points)
         now[0] = len(held_left) >= 1
-        now[1] = now[0] and np.mean(v[held_left, 2] - self._ref[held_left, 2]) >= self._p.lift_m
+        now[1] = now[0] and np.mean(points[held_left, 2] - self._ref[held_left, 2]) >= self._p.lift_m
         X_right = self.tip_pose(context, "right")
         site = v[self._cut_site].mean(axis=0)
         now[2] = np.linalg.norm(X_right.translation() - site) <= self._p.at_site_radius_m
-        held_right = self.held_vertices(context, "right", v)
+        held_right = self.held_vertices(context, "right", points)
         now[3] = len(held_right) >= 1
         energy = self.get_input_port(4).Eval(context)[0] >= 0.5
         if energy and now[3]:
@@ -175,3 +185,10 @@ class StageMonitor(LeafSystem):
         fraction = float(np.clip((t - start) / duration, 0.0, 1.0))
         ttb = float(np.clip((start + duration - t) / TIME_TO_BOUNDARY_NORM_S, 0.0, 1.0))
         output.SetFromVector([phase, fraction, ttb])
+
+
+def _unique_edges(tets: np.ndarray) -> np.ndarray:
+    """(E, 2) vertex pairs of the tets' edges, each once."""
+    t = np.asarray(tets, int)
+    pairs = np.concatenate([t[:, [i, j]] for i, j in ((0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3))])
+    return np.unique(np.sort(pairs, axis=1), axis=0)
