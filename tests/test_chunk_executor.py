@@ -88,7 +88,7 @@ def test_chunk_moves_trocar_target_in_measured_tip_frame():
 @pytest.mark.parametrize("j0, n_exec", [((2, 2, 1, 1), 3), ((0, 3, 5, 7), 2), ((4, 0, 0, 2), 5)])
 def test_step_indexing_per_channel_group(j0, n_exec):
     params = ChunkExecutorParams(j0_tip=j0[0], j0_roll=j0[1], j0_jaw=j0[2], j0_energy=j0[3],
-                                 n_exec=n_exec)
+                                 n_exec=n_exec, interpolate=False)  # the staircase: one step per period
     rig = Rig(ChunkExecutor(params, P_WT))
     steps = np.arange(CHUNK_LENGTH, dtype=float)
     rig.tick(0.0)
@@ -109,6 +109,9 @@ def test_step_indexing_per_channel_group(j0, n_exec):
         assert rig.jaw("right") == pytest.approx((j0[2] + step) / 20)
         assert rig.energy == pytest.approx((j0[3] + step) / 20)
     assert EXECUTOR.step_indices(0.099) == {"tip": 2, "roll": 2, "jaw": 1, "energy": 1}
+    assert EXECUTOR.step_fraction(0.05) == 0.0  # the default staircase
+    smooth = ChunkExecutor(ChunkExecutorParams(interpolate=True), P_WT)
+    assert smooth.step_fraction(0.05) == pytest.approx(0.5) and smooth.step_fraction(0.25) == 0.0
     assert EXECUTOR.step_indices(0.1) == {"tip": 3, "roll": 3, "jaw": 2, "energy": 2}
     assert EXECUTOR.step_indices(10.0) == {"tip": 4, "roll": 4, "jaw": 3, "energy": 3}
 
@@ -201,3 +204,21 @@ def test_params_load_from_scenario_yaml():
 
     params = yaml_load_typed(schema=ChunkExecutorParams, data="j0_tip: 1\nn_exec: 4\n")
     assert (params.j0_tip, params.n_exec, params.j0_jaw) == (1, 4, 1)
+
+
+def test_interpolated_tip_and_roll_move_linearly_between_steps_and_hold_on_the_last():
+    rig = Rig(ChunkExecutor(ChunkExecutorParams(interpolate=True), P_WT))  # j0 tip/roll 2, jaw/energy 1, n_exec 3
+    steps = np.arange(CHUNK_LENGTH, dtype=float)
+    rig.tick(0.0)
+    chunk = _chunk(5.0, right_dz=steps * 1e-3, right_droll=steps * 0.01, right_jaw=steps / 20)
+    X_WE_anchor = rig.poses["right"]
+    roll_anchor = trocar_from_tip_pose(P_WT["right"], X_WE_anchor).roll
+    for t, expected_index, jaw_index in [(0.3, 2.0, 1), (0.33, 2.3, 1), (0.38, 2.8, 1), (0.45, 3.5, 2),
+                                         (0.5, 4.0, 3), (0.7, 4.0, 3)]:
+        rig.tick(t, chunk)
+        target = TrocarCoordinates.from_array(rig.target("right"))
+        p_WE = tip_pose_from_trocar(P_WT["right"], target).translation()
+        dz = (p_WE - X_WE_anchor.translation()) @ X_WE_anchor.rotation().col(2)
+        assert dz == pytest.approx(expected_index * 1e-3, abs=1e-9), t
+        assert target.roll - roll_anchor == pytest.approx(expected_index * 0.01, abs=1e-9), t
+        assert rig.jaw("right") == pytest.approx(jaw_index / 20), t  # the jaw stays on its step

@@ -37,6 +37,9 @@ class ChunkExecutorParams:
     j0_tip, j0_roll, j0_jaw, j0_energy: first committed index per group (tip Δx Δy Δz; roll Δρ; jaw;
         energy); they absorb observation age, arm latency and inference time (paper in vivo 2, 2, 1, 1).
     initial_jaw_aperture: jaw command before any usable chunk (0 closed … 1 open).
+    interpolate: tip and roll targets move linearly from one committed step to the next, instead of
+        jumping every action period. Off by default: with the CPU-trained policy it did not lower the
+        RCM error transients (one seed: 11.2 mm against 4.4 mm with the staircase).
     """
 
     period_s: float = 0.01
@@ -47,6 +50,7 @@ class ChunkExecutorParams:
     j0_jaw: int = 1
     j0_energy: int = 1
     initial_jaw_aperture: float = 0.0
+    interpolate: bool = False
 
 
 @dataclasses.dataclass(frozen=True)
@@ -147,6 +151,16 @@ class ChunkExecutor(LeafSystem):
         return {"tip": p.j0_tip + step, "roll": p.j0_roll + step, "jaw": p.j0_jaw + step,
                 "energy": p.j0_energy + step}
 
+    def step_fraction(self, elapsed_s: float) -> float:
+        """How far (0..1) the tip and roll targets have moved toward the next committed step; 0 on the
+        last committed step (held until the next chunk) and without `interpolate`."""
+        p = self._params
+        position = max(elapsed_s / p.action_period_s, 0.0)
+        step = np.floor(position + 1e-6)  # as step_indices rounds
+        if not p.interpolate or step >= p.n_exec - 1:
+            return 0.0
+        return float(max(position - step, 0.0))
+
     def _measured_poses(self, context) -> list[RigidTransform]:
         return [port.Eval(context) for port in self._tip_ports]
 
@@ -186,13 +200,19 @@ class ChunkExecutor(LeafSystem):
             s = dataclasses.replace(s, energy=0.0)
         else:
             k = self.step_indices(t - s.received_s)
+            f = self.step_fraction(t - s.received_s)
             a = s.chunk.actions
+            last = len(a) - 1
+
+            def blended(group: str, column: int) -> float:
+                return (1.0 - f) * a[k[group], column] + f * a[min(k[group] + 1, last), column]
+
             targets, jaw = [], []
             for arm, X_WE_anchor in zip(ARMS, s.X_WE_anchor):
-                dp_E = np.array([a[k["tip"], ACTION_INDEX[f"{arm}.{c}"]] for c in ("dx", "dy", "dz")])
+                dp_E = np.array([blended("tip", ACTION_INDEX[f"{arm}.{c}"]) for c in ("dx", "dy", "dz")])
                 p_WE = X_WE_anchor.multiply(dp_E)
                 roll_anchor = trocar_from_rotation(X_WE_anchor.rotation())[0]
-                roll = roll_anchor + a[k["roll"], ACTION_INDEX[f"{arm}.droll"]]
+                roll = roll_anchor + blended("roll", ACTION_INDEX[f"{arm}.droll"])
                 targets.append(trocar_from_tip_position(self._p_WT[arm], p_WE, roll).as_array())
                 jaw.append(float(np.clip(a[k["jaw"], ACTION_INDEX[f"{arm}.jaw"]], 0.0, 1.0)))
             energy = float(np.clip(a[k["energy"], ACTION_INDEX["right.energy"]], 0.0, 1.0))
