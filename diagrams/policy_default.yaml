@@ -28,7 +28,7 @@ data:
   val_fraction: 0.05
   random_shift_px: 4
 train:
-  steps: 2000
+  steps: 6000       # 40 demos: val MAE 0.175 at 2000 steps, 0.063 at 6000 (lift 0/16 -> 14/16 in closed loop); ~20 min on 1 CPU thread
   batch_size: 32
   lr: 0.0005
   weight_decay: 1.0e-6

@@ -101,7 +101,7 @@ class TrainConfig:
     amp: bf16 autocast of the forward pass on CUDA (ignored on CPU).
     """
 
-    steps: int = 2000
+    steps: int = 6000
     batch_size: int = 32
     lr: float = 5e-4
     encoder_lr_scale: float = 1.0
