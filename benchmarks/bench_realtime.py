@@ -8,7 +8,10 @@ Three runs per seed, each the same SimStation (plant, deformable appendix, endos
 - full: the whole diagram, scripted surgeon → RCM IK → governors → interlock, stage monitor;
 - replayed: the station alone fed the joint, jaw and energy commands the full run sent (recorded to
   MCAP in a first run, replayed through first-order holds), so the same contacts happen and only
-  lapdrake's control stack is missing: `1 − full/replayed` is the share of wall time those systems take;
+  lapdrake's control stack is missing: `1 − full/replayed` is the share of wall time those systems take.
+  The replay is open loop, so once the tissue is in the jaws its contact can diverge from the closed-loop
+  run (harder or softer contact, another SAP cost); read that share as indicative, and the profile
+  (python -m cProfile) as the direct measure;
 - bare: the station with its commands held at the initial configuration (no contact at all), so
   `replayed` vs `bare` is the cost of the contact itself.
 
