@@ -72,7 +72,6 @@ def _record_session(path, generation, truth, seed, ground_truth, protocol, raw):
     """The simulated session as a lab records it; its endoscope frames film the free motion."""
     from lapdrake.logger.endoscope import simulate_endoscope_motion
     from lapdrake.logger.fr3_truth import ARM
-    from lapdrake.logger.identification import calibration_segments
     from lapdrake.logger.params import load_logger_params
     from lapdrake.logger.protocol import protocol_segments
     from lapdrake.logger.sweep_recording import write_sweep_recording

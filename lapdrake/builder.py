@@ -201,13 +201,14 @@ def _add_visualization(builder, meshcat, station, ports, systems, phase_port, in
 def _recording_metadata(scenario, station, plan, seed) -> dict:
     """The `lapdrake.episode` record that makes a recording replayable (lapdrake.corpus.mcap_episode)."""
     from lapdrake.corpus.mcap_episode import episode_metadata
+    from lapdrake.demos import board_id
     from lapdrake.logger.params import load_logger_params
     generation = scenario.station.logger_generation
     return episode_metadata({
         "name": f"sim_seed{seed}", "generation": generation,
         "shaft_length_m": {arm: float(station.arms[arm].geometry.board_to_tip_m) for arm in ARMS},
         "imu_mount_roll_rad": float(load_logger_params(generation=generation).imu.mount_roll_rad),
-        "board_ids": {arm: f"sim_{arm}" for arm in ARMS},
+        "board_ids": {arm: board_id(arm) for arm in ARMS},
         "phase_boundaries_s": None if plan is None else [float(b) for b in plan.phase_boundaries_s]})
 
 

@@ -22,22 +22,18 @@ reaches the quality filter as it happened.
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 
 import numpy as np
 
-from lapdrake.contract import ARMS, LOGGER_CHANNELS, LoggerChannelSamples
+from lapdrake.contract import ARMS, LOGGER_CHANNELS
 from lapdrake.corpus.episode import CorpusError, Episode, check_phase_boundaries
 from lapdrake.corpus.quirks import recover_hall_saturation
 from lapdrake.recording import schemas
 
-IMAGE_TOPIC = "/endoscope/image"
-PEDAL_TOPIC = "/pedal"
-
-
-def logger_topic(arm: str, channel: str) -> str:
-    return f"/{arm}/logger/{channel}"
+IMAGE_TOPIC = schemas.ENDOSCOPE_IMAGE_TOPIC
+PEDAL_TOPIC = schemas.PEDAL_TOPIC
+logger_topic = schemas.logger_topic
 
 
 def is_mcap_recording(path: Path) -> bool:
@@ -62,7 +58,8 @@ def read_mcap_episode(path: str | Path) -> Episode:
     """Reads an MCAP recording into an Episode; raises CorpusError with the reason if it cannot."""
     from mcap.exceptions import McapError
 
-    from lapdrake.recording.mcap_reader import is_finished, iter_messages, read_metadata, time_s
+    from lapdrake.recording.mcap_reader import (is_finished, iter_messages, logger_channel_samples,
+                                                read_metadata, time_s)
 
     path = Path(path)
     if not path.is_file():
@@ -75,7 +72,7 @@ def read_mcap_episode(path: str | Path) -> Episode:
             raise CorpusError(f"no '{schemas.EPISODE_METADATA}' metadata record (not an episode recording)")
         meta = {key: json.loads(value) for key, value in meta_raw.items()}
         topics = {logger_topic(arm, ch): (arm, ch) for arm in ARMS for ch in LOGGER_CHANNELS}
-        rows = {key: ([], [], []) for key in topics.values()}
+        rows = {key: [] for key in topics.values()}
         frame_times, pedal_t, pedal_p = [], [], []
         for m in iter_messages(path, [*topics, IMAGE_TOPIC, PEDAL_TOPIC], log_time_order=False):
             if m.topic == IMAGE_TOPIC:
@@ -84,30 +81,20 @@ def read_mcap_episode(path: str | Path) -> Episode:
                 pedal_t.append(time_s(m.message))
                 pedal_p.append(bool(m.message["pressed"]))
             else:
-                arm, channel = topics[m.topic]
-                host, board, values = rows[(arm, channel)]
-                host.append(time_s(m.message))
-                board.append(float(m.message["board_time_s"]))
-                values.append([math.nan if m.message[f] is None else float(m.message[f])
-                               for f in LOGGER_CHANNELS[channel]])
+                rows[topics[m.topic]].append(m.message)
+        loggers = {arm: {ch: logger_channel_samples(rows[(arm, ch)], ch) for ch in LOGGER_CHANNELS}
+                   for arm in ARMS}
     except (McapError, OSError, ValueError, KeyError) as e:
         raise CorpusError(f"unreadable MCAP recording: {type(e).__name__}: {e}") from e
     if not finished:
         issues.append("truncated: the recording was not finished (writer killed?); read up to its last "
                       "complete chunk")
 
-    loggers, repairs = {}, []
+    repairs = []
     for arm in ARMS:
-        loggers[arm] = {}
-        for channel, fields in LOGGER_CHANNELS.items():
-            host, board, values = rows[(arm, channel)]
-            samples = LoggerChannelSamples(np.asarray(host, float), np.asarray(board, float),
-                                           np.asarray(values, float).reshape(len(host), len(fields)))
-            if channel == "hall":
-                samples, repair = recover_hall_saturation(samples)
-                if repair:
-                    repairs.append(f"{arm}: {repair}")
-            loggers[arm][channel] = samples
+        loggers[arm]["hall"], repair = recover_hall_saturation(loggers[arm]["hall"])
+        if repair:
+            repairs.append(f"{arm}: {repair}")
     missing = [logger_topic(arm, ch) for arm in ARMS for ch in LOGGER_CHANNELS
                if len(loggers[arm][ch].host_time_s) == 0]
     if missing:

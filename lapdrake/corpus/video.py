@@ -69,10 +69,11 @@ class McapFrames:
     the same `frame(index)` / `len()` / `close()` as VideoFrames and the same memoised last frame.
     """
 
-    def __init__(self, path: str | Path, size: tuple[int, int] | None = None, topic: str = "/endoscope/image"):
+    def __init__(self, path: str | Path, size: tuple[int, int] | None = None, topic: str | None = None):
+        from lapdrake.recording.schemas import ENDOSCOPE_IMAGE_TOPIC
         self.path = Path(path)
         self.size = size
-        self._topic = topic
+        self._topic = topic or ENDOSCOPE_IMAGE_TOPIC
         self._messages = None
         self._cached = (-1, None)
 

@@ -95,32 +95,20 @@ def _find_video(path: pathlib.Path, data) -> pathlib.Path:
 
 def decode_video_frames(video: str | os.PathLike, frame_index: np.ndarray, height: int, width: int
                         ) -> np.ndarray:
-    """Decodes the frames `frame_index` of `video` (RGB, resized), reading the file once in order."""
+    """Decodes the frames `frame_index` of `video` (an mp4 or a lapdrake MCAP recording; RGB, resized),
+    in increasing index order so an mp4 is read once, forward."""
+    from lapdrake.corpus.video import open_frames
     wanted = np.asarray(frame_index, dtype=np.int64)
     out = np.empty((len(wanted), height, width, 3), np.uint8)
-    if pathlib.Path(video).suffix == ".mcap":  # a lapdrake recording: its JPEG frames by index
-        from lapdrake.corpus.video import McapFrames
-        frames = McapFrames(video)
-        for k, index in enumerate(wanted):
-            rgb = frames.frame(int(index))
-            if rgb is None:
-                raise ValueError(f"{video}: frame {index} requested but the recording has {len(frames)}")
-            out[k] = resize_rgb(rgb, height, width)
-        return out
-    order = np.argsort(wanted, kind="stable")
-    capture = cv2.VideoCapture(str(video))
+    frames = open_frames(video)
     try:
-        current, frame = -1, None
-        for k in order:
-            target = int(wanted[k])
-            while current < target:
-                ok, frame = capture.read()
-                if not ok:
-                    raise ValueError(f"{video}: frame {target} requested but the video ends at {current}")
-                current += 1
-            out[k] = resize_rgb(cv2.cvtColor(frame, cv2.COLOR_BGR2RGB), height, width)
+        for k in np.argsort(wanted, kind="stable"):
+            rgb = frames.frame(int(wanted[k]))
+            if rgb is None:
+                raise ValueError(f"{video}: frame {wanted[k]} requested but the video has {len(frames)}")
+            out[k] = resize_rgb(rgb, height, width)
     finally:
-        capture.release()
+        frames.close()
     return out
 
 

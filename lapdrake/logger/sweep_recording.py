@@ -25,11 +25,11 @@ from pathlib import Path
 
 import numpy as np
 
-from lapdrake.contract import LOGGER_CHANNELS, LoggerChannelSamples
+from lapdrake.contract import LOGGER_CHANNELS
 from lapdrake.logger.protocol import Segment
 from lapdrake.recording import schemas
 
-IMAGE_TOPIC = "/endoscope/image"
+IMAGE_TOPIC = schemas.ENDOSCOPE_IMAGE_TOPIC
 _STATE_FIELDS = ("roll", "depression", "heading", "depth", "jaw")
 
 
@@ -77,7 +77,8 @@ def identify_recording(path):
 
     from lapdrake.logger.endoscope import frame_difference_energy
     from lapdrake.logger.identification import identify_samples
-    from lapdrake.recording.mcap_reader import decode_image, is_finished, iter_messages, read_metadata, time_s
+    from lapdrake.recording.mcap_reader import (decode_image, is_finished, iter_messages, logger_channel_samples,
+                                                read_metadata, time_s)
 
     path = Path(path)
     try:
@@ -89,8 +90,8 @@ def identify_recording(path):
                                   "session recording)")
     meta = {k: json.loads(v) for k, v in raw_meta.items()}
     arm = meta["arm"]
-    logger_topics = {f"/{arm}/logger/{ch}": ch for ch in LOGGER_CHANNELS}
-    truth, rows, stamps, images = [], {ch: ([], [], []) for ch in LOGGER_CHANNELS}, [], []
+    logger_topics = {schemas.logger_topic(arm, ch): ch for ch in LOGGER_CHANNELS}
+    truth, rows, stamps, images = [], {ch: [] for ch in LOGGER_CHANNELS}, [], []
     for m in iter_messages(path, [state_topic(arm), *logger_topics, IMAGE_TOPIC], log_time_order=False):
         if m.topic == state_topic(arm):
             truth.append([time_s(m.message)] + [m.message[name] for name in _STATE_FIELDS])
@@ -98,20 +99,14 @@ def identify_recording(path):
             stamps.append(time_s(m.message))
             images.append(decode_image(m.message)[:, :, 0].astype(np.float32) / 255.0)
         else:
-            channel = logger_topics[m.topic]
-            host, board, values = rows[channel]
-            host.append(time_s(m.message))
-            board.append(m.message["board_time_s"])
-            values.append([np.nan if m.message[f] is None else m.message[f] for f in LOGGER_CHANNELS[channel]])
+            rows[logger_topics[m.topic]].append(m.message)
     if len(truth) < 2:
         raise SweepRecordingError(f"{path}: no ground truth on {state_topic(arm)}")
-    missing = [topic for topic, ch in logger_topics.items() if not rows[ch][0]]
+    missing = [topic for topic, ch in logger_topics.items() if not rows[ch]]
     if missing:
         raise SweepRecordingError(f"{path}: missing logger channels {', '.join(missing)}")
     truth = np.asarray(truth, float)
-    raw = {ch: LoggerChannelSamples(np.asarray(h, float), np.asarray(b, float),
-                                    np.asarray(v, float).reshape(len(h), len(LOGGER_CHANNELS[ch])))
-           for ch, (h, b, v) in rows.items()}
+    raw = {ch: logger_channel_samples(messages, ch) for ch, messages in rows.items()}
     segments = [Segment(float(f), float(t0), float(t1)) for f, t0, t1 in meta["segments"]]
     if truth[-1, 0] < segments[-1].t_end_s:
         raise SweepRecordingError(f"{path}: truncated: ground truth ends at {truth[-1, 0]:.1f} s, before the "

@@ -115,6 +115,17 @@ def read_topics(path: str | os.PathLike, topics: Iterable[str] | str | None = No
     return out
 
 
+def logger_channel_samples(messages, channel: str):
+    """The `LoggerChannelSamples` of one channel's sample messages (decoded JSON, in the order given):
+    host time from `timestamp`, the board clock, the channel's fields with null read back as NaN."""
+    from lapdrake.contract import LOGGER_CHANNELS, LoggerChannelSamples
+    fields = LOGGER_CHANNELS[channel]
+    values = np.array([[np.nan if m[f] is None else m[f] for f in fields] for m in messages], float)
+    return LoggerChannelSamples(np.array([time_s(m) for m in messages], float),
+                                np.array([m["board_time_s"] for m in messages], float),
+                                values.reshape(len(messages), len(fields)))
+
+
 def read_metadata(path: str | os.PathLike) -> dict[str, dict[str, str]]:
     """Every metadata record, name -> {key: value}; also from an unfinished (recovered) file."""
     path = os.fspath(path)

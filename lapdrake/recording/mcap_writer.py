@@ -220,7 +220,7 @@ class McapWriter:
 
     def write_pedal(self, pressed: bool, time_s: float) -> bool:
         """lapdrake.Pedal on `/pedal`: the pedal's new state at the host time of the change."""
-        return self.write("/pedal", schemas.PEDAL, {"timestamp": foxglove_time(time_s), "pressed": bool(pressed)},
+        return self.write(schemas.PEDAL_TOPIC, schemas.PEDAL, {"timestamp": foxglove_time(time_s), "pressed": bool(pressed)},
                           time_s)
 
     def write_logger_samples(self, arm: str, channel: str, samples: LoggerChannelSamples,
@@ -229,7 +229,7 @@ class McapWriter:
         `/{arm}/logger/{channel}`, with log_time = the sample's host receive time. Returns the count."""
         fields = LOGGER_CHANNELS[channel]
         schema_name = schemas.logger_schema_name(channel)
-        topic = f"/{arm}/logger/{channel}"
+        topic = schemas.logger_topic(arm, channel)
         written = 0
         for host_s, board_s, values in zip(samples.host_time_s, samples.board_time_s, samples.values):
             if not host_s > after_host_time_s:

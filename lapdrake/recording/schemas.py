@@ -82,6 +82,15 @@ JOINT_COMMAND = "lapdrake.JointCommand"
 ENERGY = "lapdrake.Energy"
 STAGE_FLAGS = "lapdrake.StageFlags"
 PEDAL = "lapdrake.Pedal"
+
+# Topics that readers look up (the writer's helpers and the recorder use the same names).
+ENDOSCOPE_IMAGE_TOPIC = "/endoscope/image"
+PEDAL_TOPIC = "/pedal"
+
+
+def logger_topic(arm: str, channel: str) -> str:
+    """`/{arm}/logger/{channel}`: one message per raw logger sample."""
+    return f"/{arm}/logger/{channel}"
 INSTRUMENT_STATE = "lapdrake.InstrumentState"
 
 # Metadata record of an episode recording (`lapdrake.corpus.mcap_episode`): the facts a replay needs

@@ -247,7 +247,7 @@ class McapRecorder(LeafSystem):
             return
         image = self._ports[contract.ENDOSCOPE_IMAGE].Eval(context)
         if image.capture_time_s > context.get_abstract_state(self._image_mark).get_value():
-            self._writer.write_image("/endoscope/image", image.rgb, float(image.capture_time_s),
+            self._writer.write_image(schemas.ENDOSCOPE_IMAGE_TOPIC, image.rgb, float(image.capture_time_s),
                                      frame_id="endoscope", jpeg_quality=self._jpeg_quality)
 
     def _advance_image_watermark(self, context, state):
