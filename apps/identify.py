@@ -6,7 +6,7 @@
 
 Ground truth: by default a simulated FR3 (rigid plant, RcmDifferentialIK, 1 kHz) drives the grasper
 through its trocar along the sweep and its measured tip pose at 200 Hz is the truth
-(`lapdrake.logger.fr3_truth`); `--truth kinematic` uses the commanded sweep itself
+(`lapdrake.identify`); `--truth kinematic` uses the commanded sweep itself
 (`lapdrake.logger.protocol.swept_sine_ground_truth`). The endoscope latency is cross-correlated on
 hand-held-like free motion (the kinematic free-motion segment), as the paper pooled demonstrations.
 
@@ -25,8 +25,6 @@ import json
 import sys
 from pathlib import Path
 
-import numpy as np
-
 
 def add_arguments(parser) -> None:
     parser.add_argument("--logger", choices=("exvivo", "invivo"), default=None,
@@ -42,51 +40,6 @@ def add_arguments(parser) -> None:
     parser.add_argument("--report", type=Path, default=None, help="JSON report to write")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
-
-
-def identify(generation: str, truth: str = "fr3", seed: int = 0, progress: bool = True,
-             record_path: Path | None = None):
-    """Runs the protocol with the chosen ground truth; returns a LoggerIdentification."""
-    from lapdrake.logger.identification import identify_logger
-    from lapdrake.logger.protocol import SweepProtocol, protocol_segments, swept_sine_ground_truth
-
-    protocol = SweepProtocol()
-    kinematic = swept_sine_ground_truth(generation, seed, protocol)
-    _, free = protocol_segments(protocol)
-    hand_held = (*kinematic, free)
-    if truth == "kinematic":
-        ground_truth, truth_protocol = kinematic, protocol
-    else:
-        from lapdrake.logger.fr3_truth import fr3_protocol_timing, fr3_swept_sine_ground_truth
-        ground_truth = fr3_swept_sine_ground_truth(generation, seed, protocol, progress=progress)
-        truth_protocol = fr3_protocol_timing(protocol)
-    raw = {}
-    result = identify_logger(generation, seed, ground_truth=ground_truth, protocol=truth_protocol,
-                             truth_source=truth, endoscope_motion=hand_held, progress=progress, raw_out=raw)
-    if record_path is not None:
-        _record_session(record_path, generation, truth, seed, ground_truth, truth_protocol, raw)
-    return result
-
-
-def _record_session(path, generation, truth, seed, ground_truth, protocol, raw):
-    """The simulated session as a lab records it; its endoscope frames film the free motion."""
-    from lapdrake.logger.endoscope import simulate_endoscope_motion
-    from lapdrake.logger.fr3_truth import ARM
-    from lapdrake.logger.params import load_logger_params
-    from lapdrake.logger.protocol import protocol_segments
-    from lapdrake.logger.sweep_recording import write_sweep_recording
-
-    params = load_logger_params(generation=generation)
-    t, coords, jaw = (np.asarray(a, float) for a in ground_truth)
-    segments, (free0, free1) = protocol_segments(protocol)
-    window = (t > free0 - 0.5) & (t < free1 + 0.5)
-    images = []
-    stamps, _, _ = simulate_endoscope_motion(t[window], coords[window], jaw[window], params.endoscope, seed + 1,
-                                             frames_out=images)
-    write_sweep_recording(path, generation=generation, arm=ARM, shaft_length_m=params.shaft_length_m,
-                          imu_mount_roll_rad=params.imu.mount_roll_rad, t=t, coords=coords, jaw=jaw, raw=raw,
-                          segments=segments, calibration_max_hz=protocol.velocity_knee_hz,
-                          free_motion_s=(free0, free1), truth_source=truth, frames=(stamps, images))
 
 
 def run(args) -> int:
@@ -105,6 +58,7 @@ def run(args) -> int:
             print(f"identify: {e}", file=sys.stderr)
             return 1
     else:
+        from lapdrake.identify import identify
         result = identify(args.logger, args.truth, args.seed, progress=not args.quiet, record_path=args.record)
     report = result.report()
     lines = [f"{result.generation} logger, {report['truth_source']} ground truth:"]

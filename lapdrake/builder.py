@@ -19,7 +19,7 @@ from lapdrake.contract import ARMS
 from lapdrake.control.rcm_kinematics import RcmKinematics, solve_initial_configuration
 from lapdrake.geometry import trocar_from_tip_position, TrocarCoordinates
 from lapdrake.scenario import Scenario, ScenarioError
-from lapdrake.stations.sim_station import SUPPORT_TOP_Z, make_sim_station, set_initial_arm_positions, _base_pose
+from lapdrake.stations.sim_station import SUPPORT_TOP_Z, board_id, make_sim_station, set_initial_arm_positions, _base_pose
 from lapdrake.surgeon_plan import plan_appendectomy
 from lapdrake.systems.energy_interlock import EnergyInterlock
 from lapdrake.systems.rcm_differential_ik import RcmDifferentialIK
@@ -201,7 +201,6 @@ def _add_visualization(builder, meshcat, station, ports, systems, phase_port, in
 def _recording_metadata(scenario, station, plan, seed) -> dict:
     """The `lapdrake.episode` record that makes a recording replayable (lapdrake.corpus.mcap_episode)."""
     from lapdrake.corpus.mcap_episode import episode_metadata
-    from lapdrake.demos import board_id
     from lapdrake.logger.params import load_logger_params
     generation = scenario.station.logger_generation
     return episode_metadata({

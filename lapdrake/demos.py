@@ -62,6 +62,7 @@ from lapdrake.corpus.episode import Episode
 from lapdrake.corpus.video import write_mp4
 from lapdrake.logger.params import LoggerParams, load_logger_params
 from lapdrake.scenario import Scenario
+from lapdrake.stations.sim_station import board_id
 
 LAYOUTS = ("exvivo", "invivo")
 # The IMU mount roll each layout's reader assumes (it is not stored in the files).
@@ -75,10 +76,6 @@ _TROCAR_VIOLATION = "trocar_violation"
 
 def episode_name(seed: int) -> str:
     return f"demo_{seed:04d}"
-
-
-def board_id(arm: str) -> str:
-    return f"sim_{arm}"
 
 
 @dataclasses.dataclass

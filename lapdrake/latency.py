@@ -102,5 +102,8 @@ def save_latency_table(table: LatencyTable, filename: str | Path) -> None:
 
 
 def default_latency_table(generation: str) -> LatencyTable:
-    """The shipped table of a logger generation ("exvivo" or "invivo")."""
-    return DEFAULTS[generation]
+    """The shipped table of a logger generation ("exvivo" or "invivo"): diagrams/latency_{generation}.yaml."""
+    if generation not in DEFAULTS:
+        raise ValueError(f"unknown logger generation {generation!r}; expected one of {tuple(DEFAULTS)}")
+    from lapdrake.resources import diagram_file
+    return load_latency_table(diagram_file(f"latency_{generation}.yaml"))

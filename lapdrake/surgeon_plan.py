@@ -14,7 +14,6 @@ import dataclasses
 import numpy as np
 
 from lapdrake.geometry import rotation_from_trocar, trocar_from_rotation, trocar_from_tip_position, wrap_angle
-from lapdrake.scenario import SurgeonConfig
 
 UP = np.array([0.0, 0.0, 1.0])
 
@@ -58,6 +57,21 @@ class SurgeonPlan:
 
     def energy_request(self, t: float) -> float:
         return float(any(on <= t < off for on, off in self.energy_intervals))
+
+
+@dataclasses.dataclass
+class SurgeonConfig:
+    max_speed_m_s: float = 0.11
+    speed_variability: float = 0.15
+    tremor_amplitude_m: float = 0.0002
+    grasp_fraction: float = 0.78   # along the appendix from its base
+    cut_fraction: float = 0.24
+    lift_m: float = 0.02
+    # An atraumatic grasp closes the grasper only part way: fully closed parallel jaws squeeze soft
+    # tissue out sideways.
+    grasp_jaw_aperture: float = 0.3
+    # The dissector closes to a thin gap: tissue squeezed between the jaws for the energised cut.
+    cut_jaw_aperture: float = 0.06
 
 
 def _min_jerk_duration(distance: float, peak_speed: float, minimum: float = 0.35) -> float:

@@ -127,7 +127,7 @@ def test_endoscope_lag_from_arrays():
 def test_fr3_ground_truth_follows_the_sweep_through_the_trocar():
     # A few seconds of the FR3-in-the-loop truth: the measured tip follows the commanded sweep with the
     # arm's tracking lag (≈ 50–65 ms here), so after shifting by it the error is small.
-    from lapdrake.logger.fr3_truth import fr3_protocol_timing, fr3_swept_sine_ground_truth
+    from lapdrake.identify import fr3_protocol_timing, fr3_swept_sine_ground_truth
     from lapdrake.logger.protocol import SweepProtocol, commanded_motion
 
     t, coords, jaw = fr3_swept_sine_ground_truth("invivo", 0, duration_s=3.0)

@@ -27,7 +27,7 @@ from lapdrake.corpus.episode import CorpusError, Episode
 from lapdrake.geometry import rotations_from_trocar, shaft_direction, tip_deltas_in_anchor_frames
 from lapdrake.latency import LatencyTable
 from lapdrake.phases import phase_channels
-from lapdrake.systems.latency_compensator import LatencyCompensatorParams, compensate_frames
+from lapdrake.corpus.compensation import LatencyCompensatorParams, compensate_frames
 
 
 def params_for_episode(episode: Episode, **overrides) -> LatencyCompensatorParams:

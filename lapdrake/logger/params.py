@@ -10,13 +10,12 @@ them with `yaml_load_typed` (unknown keys are still rejected).
 """
 
 import dataclasses
-from pathlib import Path
 
 from pydrake.common.yaml import yaml_dump_typed
 
+from lapdrake.resources import diagram_file
 from lapdrake.yaml_io import load_frozen
 
-DIAGRAMS_DIR = Path(__file__).resolve().parents[2] / "diagrams"
 GENERATIONS = ("exvivo", "invivo")
 
 
@@ -155,7 +154,7 @@ def load_logger_params(filename=None, *, data: str | None = None, generation: st
     if generation is not None:
         if generation not in GENERATIONS:
             raise ValueError(f"unknown logger generation {generation!r}; expected one of {GENERATIONS}")
-        filename = DIAGRAMS_DIR / f"logger_{generation}.yaml"
+        filename = diagram_file(f"logger_{generation}.yaml")
     return load_frozen(LoggerParams, filename=None if data is not None else filename, data=data)
 
 

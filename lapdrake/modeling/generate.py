@@ -8,8 +8,7 @@ from pathlib import Path
 from lapdrake.modeling import appendix, fr3, instruments
 
 
-def models_dir() -> Path:
-    return Path(__file__).resolve().parents[2] / "models"
+from lapdrake.resources import models_dir
 
 
 def generate(root: Path | None = None) -> list[Path]:

@@ -7,7 +7,6 @@ plant, so that both see exactly the same kinematics.
 from __future__ import annotations
 
 import dataclasses
-from pathlib import Path
 
 import numpy as np
 from pydrake.math import RigidTransform
@@ -17,8 +16,8 @@ from pydrake.multibody.tree import Frame, ModelInstanceIndex
 
 from lapdrake.modeling import fr3
 from lapdrake.modeling.instruments import INSTRUMENTS, InstrumentGeometry
+from lapdrake.resources import model_file
 
-MODELS_DIR = Path(__file__).resolve().parents[2] / "models"
 
 
 @dataclasses.dataclass
@@ -51,8 +50,8 @@ def add_arm_with_instrument(plant: MultibodyPlant, name: str, X_WB: RigidTransfo
     """Adds model instances `{name}::fr3` welded at X_WB and `{name}::{instrument}` on its flange."""
     geometry = INSTRUMENTS[instrument]
     parser = Parser(plant, name)
-    arm = parser.AddModels(str(MODELS_DIR / "fr3" / "fr3.sdf"))[0]
-    inst = parser.AddModels(str(MODELS_DIR / "instruments" / f"{instrument}.sdf"))[0]
+    arm = parser.AddModels(str(model_file("fr3", "fr3.sdf")))[0]
+    inst = parser.AddModels(str(model_file("instruments", f"{instrument}.sdf")))[0]
     base = plant.GetFrameByName("fr3_link0", arm)
     flange = plant.GetFrameByName("fr3_flange", arm)
     plant.WeldFrames(plant.world_frame(), base, X_WB)

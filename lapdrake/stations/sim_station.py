@@ -32,7 +32,7 @@ from lapdrake import contract
 from lapdrake.modeling.appendix import tube_tet_mesh, write_vtk
 from lapdrake.modeling.tet_mesh import boundary_faces
 from lapdrake.modeling.rig import ArmHandles, add_arm_with_instrument
-from lapdrake.scenario import ArmConfig, SimStationConfig
+from lapdrake.stations.config import ArmConfig, SimStationConfig
 from lapdrake.systems.command_interpolator import CommandInterpolator
 from lapdrake.systems.endoscope_capture import EndoscopeCapture
 from lapdrake.systems.instrument_logger_model import InstrumentLoggerModel
@@ -73,6 +73,11 @@ class SimStationHandles:
     appendix: AppendixInstance
     camera_pose: RigidTransform | None
     interpolators: dict = dataclasses.field(default_factory=dict)   # arm -> CommandInterpolator
+
+
+def board_id(arm: str) -> str:
+    """The id of a simulated instrument logger board (recorded with its streams)."""
+    return f"sim_{arm}"
 
 
 def _base_pose(cfg: ArmConfig) -> RigidTransform:

@@ -1,4 +1,9 @@
-"""FR3-in-the-loop ground truth for latency identification (paper Sec. III-B, Fig. 3(a)).
+"""Latency identification as an experiment (paper Sec. III-B, Fig. 3(a)): the library behind `lapdrake identify`.
+
+The logger models and the fit live in lapdrake.logger (a sensor-model package); the experiment that
+drives a robot to produce ground truth is built here, above the systems it wires together.
+
+FR3-in-the-loop ground truth:
 
 One FR3 holding the grasper through its trocar (the left arm of `diagrams/sim.yaml`; rigid plant only, no
 tissue) tracks the swept-sine protocol in trocar coordinates through `RcmDifferentialIK` (200 Hz) and the
@@ -9,6 +14,7 @@ rides on the instrument), so the arm's own tracking lag never enters the identif
 """
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 
@@ -28,9 +34,8 @@ def fr3_protocol_timing(protocol: SweepProtocol = SweepProtocol()) -> SweepProto
 
 def _left_arm_config():
     from lapdrake.scenario import load_scenario
-    from lapdrake.logger.params import DIAGRAMS_DIR
     try:
-        return load_scenario(DIAGRAMS_DIR / "sim.yaml").station.left
+        return load_scenario().station.left
     except Exception:  # noqa: BLE001 — fall back to the dataclass defaults
         from lapdrake.scenario import ArmConfig
         return ArmConfig()
@@ -128,3 +133,46 @@ def fr3_swept_sine_ground_truth(generation: str, seed: int, protocol: SweepProto
     x = np.array(data.data().T)
     x[:, 0] = np.unwrap(x[:, 0])
     return t_truth, x[:, :4], x[:, 4]
+
+
+def identify(generation: str, truth: str = "fr3", seed: int = 0, progress: bool = True,
+             record_path: Path | None = None):
+    """Runs the protocol with the chosen ground truth; returns a LoggerIdentification."""
+    from lapdrake.logger.identification import identify_logger
+    from lapdrake.logger.protocol import SweepProtocol, protocol_segments, swept_sine_ground_truth
+
+    protocol = SweepProtocol()
+    kinematic = swept_sine_ground_truth(generation, seed, protocol)
+    _, free = protocol_segments(protocol)
+    hand_held = (*kinematic, free)
+    if truth == "kinematic":
+        ground_truth, truth_protocol = kinematic, protocol
+    else:
+        ground_truth = fr3_swept_sine_ground_truth(generation, seed, protocol, progress=progress)
+        truth_protocol = fr3_protocol_timing(protocol)
+    raw = {}
+    result = identify_logger(generation, seed, ground_truth=ground_truth, protocol=truth_protocol,
+                             truth_source=truth, endoscope_motion=hand_held, progress=progress, raw_out=raw)
+    if record_path is not None:
+        _record_session(record_path, generation, truth, seed, ground_truth, truth_protocol, raw)
+    return result
+
+
+def _record_session(path, generation, truth, seed, ground_truth, protocol, raw):
+    """The simulated session as a lab records it; its endoscope frames film the free motion."""
+    from lapdrake.logger.endoscope import simulate_endoscope_motion
+    from lapdrake.logger.params import load_logger_params
+    from lapdrake.logger.protocol import protocol_segments
+    from lapdrake.logger.sweep_recording import write_sweep_recording
+
+    params = load_logger_params(generation=generation)
+    t, coords, jaw = (np.asarray(a, float) for a in ground_truth)
+    segments, (free0, free1) = protocol_segments(protocol)
+    window = (t > free0 - 0.5) & (t < free1 + 0.5)
+    images = []
+    stamps, _, _ = simulate_endoscope_motion(t[window], coords[window], jaw[window], params.endoscope, seed + 1,
+                                             frames_out=images)
+    write_sweep_recording(path, generation=generation, arm=ARM, shaft_length_m=params.shaft_length_m,
+                          imu_mount_roll_rad=params.imu.mount_roll_rad, t=t, coords=coords, jaw=jaw, raw=raw,
+                          segments=segments, calibration_max_hz=protocol.velocity_knee_hz,
+                          free_motion_s=(free0, free1), truth_source=truth, frames=(stamps, images))
