@@ -30,12 +30,13 @@ from lapdrake import contract
 from lapdrake.builder import build_diagram
 from lapdrake.scenario import load_scenario
 from lapdrake.simulation import run_episode
+from lapdrake.stations.rig import resolve_rig
 from lapdrake.stations.sim_station import make_sim_station, set_initial_arm_positions
 
 
 def bare_plant_rtf(scenario, seed, duration_s, q0):
     builder = DiagramBuilder()
-    station, handles = make_sim_station(scenario.station, seed)
+    station, handles = make_sim_station(scenario.station, resolve_rig(scenario.rig), seed)
     builder.AddSystem(station)
     set_initial_arm_positions(handles.plant, handles.arms, q0)
     diagram = builder.Build()
@@ -72,7 +73,7 @@ def replayed_plant_rtf(scenario, seed, duration_s, q0, commands) -> float:
     from pydrake.trajectories import PiecewisePolynomial
     per_arm, (t_energy, energy) = commands
     builder = DiagramBuilder()
-    station, handles = make_sim_station(scenario.station, seed)
+    station, handles = make_sim_station(scenario.station, resolve_rig(scenario.rig), seed)
     builder.AddSystem(station)
     set_initial_arm_positions(handles.plant, handles.arms, q0)
     for arm in contract.ARMS:

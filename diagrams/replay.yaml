@@ -1,11 +1,13 @@
 # Replay of a recorded episode through the control stack (DESIGN §1): only the station differs from
-# sim.yaml. Station section: lapdrake.stations.replay_station.ReplayStationConfig (yaml_load_typed).
+# sim.yaml; the rig and the control stack come from rig_and_control.yaml. `lapdrake replay PATH`
+# fills episode_path; `--policy CKPT` sets control.driver: policy (open loop on the recorded,
+# compensated observations). The recording's generation, shaft lengths and IMU mount override the rig's.
 scenario:
-  station:
-    kind: replay
-    episode_path: ""            # an in-vivo episode folder, or an ex-vivo session folder ...
+  station: !ReplayStation
+    episode_path: ""            # an in-vivo episode folder, an ex-vivo session folder, or an .mcap ...
     episode: ""                 # ... and the clip to play (empty: its first)
-    latency_table: diagrams/latency_invivo.yaml
     video: true                 # false: black frames with the recorded stamps
     logger_buffer_s: 2.0
-  # control: the stack shared with sim.yaml (&control_stack) goes here.
+  control:
+    driver: none                # no policy: the compensated observations only
+    phase_source: oracle        # from the recording's phase labels

@@ -1,8 +1,17 @@
-"""One builder turns a scenario into a diagram: station underneath, the control stack on top.
+"""One builder turns a scenario into a diagram: the station underneath, the control stack on top.
 
-The control half (RCM differential IK per arm, safety governor per arm, energy interlock, and either
-the scripted surgeon or the learned policy through its chunk executor) is wired the same way whatever
-the station; the station supplies the contract ports of lapdrake.contract.
+`build_diagram(scenario)` is the only place a station diagram is built. It runs four named steps:
+
+1. `make_station` — the station the scenario's typed `station:` names (SimStation, ReplayStation; the
+   HardwareStation's config is read but the station is its own issue), and the rig it reports.
+2. `add_control_stack` — LatencyCompensator, RCM differential IK and safety governor per arm, the
+   energy interlock (its cutting-jaw gate reads the measured jaw from the right logger's Hall channel)
+   and the driver (the learned policy through its chunk executor, or none). It is wired through the
+   contract ports of lapdrake.contract only, so it is the same on every station.
+3. `add_simulation_only` — what only a simulator can supply: the StageMonitor (body poses, deformable
+   state), the scripted surgeon (it plans from the true appendix pose), the oracle phase. A replay's
+   recorded phase labels play the oracle's part on the ReplayStation.
+4. visualization and recording, when asked for (the deformable drawing is simulation-only too).
 """
 
 from __future__ import annotations
@@ -12,150 +21,266 @@ import dataclasses
 import numpy as np
 from pydrake.geometry import Meshcat, MeshcatVisualizer, MeshcatVisualizerParams, Rgba, Role
 from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.primitives import Adder, ConstantVectorSource, MatrixGain
+from pydrake.systems.primitives import Adder, ConstantVectorSource
 
 from lapdrake import contract
 from lapdrake.contract import ARMS
-from lapdrake.control.rcm_kinematics import RcmKinematics, solve_initial_configuration
-from lapdrake.geometry import trocar_from_tip_position, TrocarCoordinates
 from lapdrake.scenario import Scenario, ScenarioError
-from lapdrake.stations.sim_station import SUPPORT_TOP_Z, board_id, make_sim_station, set_initial_arm_positions, _base_pose
-from lapdrake.surgeon_plan import plan_appendectomy
+from lapdrake.stations.config import HardwareStation, ReplayStation, SimStation
+from lapdrake.stations.rig import Rig, resolve_rig
 from lapdrake.systems.energy_interlock import EnergyInterlock
+from lapdrake.systems.logger_jaw import LoggerJawAperture
 from lapdrake.systems.rcm_differential_ik import RcmDifferentialIK
 from lapdrake.systems.safety_governor import SafetyGovernor
-from lapdrake.systems.scripted_surgeon import ScriptedSurgeon
-from lapdrake.systems.stage_monitor import STAGES, ArmGeometry, StageMonitor, StageMonitorParams
+from lapdrake.systems.stage_monitor import STAGES
+
+# The one control-stack input that truth may feed (the oracle phase: the StageMonitor in simulation, a
+# recording's labels in replay); phase_source "manual" or "tcn" is what runs where there is no truth.
+ORACLE_PHASE_INPUT = ("phase_source", "oracle_phase")
+
+
+@dataclasses.dataclass
+class Station:
+    """The station a scenario names, as added to a builder."""
+
+    system: object                # the station system (a Diagram for the SimStation)
+    rig: Rig                      # the rig it reports (what the control stack reads)
+    sim: object = None            # SimStationHandles: the simulator's plant, appendix, ... (sim only)
+    q0: dict | None = None        # arm -> initial joint positions, where the station knows them
+
+    def ports(self) -> dict:
+        """Port name -> InputPort/OutputPort of the station system."""
+        s = self.system
+        ports = {s.get_output_port(i).get_name(): s.get_output_port(i) for i in range(s.num_output_ports())}
+        ports.update({s.get_input_port(i).get_name(): s.get_input_port(i) for i in range(s.num_input_ports())})
+        return ports
 
 
 @dataclasses.dataclass
 class BuiltDiagram:
     diagram: object
-    station: object               # SimStationHandles
-    systems: dict                 # name -> system inside the diagram
+    station: object               # SimStationHandles on the SimStation, else None
+    systems: dict                 # name -> system inside the diagram ("station" is the station system)
+    control_systems: tuple        # names of the control stack's systems (identical on every station)
+    rig: Rig
     kinematics: dict              # arm -> RcmKinematics
-    q0: dict                      # arm -> initial joint positions
+    q0: dict | None               # arm -> initial joint positions (SimStation)
     surgeon_plan: object = None
 
-    def initialize_context(self, context):
-        """Initial command states that match the initial configuration (no start-up transient)."""
-        for arm in ARMS:
-            ik = self.systems[f"{arm}_rcm_ik"]
-            ik.set_initial_command(ik.GetMyMutableContextFromRoot(context), self.q0[arm])
-            interp = self.systems[f"{arm}_command_interpolator"]
-            interp.set_initial_position(interp.GetMyMutableContextFromRoot(context), self.q0[arm])
 
-
-def initial_trocar_coordinates(scenario: Scenario, arm: str, target) -> TrocarCoordinates:
-    cfg = getattr(scenario.station, arm)
-    p_WT = np.array(cfg.trocar_xyz, float)
-    heading = float(np.arctan2(target[1] - p_WT[1], target[0] - p_WT[0]))
-    return TrocarCoordinates(cfg.initial_roll_rad, cfg.initial_depression_rad, heading, cfg.initial_depth_m)
+def make_station(builder: DiagramBuilder, scenario: Scenario, seed: int, episode=None) -> Station:
+    """Adds the station `scenario.station` names to `builder` (dispatch on its type)."""
+    config = scenario.station
+    if isinstance(config, SimStation):
+        from lapdrake.stations.sim_station import make_sim_station
+        rig = resolve_rig(scenario.rig)
+        system, handles = make_sim_station(config, rig, seed)
+        builder.AddSystem(system)
+        return Station(system=system, rig=rig, sim=handles, q0=handles.q0)
+    if isinstance(config, ReplayStation):
+        from lapdrake.stations.replay_station import make_replay_station
+        system, rig = make_replay_station(config, scenario.rig, episode)
+        system.set_name("replay_station")
+        builder.AddSystem(system)
+        return Station(system=system, rig=rig)
+    if isinstance(config, HardwareStation):
+        raise ScenarioError(
+            "scenario key `station` is a !HardwareStation, which is configured here but not built yet "
+            "(the FR3 LCM driver, BLE loggers, capture card and pedal are their own issue); use "
+            "!SimStation or !ReplayStation")
+    raise ScenarioError(f"scenario key `station` has an unknown type {type(config).__name__}")
 
 
 def build_diagram(scenario: Scenario, meshcat: Meshcat | None = None, seed: int | None = None,
-                  record_path: str | None = None) -> BuiltDiagram:
+                  record_path: str | None = None, episode=None) -> BuiltDiagram:
+    """The diagram of `scenario`: station, control stack, simulation-only systems, optional drawing and
+    recording. `episode` replays an already loaded Episode on a ReplayStation (else its episode_path)."""
     seed = scenario.seed if seed is None else seed
-    rng = np.random.default_rng(seed + 7919)
     builder = DiagramBuilder()
-    station_system, station = make_sim_station(scenario.station, seed)
-    builder.AddSystem(station_system)
-    ports = {station_system.get_output_port(i).get_name(): station_system.get_output_port(i)
-             for i in range(station_system.num_output_ports())}
-    ports.update({station_system.get_input_port(i).get_name(): station_system.get_input_port(i)
-                  for i in range(station_system.num_input_ports())})
-    plant = station.plant
-    systems = {"station": station_system}
+    station = make_station(builder, scenario, seed, episode)
+    ports = station.ports()
+    missing = [p for p in contract.station_outputs() + contract.station_inputs() if p not in ports]
+    if missing:
+        raise RuntimeError(f"{type(scenario.station).__name__} does not provide the contract ports {missing}")
+    systems = {"station": station.system}
+    control = add_control_stack(builder, scenario, station.rig, ports, systems)
+    plan = None
+    if isinstance(scenario.station, SimStation):
+        plan = add_simulation_only(builder, scenario, station, ports, systems, control, seed)
+    elif "phase_source" in systems:
+        # A labelled recording's phases stand in for the simulator's oracle (not a contract port).
+        builder.Connect(ports["oracle_phase"], systems["phase_source"].GetInputPort(ORACLE_PHASE_INPUT[1]))
+
+    if meshcat is not None:
+        if station.sim is None:
+            raise ScenarioError("Meshcat drawing of the station is simulation-only; replay draws through "
+                                "lapdrake.replay")
+        _add_visualization(builder, meshcat, station.sim, ports, systems, control["phase"],
+                           systems["energy_interlock"])
+    if record_path:
+        _add_recorder(builder, record_path, ports, systems, control,
+                      _recording_metadata(scenario, station.rig, plan, seed),
+                      scenario.station.camera.rate_hz if isinstance(scenario.station, SimStation) else 30.0)
+
+    diagram = builder.Build()
+    diagram.set_name(f"lapdrake_{type(scenario.station).__name__}")
+    return BuiltDiagram(diagram=diagram, station=station.sim, systems=systems,
+                        control_systems=tuple(control["names"]), rig=station.rig,
+                        kinematics=station.rig.kinematics, q0=station.q0, surgeon_plan=plan)
+
+
+def _add(builder, systems, names, name, system):
+    systems[name] = builder.AddNamedSystem(name, system)
+    names.append(name)
+    return systems[name]
+
+
+def add_control_stack(builder: DiagramBuilder, scenario: Scenario, rig: Rig, ports: dict, systems: dict) -> dict:
+    """The control half of DESIGN §1, wired to the station through contract ports only.
+
+    Returns the driver-facing ports: `names` (the control systems), `phase`, `energy_request`,
+    `jaw_commands` (arm -> output port), and, for a driver the stack does not contain (the scripted
+    surgeon), the inputs it must feed: `trocar_targets` (arm -> IK input), `jaw_inputs` (arm -> station
+    input), `energy_request_input`.
+    """
+    from lapdrake.latency import default_latency_table, load_latency_table
+    from lapdrake.systems.latency_compensator import LatencyCompensator, LatencyCompensatorParams
+
     control = scenario.control
-
-    # Build-time IK: initial configuration through each trocar (fails naming the arm if unreachable).
-    kinematics, q0, start = {}, {}, {}
-    site = station.appendix.point_on_axis(0.5)
+    names: list[str] = []
+    table = (load_latency_table(control.latency_table) if control.latency_table
+             else default_latency_table(rig.logger_generation))
+    compensator = _add(builder, systems, names, "latency_compensator", LatencyCompensator(
+        table, LatencyCompensatorParams(shaft_length_m=rig.shaft_lengths_m,
+                                        imu_mount_roll_rad=rig.imu_mount_roll_rad)))
+    builder.Connect(ports[contract.ENDOSCOPE_IMAGE], compensator.GetInputPort(contract.ENDOSCOPE_IMAGE))
     for arm in ARMS:
-        cfg = getattr(scenario.station, arm)
-        kin = RcmKinematics.build(arm, _base_pose(cfg), cfg.instrument, station.trocars[arm])
-        coords = initial_trocar_coordinates(scenario, arm, site)
-        q0[arm] = solve_initial_configuration(kin, coords, np.array(cfg.q_nominal), arm)
-        kinematics[arm] = kin
-        X = kin.tip_pose(q0[arm])
-        start[arm] = (X.translation(), coords.roll)
-    set_initial_arm_positions(plant, station.arms, q0)
+        builder.Connect(ports[contract.logger_port(arm)], compensator.GetInputPort(contract.logger_port(arm)))
 
-    ik_params, gov_params = control.rcm_ik, control.governor
-    one = builder.AddNamedSystem("engage", ConstantVectorSource([1.0]))
-    fresh = builder.AddNamedSystem("input_age", ConstantVectorSource([0.0]))
-    inhibit_sum = builder.AddNamedSystem("energy_inhibit_any", Adder(2, 1))
+    engage = _add(builder, systems, names, "engage", ConstantVectorSource([1.0]))
+    inhibit_sum = _add(builder, systems, names, "energy_inhibit_any", Adder(2, 1))
     for i, arm in enumerate(ARMS):
-        ik = builder.AddNamedSystem(f"{arm}_rcm_ik", RcmDifferentialIK(kinematics[arm], ik_params))
-        kin = kinematics[arm]
-        gov = builder.AddNamedSystem(f"{arm}_safety_governor", SafetyGovernor(
-            gov_params, kin.q_min, kin.q_max, conditioning=kin.inverse_condition))
+        kin = rig.kinematics[arm]
+        ik = _add(builder, systems, names, f"{arm}_rcm_ik", RcmDifferentialIK(kin, control.rcm_ik))
+        gov = _add(builder, systems, names, f"{arm}_safety_governor", SafetyGovernor(
+            control.governor, kin.q_min, kin.q_max, conditioning=kin.inverse_condition))
         builder.Connect(ports[contract.robot_state_port(arm)], ik.GetInputPort("robot_state"))
         builder.Connect(ports[contract.robot_state_port(arm)], gov.GetInputPort("robot_state"))
         builder.Connect(ik.GetOutputPort("position_command"), gov.GetInputPort("position_command_in"))
         builder.Connect(ik.GetOutputPort("rcm_error"), gov.GetInputPort("rcm_error"))
-        builder.Connect(one.get_output_port(), gov.GetInputPort("engage"))
-        if control.driver == "scripted":
-            builder.Connect(fresh.get_output_port(), gov.GetInputPort("input_age_s"))
+        builder.Connect(engage.get_output_port(), gov.GetInputPort("engage"))
         builder.Connect(gov.GetOutputPort("position_command"), ports[contract.position_command_port(arm)])
         builder.Connect(gov.GetOutputPort("energy_inhibit"), inhibit_sum.get_input_port(i))
-        systems[f"{arm}_rcm_ik"] = ik
-        systems[f"{arm}_safety_governor"] = gov
-        systems[f"{arm}_command_interpolator"] = station.interpolators[arm]
 
-    ic = control.operator
-    interlock = builder.AddNamedSystem("energy_interlock", EnergyInterlock(control.interlock))
-    jaw_select = builder.AddNamedSystem("cutting_jaw_aperture", MatrixGain(np.array([[0, 0, 0, 0, 1.0]])))
-    builder.Connect(ports["right_instrument_state"], jaw_select.get_input_port())
-    builder.Connect(jaw_select.get_output_port(), interlock.GetInputPort("cutting_jaw_aperture"))
-    armed = builder.AddNamedSystem("armed", ConstantVectorSource([1.0 if ic.armed else 0.0]))
-    operator = builder.AddNamedSystem("operator_enable", ConstantVectorSource([1.0 if ic.operator_enable else 0.0]))
-    builder.Connect(armed.get_output_port(), interlock.GetInputPort("armed"))
-    builder.Connect(operator.get_output_port(), interlock.GetInputPort("operator_enable"))
+    interlock = _add(builder, systems, names, "energy_interlock", EnergyInterlock(control.interlock))
+    # The cutting instrument is the right arm's (contract.ARMS); its jaw as the logger measures it.
+    jaw = _add(builder, systems, names, "cutting_jaw_measured", LoggerJawAperture())
+    builder.Connect(ports[contract.logger_port("right")], jaw.get_input_port())
+    builder.Connect(jaw.get_output_port(), interlock.GetInputPort("cutting_jaw_aperture"))
+    builder.Connect(ports[contract.ARMED], interlock.GetInputPort("armed"))
+    builder.Connect(ports[contract.OPERATOR_ENABLE], interlock.GetInputPort("operator_enable"))
     builder.Connect(inhibit_sum.get_output_port(), interlock.GetInputPort("stale"))
     builder.Connect(interlock.GetOutputPort("energy_command"), ports[contract.ENERGY_COMMAND])
-    systems["energy_interlock"] = interlock
 
-    plan = None
-    if control.driver == "scripted":
-        plan = plan_appendectomy(station.appendix, station.trocars, start, control.surgeon,
-                                 scenario.duration_s, rng,
-                                 {arm: station.arms[arm].geometry.jaw_length_m / 2 for arm in ARMS},
-                                 bed_z=SUPPORT_TOP_Z)
-        driver = builder.AddNamedSystem("scripted_surgeon", ScriptedSurgeon(plan))
+    out = {"names": names}
+    if control.driver == "policy":
+        out.update(_add_policy_driver(builder, scenario, rig, ports, systems, names))
         for arm in ARMS:
-            builder.Connect(driver.GetOutputPort(f"{arm}_trocar_target"),
-                            systems[f"{arm}_rcm_ik"].GetInputPort("trocar_target"))
-            builder.Connect(driver.GetOutputPort(f"{arm}_jaw_command"), ports[contract.jaw_command_port(arm)])
-        builder.Connect(driver.GetOutputPort("energy_request"), interlock.GetInputPort("energy_request"))
-        systems["driver"] = driver
-        energy_request_port = driver.GetOutputPort("energy_request")
-        jaw_command_ports = {arm: driver.GetOutputPort(f"{arm}_jaw_command") for arm in ARMS}
-        phase_port = driver.GetOutputPort("phase")
+            builder.Connect(compensator.GetOutputPort("newest_sample_age_s"),
+                            systems[f"{arm}_safety_governor"].GetInputPort("input_age_s"))
     else:
-        policy = _add_policy_driver(builder, scenario, station, ports, systems, interlock)
-        energy_request_port = policy["energy_request"]
-        jaw_command_ports = policy["jaw_commands"]
-        phase_port = policy["phase"]
-        builder.Connect(policy["input_age"], systems["left_safety_governor"].GetInputPort("input_age_s"))
-        builder.Connect(policy["input_age"], systems["right_safety_governor"].GetInputPort("input_age_s"))
+        # The scripted surgeon reads no sensor, and "none" commands nothing: their input is never stale.
+        fresh = _add(builder, systems, names, "input_age", ConstantVectorSource([0.0]))
+        for arm in ARMS:
+            builder.Connect(fresh.get_output_port(), systems[f"{arm}_safety_governor"].GetInputPort("input_age_s"))
+        if control.driver == "none":
+            out.update(_add_no_driver(builder, ports, systems, names))
+        else:
+            out.update(trocar_targets={arm: systems[f"{arm}_rcm_ik"].GetInputPort("trocar_target") for arm in ARMS},
+                       jaw_inputs={arm: ports[contract.jaw_command_port(arm)] for arm in ARMS},
+                       energy_request_input=interlock.GetInputPort("energy_request"))
+    if "energy_request" in out:
+        builder.Connect(out["energy_request"], interlock.GetInputPort("energy_request"))
+    return out
 
-    # Evaluation: the simulator protocol's stages.
+
+def _add_no_driver(builder, ports, systems, names) -> dict:
+    """control.driver "none": the arms hold (the IK has no target), jaws open, no energy request."""
+    request = _add(builder, systems, names, "no_energy_request", ConstantVectorSource([0.0]))
+    jaw = _add(builder, systems, names, "jaws_open", ConstantVectorSource([1.0]))
+    phase = _add(builder, systems, names, "no_phase", ConstantVectorSource(np.zeros(3)))
+    for arm in ARMS:
+        builder.Connect(jaw.get_output_port(), ports[contract.jaw_command_port(arm)])
+    return {"energy_request": request.get_output_port(), "phase": phase.get_output_port(),
+            "jaw_commands": {arm: jaw.get_output_port() for arm in ARMS}}
+
+
+def _add_policy_driver(builder, scenario, rig: Rig, ports, systems, names) -> dict:
+    """PhaseSource → PolicySystem (on the compensated observation) → ChunkExecutor → IK targets."""
+    from lapdrake.systems.chunk_executor import ChunkExecutor, tip_pose_port
+    from lapdrake.systems.phase_source import PhaseSource
+    from lapdrake.systems.policy_system import PolicySystem
+
+    control = scenario.control
+    if control.policy_num_threads > 0:
+        import torch
+        torch.set_num_threads(control.policy_num_threads)
+    compensator = systems["latency_compensator"]
+    phase = _add(builder, systems, names, "phase_source", PhaseSource(control.phase_source))
+    policy = _add(builder, systems, names, "policy", PolicySystem(
+        control.policy_checkpoint, period_s=control.policy_period_s, synchronous=control.policy_synchronous,
+        seed=scenario.seed))
+    builder.Connect(compensator.GetOutputPort("observation"), policy.GetInputPort("observation"))
+    builder.Connect(ports[contract.ENDOSCOPE_IMAGE], policy.GetInputPort(contract.ENDOSCOPE_IMAGE))
+    builder.Connect(phase.GetOutputPort("phase"), policy.GetInputPort("phase"))
+    if control.phase_source == "tcn":
+        from lapdrake.systems.phase_predictor import PhasePredictorSystem
+        if not control.phase_checkpoint:
+            raise ScenarioError("control.phase_checkpoint: phase_source 'tcn' needs a phase predictor "
+                                "checkpoint (lapdrake train-phase)")
+        predictor = _add(builder, systems, names, "phase_predictor", PhasePredictorSystem(control.phase_checkpoint))
+        builder.Connect(ports[contract.ENDOSCOPE_IMAGE], predictor.GetInputPort(contract.ENDOSCOPE_IMAGE))
+        builder.Connect(predictor.GetOutputPort("predicted_phase"), phase.GetInputPort("predicted_phase"))
+    executor = _add(builder, systems, names, "chunk_executor", ChunkExecutor(control.executor, rig.trocars))
+    builder.Connect(policy.GetOutputPort("action_chunk"), executor.GetInputPort("action_chunk"))
+    jaw_commands = {}
+    for arm in ARMS:
+        ik = systems[f"{arm}_rcm_ik"]
+        builder.Connect(ik.GetOutputPort("tip_pose"), executor.GetInputPort(tip_pose_port(arm)))
+        builder.Connect(executor.GetOutputPort(f"{arm}_trocar_target"), ik.GetInputPort("trocar_target"))
+        builder.Connect(executor.GetOutputPort(f"{arm}_jaw_command"), ports[contract.jaw_command_port(arm)])
+        jaw_commands[arm] = executor.GetOutputPort(f"{arm}_jaw_command")
+    systems["driver"] = policy
+    return {"energy_request": executor.GetOutputPort("energy_request"), "jaw_commands": jaw_commands,
+            "phase": phase.GetOutputPort("phase")}
+
+
+def add_simulation_only(builder: DiagramBuilder, scenario: Scenario, station: Station, ports: dict,
+                        systems: dict, control: dict, seed: int):
+    """What only a simulator can supply, reading the SimStation's sim-only ports (contract.SIM_ONLY_OUTPUTS):
+    the StageMonitor (the protocol's stages, the oracle phase), and the scripted surgeon when it drives
+    (it plans from the true appendix pose and start tips). Returns the surgeon's plan or None."""
+    from lapdrake.surgeon_plan import plan_appendectomy
+    from lapdrake.stations.sim_station import SUPPORT_TOP_Z
+    from lapdrake.systems.scripted_surgeon import ScriptedSurgeon
+    from lapdrake.systems.stage_monitor import ArmGeometry, StageMonitor, StageMonitorParams
+
+    sim, rig, cfg = station.sim, station.rig, scenario.control
     arm_geometry = {}
     for arm in ARMS:
-        h = station.arms[arm]
+        h = sim.arms[arm]
         g = h.geometry
         arm_geometry[arm] = ArmGeometry(
             tip_body_index=int(h.tip_frame.body().index()), X_BE=h.tip_frame.GetFixedPoseInBodyFrame(),
-            p_WT=station.trocars[arm], max_half_opening_m=g.max_half_opening_m,
+            p_WT=sim.trocars[arm], max_half_opening_m=g.max_half_opening_m,
             jaw_thickness_m=g.jaw_thickness_m, jaw_width_m=g.jaw_width_m, jaw_length_m=g.jaw_length_m)
-    ref = plant.deformable_model().GetReferencePositions(station.appendix.body_id).reshape(-1, 3)
-    fraction = (ref - station.appendix.X_WA.translation()) @ station.appendix.axis_W / station.appendix.length_m
-    cut_fraction = control.surgeon.cut_fraction
-    cut_site = np.flatnonzero(np.abs(fraction - cut_fraction) <= np.abs(fraction - cut_fraction).min() + 1e-9)
+    ref = sim.plant.deformable_model().GetReferencePositions(sim.appendix.body_id).reshape(-1, 3)
+    fraction = (ref - sim.appendix.X_WA.translation()) @ sim.appendix.axis_W / sim.appendix.length_m
+    cut = cfg.surgeon.cut_fraction
+    cut_site = np.flatnonzero(np.abs(fraction - cut) <= np.abs(fraction - cut).min() + 1e-9)
     monitor = builder.AddNamedSystem("stage_monitor", StageMonitor(
-        StageMonitorParams(trocar_violation_m=control.trocar_violation_m), arm_geometry,
-        station.appendix.geometry_id, ref, cut_site, tets=station.appendix.tets))
+        StageMonitorParams(trocar_violation_m=cfg.trocar_violation_m), arm_geometry,
+        sim.appendix.geometry_id, ref, cut_site, tets=sim.appendix.tets))
     builder.Connect(ports["body_poses"], monitor.GetInputPort("body_poses"))
     builder.Connect(ports["deformable_configuration"], monitor.GetInputPort("deformable_configuration"))
     for arm in ARMS:
@@ -163,22 +288,34 @@ def build_diagram(scenario: Scenario, meshcat: Meshcat | None = None, seed: int 
     builder.Connect(ports["energy_state"], monitor.GetInputPort("energy_state"))
     systems["stage_monitor"] = monitor
     if "phase_source" in systems:
-        builder.Connect(monitor.GetOutputPort("oracle_phase"), systems["phase_source"].GetInputPort("oracle_phase"))
+        builder.Connect(monitor.GetOutputPort("oracle_phase"), systems["phase_source"].GetInputPort(ORACLE_PHASE_INPUT[1]))
 
-    if meshcat is not None:
-        _add_visualization(builder, meshcat, station, ports, systems, phase_port, interlock)
+    if cfg.driver != "scripted":
+        return None
+    start = {}
+    for arm in ARMS:
+        X = rig.kinematics[arm].tip_pose(station.q0[arm])
+        start[arm] = (X.translation(), _initial_roll(scenario, arm))
+    rng = np.random.default_rng(seed + 7919)
+    plan = plan_appendectomy(sim.appendix, sim.trocars, start, cfg.surgeon, scenario.duration_s, rng,
+                             {arm: sim.arms[arm].geometry.jaw_length_m / 2 for arm in ARMS},
+                             bed_z=SUPPORT_TOP_Z)
+    driver = builder.AddNamedSystem("scripted_surgeon", ScriptedSurgeon(plan))
+    for arm in ARMS:
+        builder.Connect(driver.GetOutputPort(f"{arm}_trocar_target"), control["trocar_targets"][arm])
+        builder.Connect(driver.GetOutputPort(f"{arm}_jaw_command"), control["jaw_inputs"][arm])
+    builder.Connect(driver.GetOutputPort("energy_request"), control["energy_request_input"])
+    systems["driver"] = driver
+    control.update(energy_request=driver.GetOutputPort("energy_request"), phase=driver.GetOutputPort("phase"),
+                   jaw_commands={arm: driver.GetOutputPort(f"{arm}_jaw_command") for arm in ARMS})
+    return plan
 
-    if record_path:
-        _add_recorder(builder, record_path, ports, systems, interlock, energy_request_port, jaw_command_ports,
-                      _recording_metadata(scenario, station, plan, seed), scenario.station.camera.rate_hz)
 
-    diagram = builder.Build()
-    diagram.set_name("lapdrake_sim")
-    return BuiltDiagram(diagram=diagram, station=station, systems=systems, kinematics=kinematics, q0=q0,
-                        surgeon_plan=plan)
+def _initial_roll(scenario: Scenario, arm: str) -> float:
+    return float(getattr(scenario.station, arm).initial_roll_rad)
 
 
-def _add_visualization(builder, meshcat, station, ports, systems, phase_port, interlock):
+def _add_visualization(builder, meshcat, sim, ports, systems, phase_port, interlock):
     from lapdrake.systems.deformable_visualizer import DeformableVisualizer
     from lapdrake.systems.status_display import StatusDisplay
     # Look at the operative field from behind the arms, as the surgeon at the console would.
@@ -186,7 +323,7 @@ def _add_visualization(builder, meshcat, station, ports, systems, phase_port, in
     MeshcatVisualizer.AddToBuilder(builder, ports["query_object"], meshcat,
                                    MeshcatVisualizerParams(role=Role.kIllustration, prefix="scene"))
     deformable = builder.AddNamedSystem("deformable_visualizer", DeformableVisualizer(
-        meshcat, station.plant, station.appendix.body_id, faces=station.appendix.surface_faces,
+        meshcat, sim.plant, sim.appendix.body_id, faces=sim.appendix.surface_faces,
         prefix="scene/appendix", rgba=Rgba(1.0, 0.72, 0.58, 1.0)))
     builder.Connect(ports["deformable_configuration"], deformable.get_input_port())
     status = builder.AddNamedSystem("status_display", StatusDisplay(meshcat, stage_names=STAGES))
@@ -198,22 +335,20 @@ def _add_visualization(builder, meshcat, station, ports, systems, phase_port, in
     systems["status_display"] = status
 
 
-def _recording_metadata(scenario, station, plan, seed) -> dict:
+def _recording_metadata(scenario, rig: Rig, plan, seed) -> dict:
     """The `lapdrake.episode` record that makes a recording replayable (lapdrake.corpus.mcap_episode)."""
     from lapdrake.corpus.mcap_episode import episode_metadata
-    from lapdrake.logger.params import load_logger_params
-    generation = scenario.station.logger_generation
     return episode_metadata({
-        "name": f"sim_seed{seed}", "generation": generation,
-        "shaft_length_m": {arm: float(station.arms[arm].geometry.board_to_tip_m) for arm in ARMS},
-        "imu_mount_roll_rad": float(load_logger_params(generation=generation).imu.mount_roll_rad),
-        "board_ids": {arm: board_id(arm) for arm in ARMS},
+        "name": f"sim_seed{seed}", "generation": rig.logger_generation,
+        "shaft_length_m": {arm: float(rig.arms[arm].shaft_length_m) for arm in ARMS},
+        "imu_mount_roll_rad": float(rig.imu_mount_roll_rad),
+        "board_ids": {arm: rig.arms[arm].board_id for arm in ARMS},
         "phase_boundaries_s": None if plan is None else [float(b) for b in plan.phase_boundaries_s]})
 
 
-def _add_recorder(builder, record_path, ports, systems, interlock, energy_request_port, jaw_command_ports,
-                  metadata, camera_rate_hz):
+def _add_recorder(builder, record_path, ports, systems, control, metadata, camera_rate_hz):
     from lapdrake.systems.mcap_recorder import McapRecorder, tip_pose_port
+    interlock = systems["energy_interlock"]
     # Twice the camera rate, so that every frame is recorded once even where delivery jitters.
     recorder = builder.AddNamedSystem("mcap_recorder", McapRecorder(
         record_path, stage_names=STAGES, image_period_s=0.5 / camera_rate_hz, episode_metadata=metadata))
@@ -223,70 +358,14 @@ def _add_recorder(builder, record_path, ports, systems, interlock, energy_reques
         builder.Connect(systems[f"{arm}_rcm_ik"].GetOutputPort("tip_pose"), recorder.GetInputPort(tip_pose_port(arm)))
         builder.Connect(systems[f"{arm}_safety_governor"].GetOutputPort("position_command"),
                         recorder.GetInputPort(contract.position_command_port(arm)))
-        if f"{arm}_logger" in ports:
-            builder.Connect(ports[contract.logger_port(arm)], recorder.GetInputPort(contract.logger_port(arm)))
+        builder.Connect(ports[contract.logger_port(arm)], recorder.GetInputPort(contract.logger_port(arm)))
+        builder.Connect(control["jaw_commands"][arm], recorder.GetInputPort(contract.jaw_command_port(arm)))
     builder.Connect(interlock.GetOutputPort("energy_command"), recorder.GetInputPort(contract.ENERGY_COMMAND))
     builder.Connect(interlock.GetOutputPort("decision"), recorder.GetInputPort("energy_decision"))
-    builder.Connect(energy_request_port, recorder.GetInputPort("energy_request"))
-    for arm in ARMS:
-        builder.Connect(jaw_command_ports[arm], recorder.GetInputPort(contract.jaw_command_port(arm)))
-    builder.Connect(systems["stage_monitor"].GetOutputPort("stages"), recorder.GetInputPort("stages"))
-    if contract.ENDOSCOPE_IMAGE in ports:
-        builder.Connect(ports[contract.ENDOSCOPE_IMAGE], recorder.GetInputPort(contract.ENDOSCOPE_IMAGE))
-    if contract.PEDAL in ports:
-        builder.Connect(ports[contract.PEDAL], recorder.GetInputPort(contract.PEDAL))
+    builder.Connect(control["energy_request"], recorder.GetInputPort("energy_request"))
+    if "stage_monitor" in systems:
+        builder.Connect(systems["stage_monitor"].GetOutputPort("stages"), recorder.GetInputPort("stages"))
+    builder.Connect(ports[contract.ENDOSCOPE_IMAGE], recorder.GetInputPort(contract.ENDOSCOPE_IMAGE))
+    builder.Connect(ports[contract.PEDAL], recorder.GetInputPort(contract.PEDAL))
     systems["mcap_recorder"] = recorder
 
-
-def _add_policy_driver(builder, scenario, station, ports, systems, interlock) -> dict:
-    """LatencyCompensator → PolicySystem → ChunkExecutor, the same path on every station (DESIGN §1)."""
-    from lapdrake.latency import default_latency_table, load_latency_table
-    from lapdrake.systems.chunk_executor import ChunkExecutor, tip_pose_port
-    from lapdrake.systems.latency_compensator import LatencyCompensator, LatencyCompensatorParams
-    from lapdrake.systems.phase_source import PhaseSource
-    from lapdrake.systems.policy_system import PolicySystem
-
-    control = scenario.control
-    if control.policy_num_threads > 0:
-        import torch
-        torch.set_num_threads(control.policy_num_threads)
-    generation = scenario.station.logger_generation
-    table = load_latency_table(control.latency_table) if control.latency_table else default_latency_table(generation)
-    shaft = tuple(station.arms[arm].geometry.board_to_tip_m for arm in ARMS)
-    compensator = builder.AddNamedSystem("latency_compensator", LatencyCompensator(
-        table, LatencyCompensatorParams(shaft_length_m=shaft,
-                                        imu_mount_roll_rad=np.pi if generation == "exvivo" else 0.0)))
-    builder.Connect(ports[contract.ENDOSCOPE_IMAGE], compensator.GetInputPort(contract.ENDOSCOPE_IMAGE))
-    for arm in ARMS:
-        builder.Connect(ports[contract.logger_port(arm)], compensator.GetInputPort(contract.logger_port(arm)))
-    phase = builder.AddNamedSystem("phase_source", PhaseSource(control.phase_source))
-    systems["phase_source"] = phase
-    policy = builder.AddNamedSystem("policy", PolicySystem(
-        control.policy_checkpoint, period_s=control.policy_period_s, synchronous=control.policy_synchronous,
-        seed=scenario.seed))
-    builder.Connect(compensator.GetOutputPort("observation"), policy.GetInputPort("observation"))
-    builder.Connect(ports[contract.ENDOSCOPE_IMAGE], policy.GetInputPort(contract.ENDOSCOPE_IMAGE))
-    builder.Connect(phase.GetOutputPort("phase"), policy.GetInputPort("phase"))
-    if control.phase_source == "tcn":
-        from lapdrake.systems.phase_predictor import PhasePredictorSystem
-        if not control.phase_checkpoint:
-            raise ScenarioError("control.phase_checkpoint: phase_source 'tcn' needs a phase predictor "
-                                "checkpoint (lapdrake train-phase)")
-        predictor = builder.AddNamedSystem("phase_predictor", PhasePredictorSystem(control.phase_checkpoint))
-        builder.Connect(ports[contract.ENDOSCOPE_IMAGE], predictor.GetInputPort(contract.ENDOSCOPE_IMAGE))
-        builder.Connect(predictor.GetOutputPort("predicted_phase"), phase.GetInputPort("predicted_phase"))
-        systems["phase_predictor"] = predictor
-    executor = builder.AddNamedSystem("chunk_executor", ChunkExecutor(control.executor, station.trocars))
-    builder.Connect(policy.GetOutputPort("action_chunk"), executor.GetInputPort("action_chunk"))
-    jaw_commands = {}
-    for arm in ARMS:
-        ik = systems[f"{arm}_rcm_ik"]
-        builder.Connect(ik.GetOutputPort("tip_pose"), executor.GetInputPort(tip_pose_port(arm)))
-        builder.Connect(executor.GetOutputPort(f"{arm}_trocar_target"), ik.GetInputPort("trocar_target"))
-        builder.Connect(executor.GetOutputPort(f"{arm}_jaw_command"), ports[contract.jaw_command_port(arm)])
-        jaw_commands[arm] = executor.GetOutputPort(f"{arm}_jaw_command")
-    builder.Connect(executor.GetOutputPort("energy_request"), interlock.GetInputPort("energy_request"))
-    systems.update(latency_compensator=compensator, policy=policy, chunk_executor=executor, driver=policy)
-    return {"energy_request": executor.GetOutputPort("energy_request"), "jaw_commands": jaw_commands,
-            "phase": phase.GetOutputPort("phase"),
-            "input_age": compensator.GetOutputPort("newest_sample_age_s")}

@@ -14,8 +14,10 @@ import numpy as np
 ARMS = ("left", "right")  # left = grasper, right = cutting instrument / dissector.
 
 # Station outputs.
-ENDOSCOPE_IMAGE = "endoscope_image"  # AbstractValue[TimestampedImage]
+ENDOSCOPE_IMAGE = "endoscope_image"  # AbstractValue[TimestampedImage]; black frames when there is no camera
 PEDAL = "pedal"  # AbstractValue[TimestampedPedal]
+ARMED = "armed"  # BasicVector(1): 1 = the energy source is armed (the console's key switch)
+OPERATOR_ENABLE = "operator_enable"  # BasicVector(1): 1 = the operator's dead-man switch is held
 
 
 def logger_port(arm: str) -> str:
@@ -42,6 +44,24 @@ def jaw_command_port(arm: str) -> str:
 ENERGY_COMMAND = "energy_command"  # BasicVector(1): 1 = energise, already through the interlock.
 
 NUM_JOINTS = 7
+
+
+def station_outputs() -> tuple[str, ...]:
+    """Every output port a station must provide, on every configuration: the closed contract."""
+    return ((ENDOSCOPE_IMAGE,) + tuple(logger_port(arm) for arm in ARMS)
+            + tuple(robot_state_port(arm) for arm in ARMS) + (PEDAL, ARMED, OPERATOR_ENABLE))
+
+
+def station_inputs() -> tuple[str, ...]:
+    """Every input port a station must accept."""
+    return (tuple(position_command_port(arm) for arm in ARMS) + tuple(jaw_command_port(arm) for arm in ARMS)
+            + (ENERGY_COMMAND,))
+
+
+# Outputs only a simulator has (ground truth). Only the simulation-only systems (evaluation, the
+# scripted surgeon, drawing) read them; no system of the control stack is wired to them.
+SIM_ONLY_OUTPUTS = ("body_poses", "deformable_configuration", "query_object", "left_instrument_state",
+                    "right_instrument_state", "energy_state")
 
 # Surgical phases, in the fixed order they occur (DESIGN §5). The ordinal is the index.
 PHASES = ("grasp_approach", "lift", "cut_approach", "cut")

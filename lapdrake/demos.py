@@ -62,7 +62,7 @@ from lapdrake.corpus.episode import Episode
 from lapdrake.corpus.video import write_mp4
 from lapdrake.logger.params import LoggerParams, load_logger_params
 from lapdrake.scenario import Scenario
-from lapdrake.stations.sim_station import board_id
+from lapdrake.stations.rig import sim_board_id as board_id
 
 LAYOUTS = ("exvivo", "invivo")
 # The IMU mount roll each layout's reader assumes (it is not stored in the files).
@@ -161,7 +161,7 @@ def _station_scenario(scenario: Scenario, layout: str, duration_s: float | None)
     if layout not in LAYOUTS:
         raise ValueError(f"unknown layout {layout!r}; expected one of {LAYOUTS}")
     s = copy.deepcopy(scenario)
-    s.station.logger_generation = layout
+    s.rig.logger_generation = layout
     if duration_s is not None:
         s.duration_s = float(duration_s)
     if layout == "exvivo" and not s.station.camera.enabled:
@@ -186,7 +186,6 @@ def record_demo(scenario: Scenario, seed: int, layout: str, duration_s: float | 
     station, diagram = built.systems["station"], built.diagram
     simulator = Simulator(diagram)
     context = simulator.get_mutable_context()
-    built.initialize_context(context)
     station_context = station.GetMyContextFromRoot(context)
     monitor = built.systems["stage_monitor"]
     monitor_context = monitor.GetMyContextFromRoot(context)

@@ -33,12 +33,10 @@ def fr3_protocol_timing(protocol: SweepProtocol = SweepProtocol()) -> SweepProto
 
 
 def _left_arm_config():
+    """The left arm of the default scenario: its rig entry and its SimStation start."""
     from lapdrake.scenario import load_scenario
-    try:
-        return load_scenario().station.left
-    except Exception:  # noqa: BLE001 — fall back to the dataclass defaults
-        from lapdrake.scenario import ArmConfig
-        return ArmConfig()
+    scenario = load_scenario()
+    return scenario.rig.left, scenario.station.left
 
 
 def fr3_swept_sine_ground_truth(generation: str, seed: int, protocol: SweepProtocol = SweepProtocol(),
@@ -57,18 +55,18 @@ def fr3_swept_sine_ground_truth(generation: str, seed: int, protocol: SweepProto
     from lapdrake.control.rcm_kinematics import RcmKinematics, solve_initial_configuration
     from lapdrake.geometry import TrocarCoordinates
     from lapdrake.modeling.rig import add_arm_with_instrument
-    from lapdrake.scenario import SimStationConfig
+    from lapdrake.stations.config import SimStation
     from lapdrake.systems.command_interpolator import CommandInterpolator
     from lapdrake.systems.instrument_state_sensor import InstrumentStateSensor
     from lapdrake.systems.rcm_differential_ik import RcmDifferentialIK, RcmIkParams
 
-    cfg = _left_arm_config()
-    station = SimStationConfig()
+    cfg, start = _left_arm_config()
+    station = SimStation()
     p_WT = np.array(cfg.trocar_xyz, float)
     X_WB = RigidTransform(RollPitchYaw(0, 0, cfg.base_yaw_rad), np.array(cfg.base_xyz, float))
     # Heading toward the appendix (the world origin), as the station sets it.
     heading0 = float(np.arctan2(-p_WT[1], -p_WT[0]))
-    nominal = (0.0, cfg.initial_depression_rad, heading0, cfg.initial_depth_m, 0.5)
+    nominal = (0.0, start.initial_depression_rad, heading0, start.initial_depth_m, 0.5)
     # The sweep starts after 0.2 s: an arm left at rest for ~0.6 s from the start made SAP fail to
     # converge (pydrake 1.51.1, no contact involved); moving early avoids that.
     protocol = dataclasses.replace(fr3_protocol_timing(protocol), nominal=nominal)
@@ -92,7 +90,7 @@ def fr3_swept_sine_ground_truth(generation: str, seed: int, protocol: SweepProto
         plant.get_joint_actuator(index).set_controller_gains(PdControllerGains(p=station.jaw_kp,
                                                                                d=station.jaw_kd))
     kin = RcmKinematics.build(ARM, X_WB, cfg.instrument, p_WT)
-    q0 = solve_initial_configuration(kin, TrocarCoordinates(*x_cmd[0, :4]), cfg.q_nominal, ARM)
+    q0 = solve_initial_configuration(kin, TrocarCoordinates(*x_cmd[0, :4]), start.q_nominal, ARM)
     plant.SetDefaultPositions(h.arm, q0)
     half = h.geometry.max_half_opening_m
     plant.SetDefaultPositions(h.instrument, [half * x_cmd[0, 4]] * 2)

@@ -1,53 +1,48 @@
 """Scenario files (`diagrams/*.yaml`) loaded into typed dataclasses, Drake's hardware_sim idiom.
 
-`yaml_load_typed` rejects unknown keys and wrong types; `validate_scenario` then checks physical ranges
-and names the offending key (e.g. `station.appendix.youngs_modulus_pa`).
-"""
+A scenario is `rig:` (what every station shares), `station:` (a tagged union: `!SimStation`,
+`!ReplayStation` or `!HardwareStation`, lapdrake.stations.config), `control:` (the control stack),
+`duration_s` and `seed`. The rig and the control stack are written once, in
+`diagrams/rig_and_control.yaml`; every scenario file starts from them and gives its station and any
+overrides, so "the control half is identical on every station" is visible in one file.
 
+`yaml_load_typed` rejects unknown keys and wrong types; `load_scenario` first names the full key of any
+such mistake (e.g. `station.appendix.youngs_modulus_pa`), and `validate_scenario` checks physical ranges.
+"""
 
 import dataclasses
 import math
-from pathlib import Path
-
 import typing
+from pathlib import Path
 
 import yaml
 from pydrake.common.yaml import yaml_load_typed
 
+from lapdrake.resources import diagram_file
+from lapdrake.stations.config import (AppendixConfig, ArmRig, CameraConfig, HardwareStation,  # noqa: F401
+                                      OperatorConfig, RandomizationConfig, ReplayStation, RigConfig,
+                                      SimArm, SimStation, StationConfig)
+from lapdrake.stations.rig import ScenarioError
+from lapdrake.surgeon_plan import SurgeonConfig
 from lapdrake.systems.chunk_executor import ChunkExecutorParams
 from lapdrake.systems.energy_interlock import EnergyInterlockParams
 from lapdrake.systems.rcm_differential_ik import RcmIkParams
 from lapdrake.systems.safety_governor import SafetyGovernorParams
 
-from lapdrake.resources import diagram_file
-from lapdrake.stations.config import (AppendixConfig, ArmConfig, CameraConfig, RandomizationConfig,  # noqa: F401
-                                      SimStationConfig)
-from lapdrake.surgeon_plan import SurgeonConfig
-
 DEFAULT_SCENARIO = diagram_file("sim.yaml")
-
-
-class ScenarioError(ValueError):
-    """A scenario value is missing, of the wrong type, or physically out of range."""
-
-
-@dataclasses.dataclass
-class OperatorConfig:
-    """The energy interlock's armed state and operator dead-man switch (fixed in simulation)."""
-
-    armed: bool = True
-    operator_enable: bool = True
+SHARED_SCENARIO = diagram_file("rig_and_control.yaml")
+DRIVERS = ("scripted", "policy", "none")
 
 
 @dataclasses.dataclass
 class ControlConfig:
-    driver: str = "scripted"          # "scripted" | "policy"
+    # "scripted" (the simulator's scripted surgeon: SimStation only), "policy", or "none" (the arms hold).
+    driver: str = "scripted"
     policy_checkpoint: str = ""
     phase_source: str = "oracle"      # "oracle" | "manual" | "tcn"
     rcm_ik: RcmIkParams = dataclasses.field(default_factory=RcmIkParams)
     governor: SafetyGovernorParams = dataclasses.field(default_factory=SafetyGovernorParams)
     interlock: EnergyInterlockParams = dataclasses.field(default_factory=EnergyInterlockParams)
-    operator: OperatorConfig = dataclasses.field(default_factory=OperatorConfig)
     surgeon: SurgeonConfig = dataclasses.field(default_factory=SurgeonConfig)
     trocar_violation_m: float = 0.010
     # Policy driver (DESIGN §5): compensator latency table ("" = diagrams/latency_{generation}.yaml),
@@ -64,13 +59,14 @@ class ControlConfig:
 
 @dataclasses.dataclass
 class Scenario:
-    station: SimStationConfig = dataclasses.field(default_factory=SimStationConfig)
+    rig: RigConfig = dataclasses.field(default_factory=RigConfig)
+    station: StationConfig = dataclasses.field(default_factory=SimStation)
     control: ControlConfig = dataclasses.field(default_factory=ControlConfig)
     duration_s: float = 15.0
     seed: int = 0
 
 
-# key path -> (min, max) for physical values.
+# key path -> (min, max) for physical values; a `station.` key applies to the station types that have it.
 _RANGES = {
     "station.time_step_s": (1e-4, 2e-3),
     "station.command_period_s": (1e-4, 0.05),
@@ -85,6 +81,7 @@ _RANGES = {
     "station.appendix.layers": (2, 40),
     "station.camera.rate_hz": (1.0, 120.0),
     "station.camera.capture_latency_ms": (0.0, 500.0),
+    "station.logger_buffer_s": (0.1, 60.0),
     "control.rcm_ik.period_s": (1e-4, 0.01),
     "control.rcm_ik.max_tip_speed_m_s": (0.001, 0.5),
     "control.governor.abort_rcm_error_m": (1e-4, 0.05),
@@ -95,77 +92,142 @@ _RANGES = {
 }
 _CHOICES = {
     "station.contact_approximation": ("sap", "lagged", "similar"),
-    "station.logger_generation": ("exvivo", "invivo"),
-    "station.left.instrument": ("grasper", "dissector"),
-    "station.right.instrument": ("grasper", "dissector"),
-    "control.driver": ("scripted", "policy"),
+    "rig.logger_generation": ("exvivo", "invivo"),
+    "rig.left.instrument": ("grasper", "dissector"),
+    "rig.right.instrument": ("grasper", "dissector"),
+    "control.driver": DRIVERS,
     "control.phase_source": ("oracle", "manual", "tcn"),
 }
+_MISSING = object()
 
 
 def _get(obj, path: str):
     for part in path.split("."):
-        obj = getattr(obj, part)
+        obj = getattr(obj, part, _MISSING)
+        if obj is _MISSING:
+            return _MISSING
     return obj
+
+
+def _check_vector(key: str, value, n: int):
+    if len(value) != n or not all(math.isfinite(v) for v in value):
+        raise ScenarioError(f"scenario key `{key}` needs {n} finite numbers, got {value!r}")
 
 
 def validate_scenario(s: Scenario) -> Scenario:
     for key, (lo, hi) in _RANGES.items():
         value = _get(s, key)
+        if value is _MISSING:
+            continue
         if not (isinstance(value, (int, float)) and math.isfinite(value) and lo <= value <= hi):
             raise ScenarioError(f"scenario key `{key}` = {value!r} is out of range [{lo}, {hi}]")
     for key, choices in _CHOICES.items():
         value = _get(s, key)
-        if value not in choices:
+        if value is not _MISSING and value not in choices:
             raise ScenarioError(f"scenario key `{key}` = {value!r} must be one of {choices}")
     for arm in ("left", "right"):
-        cfg = _get(s, f"station.{arm}")
-        for field, n in (("base_xyz", 3), ("trocar_xyz", 3), ("q_nominal", 7)):
-            value = getattr(cfg, field)
-            if len(value) != n or not all(math.isfinite(v) for v in value):
-                raise ScenarioError(f"scenario key `station.{arm}.{field}` needs {n} finite numbers, got {value!r}")
-    lo, hi = s.station.randomization.youngs_modulus_range_pa
-    if not 1e3 <= lo <= hi <= 1e6:
-        raise ScenarioError(
-            f"scenario key `station.randomization.youngs_modulus_range_pa` = {[lo, hi]!r} is out of range")
+        cfg = getattr(s.rig, arm)
+        _check_vector(f"rig.{arm}.base_xyz", cfg.base_xyz, 3)
+        _check_vector(f"rig.{arm}.trocar_xyz", cfg.trocar_xyz, 3)
+        if cfg.shaft_length_m is not None and not 0.1 <= cfg.shaft_length_m <= 0.6:
+            raise ScenarioError(f"scenario key `rig.{arm}.shaft_length_m` = {cfg.shaft_length_m!r} is out of "
+                                "range [0.1, 0.6]")
+        if isinstance(s.station, SimStation):
+            _check_vector(f"station.{arm}.q_nominal", getattr(s.station, arm).q_nominal, 7)
+    if isinstance(s.station, SimStation):
+        lo, hi = s.station.randomization.youngs_modulus_range_pa
+        if not 1e3 <= lo <= hi <= 1e6:
+            raise ScenarioError(
+                f"scenario key `station.randomization.youngs_modulus_range_pa` = {[lo, hi]!r} is out of range")
     if s.control.driver == "policy" and not s.control.policy_checkpoint:
         raise ScenarioError("scenario key `control.policy_checkpoint` is required when control.driver is 'policy'")
+    if s.control.driver == "scripted" and not isinstance(s.station, SimStation):
+        raise ScenarioError(f"scenario key `control.driver` = 'scripted' needs the simulator's truth (a "
+                            f"!SimStation); a !{type(s.station).__name__} runs 'policy' or 'none'")
     return s
 
 
+def shared_defaults() -> Scenario:
+    """The rig and the control stack every scenario starts from (diagrams/rig_and_control.yaml)."""
+    return _load(SHARED_SCENARIO, "shared", Scenario())
+
+
 def load_scenario(path=None) -> Scenario:
-    """Loads and validates a scenario file (default: diagrams/sim.yaml)."""
+    """Loads and validates a scenario file (default: diagrams/sim.yaml) over the shared rig and control."""
     path = Path(path) if path else DEFAULT_SCENARIO
+    return validate_scenario(_load(path, "scenario", shared_defaults()))
+
+
+def _load(path: Path, child_name: str, defaults: Scenario) -> Scenario:
+    path = Path(path)
     if not path.exists():
         raise ScenarioError(f"scenario file not found: {path}")
-    _check_keys_and_types(yaml.safe_load(path.read_text()) or {}, path)
+    raw = yaml.load(path.read_text(), Loader=_TaggedLoader) or {}
+    if child_name not in raw:
+        raise ScenarioError(f"{path}: the top-level key `{child_name}` is missing")
+    _check_node(raw[child_name], Scenario, "", defaults)
     try:
-        scenario = yaml_load_typed(schema=Scenario, filename=str(path), child_name="scenario",
-                                   defaults=Scenario())
+        return yaml_load_typed(schema=Scenario, filename=str(path), child_name=child_name, defaults=defaults)
     except (RuntimeError, ValueError, TypeError, AssertionError) as e:
         raise ScenarioError(f"{path}: {e}") from None
-    return validate_scenario(scenario)
 
 
-def _check_keys_and_types(raw: dict, path: Path):
+class _TaggedLoader(yaml.SafeLoader):
+    """Reads `!ClassName {...}` as a mapping with its tag under `_tag` (as Drake's loader does)."""
+
+
+def _tagged_mapping(loader, suffix, node):
+    value = loader.construct_mapping(node, deep=True) if isinstance(node, yaml.MappingNode) else {}
+    return {**value, "_tag": suffix}
+
+
+_TaggedLoader.add_multi_constructor("!", _tagged_mapping)
+
+
+def _union_member(node: dict, schema, default, prefix: str):
+    """The Union member a (possibly tagged) mapping selects: its tag, else the default's type."""
+    members = typing.get_args(schema)
+    tag = node.get("_tag") if isinstance(node, dict) else None
+    if tag is None:
+        return type(default) if default is not None and type(default) in members else members[0]
+    for member in members:
+        if member.__name__ == tag:
+            return member
+    raise ScenarioError(f"scenario key `{prefix}` has the tag !{tag}; expected one of "
+                        f"{['!' + m.__name__ for m in members]}")
+
+
+def _check_node(node, schema, prefix: str, default=None):
     """Names the full key of an unknown field or a wrongly typed value before Drake's loader runs."""
-    if "scenario" not in raw:
-        raise ScenarioError(f"{path}: the top-level key `scenario` is missing")
-    _check_node(raw["scenario"], Scenario, "")
-
-
-def _check_node(node, schema, prefix: str):
+    origin = typing.get_origin(schema)
+    if origin is typing.Union:
+        members = [m for m in typing.get_args(schema) if m is not type(None)]
+        if len(members) < len(typing.get_args(schema)):  # Optional[X]
+            if node is None:
+                return
+            _check_node(node, members[0], prefix, default)
+            return
+        member = _union_member(node, schema, default, prefix)
+        if isinstance(node, dict):
+            node = {k: v for k, v in node.items() if k != "_tag"}
+        _check_node(node, member, prefix, default if type(default) is member else None)
+        return
     if dataclasses.is_dataclass(schema):
         if not isinstance(node, dict):
             raise ScenarioError(f"scenario key `{prefix or 'scenario'}` must be a mapping, got {node!r}")
+        if "_tag" in node and node["_tag"] != schema.__name__:
+            raise ScenarioError(f"scenario key `{prefix}` has the tag !{node['_tag']}; expected "
+                                f"!{schema.__name__}")
         hints = typing.get_type_hints(schema)
         for key, value in node.items():
+            if key == "_tag":
+                continue
             full = f"{prefix}.{key}" if prefix else key
             if key not in hints:
-                raise ScenarioError(f"scenario key `{full}` is unknown (known: {sorted(hints)})")
-            _check_node(value, hints[key], full)
+                kind = f" of a !{schema.__name__}" if prefix == "station" else ""
+                raise ScenarioError(f"scenario key `{full}` is unknown{kind} (known: {sorted(hints)})")
+            _check_node(value, hints[key], full, getattr(default, key, None))
         return
-    origin = typing.get_origin(schema)
     if origin is list:
         if not isinstance(node, list):
             raise ScenarioError(f"scenario key `{prefix}` must be a list, got {node!r}")
@@ -174,4 +236,4 @@ def _check_node(node, schema, prefix: str):
         return
     ok = {float: (int, float), int: (int,), bool: (bool,), str: (str,)}.get(schema, (object,))
     if isinstance(node, bool) and schema in (int, float) or not isinstance(node, ok):
-        raise ScenarioError(f"scenario key `{prefix}` must be {schema.__name__}, got {node!r}")
+        raise ScenarioError(f"scenario key `{prefix}` must be {getattr(schema, '__name__', schema)}, got {node!r}")

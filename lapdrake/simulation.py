@@ -31,7 +31,6 @@ def run_episode(scenario: Scenario, seed: int, duration_s: float | None = None, 
     diagram = built.diagram
     simulator = Simulator(diagram)
     context = simulator.get_mutable_context()
-    built.initialize_context(context)
     simulator.set_target_realtime_rate(realtime_rate)
     monitor = built.systems["stage_monitor"]
     monitor_context = monitor.GetMyContextFromRoot(context)

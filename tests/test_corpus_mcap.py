@@ -128,7 +128,7 @@ def test_a_simulated_run_recorded_live_replays_as_an_episode(tmp_path):
     path = tmp_path / "run.mcap"
     run_episode(scenario, seed=2, duration_s=1.2, record_path=str(path))
     episode = read_mcap_episode(path)
-    assert episode.generation == scenario.station.logger_generation
+    assert episode.generation == scenario.rig.logger_generation
     assert episode.phase_boundaries_s is not None and len(episode.phase_boundaries_s) == 5
     # every frame of the 30 Hz camera, each once and in order
     frames = episode.frame_times_s

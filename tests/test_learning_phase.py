@@ -139,7 +139,6 @@ def test_closed_loop_with_the_tcn_phase(corpus, tmp_path):
     scenario.control.phase_checkpoint = str(phase_ckpt)
     built = build_diagram(scenario, seed=0)
     simulator = Simulator(built.diagram)
-    built.initialize_context(simulator.get_mutable_context())
     simulator.AdvanceTo(0.6)
     source = built.systems["phase_source"]
     phase = source.GetOutputPort("phase").Eval(source.GetMyContextFromRoot(simulator.get_context()))

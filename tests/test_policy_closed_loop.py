@@ -26,7 +26,6 @@ def test_policy_drives_the_simulated_diagram(tiny_checkpoint):
     for name in ("latency_compensator", "policy", "chunk_executor", "phase_source"):
         assert name in built.systems
     sim = Simulator(built.diagram)
-    built.initialize_context(sim.get_mutable_context())
     sim.AdvanceTo(0.9)
     root = sim.get_context()
     policy = built.systems["policy"]

@@ -8,7 +8,8 @@ from lapdrake import contract
 from lapdrake.contract import ARMS, LoggerBuffer, TimestampedImage, TimestampedPedal
 from lapdrake.corpus.invivo import read_invivo_episode, write_invivo_episode
 from lapdrake.corpus.synthetic import make_episode, synthetic_frames
-from lapdrake.stations.replay_station import ReplayStation, ReplayStationConfig, make_replay_station
+from lapdrake.stations.config import ReplayStation as ReplayStationConfig
+from lapdrake.stations.replay_station import ReplayStation, make_replay_station
 
 
 @pytest.fixture(scope="module")
@@ -28,8 +29,8 @@ def station_and_context(episode):
 def test_ports_are_the_station_contract(station_and_context):
     station, _ = station_and_context
     outputs = {station.get_output_port(i).get_name() for i in range(station.num_output_ports())}
-    assert outputs == {contract.ENDOSCOPE_IMAGE, contract.PEDAL} | {
-        f(arm) for arm in ARMS for f in (contract.logger_port, contract.robot_state_port)}
+    # The closed contract, plus the recording's phase labels (the replay's oracle, not a contract port).
+    assert outputs == set(contract.station_outputs()) | {"oracle_phase"}
     inputs = {station.get_input_port(i).get_name(): station.get_input_port(i).size()
               for i in range(station.num_input_ports())}
     assert inputs == {contract.ENERGY_COMMAND: 1} | {
@@ -77,7 +78,8 @@ def test_image_pedal_and_robot_state_at_recorded_times(station_and_context, epis
 def test_video_frames_are_decoded_lazily_and_resized(tmp_path, episode):
     folder = write_invivo_episode(tmp_path / "ep", episode,
                                   video_frames=synthetic_frames(len(episode.frame_times_s), 96, 160))
-    station = make_replay_station(ReplayStationConfig(episode_path=str(folder)))
+    station, rig = make_replay_station(ReplayStationConfig(episode_path=str(folder)))
+    assert rig.logger_generation == episode.generation
     context = station.CreateDefaultContext()
     frames = station.frame_times_s()
     for i in (3, 20, 7):  # forward, then back (a seek)
@@ -102,8 +104,14 @@ def test_station_connects_in_a_diagram_with_unconnected_inputs_exported(episode)
     assert diagram.num_input_ports() == 5
 
 
-def test_replay_scenario_station_section_loads():
-    from pathlib import Path
-    from lapdrake.stations.replay_station import load_replay_station_config
-    config = load_replay_station_config(Path(__file__).resolve().parents[1] / "diagrams" / "replay.yaml")
-    assert config.kind == "replay" and config.latency_table == "diagrams/latency_invivo.yaml"
+def test_replay_scenario_loads_with_a_tagged_replay_station():
+    from lapdrake.resources import diagram_file
+    from lapdrake.scenario import load_scenario
+    from lapdrake.stations.config import ReplayStation as ReplayStationConfig
+    scenario = load_scenario(diagram_file("replay.yaml"))
+    assert isinstance(scenario.station, ReplayStationConfig)
+    assert scenario.control.driver == "none" and not scenario.station.operator.armed
+    # The rig and the control stack are the shared ones, as in the simulated scenario.
+    sim = load_scenario(diagram_file("sim.yaml"))
+    assert scenario.rig == sim.rig
+    assert scenario.control.rcm_ik == sim.control.rcm_ik and scenario.control.governor == sim.control.governor

@@ -14,7 +14,7 @@ def _write(tmp_path, text):
 
 def test_default_scenario_loads_with_its_values():
     s = load_scenario(DEFAULT_SCENARIO)
-    assert s.station.left.instrument == "grasper" and s.station.right.instrument == "dissector"
+    assert s.rig.left.instrument == "grasper" and s.rig.right.instrument == "dissector"
     assert 1e-3 <= s.station.time_step_s <= 2e-3
     assert 12e3 <= s.station.appendix.youngs_modulus_pa <= 30e3
     assert s.station.appendix.poissons_ratio == 0.45
@@ -24,11 +24,15 @@ def test_default_scenario_loads_with_its_values():
 @pytest.mark.parametrize("text,key", [
     ("scenario:\n  station:\n    bogus: 1\n", "station.bogus"),
     ("scenario:\n  station:\n    time_step_s: fast\n", "station.time_step_s"),
-    ("scenario:\n  station:\n    left: {base_xyz: [1, a, 2]}\n", "station.left.base_xyz[1]"),
+    ("scenario:\n  rig:\n    left: {base_xyz: [1, a, 2]}\n", "rig.left.base_xyz[1]"),
+    ("scenario:\n  station: !SimStation\n    left: {q_nominal: [0, 1]}\n", "station.left.q_nominal"),
+    ("scenario:\n  station: !ReplayStation\n    time_step_s: 0.001\n", "station.time_step_s"),
+    ("scenario:\n  station: !Telescope {}\n", "station"),
+    ("scenario:\n  rig:\n    right: {instrument: scalpel}\n", "rig.right.instrument"),
     ("scenario:\n  station:\n    appendix: {youngs_modulus_pa: 5.0e8}\n", "station.appendix.youngs_modulus_pa"),
     ("scenario:\n  station:\n    time_step_s: 0.005\n", "station.time_step_s"),
     ("scenario:\n  control:\n    governor: {abort_rcm_error_m: .nan}\n", "control.governor.abort_rcm_error_m"),
-    ("scenario:\n  station:\n    left: {trocar_xyz: [0, 0]}\n", "station.left.trocar_xyz"),
+    ("scenario:\n  rig:\n    left: {trocar_xyz: [0, 0]}\n", "rig.left.trocar_xyz"),
     ("scenario:\n  control:\n    driver: telepathy\n", "control.driver"),
 ])
 def test_bad_scenarios_fail_naming_the_key(tmp_path, text, key):
@@ -40,7 +44,7 @@ def test_unreachable_trocar_fails_at_build_time_naming_the_arm(tmp_path):
     from lapdrake.builder import build_diagram
     from lapdrake.control.rcm_kinematics import UnreachableTrocarError
     s = load_scenario(DEFAULT_SCENARIO)
-    s.station.right.trocar_xyz = [3.0, 3.0, 0.5]
+    s.rig.right.trocar_xyz = [3.0, 3.0, 0.5]
     s.station.camera.enabled = False
     with pytest.raises(UnreachableTrocarError, match="right"):
         build_diagram(s)

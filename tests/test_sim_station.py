@@ -14,7 +14,8 @@ def scenario():
 
 
 def test_sim_station_exposes_the_station_port_contract(scenario):
-    station, _ = make_sim_station(scenario.station, seed=0)
+    from lapdrake.stations.rig import resolve_rig
+    station, _ = make_sim_station(scenario.station, resolve_rig(scenario.rig), seed=0)
     outputs = {station.get_output_port(i).get_name() for i in range(station.num_output_ports())}
     inputs = {station.get_input_port(i).get_name() for i in range(station.num_input_ports())}
     for arm in contract.ARMS:
@@ -25,6 +26,7 @@ def test_sim_station_exposes_the_station_port_contract(scenario):
         assert station.GetInputPort(contract.jaw_command_port(arm)).size() == 1
     assert contract.ENDOSCOPE_IMAGE in outputs and contract.PEDAL in outputs
     assert contract.ENERGY_COMMAND in inputs
+    assert set(contract.station_outputs()) <= outputs and set(contract.station_inputs()) == inputs
 
 
 def test_endoscope_renders_320x192_frames_late_by_the_capture_latency(scenario):
@@ -32,7 +34,6 @@ def test_endoscope_renders_320x192_frames_late_by_the_capture_latency(scenario):
     from lapdrake.builder import build_diagram
     built = build_diagram(scenario, seed=0)
     sim = Simulator(built.diagram)
-    built.initialize_context(sim.get_mutable_context())
     sim.AdvanceTo(0.2)
     station = built.systems["station"]
     frame = station.GetOutputPort(contract.ENDOSCOPE_IMAGE).Eval(station.GetMyContextFromRoot(sim.get_context()))
@@ -84,7 +85,6 @@ def test_station_logger_streams_arrive_with_host_and_board_stamps(scenario):
     from lapdrake.builder import build_diagram
     built = build_diagram(scenario, seed=0)
     sim = Simulator(built.diagram)
-    built.initialize_context(sim.get_mutable_context())
     sim.AdvanceTo(1.0)
     station = built.systems["station"]
     buffer = station.GetOutputPort(contract.logger_port("left")).Eval(station.GetMyContextFromRoot(sim.get_context()))

@@ -1,15 +1,67 @@
-"""The `station` section of a scenario: what each station is built from (loaded by lapdrake.scenario)."""
+"""What a scenario's stations are built from: the shared `rig:` and the typed `station:` union.
+
+A scenario (lapdrake.scenario) names its station by YAML tag, Drake's hardware_sim idiom:
+
+    rig: {...}                    # what every station shares: arms, trocars, instruments, loggers
+    station: !SimStation {...}    # or !ReplayStation {...} or !HardwareStation {...}
+
+`yaml_load_typed` picks the union member by the tag (an untagged section is a SimStation). The rig is
+what the control stack reads (the RCM kinematics' base poses and trocars, the compensator's shaft
+lengths and IMU mount, the recorder's board ids); a station's own section says only how that station
+makes its contract ports (lapdrake.contract). These are plain dataclasses: no Drake import here.
+"""
 
 import dataclasses
+import typing
 
 
 @dataclasses.dataclass
-class ArmConfig:
+class ArmRig:
+    """One arm of the rig: an FR3 at `base_xyz`/`base_yaw_rad` (world), an instrument through a trocar.
+
+    instrument: "grasper" or "dissector" (lapdrake.modeling.instruments).
+    trocar_xyz: p_WT, the remote centre of motion in the world frame.
+    board_id: the instrument logger's board id ("" on the SimStation: `sim_<arm>`).
+    shaft_length_m: ℓ, logger board to tip (depth = ℓ − ToF range); None: the instrument model's.
+    """
+
     instrument: str = "grasper"
     base_xyz: list[float] = dataclasses.field(default_factory=lambda: [0.0, 0.0, 0.0])
     base_yaw_rad: float = 0.0
     trocar_xyz: list[float] = dataclasses.field(default_factory=lambda: [0.0, 0.0, 0.12])
-    # Initial trocar coordinates [roll, depression, depth]; heading points at the appendix.
+    board_id: str = ""
+    shaft_length_m: typing.Optional[float] = None
+
+
+@dataclasses.dataclass
+class RigConfig:
+    """The `rig:` section: both arms and the logger generation they carry.
+
+    imu_mount_roll_rad: the logger IMU's mount roll about the shaft; None: the generation's
+    (diagrams/logger_<generation>.yaml, ex vivo π).
+    """
+
+    logger_generation: str = "invivo"
+    imu_mount_roll_rad: typing.Optional[float] = None
+    left: ArmRig = dataclasses.field(default_factory=lambda: ArmRig(instrument="grasper"))
+    right: ArmRig = dataclasses.field(default_factory=lambda: ArmRig(instrument="dissector"))
+
+
+@dataclasses.dataclass
+class OperatorConfig:
+    """The energy interlock's system-level switches as the station reports them (`armed`,
+    `operator_enable` outputs): fixed values on the simulated and replay stations, the console's key
+    switch and dead-man pedal on hardware."""
+
+    armed: bool = True
+    operator_enable: bool = True
+
+
+@dataclasses.dataclass
+class SimArm:
+    """How the SimStation starts an arm: trocar coordinates [roll, depression, depth] (the heading points
+    at the appendix) solved by build-time IK from the posture `q_nominal`."""
+
     initial_roll_rad: float = 0.0
     initial_depression_rad: float = 0.75
     initial_depth_m: float = 0.09
@@ -54,16 +106,18 @@ class RandomizationConfig:
 
 
 @dataclasses.dataclass
-class SimStationConfig:
+class SimStation:
+    """`station: !SimStation`: two FR3s, the instruments, a deformable appendix, an endoscope, the
+    logger model (lapdrake.stations.sim_station)."""
+
     time_step_s: float = 0.002
     contact_approximation: str = "sap"
     command_period_s: float = 0.01    # the driver interpolates position commands over this period
-    left: ArmConfig = dataclasses.field(default_factory=lambda: ArmConfig(instrument="grasper"))
-    right: ArmConfig = dataclasses.field(default_factory=lambda: ArmConfig(instrument="dissector"))
+    left: SimArm = dataclasses.field(default_factory=SimArm)
+    right: SimArm = dataclasses.field(default_factory=SimArm)
     appendix: AppendixConfig = dataclasses.field(default_factory=AppendixConfig)
     camera: CameraConfig = dataclasses.field(default_factory=CameraConfig)
     randomization: RandomizationConfig = dataclasses.field(default_factory=RandomizationConfig)
-    logger_generation: str = "invivo"
     # How often the logger model releases the packets that have reached the host (their stamps are
     # exact whatever this is; it only batches the Python work).
     logger_update_period_s: float = 0.01
@@ -75,3 +129,48 @@ class SimStationConfig:
         default_factory=lambda: [622.0, 622.0, 537.0, 537.0, 255.0, 255.0, 255.0])
     jaw_kp: float = 2e4
     jaw_kd: float = 40.0
+    operator: OperatorConfig = dataclasses.field(default_factory=OperatorConfig)
+
+
+@dataclasses.dataclass
+class ReplayStation:
+    """`station: !ReplayStation`: plays a recorded episode on the contract ports at its recorded times
+    (lapdrake.stations.replay_station).
+
+    episode_path: an in-vivo episode folder, an ex-vivo session folder (with `episode` naming the clip;
+        empty: its first), or a lapdrake MCAP recording.
+    video: decode the endoscope video (false: black frames with the recorded stamps).
+    logger_buffer_s: how much logger history each `{arm}_logger` buffer holds.
+    operator: a replay energises nothing: disarmed unless set.
+    The recording's own generation, shaft lengths and IMU mount override the rig's.
+    """
+
+    episode_path: str = ""
+    episode: str = ""
+    video: bool = True
+    logger_buffer_s: float = 2.0
+    operator: OperatorConfig = dataclasses.field(
+        default_factory=lambda: OperatorConfig(armed=False, operator_enable=False))
+
+
+@dataclasses.dataclass
+class HardwareStation:
+    """`station: !HardwareStation`: the FR3s through drake-franka-driver over LCM, the loggers over BLE,
+    the endoscope through a capture card, the console's pedal and switches (DESIGN §8).
+
+    This section is what the hardware station will be built from; the station itself is its own issue,
+    and `make_station` says so when asked to build it.
+    """
+
+    lcm_url: str = ""                          # "": LCM's default UDP multicast
+    left_command_channel: str = "PANDA_COMMAND_LEFT"
+    left_status_channel: str = "PANDA_STATUS_LEFT"
+    right_command_channel: str = "PANDA_COMMAND_RIGHT"
+    right_status_channel: str = "PANDA_STATUS_RIGHT"
+    left_logger_address: str = ""              # BLE address of the left instrument's logger
+    right_logger_address: str = ""
+    capture_device: str = "/dev/video0"
+    pedal_device: str = ""
+
+
+StationConfig = typing.Union[SimStation, ReplayStation, HardwareStation]

@@ -1,8 +1,9 @@
 """SimStation: two FR3s with instruments through trocars, a deformable appendix, an endoscope.
 
 It exposes the station port contract of lapdrake.contract (identical for Sim/Replay/Hardware stations)
-plus simulation-only ports the evaluation systems read (`body_poses`, `deformable_configuration`,
-`{arm}_instrument_state`, `energy_state`). The FR3s are position controlled by SAP's implicit PD on the
+plus simulation-only ports that only the simulation-only systems read (`body_poses`,
+`deformable_configuration`, `query_object`, `{arm}_instrument_state`, `energy_state`); no system of
+the control stack is wired to them. The FR3s are position controlled by SAP's implicit PD on the
 actuators (stable at any gain), with gravity compensated the way the real robot does it internally
 (gravity disabled on the arms and instruments, enabled for tissue).
 """
@@ -25,14 +26,18 @@ from pydrake.multibody.plant import (AddMultibodyPlant, CoulombFriction, Multibo
                                      MultibodyPlantConfig)
 from pydrake.multibody.tree import PdControllerGains, SpatialInertia
 from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.primitives import MatrixGain, PassThrough
-from pydrake.systems.sensors import CameraInfo, RgbdSensor
+from pydrake.common.value import AbstractValue
+from pydrake.systems.primitives import ConstantValueSource, ConstantVectorSource, MatrixGain, PassThrough
+from pydrake.systems.sensors import CameraInfo, ImageRgba8U, RgbdSensor
 
 from lapdrake import contract
 from lapdrake.modeling.appendix import tube_tet_mesh, write_vtk
 from lapdrake.modeling.tet_mesh import boundary_faces
 from lapdrake.modeling.rig import ArmHandles, add_arm_with_instrument
-from lapdrake.stations.config import ArmConfig, SimStationConfig
+from lapdrake.control.rcm_kinematics import solve_initial_configuration
+from lapdrake.geometry import TrocarCoordinates
+from lapdrake.stations.config import SimStation
+from lapdrake.stations.rig import Rig
 from lapdrake.systems.command_interpolator import CommandInterpolator
 from lapdrake.systems.endoscope_capture import EndoscopeCapture
 from lapdrake.systems.instrument_logger_model import InstrumentLoggerModel
@@ -72,19 +77,11 @@ class SimStationHandles:
     trocars: dict                 # arm name -> p_WT
     appendix: AppendixInstance
     camera_pose: RigidTransform | None
+    q0: dict = dataclasses.field(default_factory=dict)               # arm -> initial joint positions
     interpolators: dict = dataclasses.field(default_factory=dict)   # arm -> CommandInterpolator
 
 
-def board_id(arm: str) -> str:
-    """The id of a simulated instrument logger board (recorded with its streams)."""
-    return f"sim_{arm}"
-
-
-def _base_pose(cfg: ArmConfig) -> RigidTransform:
-    return RigidTransform(RollPitchYaw(0, 0, cfg.base_yaw_rad), cfg.base_xyz)
-
-
-def sample_appendix(config: SimStationConfig, rng: np.random.Generator) -> AppendixInstance:
+def sample_appendix(config: SimStation, rng: np.random.Generator) -> AppendixInstance:
     a = config.appendix
     r = config.randomization
     xyz = np.array(a.base_xyz, float)
@@ -118,7 +115,7 @@ def _add_scene(plant: MultibodyPlant, trocars: dict):
                                  "abdominal_wall", [0.95, 0.8, 0.7, 0.15])
 
 
-def _add_appendix(plant: MultibodyPlant, config: SimStationConfig, appendix: AppendixInstance,
+def _add_appendix(plant: MultibodyPlant, config: SimStation, appendix: AppendixInstance,
                   mesh_dir: Path) -> None:
     a = config.appendix
     vertices, tets = tube_tet_mesh(a.radius_m, a.length_m, a.rings, a.sectors, a.layers)
@@ -161,29 +158,43 @@ def _camera_pose(cfg) -> RigidTransform:
     return RigidTransform(RotationMatrix(np.column_stack([x, y, z])), p)
 
 
-def add_sim_station(builder: DiagramBuilder, config: SimStationConfig, seed: int,
+def initial_trocar_coordinates(config: SimStation, rig: Rig, arm: str, target_W) -> TrocarCoordinates:
+    """An arm's start about its trocar: the configured roll, depression, depth, heading at `target_W`."""
+    cfg = getattr(config, arm)
+    p_WT = rig.arms[arm].p_WT
+    heading = float(np.arctan2(target_W[1] - p_WT[1], target_W[0] - p_WT[0]))
+    return TrocarCoordinates(cfg.initial_roll_rad, cfg.initial_depression_rad, heading, cfg.initial_depth_m)
+
+
+def add_sim_station(builder: DiagramBuilder, config: SimStation, rig: Rig, seed: int,
                     mesh_dir: Path | None = None):
     """Adds the plant, scene graph, command interfaces, sensors; returns (ports dict, handles).
 
     The returned dict maps each station port name (contract names plus sim-only ones) to the
     InputPort/OutputPort inside `builder`, so a caller can export them or wire the control stack.
+    The arms start at build-time IK solutions through their trocars, pointing at the appendix
+    (fails naming the arm if a trocar is unreachable).
     """
     rng = np.random.default_rng(seed)
     mesh_dir = Path(mesh_dir or tempfile.mkdtemp(prefix="lapdrake_mesh_"))
     plant, scene_graph = AddMultibodyPlant(
         MultibodyPlantConfig(time_step=config.time_step_s,
                              discrete_contact_approximation=config.contact_approximation), builder)
-    arm_cfgs = {"left": config.left, "right": config.right}
-    trocars = {arm: np.array(cfg.trocar_xyz, float) for arm, cfg in arm_cfgs.items()}
+    trocars = rig.trocars
     arms: dict[str, ArmHandles] = {}
-    for arm, cfg in arm_cfgs.items():
-        arms[arm] = add_arm_with_instrument(plant, arm, _base_pose(cfg), cfg.instrument)
+    for arm, a in rig.arms.items():
+        arms[arm] = add_arm_with_instrument(plant, arm, a.X_WB, a.instrument)
         plant.set_gravity_enabled(arms[arm].arm, False)
         plant.set_gravity_enabled(arms[arm].instrument, False)
     _add_scene(plant, trocars)
     appendix = sample_appendix(config, rng)
     _add_appendix(plant, config, appendix, mesh_dir)
     plant.Finalize()
+    site = appendix.point_on_axis(0.5)
+    q0 = {arm: solve_initial_configuration(rig.kinematics[arm], initial_trocar_coordinates(config, rig, arm, site),
+                                           np.array(getattr(config, arm).q_nominal), arm)
+          for arm in arms}
+    set_initial_arm_positions(plant, arms, q0)
 
     ports = {}
     for arm, h in arms.items():
@@ -197,7 +208,7 @@ def add_sim_station(builder: DiagramBuilder, config: SimStationConfig, seed: int
         # Position command -> desired state by a first-order hold at the command period (driver-style).
         interpolator = builder.AddNamedSystem(
             f"{arm}_command_interpolator",
-            CommandInterpolator(contract.NUM_JOINTS, config.command_period_s))
+            CommandInterpolator(contract.NUM_JOINTS, config.command_period_s, initial_position=q0[arm]))
         builder.Connect(interpolator.get_output_port(), plant.get_desired_state_input_port(h.arm))
         ports[contract.position_command_port(arm)] = interpolator.get_input_port()
         # Jaw aperture -> both jaw joints at the half opening, zero velocity.
@@ -215,7 +226,7 @@ def add_sim_station(builder: DiagramBuilder, config: SimStationConfig, seed: int
         ports[f"{arm}_instrument_state"] = sensor.get_output_port()
         # The instrument-state logger on the shaft: its firmware, link and host stamps (DESIGN §3).
         logger = builder.AddNamedSystem(f"{arm}_instrument_logger", InstrumentLoggerModel(
-            config.logger_generation, seed=seed * 2 + (arm == "right"), update_period_s=config.logger_update_period_s))
+            rig.logger_generation, seed=seed * 2 + (arm == "right"), update_period_s=config.logger_update_period_s))
         builder.Connect(sensor.get_output_port(), logger.get_input_port())
         ports[contract.logger_port(arm)] = logger.get_output_port()
         ports[f"{arm}_interpolator"] = interpolator
@@ -227,6 +238,10 @@ def add_sim_station(builder: DiagramBuilder, config: SimStationConfig, seed: int
     pedal = builder.AddNamedSystem("pedal", PedalMirror())
     builder.Connect(energy.get_output_port(), pedal.get_input_port())
     ports[contract.PEDAL] = pedal.get_output_port()
+    for name, value in ((contract.ARMED, config.operator.armed),
+                        (contract.OPERATOR_ENABLE, config.operator.operator_enable)):
+        switch = builder.AddNamedSystem(name, ConstantVectorSource([1.0 if value else 0.0]))
+        ports[name] = switch.get_output_port()
     ports["body_poses"] = plant.get_body_poses_output_port()
     ports["deformable_configuration"] = plant.get_deformable_body_configuration_output_port()
     ports["query_object"] = scene_graph.get_query_output_port()
@@ -245,10 +260,18 @@ def add_sim_station(builder: DiagramBuilder, config: SimStationConfig, seed: int
         capture = builder.AddNamedSystem(
             "endoscope_capture", EndoscopeCapture(cam.rate_hz, cam.capture_latency_ms / 1000.0))
         builder.Connect(sensor.color_image_output_port(), capture.get_input_port())
-        ports[contract.ENDOSCOPE_IMAGE] = capture.get_output_port()
+    else:
+        # The contract holds without a camera: black frames, stamped at the camera's rate and latency.
+        cam = config.camera
+        black = builder.AddNamedSystem("endoscope_off", ConstantValueSource(
+            AbstractValue.Make(ImageRgba8U(cam.width, cam.height))))
+        capture = builder.AddNamedSystem(
+            "endoscope_capture", EndoscopeCapture(cam.rate_hz, cam.capture_latency_ms / 1000.0))
+        builder.Connect(black.get_output_port(), capture.get_input_port())
+    ports[contract.ENDOSCOPE_IMAGE] = capture.get_output_port()
 
     handles = SimStationHandles(plant=plant, scene_graph=scene_graph, arms=arms, trocars=trocars,
-                                appendix=appendix, camera_pose=camera_pose)
+                                appendix=appendix, camera_pose=camera_pose, q0=q0)
     return ports, handles
 
 
@@ -266,15 +289,15 @@ def set_initial_arm_positions(plant: MultibodyPlant, arms: dict, q0: dict, open_
             plant.SetDefaultPositions(h.instrument, [half, half])
 
 
-def make_sim_station(config: SimStationConfig, seed: int, mesh_dir: Path | None = None):
+def make_sim_station(config: SimStation, rig: Rig, seed: int, mesh_dir: Path | None = None):
     """The SimStation as one Diagram exporting the contract ports (and the sim-only ones) by name.
 
     Returns (station_diagram, handles). The contract ports are identical to ReplayStation's and
     HardwareStation's; sim-only outputs are `body_poses`, `deformable_configuration`, `query_object`,
-    `{arm}_instrument_state` and `energy_state`.
+    `{arm}_instrument_state` and `energy_state` (contract.SIM_ONLY_OUTPUTS).
     """
     builder = DiagramBuilder()
-    ports, handles = add_sim_station(builder, config, seed, mesh_dir)
+    ports, handles = add_sim_station(builder, config, rig, seed, mesh_dir)
     for name, port in ports.items():
         if name.endswith(("_interpolator", "_instrument_sensor")):
             continue

@@ -23,13 +23,16 @@ class CommandInterpolator(LeafSystem):
     the RCM-consistent path.
     """
 
-    def __init__(self, num_joints: int, period_s: float):
+    def __init__(self, num_joints: int, period_s: float, initial_position=None):
+        """initial_position: where the ramp starts (the Context's default state), e.g. the arm's
+        initial configuration, so that the first plant step sees no jump; default zeros."""
         super().__init__()
         self._n = num_joints
         self._period = period_s
         self.DeclareVectorInputPort("position", num_joints)
         # Discrete state: [q_prev, q_new, t_new].
-        self._state = self.DeclareDiscreteState(2 * num_joints + 1)
+        q0 = np.zeros(num_joints) if initial_position is None else np.asarray(initial_position, float)
+        self._state = self.DeclareDiscreteState(np.concatenate([q0, q0, [0.0]]))
         self.DeclarePeriodicDiscreteUpdateEvent(period_s, 0.0, self._update)
         self.DeclareVectorOutputPort("state", 2 * num_joints, self._calc,
                                      prerequisites_of_calc={self.time_ticket(), self.xd_ticket()})
