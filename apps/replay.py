@@ -2,11 +2,13 @@
 
 PATH is an in-vivo episode folder, an ex-vivo session folder, a lapdrake MCAP recording (`lapdrake simulate
 --record`, or a hardware session: the raw logger streams as received, lapdrake.corpus.mcap_episode), or a
-directory of any of these. Each episode is
-read, checked by the quality filters (DESIGN §9) and, with `--export OUT`, written as OUT/<episode>.npz
-(lapdrake.corpus.export). With `--meshcat` it is played through ReplayStation → LatencyCompensator and both
-instruments' reconstructed shafts are drawn through their trocars. Bad episodes are reported with the
-reason and skipped; the batch goes on.
+directory of any of these. Each episode is read, checked by the quality filters (DESIGN §9) and, with
+`--export OUT`, written as OUT/<episode>.npz (lapdrake.corpus.export). With `--policy CKPT` each episode
+also runs through the whole control stack on the ReplayStation (lapdrake.replay, built by
+lapdrake.builder.build_diagram), the policy open loop on the recorded, compensated observations, and its
+actions are exported beside the recorded ones (`policy_actions`). With `--meshcat` each episode plays
+through the same diagram and both instruments' reconstructed shafts are drawn through their trocars.
+Bad episodes are reported with the reason and skipped; the batch goes on.
 """
 
 from __future__ import annotations
@@ -38,6 +40,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="latency table YAML (default: diagrams/latency_<generation>.yaml values)")
     parser.add_argument("--export", type=Path, default=None, metavar="OUT",
                         help="write OUT/<episode>.npz training pairs")
+    parser.add_argument("--policy", type=Path, default=None, metavar="CKPT.pt",
+                        help="run the policy open loop on each episode; with --export, its actions beside the recorded ones")
     parser.add_argument("--meshcat", action="store_true", help="play each episode in Meshcat")
     parser.add_argument("--invert-lag", action="store_true",
                         help="undo first-order channel lags before shifting (beyond the paper)")
@@ -46,52 +50,36 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def replay_in_meshcat(episode: Episode, table: LatencyTable, meshcat, align: AlignParams = AlignParams(),
-                      realtime_rate: float = 1.0, video: bool = True) -> int:
-    """Plays an episode through ReplayStation → LatencyCompensator and draws the shafts; returns frames shown."""
+                      realtime_rate: float = 1.0, video: bool = True, policy: Path | None = None) -> int:
+    """Plays an episode through the replay diagram (lapdrake.replay) and draws the shafts; returns frames shown."""
     from pydrake.geometry import Cylinder, Rgba, Sphere
     from pydrake.math import RigidTransform
-    from pydrake.systems.analysis import Simulator
-    from pydrake.systems.framework import DiagramBuilder
 
     from lapdrake.geometry import rotation_from_trocar
-    from lapdrake.stations.replay_station import ReplayStation
-    from lapdrake.systems.latency_compensator import LatencyCompensator
+    from lapdrake.replay import replay_episode, replay_scenario
 
-    builder = DiagramBuilder()
-    station = builder.AddSystem(ReplayStation(episode, video=video))
-    params = params_for_episode(episode, align=align)
-    compensator = builder.AddSystem(LatencyCompensator(table, params))
-    for port in ("endoscope_image", "left_logger", "right_logger"):
-        builder.Connect(station.GetOutputPort(port), compensator.GetInputPort(port))
-    diagram = builder.Build()
-    simulator = Simulator(diagram)
-    context = simulator.get_mutable_context()
-    for port in range(station.num_input_ports()):
-        station.get_input_port(port).FixValue(station.GetMyContextFromRoot(context),
-                                              np.zeros(station.get_input_port(port).size()))
-    simulator.set_target_realtime_rate(realtime_rate)
+    scenario = replay_scenario(video=video, policy=policy, invert_lag=align.invert_lag)
+    shaft = params_for_episode(episode, align=align).shaft_length_m
     colors = {"left": Rgba(0.2, 0.6, 0.9, 1.0), "right": Rgba(0.9, 0.5, 0.2, 1.0)}
     for i, arm in enumerate(ARMS):
-        meshcat.SetObject(f"/replay/{arm}/shaft", Cylinder(SHAFT_RADIUS_M, params.shaft_length_m[i]), colors[arm])
+        meshcat.SetObject(f"/replay/{arm}/shaft", Cylinder(SHAFT_RADIUS_M, shaft[i]), colors[arm])
         meshcat.SetObject(f"/replay/{arm}/trocar", Sphere(0.006), Rgba(0.5, 0.5, 0.5, 0.6))
         meshcat.SetTransform(f"/replay/{arm}/trocar", RigidTransform(DISPLAY_TROCARS_W[arm]))
-    observation_port = compensator.GetOutputPort("observation")
-    shown, last = 0, -1
-    for t in station.frame_times_s():
-        simulator.AdvanceTo(float(t) + 1.5 * params.update_period_s)
-        obs = observation_port.Eval(compensator.GetMyContextFromRoot(context))
-        if obs.frame_index == last or not obs.valid:
-            continue
-        last = obs.frame_index
+    shown = [0]
+
+    def draw(obs):
+        if not obs.valid:
+            return
         for i, arm in enumerate(ARMS):
             roll, depression, heading, depth = obs.tip_state[i]
             R_WE = rotation_from_trocar(roll, depression, heading)
-            s_W = R_WE.col(2)
             # The shaft spans board (depth − ℓ along s) to tip (depth along s) about the trocar.
-            center = DISPLAY_TROCARS_W[arm] + (depth - 0.5 * params.shaft_length_m[i]) * s_W
+            center = DISPLAY_TROCARS_W[arm] + (depth - 0.5 * shaft[i]) * R_WE.col(2)
             meshcat.SetTransform(f"/replay/{arm}/shaft", RigidTransform(R_WE, center))
-        shown += 1
-    return shown
+        shown[0] += 1
+
+    replay_episode(scenario, episode, latency_table=table, realtime_rate=realtime_rate, on_frame=draw)
+    return shown[0]
 
 
 def run(args) -> int:
@@ -121,11 +109,16 @@ def run(args) -> int:
                 skipped.append((source.name, str(report)))
                 continue
             table = table_file or default_latency_table(episode.generation)
-            if args.export is not None:
-                export_episode(episode, table, export_path(args.export, source.name),
-                               params_for_episode(episode, align=align))
+            params = params_for_episode(episode, align=align)
+            if args.export is not None and args.policy is not None:
+                from lapdrake.replay import export_with_policy, replay_scenario
+                scenario = replay_scenario(video=not args.no_video, policy=args.policy, invert_lag=args.invert_lag)
+                export_with_policy(episode, scenario, export_path(args.export, source.name), table, params)
+            elif args.export is not None:
+                export_episode(episode, table, export_path(args.export, source.name), params)
             if meshcat is not None:
-                replay_in_meshcat(episode, table, meshcat, align, args.realtime, video=not args.no_video)
+                replay_in_meshcat(episode, table, meshcat, align, args.realtime, video=not args.no_video,
+                                  policy=args.policy)
             done += 1
         except Exception as e:  # A bad episode must never end the batch: report it and go on.
             skipped.append((source.name, f"{type(e).__name__}: {e}" if not isinstance(e, CorpusError) else str(e)))

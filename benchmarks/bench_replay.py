@@ -5,7 +5,8 @@ in the released layout, then timed (medians of repeats):
 
 - channel pipeline, offline: read the folder (h5py), quality filters, latency matching + 16-step action
   chunks (lapdrake.corpus.export.export_arrays), np.savez — what `lapdrake replay --export` does per episode;
-- channel pipeline, Drake: ReplayStation → LatencyCompensator simulated through the episode without video;
+- channel pipeline, Drake: the replay scenario built by lapdrake.builder.build_diagram (ReplayStation and the
+  whole control stack, driver none) simulated through the episode without video (`lapdrake replay --meshcat`);
 - video decode: OpenCV decode + resize to 320×192 of the episode's camera.mp4 (written at --video-size).
 
 Usage: python benchmarks/bench_replay.py [--duration 10] [--repeats 5] [--video-size 1280 720]
@@ -50,24 +51,12 @@ def times_of(fn, repeats):
 
 
 def drake_replay(folder):
-    from pydrake.systems.analysis import Simulator
-    from pydrake.systems.framework import DiagramBuilder
-
-    from lapdrake.stations.replay_station import ReplayStation
-    from lapdrake.systems.latency_compensator import LatencyCompensator
+    """The episode through the replay scenario's diagram (lapdrake.builder.build_diagram on the
+    ReplayStation: the whole control stack, driver none), as `lapdrake replay` plays it."""
+    from lapdrake.replay import replay_episode, replay_scenario
 
     episode = read_invivo_episode(folder)
-    builder = DiagramBuilder()
-    station = builder.AddSystem(ReplayStation(episode, video=False))
-    compensator = builder.AddSystem(LatencyCompensator(INVIVO, params_for_episode(episode)))
-    for port in ("endoscope_image", "left_logger", "right_logger"):
-        builder.Connect(station.GetOutputPort(port), compensator.GetInputPort(port))
-    simulator = Simulator(builder.Build())
-    context = simulator.get_mutable_context()
-    for i in range(station.num_input_ports()):
-        station.get_input_port(i).FixValue(station.GetMyContextFromRoot(context),
-                                           np.zeros(station.get_input_port(i).size()))
-    simulator.AdvanceTo(station.duration_s)
+    replay_episode(replay_scenario(video=False), episode, latency_table=INVIVO)
 
 
 def main(argv=None):
@@ -125,7 +114,7 @@ def main(argv=None):
     print("   medians: read {:.1f} ms, filters {:.1f} ms, align + chunks {:.1f} ms, savez {:.1f} ms".format(
         *(1000 * split)))
     print(f"Drake diagram replay (no video)  : {d / drake[0]:7.0f}× ({d / drake[1]:.0f}×)   "
-          "ReplayStation → LatencyCompensator, 60 Hz updates")
+          "build_diagram on the ReplayStation: the whole control stack, 60 Hz steps")
     print(f"video decode {args.video_size[0]}×{args.video_size[1]} → 320×192: {n_frames / decode_s:5.0f} frames/s "
           f"({n_frames / decode_best:.0f}) = {d / decode_s:.1f}× real time at 30 fps")
 

@@ -92,9 +92,10 @@ def make_station(builder: DiagramBuilder, scenario: Scenario, seed: int, episode
 
 
 def build_diagram(scenario: Scenario, meshcat: Meshcat | None = None, seed: int | None = None,
-                  record_path: str | None = None, episode=None) -> BuiltDiagram:
+                  record_path: str | None = None, episode=None, latency_table=None) -> BuiltDiagram:
     """The diagram of `scenario`: station, control stack, simulation-only systems, optional drawing and
-    recording. `episode` replays an already loaded Episode on a ReplayStation (else its episode_path)."""
+    recording. `episode` replays an already loaded Episode on a ReplayStation (else its episode_path);
+    `latency_table` (a LatencyTable) overrides the scenario's `control.latency_table`."""
     seed = scenario.seed if seed is None else seed
     builder = DiagramBuilder()
     station = make_station(builder, scenario, seed, episode)
@@ -103,7 +104,7 @@ def build_diagram(scenario: Scenario, meshcat: Meshcat | None = None, seed: int 
     if missing:
         raise RuntimeError(f"{type(scenario.station).__name__} does not provide the contract ports {missing}")
     systems = {"station": station.system}
-    control = add_control_stack(builder, scenario, station.rig, ports, systems)
+    control = add_control_stack(builder, scenario, station.rig, ports, systems, latency_table)
     plan = None
     if isinstance(scenario.station, SimStation):
         plan = add_simulation_only(builder, scenario, station, ports, systems, control, seed)
@@ -135,7 +136,8 @@ def _add(builder, systems, names, name, system):
     return systems[name]
 
 
-def add_control_stack(builder: DiagramBuilder, scenario: Scenario, rig: Rig, ports: dict, systems: dict) -> dict:
+def add_control_stack(builder: DiagramBuilder, scenario: Scenario, rig: Rig, ports: dict, systems: dict,
+                      latency_table=None) -> dict:
     """The control half of DESIGN §1, wired to the station through contract ports only.
 
     Returns the driver-facing ports: `names` (the control systems), `phase`, `energy_request`,
@@ -143,16 +145,18 @@ def add_control_stack(builder: DiagramBuilder, scenario: Scenario, rig: Rig, por
     surgeon), the inputs it must feed: `trocar_targets` (arm -> IK input), `jaw_inputs` (arm -> station
     input), `energy_request_input`.
     """
+    from lapdrake.corpus.align import AlignParams
     from lapdrake.latency import default_latency_table, load_latency_table
     from lapdrake.systems.latency_compensator import LatencyCompensator, LatencyCompensatorParams
 
     control = scenario.control
     names: list[str] = []
-    table = (load_latency_table(control.latency_table) if control.latency_table
-             else default_latency_table(rig.logger_generation))
+    table = latency_table or (load_latency_table(control.latency_table) if control.latency_table
+                              else default_latency_table(rig.logger_generation))
     compensator = _add(builder, systems, names, "latency_compensator", LatencyCompensator(
         table, LatencyCompensatorParams(shaft_length_m=rig.shaft_lengths_m,
-                                        imu_mount_roll_rad=rig.imu_mount_roll_rad)))
+                                        imu_mount_roll_rad=rig.imu_mount_roll_rad,
+                                        align=AlignParams(invert_lag=control.invert_lag))))
     builder.Connect(ports[contract.ENDOSCOPE_IMAGE], compensator.GetInputPort(contract.ENDOSCOPE_IMAGE))
     for arm in ARMS:
         builder.Connect(ports[contract.logger_port(arm)], compensator.GetInputPort(contract.logger_port(arm)))

@@ -48,6 +48,7 @@ class ControlConfig:
     # Policy driver (DESIGN §5): compensator latency table ("" = diagrams/latency_{generation}.yaml),
     # policy rate, chunk executor.
     latency_table: str = ""
+    invert_lag: bool = False          # undo first-order channel lags before shifting (beyond the paper)
     policy_period_s: float = 0.1
     policy_synchronous: bool = True   # deterministic simulation; hardware runs inference off-thread
     # Torch intra-op threads for inference. The simulation already keeps one core busy; on two cores

@@ -119,8 +119,8 @@ def test_a_control_system_on_a_sim_only_port_is_caught(monkeypatch):
         def __init__(self):
             super().__init__(np.array([[0, 0, 0, 0, 1.0]]))
 
-    def add_control_stack(builder, scenario, rig, ports, systems):
-        out = original_add(builder, scenario, rig, ports, systems)
+    def add_control_stack(builder, scenario, rig, ports, systems, *args):
+        out = original_add(builder, scenario, rig, ports, systems, *args)
         truth = builder.AddNamedSystem("truth_jaw", TruthJaw())
         builder.Connect(ports["right_instrument_state"], truth.get_input_port())
         out["names"].append("truth_jaw")

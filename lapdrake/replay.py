@@ -1,0 +1,136 @@
+"""Recorded episodes through the whole control stack: the library behind `lapdrake replay`.
+
+`replay_scenario` turns diagrams/replay.yaml (or another replay scenario) into the scenario of one run:
+the episode, the latency table, the policy if one is given. `replay_episode` builds it with
+`lapdrake.builder.build_diagram` on the ReplayStation — the same compensator, policy, executor, IK and
+interlock as in simulation — and plays it at the recorded times. With a policy it runs open loop on the
+recorded, compensated observations (the arms are recorded hands, so the IK has no robot to move), and
+each chunk it publishes is kept: `policy_actions_per_frame` lays them beside the recorded actions of
+lapdrake.corpus.export's training pairs, which is how a checkpoint is checked against held-out
+demonstrations. Offline export (`lapdrake.corpus.export`) computes the same observations with the same
+function (lapdrake.corpus.compensation) without a diagram.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from lapdrake.contract import ARMS, CHUNK_LENGTH
+from lapdrake.chunks import NUM_ACTIONS
+from lapdrake.corpus.episode import Episode
+from lapdrake.scenario import Scenario, load_scenario
+from lapdrake.resources import diagram_file
+from lapdrake.stations.config import ReplayStation
+
+
+@dataclasses.dataclass
+class ReplayTrace:
+    """What the control stack saw and did while an episode played (times rebased to its start).
+
+    time_s, frame_index, observation (N, 8), tip_state (N, 2, 4), valid: one row per compensated frame.
+    policy_time_s (M,), policy_actions (M, CHUNK_LENGTH, n_actions): each valid chunk the policy
+    published, at its anchor time (the capture time of the frame it saw). Empty without a policy.
+    """
+
+    time_s: np.ndarray
+    frame_index: np.ndarray
+    observation: np.ndarray
+    tip_state: np.ndarray
+    valid: np.ndarray
+    policy_time_s: np.ndarray
+    policy_actions: np.ndarray
+
+    def policy_actions_per_frame(self, frame_times_s: np.ndarray) -> np.ndarray:
+        """(len(frame_times_s), CHUNK_LENGTH, n_actions): the chunk anchored at each frame time, NaN where
+        the policy did not run on that frame (it runs at its own period, not at every frame)."""
+        out = np.full((len(frame_times_s), CHUNK_LENGTH, NUM_ACTIONS), np.nan)
+        if len(self.policy_time_s):
+            i = np.clip(np.searchsorted(self.policy_time_s, frame_times_s), 0, len(self.policy_time_s) - 1)
+            # 1 µs: anchors are the frames' own stamps, so equal up to float rebasing.
+            hit = np.abs(self.policy_time_s[i] - frame_times_s) < 1e-6
+            out[hit] = self.policy_actions[i[hit]]
+        return out
+
+
+def replay_scenario(base: Scenario | None = None, *, episode_path: str = "", episode: str = "",
+                    video: bool = True, policy: str | None = None, latency_table: str | None = None,
+                    invert_lag: bool = False) -> Scenario:
+    """The replay scenario of one run: `base` (default diagrams/replay.yaml) with the given overrides."""
+    scenario = copy.deepcopy(base) if base is not None else load_scenario(diagram_file("replay.yaml"))
+    if not isinstance(scenario.station, ReplayStation):
+        scenario = dataclasses.replace(scenario, station=ReplayStation())
+    scenario.station.episode_path, scenario.station.episode, scenario.station.video = episode_path, episode, video
+    if policy:
+        scenario.control.driver, scenario.control.policy_checkpoint = "policy", str(policy)
+    if latency_table:
+        scenario.control.latency_table = str(latency_table)
+    scenario.control.invert_lag = invert_lag
+    return scenario
+
+
+def replay_episode(scenario: Scenario, episode: Episode, *, latency_table=None, realtime_rate: float = 0.0,
+                   on_frame: Callable[[object], None] | None = None) -> ReplayTrace:
+    """Plays `episode` through the scenario's control stack; `on_frame(observation)` sees each new
+    compensated frame (a CompensatedObservation) as it is emitted."""
+    from pydrake.systems.analysis import Simulator
+
+    from lapdrake.builder import build_diagram
+
+    built = build_diagram(scenario, episode=episode, latency_table=latency_table)
+    station = built.systems["station"]
+    compensator = built.systems["latency_compensator"]
+    policy = built.systems.get("policy")
+    simulator = Simulator(built.diagram)
+    simulator.set_target_realtime_rate(realtime_rate)
+    context = simulator.get_mutable_context()
+    compensator_context = compensator.GetMyContextFromRoot(context)
+    policy_context = policy.GetMyContextFromRoot(context) if policy is not None else None
+    simulator.Initialize()
+
+    rows, chunks, last_frame, last_anchor = [], [], -1, -np.inf
+    params = compensator.params
+    # Past the last frame by the longest wait, so that every frame the compensator holds is emitted.
+    end_s = station.duration_s + params.max_wait_s + 2 * params.update_period_s
+    step_s = 1.0 / 60.0
+    t = 0.0
+    while t < end_s:
+        t = min(end_s, t + step_s)
+        simulator.AdvanceTo(t)
+        obs = compensator.GetOutputPort("observation").Eval(compensator_context)
+        if obs.frame_index != last_frame and np.isfinite(obs.time_s):
+            last_frame = obs.frame_index
+            rows.append(obs)
+            if on_frame is not None:
+                on_frame(obs)
+        if policy is not None:
+            chunk = policy.GetOutputPort("action_chunk").Eval(policy_context)
+            if chunk.valid and chunk.anchor_time_s > last_anchor:
+                last_anchor = chunk.anchor_time_s
+                chunks.append(chunk)
+    n_obs = len(rows)
+    return ReplayTrace(
+        time_s=np.array([r.time_s for r in rows], float),
+        frame_index=np.array([r.frame_index for r in rows], int),
+        observation=np.array([r.obs for r in rows], float).reshape(n_obs, -1),
+        tip_state=np.array([r.tip_state for r in rows], float).reshape(n_obs, len(ARMS), 4),
+        valid=np.array([r.valid for r in rows], bool),
+        policy_time_s=np.array([c.anchor_time_s for c in chunks], float),
+        policy_actions=np.array([c.actions for c in chunks], float).reshape(len(chunks), CHUNK_LENGTH, NUM_ACTIONS))
+
+
+def export_with_policy(episode: Episode, scenario: Scenario, out_path, table, params) -> Path:
+    """The episode's training pairs (lapdrake.corpus.export) with the policy's open-loop actions beside the
+    recorded ones: `policy_actions` (N, CHUNK_LENGTH, n_actions), NaN on frames the policy skipped."""
+    from lapdrake.corpus.export import export_arrays
+    out_path = Path(out_path)
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    arrays = export_arrays(episode, table, params, out_dir=out_path.parent)
+    trace = replay_episode(scenario, episode, latency_table=table)
+    arrays["policy_actions"] = trace.policy_actions_per_frame(arrays["t"]).astype(np.float32)
+    np.savez(out_path, **arrays)
+    return out_path
