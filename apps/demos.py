@@ -33,11 +33,7 @@ def run(args) -> int:
     if args.duration is not None and args.duration <= 0:
         print("lapdrake demos: --duration must be positive", file=sys.stderr)
         return 2
-    try:
-        scenario = load_scenario(args.scenario)
-    except ScenarioError as e:
-        print(f"lapdrake demos: {e}", file=sys.stderr)
-        return 2
+    scenario = load_scenario(args.scenario)  # a ScenarioError exits 2 naming the key (lapdrake.cli)
     first = scenario.seed if args.seed is None else args.seed
     start = time.perf_counter()
     try:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import sys
 
-from lapdrake.scenario import ScenarioError, load_scenario
+from lapdrake.scenario import load_scenario
 
 
 def add_arguments(parser):
@@ -26,11 +26,7 @@ def add_arguments(parser):
 def run(args) -> int:
     from lapdrake.simulation import run_episodes, write_summary
 
-    try:
-        scenario = load_scenario(args.scenario)
-    except ScenarioError as e:
-        print(f"lapdrake simulate: {e}", file=sys.stderr)
-        return 2
+    scenario = load_scenario(args.scenario)  # a ScenarioError exits 2 naming the key (lapdrake.cli)
     if args.policy:
         scenario.control.driver = "policy"
         scenario.control.policy_checkpoint = args.policy
@@ -44,12 +40,8 @@ def run(args) -> int:
         meshcat = StartMeshcat()
         print(f"Meshcat: {meshcat.web_url()}", flush=True)
     first = scenario.seed if args.seed is None else args.seed
-    try:
-        summary = run_episodes(scenario, range(first, first + args.episodes), args.duration,
-                               meshcat=meshcat, record_path=args.record)
-    except ScenarioError as e:
-        print(f"lapdrake simulate: {e}", file=sys.stderr)
-        return 2
+    summary = run_episodes(scenario, range(first, first + args.episodes), args.duration,
+                           meshcat=meshcat, record_path=args.record)
     for ep in summary["episodes"]:
         reached = [name for name, ok in ep["stages"].items() if ok]
         print(f"seed {ep['seed']}: stages {reached or 'none'}; violation {ep['trocar_violation']}; "

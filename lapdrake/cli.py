@@ -1,7 +1,8 @@
 """The `lapdrake` console script: one subcommand per application in `apps/` (lapdrake.apps).
 
 Each application module defines `add_arguments(parser)` and `run(args) -> int` and stays a thin layer
-over library functions that tests call directly.
+over library functions that tests call directly. A bad scenario (lapdrake.scenario.ScenarioError, which
+names the key) ends any subcommand here, the same way: its message on stderr, exit status 2.
 """
 
 from __future__ import annotations
@@ -40,7 +41,12 @@ def main(argv=None) -> int:
         module.add_arguments(p)
         p.set_defaults(_run=module.run)
     args = parser.parse_args(argv)
-    return int(args._run(args) or 0)
+    from lapdrake.scenario import ScenarioError
+    try:
+        return int(args._run(args) or 0)
+    except ScenarioError as e:
+        print(f"lapdrake {args.command}: {e}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -145,3 +145,31 @@ def test_closed_loop_with_the_tcn_phase(corpus, tmp_path):
     predicted = built.systems["phase_predictor"].GetOutputPort("predicted_phase").Eval(
         built.systems["phase_predictor"].GetMyContextFromRoot(simulator.get_context()))
     assert np.all(np.isfinite(predicted)) and phase[0] == predicted[0] and 0 <= phase[0] <= 3
+
+
+def test_the_predictor_system_keeps_its_window_in_the_context():
+    # Two Contexts of one system: advancing one does not move the other (a Context clone or a new
+    # episode starts with an empty window and the initial phase).
+    from pydrake.common.value import AbstractValue
+    from pydrake.systems.analysis import Simulator
+
+    from lapdrake.contract import TimestampedImage
+    from lapdrake.systems.phase_predictor import PhasePredictorSystem
+
+    system = PhasePredictorSystem(ScriptedPredictor([2] * 50))
+    frame_dt = system._tracker.predictor.config.frame_dt_s
+
+    def run(until):
+        simulator = Simulator(system)
+        context = simulator.get_mutable_context()
+        for k in range(int(until / frame_dt) + 1):
+            system.get_input_port().FixValue(context, AbstractValue.Make(TimestampedImage(
+                capture_time_s=k * frame_dt, rgb=np.zeros((48, 80, 3), np.uint8), frame_index=k)))
+            simulator.AdvanceTo(k * frame_dt + 1e-6)
+        return simulator.get_context()
+
+    first = run(5 * frame_dt)
+    fresh = system.CreateDefaultContext()
+    assert len(first.get_abstract_state(0).get_value().features) > 1
+    assert fresh.get_abstract_state(0).get_value().features == ()
+    assert system.GetOutputPort("predicted_phase").Eval(first)[0] == 2

@@ -81,8 +81,10 @@ def test_failed_or_non_finite_inference_holds(policy):
         raise RuntimeError("simulated inference failure")
 
     system._runner = broken
-    _, chunk = simulate(system, observation(), image())
-    assert not chunk.valid and isinstance(system.last_error, RuntimeError)
+    simulator, chunk = simulate(system, observation(), image())
+    # The error is kept in the Context, not on the system: a fresh Context starts without it.
+    assert not chunk.valid and "simulated inference failure" in system.last_error(simulator.get_context())
+    assert system.last_error(system.CreateDefaultContext()) == ""
     system._runner = lambda *args, **kwargs: np.full((16, 11), np.nan)
     assert not simulate(system, observation(), image())[1].valid
 
@@ -125,3 +127,15 @@ def test_wires_to_the_latency_compensators_observation_type_in_a_diagram(policy)
     simulator.AdvanceTo(0.25)
     chunk = diagram.GetOutputPort("action_chunk").Eval(simulator.get_context())
     assert chunk.valid and chunk.anchor_time_s == 0.0
+
+
+def test_feature_cache_tells_apart_frames_with_the_same_capture_time(policy):
+    # Capture times repeat from episode to episode: the cache must not hand back the other frame.
+    from lapdrake.learning.policy import PolicyRunner
+    runner = PolicyRunner(policy)
+    a = np.zeros((48, 80, 3), np.uint8)
+    b = np.full((48, 80, 3), 200, np.uint8)
+    fa = runner._features([(0.1, a)])
+    fb = runner._features([(0.1, b)])
+    assert not torch.allclose(fa, fb)
+    torch.testing.assert_close(runner._features([(0.1, a)]), fa)

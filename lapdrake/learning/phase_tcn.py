@@ -111,35 +111,55 @@ class PhaseEstimate:
     probabilities: np.ndarray
 
 
+@dataclasses.dataclass(frozen=True)
+class TrackerState:
+    """What PhaseTracker carries from frame to frame (immutable: a Drake Context may hold it).
+
+    features: the window's frame features, oldest first; last_time: the last frame fed; phase: the
+    latched ordinal; estimate: the last PhaseEstimate.
+    """
+
+    features: tuple = ()
+    last_time: float = -math.inf
+    phase: int = 0
+    estimate: typing.Optional[PhaseEstimate] = None
+
+    def __deepcopy__(self, memo):
+        return self  # never mutated (tensors included): share on Context clones
+
+
 class PhaseTracker:
-    """Run-time phase estimation from a stream of frames; the phase ordinal never decreases."""
+    """Run-time phase estimation from a stream of frames; the phase ordinal never decreases.
+
+    `step(state, rgb, t)` is the pure form (PhasePredictorSystem keeps the TrackerState in its Context);
+    `reset` and `update` keep one TrackerState here for scripts and tests.
+    """
 
     def __init__(self, predictor: PhasePredictor):
         self.predictor = predictor.eval()
         self.reset()
 
     def reset(self, phase: int = 0) -> None:
-        self._features: list[torch.Tensor] = []
-        self._last_time = -math.inf
-        self._phase = int(phase)
-        self._estimate: typing.Optional[PhaseEstimate] = None
+        self.state = TrackerState(phase=int(phase))
+
+    def update(self, rgb: np.ndarray, time_s: float) -> PhaseEstimate:
+        self.state, estimate = self.step(self.state, rgb, time_s)
+        return estimate
 
     @torch.no_grad()
-    def update(self, rgb: np.ndarray, time_s: float) -> PhaseEstimate:
+    def step(self, state: TrackerState, rgb: np.ndarray, time_s: float) -> tuple[TrackerState, PhaseEstimate]:
         cfg = self.predictor.config
-        if self._estimate is not None and time_s - self._last_time < cfg.frame_dt_s - 1e-3:
-            return self._estimate  # sub-sample to the TCN's frame rate
-        self._last_time = time_s
-        self._features.append(self.predictor.frame_features(np.asarray(rgb)[None])[0])
-        self._features = self._features[-cfg.window:]
-        window = [self._features[0]] * (cfg.window - len(self._features)) + self._features
+        if state.estimate is not None and time_s - state.last_time < cfg.frame_dt_s - 1e-3:
+            return state, state.estimate  # sub-sample to the TCN's frame rate
+        features = (state.features + (self.predictor.frame_features(np.asarray(rgb)[None])[0],))[-cfg.window:]
+        window = [features[0]] * (cfg.window - len(features)) + list(features)
         logits, timing = self.predictor(torch.stack(window)[None])
         probabilities = logits[0, -1].softmax(-1).cpu().numpy()
-        self._phase = max(self._phase, int(probabilities.argmax()))
+        phase = max(state.phase, int(probabilities.argmax()))
         fraction, to_boundary = timing[0, -1].cpu().numpy().astype(float)
-        self._estimate = PhaseEstimate(self._phase, float(np.clip(fraction, 0.0, 1.0)),
-                                       float(max(to_boundary, 0.0)), probabilities)
-        return self._estimate
+        estimate = PhaseEstimate(phase, float(np.clip(fraction, 0.0, 1.0)), float(max(to_boundary, 0.0)),
+                                 probabilities)
+        return TrackerState(features, float(time_s), phase, estimate), estimate
 
 
 def load_phase_predictor(path: str | os.PathLike, device="cpu") -> PhasePredictor:

@@ -12,6 +12,7 @@ submodule, so `state_dict()` carries it; `load_policy` rebuilds a policy from a 
 from __future__ import annotations
 
 import collections
+import hashlib
 import os
 import typing
 
@@ -152,20 +153,29 @@ class PolicyRunner:
         self._cache: collections.OrderedDict = collections.OrderedDict()
         self._cache_size = cache_size
 
+    @staticmethod
+    def _key(t: float, rgb: np.ndarray) -> tuple:
+        """A frame's cache key: its capture time and a digest of its pixels. Capture times repeat from
+        episode to episode (and between Contexts), so the time alone would hand back another frame's
+        features."""
+        rgb = np.ascontiguousarray(rgb)
+        return float(t), rgb.shape, hashlib.blake2b(rgb.data, digest_size=16).digest()
+
     def _features(self, frames) -> torch.Tensor:
         data = self.config.data
-        missing = [(t, rgb) for t, rgb in frames if t not in self._cache]
+        keys = [self._key(t, rgb) for t, rgb in frames]
+        missing = [(key, rgb) for key, (_, rgb) in zip(keys, frames) if key not in self._cache]
         if missing:
             batch = np.stack([resize_rgb(rgb, data.image_height, data.image_width) for _, rgb in missing])
             images = torch.from_numpy(batch).permute(0, 3, 1, 2).to(self.device)
             with torch.autocast("cuda", dtype=torch.float16, enabled=self._autocast):
                 features = self.policy.encoder(images).float()
-            for (t, _), f in zip(missing, features):
-                self._cache[t] = f
-                self._cache.move_to_end(t)
+            for (key, _), f in zip(missing, features):
+                self._cache[key] = f
+                self._cache.move_to_end(key)
             while len(self._cache) > self._cache_size:
                 self._cache.popitem(last=False)
-        return torch.stack([self._cache[t] for t, _ in frames])
+        return torch.stack([self._cache[key] for key in keys])
 
     @torch.no_grad()
     def __call__(self, frames: typing.Sequence[tuple[float, np.ndarray]], obs_history: np.ndarray,

@@ -81,6 +81,12 @@ def write_vtk(path: Path, vertices: np.ndarray, tets: np.ndarray) -> Path:
     """Writes a legacy ASCII VTK unstructured grid of tetrahedra (VTK cell type 10)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(vtk_text(vertices, tets))
+    return path
+
+
+def vtk_text(vertices: np.ndarray, tets: np.ndarray) -> str:
+    """The legacy ASCII VTK text of a tetrahedral mesh."""
     lines = ["# vtk DataFile Version 3.0", "lapdrake appendix tet mesh", "ASCII", "DATASET UNSTRUCTURED_GRID",
              f"POINTS {len(vertices)} double"]
     lines += [f"{x:.9g} {y:.9g} {z:.9g}" for x, y, z in vertices]
@@ -88,5 +94,4 @@ def write_vtk(path: Path, vertices: np.ndarray, tets: np.ndarray) -> Path:
     lines += [f"4 {a} {b} {c} {d}" for a, b, c, d in tets]
     lines.append(f"CELL_TYPES {len(tets)}")
     lines += ["10"] * len(tets)
-    path.write_text("\n".join(lines) + "\n")
-    return path
+    return "\n".join(lines) + "\n"

@@ -11,6 +11,8 @@ actuators (stable at any gain), with gravity compensated the way the real robot 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import os
 import tempfile
 from pathlib import Path
 
@@ -31,7 +33,7 @@ from pydrake.systems.primitives import ConstantValueSource, ConstantVectorSource
 from pydrake.systems.sensors import CameraInfo, ImageRgba8U, RgbdSensor
 
 from lapdrake import contract
-from lapdrake.modeling.appendix import tube_tet_mesh, write_vtk
+from lapdrake.modeling.appendix import tube_tet_mesh, vtk_text
 from lapdrake.modeling.tet_mesh import boundary_faces
 from lapdrake.modeling.rig import ArmHandles, add_arm_with_instrument
 from lapdrake.control.rcm_kinematics import solve_initial_configuration
@@ -45,6 +47,20 @@ from lapdrake.systems.pedal_mirror import PedalMirror
 from lapdrake.systems.instrument_state_sensor import InstrumentStateSensor
 
 SUPPORT_TOP_Z = 0.0
+# Drake reads the appendix mesh from a file. One file per distinct mesh, named by its content, shared by
+# every episode and process (a folder per build used to be left behind each time).
+MESH_CACHE_DIR = Path(tempfile.gettempdir()) / "lapdrake_meshes"
+
+
+def _mesh_file(mesh_dir: Path, vertices, tets) -> Path:
+    text = vtk_text(vertices, tets)
+    path = mesh_dir / f"appendix_{hashlib.sha1(text.encode()).hexdigest()[:16]}.vtk"
+    if not path.exists():
+        mesh_dir.mkdir(parents=True, exist_ok=True)
+        partial = path.with_suffix(f".{os.getpid()}.partial")
+        partial.write_text(text)
+        os.replace(partial, path)  # atomic: a concurrent build reads the old or the whole new file
+    return path
 
 
 @dataclasses.dataclass
@@ -119,7 +135,7 @@ def _add_appendix(plant: MultibodyPlant, config: SimStation, appendix: AppendixI
                   mesh_dir: Path) -> None:
     a = config.appendix
     vertices, tets = tube_tet_mesh(a.radius_m, a.length_m, a.rings, a.sectors, a.layers)
-    path = write_vtk(mesh_dir / f"appendix_{a.rings}x{a.sectors}x{a.layers}.vtk", vertices, tets)
+    path = _mesh_file(mesh_dir, vertices, tets)
     body = DeformableBodyConfig()
     body.set_youngs_modulus(appendix.youngs_modulus_pa)
     body.set_poissons_ratio(a.poissons_ratio)
@@ -176,7 +192,7 @@ def add_sim_station(builder: DiagramBuilder, config: SimStation, rig: Rig, seed:
     (fails naming the arm if a trocar is unreachable).
     """
     rng = np.random.default_rng(seed)
-    mesh_dir = Path(mesh_dir or tempfile.mkdtemp(prefix="lapdrake_mesh_"))
+    mesh_dir = Path(mesh_dir) if mesh_dir else MESH_CACHE_DIR
     plant, scene_graph = AddMultibodyPlant(
         MultibodyPlantConfig(time_step=config.time_step_s,
                              discrete_contact_approximation=config.contact_approximation), builder)

@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import dataclasses
-import itertools
 import logging
 import os
+import secrets
 import threading
 import typing
 
@@ -17,7 +17,6 @@ from lapdrake.chunks import ActionChunk
 from lapdrake.contract import ENDOSCOPE_IMAGE, N_OBS, OBS_NAMES, TimestampedImage
 
 _log = logging.getLogger(__name__)
-_SESSIONS = itertools.count(1)
 
 
 class _Immutable:
@@ -45,7 +44,10 @@ class _Frames(_Immutable):
 @dataclasses.dataclass(frozen=True)
 class _Published(_Immutable):
     chunk: ActionChunk = ActionChunk()
-    session: int = 0  # results of the worker from an earlier session (episode) are ignored
+    # A random id drawn at initialization: results of the worker from an earlier session (episode, or
+    # another Context of the same system) are ignored. No counter is shared between Contexts.
+    session: int = 0
+    error: str = ""  # the last failed inference, for inspection (the step held)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -69,7 +71,7 @@ class _InferenceWorker:
         self._infer = infer
         self._cv = threading.Condition()
         self._pending: typing.Optional[_Request] = None
-        self._latest: typing.Optional[tuple[int, ActionChunk]] = None
+        self._latest: typing.Optional[tuple[int, ActionChunk, str]] = None
         self._closed = False
         self._busy = False
         self._thread: typing.Optional[threading.Thread] = None
@@ -82,7 +84,7 @@ class _InferenceWorker:
             self._pending = request
             self._cv.notify()
 
-    def latest(self) -> typing.Optional[tuple[int, ActionChunk]]:
+    def latest(self) -> typing.Optional[tuple[int, ActionChunk, str]]:
         with self._cv:
             return self._latest
 
@@ -106,9 +108,9 @@ class _InferenceWorker:
                     return
                 request, self._pending = self._pending, None
                 self._busy = True
-            chunk = self._infer(request)
+            chunk, error = self._infer(request)
             with self._cv:
-                self._latest = (request.session, chunk)
+                self._latest = (request.session, chunk, error)
                 self._busy = False
                 self._cv.notify_all()
 
@@ -163,7 +165,6 @@ class PolicySystem(LeafSystem):
         self._image_history_s, self._max_age_s = float(image_history_s), float(max_chunk_age_s)
         self._runner_lock = threading.Lock()
         self._worker = None if synchronous else _InferenceWorker(self._infer)
-        self.last_error: typing.Optional[BaseException] = None
 
         self._observation = self.DeclareAbstractInputPort("observation", AbstractValue.Make(NoObservation()))
         self._image = self.DeclareAbstractInputPort(ENDOSCOPE_IMAGE, AbstractValue.Make(TimestampedImage()))
@@ -199,7 +200,7 @@ class PolicySystem(LeafSystem):
 
     def _initialize(self, context, state):
         state.get_mutable_abstract_state(self._frames_index).set_value(_Frames())
-        state.get_mutable_abstract_state(self._published_index).set_value(_Published(session=next(_SESSIONS)))
+        state.get_mutable_abstract_state(self._published_index).set_value(_Published(session=secrets.randbits(62)))
 
     def _with_newest_image(self, context, frames: tuple) -> tuple:
         image = self._image.Eval(context)
@@ -219,22 +220,28 @@ class PolicySystem(LeafSystem):
         frames = self._with_newest_image(context, context.get_abstract_state(self._frames_index).get_value().frames)
         request = self._request(self._observation.Eval(context), frames, self._phase.Eval(context),
                                 published.session)
+        error = published.error
         if isinstance(request, ActionChunk):  # nothing to infer from: hold
             chunk = request
         elif self._synchronous:
-            chunk = self._infer(request)
+            chunk, failure = self._infer(request)
+            error = failure or error
         else:
             self._worker.submit(request)
             latest = self._worker.latest()
             chunk = published.chunk
             if latest is not None and latest[0] == published.session and \
                     latest[1].anchor_time_s >= chunk.anchor_time_s:
-                chunk = latest[1]
+                chunk, error = latest[1], latest[2] or error
             if chunk.valid and request.anchor_time_s - chunk.anchor_time_s > self._max_age_s:
                 chunk = _hold(request.anchor_time_s)
-        if chunk is not published.chunk:
+        if chunk is not published.chunk or error != published.error:
             state.get_mutable_abstract_state(self._published_index).set_value(
-                dataclasses.replace(published, chunk=chunk))
+                dataclasses.replace(published, chunk=chunk, error=error))
+
+    def last_error(self, context) -> str:
+        """The message of the last failed inference in this system's `context` ("" if none)."""
+        return context.get_abstract_state(self._published_index).get_value().error
 
     def _calc_chunk(self, context, output):
         output.set_value(context.get_abstract_state(self._published_index).get_value().chunk)
@@ -256,15 +263,16 @@ class PolicySystem(LeafSystem):
         seed = (self._seed * 1_000_003 + int(round(t * 1e6))) % (2**63)
         return _Request(session, t, tuple(frames[i] for i in picks), history, phase, seed)
 
-    def _infer(self, request: _Request) -> ActionChunk:
+    def _infer(self, request: _Request) -> tuple[ActionChunk, str]:
+        """(chunk, error message or ""): a pure function of the request (the runner's feature cache is a
+        memo keyed by frame content)."""
         try:
             with self._runner_lock:
                 actions = self._runner(request.frames, request.history, request.phase[0], request.phase[1:],
                                        seed=request.seed)
-        except Exception as e:  # a failed inference holds; the error is kept for inspection
-            self.last_error = e
+        except Exception as e:  # a failed inference holds; the error is kept in the Context
             _log.exception("PolicySystem inference failed; holding")
-            return _hold(request.anchor_time_s)
+            return _hold(request.anchor_time_s), f"{type(e).__name__}: {e}"
         if not np.all(np.isfinite(actions)):
-            return _hold(request.anchor_time_s)
-        return ActionChunk(anchor_time_s=request.anchor_time_s, actions=actions, valid=True)
+            return _hold(request.anchor_time_s), ""
+        return ActionChunk(anchor_time_s=request.anchor_time_s, actions=actions, valid=True), ""
