@@ -68,13 +68,14 @@ class BuiltDiagram:
     surgeon_plan: object = None
 
 
-def make_station(builder: DiagramBuilder, scenario: Scenario, seed: int, episode=None) -> Station:
+def make_station(builder: DiagramBuilder, scenario: Scenario, seed: int, episode=None,
+                 random_episodes: bool = False) -> Station:
     """Adds the station `scenario.station` names to `builder` (dispatch on its type)."""
     config = scenario.station
     if isinstance(config, SimStation):
         from lapdrake.stations.sim_station import make_sim_station
         rig = resolve_rig(scenario.rig)
-        system, handles = make_sim_station(config, rig, seed)
+        system, handles = make_sim_station(config, rig, seed, random_episodes=random_episodes)
         builder.AddSystem(system)
         return Station(system=system, rig=rig, sim=handles, q0=handles.q0)
     if isinstance(config, ReplayStation):
@@ -92,13 +93,21 @@ def make_station(builder: DiagramBuilder, scenario: Scenario, seed: int, episode
 
 
 def build_diagram(scenario: Scenario, meshcat: Meshcat | None = None, seed: int | None = None,
-                  record_path: str | None = None, episode=None, latency_table=None) -> BuiltDiagram:
+                  record_path: str | None = None, episode=None, latency_table=None,
+                  random_episodes: bool = False) -> BuiltDiagram:
     """The diagram of `scenario`: station, control stack, simulation-only systems, optional drawing and
     recording. `episode` replays an already loaded Episode on a ReplayStation (else its episode_path);
-    `latency_table` (a LatencyTable) overrides the scenario's `control.latency_table`."""
+    `latency_table` (a LatencyTable) overrides the scenario's `control.latency_table`.
+
+    random_episodes (SimStation): the logger noise and the scripted surgeon's variability are drawn from
+    the Context (`diagram.SetRandomContext(context, RandomGenerator(k))`), so one built diagram runs many
+    seeded episodes; `seed` still fixes the appendix (pose, stiffness), which Drake fixes at build time.
+    """
     seed = scenario.seed if seed is None else seed
+    if random_episodes and record_path:
+        raise ValueError("a recording is one episode's: build per episode to record")
     builder = DiagramBuilder()
-    station = make_station(builder, scenario, seed, episode)
+    station = make_station(builder, scenario, seed, episode, random_episodes)
     ports = station.ports()
     missing = [p for p in contract.station_outputs() + contract.station_inputs() if p not in ports]
     if missing:
@@ -300,16 +309,23 @@ def add_simulation_only(builder: DiagramBuilder, scenario: Scenario, station: St
     for arm in ARMS:
         X = rig.kinematics[arm].tip_pose(station.q0[arm])
         start[arm] = (X.translation(), _initial_roll(scenario, arm))
-    rng = np.random.default_rng(seed + 7919)
-    plan = plan_appendectomy(sim.appendix, sim.trocars, start, cfg.surgeon, scenario.duration_s, rng,
-                             {arm: sim.arms[arm].geometry.jaw_length_m / 2 for arm in ARMS},
-                             bed_z=SUPPORT_TOP_Z)
-    driver = builder.AddNamedSystem("scripted_surgeon", ScriptedSurgeon(plan))
+    jaw_half_lengths = {arm: sim.arms[arm].geometry.jaw_length_m / 2 for arm in ARMS}
+
+    def plan_for_seed(episode_seed: int):
+        return plan_appendectomy(sim.appendix, sim.trocars, start, cfg.surgeon, scenario.duration_s,
+                                 np.random.default_rng(episode_seed + 7919), jaw_half_lengths, bed_z=SUPPORT_TOP_Z)
+
+    plan = plan_for_seed(seed)
+    random_episodes = "episode_seed" in ports
+    driver = builder.AddNamedSystem("scripted_surgeon", ScriptedSurgeon(
+        plan, plan_for_seed=plan_for_seed if random_episodes else None))
+    if random_episodes:
+        builder.Connect(ports["episode_seed"], driver.GetInputPort("episode_seed"))
     for arm in ARMS:
         builder.Connect(driver.GetOutputPort(f"{arm}_trocar_target"), control["trocar_targets"][arm])
         builder.Connect(driver.GetOutputPort(f"{arm}_jaw_command"), control["jaw_inputs"][arm])
     builder.Connect(driver.GetOutputPort("energy_request"), control["energy_request_input"])
-    systems["driver"] = driver
+    systems["driver"] = systems["scripted_surgeon"] = driver
     control.update(energy_request=driver.GetOutputPort("energy_request"), phase=driver.GetOutputPort("phase"),
                    jaw_commands={arm: driver.GetOutputPort(f"{arm}_jaw_command") for arm in ARMS})
     return plan

@@ -61,7 +61,8 @@ def station_inputs() -> tuple[str, ...]:
 # Outputs only a simulator has (ground truth). Only the simulation-only systems (evaluation, the
 # scripted surgeon, drawing) read them; no system of the control stack is wired to them.
 SIM_ONLY_OUTPUTS = ("body_poses", "deformable_configuration", "query_object", "left_instrument_state",
-                    "right_instrument_state", "energy_state")
+                    "right_instrument_state", "energy_state",
+                    "episode_seed")  # the last only when the station draws its episodes from the Context
 
 # Surgical phases, in the fixed order they occur (DESIGN §5). The ordinal is the index.
 PHASES = ("grasp_approach", "lift", "cut_approach", "cut")

@@ -28,8 +28,14 @@ def run_episode(scenario: Scenario, seed: int, duration_s: float | None = None, 
     """
     duration_s = scenario.duration_s if duration_s is None else duration_s
     built = build_diagram(scenario, meshcat=meshcat, seed=seed, record_path=record_path)
+    return simulate_built(built, seed, duration_s, progress=progress, realtime_rate=realtime_rate)
+
+
+def simulate_built(built, seed: int, duration_s: float, context=None, progress=None,
+                   realtime_rate: float = 0.0) -> dict:
+    """Simulates one episode of an already built diagram (in `context`, default a new default Context)."""
     diagram = built.diagram
-    simulator = Simulator(diagram)
+    simulator = Simulator(diagram, context) if context is not None else Simulator(diagram)
     context = simulator.get_mutable_context()
     simulator.set_target_realtime_rate(realtime_rate)
     monitor = built.systems["stage_monitor"]
@@ -74,9 +80,15 @@ def run_episode(scenario: Scenario, seed: int, duration_s: float | None = None, 
 
 
 def run_episodes(scenario: Scenario, seeds, duration_s=None, meshcat=None, record_path=None,
-                 show_progress: bool = True) -> dict:
-    """Runs several episodes with a progress bar over total simulated time; returns the summary."""
+                 show_progress: bool = True, one_diagram: bool = False) -> dict:
+    """Runs several episodes with a progress bar over total simulated time; returns the summary.
+
+    one_diagram: build the diagram once (with the first seed: it fixes the appendix) and run each
+    episode in a Context seeded by `diagram.SetRandomContext(context, RandomGenerator(seed))`, which
+    draws the logger noise and the surgeon's variability (builder.build_diagram's random_episodes).
+    """
     from tqdm import tqdm
+    from pydrake.common import RandomGenerator
 
     duration_s = scenario.duration_s if duration_s is None else duration_s
     seeds = list(seeds)
@@ -96,8 +108,15 @@ def run_episodes(scenario: Scenario, seeds, duration_s=None, meshcat=None, recor
             path = None
             if record_path:
                 path = record_path if len(seeds) == 1 else str(Path(record_path).with_suffix("")) + f"_seed{seed}.mcap"
-            episodes.append(run_episode(scenario, seed, duration_s, meshcat=meshcat, record_path=path,
-                                        progress=progress))
+            if one_diagram:
+                if k == 0:
+                    built = build_diagram(scenario, meshcat=meshcat, seed=seed, random_episodes=True)
+                context = built.diagram.CreateDefaultContext()
+                built.diagram.SetRandomContext(context, RandomGenerator(int(seed)))
+                episodes.append(simulate_built(built, seed, duration_s, context=context, progress=progress))
+            else:
+                episodes.append(run_episode(scenario, seed, duration_s, meshcat=meshcat, record_path=path,
+                                            progress=progress))
             bar.update(base + duration_s - bar.n)
     return {"episodes": episodes}
 

@@ -29,7 +29,9 @@ from pydrake.multibody.plant import (AddMultibodyPlant, CoulombFriction, Multibo
 from pydrake.multibody.tree import PdControllerGains, SpatialInertia
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.common.value import AbstractValue
-from pydrake.systems.primitives import ConstantValueSource, ConstantVectorSource, MatrixGain, PassThrough
+from pydrake.common import RandomDistribution
+from pydrake.systems.primitives import (ConstantValueSource, ConstantVectorSource, MatrixGain, PassThrough,
+                                        RandomSource)
 from pydrake.systems.sensors import CameraInfo, ImageRgba8U, RgbdSensor
 
 from lapdrake import contract
@@ -183,13 +185,19 @@ def initial_trocar_coordinates(config: SimStation, rig: Rig, arm: str, target_W)
 
 
 def add_sim_station(builder: DiagramBuilder, config: SimStation, rig: Rig, seed: int,
-                    mesh_dir: Path | None = None):
+                    mesh_dir: Path | None = None, random_episodes: bool = False):
     """Adds the plant, scene graph, command interfaces, sensors; returns (ports dict, handles).
 
     The returned dict maps each station port name (contract names plus sim-only ones) to the
     InputPort/OutputPort inside `builder`, so a caller can export them or wire the control stack.
     The arms start at build-time IK solutions through their trocars, pointing at the appendix
     (fails naming the arm if a trocar is unreachable).
+
+    random_episodes: the loggers' noise comes from the Context: an `episode_seed` RandomSource (exported
+    as a sim-only output, for the scripted surgeon) that `Diagram.SetRandomContext` reseeds, so one
+    built diagram runs many seeded episodes. An episode whose seed output reads s makes the logger noise
+    of a station built with seed s. The appendix (pose, stiffness, mesh) stays the build's: Drake fixes
+    a deformable body's reference mesh and material when it is registered.
     """
     rng = np.random.default_rng(seed)
     mesh_dir = Path(mesh_dir) if mesh_dir else MESH_CACHE_DIR
@@ -213,6 +221,10 @@ def add_sim_station(builder: DiagramBuilder, config: SimStation, rig: Rig, seed:
     set_initial_arm_positions(plant, arms, q0)
 
     ports = {}
+    episode_seed = None
+    if random_episodes:
+        episode_seed = builder.AddNamedSystem("episode_seed", RandomSource(RandomDistribution.kUniform, 1, 1e9))
+        ports["episode_seed"] = episode_seed.get_output_port()
     for arm, h in arms.items():
         for index in plant.GetJointActuatorIndices(h.arm):
             actuator = plant.get_joint_actuator(index)
@@ -241,9 +253,13 @@ def add_sim_station(builder: DiagramBuilder, config: SimStation, rig: Rig, seed:
         builder.Connect(plant.get_state_output_port(h.instrument), sensor.get_input_port(1))
         ports[f"{arm}_instrument_state"] = sensor.get_output_port()
         # The instrument-state logger on the shaft: its firmware, link and host stamps (DESIGN §3).
+        stream = int(arm == "right")
         logger = builder.AddNamedSystem(f"{arm}_instrument_logger", InstrumentLoggerModel(
-            rig.logger_generation, seed=seed * 2 + (arm == "right"), update_period_s=config.logger_update_period_s))
-        builder.Connect(sensor.get_output_port(), logger.get_input_port())
+            rig.logger_generation, seed=seed * 2 + stream, update_period_s=config.logger_update_period_s,
+            seed_stream=stream if random_episodes else None))
+        if episode_seed is not None:
+            builder.Connect(episode_seed.get_output_port(), logger.GetInputPort("episode_seed"))
+        builder.Connect(sensor.get_output_port(), logger.GetInputPort("instrument_state"))
         ports[contract.logger_port(arm)] = logger.get_output_port()
         ports[f"{arm}_interpolator"] = interpolator
         ports[f"{arm}_instrument_sensor"] = sensor
@@ -305,7 +321,8 @@ def set_initial_arm_positions(plant: MultibodyPlant, arms: dict, q0: dict, open_
             plant.SetDefaultPositions(h.instrument, [half, half])
 
 
-def make_sim_station(config: SimStation, rig: Rig, seed: int, mesh_dir: Path | None = None):
+def make_sim_station(config: SimStation, rig: Rig, seed: int, mesh_dir: Path | None = None,
+                     random_episodes: bool = False):
     """The SimStation as one Diagram exporting the contract ports (and the sim-only ones) by name.
 
     Returns (station_diagram, handles). The contract ports are identical to ReplayStation's and
@@ -313,7 +330,7 @@ def make_sim_station(config: SimStation, rig: Rig, seed: int, mesh_dir: Path | N
     `{arm}_instrument_state` and `energy_state` (contract.SIM_ONLY_OUTPUTS).
     """
     builder = DiagramBuilder()
-    ports, handles = add_sim_station(builder, config, rig, seed, mesh_dir)
+    ports, handles = add_sim_station(builder, config, rig, seed, mesh_dir, random_episodes)
     for name, port in ports.items():
         if name.endswith(("_interpolator", "_instrument_sensor")):
             continue

@@ -46,6 +46,7 @@ class InstrumentLoggerModel(LeafSystem):
         name: InstrumentLoggerModel
         input_ports:
         - instrument_state
+        - episode_seed (optional)
         output_ports:
         - logger
 
@@ -63,11 +64,16 @@ class InstrumentLoggerModel(LeafSystem):
     index, so the same seed gives the same samples in both. Packets whose host arrival lies after the
     context time wait in the state until it comes. Everything lives in one abstract state value; the
     output depends on that state only.
+
+    The noise seed is part of that state: `seed` by default, or, when `seed_stream` is given and
+    `episode_seed` (a uniform draw in [0, 1): a RandomSource that `Diagram.SetRandomContext` reseeds) is
+    connected, `int(episode_seed · 2³¹) · 2 + seed_stream`, set at initialization (one built diagram,
+    many seeded episodes).
     """
 
     def __init__(self, params: LoggerParams | str = "invivo", seed: int = 0,
                  buffer_duration_s: float = 2.0, update_period_s: float = 0.005,
-                 start_time_s: float = 0.0):
+                 start_time_s: float = 0.0, seed_stream: int | None = None):
         super().__init__()
         if isinstance(params, str):
             params = load_logger_params(generation=params)
@@ -82,6 +88,10 @@ class InstrumentLoggerModel(LeafSystem):
             buffer=LoggerBuffer(generation=params.generation))
         self._state_index = self.DeclareAbstractState(AbstractValue.Make(initial))
         self.DeclareVectorInputPort("instrument_state", 5)
+        self._start_time_s, self._seed_stream, self._seed = float(start_time_s), seed_stream, None
+        if seed_stream is not None:
+            self._seed = self.DeclareVectorInputPort("episode_seed", 1)
+            self.DeclareInitializationUnrestrictedUpdateEvent(self._reseed)
         self.DeclareAbstractOutputPort(
             "logger", lambda: AbstractValue.Make(LoggerBuffer(generation=params.generation)),
             self._calc_logger, prerequisites_of_calc={self.abstract_state_ticket(self._state_index)})
@@ -90,6 +100,14 @@ class InstrumentLoggerModel(LeafSystem):
     @property
     def params(self) -> LoggerParams:
         return self._params
+
+    def _reseed(self, context, state):
+        if not self._seed.HasValue(context):
+            return
+        seed = int(self._seed.Eval(context)[0] * 2**31) * 2 + self._seed_stream
+        s: _ModelState = context.get_abstract_state(self._state_index).get_value()
+        state.get_mutable_abstract_state(self._state_index).set_value(dataclasses.replace(
+            s, firmware=firmware.initial_state(self._params, seed, self._start_time_s)))
 
     def _update(self, context, state):
         s: _ModelState = context.get_abstract_state(self._state_index).get_value()

@@ -1,6 +1,8 @@
 """ScriptedSurgeon: a virtual surgeon driving the same command path a policy will use."""
 
-import numpy as np
+from typing import Callable
+
+from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from lapdrake.contract import ARMS
@@ -9,12 +11,24 @@ from lapdrake.phases import phase_channels
 from lapdrake.surgeon_plan import SurgeonPlan
 
 
+class _Plan:
+    """The plan as a state value: never mutated, so Context clones share it."""
+
+    def __init__(self, plan: SurgeonPlan):
+        self.plan = plan
+
+    def __deepcopy__(self, memo):
+        return self
+
+
 class ScriptedSurgeon(LeafSystem):
     """Grasp approach → lift → cut approach → cut, in trocar coordinates, from a seeded SurgeonPlan.
 
     .. pydrake_system::
 
         name: ScriptedSurgeon
+        input_ports:
+        - episode_seed (optional)
         output_ports:
         - left_trocar_target
         - right_trocar_target
@@ -26,34 +40,55 @@ class ScriptedSurgeon(LeafSystem):
     `{arm}_trocar_target` is [roll, depression, heading, depth] for the RCM controller; jaw commands are
     apertures 0..1; `energy_request` is a request (the EnergyInterlock decides); `phase` is the
     simulator-oracle [ordinal, fraction, time_to_boundary] of the plan (lapdrake.phases). Every output is
-    a pure function of time (the plan is fixed for the episode), so the system has no state.
+    a function of time and of the episode's plan, which lives in the Context: `plan` by default, or, when
+    `plan_for_seed` is given and `episode_seed` (a uniform draw in [0, 1): a RandomSource that
+    `Diagram.SetRandomContext` reseeds) is connected, the plan drawn for that seed at initialization.
     """
 
-    def __init__(self, plan: SurgeonPlan):
+    def __init__(self, plan: SurgeonPlan, plan_for_seed: Callable[[int], SurgeonPlan] | None = None):
         super().__init__()
         self._plan = plan
-        time_only = {self.time_ticket()}
+        self._plan_for_seed = plan_for_seed
+        self._plan_index = self.DeclareAbstractState(AbstractValue.Make(_Plan(plan)))
+        self._seed = None
+        if plan_for_seed is not None:
+            self._seed = self.DeclareVectorInputPort("episode_seed", 1)
+            self.DeclareInitializationUnrestrictedUpdateEvent(self._draw_plan)
+        depends = {self.time_ticket(), self.abstract_state_ticket(self._plan_index)}
         for arm in ARMS:
             self.DeclareVectorOutputPort(f"{arm}_trocar_target", 4,
                                          lambda c, o, arm=arm: self._trocar(c, o, arm),
-                                         prerequisites_of_calc=time_only)
+                                         prerequisites_of_calc=depends)
         for arm in ARMS:
-            self.DeclareVectorOutputPort(f"{arm}_jaw_command", 1,
-                                         lambda c, o, arm=arm: o.SetAtIndex(0, self._plan.sample(arm, c.get_time())[2]),
-                                         prerequisites_of_calc=time_only)
+            self.DeclareVectorOutputPort(
+                f"{arm}_jaw_command", 1,
+                lambda c, o, arm=arm: o.SetAtIndex(0, self.plan_in(c).sample(arm, c.get_time())[2]),
+                prerequisites_of_calc=depends)
         self.DeclareVectorOutputPort("energy_request", 1,
-                                     lambda c, o: o.SetAtIndex(0, self._plan.energy_request(c.get_time())),
-                                     prerequisites_of_calc=time_only)
-        self.DeclareVectorOutputPort("phase", 3, self._phase, prerequisites_of_calc=time_only)
+                                     lambda c, o: o.SetAtIndex(0, self.plan_in(c).energy_request(c.get_time())),
+                                     prerequisites_of_calc=depends)
+        self.DeclareVectorOutputPort("phase", 3, self._phase, prerequisites_of_calc=depends)
 
     @property
     def plan(self) -> SurgeonPlan:
+        """The default plan (the one the diagram was built with)."""
         return self._plan
 
+    def plan_in(self, context) -> SurgeonPlan:
+        """The plan of the episode that `context` (this system's Context) runs."""
+        return context.get_abstract_state(self._plan_index).get_value().plan
+
+    def _draw_plan(self, context, state):
+        if not self._seed.HasValue(context):
+            return
+        seed = int(self._seed.Eval(context)[0] * 2**31)
+        state.get_mutable_abstract_state(self._plan_index).set_value(_Plan(self._plan_for_seed(seed)))
+
     def _trocar(self, context, output: BasicVector, arm: str):
-        p, roll, _ = self._plan.sample(arm, context.get_time())
-        output.SetFromVector(trocar_from_tip_position(self._plan.trocars[arm], p, roll).as_array())
+        plan = self.plan_in(context)
+        p, roll, _ = plan.sample(arm, context.get_time())
+        output.SetFromVector(trocar_from_tip_position(plan.trocars[arm], p, roll).as_array())
 
     def _phase(self, context, output: BasicVector):
-        phase, fraction, ttb = phase_channels(context.get_time(), self._plan.phase_boundaries_s)
+        phase, fraction, ttb = phase_channels(context.get_time(), self.plan_in(context).phase_boundaries_s)
         output.SetFromVector([float(phase[0]), float(fraction[0]), float(ttb[0])])
