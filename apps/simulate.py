@@ -13,6 +13,9 @@ def add_arguments(parser):
     parser.add_argument("--duration", type=float, default=None, help="seconds per episode (default: scenario, 15)")
     parser.add_argument("--seed", type=int, default=None, help="first episode seed (default: scenario seed)")
     parser.add_argument("--episodes", type=int, default=1)
+    parser.add_argument("--one-diagram", action="store_true",
+                        help="build once and seed each episode through the Context (logger noise, surgeon); "
+                             "the appendix stays the first seed's")
     parser.add_argument("--meshcat", action="store_true", help="visualise in Meshcat (prints the URL)")
     parser.add_argument("--record", default=None, metavar="RUN.mcap", help="record an MCAP of the run")
     parser.add_argument("--summary", default=None, metavar="OUT.json", help="write the summary JSON")
@@ -40,8 +43,11 @@ def run(args) -> int:
         meshcat = StartMeshcat()
         print(f"Meshcat: {meshcat.web_url()}", flush=True)
     first = scenario.seed if args.seed is None else args.seed
+    if args.one_diagram and args.record:
+        print("lapdrake simulate: --record needs a diagram per episode; drop --one-diagram", file=sys.stderr)
+        return 2
     summary = run_episodes(scenario, range(first, first + args.episodes), args.duration,
-                           meshcat=meshcat, record_path=args.record)
+                           meshcat=meshcat, record_path=args.record, one_diagram=args.one_diagram)
     for ep in summary["episodes"]:
         reached = [name for name, ok in ep["stages"].items() if ok]
         print(f"seed {ep['seed']}: stages {reached or 'none'}; violation {ep['trocar_violation']}; "
