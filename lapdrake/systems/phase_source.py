@@ -49,6 +49,11 @@ class PhaseSource(LeafSystem):
     feedthrough); an initialization event samples once at the start, and the update is also a forced
     event (for `ExecuteForcedEvents`). Presses and clicks made before the initialization event are
     discarded (they belong to a previous episode).
+
+    The press counter behind `advance()` is the one value kept outside the Context, on purpose: it is
+    the button itself (a device, like Meshcat's click count), written from another thread. What an
+    episode has consumed of it lives in the Context (discrete state), so every Context, cloned or
+    reset, applies each press once, from its own initialization on.
     """
 
     def __init__(self, mode: str, meshcat=None, period_s: float = 0.1, initial_phase: int = 0):
