@@ -1,7 +1,8 @@
 """`lapdrake demos`: a synthetic demonstration corpus from the scripted surgeon, in a released layout.
 
 Each episode runs the simulated diagram with the logger generation of the layout and is written through
-the corpus writers (in vivo: OUT/demo_<seed>/ per episode; ex vivo: OUT/ is one session folder), so
+the corpus writers (in vivo: OUT/batch_0000/<yyyymmdd_hhmmss>/ per episode; ex vivo: OUT/ is one corpus
+folder with MCU/, Blackmagic/ and labels/), so
 `lapdrake replay OUT` and training read it exactly as a released corpus. See lapdrake.demos.
 """
 

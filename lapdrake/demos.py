@@ -6,8 +6,16 @@ logger sample of both arms, every endoscope frame, the pedal changes and the pha
 is then written through the corpus writers of the layout, so `lapdrake.corpus` reads real and synthetic
 corpora with one reader:
 
-- `invivo`: one folder per episode (`<out>/demo_<seed>/`, corpus.invivo.write_invivo_episode).
-- `exvivo`: one session folder holding every episode (`<out>/`, corpus.exvivo.write_exvivo_session).
+- `invivo`: one episode folder per demonstration, `<out>/batch_0000/<yyyymmdd_hhmmss>/`
+  (corpus.invivo.write_invivo_episode): the boards' clocks mapped to host time as the release maps
+  them (`timestamp`, `<group>/t`), the receive times kept as `pc_recv`.
+- `exvivo`: one corpus folder, `<out>/MCU/…`, `<out>/Blackmagic/…`, `<out>/labels/…`
+  (corpus.exvivo.write_exvivo_episode), each demonstration's files named after its start time.
+
+Host times are absolute (Unix epoch seconds, as in the release): demonstration `seed` starts at
+`EPOCH_S[layout] + seed · episode_spacing_s(duration)`, so its name depends on its seed alone and a run
+that stops can be resumed: an episode already on disk is not simulated again. Board clocks keep their
+own time since boot.
 
 How each stream is collected:
 
@@ -28,11 +36,6 @@ How each stream is collected:
   state. The interlock decides every 100 ms, so a half-camera-period step cannot miss a change.
 - Phases: the surgeon plan's `phase_boundaries_s`. The last boundary is the plan's end and may lie after
   a short episode's end.
-
-Ex-vivo episodes share one session timeline, as on a recording day: the first keeps its simulation
-times, episode k starts `SESSION_GAP_S` after episode k−1 ends, its host times (logger, frames, labels) shifted by that offset and its board
-times by the same offset on the board clock (offset × (1 + drift)), so the board clock runs on
-continuously across the session and clips never share board rows (the reader cuts ±1 s around a clip).
 
 Metadata the readers keep: the shaft length ℓ per arm (the instrument geometry's `board_to_tip_m`), the
 board ids (`sim_<arm>`) and, through the layout, the IMU mount roll (ex vivo π, in vivo 0; the
@@ -59,22 +62,45 @@ from lapdrake import contract
 from lapdrake.contract import ARMS, LOGGER_CHANNELS, LoggerChannelSamples
 from lapdrake.corpus import exvivo, invivo
 from lapdrake.corpus.episode import Episode
-from lapdrake.corpus.video import write_mp4
 from lapdrake.logger.params import LoggerParams, load_logger_params
 from lapdrake.scenario import Scenario
 
 LAYOUTS = ("exvivo", "invivo")
+# Where the synthetic corpora sit on the host clock: the ex-vivo recording day of the release's labels
+# file (2026-07-12, 09:00 UTC) and an operating-room morning (2026-09-15, 09:00 UTC).
+EPOCH_S = {"exvivo": 1783846800.0, "invivo": 1789462800.0}
 # The IMU mount roll each layout's reader assumes (it is not stored in the files).
 READER_MOUNT_ROLL_RAD = {"exvivo": exvivo.IMU_MOUNT_ROLL_RAD, "invivo": 0.0}
-# Pause between ex-vivo clips on the session timeline: more than twice the reader's clip margin.
-SESSION_GAP_S = 2 * exvivo.CLIP_MARGIN_S + 3.0
+# Least pause between two demonstrations on the host clock.
+SESSION_GAP_S = 5.0
 # Simulator step when the endoscope is off (camera on: half a frame period).
 _STEP_NO_CAMERA_S = 1.0 / 60.0
 _TROCAR_VIOLATION = "trocar_violation"
 
 
-def episode_name(seed: int) -> str:
-    return f"demo_{seed:04d}"
+def episode_spacing_s(duration_s: float) -> float:
+    """Host-clock distance between the starts of consecutive seeds: whole minutes, at least the episode
+    and SESSION_GAP_S."""
+    return 60.0 * np.ceil((duration_s + SESSION_GAP_S) / 60.0)
+
+
+def episode_start_s(layout: str, seed: int, duration_s: float) -> float:
+    return EPOCH_S[layout] + seed * episode_spacing_s(duration_s)
+
+
+def episode_name(layout: str, seed: int, duration_s: float) -> str:
+    """The released layouts name an episode by its start time, `yyyymmdd_hhmmss`."""
+    return exvivo.episode_stamp(episode_start_s(layout, seed, duration_s))
+
+
+def episode_written(out_dir: Path, layout: str, name: str) -> bool:
+    """Whether a demonstration is already complete on disk (its last file is written last)."""
+    if layout == "invivo":
+        return (out_dir / INVIVO_BATCH / name / "session.json").exists()
+    return exvivo.ExvivoCorpus(out_dir).labels.get(name) is not None
+
+
+INVIVO_BATCH = "batch_0000"
 
 
 def board_id(arm: str) -> str:
@@ -246,7 +272,7 @@ def record_demo(scenario: Scenario, seed: int, layout: str, duration_s: float | 
         loggers = {arm: shared_log_rows(channels) for arm, channels in loggers.items()}
     fps = float(camera.rate_hz)
     episode = Episode(
-        name=episode_name(seed), generation=layout, loggers=loggers,
+        name=f"seed_{seed}", generation=layout, loggers=loggers,
         frame_times_s=np.asarray(frame_times, float),
         pedal_times_s=np.asarray(pedal_t, float), pedal_pressed=np.asarray(pedal_p, bool),
         phase_boundaries_s=np.asarray(built.surgeon_plan.phase_boundaries_s, float),
@@ -278,10 +304,10 @@ def _check_layout_facts(built, params: LoggerParams, layout: str) -> None:
                       f"{layout} reader assumes {READER_MOUNT_ROLL_RAD[layout]} rad", stacklevel=3)
 
 
-def _shift(episode: Episode, offset_s: float, board_scale: float) -> Episode:
-    """The episode on a later stretch of the session timeline (host + offset, board + offset × scale)."""
-    loggers = {arm: {ch: LoggerChannelSamples(c.host_time_s + offset_s, c.board_time_s + offset_s * board_scale,
-                                              c.values) for ch, c in channels.items()}
+def _shift(episode: Episode, offset_s: float) -> Episode:
+    """The episode later on the host clock by offset_s (board clocks keep their time since boot)."""
+    loggers = {arm: {ch: LoggerChannelSamples(c.host_time_s + offset_s, c.board_time_s, c.values)
+                     for ch, c in channels.items()}
                for arm, channels in episode.loggers.items()}
     b = episode.phase_boundaries_s
     return dataclasses.replace(
@@ -295,9 +321,11 @@ def generate_demos(scenario: Scenario, out_dir, episodes: int, layout: str, firs
     """Simulates `episodes` scripted demonstrations (seeds first_seed, first_seed + 1, ...) and writes them.
 
     Returns what was written, one entry per layout unit: in vivo the episode folders
-    (`out_dir/demo_<seed>`), ex vivo the session folder (`out_dir`, rewritten after every episode so
-    an interrupted run keeps the episodes done). `on_recorded(recording)` is called with each episode
-    after it is written (ex vivo: its recording on the session timeline), e.g. to compare with the truth.
+    (`out_dir/batch_0000/<yyyymmdd_hhmmss>`), ex vivo the corpus folder (`out_dir`). A demonstration
+    already on disk (same seed and duration, so the same name) is kept and not simulated again, so an
+    interrupted run resumes and nothing written earlier is overwritten. `on_recorded(recording)` is
+    called with each episode after it is written (on the absolute host clock), e.g. to compare with the
+    truth.
     """
     from tqdm import tqdm
 
@@ -307,14 +335,17 @@ def generate_demos(scenario: Scenario, out_dir, episodes: int, layout: str, firs
     out_dir.mkdir(parents=True, exist_ok=True)
     duration = scenario.duration_s if duration_s is None else float(duration_s)
     written: list[Path] = []
-    session: list[Episode] = []
-    next_start_s = 0.0
     with tqdm(total=duration * episodes, unit="sim s", disable=not progress, file=sys.stderr,
               bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} sim s [{elapsed}<{remaining}]") as bar:
         for k in range(episodes):
             seed = first_seed + k
-            bar.set_description(f"demo {k + 1}/{episodes} seed {seed}")
+            name = episode_name(layout, seed, duration)
             base = k * duration
+            if episode_written(out_dir, layout, name):
+                bar.update(base + duration - bar.n)
+                bar.write(f"seed {seed}: {name} already written; kept")
+                continue
+            bar.set_description(f"demo {k + 1}/{episodes} seed {seed}")
 
             def advance(t, base=base):
                 bar.update(min(base + t, bar.total) - bar.n)  # tqdm redraws at most every 0.1 s
@@ -324,26 +355,19 @@ def generate_demos(scenario: Scenario, out_dir, episodes: int, layout: str, firs
             if rec.ended_by != "duration":
                 bar.write(f"seed {seed}: ended by {rec.ended_by} at {rec.sim_s:.2f} s; not written")
                 continue
+            offset = episode_start_s(layout, seed, duration)  # simulation time starts at 0
+            rec.episode = dataclasses.replace(_shift(rec.episode, offset), name=name)
+            rec.truth_time_s = rec.truth_time_s + offset
             if layout == "invivo":
-                folder = invivo.write_invivo_episode(out_dir / rec.episode.name, rec.episode,
-                                                     video_frames=rec.frames or None, fps=rec.fps)
-                written.append(folder)
+                written.append(invivo.write_invivo_episode(
+                    out_dir / INVIVO_BATCH / name, rec.episode, video_frames=rec.frames or None, fps=rec.fps,
+                    link_delay_s=rec.logger_params.link.min_delay_s))
             else:
-                offset = next_start_s - rec.episode.start_time_s if session else 0.0
-                c = rec.logger_params.clock
-                rec.episode = _shift(rec.episode, offset, 1.0 + c.drift_ppm * 1e-6)
-                rec.truth_time_s = rec.truth_time_s + offset
-                video = out_dir / "video" / f"{rec.episode.name}.mp4"
-                video.parent.mkdir(parents=True, exist_ok=True)
-                write_mp4(video, rec.frames, rec.fps)
-                rec.episode.video_path = video
-                session.append(rec.episode)
-                exvivo.write_exvivo_session(out_dir, session)
-                next_start_s = rec.episode.end_time_s + SESSION_GAP_S
+                exvivo.write_exvivo_episode(out_dir, rec.episode, video_frames=rec.frames)
                 if out_dir not in written:
                     written.append(out_dir)
-            rec.frames = []  # written; do not keep a whole session's video in memory
-            bar.write(f"seed {seed}: {rec.episode.name} written ({rec.wall_s:.1f} s wall for {rec.sim_s:.1f} sim s, "
+            rec.frames = []  # written; do not keep a whole corpus's video in memory
+            bar.write(f"seed {seed}: {name} written ({rec.wall_s:.1f} s wall for {rec.sim_s:.1f} sim s, "
                       f"{len(rec.episode.frame_times_s)} frames)")
             if on_recorded is not None:
                 on_recorded(rec)

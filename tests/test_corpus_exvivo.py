@@ -1,4 +1,4 @@
-"""The ex-vivo session layout: write → read round trip and each quirk."""
+"""The released ex-vivo layout (CORPORA.md): write → read round trip and each known issue."""
 
 import json
 
@@ -10,52 +10,67 @@ from lapdrake.contract import ARMS
 from lapdrake.corpus.align import align_arm
 from lapdrake.corpus.discover import episode_sources
 from lapdrake.corpus.episode import CorpusError
-from lapdrake.corpus.exvivo import DATASETS, ExvivoSession, read_exvivo_episode, write_exvivo_session
+from lapdrake.corpus.exvivo import DATASETS, ExvivoCorpus, read_exvivo_episode, write_exvivo_session
 from lapdrake.corpus.quality import check_episode
 from lapdrake.corpus.synthetic import EXVIVO_STANDIN, make_episode, synthetic_frames
 from lapdrake.geometry import wrap_angle
 from lapdrake.latency import EXVIVO
 
+NAMES = ["20260712_101500", "20260712_101700"]
+
 
 @pytest.fixture(scope="module")
 def episodes():
-    return [make_episode("exvivo", duration_s=4.0, seed=s, name=f"clip{s:03d}") for s in range(2)]
+    return [make_episode("exvivo", duration_s=4.0, seed=s, name=NAMES[s]) for s in range(2)]
 
 
 @pytest.fixture
-def session(tmp_path, episodes):
-    frames = {ep.name: synthetic_frames(4) for ep, _ in episodes}
-    return write_exvivo_session(tmp_path / "day2", [ep for ep, _ in episodes], video_frames=frames)
+def corpus(tmp_path, episodes):
+    frames = {ep.name: synthetic_frames(len(ep.frame_times_s), 48, 80) for ep, _ in episodes}
+    return write_exvivo_session(tmp_path / "exvivo", [ep for ep, _ in episodes], video_frames=frames)
 
 
-def test_round_trip_reads_back_what_was_written(session, episodes):
-    with h5py.File(session / "grasper.h5") as f:
-        assert set(f) == set(DATASETS)
-        assert f.attrs["side"] == "left"
-        assert f["raw_quat"].shape[1] == 4 and f["rcm_position"].shape[1] == 3
-    assert [json.loads(line)["episode"] for line in (session / "clips.jsonl").read_text().splitlines()] == \
-        ["clip000", "clip001"]
+def _logger(corpus, arm, name):
+    return corpus / "MCU" / {"left": "4_left_gripper", "right": "5_right_cutter"}[arm] / f"episode_{name}.h5"
+
+
+def test_the_corpus_is_written_and_read_exactly_as_published(corpus, episodes):
+    for name in NAMES:
+        for arm in ARMS:
+            with h5py.File(_logger(corpus, arm, name)) as f:
+                assert set(f) == set(DATASETS)
+                assert f["raw_quat"].shape[1] == 4 and f["rcm_position"].shape[1] == 3
+                assert 0 <= f["grip"][()].min() and f["grip"][()].max() <= 100
+                assert np.median(f["dist"][()]) > 10  # insertion depth in mm
+        assert (corpus / "Blackmagic" / f"episode_hyperdeck_{name}.mp4").exists()
+        assert (corpus / "Blackmagic" / f"episode_hyperdeck_{name}.h5").exists()
+    [labels] = list((corpus / "labels").glob("*_step_labels_final.jsonl"))
+    assert labels.name == "260712_step_labels_final.jsonl"
+    records = [json.loads(line) for line in labels.read_text().splitlines()]
+    assert [r["episode"] for r in records] == [f"episode_{n}" for n in NAMES]
+    assert [s["step"] for s in records[0]["steps"]] == ["grasp_approach", "lift", "cut_approach", "cut"]
+    assert ExvivoCorpus(corpus).episode_names == NAMES
     for ep, _ in episodes:
-        back = read_exvivo_episode(session, ep.name)
+        back = read_exvivo_episode(corpus, ep.name)
         assert back.generation == "exvivo" and back.issues == ()
-        np.testing.assert_allclose(back.frame_times_s, ep.frame_times_s, atol=1e-9)
-        np.testing.assert_array_equal(back.phase_boundaries_s, ep.phase_boundaries_s)
-        assert back.video_path == session / "video" / f"{ep.name}.mp4"
+        np.testing.assert_allclose(back.frame_times_s, ep.frame_times_s, atol=1e-6)
+        np.testing.assert_allclose(back.phase_boundaries_s, ep.phase_boundaries_s)
+        assert back.video_path == corpus / "Blackmagic" / f"episode_hyperdeck_{ep.name}.mp4"
         for arm in ARMS:
             for channel in ("imu", "tof", "hall"):
                 x, y = ep.loggers[arm][channel], back.loggers[arm][channel]
-                np.testing.assert_array_equal(y.host_time_s, x.host_time_s)  # clips are far apart
+                np.testing.assert_array_equal(y.host_time_s, x.host_time_s)
                 np.testing.assert_allclose(y.board_time_s, x.board_time_s, atol=1e-12)
             np.testing.assert_allclose(back.loggers[arm]["imu"].values[:, :4], ep.loggers[arm]["imu"].values[:, :4])
-            np.testing.assert_allclose(back.loggers[arm]["tof"].values, ep.loggers[arm]["tof"].values, atol=1e-15)
-            # grip is an integer ADC count: the aperture comes back through the fitted calibration.
-            np.testing.assert_allclose(back.loggers[arm]["hall"].values, ep.loggers[arm]["hall"].values, atol=1e-6)
+            np.testing.assert_allclose(back.loggers[arm]["tof"].values, ep.loggers[arm]["tof"].values, atol=1e-12)
+            np.testing.assert_allclose(back.loggers[arm]["hall"].values[:, 0], ep.loggers[arm]["hall"].values[:, 0],
+                                       atol=1e-12)
         assert check_episode(back).ok, check_episode(back)
 
 
-def test_the_180_degree_imu_mount_is_undone_by_the_compensator(session, episodes):
+def test_the_180_degree_imu_mount_is_undone_by_the_compensator(corpus, episodes):
     ep, truth = episodes[0]
-    back = read_exvivo_episode(session, ep.name)
+    back = read_exvivo_episode(corpus, ep.name)
     assert back.imu_mount_roll_rad == pytest.approx(np.pi)
     t_img = back.frame_times_s
     capture = t_img - EXVIVO_STANDIN.endoscope_L_s
@@ -67,48 +82,77 @@ def test_the_180_degree_imu_mount_is_undone_by_the_compensator(session, episodes
     assert np.all(np.abs(np.abs(flipped[track.valid]) - np.pi) < np.radians(10.0))
 
 
-def test_a_truncated_last_episode_is_reported(session, episodes):
+def test_an_episode_truncated_in_every_stream_is_reported(corpus, episodes):
     last = episodes[-1][0]
     cut_at = last.frame_times_s[len(last.frame_times_s) // 2]
-    for name in ("grasper.h5", "cutter.h5"):
-        with h5py.File(session / name, "a") as f:
+    for arm in ARMS:
+        with h5py.File(_logger(corpus, arm, last.name), "a") as f:
             keep = f["timestamp"][:] <= cut_at
             for k in DATASETS:
                 data = f[k][:][keep]
                 del f[k]
                 f[k] = data
-    report = check_episode(read_exvivo_episode(session, last.name))
+    report = check_episode(read_exvivo_episode(corpus, last.name))
     assert not report.ok
     assert any(r.startswith("truncated: left imu ends") for r in report.reasons)
-    assert check_episode(read_exvivo_episode(session, episodes[0][0].name)).ok
+    assert check_episode(read_exvivo_episode(corpus, episodes[0][0].name)).ok
 
 
-def test_datasets_of_unequal_length_are_cut_and_reported(session, episodes):
-    with h5py.File(session / "cutter.h5", "a") as f:
+def test_a_clip_shorter_than_its_labels_is_reported_truncated(corpus, episodes):
+    ep = episodes[0][0]
+    from lapdrake.corpus.video import write_mp4
+    write_mp4(corpus / "Blackmagic" / f"episode_hyperdeck_{ep.name}.mp4", synthetic_frames(30, 48, 80), 30)
+    back = read_exvivo_episode(corpus, ep.name)
+    assert len(back.frame_times_s) == 30
+    assert any(r.startswith("truncated: Blackmagic/") for r in check_episode(back).reasons)
+
+
+def test_the_releases_listed_truncated_episodes_are_named(tmp_path, episodes):
+    ep = episodes[0][0]
+    import dataclasses
+    listed = dataclasses.replace(ep, name="20260712_164329")
+    root = write_exvivo_session(tmp_path / "x", [listed])
+    reasons = check_episode(read_exvivo_episode(root, "20260712_164329")).reasons
+    assert any("listed as truncated in every stream by the release" in r for r in reasons)
+
+
+def test_datasets_of_unequal_length_are_cut_and_reported(corpus, episodes):
+    name = episodes[0][0].name
+    with h5py.File(_logger(corpus, "right", name), "a") as f:
         data = f["dist"][:-25]
         del f["dist"]
         f["dist"] = data
-    ep = read_exvivo_episode(session, episodes[0][0].name)
-    assert any("datasets of unequal length in cutter.h5" in r for r in ep.issues)
+    ep = read_exvivo_episode(corpus, name)
+    assert any(f"datasets of unequal length in 5_right_cutter/episode_{name}.h5" in r for r in ep.issues)
     assert not check_episode(ep).ok
 
 
-def test_unreadable_board_file_is_a_clear_error(session, episodes):
-    path = session / "grasper.h5"
+def test_an_unreadable_or_missing_logger_file_is_a_clear_error(corpus, episodes):
+    name = episodes[0][0].name
+    path = _logger(corpus, "left", name)
     path.write_bytes(path.read_bytes()[:2048])
-    with pytest.raises(CorpusError, match="unreadable grasper.h5"):
-        read_exvivo_episode(session, episodes[0][0].name)
+    with pytest.raises(CorpusError, match=f"unreadable 4_left_gripper/episode_{name}.h5"):
+        read_exvivo_episode(corpus, name)
+    path.unlink()
+    with pytest.raises(CorpusError, match="no left logger file"):
+        read_exvivo_episode(corpus, name)
 
 
-def test_missing_phase_line_and_cut_jsonl_line(session, episodes):
-    lines = (session / "phases.jsonl").read_text().splitlines()
-    (session / "phases.jsonl").write_text(lines[0] + "\n" + lines[1][:20])  # last line cut mid-write
-    s = ExvivoSession(session)
-    assert s.episode(episodes[1][0].name).phase_boundaries_s is None
-    assert s.episode(episodes[0][0].name).phase_boundaries_s is not None
+def test_labels_preparing_is_dropped_and_a_line_cut_mid_write_is_skipped(corpus, episodes):
+    [labels] = list((corpus / "labels").glob("*.jsonl"))
+    first, second = labels.read_text().splitlines()
+    record = json.loads(first)
+    t0 = record["steps"][0]["t0"]
+    record["steps"].insert(0, {"step": "preparing", "f0": 0, "f1": 0, "t0": t0 - 1.0, "t1": t0})
+    labels.write_text(json.dumps(record) + "\n" + second[:40])
+    corpus_ = ExvivoCorpus(corpus)
+    np.testing.assert_allclose(corpus_.episode(NAMES[0]).phase_boundaries_s, episodes[0][0].phase_boundaries_s)
+    unlabelled = corpus_.episode(NAMES[1])
+    assert unlabelled.phase_boundaries_s is None and "no labels line" in unlabelled.issues
+    # Without its labels line the clip's frame count comes from the video itself.
+    assert len(unlabelled.frame_times_s) == len(episodes[1][0].frame_times_s)
 
 
-def test_discovery_lists_every_clip_of_a_session_in_a_tree(session, episodes, tmp_path):
-    names = [s.name for s in episode_sources(tmp_path)]
-    assert names == ["day2/clip000", "day2/clip001"]
-    assert episode_sources(session)[1].load().name == "clip001"
+def test_discovery_lists_every_episode_of_a_corpus_in_a_tree(corpus, episodes, tmp_path):
+    assert [s.name for s in episode_sources(tmp_path)] == [f"exvivo/{n}" for n in NAMES]
+    assert episode_sources(corpus)[1].load().name == NAMES[1]

@@ -30,12 +30,22 @@ def both_layouts(tmp_path_factory, episode):
     root = tmp_path_factory.mktemp("layouts")
     n = len(episode.frame_times_s)
     folder = write_invivo_episode(root / "folder_ep", episode, video_frames=synthetic_frames(n, 48, 80), fps=30)
-    recording = write_mcap_episode(root / "recorded_ep.mcap", episode, video_frames=list(synthetic_frames(n, 48, 80)))
+    # The folder's times are the boards' mapped clocks, the episode's the receive times: record what the
+    # folder holds, so that both paths see the same samples.
+    as_released = dataclasses.replace(read_invivo_episode(folder), name=episode.name)
+    recording = write_mcap_episode(root / "recorded_ep.mcap", as_released,
+                                   video_frames=list(synthetic_frames(n, 48, 80)))
     return folder, recording
 
 
-def test_recording_round_trip_keeps_every_sample_frame_pedal_and_label(both_layouts, episode):
+@pytest.fixture(scope="module")
+def released(both_layouts, episode):
+    return dataclasses.replace(read_invivo_episode(both_layouts[0]), name=episode.name)
+
+
+def test_recording_round_trip_keeps_every_sample_frame_pedal_and_label(both_layouts, released):
     _, recording = both_layouts
+    episode = released
     back = read_mcap_episode(recording)
     assert back.generation == "invivo" and back.name == episode.name
     for arm in ARMS:

@@ -5,10 +5,11 @@ import pytest
 
 from lapdrake.cli import main as cli_main
 from lapdrake.contract import ARMS, LOGGER_CHANNELS, PHASES, LoggerChannelSamples
-from lapdrake.corpus.exvivo import ExvivoSession
+from lapdrake.corpus.exvivo import ExvivoCorpus
 from lapdrake.corpus.invivo import read_invivo_episode
 from lapdrake.corpus.video import VideoFrames
-from lapdrake.demos import SESSION_GAP_S, _ChannelCollector, generate_demos, shared_log_rows
+from lapdrake.demos import (EPOCH_S, SESSION_GAP_S, _ChannelCollector, episode_name, generate_demos,
+                            shared_log_rows)
 from lapdrake.latency import default_latency_table
 from lapdrake.scenario import load_scenario
 
@@ -87,14 +88,21 @@ def test_demo_episode_reads_back_through_the_layouts_reader(scenario, tmp_path, 
     assert len(paths) == 1 and len(recordings) == 1
     rec = recordings[0]
     assert rec.ended_by == "duration"
+    assert rec.episode.name == episode_name(layout, SEED, DURATION_S)
+    assert rec.episode.start_time_s >= EPOCH_S[layout]  # absolute host time, as in the release
     if layout == "invivo":
+        assert paths[0] == tmp_path / layout / "batch_0000" / rec.episode.name
         episode = read_invivo_episode(paths[0])
         assert episode.metadata["board_ids"] == {"left": "sim_left", "right": "sim_right"}
         assert episode.imu_mount_roll_rad == 0.0
+        # Aligned on the boards' mapped clocks: never after the receive time, which is kept.
+        for arm in ARMS:
+            lag = episode.extras[arm]["pc_recv"] - episode.loggers[arm]["imu"].host_time_s
+            assert np.all(lag > 0) and np.median(lag) < 0.02
     else:
-        session = ExvivoSession(paths[0])
-        assert session.episode_names == [rec.episode.name]
-        episode = session.episode(rec.episode.name)
+        corpus = ExvivoCorpus(paths[0])
+        assert corpus.episode_names == [rec.episode.name]
+        episode = corpus.episode(rec.episode.name)
         assert episode.imu_mount_roll_rad == pytest.approx(np.pi)
         for arm in ARMS:  # one 60 Hz row per log tick: every channel on the same host times
             host = episode.loggers[arm]["imu"].host_time_s
@@ -155,24 +163,27 @@ def test_demos_cli_rejects_bad_arguments(tmp_path, capsys):
 
 
 @pytest.mark.slow
-def test_exvivo_session_of_two_demos_keeps_the_clips_apart(scenario, tmp_path):
-    assert cli_main(["demos", "--episodes", "2", "--layout", "exvivo", "--out", str(tmp_path), "--seed", "3",
-                     "--duration", "1.5", "--no-progress"]) == 0
-    session = ExvivoSession(tmp_path)
-    assert session.episode_names == ["demo_0003", "demo_0004"]
-    first, second = (session.episode(n) for n in session.episode_names)
-    assert second.start_time_s - first.end_time_s > SESSION_GAP_S - 2.0   # minus the reader's margins
+def test_an_exvivo_corpus_of_two_demos_resumes_and_keeps_the_episodes_apart(scenario, tmp_path, capsys):
+    args = ["demos", "--layout", "exvivo", "--out", str(tmp_path), "--seed", "3", "--duration", "1.5",
+            "--no-progress"]
+    assert cli_main(args + ["--episodes", "1"]) == 0
+    names = [episode_name("exvivo", seed, 1.5) for seed in (3, 4)]
+    first_file = tmp_path / "MCU" / "4_left_gripper" / f"episode_{names[0]}.h5"
+    written = first_file.stat().st_mtime_ns
+    assert cli_main(args + ["--episodes", "2"]) == 0   # resumes: seed 3 is kept, seed 4 is added
+    assert f"{names[0]} already written; kept" in capsys.readouterr().err
+    assert first_file.stat().st_mtime_ns == written
+    corpus = ExvivoCorpus(tmp_path)
+    assert corpus.episode_names == names
+    first, second = (corpus.episode(n) for n in names)
+    assert second.start_time_s - first.end_time_s > SESSION_GAP_S
     for episode in (first, second):
         assert episode.issues == ()
         assert abs(len(episode.frame_times_s) - (1.5 - 0.055) * 30) <= 1.5
         assert episode.phase_boundaries_s[0] == pytest.approx(episode.frame_times_s[0] - 0.055, abs=0.02)
         for arm in ARMS:
-            host = episode.loggers[arm]["imu"].host_time_s
-            # Each clip's rows lie in its own time window (clip ± the reader's 1 s margin).
-            assert host[0] >= episode.frame_times_s[0] - 1.0 - 1e-9
-            assert host[-1] <= episode.frame_times_s[-1] + 1.0 + 1e-9
             assert np.all(np.diff(episode.loggers[arm]["imu"].board_time_s) > 0)
             # Seed 3's board (station logger seed 6) sends one Hall value before its first ADC window:
-            # it is not written (a NaN would become INT_MIN in the int32 `grip` dataset).
-            grip = episode.loggers[arm]["hall"].values[:, 1]
-            assert np.all((grip >= 0) & (grip <= 4095))
+            # it is not written (no NaN in a released `grip`).
+            grip = episode.loggers[arm]["hall"].values[:, 0]
+            assert np.all((grip >= 0) & (grip <= 1))

@@ -23,8 +23,9 @@ def corpus(tmp_path_factory):
     (folder / "labels.json").unlink()
     broken, _ = make_episode("invivo", duration_s=3.0, seed=3, name="ep_broken")
     folder = write_invivo_episode(root / "invivo" / "ep_broken", broken)
-    (folder / "board_G7.h5").write_bytes(b"not an hdf5 file")
-    clips = [make_episode("exvivo", duration_s=3.0, seed=s, name=f"clip{s}")[0] for s in (4, 5)]
+    (folder / "G7.h5").write_bytes(b"not an hdf5 file")
+    clips = [make_episode("exvivo", duration_s=3.0, seed=s, name=name)[0]
+             for s, name in ((4, "20260712_101500"), (5, "20260712_101600"))]
     write_exvivo_session(root / "exvivo_day2", clips)
     return root
 
@@ -33,11 +34,11 @@ def test_batch_exports_good_episodes_and_reports_bad_ones(corpus, tmp_path, caps
     out = tmp_path / "pairs"
     assert main(["replay", str(corpus), "--export", str(out)]) == 0
     printed = capsys.readouterr().out
-    assert "skipped invivo/ep_unlabelled: missing phase labels" in printed
-    assert "skipped invivo/ep_broken: unreadable board_G7.h5" in printed
+    assert "skipped invivo/ep_unlabelled: no labels.json; missing phase labels" in printed
+    assert "skipped invivo/ep_broken: unreadable G7.h5" in printed
     assert "replayed 3 of 5 episodes" in printed
     assert sorted(p.relative_to(out).as_posix() for p in out.rglob("*.npz")) == [
-        "exvivo_day2/clip4.npz", "exvivo_day2/clip5.npz", "invivo/ep_good.npz"]
+        "exvivo_day2/20260712_101500.npz", "exvivo_day2/20260712_101600.npz", "invivo/ep_good.npz"]
 
 
 def test_export_npz_keys_and_shapes(corpus, tmp_path):
@@ -85,7 +86,9 @@ def test_meshcat_playback_draws_both_shafts(corpus):
     meshcat = Meshcat()
     episode = load_episode(corpus / "invivo" / "ep_good")
     shown = replay.replay_in_meshcat(episode, INVIVO, meshcat, realtime_rate=0.0, video=False)
-    assert shown > 100
+    # The compensator emits the newest frame whose depth samples have arrived; when two become ready at
+    # one 60 Hz update the older is not drawn. Most of the 120 frames are.
+    assert shown > 0.6 * len(episode.frame_times_s)
     for arm in contract.ARMS:
         assert meshcat.HasPath(f"/replay/{arm}/shaft") and meshcat.HasPath(f"/replay/{arm}/trocar")
     parser = argparse.ArgumentParser()

@@ -1,4 +1,5 @@
-"""Finding episodes on disk: an in-vivo episode folder, an ex-vivo session folder, or a tree of them."""
+"""Finding episodes on disk: a released in-vivo episode folder, a released ex-vivo corpus folder (its
+`MCU/` loggers), a lapdrake MCAP recording, or a tree of them (e.g. in vivo `batch_<n>/<ts>/`)."""
 
 from __future__ import annotations
 
@@ -7,7 +8,7 @@ from pathlib import Path
 from typing import Callable
 
 from lapdrake.corpus.episode import CorpusError, Episode
-from lapdrake.corpus.exvivo import ExvivoSession, is_exvivo_session
+from lapdrake.corpus.exvivo import ExvivoCorpus, is_exvivo_corpus
 from lapdrake.corpus.invivo import is_invivo_episode, read_invivo_episode
 from lapdrake.corpus.mcap_episode import is_mcap_recording, read_mcap_episode
 
@@ -24,7 +25,7 @@ class EpisodeSource:
 def episode_sources(path: str | Path, _prefix: str | None = None) -> list[EpisodeSource]:
     """Every episode under `path`, in sorted (recording) order.
 
-    Names are paths relative to `path` (`session/clip` for an ex-vivo clip; the folder's own name when
+    Names are paths relative to `path` (`corpus/<yyyymmdd_hhmmss>` for an ex-vivo episode; the folder's own name when
     `path` is itself an episode or session; a recording's file name without `.mcap`).
     """
     path = Path(path)
@@ -33,10 +34,10 @@ def episode_sources(path: str | Path, _prefix: str | None = None) -> list[Episod
     if not path.is_dir():
         raise CorpusError(f"{path} is neither a folder nor an MCAP recording")
     prefix = path.name if _prefix is None else _prefix
-    if is_exvivo_session(path):
-        session = ExvivoSession(path)
-        return [EpisodeSource(f"{prefix}/{name}", path, lambda name=name: session.episode(name))
-                for name in session.episode_names]
+    if is_exvivo_corpus(path):
+        corpus = ExvivoCorpus(path)
+        return [EpisodeSource(f"{prefix}/{name}", path, lambda name=name: corpus.episode(name))
+                for name in corpus.episode_names]
     if is_invivo_episode(path):
         return [EpisodeSource(prefix, path, lambda: read_invivo_episode(path))]
     sources = []
@@ -47,13 +48,13 @@ def episode_sources(path: str | Path, _prefix: str | None = None) -> list[Episod
 
 
 def load_episode(path: str | Path, name: str | None = None) -> Episode:
-    """One episode: an in-vivo folder, or clip `name` of an ex-vivo session (its first clip if None)."""
+    """One episode: an in-vivo folder, or episode `name` of an ex-vivo corpus (its first if None)."""
     path = Path(path)
     if is_mcap_recording(path):
         return read_mcap_episode(path)
-    if is_exvivo_session(path):
-        session = ExvivoSession(path)
-        if not session.episode_names:
-            raise CorpusError(f"{path} lists no clips")
-        return session.episode(name or session.episode_names[0])
+    if is_exvivo_corpus(path):
+        corpus = ExvivoCorpus(path)
+        if not corpus.episode_names:
+            raise CorpusError(f"{path} holds no episodes under MCU/")
+        return corpus.episode(name or corpus.episode_names[0])
     return read_invivo_episode(path)

@@ -109,3 +109,60 @@ def equal_length_prefix(arrays: dict, what: str) -> tuple[dict, list[str]]:
         issues.append(f"truncated: datasets of unequal length in {what} ({detail}); kept the first {n}")
     return {k: v[:n] for k, v in arrays.items()}, issues
 
+
+
+# The released corpora's phase vocabularies (CORPORA.md) onto lapdrake's four phases (contract.PHASES).
+# Ex vivo labels a `preparing` segment before the procedure; it is not a phase of the policy and is dropped.
+PHASE_VOCABULARY = {
+    "exvivo": {"grasp_approach": "grasp_approach", "lift": "lift", "cut_approach": "cut_approach",
+               "cut": "cut", "preparing": None},
+    "invivo": {"grasper_approach": "grasp_approach", "appendix_lift": "lift", "cut_approach": "cut_approach",
+               "appendix_cut": "cut"},
+}
+
+
+def boundaries_from_steps(steps, generation: str) -> tuple[np.ndarray | None, list[str]]:
+    """Phase boundaries (len(PHASES) + 1 host times) from released `steps` segments `{step, t0, t1, ...}`.
+
+    Phase i spans [t0 of its first segment, t0 of phase i + 1); the last boundary is the cut's last t1.
+    Returns (None, problems) when a phase is missing, a step name is unknown, or times are not finite
+    or out of order; problems say why, for the episode's report.
+    """
+    vocabulary = PHASE_VOCABULARY[generation]
+    starts, ends, problems = {}, {}, []
+    for segment in steps or []:
+        try:
+            name, t0, t1 = segment["step"], float(segment["t0"]), float(segment["t1"])
+        except (KeyError, TypeError, ValueError):
+            problems.append(f"unreadable label segment {segment!r}")
+            continue
+        if name not in vocabulary:
+            problems.append(f"unknown phase label {name!r}")
+            continue
+        phase = vocabulary[name]
+        if phase is None:
+            continue
+        starts[phase] = min(starts.get(phase, np.inf), t0)
+        ends[phase] = max(ends.get(phase, -np.inf), t1)
+    missing = [p for p in PHASES if p not in starts]
+    if missing:
+        problems.append(f"missing phases {missing}")
+        return None, problems
+    b = check_phase_boundaries([starts[p] for p in PHASES] + [ends[PHASES[-1]]])
+    if b is None:
+        problems.append("phase segments out of order or not finite")
+    return b, problems
+
+
+def steps_from_boundaries(boundaries, frame_times_s, generation: str) -> list[dict]:
+    """The inverse of boundaries_from_steps: one released `{step, f0, f1, t0, t1}` segment per phase,
+    named in the generation's vocabulary, frame indices into the clip."""
+    names = {phase: name for name, phase in PHASE_VOCABULARY[generation].items() if phase is not None}
+    frame_times_s = np.asarray(frame_times_s, float)
+    steps = []
+    for i, phase in enumerate(PHASES):
+        t0, t1 = float(boundaries[i]), float(boundaries[i + 1])
+        f0, f1 = (int(np.clip(np.searchsorted(frame_times_s, t), 0, max(len(frame_times_s) - 1, 0)))
+                  for t in (t0, t1))
+        steps.append({"step": names[phase], "f0": f0, "f1": f1, "t0": t0, "t1": t1})
+    return steps

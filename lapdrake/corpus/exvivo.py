@@ -1,221 +1,336 @@
-"""The released ex-vivo corpus layout: one folder per session day. Read and written exactly as below.
+"""The released ex-vivo corpus (CORPORA.md), read exactly as published and written the same way.
 
-    <session>/
-      grasper.h5, cutter.h5   one per instrument board, 60 Hz rows over the whole session;
-                              attrs: side ("left" | "right"), board_id, shaft_length_m,
-                                     grip_adc_open, grip_adc_closed (Hall ADC at open / closed jaw)
-          timestamp     (N,) float64  host receive time, s
-          device_ms     (N,) float64  board clock, ms
-          dist          (N,) float64  ToF range board → trocar after the firmware EMA (α = 0.1), mm
-          grip          (N,) int32    raw Hall ADC count
-          raw_quat      (N, 4)        IMU attitude quaternion w, x, y, z of the board (gravity-referenced;
-                                      the board is mounted rotated 180° about the shaft)
-          rcm_quat_rel  (N, 4)        attitude relative to the one at trocar registration (not used)
-          rcm_position  (N, 3)        logger software's tip position about the trocar, m (not used)
-      clips.jsonl     one line per episode: {"episode", "video", "start_s", "fps", "n_frames"};
-                      endoscope frame i of the clip was captured at host time start_s + i / fps
-      phases.jsonl    one line per episode: {"episode", "phases": contract.PHASES, "boundaries_s": [5]}
-      video/<episode>.mp4
+One recording day; every file of an episode shares the suffix `<yyyymmdd_hhmmss>` (the episode's name):
 
-An episode is the clip's time window (plus a margin for the latency shifts) cut from the board files.
-Every row fills all three logger channels (imu: raw_quat, gyro and accel NaN as they were not logged;
-tof: dist / 1000; hall: aperture from grip through the attrs' calibration, raw_adc = grip), so the
-channels share host times. No pedal in this corpus. Quirks: the 180° IMU mount (Episode metadata
-imu_mount_roll_rad = π; the quaternion is left as recorded), truncated last episodes (a board file
-that ends inside the clip, or datasets of unequal length: Episode.issues), unreadable files (CorpusError).
+    exvivo/
+      MCU/4_left_gripper/episode_<ts>.h5      logger on the left grasper (60 Hz rows)
+      MCU/5_right_cutter/episode_<ts>.h5      logger on the right cutting instrument
+      Blackmagic/episode_hyperdeck_<ts>.mp4   endoscope video, 4K at 60 fps (the policy's image)
+      Blackmagic/episode_hyperdeck_<ts>.h5    the recorder's start/stop times for the clip
+      Camera/, Realsense/, NI6009/            webcam, RGB-D bag, forces: not used by the policy
+      labels/<yymmdd>_step_labels_final.jsonl one line per episode: episode, frames, fps,
+                                              steps [{step, f0, f1, t0, t1}]
+
+Logger file rows: `timestamp` (host time), `device_ms` (board clock), `dist` (insertion depth, mm, the
+firmware's mapping), `grip` (0 closed … 100 open), `raw_quat` (x y z w), `rcm_quat_rel`, `rcm_position`.
+The instrument folder's name says the side (`*_left_*`, `*_right_*`).
+
+How the contract's channels are formed, and what is assumed where the description leaves a detail open:
+- every row fills all three channels at the row's host time (the USB logger logs one line per 60 Hz
+  tick): imu = raw_quat reordered to w x y z, gyro and accel NaN (not logged); tof = range ℓ − dist
+  (the contract carries the ToF range; compensation forms depth ℓ − range again, so ℓ cancels and the
+  file's depth is kept exactly); hall = grip / 100, raw ADC NaN (not logged).
+- ℓ is the `shaft_length_m` file attribute when present, else contract's default board-to-tip length.
+- frame i of the clip was captured at the Blackmagic file's start time + i / fps. The start is read
+  from an attribute or dataset whose name contains "start" (seconds since the epoch, or an ISO 8601
+  string); fps from that file, the labels line, or the video, in that order, else 60; the frame count
+  from the labels line, the video, or (stop − start) · fps.
+- the labels line of an episode is the one whose `episode` field contains its `<yyyymmdd_hhmmss>`.
+
+Known issues handled: the IMU is mounted backwards (its body frame 180° about the shaft relative to the
+in-vivo logger: Episode.imu_mount_roll_rad = π, the quaternion left as recorded); the day's last three
+episodes are truncated in every stream (detected as any truncation: unequal dataset lengths or streams
+ending before the clip, and also named when they are the release's listed ones); missing labels;
+unreadable files raise CorpusError naming the file.
 """
 
 from __future__ import annotations
 
+import datetime
 import json
+import re
 import shutil
 from pathlib import Path
 
 import h5py
 import numpy as np
 
-from lapdrake.contract import PHASES, LoggerChannelSamples
-from lapdrake.corpus.episode import (DEFAULT_SHAFT_LENGTH_M, CorpusError, Episode,
-                                     check_phase_boundaries, equal_length_prefix)
+from lapdrake.contract import ARMS, LoggerChannelSamples
+from lapdrake.corpus.episode import (DEFAULT_SHAFT_LENGTH_M, CorpusError, Episode, boundaries_from_steps,
+                                     equal_length_prefix, steps_from_boundaries)
 from lapdrake.corpus.video import write_mp4
 
 GENERATION = "exvivo"
-BOARD_FILES = {"left": "grasper.h5", "right": "cutter.h5"}
 DATASETS = ("timestamp", "device_ms", "dist", "grip", "raw_quat", "rcm_quat_rel", "rcm_position")
+REQUIRED = ("timestamp", "device_ms", "dist", "grip", "raw_quat")
+INSTRUMENT_FOLDERS = {"left": "4_left_gripper", "right": "5_right_cutter"}
 IMU_MOUNT_ROLL_RAD = np.pi
-# Board rows kept either side of a clip, seconds: more than the largest latency shift (+307 ms depth).
-CLIP_MARGIN_S = 1.0
+DEFAULT_FPS = 60.0
+# The release lists the day's last three episodes as truncated in every stream (CORPORA.md).
+RELEASE_TRUNCATED = ("164329", "164338", "164347")
+STAMP = re.compile(r"(\d{8}_\d{6})")
 
 
-def is_exvivo_session(path: Path) -> bool:
-    return (path / "clips.jsonl").exists()
+def episode_stamp(host_time_s: float) -> str:
+    """`yyyymmdd_hhmmss` (UTC) of an absolute host time: the name an episode's files share."""
+    return datetime.datetime.fromtimestamp(float(host_time_s), datetime.timezone.utc).strftime("%Y%m%d_%H%M%S")
 
 
-def _read_jsonl(path: Path) -> dict:
-    """episode -> record; a line that does not parse (a file cut mid-line) is skipped."""
+def is_exvivo_corpus(path: Path) -> bool:
+    return path.is_dir() and (path / "MCU").is_dir()
+
+
+def _instrument_folder(root: Path, arm: str) -> Path | None:
+    found = sorted(p for p in (root / "MCU").glob(f"*_{arm}_*") if p.is_dir())
+    return found[0] if found else None
+
+
+def _read_labels(root: Path) -> dict:
+    """stamp -> labels record from every labels/*.jsonl (a *final* file wins); lines that do not parse
+    (a file cut mid-line) are skipped."""
     records = {}
-    if not path.exists():
-        return records
-    for line in path.read_text().splitlines():
-        try:
-            record = json.loads(line)
-            records[record["episode"]] = record
-        except (ValueError, KeyError, TypeError):
-            continue
+    files = sorted((root / "labels").glob("*.jsonl"), key=lambda p: ("final" in p.name, p.name))
+    for path in files:
+        for line in path.read_text().splitlines():
+            try:
+                record = json.loads(line)
+                stamp = STAMP.search(str(record["episode"])).group(1)
+            except (ValueError, KeyError, TypeError, AttributeError):
+                continue
+            records[stamp] = record
     return records
 
 
-def _read_board(path: Path) -> tuple[dict, dict, list[str]]:
+def _read_logger(path: Path) -> tuple[dict, dict, list[str]]:
+    what = f"{path.parent.name}/{path.name}"
     try:
         with h5py.File(path, "r") as f:
-            missing = [n for n in DATASETS if n not in f]
+            missing = [n for n in REQUIRED if n not in f]
             if missing:
-                raise CorpusError(f"{path.name} lacks datasets {missing} (truncated recording?)")
-            arrays = {n: f[n][()] for n in DATASETS}
+                raise CorpusError(f"{what} lacks datasets {missing} (truncated recording?)")
+            rows = {n: f[n][()] for n in DATASETS if n in f}
             attrs = dict(f.attrs)
     except CorpusError:
         raise
     except (OSError, KeyError, ValueError) as e:
-        raise CorpusError(f"unreadable {path.name} (truncated file?): {e}") from e
-    arrays, issues = equal_length_prefix(arrays, path.name)
-    return arrays, attrs, issues
+        raise CorpusError(f"unreadable {what} (truncated file?): {e}") from e
+    rows, issues = equal_length_prefix(rows, what)
+    return rows, attrs, issues
 
 
-def _channels(rows: dict, attrs: dict) -> dict:
+def _channels(rows: dict, shaft_length_m: float) -> dict:
     host, board = rows["timestamp"].astype(float), rows["device_ms"].astype(float) / 1000.0
     n = len(host)
-    grip = rows["grip"].astype(float)
-    a_open, a_closed = float(attrs.get("grip_adc_open", 1.0)), float(attrs.get("grip_adc_closed", 0.0))
-    aperture = np.clip((grip - a_closed) / (a_open - a_closed), 0.0, 1.0)
-    imu = np.column_stack([rows["raw_quat"].astype(float), np.full((n, 6), np.nan)])
+    quat = rows["raw_quat"].reshape(n, -1)[:, :4].astype(float)[:, [3, 0, 1, 2]]
+    nan = np.full((n, 1), np.nan)
     return {
-        "imu": LoggerChannelSamples(host, board, imu),
-        "tof": LoggerChannelSamples(host, board, rows["dist"].astype(float)[:, None] / 1000.0),
-        "hall": LoggerChannelSamples(host, board, np.column_stack([aperture, grip])),
+        "imu": LoggerChannelSamples(host, board, np.column_stack([quat, np.full((n, 6), np.nan)])),
+        "tof": LoggerChannelSamples(host, board, shaft_length_m - rows["dist"].astype(float)[:, None] / 1000.0),
+        "hall": LoggerChannelSamples(host, board, np.column_stack([rows["grip"].astype(float) / 100.0, nan])),
     }
 
 
-class ExvivoSession:
-    """A session folder: its board files are read once, episodes are cut from them on demand."""
+def _as_time(value) -> float | None:
+    value = np.asarray(value).reshape(-1)[0] if np.size(value) else None
+    if value is None:
+        return None
+    if isinstance(value, (bytes, np.bytes_)):
+        value = value.decode()
+    if isinstance(value, str):
+        try:
+            stamp = datetime.datetime.fromisoformat(value)
+        except ValueError:
+            return None
+        if stamp.tzinfo is None:
+            stamp = stamp.replace(tzinfo=datetime.timezone.utc)
+        return stamp.timestamp()
+    return float(value)
+
+
+def _clip_facts(path: Path) -> dict:
+    """start_s, stop_s, fps from the recorder's clip file, wherever its names put them."""
+    facts = {}
+    try:
+        with h5py.File(path, "r") as f:
+            items = dict(f.attrs)
+            items.update({k: f[k][()] for k in f if isinstance(f[k], h5py.Dataset)})
+    except (OSError, KeyError, ValueError) as e:
+        raise CorpusError(f"unreadable Blackmagic/{path.name} (truncated file?): {e}") from e
+    for key, value in items.items():
+        k = key.lower()
+        if "start" in k and "start_s" not in facts:
+            facts["start_s"] = _as_time(value)
+        elif ("stop" in k or "end" in k) and "stop_s" not in facts:
+            facts["stop_s"] = _as_time(value)
+        elif ("fps" in k or "frame_rate" in k) and "fps" not in facts:
+            facts["fps"] = float(np.asarray(value).reshape(-1)[0])
+    return facts
+
+
+def _video_facts(path: Path) -> dict:
+    import cv2
+    capture = cv2.VideoCapture(str(path))
+    try:
+        if not capture.isOpened():
+            return {}
+        return {"fps": float(capture.get(cv2.CAP_PROP_FPS)) or None,
+                "frames": int(capture.get(cv2.CAP_PROP_FRAME_COUNT)) or None}
+    finally:
+        capture.release()
+
+
+class ExvivoCorpus:
+    """A released ex-vivo corpus folder; episodes are read on demand, the labels once."""
 
     def __init__(self, folder: str | Path):
         self.folder = Path(folder)
-        self.clips = _read_jsonl(self.folder / "clips.jsonl")
-        self.phases = _read_jsonl(self.folder / "phases.jsonl")
-        self._boards = None
+        self.labels = _read_labels(self.folder)
 
     @property
     def episode_names(self) -> list[str]:
-        return list(self.clips)
+        stamps = set()
+        for arm in ARMS:
+            instrument = _instrument_folder(self.folder, arm)
+            if instrument is not None:
+                stamps |= {m.group(1) for p in instrument.glob("episode_*.h5") if (m := STAMP.search(p.name))}
+        stamps |= {m.group(1) for p in (self.folder / "Blackmagic").glob("episode_hyperdeck_*")
+                   if (m := STAMP.search(p.name))}
+        return sorted(stamps)
 
-    def _load_boards(self):
-        if self._boards is None:
-            self._boards = {}
-            for arm, name in BOARD_FILES.items():
-                try:
-                    self._boards[arm] = _read_board(self.folder / name)
-                except CorpusError as e:
-                    self._boards[arm] = e
-        return self._boards
+    def clip_path(self, name: str, suffix: str) -> Path:
+        return self.folder / "Blackmagic" / f"episode_hyperdeck_{name}{suffix}"
 
     def episode(self, name: str) -> Episode:
-        clip = self.clips[name]
-        start = float(clip["start_s"])
-        frame_times = start + np.arange(int(clip["n_frames"])) / float(clip["fps"])
-        end = frame_times[-1] if len(frame_times) else start
-        loggers, issues, lengths, extras = {}, [], {}, {}
-        for arm, board in self._load_boards().items():
-            if isinstance(board, CorpusError):
-                raise board
-            rows, attrs, cut = board
+        issues = []
+        loggers, extras, lengths, attrs_out = {}, {}, {}, {}
+        for arm in ARMS:
+            instrument = _instrument_folder(self.folder, arm)
+            if instrument is None:
+                raise CorpusError(f"no MCU/*_{arm}_* instrument folder")
+            path = instrument / f"episode_{name}.h5"
+            if not path.exists():
+                raise CorpusError(f"no {arm} logger file {instrument.name}/{path.name}")
+            rows, attrs, cut = _read_logger(path)
             issues += cut
-            keep = (rows["timestamp"] >= start - CLIP_MARGIN_S) & (rows["timestamp"] <= end + CLIP_MARGIN_S)
-            window = {k: v[keep] for k, v in rows.items()}
-            loggers[arm] = _channels(window, attrs)
-            extras[arm] = {k: window[k] for k in ("rcm_quat_rel", "rcm_position")}
             lengths[arm] = float(attrs.get("shaft_length_m", DEFAULT_SHAFT_LENGTH_M))
-        record = self.phases.get(name)
+            loggers[arm] = _channels(rows, lengths[arm])
+            extras[arm] = {k: rows[k] for k in ("rcm_quat_rel", "rcm_position") if k in rows}
+            attrs_out[arm] = {k: (v.item() if hasattr(v, "item") else v) for k, v in attrs.items()
+                              if isinstance(v, (str, int, float, np.generic))}
+
+        video = self.clip_path(name, ".mp4")
+        clip_h5 = self.clip_path(name, ".h5")
+        record = self.labels.get(name)
+        clip = _clip_facts(clip_h5) if clip_h5.exists() else {}
+        vid = _video_facts(video) if video.exists() else {}
+        fps = clip.get("fps") or (record or {}).get("fps") or vid.get("fps") or DEFAULT_FPS
+        start = clip.get("start_s")
+        if start is None and record and record.get("steps"):
+            first = min(record["steps"], key=lambda s: s.get("f0", 0))  # t0 of a labelled frame f0
+            start = float(first["t0"]) - float(first["f0"]) / fps
+        if start is None:
+            raise CorpusError(f"no clip start time (Blackmagic/{clip_h5.name} missing or without a start)")
+        n_frames = (record or {}).get("frames") or vid.get("frames")
+        if n_frames is None and clip.get("stop_s") is not None:
+            n_frames = int(np.floor((clip["stop_s"] - start) * fps)) + 1
+        if n_frames is None:
+            raise CorpusError(f"cannot tell the number of frames of clip {name}")
+        if vid.get("frames") and (record or {}).get("frames") and vid["frames"] < record["frames"]:
+            issues.append(f"truncated: Blackmagic/{video.name} has {vid['frames']} of the labelled "
+                          f"{record['frames']} frames")
+            n_frames = vid["frames"]
+        frame_times = start + np.arange(int(n_frames)) / float(fps)
+
         boundaries = None
-        if record is not None and list(record.get("phases", PHASES)) == list(PHASES):
-            boundaries = check_phase_boundaries(record.get("boundaries_s"))
-        video = self.folder / clip.get("video", f"video/{name}.mp4")
+        if record is None:
+            issues.append("no labels line")
+        else:
+            boundaries, problems = boundaries_from_steps(record.get("steps"), GENERATION)
+            if boundaries is None:
+                issues.append("labels: " + "; ".join(problems))
+        if name[-6:] in RELEASE_TRUNCATED:
+            issues.append(f"truncated: episode {name} is listed as truncated in every stream by the release")
         return Episode(
             name=name, generation=GENERATION, loggers=loggers, frame_times_s=frame_times,
             video_path=video if video.exists() else None, phase_boundaries_s=boundaries,
             metadata={"shaft_length_m": lengths, "imu_mount_roll_rad": IMU_MOUNT_ROLL_RAD,
-                      "side_source": "file name", "repairs": [], "fps": float(clip["fps"]),
+                      "board_ids": {arm: str(attrs_out[arm].get("board_name", INSTRUMENT_FOLDERS[arm]))
+                                    for arm in ARMS},
+                      "side_source": "instrument folder", "sides_session": None, "sides_jaw": None,
+                      "repairs": [], "fps": float(fps), "board_facts": attrs_out,
                       "source": f"{self.folder}:{name}"},
             extras=extras, issues=tuple(issues))
 
 
 def read_exvivo_episode(folder: str | Path, name: str) -> Episode:
-    return ExvivoSession(folder).episode(name)
+    return ExvivoCorpus(folder).episode(name)
 
 
-def _fit_grip_calibration(hall: LoggerChannelSamples) -> tuple[float, float]:
-    """(ADC open, ADC closed) so that aperture = (grip − closed) / (open − closed)."""
-    aperture, raw = hall.values[:, 0], hall.values[:, 1]
-    free = (aperture > 0.0) & (aperture < 1.0)
-    if free.sum() < 2 or np.ptp(raw[free]) == 0:
-        return float(np.max(raw, initial=1.0)), float(np.min(raw, initial=0.0))
-    gain, offset = np.polyfit(aperture[free], raw[free], 1)
-    return float(offset + gain), float(offset)
+# ----------------------------------------------------------------------------------------------------
+# Writing (synthetic corpora of `lapdrake demos` and test fixtures).
 
 
-def write_exvivo_session(folder: str | Path, episodes: list[Episode], video_frames: dict | None = None,
-                         ) -> Path:
-    """Writes ex-vivo Episodes (60 Hz rows: each arm's channels share host times) as one session folder.
+def write_exvivo_episode(root: str | Path, episode: Episode, video_frames=None) -> str:
+    """Writes one Episode into a released ex-vivo corpus folder (created if needed); returns its name.
 
-    video_frames: episode name -> RGB frames for video/<name>.mp4; else an episode's video_path is copied.
-    Frame times must be uniform (start + i / fps).
+    The episode's channels must share 60 Hz rows (each arm's channels on the same host times), and its
+    frame times must be uniform (start + i / fps). The files are named after the episode's start time
+    (`episode_stamp`), and its labels line replaces any earlier line of the same episode.
+    video_frames: RGB frames for the clip; else episode.video_path is copied when it exists.
     """
-    folder = Path(folder)
-    (folder / "video").mkdir(parents=True, exist_ok=True)
-    episodes = sorted(episodes, key=lambda e: e.start_time_s)
-    for arm, file_name in BOARD_FILES.items():
-        parts = {n: [] for n in DATASETS}
-        for ep in episodes:
-            ch = ep.loggers[arm]
-            host = np.asarray(ch["imu"].host_time_s, float)
-            if not all(np.array_equal(ch[c].host_time_s, host) for c in ("tof", "hall")):
-                raise ValueError(f"{ep.name}: ex-vivo channels of the {arm} arm must share host times")
-            n = len(host)
-            parts["timestamp"].append(host)
-            parts["device_ms"].append(np.asarray(ch["imu"].board_time_s, float) * 1000.0)
-            parts["dist"].append(ch["tof"].values[:, 0] * 1000.0)
-            parts["grip"].append(np.rint(ch["hall"].values[:, 1]))
-            parts["raw_quat"].append(ch["imu"].values[:, :4])
-            extra = ep.extras.get(arm, {})
-            parts["rcm_quat_rel"].append(extra.get("rcm_quat_rel", np.tile([1.0, 0, 0, 0], (n, 1))))
-            parts["rcm_position"].append(extra.get("rcm_position", np.zeros((n, 3))))
-        rows = {k: np.concatenate(v) if v else np.zeros(0) for k, v in parts.items()}
-        _, first = np.unique(rows["timestamp"], return_index=True)  # margins of neighbouring clips
-        rows = {k: v[first] for k, v in rows.items()}
-        with h5py.File(folder / file_name, "w") as f:
-            for k in DATASETS:
-                f[k] = rows[k].astype(np.int32) if k == "grip" else rows[k]
-            f.attrs["side"] = arm
-            f.attrs["board_id"] = episodes[0].metadata.get("board_ids", {}).get(arm, arm) if episodes else arm
-            f.attrs["shaft_length_m"] = episodes[0].shaft_length_m(arm) if episodes else DEFAULT_SHAFT_LENGTH_M
-            hall = LoggerChannelSamples(
-                np.zeros(0), np.zeros(0), np.concatenate([e.loggers[arm]["hall"].values for e in episodes])
-            ) if episodes else LoggerChannelSamples.empty("hall")
-            f.attrs["grip_adc_open"], f.attrs["grip_adc_closed"] = _fit_grip_calibration(hall)
-    clips, phases = [], []
-    for ep in episodes:
-        times = np.asarray(ep.frame_times_s, float)
-        fps = float(ep.metadata.get("fps") or (1.0 / np.median(np.diff(times)) if len(times) > 1 else 30.0))
-        video = f"video/{ep.name}.mp4"
-        clips.append({"episode": ep.name, "video": video, "start_s": float(times[0]) if len(times) else 0.0,
-                      "fps": fps, "n_frames": len(times)})
-        if ep.phase_boundaries_s is not None:
-            phases.append({"episode": ep.name, "phases": list(PHASES),
-                           "boundaries_s": [float(b) for b in ep.phase_boundaries_s]})
-        if video_frames and ep.name in video_frames:
-            write_mp4(folder / video, video_frames[ep.name], fps)
-        elif ep.video_path is not None and Path(ep.video_path).exists() and \
-                Path(ep.video_path).resolve() != (folder / video).resolve():
-            shutil.copyfile(ep.video_path, folder / video)
-    (folder / "clips.jsonl").write_text("".join(json.dumps(c) + "\n" for c in clips))
-    (folder / "phases.jsonl").write_text("".join(json.dumps(p) + "\n" for p in phases))
-    return folder
+    root = Path(root)
+    name = episode.name if STAMP.fullmatch(episode.name) else episode_stamp(episode.start_time_s)
+    times = np.asarray(episode.frame_times_s, float)
+    fps = float(episode.metadata.get("fps") or (1.0 / np.median(np.diff(times)) if len(times) > 1 else DEFAULT_FPS))
+    for arm in ARMS:
+        ch = episode.loggers[arm]
+        host = np.asarray(ch["imu"].host_time_s, float)
+        if not all(np.array_equal(ch[c].host_time_s, host) for c in ("tof", "hall")):
+            raise ValueError(f"{episode.name}: ex-vivo channels of the {arm} arm must share host times")
+        n = len(host)
+        extra = episode.extras.get(arm, {})
+        folder = root / "MCU" / INSTRUMENT_FOLDERS[arm]
+        folder.mkdir(parents=True, exist_ok=True)
+        with h5py.File(folder / f"episode_{name}.h5", "w") as f:
+            f["timestamp"] = host
+            f["device_ms"] = np.asarray(ch["imu"].board_time_s, float) * 1000.0
+            f["dist"] = (episode.shaft_length_m(arm) - ch["tof"].values[:, 0]) * 1000.0
+            f["grip"] = ch["hall"].values[:, 0] * 100.0
+            f["raw_quat"] = ch["imu"].values[:, [1, 2, 3, 0]]
+            f["rcm_quat_rel"] = extra.get("rcm_quat_rel", np.tile([0.0, 0.0, 0.0, 1.0], (n, 1)))
+            f["rcm_position"] = extra.get("rcm_position", np.zeros((n, 3)))
+            f.attrs["board_name"] = str(episode.metadata.get("board_ids", {}).get(arm, INSTRUMENT_FOLDERS[arm]))
+            f.attrs["serial_port"] = f"/dev/ttyACM{ARMS.index(arm)}"
+            f.attrs["record_rate_hz"] = 60.0
+            f.attrs["shaft_length_m"] = episode.shaft_length_m(arm)
+            if n:
+                f.attrs["start_time"], f.attrs["end_time"] = float(host[0]), float(host[-1])
+    clips = root / "Blackmagic"
+    clips.mkdir(parents=True, exist_ok=True)
+    with h5py.File(clips / f"episode_hyperdeck_{name}.h5", "w") as f:
+        f.attrs["start_time"] = float(times[0]) if len(times) else 0.0
+        f.attrs["stop_time"] = float(times[-1]) if len(times) else 0.0
+        f.attrs["fps"] = fps
+    video = clips / f"episode_hyperdeck_{name}.mp4"
+    if video_frames is not None:
+        write_mp4(video, video_frames, fps)
+    elif episode.video_path is not None and Path(episode.video_path).exists() and \
+            Path(episode.video_path).resolve() != video.resolve():
+        shutil.copyfile(episode.video_path, video)
+    record = {"episode": f"episode_{name}", "frames": len(times), "fps": fps, "steps": []}
+    if episode.phase_boundaries_s is not None:
+        record["steps"] = steps_from_boundaries(episode.phase_boundaries_s, times, GENERATION)
+    _upsert_labels(root, name, record)
+    return name
+
+
+def _upsert_labels(root: Path, name: str, record: dict):
+    labels = root / "labels"
+    labels.mkdir(parents=True, exist_ok=True)
+    existing = sorted(labels.glob("*_step_labels_final.jsonl"))
+    path = existing[0] if existing else labels / f"{name[2:8]}_step_labels_final.jsonl"
+    lines = [line for line in (path.read_text().splitlines() if path.exists() else [])
+             if name not in line]
+    if record["steps"]:
+        lines.append(json.dumps(record))
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text("".join(line + "\n" for line in lines))
+    tmp.replace(path)  # a stopped writer never leaves a labels file cut mid-line
+
+
+def write_exvivo_session(root: str | Path, episodes: list[Episode], video_frames: dict | None = None) -> Path:
+    """Writes several Episodes into one ex-vivo corpus folder (write_exvivo_episode each); returns it.
+    video_frames: episode name -> RGB frames."""
+    for episode in episodes:
+        write_exvivo_episode(root, episode, (video_frames or {}).get(episode.name))
+    return Path(root)

@@ -1,97 +1,222 @@
-"""The released in-vivo corpus layout: one folder per episode. Read and written exactly as below.
+"""The released in-vivo corpus (CORPORA.md), read exactly as published and written the same way.
 
-    <episode>/
-      session.json    {"generation": "invivo", "episode": name,
-                       "left_board": id, "right_board": id}          (may be missing or wrong)
-      camera.mp4      endoscope video (may be absent: no-video replay)
-      camera.h5       host_time_s (F,) float64 — host capture time of video frame i
-                      frame_index (F,) int64   — the video frame each stamp belongs to
-      board_<id>.h5   one per instrument board; attrs: board_id, generation, shaft_length_m
-                      imu/   host_time_s, board_time_s (N,) float64, quat_wxyz (N, 4),
-                             gyro_rad_s (N, 3), accel_m_s2 (N, 3)
-                      tof/   host_time_s, board_time_s, range_m (N,)
-                      hall/  host_time_s, board_time_s, aperture (N,) 0..1, raw_adc (N,) int32
-      energy.h5       host_time_s (K,) float64, pressed (K,) uint8 — each pedal change and its new state
-      labels.json     {"phases": contract.PHASES, "boundaries_s": [b0, ..., b4]} host times, phase i
-                      spans [b_i, b_{i+1})
+    invivo/batch_<nnnn>/<yyyymmdd_hhmmss>/
+      camera.mp4     endoscope, 1920×1080 at ~30 fps (the reader resizes whatever it gets)
+      camera.h5      frame_index (F,), timestamp (F,): absolute host time of every frame
+      <board>.h5     one per logger, two per episode; the file name is the board's name
+      energy.h5      state (K,) 1 = pressed and timestamp (K,) at 100 Hz; event/{timestamp, state,
+                     latency_ms}: the exact transitions
+      labels.json    marks [(frame, phase)], steps [{step, f0, f1, t0, t1}], reviewed, excluded, note
+      session.json   devices, sides, clock-sync statistics
 
-Quirks handled: the side assignment in session.json is sometimes wrong or missing, so sides are derived
-from jaw statistics (the grasper = left closes during the grasp approach, the dissector = right during the
-cut approach; quirks.grasper_score) and override session.json when they are clear; one board's Hall
-aperture saturates at full closure and is recovered from raw_adc; files cut short or with datasets of
-unequal length are reported in Episode.issues ("truncated: ..."), unreadable ones raise CorpusError.
+A logger file `<board>.h5` holds per-packet rows — `timestamp`, `device_ms`, `dist` (insertion depth,
+mm, the firmware's mapping), `grip` (0 closed … 100 open), `raw_quat` (x y z w), `rcm_quat_rel`,
+`rcm_position`, `pc_recv` — and the groups `imu/{accel, gyro, mag, rv}`, `tof/{range_mm, range_status,
+t, mcu_us}`, `hall/{adc, t}` (plus `batt/`, `clock/`, `timesync/`, `stats/`, which lapdrake does not
+read). `timestamp` and every `<group>/t` are board times already mapped to host time with the session's
+clock probes, transport delay removed: lapdrake aligns on them. `pc_recv` is the raw host receive time,
+kept in Episode.extras for the clock check (corpus.inventory) and never aligned on.
+
+How the contract's logger channels (contract.LOGGER_CHANNELS) are formed, and what is assumed where the
+release's description leaves a detail open:
+- imu: the per-packet rows (`timestamp`, `device_ms`), attitude `raw_quat` reordered to w x y z; gyro and
+  accel from `imu/gyro`, `imu/accel` when they have one row per packet (else NaN). When the file has an
+  `imu/t`, the group is its own stream (attitude from `imu/rv`, first four columns x y z w).
+- tof: `tof/t`, board time `tof/mcu_us`, range `tof/range_mm` / 1000; samples whose `range_status` is
+  not 0 (the VL53L1X's "valid") are dropped and counted. Without a `tof/` group the range is formed
+  from the per-packet `dist` as ℓ − dist.
+- hall: `hall/t` with the raw count `hall/adc`; the aperture is the per-packet `grip` / 100 of the
+  first packet at or after each Hall sample, the one that carried it (the firmware's own mapping), then the saturation repair
+  (quirks.recover_hall_saturation) runs on (aperture, adc). The Hall group carries no board clock; its
+  mapped `t` stands in for one (gaps in it still count as packet loss).
+- shaft length ℓ (board to tip): the file attribute `shaft_length_m` if present, else recovered from the
+  firmware's mapping as the median of `dist` + range over the packets (dist = ℓ − range).
+
+Known issues handled (CORPORA.md): sides from jaw statistics override `session.json` when it disagrees or
+says nothing (the grasper = left closes during the grasp approach, the dissector = right during the cut
+approach); the saturated Hall channel; missing labels, an `excluded` review and truncated streams are
+reported in Episode.issues, and an unreadable file raises CorpusError with the file's name.
 """
 
 from __future__ import annotations
 
 import json
+import re
 import shutil
 from pathlib import Path
 
 import h5py
 import numpy as np
 
-from lapdrake.contract import ARMS, PHASES, LoggerChannelSamples
-from lapdrake.corpus.episode import (DEFAULT_SHAFT_LENGTH_M, CorpusError, Episode,
-                                     check_phase_boundaries, equal_length_prefix)
+from lapdrake.contract import ARMS, LoggerChannelSamples
+from lapdrake.corpus.episode import (DEFAULT_SHAFT_LENGTH_M, CorpusError, Episode, boundaries_from_steps,
+                                     equal_length_prefix, steps_from_boundaries)
 from lapdrake.corpus.quirks import grasper_score, recover_hall_saturation
 from lapdrake.corpus.video import write_mp4
 
 GENERATION = "invivo"
-# Dataset names per group, in the order they fill contract.LOGGER_CHANNELS[group].
-CHANNEL_DATASETS = {
-    "imu": ("quat_wxyz", "gyro_rad_s", "accel_m_s2"),
-    "tof": ("range_m",),
-    "hall": ("aperture", "raw_adc"),
-}
+NOT_BOARD_FILES = ("camera.h5", "energy.h5")
+ROW_DATASETS = ("timestamp", "device_ms", "dist", "grip", "raw_quat", "rcm_quat_rel", "rcm_position", "pc_recv")
+# Row datasets kept as Episode.extras for the writer and the clock check.
+EXTRA_ROW_DATASETS = ("device_ms", "dist", "grip", "rcm_quat_rel", "rcm_position", "pc_recv")
+TOF_VALID_STATUS = 0
 # Sides from jaw statistics override session.json only when the two boards' grasper scores differ by
 # more than this (an aperture drop of 0.15 is well above Hall noise, well below a real closing).
 SIDE_MARGIN = 0.15
+EPISODE_NAME = re.compile(r"\d{8}_\d{6}")
 
 
 def is_invivo_episode(path: Path) -> bool:
-    return (path / "camera.h5").exists() or any(path.glob("board_*.h5"))
+    return path.is_dir() and ((path / "camera.h5").exists() or (path / "session.json").exists())
 
 
-def _read_json(path: Path):
-    try:
-        return json.loads(path.read_text())
-    except (OSError, ValueError):
+def board_files(folder: Path) -> list[Path]:
+    return sorted(p for p in folder.glob("*.h5") if p.name not in NOT_BOARD_FILES)
+
+
+def _read_json(path: Path, issues: list) -> dict | None:
+    if not path.exists():
         return None
+    try:
+        value = json.loads(path.read_text())
+    except (OSError, ValueError) as e:
+        issues.append(f"unreadable {path.name} ({e}); ignored")
+        return None
+    if not isinstance(value, dict):
+        issues.append(f"{path.name} is not a JSON object; ignored")
+        return None
+    return value
 
 
-def _read_board(path: Path) -> tuple[dict, dict, list[str]]:
-    """channels, attrs and issues of one board file."""
-    issues = []
+def _dataset(f, name: str, what: str):
+    if name not in f:
+        raise CorpusError(f"{what} has no {name} dataset (truncated recording?)")
+    return f[name][()]
+
+
+def _read_board(path: Path) -> tuple[dict, dict, dict, list[str]]:
+    """channels, extras (per-packet arrays kept unchanged), facts and issues of one logger file."""
+    issues, facts = [], {}
+    what = path.name
     try:
         with h5py.File(path, "r") as f:
             attrs = dict(f.attrs)
-            channels = {}
-            for group, names in CHANNEL_DATASETS.items():
-                if group not in f:
-                    raise CorpusError(f"{path.name} has no {group}/ group (truncated recording?)")
-                g = f[group]
-                arrays = {n: g[n][()] for n in ("host_time_s", "board_time_s") + names}
-                arrays, cut = equal_length_prefix(arrays, f"{path.name}:{group}/")
+            present = [n for n in ROW_DATASETS if n in f]
+            for name in ("timestamp", "device_ms", "raw_quat", "grip"):
+                if name not in f:
+                    raise CorpusError(f"{what} has no {name} dataset (truncated recording?)")
+            rows, cut = equal_length_prefix({n: f[n][()] for n in present}, what)
+            issues += cut
+            n = len(rows["timestamp"])
+            host = rows["timestamp"].astype(float)
+            board = rows["device_ms"].astype(float) / 1000.0
+            quat_xyzw = rows["raw_quat"].reshape(n, -1)[:, :4].astype(float)
+            gyro = accel = np.full((n, 3), np.nan)
+            if "imu" in f and "t" in f["imu"]:
+                imu, cut = equal_length_prefix({k: f["imu"][k][()] for k in f["imu"] if k in ("t", "rv", "gyro", "accel")},
+                                               f"{what}:imu/")
                 issues += cut
-                values = np.column_stack([arrays[n].reshape(len(arrays[n]), -1).astype(float)
-                                          for n in names])
-                channels[group] = LoggerChannelSamples(arrays["host_time_s"].astype(float),
-                                                       arrays["board_time_s"].astype(float), values)
+                host = board = imu["t"].astype(float)
+                quat_xyzw = imu["rv"].reshape(len(host), -1)[:, :4].astype(float)
+                n = len(host)
+                gyro = imu["gyro"].reshape(n, 3) if "gyro" in imu else np.full((n, 3), np.nan)
+                accel = imu["accel"].reshape(n, 3) if "accel" in imu else np.full((n, 3), np.nan)
+            elif "imu" in f:
+                for name in ("gyro", "accel"):
+                    if name in f["imu"] and len(f["imu"][name]) == n:
+                        value = f["imu"][name][()].reshape(n, 3).astype(float)
+                        gyro, accel = (value, accel) if name == "gyro" else (gyro, value)
+            imu_values = np.column_stack([quat_xyzw[:, [3, 0, 1, 2]], gyro, accel])
+
+            shaft = attrs.get("shaft_length_m")
+            if "tof" in f:
+                g = f["tof"]
+                tof = {k: _dataset(g, k, f"{what}:tof/") for k in ("t", "range_mm")}
+                tof.update({k: g[k][()] for k in ("mcu_us", "range_status") if k in g})
+                tof, cut = equal_length_prefix(tof, f"{what}:tof/")
+                issues += cut
+                keep = np.ones(len(tof["t"]), bool)
+                if "range_status" in tof:
+                    keep = tof["range_status"] == TOF_VALID_STATUS
+                    facts["tof_invalid_samples"] = int((~keep).sum())
+                tof_host = tof["t"].astype(float)[keep]
+                tof_board = (tof["mcu_us"].astype(float) / 1e6)[keep] if "mcu_us" in tof else tof_host
+                tof_range = tof["range_mm"].astype(float)[keep] / 1000.0
+                if shaft is None and "dist" in rows and len(tof_host):
+                    i = np.searchsorted(tof_host, rows["timestamp"], side="right") - 1
+                    ok = i >= 0
+                    estimate = rows["dist"][ok] / 1000.0 + tof_range[i[ok]]
+                    shaft = float(np.nanmedian(estimate)) if np.isfinite(estimate).any() else None
+            elif "dist" in rows:
+                issues.append(f"{what}: no tof/ group; range formed from the per-packet dist")
+                shaft = DEFAULT_SHAFT_LENGTH_M if shaft is None else shaft
+                tof_host, tof_board = rows["timestamp"].astype(float), rows["device_ms"].astype(float) / 1000.0
+                tof_range = float(shaft) - rows["dist"].astype(float) / 1000.0
+            else:
+                raise CorpusError(f"{what} has neither a tof/ group nor a dist dataset")
+            facts["shaft_length_m"] = float(DEFAULT_SHAFT_LENGTH_M if shaft is None else shaft)
+
+            if "hall" not in f:
+                raise CorpusError(f"{what} has no hall/ group (truncated recording?)")
+            hall, cut = equal_length_prefix({k: _dataset(f["hall"], k, f"{what}:hall/") for k in ("t", "adc")},
+                                            f"{what}:hall/")
+            issues += cut
+            hall_host = hall["t"].astype(float)
+            hall_board = (f["hall"]["mcu_us"][: len(hall_host)].astype(float) / 1e6
+                          if "mcu_us" in f["hall"] else hall_host)
+            # The first packet at or after each Hall sample carries it (1 µs: float rounding of mapped times).
+            i = np.searchsorted(rows["timestamp"], hall_host - 1e-6, side="left")
+            carried = i < len(rows["timestamp"])
+            grip = np.full(len(hall_host), np.nan)
+            grip[carried] = rows["grip"][i[carried]].astype(float) / 100.0
+            first = carried & np.isfinite(grip)
+            facts["hall_samples_without_packet"] = int((~first).sum())
     except CorpusError:
         raise
-    except (OSError, KeyError, ValueError) as e:
-        raise CorpusError(f"unreadable {path.name} (truncated file?): {e}") from e
-    return channels, attrs, issues
+    except (OSError, KeyError, ValueError, IndexError, TypeError) as e:
+        raise CorpusError(f"unreadable {what} (truncated file?): {type(e).__name__}: {e}") from e
+    channels = {
+        "imu": LoggerChannelSamples(host, board, imu_values),
+        "tof": LoggerChannelSamples(tof_host, tof_board, tof_range[:, None]),
+        "hall": LoggerChannelSamples(hall_host[first], hall_board[first],
+                                     np.column_stack([grip[first], hall["adc"].astype(float)[first]])),
+    }
+    extras = {k: rows[k] for k in EXTRA_ROW_DATASETS if k in rows}
+    extras["timestamp"] = rows["timestamp"]
+    facts["attrs"] = {k: (v.item() if hasattr(v, "item") else v) for k, v in attrs.items()
+                      if isinstance(v, (str, int, float, np.generic))}
+    return channels, extras, facts, issues
 
 
-def assign_sides(boards: dict, session: dict | None, phase_boundaries_s) -> tuple[dict, str]:
-    """arm -> board id, and where the assignment came from (see the module docstring)."""
+def session_sides(session: dict | None, boards: list[str]) -> dict | None:
+    """arm -> board as session.json claims it, or None when it names no complete, distinct assignment.
+
+    Read defensively (the release describes the file as "devices, sides, clock-sync statistics"):
+    `sides: {left: board, right: board}`, `devices: [{name, side}]` or `{name: {side}}`, or
+    `left_board`/`right_board`.
+    """
+    if not session:
+        return None
+    claimed = {}
+    sides = session.get("sides")
+    if isinstance(sides, dict):
+        claimed = {arm: sides.get(arm) for arm in ARMS}
+    devices = session.get("devices")
+    if not any(claimed.values()) and isinstance(devices, list):
+        claimed = {d.get("side"): d.get("name") for d in devices if isinstance(d, dict)}
+    elif not any(claimed.values()) and isinstance(devices, dict):
+        claimed = {v.get("side"): k for k, v in devices.items() if isinstance(v, dict)}
+    if not any(claimed.get(arm) for arm in ARMS):
+        claimed = {arm: session.get(f"{arm}_board") for arm in ARMS}
+    claimed = {arm: claimed.get(arm) for arm in ARMS}
+    if set(claimed.values()) == set(boards) and len(set(claimed.values())) == len(ARMS):
+        return claimed
+    return None
+
+
+def assign_sides(boards: dict, claimed: dict | None, phase_boundaries_s) -> tuple[dict, str, dict | None]:
+    """arm -> board, where the assignment came from, and what the jaw statistics alone say."""
     ids = sorted(boards)
-    claimed = None
-    if session and {session.get("left_board"), session.get("right_board")} == set(ids) and \
-            session["left_board"] != session["right_board"]:
-        claimed = {"left": session["left_board"], "right": session["right_board"]}
     scores = {b: grasper_score(boards[b]["hall"], phase_boundaries_s) for b in ids}
     a, b = ids
     derived = None
@@ -99,64 +224,114 @@ def assign_sides(boards: dict, session: dict | None, phase_boundaries_s) -> tupl
         left = a if scores[a] > scores[b] else b
         derived = {"left": left, "right": b if left == a else a}
     if claimed and (derived is None or derived == claimed):
-        return claimed, "session.json"
+        return claimed, "session.json", derived
     if derived:
         return derived, ("jaw statistics (session.json disagreed)" if claimed else
-                         "jaw statistics (no session.json sides)")
+                         "jaw statistics (no session.json sides)"), derived
     raise CorpusError("cannot assign sides: session.json gives none and jaw statistics are ambiguous "
                       f"(grasper scores {scores})")
 
 
+def _read_labels(labels: dict | None, frame_times_s: np.ndarray, issues: list):
+    if labels is None:
+        return None
+    if labels.get("excluded"):
+        issues.append(f"excluded by the manual review: {labels.get('note') or 'no note'}")
+    steps = labels.get("steps")
+    if not steps and labels.get("marks"):
+        steps = _steps_from_marks(labels["marks"], frame_times_s)
+    boundaries, problems = boundaries_from_steps(steps, GENERATION)
+    if problems and boundaries is None:
+        issues.append("labels: " + "; ".join(problems))
+    return boundaries
+
+
+def _steps_from_marks(marks, frame_times_s: np.ndarray) -> list[dict]:
+    """Segments from phase marks (frame where each phase starts); the last runs to the last frame."""
+    parsed = []
+    for mark in marks:
+        frame, phase = (mark.get("frame"), mark.get("phase")) if isinstance(mark, dict) else mark
+        if 0 <= int(frame) < len(frame_times_s):
+            parsed.append((int(frame), phase))
+    parsed.sort()
+    steps = []
+    for k, (frame, phase) in enumerate(parsed):
+        end = parsed[k + 1][0] if k + 1 < len(parsed) else len(frame_times_s) - 1
+        steps.append({"step": phase, "f0": frame, "f1": end,
+                      "t0": float(frame_times_s[frame]), "t1": float(frame_times_s[end])})
+    return steps
+
+
+def _read_energy(path: Path, issues: list) -> tuple[np.ndarray, np.ndarray]:
+    """Pedal changes: the exact `event/` transitions, else the changes of the 100 Hz `state`."""
+    if not path.exists():
+        issues.append("no energy.h5: pedal taken as never pressed")
+        return np.zeros(0), np.zeros(0, bool)
+    try:
+        with h5py.File(path, "r") as f:
+            if "event" in f and "timestamp" in f["event"] and "state" in f["event"]:
+                e, cut = equal_length_prefix({k: f["event"][k][()] for k in ("timestamp", "state")},
+                                             "energy.h5:event/")
+                issues += cut
+                return e["timestamp"].astype(float), e["state"].astype(bool)
+            e, cut = equal_length_prefix({k: _dataset(f, k, "energy.h5") for k in ("timestamp", "state")},
+                                         "energy.h5")
+            issues += cut
+    except CorpusError:
+        raise
+    except (OSError, KeyError, ValueError) as err:
+        raise CorpusError(f"unreadable energy.h5 (truncated file?): {err}") from err
+    state = e["state"].astype(bool)
+    change = np.flatnonzero(np.diff(np.concatenate([[False], state])) != 0)
+    return e["timestamp"].astype(float)[change], state[change]
+
+
 def read_invivo_episode(folder: str | Path) -> Episode:
-    """Reads one in-vivo episode folder into an Episode; raises CorpusError with the reason if it cannot."""
+    """Reads one released in-vivo episode folder; raises CorpusError naming the file when it cannot."""
     folder = Path(folder)
     if not folder.is_dir():
         raise CorpusError(f"{folder} is not an episode folder")
-    issues = []
-    repairs = []
-    session = _read_json(folder / "session.json")
-    board_files = sorted(folder.glob("board_*.h5"))
-    if len(board_files) != 2:
-        raise CorpusError(f"expected 2 board_*.h5 files, found {len(board_files)}")
-    boards, attrs = {}, {}
-    for path in board_files:
-        board_id = path.stem[len("board_"):]
-        boards[board_id], attrs[board_id], cut = _read_board(path)
+    issues, repairs = [], []
+    session = _read_json(folder / "session.json", issues)
+    files = board_files(folder)
+    if len(files) != 2:
+        raise CorpusError(f"expected 2 logger files (<board>.h5 besides camera.h5 and energy.h5), "
+                          f"found {len(files)}: {[p.name for p in files]}")
+    boards, extras, facts = {}, {}, {}
+    for path in files:
+        name = path.stem
+        boards[name], extras[name], facts[name], cut = _read_board(path)
         issues += cut
-        boards[board_id]["hall"], repair = recover_hall_saturation(boards[board_id]["hall"])
+        boards[name]["hall"], repair = recover_hall_saturation(boards[name]["hall"])
         if repair:
-            repairs.append(f"board {board_id}: {repair}")
+            repairs.append(f"board {name}: {repair}")
 
+    if not (folder / "camera.h5").exists():
+        raise CorpusError("no camera.h5 (the endoscope frame times)")
     try:
         with h5py.File(folder / "camera.h5", "r") as f:
-            cam, cut = equal_length_prefix({n: f[n][()] for n in ("host_time_s", "frame_index")},
+            cam, cut = equal_length_prefix({n: _dataset(f, n, "camera.h5") for n in ("timestamp", "frame_index")},
                                            "camera.h5")
             issues += cut
-    except (OSError, KeyError) as e:
+    except CorpusError:
+        raise
+    except (OSError, KeyError, ValueError) as e:
         raise CorpusError(f"unreadable camera.h5 (truncated file?): {e}") from e
     order = np.argsort(cam["frame_index"], kind="stable")
-    frame_times = cam["host_time_s"][order].astype(float)
+    frame_times = cam["timestamp"][order].astype(float)
+    if len(np.unique(cam["frame_index"])) != len(cam["frame_index"]):
+        issues.append("camera.h5: duplicated frame indices")
 
-    pedal_t, pedal_p = np.zeros(0), np.zeros(0, bool)
-    if (folder / "energy.h5").exists():
-        try:
-            with h5py.File(folder / "energy.h5", "r") as f:
-                e, cut = equal_length_prefix({n: f[n][()] for n in ("host_time_s", "pressed")},
-                                             "energy.h5")
-                issues += cut
-            pedal_t, pedal_p = e["host_time_s"].astype(float), e["pressed"].astype(bool)
-        except (OSError, KeyError) as e:
-            raise CorpusError(f"unreadable energy.h5 (truncated file?): {e}") from e
-
-    labels = _read_json(folder / "labels.json")
-    boundaries = None
-    if labels is not None and list(labels.get("phases", PHASES)) == list(PHASES):
-        boundaries = check_phase_boundaries(labels.get("boundaries_s"))
-
-    sides, side_source = assign_sides(boards, session, boundaries)
+    pedal_t, pedal_p = _read_energy(folder / "energy.h5", issues)
+    labels = _read_json(folder / "labels.json", issues)
+    if labels is None and not (folder / "labels.json").exists():
+        issues.append("no labels.json")
+    boundaries = _read_labels(labels, frame_times, issues)
+    claimed = session_sides(session, sorted(boards))
+    sides, side_source, derived = assign_sides(boards, claimed, boundaries)
     video = folder / "camera.mp4"
     return Episode(
-        name=(session or {}).get("episode", folder.name),
+        name=folder.name,
         generation=GENERATION,
         loggers={arm: boards[sides[arm]] for arm in ARMS},
         frame_times_s=frame_times,
@@ -164,65 +339,127 @@ def read_invivo_episode(folder: str | Path) -> Episode:
         pedal_times_s=pedal_t, pedal_pressed=pedal_p,
         phase_boundaries_s=boundaries,
         metadata={
-            "shaft_length_m": {arm: float(attrs[sides[arm]].get("shaft_length_m",
-                                                                  DEFAULT_SHAFT_LENGTH_M))
-                               for arm in ARMS},
+            "shaft_length_m": {arm: facts[sides[arm]]["shaft_length_m"] for arm in ARMS},
             "imu_mount_roll_rad": 0.0,
             "board_ids": sides,
             "side_source": side_source,
+            "sides_session": claimed,
+            "sides_jaw": derived,
             "repairs": repairs,
+            "board_facts": {sides[arm]: facts[sides[arm]] for arm in ARMS},
+            "labels_reviewed": None if labels is None else labels.get("reviewed"),
             "source": str(folder),
         },
+        extras={arm: extras[sides[arm]] for arm in ARMS},
         issues=tuple(issues),
     )
 
 
-def write_invivo_episode(folder: str | Path, episode: Episode, video_frames=None, fps: float = 30.0,
-                         session_sides: dict | None = None) -> Path:
-    """Writes an Episode in the in-vivo layout (the inverse of read_invivo_episode).
+# ----------------------------------------------------------------------------------------------------
+# Writing (synthetic corpora of `lapdrake demos` and test fixtures).
 
-    video_frames: RGB frames to encode as camera.mp4; else episode.video_path is copied if it exists.
-    session_sides: arm -> board id to put in session.json (default: the true assignment); pass a wrong
-        one, or {} for none, to reproduce the side quirk.
+
+def mapped_host_times(episode: Episode, arm: str, link_delay_s: float):
+    """The release's `timestamp` mapping for one board: its board clock mapped to host time by the
+    lower envelope of (board, receive) stamps of the IMU rows, less the link's fixed transport delay.
+    Returns a function board_s -> host_s."""
+    from lapdrake.logger.clock import lower_envelope_fit
+    imu = episode.loggers[arm]["imu"]
+    clock = lower_envelope_fit(imu.board_time_s, imu.host_time_s)
+    return lambda board_s: clock.to_host(board_s) - link_delay_s
+
+
+def write_invivo_episode(folder: str | Path, episode: Episode, video_frames=None, fps: float = 30.0,
+                         session_sides: dict | None = None, link_delay_s: float = 0.0) -> Path:
+    """Writes an Episode as one released in-vivo episode folder (the inverse of read_invivo_episode).
+
+    The Episode's host times are receive times (`pc_recv`); the written `timestamp`s and `<group>/t`s are
+    each board's clock mapped as the release maps it (mapped_host_times), so reading the folder back
+    gives those mapped times. video_frames: RGB frames to encode as camera.mp4 (else episode.video_path
+    is copied). session_sides: arm -> board to claim in session.json (default the true assignment); a
+    wrong one, or {} for none, reproduces the side quirk.
     """
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     board_ids = episode.metadata.get("board_ids", {"left": "L", "right": "R"})
+    clock_stats = {}
     for arm in ARMS:
-        board_id = board_ids[arm]
-        with h5py.File(folder / f"board_{board_id}.h5", "w") as f:
-            f.attrs["board_id"] = board_id
-            f.attrs["generation"] = GENERATION
-            f.attrs["shaft_length_m"] = episode.shaft_length_m(arm)
-            for group, names in CHANNEL_DATASETS.items():
-                samples = episode.loggers[arm][group]
-                g = f.create_group(group)
-                g["host_time_s"] = np.asarray(samples.host_time_s, float)
-                g["board_time_s"] = np.asarray(samples.board_time_s, float)
-                column = 0
-                for name in names:
-                    width = {"quat_wxyz": 4, "gyro_rad_s": 3, "accel_m_s2": 3}.get(name, 1)
-                    data = samples.values[:, column:column + width]
-                    column += width
-                    if width == 1:
-                        data = data[:, 0]
-                    g[name] = data.astype(np.int32) if name == "raw_adc" else data
+        ch = episode.loggers[arm]
+        to_host = mapped_host_times(episode, arm, link_delay_s)
+        imu, tof, hall = ch["imu"], ch["tof"], ch["hall"]
+        n = len(imu)
+        shaft = episode.shaft_length_m(arm)
+        extra = episode.extras.get(arm, {})
+        row_host = to_host(imu.board_time_s)
+
+        def newest(samples, column):  # the newest value of a channel at each packet row, on mapped times
+            i = np.searchsorted(to_host(samples.board_time_s), row_host, side="right") - 1
+            return np.where(i >= 0, samples.values[np.clip(i, 0, None), column] if len(samples) else np.nan, np.nan)
+
+        rows = {
+            "timestamp": row_host,
+            "device_ms": np.asarray(imu.board_time_s, float) * 1000.0,
+            "dist": (shaft - newest(tof, 0)) * 1000.0,
+            "grip": newest(hall, 0) * 100.0,
+            "raw_quat": imu.values[:, [1, 2, 3, 0]],
+            "rcm_quat_rel": extra.get("rcm_quat_rel", np.tile([0.0, 0.0, 0.0, 1.0], (n, 1))),
+            "rcm_position": extra.get("rcm_position", np.zeros((n, 3))),
+            "pc_recv": np.asarray(imu.host_time_s, float),
+        }
+        with h5py.File(folder / f"{board_ids[arm]}.h5", "w") as f:
+            f.attrs["board_name"] = board_ids[arm]
+            f.attrs["hardware"] = "XIAO nRF52840 + BNO085 + VL53L1X + WSH137"
+            f.attrs["protocol"] = "lapdrake synthetic"
+            f.attrs["shaft_length_m"] = shaft
+            for k, v in rows.items():
+                f[k] = v
+            g = f.create_group("imu")
+            g["rv"] = imu.values[:, [1, 2, 3, 0]]
+            g["gyro"] = imu.values[:, 4:7]
+            g["accel"] = imu.values[:, 7:10]
+            g["mag"] = np.full((n, 3), np.nan)
+            g = f.create_group("tof")
+            g["t"] = to_host(tof.board_time_s)
+            g["mcu_us"] = np.asarray(tof.board_time_s, float) * 1e6
+            g["range_mm"] = tof.values[:, 0] * 1000.0
+            g["range_status"] = np.zeros(len(tof), np.uint8)
+            g = f.create_group("hall")
+            g["t"] = to_host(hall.board_time_s)
+            g["adc"] = hall.values[:, 1]
+            for group in ("batt", "clock", "timesync", "stats"):
+                f.create_group(group)
+            lag = np.asarray(imu.host_time_s) - row_host
+            clock_stats[board_ids[arm]] = {"receive_minus_mapped_ms_median": float(np.median(lag) * 1e3)}
     with h5py.File(folder / "camera.h5", "w") as f:
-        f["host_time_s"] = np.asarray(episode.frame_times_s, float)
+        f["timestamp"] = np.asarray(episode.frame_times_s, float)
         f["frame_index"] = np.arange(len(episode.frame_times_s), dtype=np.int64)
-    with h5py.File(folder / "energy.h5", "w") as f:
-        f["host_time_s"] = np.asarray(episode.pedal_times_s, float)
-        f["pressed"] = np.asarray(episode.pedal_pressed, np.uint8)
+    _write_energy(folder / "energy.h5", episode)
     if episode.phase_boundaries_s is not None:
-        (folder / "labels.json").write_text(json.dumps(
-            {"phases": list(PHASES), "boundaries_s": [float(b) for b in episode.phase_boundaries_s]}))
+        steps = steps_from_boundaries(episode.phase_boundaries_s, episode.frame_times_s, GENERATION)
+        (folder / "labels.json").write_text(json.dumps({
+            "marks": [[s["f0"], s["step"]] for s in steps], "steps": steps,
+            "reviewed": True, "excluded": False, "note": ""}, indent=1))
     sides = board_ids if session_sides is None else session_sides
-    session = {"generation": GENERATION, "episode": episode.name}
-    session.update({f"{arm}_board": sides[arm] for arm in ARMS if arm in sides})
-    (folder / "session.json").write_text(json.dumps(session, indent=1))
+    (folder / "session.json").write_text(json.dumps({
+        "episode": episode.name,
+        "devices": [{"name": sides[arm], "side": arm, "adapter": f"hci{i}"}
+                    for i, arm in enumerate(ARMS) if arm in sides],
+        "clock_sync": clock_stats}, indent=1))
     if video_frames is not None:
         write_mp4(folder / "camera.mp4", video_frames, fps)
     elif episode.video_path is not None and Path(episode.video_path).exists() and \
             Path(episode.video_path).resolve() != (folder / "camera.mp4").resolve():
         shutil.copyfile(episode.video_path, folder / "camera.mp4")
     return folder
+
+
+def _write_energy(path: Path, episode: Episode, rate_hz: float = 100.0):
+    t0, t1 = episode.start_time_s, episode.end_time_s
+    t = t0 + np.arange(int(np.floor((t1 - t0) * rate_hz)) + 1) / rate_hz
+    with h5py.File(path, "w") as f:
+        f["timestamp"] = t
+        f["state"] = episode.pedal_at(t).astype(np.uint8)
+        g = f.create_group("event")
+        g["timestamp"] = np.asarray(episode.pedal_times_s, float)
+        g["state"] = np.asarray(episode.pedal_pressed, np.uint8)
+        g["latency_ms"] = np.zeros(len(episode.pedal_times_s))

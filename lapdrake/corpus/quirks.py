@@ -6,36 +6,67 @@ import numpy as np
 
 from lapdrake.contract import PHASES, LoggerChannelSamples
 
-# A Hall aperture plateau counts as saturated when the raw ADC still moves under it by more than this
-# fraction of its unsaturated span (ADC noise peak to peak is around 1 %).
-_SATURATION_RAW_SPREAD = 0.05
-_MIN_SATURATED_SAMPLES = 5
+# The saturated board's firmware reads full closure as *open* (CORPORA.md, in-vivo issue 2): a sample is
+# saturated when its aperture reads at least this open while its raw ADC lies on the closed side.
+_OPEN_READING = 0.95
+_MIN_SATURATED_SAMPLES = 3
+_MIN_FREE_SAMPLES = 10
+
+
+def _monotone_map(raw: np.ndarray, aperture: np.ndarray):
+    """aperture(raw) as a monotone piecewise-linear map through per-bin medians of trusted pairs."""
+    order = np.argsort(raw, kind="stable")
+    raw, aperture = raw[order], aperture[order]
+    bins = np.array_split(np.arange(len(raw)), min(64, max(2, len(raw) // 8)))
+    x = np.array([np.median(raw[b]) for b in bins])
+    y = np.array([np.median(aperture[b]) for b in bins])
+    y = np.maximum.accumulate(y) if y[-1] >= y[0] else np.minimum.accumulate(y)
+    x, first = np.unique(x, return_index=True)
+    y = y[first]
+    # Saturated samples lie beyond the trusted ADC range (no trusted pair at full closure): extend the map
+    # linearly with the slope of its outer quarter on each side.
+    k = max(2, len(x) // 4)
+    lo, hi = np.polyfit(x[:k], y[:k], 1), np.polyfit(x[-k:], y[-k:], 1)
+
+    def aperture_of(r):
+        r = np.asarray(r, float)
+        a = np.interp(r, x, y)
+        a = np.where(r < x[0], np.polyval(lo, r), a)
+        a = np.where(r > x[-1], np.polyval(hi, r), a)
+        return np.clip(a, 0.0, 1.0)
+    return aperture_of
 
 
 def recover_hall_saturation(hall: LoggerChannelSamples) -> tuple[LoggerChannelSamples, str | None]:
-    """Recomputes a Hall aperture that flat-lines at full closure from its raw ADC.
+    """Recovers a Hall aperture that reads *open* at full closure from its raw ADC.
 
-    The firmware clips its aperture estimate at a floor before the jaw is fully closed on one board,
-    while the raw ADC keeps following the magnet. The aperture of the saturated samples is replaced by
-    the linear ADC → aperture map fitted on the unsaturated ones. Returns the samples and an issue
-    string (None when nothing was saturated).
+    On one in-vivo board the firmware's aperture wraps to open when the magnet comes closest (full
+    closure), while the raw ADC keeps following the magnet. The closed side of the ADC range is where
+    the aperture is small among the unambiguous mid-range samples; a sample that reads open with an ADC
+    on that side is saturated. Its aperture is replaced by the monotone ADC → aperture map fitted on the
+    other samples (full closure maps to the closed end). Returns the samples and a repair note (None
+    when nothing was saturated).
     """
     if len(hall) < 20:
         return hall, None
     aperture, raw = hall.values[:, 0], hall.values[:, 1]
-    floor = np.min(aperture)
-    saturated = aperture <= floor + 1e-9
-    free = ~saturated
-    if saturated.sum() < _MIN_SATURATED_SAMPLES or free.sum() < 10:
+    ok = np.isfinite(aperture) & np.isfinite(raw)
+    mid = ok & (aperture > 0.05) & (aperture < 0.95)
+    if mid.sum() < _MIN_FREE_SAMPLES or np.ptp(raw[mid]) == 0:
         return hall, None
-    raw_span = np.ptp(raw[free])
-    raw_spread = np.ptp(raw[saturated])
-    if raw_span <= 0 or raw_spread < _SATURATION_RAW_SPREAD * raw_span:
+    closed_raw = np.median(raw[mid & (aperture < 0.5)]) if np.any(mid & (aperture < 0.5)) else None
+    open_raw = np.median(raw[mid & (aperture >= 0.5)]) if np.any(mid & (aperture >= 0.5)) else None
+    if closed_raw is None or open_raw is None or closed_raw == open_raw:
         return hall, None
-    gain, offset = np.polyfit(raw[free], aperture[free], 1)
+    towards_closed = np.sign(closed_raw - open_raw)
+    midpoint = 0.5 * (closed_raw + open_raw)
+    saturated = ok & (aperture >= _OPEN_READING) & (towards_closed * (raw - midpoint) > 0)
+    free = ok & ~saturated
+    if saturated.sum() < _MIN_SATURATED_SAMPLES or free.sum() < _MIN_FREE_SAMPLES:
+        return hall, None
     values = hall.values.copy()
-    values[saturated, 0] = np.clip(gain * raw[saturated] + offset, 0.0, 1.0)
-    issue = (f"hall saturation at aperture {floor:.3f} on {int(saturated.sum())} samples: "
+    values[saturated, 0] = _monotone_map(raw[free], aperture[free])(raw[saturated])
+    issue = (f"hall saturation: {int(saturated.sum())} samples read open at full closure; "
              "recovered from the raw ADC")
     return LoggerChannelSamples(hall.host_time_s, hall.board_time_s, values), issue
 

@@ -5,6 +5,9 @@ each channel samples the true trocar state on its own clock, delays it by a tran
 channel goes through the firmware's filter (ex vivo: EMA α = 0.1 over 34 ms VL53L0X ranges, T ≈ 323 ms;
 in vivo: an EMA equivalent to T = 40 ms), and every sample reaches the host with one-sided jitter.
 Ex-vivo channels share 60 Hz rows (as the USB logger logs them); in-vivo channels arrive on their own.
+Either way a sample is stamped by the board when it is taken and its value is L old: the latency lies in
+the value, not in the transport, so a board clock mapped to host time (the released in-vivo layout's
+`timestamp`) keeps it, as the firmware model does.
 """
 
 from __future__ import annotations
@@ -149,8 +152,8 @@ def simulate_standin(truth: Truth, p: StandinLogger, seed: int = 0, t_end: float
                                        ("hall", p.hall_period_s, p.jaw_L_s)):
                 s = np.arange(t_start + rng.uniform(0, period), t_end, period)
                 s = s[keep(len(s))]
-                times[channel] = (s, s + L + jitter(len(s)))
-                delay[channel] = 0.0
+                times[channel] = (s, s + jitter(len(s)))
+                delay[channel] = L
         # Values as of (sample time − row delay): the row logger carries each channel's own latency.
         s, host = times["imu"]
         q = _quaternions(truth.tip_state(s - delay["imu"])[:, a], p.imu_mount_roll_rad,
