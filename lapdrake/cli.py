@@ -16,6 +16,7 @@ SUBCOMMANDS = {
     "diagram": ("diagram", "render the diagram a scenario builds (Graphviz SVG)"),
     "identify": ("identify", "identify per-channel logger latency with the swept-sine protocol"),
     "demos": ("demos", "generate a synthetic demonstration corpus in a released layout"),
+    "corpus": ("corpus", "inventory and quality check of a corpus before training (corpus check DIR)"),
     "replay": ("replay", "replay recorded episodes through the latency compensator"),
     "train": ("train", "train the diffusion policy"),
     "train-phase": ("train_phase", "train the causal TCN phase predictor"),

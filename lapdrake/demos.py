@@ -34,8 +34,8 @@ How each stream is collected:
   held in memory.
 - Pedal: the station's `pedal` (the energy delivered through the interlock), one entry per change of
   state. The interlock decides every 100 ms, so a half-camera-period step cannot miss a change.
-- Phases: the surgeon plan's `phase_boundaries_s`. The last boundary is the plan's end and may lie after
-  a short episode's end.
+- Phases: the surgeon plan's `phase_boundaries_s`, cut at the episode's end (a released labelling never
+  runs past its recording).
 
 Metadata the readers keep: the shaft length ℓ per arm (the instrument geometry's `board_to_tip_m`), the
 board ids (`sim_<arm>`) and, through the layout, the IMU mount roll (ex vivo π, in vivo 0; the
@@ -275,7 +275,9 @@ def record_demo(scenario: Scenario, seed: int, layout: str, duration_s: float | 
         name=f"seed_{seed}", generation=layout, loggers=loggers,
         frame_times_s=np.asarray(frame_times, float),
         pedal_times_s=np.asarray(pedal_t, float), pedal_pressed=np.asarray(pedal_p, bool),
-        phase_boundaries_s=np.asarray(built.surgeon_plan.phase_boundaries_s, float),
+        # The labels end with the recording: a plan that runs past a short episode ends there.
+        phase_boundaries_s=np.minimum(np.asarray(built.surgeon_plan.phase_boundaries_s, float),
+                                      float(context.get_time())),
         metadata={
             "shaft_length_m": {arm: float(built.station.arms[arm].geometry.board_to_tip_m) for arm in ARMS},
             "imu_mount_roll_rad": float(params.imu.mount_roll_rad),

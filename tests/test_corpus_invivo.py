@@ -200,3 +200,11 @@ def test_pedal_changes_come_from_the_exact_events_else_from_the_100_hz_state(fol
 
 def test_discovery_finds_batch_and_episode_folders(folder, tmp_path):
     assert [s.name for s in episode_sources(tmp_path / "invivo")] == [f"batch_0001/{NAME}"]
+
+
+def test_an_episode_whose_streams_stop_before_the_labelled_cut_ends_early(folder):
+    labels = json.loads((folder / "labels.json").read_text())
+    labels["steps"][-1]["t1"] += 3.0
+    (folder / "labels.json").write_text(json.dumps(labels))
+    reasons = check_episode(read_invivo_episode(folder)).reasons
+    assert any(r.startswith("ends early: the streams stop 3.") for r in reasons)

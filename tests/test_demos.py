@@ -6,6 +6,7 @@ import pytest
 from lapdrake.cli import main as cli_main
 from lapdrake.contract import ARMS, LOGGER_CHANNELS, PHASES, LoggerChannelSamples
 from lapdrake.corpus.exvivo import ExvivoCorpus
+from lapdrake.corpus.inventory import clock_check
 from lapdrake.corpus.invivo import read_invivo_episode
 from lapdrake.corpus.video import VideoFrames
 from lapdrake.demos import (EPOCH_S, SESSION_GAP_S, _ChannelCollector, episode_name, generate_demos,
@@ -99,6 +100,13 @@ def test_demo_episode_reads_back_through_the_layouts_reader(scenario, tmp_path, 
         for arm in ARMS:
             lag = episode.extras[arm]["pc_recv"] - episode.loggers[arm]["imu"].host_time_s
             assert np.all(lag > 0) and np.median(lag) < 0.02
+        # The clock check finds the link's fixed transport delay the writer removed, as the release did
+        # (BLE: 1.2 ms air time and host stack; the envelope rests on the fastest packets).
+        checks = clock_check(episode)
+        assert set(checks) == {"sim_left", "sim_right"}
+        link = rec.logger_params.link.min_delay_s * 1e3
+        for check in checks.values():
+            assert check["median"] == pytest.approx(link, abs=0.05)
     else:
         corpus = ExvivoCorpus(paths[0])
         assert corpus.episode_names == [rec.episode.name]

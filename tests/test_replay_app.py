@@ -34,7 +34,7 @@ def test_batch_exports_good_episodes_and_reports_bad_ones(corpus, tmp_path, caps
     out = tmp_path / "pairs"
     assert main(["replay", str(corpus), "--export", str(out)]) == 0
     printed = capsys.readouterr().out
-    assert "skipped invivo/ep_unlabelled: no labels.json; missing phase labels" in printed
+    assert "skipped invivo/ep_unlabelled: missing phase labels" in printed
     assert "skipped invivo/ep_broken: unreadable G7.h5" in printed
     assert "replayed 3 of 5 episodes" in printed
     assert sorted(p.relative_to(out).as_posix() for p in out.rglob("*.npz")) == [

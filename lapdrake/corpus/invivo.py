@@ -324,8 +324,6 @@ def read_invivo_episode(folder: str | Path) -> Episode:
 
     pedal_t, pedal_p = _read_energy(folder / "energy.h5", issues)
     labels = _read_json(folder / "labels.json", issues)
-    if labels is None and not (folder / "labels.json").exists():
-        issues.append("no labels.json")
     boundaries = _read_labels(labels, frame_times, issues)
     claimed = session_sides(session, sorted(boards))
     sides, side_source, derived = assign_sides(boards, claimed, boundaries)

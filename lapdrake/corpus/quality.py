@@ -2,7 +2,8 @@
 
 An episode is dropped for packet loss above 3 %, a logger rate below 90 Hz (in vivo; the ex-vivo
 logger logs at 60 Hz by design), truncated streams, missing phase labels, NaNs in a channel that
-compensation reads, or host/board time running backwards. `check_episode` returns every reason that
+compensation reads, host/board time running backwards, or streams that stop before the labelled end
+of the cut (an early end). `check_episode` returns every reason that
 applies, not just the first.
 """
 
@@ -95,4 +96,11 @@ def check_episode(episode: Episode, thresholds: QualityThresholds | None = None)
                                    "first camera frame")
     if episode.phase_boundaries_s is None:
         reasons.append("missing phase labels")
+    else:
+        ends = [samples.host_time_s[-1] for arm in ARMS for samples in episode.loggers[arm].values()
+                if len(samples)] + ([frames[-1]] if len(frames) else [])
+        end = min(ends) if ends else -np.inf
+        if episode.phase_boundaries_s[-1] > end + th.max_end_gap_s:
+            reasons.append(f"ends early: the streams stop {episode.phase_boundaries_s[-1] - end:.2f} s "
+                           "before the labelled end of the cut")
     return QualityReport(ok=not reasons, reasons=tuple(reasons))

@@ -1,0 +1,44 @@
+"""`lapdrake corpus check DIR`: an inventory of a corpus before training.
+
+    lapdrake corpus check DIR [--csv inventory.csv] [--json inventory.json] [--no-progress]
+
+Reads every episode under DIR (released in-vivo or ex-vivo layout, or lapdrake MCAP recordings) and
+prints, per episode, duration, IMU rate, packet loss, where the sides came from, the clock check and the
+quality filter's verdict with its reasons; then the totals. See lapdrake.corpus.inventory. Exit 0 when
+the folder could be listed (whatever the verdicts), 1 when it holds no episode or cannot be read.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    sub = parser.add_subparsers(dest="corpus_command", required=True)
+    check = sub.add_parser("check", help="inventory and quality verdicts of every episode under DIR")
+    check.add_argument("path", metavar="DIR", help="a corpus folder, an episode folder or an .mcap recording")
+    check.add_argument("--csv", default=None, help="also write one row per episode as CSV")
+    check.add_argument("--json", default=None, help="also write episodes and totals as JSON")
+    check.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def run(args: argparse.Namespace) -> int:
+    from lapdrake.corpus.episode import CorpusError
+    from lapdrake.corpus.inventory import inventory, table, write_reports
+
+    try:
+        rows = inventory(args.path, progress=not args.no_progress)
+    except CorpusError as e:
+        print(f"lapdrake corpus check: {e}", file=sys.stderr)
+        return 1
+    if not rows:
+        print(f"lapdrake corpus check: no episode found under {args.path}", file=sys.stderr)
+        return 1
+    print(table(rows))
+    try:
+        write_reports(rows, args.csv, args.json)
+    except OSError as e:
+        print(f"lapdrake corpus check: cannot write the report: {e}", file=sys.stderr)
+        return 1
+    return 0
