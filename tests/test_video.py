@@ -183,3 +183,17 @@ def test_damaged_stream_behind_an_intact_header_raises_naming_file_and_frame(cli
     with pytest.raises(OSError, match="damaged.mp4"):
         list(VideoFrames(path, SIZE).frames(range(N_FRAMES)))
     assert VideoFrames(path, SIZE).frame(0).shape == (IMAGE_HEIGHT, IMAGE_WIDTH, 3)
+
+
+def test_mcap_frames_batch_like_video_frames(tmp_path):
+    from lapdrake.corpus.mcap_episode import write_mcap_episode
+    from lapdrake.corpus.synthetic import make_episode, synthetic_frames
+    episode = make_episode("invivo", duration_s=0.5, seed=1)[0]
+    n = len(episode.frame_times_s)
+    recording = write_mcap_episode(tmp_path / "ep.mcap", episode, video_frames=list(synthetic_frames(n, 48, 80)))
+    frames = open_frames(recording, SIZE)
+    got = list(frames.frames([0, n - 1, n]))
+    assert got[2] is None
+    for rgb in got[:2]:
+        assert rgb.shape == (IMAGE_HEIGHT, IMAGE_WIDTH, 3) and rgb.dtype == np.uint8
+    np.testing.assert_array_equal(got[0], open_frames(recording, SIZE).frame(0))
