@@ -96,14 +96,15 @@ def _find_video(path: pathlib.Path, data) -> pathlib.Path:
 def decode_video_frames(video: str | os.PathLike, frame_index: np.ndarray, height: int, width: int
                         ) -> np.ndarray:
     """Decodes the frames `frame_index` of `video` (an mp4 or a lapdrake MCAP recording; RGB, resized),
-    in increasing index order so an mp4 is read once, forward."""
+    in increasing index order so an mp4 is read once, forward; the decoder downsizes each wanted frame
+    once (a 4K clip is never converted at full size) and skips the others without converting them."""
     from lapdrake.corpus.video import open_frames
     wanted = np.asarray(frame_index, dtype=np.int64)
     out = np.empty((len(wanted), height, width, 3), np.uint8)
-    frames = open_frames(video)
+    frames = open_frames(video, (width, height))
+    order = np.argsort(wanted, kind="stable")
     try:
-        for k in np.argsort(wanted, kind="stable"):
-            rgb = frames.frame(int(wanted[k]))
+        for k, rgb in zip(order, frames.frames(wanted[order])):
             if rgb is None:
                 raise ValueError(f"{video}: frame {wanted[k]} requested but the video has {len(frames)}")
             out[k] = resize_rgb(rgb, height, width)
