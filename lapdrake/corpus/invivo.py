@@ -262,6 +262,22 @@ def _steps_from_marks(marks, frame_times_s: np.ndarray) -> list[dict]:
     return steps
 
 
+def _read_datasets(path: Path, names: tuple, issues: list, group: str = "") -> dict:
+    """Equal-length datasets `names` of `group` in one small file (camera.h5, energy.h5); a shorter one
+    cuts the rest and is reported, a missing or unreadable file raises CorpusError naming it."""
+    what = f"{path.name}:{group}/" if group else path.name
+    try:
+        with h5py.File(path, "r") as f:
+            g = f[group] if group else f
+            arrays, cut = equal_length_prefix({n: _dataset(g, n, what) for n in names}, what)
+    except CorpusError:
+        raise
+    except (OSError, KeyError, ValueError) as e:
+        raise CorpusError(f"unreadable {path.name} (truncated file?): {e}") from e
+    issues += cut
+    return arrays
+
+
 def _read_energy(path: Path, issues: list) -> tuple[np.ndarray, np.ndarray]:
     """Pedal changes: the exact `event/` transitions, else the changes of the 100 Hz `state`."""
     if not path.exists():
@@ -269,18 +285,13 @@ def _read_energy(path: Path, issues: list) -> tuple[np.ndarray, np.ndarray]:
         return np.zeros(0), np.zeros(0, bool)
     try:
         with h5py.File(path, "r") as f:
-            if "event" in f and "timestamp" in f["event"] and "state" in f["event"]:
-                e, cut = equal_length_prefix({k: f["event"][k][()] for k in ("timestamp", "state")},
-                                             "energy.h5:event/")
-                issues += cut
-                return e["timestamp"].astype(float), e["state"].astype(bool)
-            e, cut = equal_length_prefix({k: _dataset(f, k, "energy.h5") for k in ("timestamp", "state")},
-                                         "energy.h5")
-            issues += cut
-    except CorpusError:
-        raise
-    except (OSError, KeyError, ValueError) as err:
-        raise CorpusError(f"unreadable energy.h5 (truncated file?): {err}") from err
+            has_events = "event" in f and {"timestamp", "state"} <= set(f["event"])
+    except OSError as e:
+        raise CorpusError(f"unreadable energy.h5 (truncated file?): {e}") from e
+    if has_events:
+        e = _read_datasets(path, ("timestamp", "state"), issues, group="event")
+        return e["timestamp"].astype(float), e["state"].astype(bool)
+    e = _read_datasets(path, ("timestamp", "state"), issues)
     state = e["state"].astype(bool)
     change = np.flatnonzero(np.diff(np.concatenate([[False], state])) != 0)
     return e["timestamp"].astype(float)[change], state[change]
@@ -308,15 +319,7 @@ def read_invivo_episode(folder: str | Path) -> Episode:
 
     if not (folder / "camera.h5").exists():
         raise CorpusError("no camera.h5 (the endoscope frame times)")
-    try:
-        with h5py.File(folder / "camera.h5", "r") as f:
-            cam, cut = equal_length_prefix({n: _dataset(f, n, "camera.h5") for n in ("timestamp", "frame_index")},
-                                           "camera.h5")
-            issues += cut
-    except CorpusError:
-        raise
-    except (OSError, KeyError, ValueError) as e:
-        raise CorpusError(f"unreadable camera.h5 (truncated file?): {e}") from e
+    cam = _read_datasets(folder / "camera.h5", ("timestamp", "frame_index"), issues)
     order = np.argsort(cam["frame_index"], kind="stable")
     frame_times = cam["timestamp"][order].astype(float)
     if len(np.unique(cam["frame_index"])) != len(cam["frame_index"]):
