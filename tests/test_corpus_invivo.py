@@ -27,7 +27,8 @@ def folder(tmp_path, episode):
 
 
 def test_the_folder_is_written_and_read_exactly_as_published(tmp_path, episode):
-    folder = write_invivo_episode(tmp_path / NAME, episode, video_frames=synthetic_frames(5), fps=30)
+    folder = write_invivo_episode(tmp_path / NAME, episode, fps=30,
+                                  video_frames=synthetic_frames(len(episode.frame_times_s), 48, 80))
     assert {p.name for p in folder.iterdir()} == {
         "G7.h5", "D3.h5", "camera.h5", "camera.mp4", "energy.h5", "labels.json", "session.json"}
     with h5py.File(folder / "G7.h5") as f:
@@ -208,3 +209,12 @@ def test_an_episode_whose_streams_stop_before_the_labelled_cut_ends_early(folder
     (folder / "labels.json").write_text(json.dumps(labels))
     reasons = check_episode(read_invivo_episode(folder)).reasons
     assert any(r.startswith("ends early: the streams stop 3.") for r in reasons)
+
+
+def test_a_video_shorter_than_its_stamps_or_corrupt_is_reported(tmp_path, episode):
+    folder = write_invivo_episode(tmp_path / NAME, episode, video_frames=synthetic_frames(30, 48, 80))
+    reasons = check_episode(read_invivo_episode(folder)).reasons
+    assert f"truncated: camera.mp4 has 30 of the {len(episode.frame_times_s)} frames camera.h5 stamps" in reasons
+    (folder / "camera.mp4").write_bytes(b"\x00\x00\x00\x18ftypmp42 cut short")
+    reasons = check_episode(read_invivo_episode(folder)).reasons
+    assert any(r.startswith("unreadable video: cannot open video") and "camera.mp4" in r for r in reasons)

@@ -48,7 +48,7 @@ import numpy as np
 from lapdrake.contract import ARMS, LoggerChannelSamples
 from lapdrake.corpus.episode import (DEFAULT_SHAFT_LENGTH_M, CorpusError, Episode, boundaries_from_steps,
                                      equal_length_prefix, steps_from_boundaries)
-from lapdrake.corpus.video import write_mp4
+from lapdrake.corpus.video import container_facts, write_mp4
 
 GENERATION = "exvivo"
 DATASETS = ("timestamp", "device_ms", "dist", "grip", "raw_quat", "rcm_quat_rel", "rcm_position")
@@ -157,18 +157,6 @@ def _clip_facts(path: Path) -> dict:
     return facts
 
 
-def _video_facts(path: Path) -> dict:
-    import cv2
-    capture = cv2.VideoCapture(str(path))
-    try:
-        if not capture.isOpened():
-            return {}
-        return {"fps": float(capture.get(cv2.CAP_PROP_FPS)) or None,
-                "frames": int(capture.get(cv2.CAP_PROP_FRAME_COUNT)) or None}
-    finally:
-        capture.release()
-
-
 class ExvivoCorpus:
     """A released ex-vivo corpus folder; episodes are read on demand, the labels once."""
 
@@ -212,7 +200,13 @@ class ExvivoCorpus:
         clip_h5 = self.clip_path(name, ".h5")
         record = self.labels.get(name)
         clip = _clip_facts(clip_h5) if clip_h5.exists() else {}
-        vid = _video_facts(video) if video.exists() else {}
+        vid = {}
+        if video.exists():
+            info, problem = container_facts(video)
+            if info is None:
+                issues.append(f"unreadable video: {problem}")
+            else:
+                vid = {"fps": info.fps or None, "frames": info.frame_count}
         fps = clip.get("fps") or (record or {}).get("fps") or vid.get("fps") or DEFAULT_FPS
         start = clip.get("start_s")
         if start is None and record and record.get("steps"):

@@ -52,7 +52,7 @@ from lapdrake.contract import ARMS, LoggerChannelSamples
 from lapdrake.corpus.episode import (DEFAULT_SHAFT_LENGTH_M, CorpusError, Episode, boundaries_from_steps,
                                      equal_length_prefix, steps_from_boundaries)
 from lapdrake.corpus.quirks import grasper_score, recover_hall_saturation
-from lapdrake.corpus.video import write_mp4
+from lapdrake.corpus.video import container_facts, write_mp4
 
 GENERATION = "invivo"
 NOT_BOARD_FILES = ("camera.h5", "energy.h5")
@@ -331,6 +331,13 @@ def read_invivo_episode(folder: str | Path) -> Episode:
     claimed = session_sides(session, sorted(boards))
     sides, side_source, derived = assign_sides(boards, claimed, boundaries)
     video = folder / "camera.mp4"
+    if video.exists():
+        info, problem = container_facts(video)
+        if info is None:
+            issues.append(f"unreadable video: {problem}")
+        elif info.frame_count < len(frame_times):
+            issues.append(f"truncated: camera.mp4 has {info.frame_count} of the {len(frame_times)} frames "
+                          "camera.h5 stamps")
     return Episode(
         name=folder.name,
         generation=GENERATION,

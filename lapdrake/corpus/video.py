@@ -201,6 +201,22 @@ class McapFrames:
         self._messages = None
 
 
+def container_facts(path: str | Path) -> tuple[VideoInfo | None, str | None]:
+    """What a video's container says (no frame is decoded), or None and the reason it cannot be opened;
+    the readers compare its frame count with the clip's timestamps."""
+    frames = VideoFrames(path)
+    try:
+        frames._open()
+        capture = frames._capture
+        return VideoInfo(Path(path), int(capture.get(cv2.CAP_PROP_FRAME_WIDTH)),
+                         int(capture.get(cv2.CAP_PROP_FRAME_HEIGHT)), float(capture.get(cv2.CAP_PROP_FPS)),
+                         len(frames)), None
+    except OSError as e:
+        return None, str(e)
+    finally:
+        frames.close()
+
+
 def open_frames(path: str | Path, size: tuple[int, int] | None = None):
     """The frame reader for an episode's video: an mp4 (VideoFrames) or a lapdrake MCAP recording."""
     return McapFrames(path, size) if Path(path).suffix == ".mcap" else VideoFrames(path, size)
