@@ -22,6 +22,9 @@ def add_arguments(parser):
     parser.add_argument("--seed", type=int, default=None, help="first episode seed (default: scenario seed)")
     parser.add_argument("--duration", type=float, default=None, help="seconds per episode (default: scenario, 15)")
     parser.add_argument("--scenario", default=None, help="scenario YAML (default: diagrams/sim.yaml)")
+    parser.add_argument("--append", action="store_true",
+                        help="add to a folder that already holds a corpus (episodes already there are kept, "
+                             "so an interrupted run resumes)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -30,6 +33,9 @@ def run(args) -> int:
 
     if args.episodes < 1:
         print("lapdrake demos: --episodes must be at least 1", file=sys.stderr)
+        return 2
+    if args.seed is not None and args.seed < 0:
+        print("lapdrake demos: --seed must be non-negative", file=sys.stderr)
         return 2
     if args.duration is not None and args.duration <= 0:
         print("lapdrake demos: --duration must be positive", file=sys.stderr)
@@ -43,13 +49,13 @@ def run(args) -> int:
     start = time.perf_counter()
     try:
         written = generate_demos(scenario, args.out, args.episodes, args.layout, first,
-                                 duration_s=args.duration, progress=not args.no_progress)
-    except (ScenarioError, ValueError) as e:
+                                 duration_s=args.duration, progress=not args.no_progress, append=args.append)
+    except (ScenarioError, ValueError, OSError) as e:
         print(f"lapdrake demos: {e}", file=sys.stderr)
         return 2
     elapsed = time.perf_counter() - start
     for path in written:
         print(path)
-    print(f"wrote {len(written)} {'session' if args.layout == 'exvivo' else 'episode'} folder(s) "
+    print(f"wrote {len(written)} {'corpus' if args.layout == 'exvivo' else 'episode'} folder(s) "
           f"in {elapsed:.1f} s")
-    return 0 if written else 1
+    return 0 if written or args.append else 1

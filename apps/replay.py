@@ -24,7 +24,7 @@ from lapdrake.corpus.discover import episode_sources
 from lapdrake.corpus.episode import CorpusError, Episode
 from lapdrake.corpus.export import export_episode, export_path, params_for_episode
 from lapdrake.corpus.quality import check_episode
-from lapdrake.latency import LatencyTable, default_latency_table, load_latency_table
+from lapdrake.latency import LatencyTable, LatencyTableError, default_latency_table, load_latency_table
 
 # Where the replayed shafts are drawn: the demonstration trocars are not registered (labels do not need
 # them), so each arm gets a nominal one.
@@ -103,7 +103,16 @@ def run(args) -> int:
     if not sources:
         print(f"replay: no episodes under {args.path}", file=sys.stderr)
         return 1
-    table_file = load_latency_table(args.latency) if args.latency else None
+    if args.export is not None:
+        problem = writable_folder(args.export)
+        if problem:
+            print(f"replay: cannot export to {args.export}: {problem}", file=sys.stderr)
+            return 2
+    try:
+        table_file = load_latency_table(args.latency) if args.latency else None
+    except LatencyTableError as e:
+        print(f"replay: {e}", file=sys.stderr)
+        return 2
     align = AlignParams(invert_lag=args.invert_lag)
     meshcat = None
     if args.meshcat:
@@ -111,7 +120,7 @@ def run(args) -> int:
         meshcat = StartMeshcat()
     from tqdm import tqdm
 
-    done, skipped = 0, []
+    done, skipped, written = 0, [], set()
     start = time.perf_counter()
     for source in tqdm(sources, desc="replay", unit="episode", file=sys.stderr):
         try:
@@ -122,8 +131,9 @@ def run(args) -> int:
                 continue
             table = table_file or default_latency_table(episode.generation)
             if args.export is not None:
-                export_episode(episode, table, export_path(args.export, source.name),
-                               params_for_episode(episode, align=align))
+                out = export_path(args.export, source.name)
+                export_episode(episode, table, out, params_for_episode(episode, align=align))
+                written.add(out.resolve())
             if meshcat is not None:
                 replay_in_meshcat(episode, table, meshcat, align, args.realtime, video=not args.no_video)
             done += 1
@@ -131,6 +141,37 @@ def run(args) -> int:
             skipped.append((source.name, f"{type(e).__name__}: {e}" if not isinstance(e, CorpusError) else str(e)))
     for name, reason in skipped:
         print(f"skipped {name}: {reason}")
+    if args.export is not None:
+        for path in remove_stale_exports(args.export, [s.name for s in sources], written):
+            print(f"removed stale {path} (its episode was not exported this time)")
     print(f"replayed {done} of {len(sources)} episodes in {time.perf_counter() - start:.2f} s"
           + (f", exported to {args.export}" if args.export is not None else ""))
-    return 0
+    return 0 if done else 1
+
+
+def writable_folder(path) -> str | None:
+    """Why `path` cannot take exports (None when it can), found before any episode is replayed."""
+    import os
+    import pathlib
+    path = pathlib.Path(path)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        return e.strerror or str(e)
+    return None if os.access(path, os.W_OK | os.X_OK) else "not writable"
+
+
+def remove_stale_exports(out_dir, names, written) -> list:
+    """Removes the .npz of episodes of this corpus that an earlier export wrote and this one did not (they
+    are now skipped); files that belong to no episode of the corpus are left alone. Returns the removed."""
+    import pathlib
+    removed = []
+    for name in names:
+        try:
+            path = export_path(out_dir, name)
+        except CorpusError:
+            continue
+        if path.exists() and path.resolve() not in written:
+            path.unlink()
+            removed.append(pathlib.Path(path))
+    return removed

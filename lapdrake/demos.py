@@ -319,13 +319,15 @@ def _shift(episode: Episode, offset_s: float) -> Episode:
 
 def generate_demos(scenario: Scenario, out_dir, episodes: int, layout: str, first_seed: int,
                    duration_s: float | None = None, progress: bool = True,
-                   on_recorded: Callable[[DemoRecording], None] | None = None) -> list[Path]:
+                   on_recorded: Callable[[DemoRecording], None] | None = None, append: bool = False
+                   ) -> list[Path]:
     """Simulates `episodes` scripted demonstrations (seeds first_seed, first_seed + 1, ...) and writes them.
 
     Returns what was written, one entry per layout unit: in vivo the episode folders
-    (`out_dir/batch_0000/<yyyymmdd_hhmmss>`), ex vivo the corpus folder (`out_dir`). A demonstration
-    already on disk (same seed and duration, so the same name) is kept and not simulated again, so an
-    interrupted run resumes and nothing written earlier is overwritten. `on_recorded(recording)` is
+    (`out_dir/batch_0000/<yyyymmdd_hhmmss>`), ex vivo the corpus folder (`out_dir`). A folder that
+    already holds anything is refused (FileExistsError) unless `append`; then a demonstration already on
+    disk (same seed and duration, so the same name) is kept and not simulated again, so an interrupted
+    run resumes and nothing written earlier is overwritten. `on_recorded(recording)` is
     called with each episode after it is written (on the absolute host clock), e.g. to compare with the
     truth.
     """
@@ -334,6 +336,9 @@ def generate_demos(scenario: Scenario, out_dir, episodes: int, layout: str, firs
     if layout not in LAYOUTS:
         raise ValueError(f"unknown layout {layout!r}; expected one of {LAYOUTS}")
     out_dir = Path(out_dir)
+    if not append and out_dir.is_dir() and any(out_dir.iterdir()):
+        raise FileExistsError(f"{out_dir} already holds data; pass --append (append=True) to add to it "
+                              "(episodes already there are kept)")
     out_dir.mkdir(parents=True, exist_ok=True)
     duration = scenario.duration_s if duration_s is None else float(duration_s)
     written: list[Path] = []

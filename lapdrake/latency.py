@@ -88,13 +88,69 @@ INVIVO = LatencyTable(attitude=ChannelLatency(6.0, 0.0), depth=ChannelLatency(20
 DEFAULTS = {"exvivo": EXVIVO, "invivo": INVIVO}
 
 
+class LatencyTableError(ValueError):
+    """A latency table that is missing a channel, unreadable, or holds a value out of its physical range;
+    the message names the file and the key."""
+
+
+# Physical ranges (ms unless named): the largest latency seen is the ex-vivo depth's 349 ms; a second of
+# transport delay or 2 s of lag would mean a broken logger, not one to compensate. The calibration gain
+# and offset bound a ToF that reads within ±50 % and ±5 cm.
+LIMITS = {"L_ms": (0.0, 1000.0), "T_ms": (0.0, 2000.0), "endoscope_ms": (0.0, 1000.0),
+          "depth_gain": (0.5, 2.0), "depth_offset_m": (-0.05, 0.05)}
+REQUIRED = ("attitude", "depth", "jaw", "endoscope_ms")
+
+
+def validate_latency_table(table: LatencyTable, where: str = "latency table") -> LatencyTable:
+    """The table if every value is finite and in LIMITS; else LatencyTableError naming the key."""
+    values = {f"{name}.{k}": getattr(getattr(table, name), k) for name in ("attitude", "depth", "jaw")
+              for k in ("L_ms", "T_ms")}
+    values.update({k: getattr(table, k) for k in ("endoscope_ms", "depth_gain", "depth_offset_m")})
+    for key, value in values.items():
+        lo, hi = LIMITS[key.split(".")[-1]]
+        if not (lo <= value <= hi):  # also false for NaN
+            raise LatencyTableError(f"{where}: {key} = {value} is outside [{lo}, {hi}]")
+    latencies = [v for k, v in values.items() if k.endswith("_ms") and v > 0]
+    if latencies and max(latencies) < 1.0:
+        raise LatencyTableError(f"{where}: every latency is below 1 ms ({latencies}); the table is in "
+                                "milliseconds — were seconds written?")
+    return table
+
+
+def _check_keys(text: str, where: str):
+    import yaml
+    try:
+        raw = yaml.safe_load(text)
+    except yaml.YAMLError as e:
+        raise LatencyTableError(f"{where}: not YAML: {e}") from e
+    if not isinstance(raw, dict):
+        raise LatencyTableError(f"{where}: expected a mapping with keys {list(REQUIRED)}")
+    missing = [k for k in REQUIRED if k not in raw]
+    missing += [f"{k}.{f}" for k in ("attitude", "depth", "jaw") if isinstance(raw.get(k), dict)
+                for f in ("L_ms",) if f not in raw[k]]
+    if missing:
+        raise LatencyTableError(f"{where}: missing {missing} (a channel left out would be compensated as 0 ms)")
+
+
+def loads_latency_table(data: str, where: str = "latency table") -> LatencyTable:
+    """Loads a latency table from YAML text: every channel and its L_ms must be given (a missing one is an
+    error, not 0 ms; T_ms left out is a pure delay), unknown keys and wrong types are rejected, values are range-checked (LIMITS). The depth
+    calibration keys may be left out (uncalibrated: gain 1, offset 0)."""
+    _check_keys(data, where)
+    try:
+        table = load_frozen(LatencyTable, data=data)
+    except (RuntimeError, ValueError, TypeError) as e:
+        raise LatencyTableError(f"{where}: {e}") from e
+    return validate_latency_table(table, where)
+
+
 def load_latency_table(filename: str | Path) -> LatencyTable:
-    """Loads a latency table; unknown keys are rejected, missing ones keep their defaults."""
-    return load_frozen(LatencyTable, filename=filename)
-
-
-def loads_latency_table(data: str) -> LatencyTable:
-    return load_frozen(LatencyTable, data=data)
+    """Loads a latency table file (see loads_latency_table); errors name the file."""
+    try:
+        text = Path(filename).read_text()
+    except OSError as e:
+        raise LatencyTableError(f"cannot read latency table {filename}: {e.strerror or e}") from e
+    return loads_latency_table(text, where=str(filename))
 
 
 def save_latency_table(table: LatencyTable, filename: str | Path) -> None:

@@ -178,8 +178,10 @@ def test_an_exvivo_corpus_of_two_demos_resumes_and_keeps_the_episodes_apart(scen
     names = [episode_name("exvivo", seed, 1.5) for seed in (3, 4)]
     first_file = tmp_path / "MCU" / "4_left_gripper" / f"episode_{names[0]}.h5"
     written = first_file.stat().st_mtime_ns
-    assert cli_main(args + ["--episodes", "2"]) == 0   # resumes: seed 3 is kept, seed 4 is added
-    assert f"{names[0]} already written; kept" in capsys.readouterr().err
+    assert cli_main(args + ["--episodes", "2"]) == 2   # a folder holding data is not written into ...
+    assert "already holds data; pass --append" in capsys.readouterr().err
+    assert cli_main(args + ["--episodes", "2", "--append"]) == 0   # ... unless asked: seed 3 kept, 4 added
+    assert f"{names[0]} already written; kept" in capsys.readouterr().out
     assert first_file.stat().st_mtime_ns == written
     corpus = ExvivoCorpus(tmp_path)
     assert corpus.episode_names == names
@@ -195,3 +197,11 @@ def test_an_exvivo_corpus_of_two_demos_resumes_and_keeps_the_episodes_apart(scen
             # it is not written (no NaN in a released `grip`).
             grip = episode.loggers[arm]["hall"].values[:, 0]
             assert np.all((grip >= 0) & (grip <= 1))
+
+
+def test_demos_refuse_a_folder_that_holds_data_before_simulating(tmp_path, capsys):
+    (tmp_path / "notes.txt").write_text("someone's corpus")
+    assert cli_main(["demos", "--layout", "invivo", "--out", str(tmp_path), "--no-progress"]) == 2
+    assert "already holds data; pass --append" in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["notes.txt"]
+    assert cli_main(["demos", "--layout", "invivo", "--out", str(tmp_path / "x"), "--seed", "-1"]) == 2

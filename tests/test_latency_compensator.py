@@ -12,7 +12,8 @@ from lapdrake.contract import ARMS, N_OBS, OBS_NAMES, LoggerChannelSamples
 from lapdrake.corpus.export import params_for_episode
 from lapdrake.corpus.synthetic import make_episode
 from lapdrake.latency import (EXVIVO, INVIVO, ChannelLatency, LatencyTable, default_latency_table,
-                              load_latency_table, loads_latency_table, save_latency_table)
+                              load_latency_table, loads_latency_table, save_latency_table,
+                              LatencyTableError)
 from lapdrake.stations.replay_station import ReplayStation
 from lapdrake.systems.latency_compensator import LatencyCompensator, compensate_frames
 
@@ -30,8 +31,31 @@ def test_table_round_trips_and_rejects_unknown_keys(tmp_path):
     save_latency_table(table, tmp_path / "latency.yaml")
     assert load_latency_table(tmp_path / "latency.yaml") == table
     assert "L_ms" in (tmp_path / "latency.yaml").read_text()
-    with pytest.raises(RuntimeError, match="unknown"):
-        loads_latency_table("depth: {L_ms: 1.0, gain: 0.4}")
+    with pytest.raises(LatencyTableError, match="unknown"):
+        loads_latency_table("attitude: {L_ms: 6}\njaw: {L_ms: 43}\nendoscope_ms: 55\n"
+                            "depth: {L_ms: 1.0, gain: 0.4}")
+
+
+GOOD_TABLE = "attitude: {L_ms: 6.0}\ndepth: {L_ms: 20.0, T_ms: 40.0}\njaw: {L_ms: 43.0}\nendoscope_ms: 55.0\n"
+
+
+@pytest.mark.parametrize("text, match", [
+    (GOOD_TABLE.replace("jaw: {L_ms: 43.0}\n", ""), r"missing \['jaw'\]"),
+    (GOOD_TABLE.replace("{L_ms: 43.0}", "{T_ms: 1.0}"), r"missing \['jaw.L_ms'\]"),
+    (GOOD_TABLE.replace("L_ms: 6.0", "L_ms: -1.0"), r"attitude.L_ms = -1.0 is outside"),
+    (GOOD_TABLE.replace("L_ms: 6.0", "L_ms: .nan"), r"attitude.L_ms = nan is outside"),
+    (GOOD_TABLE.replace("T_ms: 40.0", "T_ms: 1.0e6"), r"depth.T_ms = 1000000.0 is outside"),
+    ("attitude: {L_ms: 0.006}\ndepth: {L_ms: 0.02, T_ms: 0.04}\njaw: {L_ms: 0.043}\nendoscope_ms: 0.055\n",
+     "were seconds written"),
+    ("- not a mapping", "expected a mapping"),
+])
+def test_a_bad_latency_table_is_refused_naming_the_key(tmp_path, text, match):
+    path = tmp_path / "latency.yaml"
+    path.write_text(text)
+    with pytest.raises(LatencyTableError, match=match) as error:
+        load_latency_table(path)
+    assert str(path) in str(error.value)
+    assert loads_latency_table(GOOD_TABLE).depth.total_ms == 60.0
 
 
 def test_table_without_depth_calibration_loads_uncalibrated(tmp_path):

@@ -22,11 +22,13 @@ class EpisodeSource:
     load: Callable[[], Episode]
 
 
-def episode_sources(path: str | Path, _prefix: str | None = None) -> list[EpisodeSource]:
+def episode_sources(path: str | Path, _prefix: str | None = None, _walk: tuple | None = None
+                    ) -> list[EpisodeSource]:
     """Every episode under `path`, in sorted (recording) order.
 
     Names are paths relative to `path` (`corpus/<yyyymmdd_hhmmss>` for an ex-vivo episode; the folder's own name when
-    `path` is itself an episode or session; a recording's file name without `.mcap`).
+    `path` is itself an episode or session; a recording's file name without `.mcap`). A folder reached
+    twice (through a symlink loop, or a link to a folder already listed) is listed once.
     """
     path = Path(path)
     if is_mcap_recording(path):
@@ -41,9 +43,16 @@ def episode_sources(path: str | Path, _prefix: str | None = None) -> list[Episod
     if is_invivo_episode(path):
         return [EpisodeSource(prefix, path, lambda: read_invivo_episode(path))]
     sources = []
+    root, visited = _walk if _walk is not None else (path.resolve(), set())
     for child in sorted(p for p in path.iterdir() if p.is_dir() or is_mcap_recording(p)):
+        if child.is_dir():
+            real = child.resolve()
+            # A link into the tree is listed where its target lies; a loop or a second link is not followed.
+            if real in visited or (child.is_symlink() and real.is_relative_to(root)):
+                continue
+            visited.add(real)
         name = child.stem if child.is_file() else child.name
-        sources += episode_sources(child, name if _prefix is None else f"{_prefix}/{name}")
+        sources += episode_sources(child, name if _prefix is None else f"{_prefix}/{name}", (root, visited))
     return sources
 
 

@@ -85,13 +85,41 @@ def export_arrays(episode: Episode, table: LatencyTable, params: LatencyCompensa
 
 
 def export_path(out_dir: str | Path, episode_name: str) -> Path:
-    """OUT/<episode name>.npz; an ex-vivo `session/clip` name becomes a subfolder (order preserved)."""
-    return Path(out_dir) / f"{episode_name}.npz"
+    """OUT/<episode name>.npz; a `corpus/episode` name becomes a subfolder (order preserved).
+
+    The name comes from a corpus's own folders and metadata, so it is distrusted: an absolute name, a
+    `..` component or anything that would resolve outside OUT raises CorpusError."""
+    out_dir = Path(out_dir)
+    parts = Path(episode_name).parts
+    if not parts or Path(episode_name).is_absolute() or any(p in ("..", ".", "") for p in parts):
+        raise CorpusError(f"episode name {episode_name!r} cannot name a file inside the export folder")
+    path = out_dir / f"{episode_name}.npz"
+    if not path.resolve().is_relative_to(out_dir.resolve()):
+        raise CorpusError(f"episode name {episode_name!r} resolves outside the export folder {out_dir}")
+    return path
+
+
+def write_npz_atomically(out_path: str | Path, arrays: dict) -> Path:
+    """np.savez to a temporary name beside `out_path`, then renamed: a stopped export never leaves a
+    half-written .npz that training would read."""
+    out_path = Path(out_path)
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out_path.with_name(f".{out_path.name}.partial")
+    try:
+        with open(tmp, "wb") as f:
+            np.savez(f, **arrays)
+        os.replace(tmp, out_path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return out_path
 
 
 def export_episode(episode: Episode, table: LatencyTable, out_path: str | Path,
                    params: LatencyCompensatorParams | None = None) -> Path:
+    """Writes the episode's training pairs to out_path; raises CorpusError when no frame has a valid
+    observation (nothing to train on, e.g. every stream missing around the clip)."""
     out_path = Path(out_path)
-    out_path.parent.mkdir(parents=True, exist_ok=True)
-    np.savez(out_path, **export_arrays(episode, table, params, out_dir=out_path.parent))
-    return out_path
+    arrays = export_arrays(episode, table, params, out_dir=out_path.parent)
+    if not np.any(arrays["valid"]):
+        raise CorpusError(f"no frame of {len(arrays['valid'])} has a valid observation")
+    return write_npz_atomically(out_path, arrays)

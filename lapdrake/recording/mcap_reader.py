@@ -101,7 +101,7 @@ def iter_messages(path: str | os.PathLike, topics: Iterable[str] | str | None = 
         yield from _iter_recovered(path, topic_set)
         return
     with open(path, "rb") as f:
-        reader = make_reader(f)
+        reader = make_reader(f, validate_crcs=True)
         for schema, channel, message in reader.iter_messages(topics=topic_set, log_time_order=log_time_order):
             yield _decode(schema, channel, message)
 
@@ -132,7 +132,7 @@ def read_metadata(path: str | os.PathLike) -> dict[str, dict[str, str]]:
     out: dict[str, dict[str, str]] = {}
     if is_finished(path):
         with open(path, "rb") as f:
-            for record in make_reader(f).iter_metadata():
+            for record in make_reader(f, validate_crcs=True).iter_metadata():
                 out[record.name] = dict(record.metadata)
         return out
     with open(path, "rb") as f:
