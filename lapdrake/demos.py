@@ -64,6 +64,7 @@ from lapdrake.corpus import exvivo, invivo
 from lapdrake.corpus.episode import Episode
 from lapdrake.logger.params import LoggerParams, load_logger_params
 from lapdrake.scenario import Scenario
+from lapdrake.stations.rig import sim_board_id as board_id
 
 LAYOUTS = ("exvivo", "invivo")
 # Where the synthetic corpora sit on the host clock: the ex-vivo recording day of the release's labels
@@ -101,10 +102,6 @@ def episode_written(out_dir: Path, layout: str, name: str) -> bool:
 
 
 INVIVO_BATCH = "batch_0000"
-
-
-def board_id(arm: str) -> str:
-    return f"sim_{arm}"
 
 
 @dataclasses.dataclass
@@ -190,7 +187,7 @@ def _station_scenario(scenario: Scenario, layout: str, duration_s: float | None)
     if layout not in LAYOUTS:
         raise ValueError(f"unknown layout {layout!r}; expected one of {LAYOUTS}")
     s = copy.deepcopy(scenario)
-    s.station.logger_generation = layout
+    s.rig.logger_generation = layout
     if duration_s is not None:
         s.duration_s = float(duration_s)
     if layout == "exvivo" and not s.station.camera.enabled:
@@ -215,7 +212,6 @@ def record_demo(scenario: Scenario, seed: int, layout: str, duration_s: float | 
     station, diagram = built.systems["station"], built.diagram
     simulator = Simulator(diagram)
     context = simulator.get_mutable_context()
-    built.initialize_context(context)
     station_context = station.GetMyContextFromRoot(context)
     monitor = built.systems["stage_monitor"]
     monitor_context = monitor.GetMyContextFromRoot(context)
