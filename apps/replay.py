@@ -43,6 +43,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--policy", type=Path, default=None, metavar="CKPT.pt",
                         help="run the policy open loop on each episode; with --export, its actions beside the recorded ones")
     parser.add_argument("--meshcat", action="store_true", help="play each episode in Meshcat")
+    parser.add_argument("--meshcat-open", action="store_true",
+                        help="let Meshcat listen on all network interfaces (default: localhost only)")
     parser.add_argument("--invert-lag", action="store_true",
                         help="undo first-order channel lags before shifting (beyond the paper)")
     parser.add_argument("--realtime", type=float, default=1.0, help="Meshcat playback rate")
@@ -104,8 +106,8 @@ def run(args) -> int:
     align = AlignParams(invert_lag=args.invert_lag)
     meshcat = None
     if args.meshcat:
-        from pydrake.geometry import StartMeshcat
-        meshcat = StartMeshcat()
+        from lapdrake.meshcat_server import start_meshcat
+        meshcat = start_meshcat(open_to_network=args.meshcat_open)
     from tqdm import tqdm
 
     done, skipped, written = 0, [], set()

@@ -14,6 +14,8 @@ def add_arguments(parser):
     parser.add_argument("--seed", type=int, default=None, help="first episode seed (default: scenario seed)")
     parser.add_argument("--episodes", type=int, default=1)
     parser.add_argument("--meshcat", action="store_true", help="visualise in Meshcat (prints the URL)")
+    parser.add_argument("--meshcat-open", action="store_true",
+                        help="let Meshcat listen on all network interfaces (default: localhost only)")
     parser.add_argument("--record", default=None, metavar="RUN.mcap", help="record an MCAP of the run")
     parser.add_argument("--summary", default=None, metavar="OUT.json", help="write the summary JSON")
     parser.add_argument("--policy", default=None, metavar="CKPT.pt", help="drive with a trained policy")
@@ -36,8 +38,8 @@ def run(args) -> int:
         scenario.control.phase_checkpoint = args.phase_ckpt
     meshcat = None
     if args.meshcat:
-        from pydrake.geometry import StartMeshcat
-        meshcat = StartMeshcat()
+        from lapdrake.meshcat_server import start_meshcat
+        meshcat = start_meshcat(open_to_network=args.meshcat_open)
         print(f"Meshcat: {meshcat.web_url()}", flush=True)
     first = scenario.seed if args.seed is None else args.seed
     summary = run_episodes(scenario, range(first, first + args.episodes), args.duration,

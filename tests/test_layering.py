@@ -17,7 +17,7 @@ LAYERS = (
     ("models and math", ("lapdrake.geometry", "lapdrake.surgeon_plan",
                          "lapdrake.modeling", "lapdrake.control", "lapdrake.logger", "lapdrake.corpus",
                          "lapdrake.recording", "lapdrake.learning", "lapdrake.diagram_render",
-                         "lapdrake.meshcat_screenshot")),
+                         "lapdrake.meshcat_screenshot", "lapdrake.meshcat_server")),
     ("systems", ("lapdrake.systems",)),
     ("stations", ("lapdrake.stations",)),
     ("builder", ("lapdrake.scenario", "lapdrake.builder")),
