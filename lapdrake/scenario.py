@@ -90,6 +90,23 @@ _RANGES = {
     "control.surgeon.max_speed_m_s": (0.005, 0.3),
     "control.policy_period_s": (0.02, 1.0),
     "duration_s": (0.0, 3600.0),
+    # Safety parameters: ranges that keep every gate meaningful (DESIGN §6). The interlock decides at
+    # the policy's action rate or faster; a request counts only above a positive threshold (≤ 0 would
+    # grant with no request); the cutting jaw counts as closed only within the first 30 % of its travel
+    # (the paper's cautery samples were at most 0.7 % open; 1.0 would grant with the jaw fully open).
+    "control.interlock.period_s": (0.01, 0.5),
+    "control.interlock.activation_threshold": (0.05, 1.0),
+    "control.interlock.jaw_closed_max": (0.0, 0.3),
+    # The governor runs at ≥ 20 Hz; the hardware abort is 5 mm, never above the protocol's 10 mm
+    # violation; a stream may be stale at most 1 s before the arm holds.
+    "control.governor.period_s": (1e-3, 0.05),
+    "control.governor.joint_limit_margin_rad": (0.0, 0.5),
+    "control.governor.min_inverse_condition": (0.0, 1.0),
+    "control.governor.stale_after_s": (0.01, 1.0),
+    "control.executor.period_s": (1e-3, 0.1),
+    "control.executor.action_period_s": (0.01, 1.0),
+    "control.executor.n_exec": (1, 16),
+    "control.executor.initial_jaw_aperture": (0.0, 1.0),
 }
 _CHOICES = {
     "station.contact_approximation": ("sap", "lagged", "similar"),

@@ -164,3 +164,12 @@ def test_params_load_from_scenario_yaml():
 
     params = yaml_load_typed(schema=EnergyInterlockParams, data="jaw_closed_max: 0.15\n")
     assert (params.jaw_closed_max, params.period_s) == (0.15, 0.1)
+
+
+@pytest.mark.parametrize("bad", [dict(activation_threshold=-1.0), dict(activation_threshold=0.0),
+                                 dict(jaw_closed_max=1.0), dict(jaw_closed_max=float("nan")),
+                                 dict(period_s=-1.0)])
+def test_the_interlock_refuses_parameters_that_defeat_a_gate(bad):
+    import dataclasses as _dc
+    with pytest.raises(ValueError, match="would defeat a gate"):
+        EnergyInterlock(_dc.replace(EnergyInterlockParams(), **bad))

@@ -34,6 +34,13 @@ def test_default_scenario_loads_with_its_values():
     ("scenario:\n  control:\n    governor: {abort_rcm_error_m: .nan}\n", "control.governor.abort_rcm_error_m"),
     ("scenario:\n  rig:\n    left: {trocar_xyz: [0, 0]}\n", "rig.left.trocar_xyz"),
     ("scenario:\n  control:\n    driver: telepathy\n", "control.driver"),
+    # Safety parameters that would defeat a gate (issue: nothing unsafe is configurable).
+    ("scenario:\n  control:\n    interlock: {activation_threshold: -1.0}\n", "control.interlock.activation_threshold"),
+    ("scenario:\n  control:\n    interlock: {jaw_closed_max: 5.0}\n", "control.interlock.jaw_closed_max"),
+    ("scenario:\n  control:\n    interlock: {jaw_closed_max: .nan}\n", "control.interlock.jaw_closed_max"),
+    ("scenario:\n  control:\n    interlock: {period_s: -1}\n", "control.interlock.period_s"),
+    ("scenario:\n  control:\n    governor: {stale_after_s: 100.0}\n", "control.governor.stale_after_s"),
+    ("scenario:\n  control:\n    executor: {n_exec: 0}\n", "control.executor.n_exec"),
 ])
 def test_bad_scenarios_fail_naming_the_key(tmp_path, text, key):
     with pytest.raises(ScenarioError, match=key.replace("[", r"\[").replace("]", r"\]")):

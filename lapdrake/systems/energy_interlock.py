@@ -161,6 +161,11 @@ class EnergyInterlock(LeafSystem):
 
     def __init__(self, params: EnergyInterlockParams = EnergyInterlockParams()):
         LeafSystem.__init__(self)
+        # However the parameters came (a scenario checks them too), none may defeat a gate: a threshold
+        # at or below zero grants with no request, a closed-jaw bound at 1 grants with the jaw open.
+        if not (params.period_s > 0 and 0 < params.activation_threshold <= 1 and 0 <= params.jaw_closed_max < 1):
+            raise ValueError(f"EnergyInterlockParams {params} would defeat a gate: need period_s > 0, "
+                             "0 < activation_threshold ≤ 1, 0 ≤ jaw_closed_max < 1")
         self._params = copy.deepcopy(params)
         self._request = self.DeclareVectorInputPort("energy_request", 1)
         self._jaw = self.DeclareVectorInputPort("cutting_jaw_aperture", 1)
