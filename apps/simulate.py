@@ -28,6 +28,17 @@ def add_arguments(parser):
 def run(args) -> int:
     from lapdrake.simulation import run_episodes, write_summary
 
+    for name, value, ok, expected in (("--duration", args.duration, args.duration is None or args.duration > 0, "> 0"),
+                                      ("--seed", args.seed, args.seed is None or args.seed >= 0, ">= 0"),
+                                      ("--episodes", args.episodes, args.episodes >= 1, ">= 1")):
+        if not ok:
+            print(f"lapdrake simulate: {name} {value} must be {expected}", file=sys.stderr)
+            return 2
+    for name, path in (("--summary", args.summary), ("--record", args.record)):
+        problem = path and unwritable(path)
+        if problem:  # found now, not after the whole simulation has run
+            print(f"lapdrake simulate: cannot write {name} {path}: {problem}", file=sys.stderr)
+            return 2
     scenario = load_scenario(args.scenario)  # a ScenarioError exits 2 naming the key (lapdrake.cli)
     if args.policy:
         scenario.control.driver = "policy"
@@ -63,3 +74,17 @@ def run(args) -> int:
         except KeyboardInterrupt:
             pass
     return 0
+
+
+def unwritable(path) -> str | None:
+    """Why a file cannot be written at `path` (None when it can): its folder is created if missing."""
+    import os
+    import pathlib
+    path = pathlib.Path(path)
+    if path.is_dir():
+        return "is a folder"
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        return e.strerror or str(e)
+    return None if os.access(path.parent, os.W_OK | os.X_OK) else f"{path.parent} is not writable"

@@ -34,20 +34,43 @@ def _available():
                 raise
 
 
+def _input_errors() -> tuple:
+    """Exceptions that mean the user's input was wrong (exit 2 with one line), not a lapdrake bug."""
+    from lapdrake.corpus.episode import CorpusError
+    from lapdrake.latency import LatencyTableError
+    from lapdrake.scenario import ScenarioError
+    return (ScenarioError, CorpusError, LatencyTableError, FileNotFoundError, IsADirectoryError,
+            NotADirectoryError, PermissionError, FileExistsError, ValueError)
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="lapdrake", description=__doc__.splitlines()[0])
+    parser.add_argument("--debug", action="store_true", help="show the Python traceback of an error")
     sub = parser.add_subparsers(dest="command", required=True)
     for name, module, help_text in _available():
         p = sub.add_parser(name, help=help_text, description=help_text)
         module.add_arguments(p)
         p.set_defaults(_run=module.run)
     args = parser.parse_args(argv)
-    from lapdrake.scenario import ScenarioError
+    # Bad input is one line naming what was wrong, never a traceback, unless --debug asks for it.
     try:
         return int(args._run(args) or 0)
-    except ScenarioError as e:
+    except KeyboardInterrupt:
+        if args.debug:
+            raise
+        print(f"lapdrake {args.command}: interrupted", file=sys.stderr)
+        return 130
+    except _input_errors() as e:
+        if args.debug:
+            raise
         print(f"lapdrake {args.command}: {e}", file=sys.stderr)
         return 2
+    except Exception as e:  # a lapdrake bug: still one line, with the way to the traceback
+        if args.debug:
+            raise
+        print(f"lapdrake {args.command}: internal error {type(e).__name__}: {e} (run with --debug for the "
+              "traceback)", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

@@ -126,6 +126,9 @@ def _check_keys(text: str, where: str):
     if not isinstance(raw, dict):
         raise LatencyTableError(f"{where}: expected a mapping with keys {list(REQUIRED)}")
     missing = [k for k in REQUIRED if k not in raw]
+    not_mappings = [k for k in ("attitude", "depth", "jaw") if k in raw and not isinstance(raw[k], dict)]
+    if not_mappings:
+        raise LatencyTableError(f"{where}: {not_mappings} must each be a mapping {{L_ms: …, T_ms: …}}")
     missing += [f"{k}.{f}" for k in ("attitude", "depth", "jaw") if isinstance(raw.get(k), dict)
                 for f in ("L_ms",) if f not in raw[k]]
     if missing:
@@ -139,7 +142,7 @@ def loads_latency_table(data: str, where: str = "latency table") -> LatencyTable
     _check_keys(data, where)
     try:
         table = load_frozen(LatencyTable, data=data)
-    except (RuntimeError, ValueError, TypeError) as e:
+    except (RuntimeError, ValueError, TypeError, AssertionError) as e:
         raise LatencyTableError(f"{where}: {e}") from e
     return validate_latency_table(table, where)
 

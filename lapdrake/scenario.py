@@ -12,6 +12,7 @@ such mistake (e.g. `station.appendix.youngs_modulus_pa`), and `validate_scenario
 
 import dataclasses
 import math
+import re
 import typing
 from pathlib import Path
 
@@ -191,7 +192,30 @@ def _load(path: Path, child_name: str, defaults: Scenario) -> Scenario:
 
 
 class _TaggedLoader(yaml.SafeLoader):
-    """Reads `!ClassName {...}` as a mapping with its tag under `_tag` (as Drake's loader does)."""
+    """Reads `!ClassName {...}` as a mapping with its tag under `_tag` (as Drake's loader does), numbers
+    as YAML 1.2 does (`2e4` is a float, as for Drake's loader; PyYAML's 1.1 rules read it as a string),
+    and refuses a key given twice in one mapping (YAML would silently keep the last)."""
+
+    def construct_mapping(self, node, deep=False):
+        seen = set()
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=deep)
+            if key in seen:
+                raise ScenarioError(f"scenario key `{key}` is given twice (line {key_node.start_mark.line + 1})")
+            seen.add(key)
+        return super().construct_mapping(node, deep=deep)
+
+
+# YAML 1.2 core schema floats (exponent without a dot, e.g. 2e4), ahead of PyYAML's 1.1 resolver.
+_TaggedLoader.yaml_implicit_resolvers = {k: list(v) for k, v in yaml.SafeLoader.yaml_implicit_resolvers.items()}
+_TaggedLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(\.[0-9]+|[0-9]+(\.[0-9]*)?)([eE][-+]?[0-9]+)?$|^[-+]?\.(inf|Inf|INF)$|^\.(nan|NaN|NAN)$"),
+    list("-+0123456789."))
+for _first, _resolvers in _TaggedLoader.yaml_implicit_resolvers.items():
+    # Integers must still resolve as int: put the float rule after the int rule of each first character.
+    _float = [r for r in _resolvers if r[0] == "tag:yaml.org,2002:float"]
+    _resolvers[:] = [r for r in _resolvers if r[0] != "tag:yaml.org,2002:float"] + _float[-1:]
 
 
 def _tagged_mapping(loader, suffix, node):

@@ -26,6 +26,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from lapdrake.learning.config import EncoderConfig
+from lapdrake.learning.files import load_weights_file
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
@@ -357,7 +358,7 @@ class ImageEncoder(nn.Module):
 
     def load_backbone_weights(self, path: str | os.PathLike) -> None:
         """Loads a local torchvision / official DINOv3 state dict into the backbone, strictly."""
-        state = torch.load(path, map_location="cpu", weights_only=True)
+        state = load_weights_file(path, "backbone state dict")
         for key in ("state_dict", "model", "teacher"):
             if isinstance(state, dict) and key in state and isinstance(state[key], dict):
                 state = state[key]

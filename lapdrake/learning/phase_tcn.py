@@ -28,6 +28,7 @@ from lapdrake.learning.config import PhaseConfig, config_from_yaml, config_to_ya
 from lapdrake.learning.dataset import (NUM_PHASES, TIMING_DIM, episode_paths, history_indices, load_episode,
                                        resize_rgb, split_train_val)
 from lapdrake.learning.encoders import ImageEncoder, build_encoder
+from lapdrake.learning.files import load_weights_file
 
 PHASE_CHECKPOINT_FORMAT = "lapdrake.phase/1"
 
@@ -163,8 +164,8 @@ class PhaseTracker:
 
 
 def load_phase_predictor(path: str | os.PathLike, device="cpu") -> PhasePredictor:
-    checkpoint = torch.load(path, map_location=device, weights_only=True)
-    if checkpoint.get("format") != PHASE_CHECKPOINT_FORMAT:
+    checkpoint = load_weights_file(path, "lapdrake phase checkpoint", device)
+    if not isinstance(checkpoint, dict) or checkpoint.get("format") != PHASE_CHECKPOINT_FORMAT:
         raise ValueError(f"{path}: not a lapdrake phase checkpoint")
     config = config_from_yaml(checkpoint["config_yaml"], PhaseConfig)
     predictor = PhasePredictor(config)

@@ -28,6 +28,7 @@ from lapdrake.learning.dataset import (ACTION_DIM, NUM_PHASES, OBS_DIM, TIMING_D
 from lapdrake.learning.diffusion import NoiseSchedule
 from lapdrake.learning.encoders import build_encoder
 from lapdrake.learning.unet import ConditionalUnet1D
+from lapdrake.learning.files import load_weights_file
 
 CHECKPOINT_FORMAT = "lapdrake.policy/1"
 
@@ -117,9 +118,9 @@ class DiffusionPolicy(nn.Module):
 
 
 def load_checkpoint(path: str | os.PathLike, map_location="cpu") -> dict:
-    checkpoint = torch.load(path, map_location=map_location, weights_only=True)
-    if checkpoint.get("format") != CHECKPOINT_FORMAT:
-        raise ValueError(f"{path}: not a lapdrake policy checkpoint (format {checkpoint.get('format')!r})")
+    checkpoint = load_weights_file(path, "lapdrake policy checkpoint", map_location)
+    if not isinstance(checkpoint, dict) or checkpoint.get("format") != CHECKPOINT_FORMAT:
+        raise ValueError(f"{path}: not a lapdrake policy checkpoint (format {checkpoint.get('format') if isinstance(checkpoint, dict) else type(checkpoint).__name__!r})")
     return checkpoint
 
 
