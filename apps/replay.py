@@ -26,7 +26,7 @@ from lapdrake.corpus.discover import episode_sources
 from lapdrake.corpus.episode import CorpusError, Episode
 from lapdrake.corpus.export import export_episode, export_path, params_for_episode
 from lapdrake.corpus.quality import check_episode
-from lapdrake.latency import LatencyTable, default_latency_table, load_latency_table
+from lapdrake.latency import LatencyTable, LatencyTableError, default_latency_table, load_latency_table
 
 # Where the replayed shafts are drawn: the demonstration trocars are not registered (labels do not need
 # them), so each arm gets a nominal one.
@@ -43,6 +43,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--policy", type=Path, default=None, metavar="CKPT.pt",
                         help="run the policy open loop on each episode; with --export, its actions beside the recorded ones")
     parser.add_argument("--meshcat", action="store_true", help="play each episode in Meshcat")
+    parser.add_argument("--meshcat-open", action="store_true",
+                        help="let Meshcat listen on all network interfaces (default: localhost only)")
     parser.add_argument("--invert-lag", action="store_true",
                         help="undo first-order channel lags before shifting (beyond the paper)")
     parser.add_argument("--realtime", type=float, default=1.0, help="Meshcat playback rate")
@@ -91,15 +93,24 @@ def run(args) -> int:
     if not sources:
         print(f"replay: no episodes under {args.path}", file=sys.stderr)
         return 1
-    table_file = load_latency_table(args.latency) if args.latency else None
+    if args.export is not None:
+        problem = writable_folder(args.export)
+        if problem:
+            print(f"replay: cannot export to {args.export}: {problem}", file=sys.stderr)
+            return 2
+    try:
+        table_file = load_latency_table(args.latency) if args.latency else None
+    except LatencyTableError as e:
+        print(f"replay: {e}", file=sys.stderr)
+        return 2
     align = AlignParams(invert_lag=args.invert_lag)
     meshcat = None
     if args.meshcat:
-        from pydrake.geometry import StartMeshcat
-        meshcat = StartMeshcat()
+        from lapdrake.meshcat_server import start_meshcat
+        meshcat = start_meshcat(open_to_network=args.meshcat_open)
     from tqdm import tqdm
 
-    done, skipped = 0, []
+    done, skipped, written = 0, [], set()
     start = time.perf_counter()
     for source in tqdm(sources, desc="replay", unit="episode", file=sys.stderr):
         try:
@@ -110,12 +121,16 @@ def run(args) -> int:
                 continue
             table = table_file or default_latency_table(episode.generation)
             params = params_for_episode(episode, align=align)
-            if args.export is not None and args.policy is not None:
-                from lapdrake.replay import export_with_policy, replay_scenario
-                scenario = replay_scenario(video=not args.no_video, policy=args.policy, invert_lag=args.invert_lag)
-                export_with_policy(episode, scenario, export_path(args.export, source.name), table, params)
-            elif args.export is not None:
-                export_episode(episode, table, export_path(args.export, source.name), params)
+            if args.export is not None:
+                out = export_path(args.export, source.name)
+                if args.policy is not None:
+                    from lapdrake.replay import export_with_policy, replay_scenario
+                    scenario = replay_scenario(video=not args.no_video, policy=args.policy,
+                                               invert_lag=args.invert_lag)
+                    export_with_policy(episode, scenario, out, table, params)
+                else:
+                    export_episode(episode, table, out, params)
+                written.add(out.resolve())
             if meshcat is not None:
                 replay_in_meshcat(episode, table, meshcat, align, args.realtime, video=not args.no_video,
                                   policy=args.policy)
@@ -124,6 +139,37 @@ def run(args) -> int:
             skipped.append((source.name, f"{type(e).__name__}: {e}" if not isinstance(e, CorpusError) else str(e)))
     for name, reason in skipped:
         print(f"skipped {name}: {reason}")
+    if args.export is not None:
+        for path in remove_stale_exports(args.export, [s.name for s in sources], written):
+            print(f"removed stale {path} (its episode was not exported this time)")
     print(f"replayed {done} of {len(sources)} episodes in {time.perf_counter() - start:.2f} s"
           + (f", exported to {args.export}" if args.export is not None else ""))
-    return 0
+    return 0 if done else 1
+
+
+def writable_folder(path) -> str | None:
+    """Why `path` cannot take exports (None when it can), found before any episode is replayed."""
+    import os
+    import pathlib
+    path = pathlib.Path(path)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        return e.strerror or str(e)
+    return None if os.access(path, os.W_OK | os.X_OK) else "not writable"
+
+
+def remove_stale_exports(out_dir, names, written) -> list:
+    """Removes the .npz of episodes of this corpus that an earlier export wrote and this one did not (they
+    are now skipped); files that belong to no episode of the corpus are left alone. Returns the removed."""
+    import pathlib
+    removed = []
+    for name in names:
+        try:
+            path = export_path(out_dir, name)
+        except CorpusError:
+            continue
+        if path.exists() and path.resolve() not in written:
+            path.unlink()
+            removed.append(pathlib.Path(path))
+    return removed

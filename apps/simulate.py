@@ -17,6 +17,8 @@ def add_arguments(parser):
                         help="build once and seed each episode through the Context (logger noise, surgeon); "
                              "the appendix stays the first seed's")
     parser.add_argument("--meshcat", action="store_true", help="visualise in Meshcat (prints the URL)")
+    parser.add_argument("--meshcat-open", action="store_true",
+                        help="let Meshcat listen on all network interfaces (default: localhost only)")
     parser.add_argument("--record", default=None, metavar="RUN.mcap", help="record an MCAP of the run")
     parser.add_argument("--summary", default=None, metavar="OUT.json", help="write the summary JSON")
     parser.add_argument("--policy", default=None, metavar="CKPT.pt", help="drive with a trained policy")
@@ -29,6 +31,17 @@ def add_arguments(parser):
 def run(args) -> int:
     from lapdrake.simulation import run_episodes, write_summary
 
+    for name, value, ok, expected in (("--duration", args.duration, args.duration is None or args.duration > 0, "> 0"),
+                                      ("--seed", args.seed, args.seed is None or args.seed >= 0, ">= 0"),
+                                      ("--episodes", args.episodes, args.episodes >= 1, ">= 1")):
+        if not ok:
+            print(f"lapdrake simulate: {name} {value} must be {expected}", file=sys.stderr)
+            return 2
+    for name, path in (("--summary", args.summary), ("--record", args.record)):
+        problem = path and unwritable(path)
+        if problem:  # found now, not after the whole simulation has run
+            print(f"lapdrake simulate: cannot write {name} {path}: {problem}", file=sys.stderr)
+            return 2
     scenario = load_scenario(args.scenario)  # a ScenarioError exits 2 naming the key (lapdrake.cli)
     if args.policy:
         scenario.control.driver = "policy"
@@ -39,8 +52,8 @@ def run(args) -> int:
         scenario.control.phase_checkpoint = args.phase_ckpt
     meshcat = None
     if args.meshcat:
-        from pydrake.geometry import StartMeshcat
-        meshcat = StartMeshcat()
+        from lapdrake.meshcat_server import start_meshcat
+        meshcat = start_meshcat(open_to_network=args.meshcat_open)
         print(f"Meshcat: {meshcat.web_url()}", flush=True)
     first = scenario.seed if args.seed is None else args.seed
     if args.one_diagram and args.record:
@@ -67,3 +80,17 @@ def run(args) -> int:
         except KeyboardInterrupt:
             pass
     return 0
+
+
+def unwritable(path) -> str | None:
+    """Why a file cannot be written at `path` (None when it can): its folder is created if missing."""
+    import os
+    import pathlib
+    path = pathlib.Path(path)
+    if path.is_dir():
+        return "is a folder"
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        return e.strerror or str(e)
+    return None if os.access(path.parent, os.W_OK | os.X_OK) else f"{path.parent} is not writable"

@@ -126,11 +126,9 @@ def replay_episode(scenario: Scenario, episode: Episode, *, latency_table=None, 
 def export_with_policy(episode: Episode, scenario: Scenario, out_path, table, params) -> Path:
     """The episode's training pairs (lapdrake.corpus.export) with the policy's open-loop actions beside the
     recorded ones: `policy_actions` (N, CHUNK_LENGTH, n_actions), NaN on frames the policy skipped."""
-    from lapdrake.corpus.export import export_arrays
+    from lapdrake.corpus.export import export_arrays, write_npz_atomically
     out_path = Path(out_path)
-    out_path.parent.mkdir(parents=True, exist_ok=True)
     arrays = export_arrays(episode, table, params, out_dir=out_path.parent)
     trace = replay_episode(scenario, episode, latency_table=table)
     arrays["policy_actions"] = trace.policy_actions_per_frame(arrays["t"]).astype(np.float32)
-    np.savez(out_path, **arrays)
-    return out_path
+    return write_npz_atomically(out_path, arrays)
