@@ -8,7 +8,8 @@ recorded, compensated observations (the arms are recorded hands, so the IK has n
 each chunk it publishes is kept: `policy_actions_per_frame` lays them beside the recorded actions of
 lapdrake.corpus.export's training pairs, which is how a checkpoint is checked against held-out
 demonstrations. Offline export (`lapdrake.corpus.export`) computes the same observations with the same
-function (lapdrake.corpus.compensation) without a diagram.
+function (lapdrake.corpus.compensation) without a diagram. `replay_in_meshcat` draws both shafts from the
+same diagram; `replay_batch` is the whole `lapdrake replay PATH` run over a corpus.
 """
 
 from __future__ import annotations
@@ -132,3 +133,118 @@ def export_with_policy(episode: Episode, scenario: Scenario, out_path, table, pa
     trace = replay_episode(scenario, episode, latency_table=table)
     arrays["policy_actions"] = trace.policy_actions_per_frame(arrays["t"]).astype(np.float32)
     return write_npz_atomically(out_path, arrays)
+
+
+# Where the replayed shafts are drawn: the demonstration trocars are not registered (labels do not need
+# them), so each arm gets a nominal one.
+DISPLAY_TROCARS_W = {"left": np.array([0.0, -0.06, 0.12]), "right": np.array([0.0, 0.06, 0.12])}
+SHAFT_RADIUS_M = 0.0025
+
+
+def replay_in_meshcat(episode: Episode, table, meshcat, align=None,
+                      realtime_rate: float = 1.0, video: bool = True, policy: Path | None = None) -> int:
+    """Plays an episode through the replay diagram (lapdrake.replay) and draws the shafts; returns frames shown."""
+    from pydrake.geometry import Cylinder, Rgba, Sphere
+    from pydrake.math import RigidTransform
+
+    from lapdrake.corpus.align import AlignParams
+    from lapdrake.corpus.export import params_for_episode
+    from lapdrake.geometry import rotation_from_trocar
+
+    align = align or AlignParams()
+
+    scenario = replay_scenario(video=video, policy=policy, invert_lag=align.invert_lag)
+    shaft = params_for_episode(episode, align=align).shaft_length_m
+    colors = {"left": Rgba(0.2, 0.6, 0.9, 1.0), "right": Rgba(0.9, 0.5, 0.2, 1.0)}
+    for i, arm in enumerate(ARMS):
+        meshcat.SetObject(f"/replay/{arm}/shaft", Cylinder(SHAFT_RADIUS_M, shaft[i]), colors[arm])
+        meshcat.SetObject(f"/replay/{arm}/trocar", Sphere(0.006), Rgba(0.5, 0.5, 0.5, 0.6))
+        meshcat.SetTransform(f"/replay/{arm}/trocar", RigidTransform(DISPLAY_TROCARS_W[arm]))
+    shown = [0]
+
+    def draw(obs):
+        if not obs.valid:
+            return
+        for i, arm in enumerate(ARMS):
+            roll, depression, heading, depth = obs.tip_state[i]
+            R_WE = rotation_from_trocar(roll, depression, heading)
+            # The shaft spans board (depth − ℓ along s) to tip (depth along s) about the trocar.
+            center = DISPLAY_TROCARS_W[arm] + (depth - 0.5 * shaft[i]) * R_WE.col(2)
+            meshcat.SetTransform(f"/replay/{arm}/shaft", RigidTransform(R_WE, center))
+        shown[0] += 1
+
+    replay_episode(scenario, episode, latency_table=table, realtime_rate=realtime_rate, on_frame=draw)
+    return shown[0]
+
+
+@dataclasses.dataclass
+class BatchReport:
+    done: int
+    total: int
+    skipped: list          # (episode name, reason)
+    removed: list          # stale exports removed (lapdrake.replay.remove_stale_exports)
+    seconds: float
+
+
+def replay_batch(sources, *, table=None, export=None, policy=None, meshcat=None, invert_lag: bool = False,
+                 realtime_rate: float = 1.0, video: bool = True, progress: bool = True) -> BatchReport:
+    """Every episode of `sources` (lapdrake.corpus.discover.episode_sources): the quality filters
+    (DESIGN §9), then `export` (OUT/<episode>.npz training pairs; with `policy`, its open-loop actions
+    beside the recorded ones) and/or Meshcat playback. `table` is the latency table (default: each
+    episode generation's shipped one). A bad episode is reported with its reason and skipped; the batch
+    goes on. Exports of this corpus's episodes that were not written this time are removed."""
+    import sys
+    import time
+
+    from tqdm import tqdm
+
+    from lapdrake.corpus.align import AlignParams
+    from lapdrake.corpus.episode import CorpusError
+    from lapdrake.corpus.export import export_episode, export_path, params_for_episode
+    from lapdrake.corpus.quality import check_episode
+    from lapdrake.latency import default_latency_table
+
+    align = AlignParams(invert_lag=invert_lag)
+    done, skipped, written = 0, [], set()
+    start = time.perf_counter()
+    for source in tqdm(sources, desc="replay", unit="episode", file=sys.stderr, disable=not progress):
+        try:
+            episode = source.load()
+            report = check_episode(episode)
+            if not report.ok:
+                skipped.append((source.name, str(report)))
+                continue
+            episode_table = table or default_latency_table(episode.generation)
+            params = params_for_episode(episode, align=align)
+            if export is not None:
+                out = export_path(export, source.name)
+                if policy is not None:
+                    scenario = replay_scenario(video=video, policy=policy, invert_lag=invert_lag)
+                    export_with_policy(episode, scenario, out, episode_table, params)
+                else:
+                    export_episode(episode, episode_table, out, params)
+                written.add(out.resolve())
+            if meshcat is not None:
+                replay_in_meshcat(episode, episode_table, meshcat, align, realtime_rate, video=video, policy=policy)
+            done += 1
+        except Exception as e:  # A bad episode must never end the batch: report it and go on.
+            skipped.append((source.name, str(e) if isinstance(e, CorpusError) else f"{type(e).__name__}: {e}"))
+    removed = remove_stale_exports(export, [s.name for s in sources], written) if export is not None else []
+    return BatchReport(done, len(sources), skipped, removed, time.perf_counter() - start)
+
+
+def remove_stale_exports(out_dir, names, written) -> list:
+    """Removes the .npz of episodes of this corpus that an earlier export wrote and this one did not (they
+    are now skipped); files that belong to no episode of the corpus are left alone. Returns the removed."""
+    from lapdrake.corpus.episode import CorpusError
+    from lapdrake.corpus.export import export_path
+    removed = []
+    for name in names:
+        try:
+            path = export_path(out_dir, name)
+        except CorpusError:
+            continue
+        if path.exists() and path.resolve() not in written:
+            path.unlink()
+            removed.append(Path(path))
+    return removed
