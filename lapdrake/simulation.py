@@ -47,9 +47,10 @@ def run_episode(scenario: Scenario, seed: int, duration_s: float | None = None, 
     wall0 = time.perf_counter()
     status = simulator.AdvanceTo(duration_s)
     wall = time.perf_counter() - wall0
-    if "mcap_recorder" in built.systems:
-        built.systems["mcap_recorder"].close()
     sim_s = context.get_time()
+    ended_by = status.message() if status.reason() != status.reason().kReachedBoundaryTime else "duration"
+    if "mcap_recorder" in built.systems:
+        built.systems["mcap_recorder"].close(ended_by=ended_by, sim_s=sim_s)
     flags = monitor.GetOutputPort("stages").Eval(monitor_context)
     times = monitor.GetOutputPort("stage_times").Eval(monitor_context)
     rcm = monitor.GetOutputPort("max_rcm_error").Eval(monitor_context)
@@ -69,7 +70,7 @@ def run_episode(scenario: Scenario, seed: int, duration_s: float | None = None, 
         "sim_s": float(sim_s),
         "wall_s": float(wall),
         "realtime_factor": float(sim_s / wall) if wall > 0 else float("inf"),
-        "ended_by": status.message() if status.reason() != status.reason().kReachedBoundaryTime else "duration",
+        "ended_by": ended_by,
     }
 
 

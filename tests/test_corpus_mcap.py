@@ -150,3 +150,19 @@ def test_a_simulated_run_recorded_live_replays_as_an_episode(tmp_path):
     arrays = export_arrays(episode, default_latency_table(episode.generation), params_for_episode(episode))
     assert len(arrays["t"]) == len(frames)
     assert np.all(np.isfinite(arrays["obs"][arrays["valid"]]))
+
+
+def test_a_recording_stopped_before_its_episode_ended_replays_as_truncated(tmp_path, released, monkeypatch):
+    from lapdrake.corpus.synthetic import synthetic_frames
+    from lapdrake.recording import schemas
+    from lapdrake.recording.mcap_writer import McapWriter
+    frames = list(synthetic_frames(len(released.frame_times_s), 24, 40))
+    complete = write_mcap_episode(tmp_path / "complete.mcap", released, video_frames=frames)
+    assert not any("stopped before" in r for r in check_episode(read_mcap_episode(complete)).reasons)
+    write = McapWriter.write_metadata
+    # Ctrl-C: the writer's finaliser still finishes the file, but the episode's end is never recorded.
+    monkeypatch.setattr(McapWriter, "write_metadata", lambda self, name, data: None
+                        if name == schemas.EPISODE_END_METADATA else write(self, name, data))
+    stopped = write_mcap_episode(tmp_path / "stopped.mcap", released, video_frames=frames)
+    reasons = check_episode(read_mcap_episode(stopped)).reasons
+    assert any(r.startswith("truncated: the recording was stopped before its episode ended") for r in reasons)

@@ -67,7 +67,9 @@ def read_mcap_episode(path: str | Path) -> Episode:
     issues = []
     try:
         finished = is_finished(path)
-        meta_raw = read_metadata(path).get(schemas.EPISODE_METADATA)
+        records = read_metadata(path)
+        meta_raw = records.get(schemas.EPISODE_METADATA)
+        ended = records.get(schemas.EPISODE_END_METADATA)
         if meta_raw is None:
             raise CorpusError(f"no '{schemas.EPISODE_METADATA}' metadata record (not an episode recording)")
         meta = {key: json.loads(value) for key, value in meta_raw.items()}
@@ -89,6 +91,9 @@ def read_mcap_episode(path: str | Path) -> Episode:
     if not finished:
         issues.append("truncated: the recording was not finished (writer killed?); read up to its last "
                       "complete chunk")
+    elif ended is None:
+        issues.append("truncated: the recording was stopped before its episode ended (no "
+                      f"'{schemas.EPISODE_END_METADATA}' record: interrupted?)")
 
     repairs = []
     for arm in ARMS:
@@ -145,4 +150,5 @@ def write_mcap_episode(path: str | Path, episode: Episode, video_frames=None, jp
                 writer.write_image(IMAGE_TOPIC, rgb, float(t), jpeg_quality=jpeg_quality)
         for t, pressed in zip(episode.pedal_times_s, episode.pedal_pressed):
             writer.write_pedal(bool(pressed), float(t))
+        writer.write_metadata(schemas.EPISODE_END_METADATA, {"ended_by": "duration", "sim_s": episode.duration_s})
     return path

@@ -96,6 +96,10 @@ INSTRUMENT_STATE = "lapdrake.InstrumentState"
 # Metadata record of an episode recording (`lapdrake.corpus.mcap_episode`): the facts a replay needs
 # that no topic carries (generation, shaft lengths, IMU mount, phase labels), as JSON strings.
 EPISODE_METADATA = "lapdrake.episode"
+# Written when an episode ends as planned (its duration, or the protocol's own end such as a trocar
+# violation): {"ended_by": ..., "sim_s": ...}. A recording without it was stopped early (Ctrl-C, a crash
+# after which the writer's finaliser still closed the file) and replays as truncated.
+EPISODE_END_METADATA = "lapdrake.episode_end"
 # Metadata record of a swept-sine identification session (`lapdrake.logger.sweep_recording`).
 SWEEP_METADATA = "lapdrake.sweep"
 

@@ -154,8 +154,13 @@ class McapRecorder(LeafSystem):
     def writer(self) -> McapWriter:
         return self._writer
 
-    def close(self) -> None:
-        """Finishes the file if this recorder opened it, else flushes the caller's writer."""
+    def close(self, ended_by: str | None = None, sim_s: float | None = None) -> None:
+        """Finishes the file if this recorder opened it, else flushes the caller's writer. `ended_by`
+        (the episode ended as planned, e.g. "duration") is recorded as the end-of-episode metadata; a
+        recording closed without it (interrupted) reads back as truncated."""
+        if ended_by is not None:
+            from lapdrake.recording.schemas import EPISODE_END_METADATA
+            self._writer.write_metadata(EPISODE_END_METADATA, {"ended_by": ended_by, "sim_s": sim_s})
         if self._owns_writer:
             self._writer.close()
         else:
