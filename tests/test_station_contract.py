@@ -173,3 +173,22 @@ def test_the_scripted_surgeon_needs_the_simulator(tmp_path):
     path.write_text("scenario:\n  station: !ReplayStation {}\n  control:\n    driver: scripted\n")
     with pytest.raises(ScenarioError, match="control.driver"):
         load_scenario(path)
+
+
+def test_every_station_type_of_the_union_is_built_or_says_why_not(tiny_checkpoint, episode):
+    # When the HardwareStation is built (its own issue), this compares its control stack too.
+    import typing
+
+    from lapdrake.stations.config import ReplayStation, SimStation, StationConfig
+    sim, _ = _scenarios("policy", tiny_checkpoint)
+    reference = control_wiring(build_diagram(sim, seed=0))
+    for station_type in typing.get_args(StationConfig):
+        scenario = dataclasses.replace(sim, station=station_type())
+        if station_type is SimStation:
+            scenario.station.camera.enabled = False
+        try:
+            built = build_diagram(scenario, seed=0, episode=episode if station_type is ReplayStation else None)
+        except ScenarioError as e:
+            assert station_type is HardwareStation and "not built yet" in str(e)
+            continue
+        assert control_wiring(built) == reference, station_type.__name__
