@@ -94,7 +94,7 @@ def make_station(builder: DiagramBuilder, scenario: Scenario, seed: int, episode
 
 def build_diagram(scenario: Scenario, meshcat: Meshcat | None = None, seed: int | None = None,
                   record_path: str | None = None, episode=None, latency_table=None,
-                  random_episodes: bool = False) -> BuiltDiagram:
+                  random_episodes: bool = False, driver=None) -> BuiltDiagram:
     """The diagram of `scenario`: station, control stack, simulation-only systems, optional drawing and
     recording. `episode` replays an already loaded Episode on a ReplayStation (else its episode_path);
     `latency_table` (a LatencyTable) overrides the scenario's `control.latency_table`.
@@ -102,8 +102,14 @@ def build_diagram(scenario: Scenario, meshcat: Meshcat | None = None, seed: int 
     random_episodes (SimStation): the logger noise and the scripted surgeon's variability are drawn from
     the Context (`diagram.SetRandomContext(context, RandomGenerator(k))`), so one built diagram runs many
     seeded episodes; `seed` still fixes the appendix (pose, stiffness), which Drake fixes at build time.
+
+    driver (with control.driver "external"): `driver(builder, ports, control)` feeds the inputs the stack
+    leaves open (control["trocar_targets"][arm], ["jaw_inputs"][arm], ["energy_request_input"]) and may
+    add what it observes (an experiment's log of a sim-only port); it returns its energy request port.
     """
     seed = scenario.seed if seed is None else seed
+    if (driver is not None) != (scenario.control.driver == "external"):
+        raise ScenarioError("scenario key `control.driver` is 'external' exactly when build_diagram is given a driver")
     if random_episodes and record_path:
         raise ValueError("a recording is one episode's: build per episode to record")
     builder = DiagramBuilder()
@@ -120,6 +126,8 @@ def build_diagram(scenario: Scenario, meshcat: Meshcat | None = None, seed: int 
     elif "phase_source" in systems:
         # A labelled recording's phases stand in for the simulator's oracle (not a contract port).
         builder.Connect(ports["oracle_phase"], systems["phase_source"].GetInputPort(ORACLE_PHASE_INPUT[1]))
+    if driver is not None:
+        control["energy_request"] = driver(builder, ports, control)
 
     if meshcat is not None:
         if station.sim is None:
@@ -279,6 +287,11 @@ def add_simulation_only(builder: DiagramBuilder, scenario: Scenario, station: St
     from lapdrake.systems.stage_monitor import ArmGeometry, StageMonitor, StageMonitorParams
 
     sim, rig, cfg = station.sim, station.rig, scenario.control
+    if sim.appendix.body_id is None:  # station.appendix.enabled: false — nothing to score or plan on
+        if cfg.driver == "scripted" or "phase_source" in systems:
+            raise ScenarioError("scenario key `station.appendix.enabled` is false: the scripted surgeon and "
+                                "the oracle phase need the appendix")
+        return None
     arm_geometry = {}
     for arm in ARMS:
         h = sim.arms[arm]

@@ -5,12 +5,15 @@ drives a robot to produce ground truth is built here, above the systems it wires
 
 FR3-in-the-loop ground truth:
 
-One FR3 holding the grasper through its trocar (the left arm of `diagrams/sim.yaml`; rigid plant only, no
-tissue) tracks the swept-sine protocol in trocar coordinates through `RcmDifferentialIK` (200 Hz) and the
-driver-style `CommandInterpolator` into the plant's implicit PD at 1 kHz. The ground truth is what the
-arm actually did: the tip pose from the 1 kHz joint state, turned into trocar coordinates by
-`InstrumentStateSensor` and published at 200 Hz. The logger is then simulated on that same motion (it
-rides on the instrument), so the arm's own tracking lag never enters the identified latencies.
+The default scenario's diagram, built by lapdrake.builder.build_diagram (the same rig, SimStation and
+control stack as every run) with the appendix and the camera off and the plant at 1 kHz: the left FR3
+holding the grasper through its trocar tracks the swept-sine protocol in trocar coordinates (an
+external driver) through `RcmDifferentialIK` and the governor (200 Hz) and the station's driver-style
+`CommandInterpolator` into the plant's implicit PD; the right arm holds. The ground truth is what the
+arm actually did: the station's `left_instrument_state` (the tip pose from the 1 kHz joint state in
+trocar coordinates) logged at 200 Hz. The logger is then simulated on that same motion (it rides on
+the instrument), so the arm's own tracking lag never enters the identified latencies. (The truth equals
+the former one-arm diagram's to 1e-14; the fit to 1e-8 ms.)
 """
 
 import dataclasses
@@ -32,92 +35,66 @@ def fr3_protocol_timing(protocol: SweepProtocol = SweepProtocol()) -> SweepProto
     return dataclasses.replace(protocol, lead_in_s=min(protocol.lead_in_s, FR3_LEAD_IN_S))
 
 
-def _left_arm_config():
-    """The left arm of the default scenario: its rig entry and its SimStation start."""
-    from lapdrake.scenario import load_scenario
-    scenario = load_scenario()
-    return scenario.rig.left, scenario.station.left
-
-
 def fr3_swept_sine_ground_truth(generation: str, seed: int, protocol: SweepProtocol = SweepProtocol(),
                                 progress: bool = False, duration_s: float | None = None):
-    """(t, trocar coords (N, 4), jaw (N,)) of a simulated FR3 following the protocol, at 200 Hz."""
+    """(t, trocar coords (N, 4), jaw (N,)) of a simulated FR3 following the protocol, at 200 Hz.
+
+    Built by lapdrake.builder.build_diagram from the default scenario: the same rig, the same SimStation
+    (no appendix, no camera, the plant at 1 kHz, commands ramped over 5 ms) and the same control stack
+    (IK and governor at 200 Hz); the sweep is an external driver of the left arm, the right arm holds.
+    """
     del generation
-    from pydrake.math import RigidTransform, RollPitchYaw
-    from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
-    from pydrake.multibody.tree import PdControllerGains
     from pydrake.systems.analysis import Simulator
-    from pydrake.systems.framework import DiagramBuilder
-    from pydrake.systems.primitives import MatrixGain, TrajectorySource, VectorLogSink
+    from pydrake.systems.primitives import ConstantVectorSource, TrajectorySource, VectorLogSink
     from pydrake.trajectories import PiecewisePolynomial
     from tqdm import tqdm
 
-    from lapdrake.control.rcm_kinematics import RcmKinematics, solve_initial_configuration
-    from lapdrake.geometry import TrocarCoordinates
-    from lapdrake.modeling.rig import add_arm_with_instrument
-    from lapdrake.stations.config import SimStation
-    from lapdrake.systems.command_interpolator import CommandInterpolator
-    from lapdrake.systems.instrument_state_sensor import InstrumentStateSensor
-    from lapdrake.systems.rcm_differential_ik import RcmDifferentialIK, RcmIkParams
+    from lapdrake.builder import build_diagram
+    from lapdrake.scenario import load_scenario
+    from lapdrake.systems.rcm_differential_ik import RcmIkParams
 
-    cfg, start = _left_arm_config()
-    station = SimStation()
-    p_WT = np.array(cfg.trocar_xyz, float)
-    X_WB = RigidTransform(RollPitchYaw(0, 0, cfg.base_yaw_rad), np.array(cfg.base_xyz, float))
+    scenario = load_scenario()
+    station = scenario.station
+    station.time_step_s, station.command_period_s = _TIME_STEP_S, 0.005
+    station.logger_update_period_s = 0.05  # the station's loggers run unread here: batch their work
+    station.appendix.enabled = station.camera.enabled = station.randomization.enabled = False
+    control = scenario.control
+    control.driver = "external"
+    control.rcm_ik = RcmIkParams(period_s=0.005)
+    control.governor.period_s = 0.005
+    p_WT = np.array(getattr(scenario.rig, ARM).trocar_xyz, float)
+    start = getattr(station, ARM)
     # Heading toward the appendix (the world origin), as the station sets it.
     heading0 = float(np.arctan2(-p_WT[1], -p_WT[0]))
-    nominal = (0.0, start.initial_depression_rad, heading0, start.initial_depth_m, 0.5)
+    nominal = (start.initial_roll_rad, start.initial_depression_rad, heading0, start.initial_depth_m, 0.5)
     # The sweep starts after 0.2 s: an arm left at rest for ~0.6 s from the start made SAP fail to
     # converge (pydrake 1.51.1, no contact involved); moving early avoids that.
     protocol = dataclasses.replace(fr3_protocol_timing(protocol), nominal=nominal)
-
     duration = protocol_duration_s(protocol) if duration_s is None else duration_s
     t_cmd = np.arange(0.0, duration + 0.01, 0.005)
     x_cmd = commanded_motion(protocol, seed, t_cmd)
+    logs = {}
 
-    builder = DiagramBuilder()
-    plant, _ = AddMultibodyPlant(MultibodyPlantConfig(time_step=_TIME_STEP_S, discrete_contact_approximation="sap"),
-                                 builder)
-    h = add_arm_with_instrument(plant, ARM, X_WB, cfg.instrument)
-    plant.set_gravity_enabled(h.arm, False)
-    plant.set_gravity_enabled(h.instrument, False)
-    plant.Finalize()
-    for index in plant.GetJointActuatorIndices(h.arm):
-        actuator = plant.get_joint_actuator(index)
-        k = int(actuator.joint().name()[-1]) - 1
-        actuator.set_controller_gains(PdControllerGains(p=station.arm_kp[k], d=station.arm_kd[k]))
-    for index in plant.GetJointActuatorIndices(h.instrument):
-        plant.get_joint_actuator(index).set_controller_gains(PdControllerGains(p=station.jaw_kp,
-                                                                               d=station.jaw_kd))
-    kin = RcmKinematics.build(ARM, X_WB, cfg.instrument, p_WT)
-    q0 = solve_initial_configuration(kin, TrocarCoordinates(*x_cmd[0, :4]), start.q_nominal, ARM)
-    plant.SetDefaultPositions(h.arm, q0)
-    half = h.geometry.max_half_opening_m
-    plant.SetDefaultPositions(h.instrument, [half * x_cmd[0, 4]] * 2)
+    def sweep(builder, ports, stack):
+        target = builder.AddNamedSystem("sweep_target", TrajectorySource(
+            PiecewisePolynomial.FirstOrderHold(t_cmd, x_cmd[:, :4].T)))
+        jaw = builder.AddNamedSystem("sweep_jaw", TrajectorySource(
+            PiecewisePolynomial.FirstOrderHold(t_cmd, x_cmd[:, 4:].T)))
+        builder.Connect(target.get_output_port(), stack["trocar_targets"][ARM])
+        builder.Connect(jaw.get_output_port(), stack["jaw_inputs"][ARM])
+        other = "right" if ARM == "left" else "left"
+        hold = builder.AddNamedSystem("other_jaw_open", ConstantVectorSource([1.0]))
+        builder.Connect(hold.get_output_port(), stack["jaw_inputs"][other])
+        no_energy = builder.AddNamedSystem("no_energy_request", ConstantVectorSource([0.0]))
+        builder.Connect(no_energy.get_output_port(), stack["energy_request_input"])
+        # Ground truth: what the arm did (the simulator's instrument state, a sim-only port).
+        logs["truth"] = builder.AddNamedSystem("truth_log", VectorLogSink(5, publish_period=1.0 / TRUTH_RATE_HZ))
+        builder.Connect(ports[f"{ARM}_instrument_state"], logs["truth"].get_input_port())
+        return no_energy.get_output_port()
 
-    ik = builder.AddSystem(RcmDifferentialIK(kin, RcmIkParams(period_s=0.005, q_nominal=list(q0))))
-    target = builder.AddSystem(TrajectorySource(PiecewisePolynomial.FirstOrderHold(t_cmd, x_cmd[:, :4].T)))
-    jaw_cmd = builder.AddSystem(TrajectorySource(PiecewisePolynomial.FirstOrderHold(t_cmd, x_cmd[:, 4:].T)))
-    interpolator = builder.AddSystem(CommandInterpolator(7, 0.005))
-    jaw = builder.AddSystem(MatrixGain(np.array([[half], [half], [0.0], [0.0]])))
-    sensor = builder.AddSystem(InstrumentStateSensor(h.tip_frame.body().index(),
-                                                     h.tip_frame.GetFixedPoseInBodyFrame(), p_WT, half))
-    log = builder.AddSystem(VectorLogSink(5, publish_period=1.0 / TRUTH_RATE_HZ))
-    builder.Connect(target.get_output_port(), ik.GetInputPort("trocar_target"))
-    builder.Connect(plant.get_state_output_port(h.arm), ik.GetInputPort("robot_state"))
-    builder.Connect(ik.GetOutputPort("position_command"), interpolator.get_input_port())
-    builder.Connect(interpolator.get_output_port(), plant.get_desired_state_input_port(h.arm))
-    builder.Connect(jaw_cmd.get_output_port(), jaw.get_input_port())
-    builder.Connect(jaw.get_output_port(), plant.get_desired_state_input_port(h.instrument))
-    builder.Connect(plant.get_body_poses_output_port(), sensor.get_input_port(0))
-    builder.Connect(plant.get_state_output_port(h.instrument), sensor.get_input_port(1))
-    builder.Connect(sensor.get_output_port(), log.get_input_port())
-    diagram = builder.Build()
-
-    simulator = Simulator(diagram)
+    built = build_diagram(scenario, seed=seed, driver=sweep)
+    simulator = Simulator(built.diagram)
     context = simulator.get_mutable_context()
-    ik.set_initial_command(ik.GetMyMutableContextFromRoot(context), q0)
-    interpolator.set_initial_position(interpolator.GetMyMutableContextFromRoot(context), q0)
     simulator.Initialize()
     with tqdm(total=round(duration, 1), desc="FR3 swept sine", unit="sim s", disable=not progress) as bar:
         t = 0.0
@@ -126,7 +103,7 @@ def fr3_swept_sine_ground_truth(generation: str, seed: int, protocol: SweepProto
             simulator.AdvanceTo(t)
             bar.n = round(t, 1)
             bar.refresh()
-    data = log.FindLog(context)
+    data = logs["truth"].FindLog(context)
     t_truth = data.sample_times()
     x = np.array(data.data().T)
     x[:, 0] = np.unwrap(x[:, 0])

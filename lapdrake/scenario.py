@@ -32,7 +32,8 @@ from lapdrake.systems.safety_governor import SafetyGovernorParams
 
 DEFAULT_SCENARIO = diagram_file("sim.yaml")
 SHARED_SCENARIO = diagram_file("rig_and_control.yaml")
-DRIVERS = ("scripted", "policy", "none")
+# "external": a driver the caller passes to build_diagram (an experiment, e.g. lapdrake.identify's sweep).
+DRIVERS = ("scripted", "policy", "none", "external")
 
 
 @dataclasses.dataclass

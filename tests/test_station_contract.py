@@ -192,3 +192,24 @@ def test_every_station_type_of_the_union_is_built_or_says_why_not(tiny_checkpoin
             assert station_type is HardwareStation and "not built yet" in str(e)
             continue
         assert control_wiring(built) == reference, station_type.__name__
+
+
+def test_an_external_driver_is_given_exactly_when_the_scenario_says_so():
+    scenario = load_scenario(diagram_file("sim.yaml"))
+    scenario.station.camera.enabled = False
+    with pytest.raises(ScenarioError, match="external"):
+        build_diagram(scenario, driver=lambda builder, ports, control: None)
+    scenario.control.driver = "external"
+    with pytest.raises(ScenarioError, match="external"):
+        build_diagram(scenario)
+
+
+def test_without_the_appendix_there_is_nothing_for_the_scripted_surgeon():
+    scenario = load_scenario(diagram_file("sim.yaml"))
+    scenario.station.camera.enabled = False
+    scenario.station.appendix.enabled = False
+    with pytest.raises(ScenarioError, match="station.appendix.enabled"):
+        build_diagram(scenario)
+    scenario.control.driver = "none"
+    built = build_diagram(scenario)  # a rigid station: the control stack alone, nothing to score
+    assert "stage_monitor" not in built.systems and "energy_interlock" in built.systems

@@ -71,6 +71,9 @@ class SimArm:
 
 @dataclasses.dataclass
 class AppendixConfig:
+    # false: no deformable appendix (a rigid experiment, e.g. lapdrake.identify's FR3 sweep); the arms
+    # still start pointing at where it would be.
+    enabled: bool = True
     base_xyz: list[float] = dataclasses.field(default_factory=lambda: [-0.025, 0.0, 0.0042])
     yaw_rad: float = 0.0
     radius_m: float = 0.004

@@ -212,7 +212,8 @@ def add_sim_station(builder: DiagramBuilder, config: SimStation, rig: Rig, seed:
         plant.set_gravity_enabled(arms[arm].instrument, False)
     _add_scene(plant, trocars)
     appendix = sample_appendix(config, rng)
-    _add_appendix(plant, config, appendix, mesh_dir)
+    if config.appendix.enabled:
+        _add_appendix(plant, config, appendix, mesh_dir)
     plant.Finalize()
     site = appendix.point_on_axis(0.5)
     q0 = {arm: solve_initial_configuration(rig.kinematics[arm], initial_trocar_coordinates(config, rig, arm, site),
