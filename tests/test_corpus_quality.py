@@ -100,3 +100,30 @@ def test_non_monotonic_time_is_rejected(clean):
 def test_every_reason_is_listed_not_just_the_first(clean):
     bad = dataclasses.replace(clean, phase_boundaries_s=None, issues=("truncated: x",))
     assert len(check_episode(bad).reasons) == 2
+
+
+def test_a_stuck_board_clock_is_caught(clean):
+    imu = clean.loggers["left"]["imu"]
+    board = imu.board_time_s.copy()
+    board[100:200] = board[100]   # the board stamps 100 samples with one time
+    _only_reason(check_episode(_with_channel(clean, "left", "imu", LoggerChannelSamples(
+        imu.host_time_s, board, imu.values))), "stuck clock: ")
+
+
+def test_negative_ranges_and_apertures_out_of_range_are_caught(clean):
+    tof = clean.loggers["right"]["tof"]
+    _only_reason(check_episode(_with_channel(clean, "right", "tof", LoggerChannelSamples(
+        tof.host_time_s, tof.board_time_s, -tof.values))), "negative ToF range in right tof")
+    hall = clean.loggers["left"]["hall"]
+    values = hall.values.copy()
+    values[:, 0] *= 100.0   # 0–100 grip read as if it were an aperture
+    _only_reason(check_episode(_with_channel(clean, "left", "hall", LoggerChannelSamples(
+        hall.host_time_s, hall.board_time_s, values))), "jaw aperture outside 0…1")
+
+
+def test_a_bad_shaft_length_and_labels_outside_the_recording_are_caught(clean):
+    bad_shaft = dataclasses.replace(clean, metadata={**clean.metadata, "shaft_length_m": {"left": -0.3, "right": 0.3}})
+    _only_reason(check_episode(bad_shaft), "left shaft length -0.3 m")
+    early = clean.phase_boundaries_s.copy()
+    early[0] -= 5.0
+    _only_reason(check_episode(dataclasses.replace(clean, phase_boundaries_s=early)), "labels outside the recording")

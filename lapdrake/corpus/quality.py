@@ -24,12 +24,15 @@ class QualityThresholds:
     min_rate_hz: samples per second of `rate_channel` over its span.
     max_end_gap_s: a stream ending (or starting) this long before the last (after the first) camera
         frame is truncated; one compensation shift plus a few samples of slack.
+    max_repeated_stamps: fraction of board stamps equal to the previous one above which the clock is
+        stuck (a logger that stamps every sample anew never repeats one).
     """
 
     max_packet_loss: float = 0.03
     min_rate_hz: float = 90.0
     rate_channel: str = "imu"
     max_end_gap_s: float = 0.5
+    max_repeated_stamps: float = 0.01
 
 
 THRESHOLDS = {"invivo": QualityThresholds(), "exvivo": QualityThresholds(min_rate_hz=50.0)}
@@ -77,6 +80,15 @@ def check_episode(episode: Episode, thresholds: QualityThresholds | None = None)
             if not (np.all(np.isfinite(host)) and np.all(np.isfinite(board)) and np.all(np.isfinite(values))):
                 reasons.append(f"NaN in {where}")
                 continue
+            repeated = float(np.mean(np.diff(board) == 0))
+            if repeated > th.max_repeated_stamps:
+                reasons.append(f"stuck clock: {100 * repeated:.0f} % of the {where} board stamps repeat the "
+                               "previous one")
+                continue
+            if channel == "tof" and np.any(values < 0):
+                reasons.append(f"negative ToF range in {where} ({int(np.sum(values < 0))} samples)")
+            if channel == "hall" and np.any((values < -0.05) | (values > 1.05)):
+                reasons.append(f"jaw aperture outside 0…1 in {where}")
             if np.any(np.diff(host) < 0) or np.any(np.diff(board) < 0):
                 reasons.append(f"non-monotonic time: {where}")
                 continue
@@ -94,9 +106,18 @@ def check_episode(episode: Episode, thresholds: QualityThresholds | None = None)
                 if host[0] > frames[0] + th.max_end_gap_s:
                     reasons.append(f"truncated: {where} starts {host[0] - frames[0]:.2f} s after the "
                                    "first camera frame")
+    for arm in ARMS:
+        shaft = episode.shaft_length_m(arm)
+        if not (np.isfinite(shaft) and 0.05 <= shaft <= 1.0):
+            reasons.append(f"{arm} shaft length {shaft} m outside [0.05, 1.0]")
     if episode.phase_boundaries_s is None:
         reasons.append("missing phase labels")
     else:
+        starts = [samples.host_time_s[0] for arm in ARMS for samples in episode.loggers[arm].values()
+                  if len(samples)] + ([frames[0]] if len(frames) else [])
+        if starts and episode.phase_boundaries_s[0] < max(starts) - th.max_end_gap_s:
+            reasons.append(f"labels outside the recording: the grasp approach starts "
+                           f"{max(starts) - episode.phase_boundaries_s[0]:.2f} s before the streams do")
         ends = [samples.host_time_s[-1] for arm in ARMS for samples in episode.loggers[arm].values()
                 if len(samples)] + ([frames[-1]] if len(frames) else [])
         end = min(ends) if ends else -np.inf
