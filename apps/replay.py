@@ -93,11 +93,6 @@ def run(args) -> int:
     if not sources:
         print(f"replay: no episodes under {args.path}", file=sys.stderr)
         return 1
-    if args.export is not None:
-        problem = writable_folder(args.export)
-        if problem:
-            print(f"replay: cannot export to {args.export}: {problem}", file=sys.stderr)
-            return 2
     try:
         table_file = load_latency_table(args.latency) if args.latency else None
     except LatencyTableError as e:
@@ -145,18 +140,6 @@ def run(args) -> int:
     print(f"replayed {done} of {len(sources)} episodes in {time.perf_counter() - start:.2f} s"
           + (f", exported to {args.export}" if args.export is not None else ""))
     return 0 if done else 1
-
-
-def writable_folder(path) -> str | None:
-    """Why `path` cannot take exports (None when it can), found before any episode is replayed."""
-    import os
-    import pathlib
-    path = pathlib.Path(path)
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        return e.strerror or str(e)
-    return None if os.access(path, os.W_OK | os.X_OK) else "not writable"
 
 
 def remove_stale_exports(out_dir, names, written) -> list:

@@ -34,11 +34,6 @@ def run(args) -> int:
         if not ok:
             print(f"lapdrake simulate: {name} {value} must be {expected}", file=sys.stderr)
             return 2
-    for name, path in (("--summary", args.summary), ("--record", args.record)):
-        problem = path and unwritable(path)
-        if problem:  # found now, not after the whole simulation has run
-            print(f"lapdrake simulate: cannot write {name} {path}: {problem}", file=sys.stderr)
-            return 2
     scenario = load_scenario(args.scenario)  # a ScenarioError exits 2 naming the key (lapdrake.cli)
     if args.policy:
         scenario.control.driver = "policy"
@@ -75,16 +70,3 @@ def run(args) -> int:
             pass
     return 0
 
-
-def unwritable(path) -> str | None:
-    """Why a file cannot be written at `path` (None when it can): its folder is created if missing."""
-    import os
-    import pathlib
-    path = pathlib.Path(path)
-    if path.is_dir():
-        return "is a folder"
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        return e.strerror or str(e)
-    return None if os.access(path.parent, os.W_OK | os.X_OK) else f"{path.parent} is not writable"

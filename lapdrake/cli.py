@@ -34,6 +34,28 @@ def _available():
                 raise
 
 
+# Arguments that name a file or folder an application writes (every app uses these names).
+OUTPUT_ARGUMENTS = ("out", "summary", "record", "json", "csv", "plot", "report", "export")
+
+
+def output_problem(path) -> str | None:
+    """Why `path` cannot be written (None when it can): its folder must exist or be creatable, and be
+    writable. Creates the missing folders (the application would)."""
+    import os
+    import pathlib
+    parent = pathlib.Path(path).absolute().parent
+    for ancestor in (parent, *parent.parents):
+        if ancestor.exists():
+            if not ancestor.is_dir():
+                return f"{ancestor} is a file, not a folder"
+            break
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        return f"cannot create {parent}: {e.strerror or e}"
+    return None if os.access(parent, os.W_OK | os.X_OK) else f"{parent} is not writable"
+
+
 def _input_errors() -> tuple:
     """Exceptions that mean the user's input was wrong (exit 2 with one line), not a lapdrake bug."""
     from lapdrake.corpus.episode import CorpusError
@@ -52,6 +74,12 @@ def main(argv=None) -> int:
         module.add_arguments(p)
         p.set_defaults(_run=module.run)
     args = parser.parse_args(argv)
+    for dest in OUTPUT_ARGUMENTS:  # found now, not after the work has run and its results are lost
+        path = getattr(args, dest, None)
+        problem = path is not None and output_problem(path)
+        if problem:
+            print(f"lapdrake {args.command}: cannot write --{dest} {path}: {problem}", file=sys.stderr)
+            return 2
     # Bad input is one line naming what was wrong, never a traceback, unless --debug asks for it.
     try:
         return int(args._run(args) or 0)

@@ -93,3 +93,14 @@ def test_random_latency_tables_raise_only_latency_table_errors(table):
         loads_latency_table(yaml.safe_dump(table))
     except LatencyTableError:
         pass
+
+
+@pytest.mark.parametrize("argv", [["train", "--data", "x", "--out", "{bad}/ckpt.pt"],
+                                  ["identify", "--report", "{bad}/r.json"],
+                                  ["gates", "--ckpt", "x.pt", "--data", "x", "--json", "{bad}/g.json"],
+                                  ["demos", "--layout", "invivo", "--out", "{bad}/corpus"]])
+def test_every_output_path_is_checked_before_the_work_starts(tmp_path, capsys, argv):
+    (tmp_path / "file").write_text("")
+    bad = str(tmp_path / "file")
+    assert main([a.format(bad=bad) for a in argv]) == 2
+    _one_line_error(capsys, "cannot write --", "is a file, not a folder")

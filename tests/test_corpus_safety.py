@@ -63,7 +63,7 @@ def test_an_export_folder_that_cannot_be_written_fails_before_any_work(tmp_path,
     write_invivo_episode(tmp_path / "corpus" / episode.name, episode)
     (tmp_path / "file").write_text("not a folder")
     assert main(["replay", str(tmp_path / "corpus"), "--export", str(tmp_path / "file" / "pairs")]) == 2
-    assert "cannot export to" in capsys.readouterr().err
+    assert "cannot write --export" in capsys.readouterr().err
 
 
 def test_a_flipped_byte_in_a_recording_is_an_error_not_packet_loss(tmp_path, episode):
