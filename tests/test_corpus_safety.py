@@ -95,3 +95,16 @@ def test_a_bad_latency_file_is_one_line_and_exit_2(tmp_path, episode, capsys):
     assert main(["replay", str(tmp_path / "corpus"), "--latency", str(bad)]) == 2
     err = capsys.readouterr().err
     assert err.strip().count("\n") == 0 and "missing ['jaw']" in err and str(bad) in err
+
+
+def test_a_video_linked_from_outside_the_corpus_is_not_used(tmp_path, episode):
+    from lapdrake.corpus.invivo import read_invivo_episode
+    from lapdrake.corpus.synthetic import synthetic_frames
+    from lapdrake.corpus.video import write_mp4
+    folder = write_invivo_episode(tmp_path / "corpus" / episode.name, episode)
+    outside = tmp_path / "elsewhere.mp4"
+    write_mp4(outside, synthetic_frames(len(episode.frame_times_s), 24, 40), 30)
+    os.symlink(outside, folder / "camera.mp4")
+    back = read_invivo_episode(folder)
+    assert back.video_path is None
+    assert any("camera.mp4 resolves outside the corpus folder" in r for r in back.issues)

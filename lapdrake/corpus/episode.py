@@ -166,3 +166,15 @@ def steps_from_boundaries(boundaries, frame_times_s, generation: str) -> list[di
                   for t in (t0, t1))
         steps.append({"step": names[phase], "f0": f0, "f1": f1, "t0": t0, "t1": t1})
     return steps
+
+
+def file_inside(root: Path, path: Path, issues: list) -> Path | None:
+    """`path` if it exists and resolves inside `root` (a corpus's files stay in the corpus); else None,
+    with the reason appended to `issues` when it exists but resolves elsewhere (a link out of the
+    corpus is not followed)."""
+    if not path.exists():
+        return None
+    if not path.resolve().is_relative_to(Path(root).resolve()):
+        issues.append(f"{path.name} resolves outside the corpus folder ({path.resolve()}); not used")
+        return None
+    return path

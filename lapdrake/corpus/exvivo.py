@@ -47,7 +47,7 @@ import numpy as np
 
 from lapdrake.contract import ARMS, LoggerChannelSamples
 from lapdrake.corpus.episode import (DEFAULT_SHAFT_LENGTH_M, CorpusError, Episode, boundaries_from_steps,
-                                     equal_length_prefix, steps_from_boundaries)
+                                     equal_length_prefix, file_inside, steps_from_boundaries)
 from lapdrake.corpus.video import container_facts, write_mp4
 
 GENERATION = "exvivo"
@@ -196,12 +196,12 @@ class ExvivoCorpus:
             attrs_out[arm] = {k: (v.item() if hasattr(v, "item") else v) for k, v in attrs.items()
                               if isinstance(v, (str, int, float, np.generic))}
 
-        video = self.clip_path(name, ".mp4")
+        video = file_inside(self.folder, self.clip_path(name, ".mp4"), issues)
         clip_h5 = self.clip_path(name, ".h5")
         record = self.labels.get(name)
         clip = _clip_facts(clip_h5) if clip_h5.exists() else {}
         vid = {}
-        if video.exists():
+        if video is not None:
             info, problem = container_facts(video)
             if info is None:
                 issues.append(f"unreadable video: {problem}")
@@ -236,7 +236,7 @@ class ExvivoCorpus:
             issues.append(f"truncated: episode {name} is listed as truncated in every stream by the release")
         return Episode(
             name=name, generation=GENERATION, loggers=loggers, frame_times_s=frame_times,
-            video_path=video if video.exists() else None, phase_boundaries_s=boundaries,
+            video_path=video, phase_boundaries_s=boundaries,
             metadata={"shaft_length_m": lengths, "imu_mount_roll_rad": IMU_MOUNT_ROLL_RAD,
                       "board_ids": {arm: str(attrs_out[arm].get("board_name", INSTRUMENT_FOLDERS[arm]))
                                     for arm in ARMS},

@@ -50,7 +50,7 @@ import numpy as np
 
 from lapdrake.contract import ARMS, LoggerChannelSamples
 from lapdrake.corpus.episode import (DEFAULT_SHAFT_LENGTH_M, CorpusError, Episode, boundaries_from_steps,
-                                     equal_length_prefix, steps_from_boundaries)
+                                     equal_length_prefix, file_inside, steps_from_boundaries)
 from lapdrake.corpus.quirks import grasper_score, recover_hall_saturation
 from lapdrake.corpus.video import container_facts, write_mp4
 
@@ -330,8 +330,8 @@ def read_invivo_episode(folder: str | Path) -> Episode:
     boundaries = _read_labels(labels, frame_times, issues)
     claimed = session_sides(session, sorted(boards))
     sides, side_source, derived = assign_sides(boards, claimed, boundaries)
-    video = folder / "camera.mp4"
-    if video.exists():
+    video = file_inside(folder, folder / "camera.mp4", issues)
+    if video is not None:
         info, problem = container_facts(video)
         if info is None:
             issues.append(f"unreadable video: {problem}")
@@ -343,7 +343,7 @@ def read_invivo_episode(folder: str | Path) -> Episode:
         generation=GENERATION,
         loggers={arm: boards[sides[arm]] for arm in ARMS},
         frame_times_s=frame_times,
-        video_path=video if video.exists() else None,
+        video_path=video,
         pedal_times_s=pedal_t, pedal_pressed=pedal_p,
         phase_boundaries_s=boundaries,
         metadata={
