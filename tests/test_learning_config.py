@@ -45,3 +45,18 @@ def test_config_round_trips_through_yaml_text():
     config.unet.down_dims = [32, 64]
     assert config_from_yaml(config_to_yaml(config)) == config
     assert config_from_yaml(config_to_yaml(PhaseConfig()), PhaseConfig) == PhaseConfig()
+
+
+@pytest.mark.parametrize("text, key", [
+    ("train: {steps: 0}\n", "train.steps"),
+    ("train: {lr: .nan}\n", "train.lr"),
+    ("train: {lr: -0.1}\n", "train.lr"),
+    ("train: {ema_max_decay: 1.0}\n", "train.ema_max_decay"),
+    ("train: {batch_size: -4}\n", "train.batch_size"),
+])
+def test_training_values_out_of_range_are_refused_naming_the_key(tmp_path, text, key):
+    from lapdrake.learning.config import load_config
+    path = tmp_path / "c.yaml"
+    path.write_text(text)
+    with pytest.raises(ValueError, match=key.replace(".", r"\.")):
+        load_config(path)

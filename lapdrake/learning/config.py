@@ -161,9 +161,9 @@ def load_config(path: typing.Optional[str | os.PathLike], schema: type = PolicyC
         return schema()
     try:
         config = yaml_load_typed(schema=schema, filename=os.fspath(path))
-    except RuntimeError as e:
-        raise ValueError(f"{path}: {e}") from e
-    validate(config)
+        validate(config)
+    except (RuntimeError, ValueError, TypeError, AssertionError) as e:
+        raise ValueError(f"{path}: {e}") from None
     return config
 
 
@@ -177,8 +177,35 @@ def config_to_yaml(config) -> str:
     return yaml_dump_typed(config)
 
 
+# Ranges of the optimisation values (key as in the YAML, low, high): outside them training cannot run
+# or silently does nothing useful (NaN or non-positive rates, zero steps, negative decays).
+_RANGES = {
+    PolicyConfig: {"train.steps": (1, 10**8), "train.batch_size": (1, 65536), "train.lr": (1e-9, 1.0),
+                   "train.encoder_lr_scale": (0.0, 10.0), "train.weight_decay": (0.0, 1.0),
+                   "train.warmup_steps": (0, 10**8), "train.grad_clip_norm": (1e-6, 1e6),
+                   "train.ema_power": (1e-3, 1.0), "train.ema_max_decay": (0.0, 0.999999),
+                   "train.val_every": (0, 10**8), "train.val_windows": (1, 10**6),
+                   "train.checkpoint_every": (0, 10**8), "train.num_threads": (0, 1024), "train.seed": (0, 2**32 - 1)},
+    PhaseConfig: {"steps": (1, 10**8), "batch_size": (1, 65536), "lr": (1e-9, 1.0), "weight_decay": (0.0, 1.0),
+                  "window": (1, 4096), "frame_dt_s": (1e-3, 10.0), "channels": (1, 4096), "kernel_size": (1, 64),
+                  "image_height": (8, 4096), "image_width": (8, 4096), "timing_weight": (0.0, 1e3),
+                  "val_fraction": (0.0, 0.5), "seed": (0, 2**32 - 1)},
+}
+
+
+def _check_ranges(config) -> None:
+    import math
+    for key, (lo, hi) in _RANGES.get(type(config), {}).items():
+        value = config
+        for part in key.split("."):
+            value = getattr(value, part)
+        if isinstance(value, bool) or not (isinstance(value, (int, float)) and math.isfinite(value) and lo <= value <= hi):
+            raise ValueError(f"{key} = {value!r} is out of range [{lo}, {hi}]")
+
+
 def validate(config) -> None:
-    """Checks the values the schema cannot: enumerations and sizes."""
+    """Checks the values the schema cannot: ranges, enumerations and sizes."""
+    _check_ranges(config)
     encoder = getattr(config, "encoder", None)
     if encoder is not None and encoder.kind not in ENCODER_KINDS:
         raise ValueError(f"encoder.kind {encoder.kind!r} is not one of {ENCODER_KINDS}")
