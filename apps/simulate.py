@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import sys
 
@@ -19,6 +20,10 @@ def add_arguments(parser):
     parser.add_argument("--record", default=None, metavar="RUN.mcap", help="record an MCAP of the run")
     parser.add_argument("--summary", default=None, metavar="OUT.json", help="write the summary JSON")
     parser.add_argument("--policy", default=None, metavar="CKPT.pt", help="drive with a trained policy")
+    parser.add_argument("--profile", action="store_true",
+                        help="print where the wall time went: each Python system's callbacks and the C++ rest")
+    parser.add_argument("--profile-json", default=None, metavar="PROFILE.json",
+                        help="also write the profile as JSON (implies --profile)")
     parser.add_argument("--phase", default=None, choices=("manual", "tcn", "oracle"),
                         help="phase source for the policy (default: scenario, oracle)")
     parser.add_argument("--phase-ckpt", default=None, metavar="PHASE.pt",
@@ -48,13 +53,23 @@ def run(args) -> int:
         meshcat = start_meshcat(open_to_network=args.meshcat_open)
         print(f"Meshcat: {meshcat.web_url()}", flush=True)
     first = scenario.seed if args.seed is None else args.seed
-    summary = run_episodes(scenario, range(first, first + args.episodes), args.duration,
-                           meshcat=meshcat, record_path=args.record)
+    profiler = None
+    if args.profile or args.profile_json:
+        from lapdrake.profiling import SystemProfiler
+        profiler = SystemProfiler()
+    with profiler if profiler is not None else contextlib.nullcontext():
+        summary = run_episodes(scenario, range(first, first + args.episodes), args.duration,
+                               meshcat=meshcat, record_path=args.record)
     for ep in summary["episodes"]:
         reached = [name for name, ok in ep["stages"].items() if ok]
         print(f"seed {ep['seed']}: stages {reached or 'none'}; violation {ep['trocar_violation']}; "
               f"peak RCM left {ep['max_rcm_error_mm']['left']:.3f} mm right {ep['max_rcm_error_mm']['right']:.3f} mm; "
               f"energy {ep['energy']['granted_s']:.2f} s; real-time factor {ep['realtime_factor']:.2f}")
+    if profiler is not None:
+        print(profiler.table())
+        if args.profile_json:
+            profiler.write_json(args.profile_json)
+            print(f"profile: {args.profile_json}")
     if args.summary:
         write_summary(summary, args.summary)
         print(f"summary: {args.summary}")

@@ -35,7 +35,7 @@ def _available():
 
 
 # Arguments that name a file or folder an application writes (every app uses these names).
-OUTPUT_ARGUMENTS = ("out", "summary", "record", "json", "csv", "plot", "report", "export")
+OUTPUT_ARGUMENTS = ("out", "summary", "record", "json", "csv", "plot", "report", "export", "profile_json")
 
 
 def output_problem(path) -> str | None:

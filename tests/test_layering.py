@@ -21,7 +21,7 @@ LAYERS = (
     ("systems", ("lapdrake.systems",)),
     ("stations", ("lapdrake.stations",)),
     ("builder", ("lapdrake.scenario", "lapdrake.builder")),
-    ("applications", ("lapdrake.simulation", "lapdrake.demos", "lapdrake.identify", "lapdrake.replay",
+    ("applications", ("lapdrake.profiling", "lapdrake.simulation", "lapdrake.demos", "lapdrake.identify", "lapdrake.replay",
                       "lapdrake.cli", "lapdrake.apps")),
 )
 

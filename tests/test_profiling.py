@@ -1,0 +1,75 @@
+"""SystemProfiler: exclusive time per Python system callback, the rest attributed to C++."""
+
+import time
+
+import numpy as np
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import BasicVector, DiagramBuilder, LeafSystem
+
+from lapdrake.profiling import SystemProfiler
+
+
+class Slow(LeafSystem):
+    """An output that sleeps `calc_s` and a 10 Hz update that sleeps `update_s`."""
+
+    def __init__(self, calc_s, update_s, upstream=False):
+        LeafSystem.__init__(self)
+        self.calc_s, self.update_s = calc_s, update_s
+        self.u = self.DeclareVectorInputPort("u", 1) if upstream else None
+        self.DeclareVectorOutputPort("y", 1, self._calc)
+        state = self.DeclareDiscreteState(1)
+        self.DeclarePeriodicDiscreteUpdateEvent(0.1, 0.0, self._update)
+        self.state = state
+
+    def _calc(self, context, output):
+        if self.u is not None:
+            self.u.Eval(context)   # pulls the upstream calc: not charged to this system
+        time.sleep(self.calc_s)
+        output.SetFromVector([0.0])
+
+    def _update(self, context, state):
+        time.sleep(self.update_s)
+        y = self.GetOutputPort("y").Eval(context)
+        state.get_mutable_vector().SetFromVector(np.asarray(y))
+
+
+def test_times_are_exclusive_and_attributed_per_system_and_kind():
+    with SystemProfiler() as profiler:
+        builder = DiagramBuilder()
+        a = builder.AddNamedSystem("upstream", Slow(0.004, 0.0))
+        b = builder.AddNamedSystem("downstream", Slow(0.001, 0.002, upstream=True))
+        builder.Connect(a.get_output_port(), b.GetInputPort("u"))
+        simulator = Simulator(builder.Build())
+        simulator.AdvanceTo(1.0)
+    r = {(row["system"], row["kind"]): row for row in profiler.report()["systems"]}
+    down_calc, up_calc = r[("downstream", "calc")], r[("upstream", "calc")]
+    assert r[("downstream", "update")]["calls"] == 10   # 10 Hz over [0, 1): t = 0, 0.1, …, 0.9
+    # downstream's calc waits 1 ms itself and pulls upstream's 4 ms: charged 1 ms a call, not 5.
+    assert 0.0009 < down_calc["seconds"] / down_calc["calls"] < 0.003
+    assert 0.0039 < up_calc["seconds"] / up_calc["calls"] < 0.007
+    assert 0.0019 < r[("downstream", "update")]["seconds"] / 10 < 0.004
+    report = profiler.report()
+    assert abs(report["python_systems_s"] + report["remainder_s"] - report["wall_s"]) < 1e-9
+    assert "downstream" in profiler.table()
+
+
+def test_systems_built_outside_the_profiler_are_untouched():
+    from pydrake.systems.framework import LeafSystem as L
+    before = {name: getattr(L, name) for name in ("DeclareVectorOutputPort", "DeclarePeriodicDiscreteUpdateEvent")}
+    with SystemProfiler():
+        assert L.DeclareVectorOutputPort is not before["DeclareVectorOutputPort"]
+    assert all(getattr(L, name) is method for name, method in before.items())
+    Simulator(Slow(0.0, 0.0)).AdvanceTo(0.2)
+
+
+def test_simulate_profile_prints_and_writes_the_shares(tmp_path, capsys):
+    import json
+
+    from lapdrake.cli import main
+    assert main(["simulate", "--duration", "0.2", "--profile-json", str(tmp_path / "p.json")]) == 0
+    printed = capsys.readouterr().out
+    assert "remainder (plant discrete update" in printed
+    report = json.loads((tmp_path / "p.json").read_text())
+    names = {row["system"] for row in report["systems"]}
+    assert any(name.endswith("rcm_ik") for name in names) and any("logger" in name for name in names)
+    assert 0 < report["python_share"] < 1 and report["wall_s"] > 0
