@@ -36,7 +36,7 @@ class Slow(LeafSystem):
 def test_times_are_exclusive_and_attributed_per_system_and_kind():
     with SystemProfiler() as profiler:
         builder = DiagramBuilder()
-        a = builder.AddNamedSystem("upstream", Slow(0.004, 0.0))
+        a = builder.AddNamedSystem("upstream", Slow(0.010, 0.0))
         b = builder.AddNamedSystem("downstream", Slow(0.001, 0.002, upstream=True))
         builder.Connect(a.get_output_port(), b.GetInputPort("u"))
         simulator = Simulator(builder.Build())
@@ -44,10 +44,12 @@ def test_times_are_exclusive_and_attributed_per_system_and_kind():
     r = {(row["system"], row["kind"]): row for row in profiler.report()["systems"]}
     down_calc, up_calc = r[("downstream", "calc")], r[("upstream", "calc")]
     assert r[("downstream", "update")]["calls"] == 10   # 10 Hz over [0, 1): t = 0, 0.1, …, 0.9
-    # downstream's calc waits 1 ms itself and pulls upstream's 4 ms: charged 1 ms a call, not 5.
-    assert 0.0009 < down_calc["seconds"] / down_calc["calls"] < 0.003
-    assert 0.0039 < up_calc["seconds"] / up_calc["calls"] < 0.007
-    assert 0.0019 < r[("downstream", "update")]["seconds"] / 10 < 0.004
+    assert down_calc["calls"] == up_calc["calls"]         # each downstream calc pulled the upstream one
+    # Sleeps only ever overrun, so they bound each share from below; and downstream's calc, which pulls
+    # upstream's 10 ms inside its own 1 ms, is charged less than upstream (inclusive timing would not be).
+    assert up_calc["seconds"] >= 0.010 * up_calc["calls"] and down_calc["seconds"] >= 0.001 * down_calc["calls"]
+    assert down_calc["seconds"] < up_calc["seconds"]
+    assert r[("downstream", "update")]["seconds"] >= 0.002 * 10
     report = profiler.report()
     assert abs(report["python_systems_s"] + report["remainder_s"] - report["wall_s"]) < 1e-9
     assert "downstream" in profiler.table()
