@@ -1,6 +1,6 @@
 """`lapdrake corpus check DIR`: an inventory of a corpus before training.
 
-    lapdrake corpus check DIR [--csv inventory.csv] [--json inventory.json] [--no-progress]
+    lapdrake corpus check DIR [--csv inventory.csv] [--json inventory.json] [--plot inventory.png]
 
 Reads every episode under DIR (released in-vivo or ex-vivo layout, or lapdrake MCAP recordings) and
 prints, per episode, duration, IMU rate, packet loss, where the sides came from, the clock check and the
@@ -20,12 +20,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     check.add_argument("path", metavar="DIR", help="a corpus folder, an episode folder or an .mcap recording")
     check.add_argument("--csv", default=None, help="also write one row per episode as CSV")
     check.add_argument("--json", default=None, help="also write episodes and totals as JSON")
+    check.add_argument("--plot", default=None, help="also draw duration, IMU rate and packet loss per episode (PNG)")
     check.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 def run(args: argparse.Namespace) -> int:
     from lapdrake.corpus.episode import CorpusError
-    from lapdrake.corpus.inventory import inventory, table, write_reports
+    from lapdrake.corpus.inventory import inventory, plot, table, write_reports
 
     try:
         rows = inventory(args.path, progress=not args.no_progress)
@@ -38,6 +39,8 @@ def run(args: argparse.Namespace) -> int:
     print(table(rows))
     try:
         write_reports(rows, args.csv, args.json)
+        if args.plot:
+            plot(rows, args.plot)
     except OSError as e:
         print(f"lapdrake corpus check: cannot write the report: {e}", file=sys.stderr)
         return 1

@@ -82,7 +82,8 @@ def test_the_clock_check_measures_the_transport_delay_the_release_removed(corpus
 def test_the_cli_prints_a_table_and_writes_csv_and_json(corpus, tmp_path, capsys):
     root, names = corpus
     assert main(["corpus", "check", str(root), "--csv", str(tmp_path / "i.csv"),
-                 "--json", str(tmp_path / "i.json"), "--no-progress"]) == 0
+                 "--json", str(tmp_path / "i.json"), "--plot", str(tmp_path / "i.png"), "--no-progress"]) == 0
+    assert (tmp_path / "i.png").stat().st_size > 10_000
     printed = capsys.readouterr().out
     assert "8 episodes, 7 readable, 4 kept" in printed
     assert f"invivo/batch_0001/{names[2]}" in printed and "drop: packet loss" in printed

@@ -209,3 +209,41 @@ def write_reports(rows: list[EpisodeRow], csv_path: str | Path | None = None, js
         Path(csv_path).write_text(to_csv(rows))
     if json_path:
         Path(json_path).write_text(to_json(rows) + "\n")
+
+
+def plot(rows: list[EpisodeRow], path, thresholds: QualityThresholds | None = None) -> None:
+    """One figure a researcher can take in at a glance: per-episode duration, the IMU rate and the
+    worst channel's packet loss against the filter thresholds, kept episodes in blue, dropped in red."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from lapdrake.corpus.quality import THRESHOLDS
+
+    readable = [r for r in rows if r.readable]
+    # Each episode against its own generation's thresholds (the ex-vivo logger logs at 60 Hz by design).
+    th = [thresholds or THRESHOLDS.get(r.generation, QualityThresholds()) for r in readable]
+    kept = np.array([r.kept for r in readable], bool)
+    x = np.arange(len(readable))
+    duration = np.array([r.duration_s for r in readable])
+    rate = np.array([min((r.rate_hz.get(f"{a}.imu", np.nan) for a in ARMS), default=np.nan) for r in readable])
+    loss = np.array([100 * max(r.packet_loss.values(), default=np.nan) for r in readable])
+    fig, axes = plt.subplots(3, 1, figsize=(10, 7), sharex=True)
+    for ax, values, label, limits in (
+            (axes[0], duration, "duration (s)", None),
+            (axes[1], rate, "IMU rate, slower arm (Hz)", [t.min_rate_hz for t in th]),
+            (axes[2], loss, "packet loss, worst channel (%)", [100 * t.max_packet_loss for t in th])):
+        ax.bar(x[kept], values[kept], color="tab:blue", label="kept")
+        ax.bar(x[~kept], values[~kept], color="tab:red", label="dropped")
+        if limits is not None:
+            ax.scatter(x, limits, marker="_", s=400, color="k", label="filter threshold", zorder=3)
+        ax.set_ylabel(label)
+    if len(readable) <= 40:
+        axes[2].set_xticks(x, [r.name.split("/")[-1] for r in readable], rotation=90, fontsize=7)
+    axes[0].legend(loc="upper right", fontsize=8)
+    axes[2].set_xlabel(f"episode (recording order); unreadable: {len(rows) - len(readable)}")
+    t = totals(rows)
+    fig.suptitle(f"{t['episodes']} episodes, {t['readable']} readable, {t['kept']} kept ({t['kept_minutes']} min)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
