@@ -22,6 +22,7 @@ SUBCOMMANDS = {
     "train": ("train", "train the diffusion policy"),
     "train-phase": ("train_phase", "train the causal TCN phase predictor"),
     "gates": ("gates", "event-level acceptance gates of a checkpoint on held-out episodes"),
+    "evaluate": ("evaluate", "the paper's closed-loop protocol: seeded episodes on Ray, counts with Wilson intervals"),
 }
 
 

@@ -22,7 +22,7 @@ LAYERS = (
     ("stations", ("lapdrake.stations",)),
     ("builder", ("lapdrake.scenario", "lapdrake.builder")),
     ("applications", ("lapdrake.simulation", "lapdrake.demos", "lapdrake.identify", "lapdrake.replay",
-                      "lapdrake.cli", "lapdrake.apps")),
+                      "lapdrake.evaluation", "lapdrake.cli", "lapdrake.apps")),
 )
 
 

@@ -1,0 +1,71 @@
+"""`lapdrake evaluate`: the paper's closed-loop protocol (16 seeded 15 s episodes), one Ray task per episode.
+
+    lapdrake evaluate [--policy CKPT] [--episodes 16] [--duration 15] [--seed FIRST] [--phase oracle|manual|tcn]
+                      [--workers N] [--ray-address ADDR] --out DIR
+
+Without --policy it evaluates the scripted surgeon. Writes DIR/episodes/seed_<n>.json as each episode
+finishes, DIR/summary.json (the `lapdrake simulate` summary plus counts, Wilson 95 % intervals and the
+full approach) and DIR/timeline.png. Run again with the same options to resume. See
+lapdrake.evaluation.evaluate.
+"""
+
+from __future__ import annotations
+
+import sys
+
+from lapdrake.scenario import load_scenario
+
+
+def add_arguments(parser):
+    parser.add_argument("--out", required=True, metavar="DIR", help="output folder (resumed if it holds this evaluation)")
+    parser.add_argument("--policy", default=None, metavar="CKPT.pt", help="a trained policy (default: scripted surgeon)")
+    parser.add_argument("--episodes", type=int, default=16, help="episodes, seeds FIRST, FIRST+1, ... (default 16)")
+    parser.add_argument("--duration", type=float, default=15.0, help="seconds per episode (default 15)")
+    parser.add_argument("--seed", type=int, default=0, help="first seed (default 0)")
+    parser.add_argument("--phase", default=None, help="phase source for the policy: oracle, manual or tcn "
+                        "(default: the scenario's, oracle)")
+    parser.add_argument("--phase-ckpt", default=None, metavar="PHASE.pt", help="TCN phase predictor for --phase tcn")
+    parser.add_argument("--workers", type=int, default=None,
+                        help="parallel episodes (local Ray with N CPUs; default: 1, or the cluster's with "
+                             "--ray-address); 1 without an address runs in this process")
+    parser.add_argument("--ray-address", default=None, metavar="HOST:PORT",
+                        help="a running Ray cluster (ray start --head); 'auto' finds a local one")
+    parser.add_argument("--scenario", default=None, help="scenario YAML (default: diagrams/sim.yaml)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _fail(message: str) -> int:
+    print(f"lapdrake evaluate: {message}", file=sys.stderr)
+    return 2
+
+
+def run(args) -> int:
+    from lapdrake.evaluation.engine import Cluster
+    from lapdrake.evaluation.evaluate import EvaluationError, configure, evaluate, format_summary
+
+    if args.workers is not None and args.workers < 1:
+        return _fail("--workers must be at least 1")
+    if args.ray_address is not None and not args.ray_address.strip():
+        return _fail("--ray-address must not be empty")
+    if args.phase is not None and not args.policy:
+        return _fail("--phase applies to a policy: give --policy CKPT")
+    scenario = load_scenario(args.scenario)  # a ScenarioError exits 2 naming the key (lapdrake.cli)
+    cluster = Cluster(workers=args.workers if args.workers or args.ray_address else 1, address=args.ray_address)
+    try:
+        scenario = configure(scenario, args.policy, args.phase, args.phase_ckpt)
+        result = evaluate(scenario, args.out, episodes=args.episodes, first_seed=args.seed,
+                          duration_s=args.duration, cluster=cluster, progress=not args.no_progress)
+    except EvaluationError as e:
+        return _fail(str(e))
+    except ConnectionError as e:
+        return _fail(f"--ray-address {args.ray_address}: {e}".splitlines()[0])
+    s = result.summary
+    print(f"{s['n']} episodes of {args.duration:g} s ({s['protocol']['driver']}); ran {len(result.ran)}, "
+          f"kept {len(result.kept)}, in {result.wall_s:.1f} s wall")
+    print("\n".join(format_summary(s)))
+    print(f"summary: {result.out_dir / 'summary.json'}; timeline: {result.out_dir / 'timeline.png'}")
+    if result.failed:
+        for seed, message in sorted(result.failed.items()):
+            print(f"seed {seed} failed: {message}", file=sys.stderr)
+        return 1
+    return 0

@@ -1,0 +1,128 @@
+"""Independent tasks, one per process, on Ray: a local Ray by default, a cluster when given an address.
+
+`run_tasks(fn, arguments, cluster)` calls `fn(*args)` once per entry of `arguments` and yields
+`(index, result)` as each finishes, in finishing order. On Ray each call is a task (`ray.remote` of the
+same `fn`, with the `Resources` it asks for); with one worker and no address it runs in this process,
+one call after the other, with no Ray at all. The task function is the same either way, so a result
+cannot depend on the path taken.
+
+- `Cluster(workers=N)`: a private local Ray with N CPUs (`ray.init(address="local")`: never another
+  user's cluster that happens to run on the machine), shut down again afterwards.
+- `Cluster(address="HOST:PORT")` (or "auto"): connect to a running cluster (`ray start --head` on one
+  machine, `ray start --address=HOST:PORT` on the others). Every node needs the same lapdrake installed
+  and the input files (scenario, checkpoints) at the same paths; results come back to the driver, which
+  alone writes the outputs. `workers`, if given, caps the tasks in flight.
+- A Ray that this process already started (`ray.is_initialized()`, as a test fixture does) is used as is
+  and left running.
+
+A task that raises does not stop the others; its exception is yielded as its result (`TaskFailed`), so
+the caller can keep what finished and name what did not.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import time
+import traceback
+import typing
+
+
+@dataclasses.dataclass(frozen=True)
+class Cluster:
+    """Where tasks run. workers: processes (local) or the cap on tasks in flight (cluster, None = no cap).
+    address: a Ray cluster to connect to; None runs locally."""
+
+    workers: int | None = 1
+    address: str | None = None
+
+    @property
+    def in_process(self) -> bool:
+        return self.address is None and (self.workers or 1) == 1
+
+
+@dataclasses.dataclass(frozen=True)
+class Resources:
+    """What one task asks Ray for (ignored in process). memory_bytes: Ray's logical memory resource."""
+
+    num_cpus: float = 1.0
+    num_gpus: float = 0.0
+    memory_bytes: int | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class TaskFailed:
+    """A task that raised: its exception's one-line message and the traceback text."""
+
+    message: str
+    traceback: str
+
+
+# Ray copies the driver's environment to nothing by default; these keep a task at one thread per CPU it
+# asked for (BLAS, torch), as the tests and the 2-core machines need.
+_TASK_ENV = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
+def _start_ray(cluster: Cluster) -> bool:
+    """Initialises Ray for `cluster` unless it already is; returns whether this call started it."""
+    import ray
+
+    if ray.is_initialized():
+        return False
+    runtime_env = {"env_vars": {k: os.environ.get(k, v) for k, v in _TASK_ENV.items()}}
+    if cluster.address is not None:
+        ray.init(address=cluster.address, runtime_env=runtime_env, log_to_driver=False)
+    else:
+        ray.init(address="local", num_cpus=int(cluster.workers or 1), include_dashboard=False,
+                 runtime_env=runtime_env, log_to_driver=False)
+    return True
+
+
+def run_tasks(fn: typing.Callable, arguments: list[tuple], cluster: Cluster = Cluster(),
+              resources: Resources = Resources()) -> typing.Iterator[tuple[int, typing.Any]]:
+    """Yields (index into `arguments`, fn(*arguments[index]) or a TaskFailed) as each task finishes."""
+    if not arguments:
+        return
+    if cluster.in_process:
+        for i, args in enumerate(arguments):
+            try:
+                result = fn(*args)
+            except Exception as e:  # noqa: BLE001 - reported per task, as on Ray
+                result = TaskFailed(f"{type(e).__name__}: {e}", traceback.format_exc())
+            yield i, result
+        return
+
+    import ray
+
+    started = _start_ray(cluster)
+    try:
+        options = {"num_cpus": resources.num_cpus, "num_gpus": resources.num_gpus, "max_retries": 0}
+        if resources.memory_bytes:
+            options["memory"] = int(resources.memory_bytes)
+        remote = ray.remote(fn).options(**options)
+        cap = cluster.workers if cluster.workers else len(arguments)
+        pending, in_flight = list(enumerate(arguments)), {}
+        while pending or in_flight:
+            while pending and len(in_flight) < cap:
+                i, args = pending.pop(0)
+                in_flight[remote.remote(*args)] = i
+            done, _ = ray.wait(list(in_flight), num_returns=1)
+            for ref in done:
+                i = in_flight.pop(ref)
+                try:
+                    result = ray.get(ref)
+                except ray.exceptions.RayTaskError as e:
+                    cause = e.cause if getattr(e, "cause", None) is not None else e
+                    result = TaskFailed(f"{type(cause).__name__}: {cause}".splitlines()[0], str(e))
+                except ray.exceptions.RayError as e:  # a worker or node died
+                    result = TaskFailed(f"{type(e).__name__}: {e}".splitlines()[0], str(e))
+                yield i, result
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def timed(fn: typing.Callable, *args):
+    """fn(*args) and the seconds it took in the process that ran it (for per-task overhead)."""
+    t0 = time.perf_counter()
+    return fn(*args), time.perf_counter() - t0

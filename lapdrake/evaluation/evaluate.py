@@ -1,0 +1,219 @@
+"""`lapdrake evaluate`: the paper's closed-loop protocol, one Ray task per episode.
+
+Each episode is `lapdrake.simulation.run_episode(scenario, seed, duration_s)`: the task builds the one
+diagram (`build_diagram`) in its own process and runs it, so episodes are independent and the result of
+a seed does not depend on which worker ran it, nor on how many there were (every source of randomness is
+the seed's Context). The driver alone writes, as each task finishes:
+
+    OUT/evaluation.json            what is evaluated (driver, checkpoint, phase, duration) and its fingerprint
+    OUT/episodes/seed_<seed>.json  {"seed", "fingerprint", "episode": <simulate's episode object>, "task": {...}}
+    OUT/summary.json               the `lapdrake simulate` summary (`episodes`) + counts, Wilson 95 %, full approach
+    OUT/timeline.png               one row per episode, each stage's time, violations marked
+
+Every file is written to a temporary name and renamed, so a stopped evaluation leaves only whole files.
+Resumable: an episode whose file is there (with the same fingerprint) is not run again. The fingerprint
+hashes the scenario (as loaded, with the policy and phase options applied), the episode duration and the
+contents of the checkpoints it names; an OUT holding an evaluation with another fingerprint is refused,
+so two configurations never mix in one summary.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import hashlib
+import json
+import os
+import socket
+import time
+from pathlib import Path
+
+from lapdrake.evaluation import stats
+from lapdrake.evaluation.engine import Cluster, Resources, TaskFailed, run_tasks
+from lapdrake.scenario import Scenario
+
+PHASES = ("oracle", "manual", "tcn")
+
+
+class EvaluationError(ValueError):
+    """An evaluation that cannot start (bad options, an OUT holding another configuration)."""
+
+
+def configure(scenario: Scenario, policy: str | None = None, phase: str | None = None,
+              phase_checkpoint: str | None = None) -> Scenario:
+    """A copy of `scenario` driven by `policy` (a checkpoint; None: the scripted surgeon) and `phase`."""
+    s = copy.deepcopy(scenario)
+    if policy:
+        if not Path(policy).is_file():
+            raise EvaluationError(f"--policy {policy}: no such checkpoint file")
+        s.control.driver = "policy"
+        s.control.policy_checkpoint = str(Path(policy).resolve())
+    if phase:
+        if phase not in PHASES:
+            raise EvaluationError(f"--phase {phase!r}: expected one of {', '.join(PHASES)}")
+        s.control.phase_source = phase
+    if phase_checkpoint:
+        if not Path(phase_checkpoint).is_file():
+            raise EvaluationError(f"--phase-ckpt {phase_checkpoint}: no such checkpoint file")
+        s.control.phase_checkpoint = str(Path(phase_checkpoint).resolve())
+    if s.control.driver == "policy" and s.control.phase_source == "tcn" and not s.control.phase_checkpoint:
+        raise EvaluationError("--phase tcn needs --phase-ckpt (a TCN phase predictor, lapdrake train-phase)")
+    return s
+
+
+def _file_digest(path: str) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def describe(scenario: Scenario, duration_s: float) -> dict:
+    """What is evaluated, in words and as a fingerprint (scenario, duration, checkpoint contents)."""
+    c = scenario.control
+    policy = c.policy_checkpoint if c.driver == "policy" else None
+    phase_ckpt = c.phase_checkpoint if policy and c.phase_source == "tcn" else None
+    h = hashlib.sha256(repr(scenario).encode())
+    h.update(repr(float(duration_s)).encode())
+    for path in (policy, phase_ckpt):
+        if path:
+            h.update(_file_digest(path).encode())
+    return {
+        "driver": c.driver,
+        "policy_checkpoint": policy,
+        "phase_source": c.phase_source if policy else None,
+        "phase_checkpoint": phase_ckpt,
+        "duration_s": float(duration_s),
+        "fingerprint": h.hexdigest()[:16],
+    }
+
+
+def episode_path(out_dir: Path, seed: int) -> Path:
+    return Path(out_dir) / "episodes" / f"seed_{int(seed):04d}.json"
+
+
+def write_json_atomic(path: Path, obj) -> None:
+    """Writes JSON to a temporary name beside `path` and renames it: readers see no half-written file."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(obj, indent=2))
+    os.replace(tmp, path)
+
+
+def episode_task(scenario: Scenario, seed: int, duration_s: float) -> dict:
+    """One protocol episode, as a task runs it: the episode summary and where and how long it ran."""
+    from lapdrake.simulation import run_episode
+
+    t0 = time.perf_counter()
+    episode = run_episode(scenario, seed, duration_s)
+    return {"episode": episode,
+            "task": {"wall_s": time.perf_counter() - t0, "host": socket.gethostname(), "pid": os.getpid()}}
+
+
+@dataclasses.dataclass
+class EvaluationResult:
+    summary: dict
+    out_dir: Path
+    ran: list            # seeds simulated by this call
+    kept: list           # seeds already on disk, not run again
+    failed: dict         # seed -> one-line error
+    wall_s: float
+
+
+def _load_finished(out_dir: Path, seeds, fingerprint: str) -> dict:
+    finished = {}
+    for seed in seeds:
+        path = episode_path(out_dir, seed)
+        if not path.exists():
+            continue
+        try:
+            record = json.loads(path.read_text())
+        except json.JSONDecodeError:
+            continue  # not ours (ours are renamed into place whole): run it again
+        if record.get("fingerprint") != fingerprint:
+            raise EvaluationError(f"{path} holds an episode of another configuration "
+                                  f"(fingerprint {record.get('fingerprint')}, this one {fingerprint}); "
+                                  "use another --out")
+        finished[seed] = record
+    return finished
+
+
+def evaluate(scenario: Scenario, out_dir, episodes: int = 16, first_seed: int = 0, duration_s: float = 15.0,
+             cluster: Cluster = Cluster(), progress: bool = True, plot: bool = True,
+             log=print) -> EvaluationResult:
+    """Runs (or resumes) the protocol for `scenario` (already configured: `configure`) into `out_dir`."""
+    from tqdm import tqdm
+
+    if episodes < 1:
+        raise EvaluationError("--episodes must be at least 1")
+    if duration_s <= 0:
+        raise EvaluationError("--duration must be positive")
+    if first_seed < 0:
+        raise EvaluationError("--seed must be non-negative")
+    out_dir = Path(out_dir)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise EvaluationError(f"--out {out_dir}: exists and is not a folder")
+    info = describe(scenario, duration_s)
+    manifest_path = out_dir / "evaluation.json"
+    if manifest_path.exists():
+        previous = json.loads(manifest_path.read_text())
+        if previous.get("fingerprint") != info["fingerprint"]:
+            raise EvaluationError(f"{out_dir} holds an evaluation of another configuration "
+                                  f"({previous.get('driver')}, {previous.get('policy_checkpoint')}, "
+                                  f"{previous.get('duration_s')} s); use another --out")
+    write_json_atomic(manifest_path, info)
+
+    seeds = list(range(first_seed, first_seed + episodes))
+    records = _load_finished(out_dir, seeds, info["fingerprint"])
+    kept = sorted(records)
+    todo = [s for s in seeds if s not in records]
+    failed, ran = {}, []
+    t0 = time.perf_counter()
+    with tqdm(total=len(seeds), initial=len(kept), unit="episode", disable=not progress, mininterval=0.5,
+              desc=f"evaluate ({'in process' if cluster.in_process else 'Ray'})") as bar:
+        if kept:
+            bar.write(f"{len(kept)} episode(s) already in {out_dir / 'episodes'}; kept")
+        for i, result in run_tasks(episode_task, [(scenario, s, float(duration_s)) for s in todo], cluster,
+                                   Resources(num_cpus=1)):
+            seed = todo[i]
+            if isinstance(result, TaskFailed):
+                failed[seed] = result.message
+                bar.write(f"seed {seed}: failed: {result.message}")
+            else:
+                record = {"seed": seed, "fingerprint": info["fingerprint"], **result}
+                write_json_atomic(episode_path(out_dir, seed), record)
+                records[seed] = record
+                ran.append(seed)
+            bar.update(1)
+    wall = time.perf_counter() - t0
+
+    done = [records[s]["episode"] for s in seeds if s in records]
+    summary = {
+        "episodes": done,
+        "protocol": {**info, "episodes": len(seeds), "first_seed": first_seed,
+                     "seeds_missing": sorted(failed)},
+        **stats.protocol_statistics(done),
+        "run": {"workers": cluster.workers, "ray_address": cluster.address,
+                "in_process": cluster.in_process, "ran": len(ran), "kept": len(kept), "wall_s": wall,
+                "task_wall_s": [records[s]["task"]["wall_s"] for s in ran]},
+    }
+    write_json_atomic(out_dir / "summary.json", summary)
+    if plot and done:
+        from lapdrake.evaluation.timeline import plot_timeline
+        plot_timeline(done, out_dir / "timeline.png", duration_s=duration_s,
+                      title=f"{info['driver']} {Path(info['policy_checkpoint']).name if info['policy_checkpoint'] else ''}")
+    return EvaluationResult(summary=summary, out_dir=out_dir, ran=ran, kept=kept, failed=failed, wall_s=wall)
+
+
+def format_summary(summary: dict) -> list[str]:
+    """The protocol's table in lines of text (counts of violation-free episodes, Wilson 95 %)."""
+    n = summary["n"]
+    lines = []
+    for name in (*stats.SCORED_STAGES, "full_approach", "trocar_violation"):
+        k = summary["counts"][name]
+        lo, hi = summary["wilson95"][name]
+        note = "" if name == "trocar_violation" else "  (violation-free)"
+        lines.append(f"  {name:16s} {k:2d}/{n}  {100 * k / n:3.0f} %  [{100 * lo:.0f}–{100 * hi:.0f} %]{note}")
+    return lines

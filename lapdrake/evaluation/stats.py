@@ -1,0 +1,57 @@
+"""The protocol's statistics over episode summaries (the `episodes[i]` objects of `lapdrake simulate`).
+
+Counts follow the paper's Table 2: a stage counts in an episode only when the episode ended without a
+trocar violation; the violation count is its own column. Wilson score intervals and Fisher's exact test
+come from scipy (`binomtest(k, n).proportion_ci(method="wilson")`, `fisher_exact`).
+"""
+
+from __future__ import annotations
+
+from scipy import stats as _scipy_stats
+
+from lapdrake.systems.stage_monitor import STAGES
+
+SCORED_STAGES = STAGES[:5]
+# The selection criterion: the furthest the simulator scores reliably, without a violation.
+FULL_APPROACH_STAGES = ("lift", "at_site", "jaw_on_tissue")
+CONFIDENCE = 0.95
+
+
+def wilson_interval(k: int, n: int, confidence: float = CONFIDENCE) -> tuple[float, float]:
+    """The Wilson score interval of k successes in n trials; (0, 1) when n is 0."""
+    if n == 0:
+        return (0.0, 1.0)
+    ci = _scipy_stats.binomtest(int(k), int(n)).proportion_ci(confidence_level=confidence, method="wilson")
+    return (float(ci.low), float(ci.high))
+
+
+def fisher_p(k_a: int, n_a: int, k_b: int, n_b: int) -> float:
+    """Two-sided Fisher exact p-value of k_a/n_a against k_b/n_b."""
+    table = [[int(k_a), int(n_a - k_a)], [int(k_b), int(n_b - k_b)]]
+    return float(_scipy_stats.fisher_exact(table, alternative="two-sided").pvalue)
+
+
+def full_approach(episode: dict) -> bool:
+    """Lift ∧ at site ∧ jaw on tissue, and no trocar violation."""
+    return not episode["trocar_violation"] and all(episode["stages"][s] for s in FULL_APPROACH_STAGES)
+
+
+def counts(episodes: list[dict]) -> dict:
+    """Per scored stage the violation-free episodes that reached it, the violations and full approaches."""
+    out = {stage: sum(1 for e in episodes if e["stages"][stage] and not e["trocar_violation"])
+           for stage in SCORED_STAGES}
+    out["trocar_violation"] = sum(1 for e in episodes if e["trocar_violation"])
+    out["full_approach"] = sum(1 for e in episodes if full_approach(e))
+    return out
+
+
+def protocol_statistics(episodes: list[dict]) -> dict:
+    """What `summary.json` adds to the simulate schema: n, counts, rates and Wilson 95 % intervals."""
+    n = len(episodes)
+    c = counts(episodes)
+    return {
+        "n": n,
+        "counts": c,
+        "rates": {name: (k / n if n else float("nan")) for name, k in c.items()},
+        "wilson95": {name: list(wilson_interval(k, n)) for name, k in c.items()},
+    }
