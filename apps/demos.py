@@ -25,11 +25,17 @@ def add_arguments(parser):
     parser.add_argument("--append", action="store_true",
                         help="add to a folder that already holds a corpus (episodes already there are kept, "
                              "so an interrupted run resumes)")
+    parser.add_argument("--workers", type=int, default=None,
+                        help="parallel episodes, one Ray task each (local Ray with N CPUs; default 1: in this "
+                             "process)")
+    parser.add_argument("--ray-address", default=None, metavar="HOST:PORT",
+                        help="a running Ray cluster (every node must see OUT at the same path)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 def run(args) -> int:
-    from lapdrake.demos import generate_demos
+    from lapdrake.demos import DemoFailures, generate_demos
+    from lapdrake.evaluation.engine import Cluster
 
     if args.episodes < 1:
         print("lapdrake demos: --episodes must be at least 1", file=sys.stderr)
@@ -40,12 +46,20 @@ def run(args) -> int:
     if args.duration is not None and args.duration <= 0:
         print("lapdrake demos: --duration must be positive", file=sys.stderr)
         return 2
+    if args.workers is not None and args.workers < 1:
+        print("lapdrake demos: --workers must be at least 1", file=sys.stderr)
+        return 2
+    cluster = Cluster(workers=args.workers if args.workers or args.ray_address else 1, address=args.ray_address)
     scenario = load_scenario(args.scenario)  # a ScenarioError exits 2 naming the key (lapdrake.cli)
     first = scenario.seed if args.seed is None else args.seed
     start = time.perf_counter()
     try:
         written = generate_demos(scenario, args.out, args.episodes, args.layout, first,
-                                 duration_s=args.duration, progress=not args.no_progress, append=args.append)
+                                 duration_s=args.duration, progress=not args.no_progress, append=args.append,
+                                 cluster=cluster)
+    except DemoFailures as e:
+        print(f"lapdrake demos: {e}", file=sys.stderr)
+        return 1
     except (ScenarioError, ValueError, OSError) as e:
         print(f"lapdrake demos: {e}", file=sys.stderr)
         return 2

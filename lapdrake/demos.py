@@ -313,10 +313,64 @@ def _shift(episode: Episode, offset_s: float) -> Episode:
         pedal_times_s=episode.pedal_times_s + offset_s, phase_boundaries_s=None if b is None else b + offset_s)
 
 
+class DemoFailures(RuntimeError):
+    """Some demonstrations raised; the others are written (each message names its seed)."""
+
+
+@dataclasses.dataclass
+class DemoOutcome:
+    """What one demonstration task reports back to the driver (small: no samples, no frames).
+
+    written: the episode folder (in vivo) or None (ex vivo: its files are written but the corpus's labels
+    line, which marks it complete, is the driver's to write, from `labels_record`).
+    recording: the DemoRecording (frames dropped), only when the caller asked to keep it.
+    """
+
+    seed: int
+    name: str
+    ended_by: str
+    sim_s: float
+    wall_s: float
+    frames: int
+    written: Path | None = None
+    labels_record: dict | None = None
+    recording: DemoRecording | None = None
+
+
+def demo_task(scenario: Scenario, out_dir: Path, layout: str, seed: int, duration_s: float,
+              keep_recording: bool = False, progress: Callable[[float], None] | None = None) -> DemoOutcome:
+    """Simulates demonstration `seed` and writes its own files; one task of `generate_demos`.
+
+    Episodes are named by seed (`episode_name`), so tasks never write the same file. In vivo an episode
+    is one folder, written whole here. Ex vivo the episodes of a corpus share one labels file, so this
+    writes the episode's logger and clip files and returns its labels record; the driver adds the line.
+    """
+    out_dir = Path(out_dir)
+    name = episode_name(layout, seed, duration_s)
+    rec = record_demo(scenario, seed, layout, duration_s, progress=progress)
+    outcome = DemoOutcome(seed=seed, name=name, ended_by=rec.ended_by, sim_s=rec.sim_s, wall_s=rec.wall_s,
+                          frames=len(rec.episode.frame_times_s))
+    if rec.ended_by != "duration":
+        return outcome
+    offset = episode_start_s(layout, seed, duration_s)  # simulation time starts at 0
+    rec.episode = dataclasses.replace(_shift(rec.episode, offset), name=name)
+    rec.truth_time_s = rec.truth_time_s + offset
+    if layout == "invivo":
+        outcome.written = invivo.write_invivo_episode(
+            out_dir / INVIVO_BATCH / name, rec.episode, video_frames=rec.frames or None, fps=rec.fps,
+            link_delay_s=rec.logger_params.link.min_delay_s)
+    else:
+        _, outcome.labels_record = exvivo.write_exvivo_episode_files(out_dir, rec.episode, video_frames=rec.frames)
+    rec.frames = []  # written; do not keep a whole corpus's video in memory
+    if keep_recording:
+        outcome.recording = rec
+    return outcome
+
+
 def generate_demos(scenario: Scenario, out_dir, episodes: int, layout: str, first_seed: int,
                    duration_s: float | None = None, progress: bool = True,
-                   on_recorded: Callable[[DemoRecording], None] | None = None, append: bool = False
-                   ) -> list[Path]:
+                   on_recorded: Callable[[DemoRecording], None] | None = None, append: bool = False,
+                   cluster=None) -> list[Path]:
     """Simulates `episodes` scripted demonstrations (seeds first_seed, first_seed + 1, ...) and writes them.
 
     Returns what was written, one entry per layout unit: in vivo the episode folders
@@ -326,52 +380,78 @@ def generate_demos(scenario: Scenario, out_dir, episodes: int, layout: str, firs
     run resumes and nothing written earlier is overwritten. `on_recorded(recording)` is
     called with each episode after it is written (on the absolute host clock), e.g. to compare with the
     truth.
+
+    cluster: a lapdrake.evaluation.engine.Cluster; one task per episode (`demo_task`) on Ray when it asks
+    for more than one worker or names an address, else in this process (the default). The layout is the
+    same either way; ex vivo this process alone writes the shared labels file, as each task finishes.
     """
     from tqdm import tqdm
 
+    from lapdrake.evaluation.engine import Cluster, Resources, TaskFailed, run_tasks
+
     if layout not in LAYOUTS:
         raise ValueError(f"unknown layout {layout!r}; expected one of {LAYOUTS}")
+    cluster = cluster or Cluster()
     out_dir = Path(out_dir)
     if not append and out_dir.is_dir() and any(out_dir.iterdir()):
         raise FileExistsError(f"{out_dir} already holds data; pass --append (append=True) to add to it "
                               "(episodes already there are kept)")
     out_dir.mkdir(parents=True, exist_ok=True)
     duration = scenario.duration_s if duration_s is None else float(duration_s)
+    _station_scenario(scenario, layout, duration)  # refuse a bad scenario before any task starts
+    seeds = [first_seed + k for k in range(episodes)]
     written: list[Path] = []
-    with tqdm(total=duration * episodes, unit="sim s", disable=not progress, file=sys.stderr,
-              bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} sim s [{elapsed}<{remaining}]") as bar:
-        for k in range(episodes):
-            seed = first_seed + k
+    in_process = cluster.in_process
+    unit = "sim s" if in_process else "episode"
+    total = duration * episodes if in_process else episodes
+    with tqdm(total=total, unit=unit, disable=not progress, file=sys.stderr,
+              bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} " + unit + " [{elapsed}<{remaining}]") as bar:
+        todo = []
+        for k, seed in enumerate(seeds):
             name = episode_name(layout, seed, duration)
-            base = k * duration
             if episode_written(out_dir, layout, name):
-                bar.update(base + duration - bar.n)
+                bar.update(duration if in_process else 1)
                 bar.write(f"seed {seed}: {name} already written; kept")
-                continue
-            bar.set_description(f"demo {k + 1}/{episodes} seed {seed}")
-
-            def advance(t, base=base):
-                bar.update(min(base + t, bar.total) - bar.n)  # tqdm redraws at most every 0.1 s
-
-            rec = record_demo(scenario, seed, layout, duration, progress=advance)
-            bar.update(base + duration - bar.n)
-            if rec.ended_by != "duration":
-                bar.write(f"seed {seed}: ended by {rec.ended_by} at {rec.sim_s:.2f} s; not written")
-                continue
-            offset = episode_start_s(layout, seed, duration)  # simulation time starts at 0
-            rec.episode = dataclasses.replace(_shift(rec.episode, offset), name=name)
-            rec.truth_time_s = rec.truth_time_s + offset
-            if layout == "invivo":
-                written.append(invivo.write_invivo_episode(
-                    out_dir / INVIVO_BATCH / name, rec.episode, video_frames=rec.frames or None, fps=rec.fps,
-                    link_delay_s=rec.logger_params.link.min_delay_s))
             else:
-                exvivo.write_exvivo_episode(out_dir, rec.episode, video_frames=rec.frames)
+                todo.append(seed)
+
+        def advance_from(base):
+            def advance(t):
+                bar.update(min(base + t, bar.total) - bar.n)  # tqdm redraws at most every 0.1 s
+            return advance
+
+        arguments = [(scenario, out_dir, layout, seed, duration, on_recorded is not None) for seed in todo]
+        task = demo_task
+        if in_process:  # the sim-time bar, advanced by the task as it simulates
+            def task(*args):
+                bar.set_description(f"demo seed {args[3]}")
+                base = bar.n
+                outcome = demo_task(*args, progress=advance_from(base))
+                bar.update(base + duration - bar.n)
+                return outcome
+        failures = []
+        for i, outcome in run_tasks(task, arguments, cluster, Resources(num_cpus=1)):
+            seed = todo[i]
+            if not in_process:
+                bar.update(1)
+            if isinstance(outcome, TaskFailed):
+                failures.append(f"seed {seed}: {outcome.message}")
+                bar.write(f"seed {seed}: failed: {outcome.message}")
+                continue
+            if outcome.ended_by != "duration":
+                bar.write(f"seed {seed}: ended by {outcome.ended_by} at {outcome.sim_s:.2f} s; not written")
+                continue
+            if layout == "invivo":
+                written.append(outcome.written)
+            else:
+                exvivo.upsert_labels(out_dir, outcome.name, outcome.labels_record)  # the episode is complete
                 if out_dir not in written:
                     written.append(out_dir)
-            rec.frames = []  # written; do not keep a whole corpus's video in memory
-            bar.write(f"seed {seed}: {name} written ({rec.wall_s:.1f} s wall for {rec.sim_s:.1f} sim s, "
-                      f"{len(rec.episode.frame_times_s)} frames)")
+            bar.write(f"seed {seed}: {outcome.name} written ({outcome.wall_s:.1f} s wall for "
+                      f"{outcome.sim_s:.1f} sim s, {outcome.frames} frames)")
             if on_recorded is not None:
-                on_recorded(rec)
-    return written
+                on_recorded(outcome.recording)
+    if failures:
+        raise DemoFailures(f"{len(failures)} demonstration(s) failed (the others are written; run again "
+                           "with --append to retry): " + "; ".join(failures))
+    return sorted(written)

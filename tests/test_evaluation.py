@@ -129,15 +129,6 @@ def test_evaluate_refuses_a_folder_of_another_configuration(in_process):
                  cluster=Cluster(workers=1), progress=False)
 
 
-@pytest.fixture(scope="module")
-def local_ray():
-    ray = pytest.importorskip("ray")
-    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False,
-             runtime_env={"env_vars": {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}})
-    yield ray
-    ray.shutdown()
-
-
 def test_two_ray_workers_give_the_results_of_one_process(in_process, local_ray, tmp_path):
     out, _ = in_process
     result = evaluate(load_scenario(), tmp_path / "ray", episodes=len(SEEDS), first_seed=SEEDS[0],

@@ -262,6 +262,18 @@ def write_exvivo_episode(root: str | Path, episode: Episode, video_frames=None) 
     (`episode_stamp`), and its labels line replaces any earlier line of the same episode.
     video_frames: RGB frames for the clip; else episode.video_path is copied when it exists.
     """
+    name, record = write_exvivo_episode_files(root, episode, video_frames)
+    upsert_labels(root, name, record)
+    return name
+
+
+def write_exvivo_episode_files(root: str | Path, episode: Episode, video_frames=None) -> tuple[str, dict]:
+    """write_exvivo_episode less the labels line: the episode's own files (logger HDF5 per instrument,
+    clip and its HDF5); returns its name and the labels record for `upsert_labels`.
+
+    The labels file is the one file a corpus's episodes share, so writers running in parallel write their
+    episodes' files with this and leave the labels to one process (lapdrake.demos does it in the driver).
+    """
     root = Path(root)
     name = episode.name if STAMP.fullmatch(episode.name) else episode_stamp(episode.start_time_s)
     times = np.asarray(episode.frame_times_s, float)
@@ -304,11 +316,13 @@ def write_exvivo_episode(root: str | Path, episode: Episode, video_frames=None) 
     record = {"episode": f"episode_{name}", "frames": len(times), "fps": fps, "steps": []}
     if episode.phase_boundaries_s is not None:
         record["steps"] = steps_from_boundaries(episode.phase_boundaries_s, times, GENERATION)
-    _upsert_labels(root, name, record)
-    return name
+    return name, record
 
 
-def _upsert_labels(root: Path, name: str, record: dict):
+def upsert_labels(root: str | Path, name: str, record: dict):
+    """Replaces the labels line of episode `name` by `record` (none when it has no steps). Read, modify
+    and rename: one writer at a time per corpus folder."""
+    root = Path(root)
     labels = root / "labels"
     labels.mkdir(parents=True, exist_ok=True)
     existing = sorted(labels.glob("*_step_labels_final.jsonl"))
