@@ -1,6 +1,7 @@
 """Independent tasks, one per process, on Ray: a local Ray by default, a cluster when given an address.
 
-`run_tasks(fn, arguments, cluster)` calls `fn(*args)` once per entry of `arguments` and yields
+`TaskPool` takes tasks of several kinds as they become ready (a sweep's training cells, then its
+evaluation episodes) and hands them back as they finish. `run_tasks(fn, arguments, cluster)` calls `fn(*args)` once per entry of `arguments` and yields
 `(index, result)` as each finishes, in finishing order. On Ray each call is a task (`ray.remote` of the
 same `fn`, with the `Resources` it asks for); with one worker and no address it runs in this process,
 one call after the other, with no Ray at all. The task function is the same either way, so a result
@@ -23,7 +24,6 @@ from __future__ import annotations
 
 import dataclasses
 import os
-import time
 import traceback
 import typing
 
@@ -78,51 +78,87 @@ def _start_ray(cluster: Cluster) -> bool:
     return True
 
 
+class TaskPool:
+    """Tasks of any kind, submitted as they become ready, taken back in finishing order.
+
+    `submit(tag, fn, args, resources)` queues fn(*args); `next()` blocks until one finishes and returns
+    `(tag, result or TaskFailed)`. With `cluster.in_process` a task runs when `next()` asks for it, in
+    submission order. On Ray at most `cluster.workers` tasks are in flight (None: as many as Ray places);
+    Ray places each by its `Resources`. Use it as a context manager: it starts Ray if needed and shuts
+    down a Ray it started.
+    """
+
+    def __init__(self, cluster: Cluster = Cluster()):
+        self.cluster = cluster
+        self._queue: list = []
+        self._in_flight: dict = {}
+        self._remotes: dict = {}
+        self._started = False
+
+    def __enter__(self):
+        if not self.cluster.in_process:
+            self._started = _start_ray(self.cluster)
+        return self
+
+    def __exit__(self, *exc):
+        if self._started:
+            import ray
+            ray.shutdown()
+            self._started = False
+
+    def submit(self, tag, fn: typing.Callable, args: tuple, resources: Resources = Resources()) -> None:
+        self._queue.append((tag, fn, tuple(args), resources))
+
+    def pending(self) -> int:
+        """Tasks submitted and not yet taken back by next()."""
+        return len(self._queue) + len(self._in_flight)
+
+    def _remote(self, fn, resources: Resources):
+        import ray
+
+        key = (fn, resources)
+        if key not in self._remotes:
+            options = {"num_cpus": resources.num_cpus, "num_gpus": resources.num_gpus, "max_retries": 0}
+            if resources.memory_bytes:
+                options["memory"] = int(resources.memory_bytes)
+            self._remotes[key] = ray.remote(fn).options(**options)
+        return self._remotes[key]
+
+    def next(self):
+        if not self.pending():
+            raise RuntimeError("TaskPool.next(): no task pending")
+        if self.cluster.in_process:
+            tag, fn, args, _ = self._queue.pop(0)
+            try:
+                return tag, fn(*args)
+            except Exception as e:  # noqa: BLE001 - reported per task, as on Ray
+                return tag, TaskFailed(f"{type(e).__name__}: {e}".splitlines()[0], traceback.format_exc())
+        import ray
+
+        cap = self.cluster.workers or float("inf")
+        while self._queue and len(self._in_flight) < cap:
+            tag, fn, args, resources = self._queue.pop(0)
+            self._in_flight[self._remote(fn, resources).remote(*args)] = tag
+        (ref,), _ = ray.wait(list(self._in_flight), num_returns=1)
+        tag = self._in_flight.pop(ref)
+        try:
+            return tag, ray.get(ref)
+        except ray.exceptions.RayTaskError as e:
+            cause = e.cause if getattr(e, "cause", None) is not None else e
+            return tag, TaskFailed(f"{type(cause).__name__}: {cause}".splitlines()[0], str(e))
+        except ray.exceptions.RayError as e:  # a worker or a node died
+            return tag, TaskFailed(f"{type(e).__name__}: {e}".splitlines()[0], str(e))
+
+
 def run_tasks(fn: typing.Callable, arguments: list[tuple], cluster: Cluster = Cluster(),
               resources: Resources = Resources()) -> typing.Iterator[tuple[int, typing.Any]]:
     """Yields (index into `arguments`, fn(*arguments[index]) or a TaskFailed) as each task finishes."""
     if not arguments:
         return
-    if cluster.in_process:
+    with TaskPool(cluster) as pool:
         for i, args in enumerate(arguments):
-            try:
-                result = fn(*args)
-            except Exception as e:  # noqa: BLE001 - reported per task, as on Ray
-                result = TaskFailed(f"{type(e).__name__}: {e}", traceback.format_exc())
-            yield i, result
-        return
-
-    import ray
-
-    started = _start_ray(cluster)
-    try:
-        options = {"num_cpus": resources.num_cpus, "num_gpus": resources.num_gpus, "max_retries": 0}
-        if resources.memory_bytes:
-            options["memory"] = int(resources.memory_bytes)
-        remote = ray.remote(fn).options(**options)
-        cap = cluster.workers if cluster.workers else len(arguments)
-        pending, in_flight = list(enumerate(arguments)), {}
-        while pending or in_flight:
-            while pending and len(in_flight) < cap:
-                i, args = pending.pop(0)
-                in_flight[remote.remote(*args)] = i
-            done, _ = ray.wait(list(in_flight), num_returns=1)
-            for ref in done:
-                i = in_flight.pop(ref)
-                try:
-                    result = ray.get(ref)
-                except ray.exceptions.RayTaskError as e:
-                    cause = e.cause if getattr(e, "cause", None) is not None else e
-                    result = TaskFailed(f"{type(cause).__name__}: {cause}".splitlines()[0], str(e))
-                except ray.exceptions.RayError as e:  # a worker or node died
-                    result = TaskFailed(f"{type(e).__name__}: {e}".splitlines()[0], str(e))
-                yield i, result
-    finally:
-        if started:
-            ray.shutdown()
+            pool.submit(i, fn, args, resources)
+        while pool.pending():
+            yield pool.next()
 
 
-def timed(fn: typing.Callable, *args):
-    """fn(*args) and the seconds it took in the process that ran it (for per-task overhead)."""
-    t0 = time.perf_counter()
-    return fn(*args), time.perf_counter() - t0

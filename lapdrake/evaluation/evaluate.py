@@ -140,71 +140,103 @@ def _load_finished(out_dir: Path, seeds, fingerprint: str) -> dict:
     return finished
 
 
+class Evaluation:
+    """One configuration's protocol in `out_dir`: the episodes still to run, and each one's record.
+
+    `Evaluation.open` checks the options, writes the manifest (refusing an OUT of another configuration)
+    and loads the episodes already written; `task(seed)` is the (function, arguments) of the episode's
+    task; `record(seed, result)` writes what a task returned as it finishes; `finish()` writes the
+    summary and the timeline. `evaluate` runs one; `sweep` interleaves many in one TaskPool.
+    """
+
+    def __init__(self, scenario: Scenario, out_dir: Path, seeds: list, duration_s: float, info: dict,
+                 records: dict):
+        self.scenario, self.out_dir, self.seeds, self.duration_s = scenario, out_dir, seeds, duration_s
+        self.info, self.records = info, records
+        self.kept = sorted(records)
+        self.ran: list = []
+        self.failed: dict = {}
+
+    @classmethod
+    def open(cls, scenario: Scenario, out_dir, episodes: int = 16, first_seed: int = 0,
+             duration_s: float = 15.0) -> "Evaluation":
+        if episodes < 1:
+            raise EvaluationError("--episodes must be at least 1")
+        if duration_s <= 0:
+            raise EvaluationError("--duration must be positive")
+        if first_seed < 0:
+            raise EvaluationError("--seed must be non-negative")
+        out_dir = Path(out_dir)
+        if out_dir.exists() and not out_dir.is_dir():
+            raise EvaluationError(f"--out {out_dir}: exists and is not a folder")
+        info = describe(scenario, duration_s)
+        manifest_path = out_dir / "evaluation.json"
+        if manifest_path.exists():
+            previous = json.loads(manifest_path.read_text())
+            if previous.get("fingerprint") != info["fingerprint"]:
+                raise EvaluationError(f"{out_dir} holds an evaluation of another configuration "
+                                      f"({previous.get('driver')}, {previous.get('policy_checkpoint')}, "
+                                      f"{previous.get('duration_s')} s); use another --out")
+        write_json_atomic(manifest_path, info)
+        seeds = list(range(first_seed, first_seed + episodes))
+        return cls(scenario, out_dir, seeds, float(duration_s), info, _load_finished(out_dir, seeds, info["fingerprint"]))
+
+    def todo(self) -> list:
+        return [s for s in self.seeds if s not in self.records and s not in self.failed]
+
+    def task(self, seed: int):
+        return episode_task, (self.scenario, seed, self.duration_s)
+
+    def record(self, seed: int, result) -> None:
+        if isinstance(result, TaskFailed):
+            self.failed[seed] = result.message
+            return
+        record = {"seed": seed, "fingerprint": self.info["fingerprint"], **result}
+        write_json_atomic(episode_path(self.out_dir, seed), record)
+        self.records[seed] = record
+        self.ran.append(seed)
+
+    def finish(self, cluster: Cluster, wall_s: float, plot: bool = True) -> dict:
+        done = [self.records[s]["episode"] for s in self.seeds if s in self.records]
+        summary = {
+            "episodes": done,
+            "protocol": {**self.info, "episodes": len(self.seeds), "first_seed": self.seeds[0],
+                         "seeds_missing": sorted(set(self.seeds) - set(self.records))},
+            **stats.protocol_statistics(done),
+            "run": {"workers": cluster.workers, "ray_address": cluster.address,
+                    "in_process": cluster.in_process, "ran": len(self.ran), "kept": len(self.kept),
+                    "wall_s": wall_s, "task_wall_s": [self.records[s]["task"]["wall_s"] for s in self.ran]},
+        }
+        write_json_atomic(self.out_dir / "summary.json", summary)
+        if plot and done:
+            from lapdrake.evaluation.timeline import plot_timeline
+            policy = self.info["policy_checkpoint"]
+            plot_timeline(done, self.out_dir / "timeline.png", duration_s=self.duration_s,
+                          title=f"{self.info['driver']} {Path(policy).name if policy else ''}".strip())
+        return summary
+
+
 def evaluate(scenario: Scenario, out_dir, episodes: int = 16, first_seed: int = 0, duration_s: float = 15.0,
-             cluster: Cluster = Cluster(), progress: bool = True, plot: bool = True,
-             log=print) -> EvaluationResult:
+             cluster: Cluster = Cluster(), progress: bool = True, plot: bool = True) -> EvaluationResult:
     """Runs (or resumes) the protocol for `scenario` (already configured: `configure`) into `out_dir`."""
     from tqdm import tqdm
 
-    if episodes < 1:
-        raise EvaluationError("--episodes must be at least 1")
-    if duration_s <= 0:
-        raise EvaluationError("--duration must be positive")
-    if first_seed < 0:
-        raise EvaluationError("--seed must be non-negative")
-    out_dir = Path(out_dir)
-    if out_dir.exists() and not out_dir.is_dir():
-        raise EvaluationError(f"--out {out_dir}: exists and is not a folder")
-    info = describe(scenario, duration_s)
-    manifest_path = out_dir / "evaluation.json"
-    if manifest_path.exists():
-        previous = json.loads(manifest_path.read_text())
-        if previous.get("fingerprint") != info["fingerprint"]:
-            raise EvaluationError(f"{out_dir} holds an evaluation of another configuration "
-                                  f"({previous.get('driver')}, {previous.get('policy_checkpoint')}, "
-                                  f"{previous.get('duration_s')} s); use another --out")
-    write_json_atomic(manifest_path, info)
-
-    seeds = list(range(first_seed, first_seed + episodes))
-    records = _load_finished(out_dir, seeds, info["fingerprint"])
-    kept = sorted(records)
-    todo = [s for s in seeds if s not in records]
-    failed, ran = {}, []
+    ev = Evaluation.open(scenario, out_dir, episodes, first_seed, duration_s)
+    todo = ev.todo()
     t0 = time.perf_counter()
-    with tqdm(total=len(seeds), initial=len(kept), unit="episode", disable=not progress, mininterval=0.5,
+    with tqdm(total=len(ev.seeds), initial=len(ev.kept), unit="episode", disable=not progress, mininterval=0.5,
               desc=f"evaluate ({'in process' if cluster.in_process else 'Ray'})") as bar:
-        if kept:
-            bar.write(f"{len(kept)} episode(s) already in {out_dir / 'episodes'}; kept")
-        for i, result in run_tasks(episode_task, [(scenario, s, float(duration_s)) for s in todo], cluster,
-                                   Resources(num_cpus=1)):
-            seed = todo[i]
+        if ev.kept:
+            bar.write(f"{len(ev.kept)} episode(s) already in {ev.out_dir / 'episodes'}; kept")
+        for i, result in run_tasks(episode_task, [ev.task(s)[1] for s in todo], cluster, Resources(num_cpus=1)):
+            ev.record(todo[i], result)
             if isinstance(result, TaskFailed):
-                failed[seed] = result.message
-                bar.write(f"seed {seed}: failed: {result.message}")
-            else:
-                record = {"seed": seed, "fingerprint": info["fingerprint"], **result}
-                write_json_atomic(episode_path(out_dir, seed), record)
-                records[seed] = record
-                ran.append(seed)
+                bar.write(f"seed {todo[i]}: failed: {result.message}")
             bar.update(1)
     wall = time.perf_counter() - t0
-
-    done = [records[s]["episode"] for s in seeds if s in records]
-    summary = {
-        "episodes": done,
-        "protocol": {**info, "episodes": len(seeds), "first_seed": first_seed,
-                     "seeds_missing": sorted(failed)},
-        **stats.protocol_statistics(done),
-        "run": {"workers": cluster.workers, "ray_address": cluster.address,
-                "in_process": cluster.in_process, "ran": len(ran), "kept": len(kept), "wall_s": wall,
-                "task_wall_s": [records[s]["task"]["wall_s"] for s in ran]},
-    }
-    write_json_atomic(out_dir / "summary.json", summary)
-    if plot and done:
-        from lapdrake.evaluation.timeline import plot_timeline
-        plot_timeline(done, out_dir / "timeline.png", duration_s=duration_s,
-                      title=f"{info['driver']} {Path(info['policy_checkpoint']).name if info['policy_checkpoint'] else ''}")
-    return EvaluationResult(summary=summary, out_dir=out_dir, ran=ran, kept=kept, failed=failed, wall_s=wall)
+    summary = ev.finish(cluster, wall, plot=plot)
+    return EvaluationResult(summary=summary, out_dir=ev.out_dir, ran=ev.ran, kept=ev.kept, failed=ev.failed,
+                            wall_s=wall)
 
 
 def format_summary(summary: dict) -> list[str]:
