@@ -23,6 +23,7 @@ SUBCOMMANDS = {
     "train-phase": ("train_phase", "train the causal TCN phase predictor"),
     "gates": ("gates", "event-level acceptance gates of a checkpoint on held-out episodes"),
     "evaluate": ("evaluate", "the paper's closed-loop protocol: seeded episodes on Ray, counts with Wilson intervals"),
+    "sweep": ("sweep", "a study of configurations (train or reuse, evaluate) on Ray, as the paper's Table 2"),
 }
 
 

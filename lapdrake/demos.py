@@ -420,7 +420,8 @@ def generate_demos(scenario: Scenario, out_dir, episodes: int, layout: str, firs
                 bar.update(min(base + t, bar.total) - bar.n)  # tqdm redraws at most every 0.1 s
             return advance
 
-        arguments = [(scenario, out_dir, layout, seed, duration, on_recorded is not None) for seed in todo]
+        # Absolute: a Ray worker may run in another working directory (or on another node sharing OUT).
+        arguments = [(scenario, out_dir.resolve(), layout, seed, duration, on_recorded is not None) for seed in todo]
         task = demo_task
         if in_process:  # the sim-time bar, advanced by the task as it simulates
             def task(*args):

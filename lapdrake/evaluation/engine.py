@@ -12,7 +12,9 @@ cannot depend on the path taken.
 - `Cluster(address="HOST:PORT")` (or "auto"): connect to a running cluster (`ray start --head` on one
   machine, `ray start --address=HOST:PORT` on the others). Every node needs the same lapdrake installed
   and the input files (scenario, checkpoints) at the same paths; results come back to the driver, which
-  alone writes the outputs. `workers`, if given, caps the tasks in flight.
+  alone writes the outputs. `workers`, if given, caps the tasks in flight. Ray 2.60 clusters
+  authenticate by token: give every node and the driver the cluster's (`RAY_AUTH_MODE=token` and
+  `RAY_AUTH_TOKEN`, or the token file ~/.ray/auth_token), as tests/test_ray_cluster.py does.
 - A Ray that this process already started (`ray.is_initialized()`, as a test fixture does) is used as is
   and left running.
 

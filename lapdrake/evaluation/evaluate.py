@@ -25,6 +25,7 @@ import hashlib
 import json
 import os
 import socket
+import sys
 import time
 from pathlib import Path
 
@@ -108,8 +109,12 @@ def episode_task(scenario: Scenario, seed: int, duration_s: float) -> dict:
 
     t0 = time.perf_counter()
     episode = run_episode(scenario, seed, duration_s)
-    return {"episode": episode,
-            "task": {"wall_s": time.perf_counter() - t0, "host": socket.gethostname(), "pid": os.getpid()}}
+    task = {"wall_s": time.perf_counter() - t0, "host": socket.gethostname(), "pid": os.getpid(), "node": None}
+    if "ray" in sys.modules:  # in a Ray worker: which node of the cluster ran it
+        import ray
+        if ray.is_initialized():
+            task["node"] = ray.get_runtime_context().get_node_id()
+    return {"episode": episode, "task": task}
 
 
 @dataclasses.dataclass

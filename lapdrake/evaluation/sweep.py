@@ -1,0 +1,598 @@
+"""`lapdrake sweep`: a study of configurations, each trained (or reused) and scored by the protocol.
+
+A study file (YAML, loaded into the dataclasses below with Drake's `yaml_load_typed`, so an unknown key
+is refused naming it) names a *reference* configuration and the *factors* varied from it, as the
+paper's Table 2 does. Every cell is the reference with the fields the cell sets:
+
+    study:
+      name: replanning
+      scenario: ""                 # scenario YAML for the evaluations (default diagrams/sim.yaml)
+      logger_generation: exvivo    # the simulated logger (default: the scenario's)
+      protocol: {episodes: 16, duration_s: 15.0, first_seed: 0}
+      resources: {train_cpus: 1.0, train_gpus: 0.0, eval_cpus: 1.0}
+      reference:
+        label: "n_exec = 3"
+        corpus: corpus/pairs       # training pairs (lapdrake replay --export), or
+        demos: ""                  # a demonstration corpus in a released layout, exported here
+        policy_config: diagrams/policy_default.yaml
+        n_exec: 3
+        phase: oracle
+        latency_matching: true
+      factors:
+      - name: Replanning
+        cells:
+        - {label: "n_exec = 1", n_exec: 1}
+
+What a cell may set: how the checkpoint is made — `checkpoint` (reuse a file: nothing is trained),
+`corpus` or `demos`, `policy_config`, `encoder` (encoder kind), `trainable_blocks`, `train_steps`,
+`latency_matching` (with `demos`, the pairs are exported with the generation's latency table, or with
+every channel's latency zeroed; at run time the compensator uses the same table) — and how it is run:
+`phase` (oracle, manual, tcn with `phase_checkpoint`), `n_exec`.
+
+How it runs (one TaskPool, so a training cell and the episodes of another cell run side by side):
+
+- cells that train the same checkpoint (same pairs, config and steps: e.g. `n_exec` or `phase` cells)
+  share one training task, `DIR/checkpoints/<key>/ckpt.pt`, asking for `train_cpus` / `train_gpus`
+  (a GPU where the cluster has one). Training resumes from its checkpoint when it was stopped.
+- as a checkpoint is ready, each of its cells' episodes is a task (`evaluate.Evaluation` in
+  `DIR/cells/<cell>/`, one JSON per episode, resumable as `lapdrake evaluate` is).
+- a finished cell writes `DIR/cells/<cell>/cell.json` (its row); a cell with that file is never
+  recomputed, nor is a trained checkpoint (`train.json` beside it).
+
+Output: `DIR/table.md`, `DIR/table.csv`, `DIR/table.tex` in Table 2's layout — trocar violations and
+full approach with Wilson 95 % intervals, lift, validation MAE, and Fisher's exact p of the violations
+and of the full approach of each row against the reference (scipy). Progress counts violation-free
+episodes, as in the paper. Grasp depth is not scored by the StageMonitor yet and is left out.
+"""
+
+# No `from __future__ import annotations`: yaml_load_typed reads the dataclasses' field types.
+import csv
+import dataclasses
+import hashlib
+import io
+import json
+import re
+import time
+import typing
+from pathlib import Path
+
+from lapdrake.evaluation import stats
+from lapdrake.evaluation.engine import Cluster, Resources, TaskFailed, TaskPool
+from lapdrake.evaluation.evaluate import Evaluation, EvaluationError, configure, write_json_atomic
+from lapdrake.scenario import Scenario
+
+
+class SweepError(ValueError):
+    """A study file that cannot run (unknown key, missing corpus, duplicate labels, ...)."""
+
+
+@dataclasses.dataclass
+class CellConfig:
+    """One configuration; in a factor's cell, unset fields (None) are the reference's."""
+
+    label: str = ""
+    checkpoint: typing.Optional[str] = None
+    corpus: typing.Optional[str] = None
+    demos: typing.Optional[str] = None
+    policy_config: typing.Optional[str] = None
+    encoder: typing.Optional[str] = None
+    trainable_blocks: typing.Optional[int] = None
+    train_steps: typing.Optional[int] = None
+    latency_matching: typing.Optional[bool] = None
+    phase: typing.Optional[str] = None
+    phase_checkpoint: typing.Optional[str] = None
+    n_exec: typing.Optional[int] = None
+
+
+@dataclasses.dataclass
+class FactorConfig:
+    name: str = ""
+    cells: typing.List[CellConfig] = dataclasses.field(default_factory=list)
+
+
+@dataclasses.dataclass
+class ProtocolConfig:
+    episodes: int = 16
+    duration_s: float = 15.0
+    first_seed: int = 0
+
+
+@dataclasses.dataclass
+class ResourcesConfig:
+    """What one task asks Ray for: a training cell, an evaluation episode."""
+
+    train_cpus: float = 1.0
+    train_gpus: float = 0.0
+    eval_cpus: float = 1.0
+
+
+@dataclasses.dataclass
+class StudyConfig:
+    name: str = "study"
+    scenario: str = ""
+    logger_generation: str = ""      # "exvivo" | "invivo": the simulated logger (default: the scenario's)
+    protocol: ProtocolConfig = dataclasses.field(default_factory=ProtocolConfig)
+    resources: ResourcesConfig = dataclasses.field(default_factory=ResourcesConfig)
+    reference: CellConfig = dataclasses.field(default_factory=CellConfig)
+    factors: typing.List[FactorConfig] = dataclasses.field(default_factory=list)
+
+
+def load_study(path) -> StudyConfig:
+    """The study of a YAML file (top-level key `study`); relative paths in it are taken from its folder."""
+    from pydrake.common.yaml import yaml_load_typed
+
+    path = Path(path)
+    if not path.is_file():
+        raise SweepError(f"study file not found: {path}")
+    try:
+        study = yaml_load_typed(schema=StudyConfig, filename=str(path), child_name="study")
+    except (RuntimeError, ValueError, TypeError, AssertionError) as e:
+        raise SweepError(f"{path}: {e}".splitlines()[0]) from None
+    base = path.resolve().parent
+
+    def rel(value):
+        return str((base / value).resolve()) if value else value
+
+    for cell in [study.reference, *(c for f in study.factors for c in f.cells)]:
+        for name in ("checkpoint", "corpus", "demos", "policy_config", "phase_checkpoint"):
+            setattr(cell, name, rel(getattr(cell, name)))
+    study.scenario = rel(study.scenario)
+    return study
+
+
+@dataclasses.dataclass(frozen=True)
+class Cell:
+    """A resolved configuration: the reference with a factor cell's fields."""
+
+    factor: str          # "" for the reference
+    label: str
+    slug: str
+    config: CellConfig
+
+    @property
+    def is_reference(self) -> bool:
+        return self.factor == ""
+
+
+def _slug(label: str) -> str:
+    s = re.sub(r"[^A-Za-z0-9]+", "_", label).strip("_").lower()
+    return s or "cell"
+
+
+def resolve_cells(study: StudyConfig) -> list[Cell]:
+    """The reference first, then every factor's cells, each the reference with what it sets."""
+    ref = study.reference
+    if not ref.label:
+        raise SweepError("study.reference.label: the reference needs a label")
+    cells = [Cell("", ref.label, _slug(ref.label), ref)]
+    for factor in study.factors:
+        if not factor.name:
+            raise SweepError("study.factors: every factor needs a name")
+        for c in factor.cells:
+            if not c.label:
+                raise SweepError(f"factor {factor.name!r}: every cell needs a label")
+            merged = dataclasses.replace(ref, **{f.name: getattr(c, f.name) for f in dataclasses.fields(c)
+                                                 if getattr(c, f.name) is not None})
+            cells.append(Cell(factor.name, c.label, _slug(f"{factor.name} {c.label}"), merged))
+    slugs = [c.slug for c in cells]
+    dup = sorted({s for s in slugs if slugs.count(s) > 1})
+    if dup:
+        raise SweepError(f"cell labels must differ (after slugging): {', '.join(dup)}")
+    for cell in cells:
+        c = cell.config
+        if not c.checkpoint and not (c.corpus or c.demos):
+            raise SweepError(f"cell {cell.label!r}: give a checkpoint, or a corpus (pairs) or demos to train on")
+        for name in ("checkpoint", "corpus", "demos", "policy_config", "phase_checkpoint"):
+            value = getattr(c, name)
+            if value and not Path(value).exists():
+                raise SweepError(f"cell {cell.label!r}: {name} {value}: not found")
+        if c.phase and c.phase not in ("oracle", "manual", "tcn"):
+            raise SweepError(f"cell {cell.label!r}: phase {c.phase!r}: expected oracle, manual or tcn")
+        if c.n_exec is not None and c.n_exec < 1:
+            raise SweepError(f"cell {cell.label!r}: n_exec must be at least 1")
+    return cells
+
+
+# ---------------------------------------------------------------------------------------------- training
+
+def _policy_config(c: CellConfig):
+    from lapdrake.learning.config import PolicyConfig, load_config
+
+    config = load_config(c.policy_config) if c.policy_config else PolicyConfig()
+    encoder = config.encoder
+    if c.encoder:
+        encoder = dataclasses.replace(encoder, kind=c.encoder)
+    if c.trainable_blocks is not None:
+        encoder = dataclasses.replace(encoder, trainable_blocks=int(c.trainable_blocks))
+    config = dataclasses.replace(config, encoder=encoder)
+    if c.train_steps is not None:
+        config = dataclasses.replace(config, train=dataclasses.replace(config.train, steps=int(c.train_steps)))
+    return config
+
+
+def _unmatched(table):
+    """The table with every channel's latency zeroed (no latency matching); the depth calibration kept."""
+    from lapdrake.latency import ChannelLatency
+
+    return dataclasses.replace(table, attitude=ChannelLatency(), depth=ChannelLatency(), jaw=ChannelLatency(),
+                               endoscope_ms=0.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainSpec:
+    """What a training task needs: the pairs (or demos to export first), the config, where to write."""
+
+    key: str
+    out_dir: str
+    config_yaml: str
+    corpus: str = ""
+    demos: str = ""
+    latency_matching: bool = True
+
+
+def train_spec(cell: Cell, checkpoints_dir: Path) -> TrainSpec:
+    from lapdrake.learning.config import config_to_yaml
+
+    c = cell.config
+    config_yaml = config_to_yaml(_policy_config(c))
+    matching = True if c.latency_matching is None else bool(c.latency_matching)
+    source = f"demos={c.demos};matching={matching}" if c.demos else f"corpus={c.corpus}"
+    key = hashlib.sha256((source + "\n" + config_yaml).encode()).hexdigest()[:12]
+    return TrainSpec(key=key, out_dir=str(checkpoints_dir / key), config_yaml=config_yaml,
+                     corpus=c.corpus or "", demos=c.demos or "", latency_matching=matching)
+
+
+def export_pairs(demos: str, out_dir: Path, latency_matching: bool) -> tuple[int, list]:
+    """Training pairs of every episode of a demonstration corpus that passes the quality filters, with the
+    generation's latency table or (latency_matching false) with no channel shifted. Returns (written,
+    skipped as (name, reason))."""
+    from lapdrake.corpus.discover import episode_sources
+    from lapdrake.corpus.export import export_episode, export_path, params_for_episode
+    from lapdrake.corpus.quality import check_episode
+    from lapdrake.latency import default_latency_table
+
+    written, skipped = 0, []
+    for source in episode_sources(demos):
+        try:
+            episode = source.load()
+            report = check_episode(episode)
+            if not report.ok:
+                skipped.append((source.name, str(report)))
+                continue
+            table = default_latency_table(episode.generation)
+            export_episode(episode, table if latency_matching else _unmatched(table),
+                           export_path(out_dir, source.name), params_for_episode(episode))
+            written += 1
+        except Exception as e:  # noqa: BLE001 - one bad episode does not end the export (as replay)
+            skipped.append((source.name, f"{type(e).__name__}: {e}"))
+    return written, skipped
+
+
+def train_task(spec: TrainSpec, num_threads: int = 1) -> dict:
+    """Exports the pairs if needed and trains (resuming a stopped training); returns its facts."""
+    from lapdrake.learning.config import PolicyConfig, config_from_yaml
+    from lapdrake.learning.train import train_policy
+
+    t0 = time.perf_counter()
+    out_dir = Path(spec.out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    pairs = spec.corpus
+    if spec.demos:
+        pairs = str(out_dir / "pairs")
+        written, skipped = export_pairs(spec.demos, Path(pairs), spec.latency_matching)
+        if written == 0:
+            raise SweepError(f"{spec.demos}: no episode exported ({len(skipped)} skipped)")
+    config = config_from_yaml(spec.config_yaml, PolicyConfig)
+    if config.train.num_threads == 0:
+        config = dataclasses.replace(config, train=dataclasses.replace(config.train, num_threads=num_threads))
+    result = train_policy(pairs, config, out_dir / "ckpt.pt", resume=True, progress=False, log=lambda _: None)
+    return {"checkpoint": str(out_dir / "ckpt.pt"), "val_mae": float(result.val_mae), "step": int(result.step),
+            "wall_s": time.perf_counter() - t0}
+
+
+def _checkpoint_val_mae(path: str) -> float:
+    """The last validation MAE a checkpoint recorded (NaN when it has none)."""
+    from lapdrake.learning.policy import load_checkpoint
+
+    try:
+        history = load_checkpoint(path).get("history", {})
+    except Exception:  # noqa: BLE001 - a checkpoint of another trainer: no MAE to report
+        return float("nan")
+    values = history.get("val_mae") or []
+    return float(values[-1]) if values else float("nan")
+
+
+# -------------------------------------------------------------------------------------------- evaluation
+
+def _latency_table_file(out_dir: Path, scenario: Scenario) -> str:
+    """A latency table file for the run-time compensator with no channel shifted (latency matching off)."""
+    from lapdrake.latency import default_latency_table, load_latency_table, save_latency_table
+
+    c = scenario.control
+    table = load_latency_table(c.latency_table) if c.latency_table else \
+        default_latency_table(scenario.rig.logger_generation)
+    path = out_dir / f"latency_unmatched_{scenario.rig.logger_generation}.yaml"
+    if not path.exists():
+        save_latency_table(_unmatched(table), path)
+    return str(path)
+
+
+def cell_scenario(base: Scenario, cell: Cell, checkpoint: str, out_dir: Path) -> Scenario:
+    c = cell.config
+    s = configure(base, checkpoint, c.phase, c.phase_checkpoint)
+    if c.n_exec is not None:
+        s.control.executor = dataclasses.replace(s.control.executor, n_exec=int(c.n_exec))
+    if c.latency_matching is False:
+        s.control.latency_table = _latency_table_file(out_dir, s)
+    return s
+
+
+def cell_row(cell: Cell, summary: dict, val_mae: float, checkpoint: str, wall_s: float) -> dict:
+    n, counts = summary["n"], summary["counts"]
+    return {"factor": cell.factor, "label": cell.label, "slug": cell.slug, "reference": cell.is_reference,
+            "n": n, "counts": counts, "wilson95": summary["wilson95"], "val_mae": val_mae,
+            "checkpoint": checkpoint, "fingerprint": summary["protocol"]["fingerprint"],
+            "episodes_missing": summary["protocol"]["seeds_missing"], "wall_s": wall_s}
+
+
+@dataclasses.dataclass
+class SweepResult:
+    rows: list           # one per cell, the reference first
+    kept: list           # cells already finished, not recomputed
+    ran: list            # cells finished by this call
+    failed: dict         # cell label -> one-line error
+    tables: dict         # "md" | "csv" | "tex" -> path
+    wall_s: float
+
+
+def sweep(study: StudyConfig, out_dir, cluster: Cluster = Cluster(), progress: bool = True,
+          log=print) -> SweepResult:
+    """Runs (or resumes) every cell of `study` into `out_dir` and writes the tables."""
+    from tqdm import tqdm
+
+    from lapdrake.scenario import load_scenario
+
+    out_dir = Path(out_dir).resolve()  # tasks may run in another working directory, or on another node
+    out_dir.mkdir(parents=True, exist_ok=True)
+    cells = resolve_cells(study)
+    p = study.protocol
+    if p.episodes < 1 or p.duration_s <= 0 or p.first_seed < 0:
+        raise SweepError("study.protocol: episodes ≥ 1, duration_s > 0 and first_seed ≥ 0 are needed")
+    base = load_scenario(study.scenario or None)
+    if study.logger_generation:
+        if study.logger_generation not in ("exvivo", "invivo"):
+            raise SweepError(f"study.logger_generation {study.logger_generation!r}: expected exvivo or invivo")
+        base.rig = dataclasses.replace(base.rig, logger_generation=study.logger_generation)
+    r = study.resources
+    train_res = Resources(num_cpus=r.train_cpus, num_gpus=r.train_gpus)
+    eval_res = Resources(num_cpus=r.eval_cpus)
+    checkpoints_dir = out_dir / "checkpoints"
+
+    rows, kept, ran, failed = {}, [], [], {}
+    waiting: dict = {}               # training key -> cells waiting for its checkpoint
+    specs: dict = {}
+    ready: list = []                 # (cell, checkpoint, val_mae)
+    for cell in cells:
+        marker = out_dir / "cells" / cell.slug / "cell.json"
+        if marker.exists():
+            rows[cell.slug] = json.loads(marker.read_text())
+            kept.append(cell.label)
+            continue
+        if cell.config.checkpoint:
+            ready.append((cell, cell.config.checkpoint, _checkpoint_val_mae(cell.config.checkpoint)))
+            continue
+        spec = train_spec(cell, checkpoints_dir)
+        done = Path(spec.out_dir) / "train.json"
+        if done.exists():
+            facts = json.loads(done.read_text())
+            ready.append((cell, facts["checkpoint"], facts["val_mae"]))
+        else:
+            specs[spec.key] = spec
+            waiting.setdefault(spec.key, []).append(cell)
+    for label in kept:
+        log(f"cell {label!r}: finished earlier; kept")
+
+    t0 = time.perf_counter()
+    evaluations: dict = {}           # slug -> (cell, Evaluation, checkpoint, val_mae, started)
+    in_flight: dict = {}             # slug -> episode tasks in flight
+    total = len(specs) + sum(p.episodes for c in cells if c.slug not in rows)
+    with TaskPool(cluster) as pool, tqdm(total=total, unit="task", disable=not progress, mininterval=0.5,
+                                         desc=f"sweep {study.name}") as bar:
+        def finish_cell(slug):
+            cell, ev, checkpoint, val_mae, started = evaluations.pop(slug)
+            summary = ev.finish(cluster, time.perf_counter() - started)
+            if ev.failed:
+                failed[cell.label] = "; ".join(f"seed {s}: {m}" for s, m in sorted(ev.failed.items()))
+                return
+            row = cell_row(cell, summary, val_mae, checkpoint, time.perf_counter() - started)
+            write_json_atomic(out_dir / "cells" / cell.slug / "cell.json", row)
+            rows[slug] = row
+            ran.append(cell.label)
+            bar.write(f"cell {cell.label!r}: {stats_line(row)}")
+
+        def start_cell(cell, checkpoint, val_mae):
+            try:
+                scenario = cell_scenario(base, cell, checkpoint, out_dir)
+                ev = Evaluation.open(scenario, out_dir / "cells" / cell.slug, p.episodes, p.first_seed, p.duration_s)
+            except (EvaluationError, ValueError) as e:
+                failed[cell.label] = str(e)
+                bar.update(p.episodes)
+                return
+            evaluations[cell.slug] = (cell, ev, checkpoint, val_mae, time.perf_counter())
+            bar.update(len(ev.kept))
+            todo = ev.todo()
+            in_flight[cell.slug] = len(todo)
+            for seed in todo:
+                fn, args = ev.task(seed)
+                pool.submit(("episode", cell.slug, seed), fn, args, eval_res)
+            if not todo:
+                finish_cell(cell.slug)
+
+        for key, spec in specs.items():
+            pool.submit(("train", key, None), train_task, (spec, max(1, int(r.train_cpus))), train_res)
+        for cell, checkpoint, val_mae in ready:
+            start_cell(cell, checkpoint, val_mae)
+        while pool.pending():
+            (kind, key, seed), result = pool.next()
+            bar.update(1)
+            if kind == "train":
+                if isinstance(result, TaskFailed):
+                    for cell in waiting.pop(key):
+                        failed[cell.label] = f"training failed: {result.message}"
+                        bar.update(p.episodes)
+                    continue
+                write_json_atomic(Path(specs[key].out_dir) / "train.json", result)
+                for cell in waiting.pop(key):
+                    start_cell(cell, result["checkpoint"], result["val_mae"])
+            else:
+                cell, ev = evaluations[key][:2]
+                ev.record(seed, result)
+                if isinstance(result, TaskFailed):
+                    bar.write(f"cell {cell.label!r} seed {seed}: failed: {result.message}")
+                in_flight[key] -= 1
+                if in_flight[key] == 0:
+                    finish_cell(key)
+    wall = time.perf_counter() - t0
+    ordered = [rows[c.slug] for c in cells if c.slug in rows]
+    tables = write_tables(ordered, out_dir, study)
+    return SweepResult(rows=ordered, kept=kept, ran=ran, failed=failed, tables=tables, wall_s=wall)
+
+
+# ------------------------------------------------------------------------------------------------ tables
+
+def _pct(k, n):
+    return f"{100 * k / n:.0f}%" if n else "—"
+
+
+def _ci(row, name):
+    lo, hi = row["wilson95"][name]
+    return f"[{100 * lo:.0f}–{100 * hi:.0f}]"
+
+
+def _p(row, ref, name):
+    if row is ref or ref is None:
+        return None
+    return stats.fisher_p(row["counts"][name], row["n"], ref["counts"][name], ref["n"])
+
+
+def stats_line(row) -> str:
+    n, c = row["n"], row["counts"]
+    return (f"violations {c['trocar_violation']}/{n}, lift {c['lift']}/{n}, full approach "
+            f"{c['full_approach']}/{n}, val MAE {row['val_mae']:.3f}")
+
+
+def table_rows(rows: list) -> list[dict]:
+    """Table 2's rows: per factor an italic header, the reference, then the factor's cells; each with the
+    Fisher p of its violations and full approach against the reference."""
+    ref = next((r for r in rows if r["reference"]), None)
+    out = []
+    factors = list(dict.fromkeys(r["factor"] for r in rows if not r["reference"]))
+    groups = [(f, [r for r in rows if r["factor"] == f]) for f in factors] if factors else [("", [])]
+    for factor, members in groups:
+        out.append({"header": factor})
+        for row in ([ref] if ref else []) + members:
+            out.append({"row": row, "p_violation": _p(row, ref, "trocar_violation"),
+                        "p_full_approach": _p(row, ref, "full_approach"), "p_lift": _p(row, ref, "lift")})
+    return out
+
+
+def _fmt_p(p):
+    return "" if p is None else (f"{p:.2g}" if p >= 0.001 else f"{p:.1e}")
+
+
+def markdown_table(rows: list, study_name: str = "") -> str:
+    head = ("| Configs | Trocar violation ↓ [95% CI] | Lift ↑ | Full approach ↑ [95% CI] | MAE ↓ "
+            "| p (violation) | p (full approach) |\n|---|---|---|---|---|---|---|\n")
+    lines = []
+    for entry in table_rows(rows):
+        if "header" in entry:
+            if entry["header"]:
+                lines.append(f"| *{entry['header']}* | | | | | | |")
+            continue
+        r, n, c = entry["row"], entry["row"]["n"], entry["row"]["counts"]
+        label = f"**{r['label']}** (reference)" if r["reference"] else r["label"]
+        lines.append(f"| {label} | {_pct(c['trocar_violation'], n)} {_ci(r, 'trocar_violation')} "
+                     f"| {_pct(c['lift'], n)} | {_pct(c['full_approach'], n)} {_ci(r, 'full_approach')} "
+                     f"| {r['val_mae']:.3f} | {_fmt_p(entry['p_violation'])} | {_fmt_p(entry['p_full_approach'])} |")
+    title = f"{study_name}: " if study_name else ""
+    n_eps = rows[0]["n"] if rows else 0
+    note = (f"\n{title}{n_eps} episodes per configuration. Lift and full approach count violation-free "
+            "episodes; Wilson 95 % intervals; Fisher's exact p (two-sided) against the reference.\n")
+    return head + "\n".join(lines) + "\n" + note
+
+
+CSV_FIELDS = ("factor", "label", "reference", "n", "trocar_violation", "violation_rate", "violation_ci_low",
+              "violation_ci_high", "lift", "lift_rate", "at_site", "jaw_on_tissue", "cut", "full_approach",
+              "full_approach_rate", "full_approach_ci_low", "full_approach_ci_high", "val_mae", "p_violation",
+              "p_full_approach", "p_lift", "checkpoint", "wall_s")
+
+
+def csv_table(rows: list) -> str:
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=CSV_FIELDS, lineterminator="\n")
+    w.writeheader()
+    for entry in table_rows(rows):
+        if "header" in entry:
+            continue
+        r, n, c = entry["row"], entry["row"]["n"], entry["row"]["counts"]
+        w.writerow({
+            "factor": r["factor"], "label": r["label"], "reference": r["reference"], "n": n,
+            "trocar_violation": c["trocar_violation"], "violation_rate": c["trocar_violation"] / n,
+            "violation_ci_low": r["wilson95"]["trocar_violation"][0],
+            "violation_ci_high": r["wilson95"]["trocar_violation"][1],
+            "lift": c["lift"], "lift_rate": c["lift"] / n, "at_site": c["at_site"],
+            "jaw_on_tissue": c["jaw_on_tissue"], "cut": c["cut"], "full_approach": c["full_approach"],
+            "full_approach_rate": c["full_approach"] / n,
+            "full_approach_ci_low": r["wilson95"]["full_approach"][0],
+            "full_approach_ci_high": r["wilson95"]["full_approach"][1], "val_mae": r["val_mae"],
+            "p_violation": "" if entry["p_violation"] is None else entry["p_violation"],
+            "p_full_approach": "" if entry["p_full_approach"] is None else entry["p_full_approach"],
+            "p_lift": "" if entry["p_lift"] is None else entry["p_lift"],
+            "checkpoint": r["checkpoint"], "wall_s": f"{r['wall_s']:.1f}"})
+    return buf.getvalue()
+
+
+def _tex(text: str) -> str:
+    return re.sub(r"([%&_#$])", r"\\\1", text)
+
+
+def latex_table(rows: list, study_name: str = "") -> str:
+    """A booktabs tabular in Table 2's layout (the reference row bold); `\\usepackage{booktabs}`."""
+    lines = [r"\begin{tabular}{@{}l l c l r r r@{}}", r"\toprule",
+             r" & & \multicolumn{2}{c}{Progress, violation-free episodes} & & \multicolumn{2}{c}{Fisher $p$ vs.\ reference} \\",
+             r"\cmidrule(lr){3-4}\cmidrule(lr){6-7}",
+             r"Configs & Trocar violation $\downarrow$ [95\% CI] & Lift $\uparrow$ & Full approach $\uparrow$ [95\% CI]"
+             r" & MAE $\downarrow$ & violation & full approach \\", r"\midrule"]
+    first = True
+    for entry in table_rows(rows):
+        if "header" in entry:
+            if entry["header"]:
+                if not first:
+                    lines.append(r"\midrule")
+                lines.append(r"\multicolumn{7}{@{}l}{\textit{" + _tex(entry["header"]) + r"}} \\")
+            first = False
+            continue
+        r, n, c = entry["row"], entry["row"]["n"], entry["row"]["counts"]
+        label = r"\textbf{" + _tex(r["label"]) + "}" if r["reference"] else _tex(r["label"])
+        ci_v = _ci(r, "trocar_violation").replace("–", "--")
+        ci_f = _ci(r, "full_approach").replace("–", "--")
+        lines.append(f"{label} & {_tex(_pct(c['trocar_violation'], n))} {ci_v} & {_tex(_pct(c['lift'], n))} & "
+                     f"{_tex(_pct(c['full_approach'], n))} {ci_f} & {r['val_mae']:.3f} & "
+                     f"{_fmt_p(entry['p_violation'])} & {_fmt_p(entry['p_full_approach'])} \\\\")
+    lines += [r"\bottomrule", r"\end{tabular}"]
+    caption = f"% {study_name}: {rows[0]['n'] if rows else 0} episodes per configuration; generated by lapdrake sweep\n"
+    return caption + "\n".join(lines) + "\n"
+
+
+def write_tables(rows: list, out_dir: Path, study: StudyConfig) -> dict:
+    out = {}
+    if not rows:
+        return out
+    for ext, text in (("md", markdown_table(rows, study.name)), ("csv", csv_table(rows)),
+                      ("tex", latex_table(rows, study.name))):
+        path = out_dir / f"table.{ext}"
+        tmp = path.with_name(f".{path.name}.tmp")
+        tmp.write_text(text)
+        tmp.replace(path)
+        out[ext] = path
+    return out

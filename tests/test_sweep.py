@@ -1,0 +1,130 @@
+"""`lapdrake sweep`: study files, cells from a reference and factors, Table 2's layout, kill and resume."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from lapdrake.evaluation import stats
+from lapdrake.evaluation.sweep import (SweepError, csv_table, latex_table, load_study, markdown_table,
+                                       resolve_cells, sweep, table_rows)
+
+STUDY = """
+study:
+  name: tiny
+  protocol: {{episodes: 2, duration_s: {duration}, first_seed: 0}}
+  reference:
+    label: "n_exec = 3"
+    corpus: data
+    policy_config: policy.yaml
+    train_steps: 3
+    n_exec: 3
+    phase: oracle
+  factors:
+  - name: Replanning
+    cells:
+    - {{label: "n_exec = 1", n_exec: 1}}
+"""
+
+
+@pytest.fixture(scope="module")
+def study_dir(tmp_path_factory):
+    from lapdrake.learning.config import config_to_yaml
+    from lapdrake.learning.synthetic import tiny_config, write_corpus
+    root = tmp_path_factory.mktemp("study")
+    write_corpus(root / "data", num_episodes=3, num_frames=40)
+    (root / "policy.yaml").write_text(config_to_yaml(tiny_config()))
+    (root / "study.yaml").write_text(STUDY.format(duration=0.5))
+    return root
+
+
+def _row(label, k_violation, k_full, factor="F", reference=False, n=16):
+    counts = {s: 0 for s in stats.SCORED_STAGES}
+    counts.update(trocar_violation=k_violation, full_approach=k_full, lift=k_full)
+    return {"factor": "" if reference else factor, "label": label, "slug": label, "reference": reference,
+            "n": n, "counts": counts,
+            "wilson95": {k: list(stats.wilson_interval(v, n)) for k, v in counts.items()},
+            "val_mae": 0.148, "checkpoint": "c.pt", "fingerprint": "f", "episodes_missing": [], "wall_s": 1.0}
+
+
+def test_study_cells_are_the_reference_with_what_they_set(study_dir):
+    study = load_study(study_dir / "study.yaml")
+    cells = resolve_cells(study)
+    assert [c.label for c in cells] == ["n_exec = 3", "n_exec = 1"]
+    assert cells[0].is_reference and not cells[1].is_reference
+    assert cells[1].config.n_exec == 1 and cells[1].config.train_steps == 3
+    assert cells[1].config.corpus == str(study_dir / "data")   # relative to the study file
+
+
+def test_study_file_refuses_an_unknown_key_naming_it(tmp_path):
+    (tmp_path / "s.yaml").write_text("study:\n  reference: {label: a, n_exce: 1}\n")
+    with pytest.raises(SweepError, match="n_exce"):
+        load_study(tmp_path / "s.yaml")
+
+
+def test_a_cell_with_nothing_to_train_on_is_refused(tmp_path):
+    (tmp_path / "s.yaml").write_text("study:\n  reference: {label: a}\n")
+    with pytest.raises(SweepError, match="give a checkpoint"):
+        resolve_cells(load_study(tmp_path / "s.yaml"))
+
+
+def test_tables_have_table2_layout_and_fisher_p_against_the_reference():
+    # The paper's replanning rows: n_exec 3 (reference) 3/16 violations, 13/16 full approach;
+    # n_exec 1: 11/16 and 5/16, p = 0.01 for both.
+    rows = [_row("n_exec = 3", 3, 13, reference=True), _row("n_exec = 1", 11, 5, factor="Replanning")]
+    entries = table_rows(rows)
+    assert entries[0] == {"header": "Replanning"}
+    assert entries[1]["row"]["reference"] and entries[1]["p_violation"] is None
+    assert entries[2]["p_violation"] == pytest.approx(0.0113, abs=5e-4)
+    assert entries[2]["p_full_approach"] == pytest.approx(0.0113, abs=5e-4)
+    md = markdown_table(rows, "replanning")
+    assert "| **n_exec = 3** (reference) | 19% [7–43] | 81% | 81% [57–93] | 0.148 |  |  |" in md
+    assert "| n_exec = 1 | 69% [44–86] | 31% | 31% [14–56] | 0.148 | 0.011 | 0.011 |" in md
+    tex = latex_table(rows)
+    assert r"\textbf{n\_exec = 3} & 19\% [7--43] & 81\% & 81\% [57--93]" in tex
+    assert r"\multicolumn{7}{@{}l}{\textit{Replanning}}" in tex
+    lines = csv_table(rows).splitlines()
+    assert len(lines) == 3 and lines[0].startswith("factor,label,reference,n,trocar_violation")
+
+
+def _cell_files(out, slug):
+    return {p: p.stat().st_mtime_ns for p in (out / "cells" / slug).rglob("*") if p.is_file()}
+
+
+def test_a_killed_sweep_resumes_without_recomputing_a_finished_cell(study_dir, tmp_path):
+    out = tmp_path / "out"
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    proc = subprocess.Popen([sys.executable, "-m", "lapdrake.cli", "sweep", str(study_dir / "study.yaml"),
+                             "--out", str(out), "--workers", "1", "--no-progress"],
+                            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    first = out / "cells" / "n_exec_3" / "cell.json"
+    second = out / "cells" / "replanning_n_exec_1" / "cell.json"
+    deadline = time.monotonic() + 240
+    try:
+        while not first.exists() and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert first.exists(), proc.stderr.read().decode() if proc.poll() is not None else "timed out"
+        proc.send_signal(signal.SIGKILL)   # mid-way: the second cell is still running
+    finally:
+        proc.kill()
+        proc.wait()
+    assert not second.exists(), "the sweep finished before it could be killed; nothing was resumed"
+    finished = _cell_files(out, "n_exec_3")
+    train = next((out / "checkpoints").glob("*/train.json"))
+    trained = train.stat().st_mtime_ns
+
+    result = sweep(load_study(study_dir / "study.yaml"), out, progress=False, log=lambda _: None)
+    assert result.kept == ["n_exec = 3"] and result.ran == ["n_exec = 1"] and result.failed == {}
+    assert _cell_files(out, "n_exec_3") == finished          # not one file of the finished cell rewritten
+    assert train.stat().st_mtime_ns == trained               # the shared checkpoint not trained again
+    assert second.exists()
+    assert [r["label"] for r in result.rows] == ["n_exec = 3", "n_exec = 1"]
+    assert all(r["n"] == 2 for r in result.rows)
+    md = (out / "table.md").read_text()
+    assert "n_exec = 1" in md and "(reference)" in md
+    assert (out / "table.csv").exists() and (out / "table.tex").exists()
+    assert json.loads(second.read_text())["checkpoint"] == json.loads(first.read_text())["checkpoint"]
