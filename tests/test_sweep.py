@@ -128,3 +128,39 @@ def test_a_killed_sweep_resumes_without_recomputing_a_finished_cell(study_dir, t
     assert "n_exec = 1" in md and "(reference)" in md
     assert (out / "table.csv").exists() and (out / "table.tex").exists()
     assert json.loads(second.read_text())["checkpoint"] == json.loads(first.read_text())["checkpoint"]
+
+
+def test_cells_that_differ_only_at_run_time_share_a_training(study_dir, tmp_path):
+    from lapdrake.evaluation.sweep import CellConfig, train_spec
+    study = load_study(study_dir / "study.yaml")
+    ref, n1 = resolve_cells(study)
+    assert train_spec(ref, tmp_path).key == train_spec(n1, tmp_path).key      # n_exec: same checkpoint
+    demos = dataclasses_replace(ref, demos=str(study_dir), corpus=None)
+    on = train_spec(demos, tmp_path)
+    off = train_spec(dataclasses_replace(ref, demos=str(study_dir), corpus=None, latency_matching=False), tmp_path)
+    assert on.key != off.key and on.latency_matching and not off.latency_matching
+    more = dataclasses_replace(ref, train_steps=5)
+    assert train_spec(more, tmp_path).key != train_spec(ref, tmp_path).key
+    assert isinstance(ref.config, CellConfig)
+
+
+def dataclasses_replace(cell, **fields):
+    import dataclasses
+    return dataclasses.replace(cell, config=dataclasses.replace(cell.config, **fields))
+
+
+def test_latency_matching_off_runs_the_compensator_with_no_channel_shifted(study_dir, tmp_path):
+    from lapdrake.evaluation.sweep import cell_scenario
+    from lapdrake.latency import load_latency_table
+    from lapdrake.scenario import load_scenario
+    ckpt = tmp_path / "ckpt.pt"
+    ckpt.write_bytes(b"x")
+    ref, n1 = resolve_cells(load_study(study_dir / "study.yaml"))
+    on = cell_scenario(load_scenario(), ref, str(ckpt), tmp_path)
+    assert on.control.latency_table == "" and on.control.executor.n_exec == 3
+    assert cell_scenario(load_scenario(), n1, str(ckpt), tmp_path).control.executor.n_exec == 1
+    off = cell_scenario(load_scenario(), dataclasses_replace(ref, latency_matching=False), str(ckpt), tmp_path)
+    table = load_latency_table(off.control.latency_table)
+    for channel in ("imu", "tof", "hall"):
+        assert table.shift_s(channel) == 0.0
+    assert table.depth_gain != 1.0   # the depth calibration is kept: only the timing is unmatched
