@@ -164,3 +164,33 @@ def test_latency_matching_off_runs_the_compensator_with_no_channel_shifted(study
     for channel in ("imu", "tof", "hall"):
         assert table.shift_s(channel) == 0.0
     assert table.depth_gain != 1.0   # the depth calibration is kept: only the timing is unmatched
+
+
+@pytest.mark.slow
+def test_a_latency_matching_study_exports_trains_and_evaluates_from_demonstrations(tmp_path):
+    """The ex-vivo ablation's path end to end, tiny: demos → pairs with and without latency matching →
+    two trainings → evaluation with the ex-vivo logger → the table."""
+    from lapdrake.demos import generate_demos
+    from lapdrake.learning.config import config_to_yaml
+    from lapdrake.learning.synthetic import tiny_config
+    from lapdrake.scenario import load_scenario
+    generate_demos(load_scenario(), tmp_path / "demos", 2, "exvivo", 0, duration_s=3.0, progress=False)
+    (tmp_path / "policy.yaml").write_text(config_to_yaml(tiny_config()))
+    (tmp_path / "study.yaml").write_text("""
+study:
+  name: latency_matching_tiny
+  logger_generation: exvivo
+  protocol: {episodes: 1, duration_s: 0.5, first_seed: 0}
+  reference: {label: With, demos: demos, policy_config: policy.yaml, train_steps: 2, latency_matching: true}
+  factors:
+  - name: Latency matching
+    cells:
+    - {label: Without, latency_matching: false}
+""")
+    result = sweep(load_study(tmp_path / "study.yaml"), tmp_path / "out", progress=False, log=lambda _: None)
+    assert result.failed == {} and [r["label"] for r in result.rows] == ["With", "Without"]
+    with_, without = result.rows
+    assert with_["checkpoint"] != without["checkpoint"]       # two trainings, on differently aligned pairs
+    pairs = sorted((tmp_path / "out" / "checkpoints").glob("*/pairs/**/*.npz"))
+    assert len(pairs) == 4, sorted(p.relative_to(tmp_path) for p in (tmp_path / "out").rglob("*"))
+    assert "Without" in (tmp_path / "out" / "table.md").read_text()
