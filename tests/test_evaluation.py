@@ -164,3 +164,13 @@ def test_configure_drives_with_the_policy_and_phase(tmp_path):
     assert s.control.policy_checkpoint == str(ckpt.resolve())
     with pytest.raises(ValueError, match="expected one of"):
         configure(load_scenario(), str(ckpt), "keyboard")
+
+
+def test_a_task_no_node_can_place_fails_instead_of_waiting_forever(local_ray):
+    from lapdrake.evaluation.engine import Resources
+    gpus = local_ray.cluster_resources().get("GPU", 0)
+    # A lapdrake function: Ray workers import a task's function by module, and tests/ is not a package.
+    task = stats.wilson_interval
+    results = dict(run_tasks(task, [(0, 0)], Cluster(workers=2), Resources(num_cpus=1, num_gpus=gpus + 1)))
+    assert isinstance(results[0], TaskFailed) and "GPU" in results[0].message
+    assert dict(run_tasks(task, [(0, 0)], Cluster(workers=2))) == {0: (0.0, 1.0)}

@@ -95,6 +95,7 @@ class TaskPool:
         self._queue: list = []
         self._in_flight: dict = {}
         self._remotes: dict = {}
+        self._refused: list = []   # (tag, TaskFailed) of tasks no node of the cluster can place
         self._started = False
 
     def __enter__(self):
@@ -109,11 +110,27 @@ class TaskPool:
             self._started = False
 
     def submit(self, tag, fn: typing.Callable, args: tuple, resources: Resources = Resources()) -> None:
+        if not self.cluster.in_process:
+            problem = self._infeasible(resources)
+            if problem:  # Ray would keep it pending forever on a cluster that cannot place it
+                self._refused.append((tag, TaskFailed(problem, "")))
+                return
         self._queue.append((tag, fn, tuple(args), resources))
+
+    def _infeasible(self, resources: Resources) -> str | None:
+        import ray
+
+        total = ray.cluster_resources()
+        for name, key, want in (("CPU", "CPU", resources.num_cpus), ("GPU", "GPU", resources.num_gpus)):
+            have = float(total.get(key, 0.0))
+            if want > have:
+                return (f"the task asks for {want:g} {name}(s) and the Ray cluster has {have:g}: "
+                        f"{'give --ray-address of a cluster with one, or ask for none' if name == 'GPU' else 'ask for fewer'}")
+        return None
 
     def pending(self) -> int:
         """Tasks submitted and not yet taken back by next()."""
-        return len(self._queue) + len(self._in_flight)
+        return len(self._queue) + len(self._in_flight) + len(self._refused)
 
     def _remote(self, fn, resources: Resources):
         import ray
@@ -129,6 +146,8 @@ class TaskPool:
     def next(self):
         if not self.pending():
             raise RuntimeError("TaskPool.next(): no task pending")
+        if self._refused:
+            return self._refused.pop(0)
         if self.cluster.in_process:
             tag, fn, args, _ = self._queue.pop(0)
             try:
