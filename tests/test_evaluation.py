@@ -149,6 +149,8 @@ def test_two_ray_workers_give_the_results_of_one_process(in_process, local_ray, 
     (["--duration", "-1"], "--duration must be positive"),
     (["--policy", "/nonexistent/ckpt.pt"], "no such checkpoint"),
     (["--phase", "tcn"], "--phase applies to a policy"),
+    (["--ray-address", "127.0.0.1:1"], "no Ray cluster answers at 127.0.0.1:1"),
+    (["--ray-address", "nonsense"], "is not HOST:PORT"),
 ])
 def test_evaluate_cli_refuses_bad_arguments_in_one_line(tmp_path, capsys, argv, message):
     assert cli_main(["evaluate", "--out", str(tmp_path / "o"), "--no-progress", *argv]) == 2

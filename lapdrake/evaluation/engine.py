@@ -25,6 +25,7 @@ the caller can keep what finished and name what did not.
 from __future__ import annotations
 
 import dataclasses
+import logging
 import os
 import traceback
 import typing
@@ -65,10 +66,27 @@ class TaskFailed:
 _TASK_ENV = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 
+def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
+    """Raises ConnectionError when nothing listens at HOST:PORT (ray.init would retry for minutes)."""
+    import socket
+
+    if address in ("auto", "local") or address.startswith("ray://"):
+        return
+    host, _, port = address.rpartition(":")
+    if not host or not port.isdigit():
+        raise ConnectionError(f"{address!r} is not HOST:PORT")
+    try:
+        socket.create_connection((host, int(port)), timeout=timeout_s).close()
+    except OSError as e:
+        raise ConnectionError(f"no Ray cluster answers at {address} ({e.strerror or e})") from None
+
+
 def _start_ray(cluster: Cluster) -> bool:
     """Initialises Ray for `cluster` unless it already is; returns whether this call started it."""
     import ray
 
+    if cluster.address is not None:
+        _check_reachable(cluster.address)
     if ray.is_initialized():
         return False
     runtime_env = {"env_vars": {k: os.environ.get(k, v) for k, v in _TASK_ENV.items()}}
@@ -76,7 +94,7 @@ def _start_ray(cluster: Cluster) -> bool:
         ray.init(address=cluster.address, runtime_env=runtime_env, log_to_driver=False)
     else:
         ray.init(address="local", num_cpus=int(cluster.workers or 1), include_dashboard=False,
-                 runtime_env=runtime_env, log_to_driver=False)
+                 runtime_env=runtime_env, log_to_driver=False, logging_level=logging.WARNING)
     return True
 
 
