@@ -18,16 +18,23 @@ and the result's transfer. Also reported: the load average and the CPU steal ove
 (/proc/loadavg, /proc/stat), and whether every configuration gave the same stage counts.
 """
 
-import argparse
-import json
-import statistics
-import tempfile
-import time
-from pathlib import Path
+import os
 
-from lapdrake.evaluation.engine import Cluster
-from lapdrake.evaluation.evaluate import configure, evaluate
-from lapdrake.scenario import load_scenario
+# The same threads in every configuration: Ray tasks run with one BLAS/OpenMP thread (engine._TASK_ENV),
+# so the in-process baseline must too, or it competes with itself on a 2-core machine. Set before numpy.
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("MKL_NUM_THREADS", "1")
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import statistics  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+from lapdrake.evaluation.engine import Cluster  # noqa: E402
+from lapdrake.evaluation.evaluate import configure, evaluate  # noqa: E402
+from lapdrake.scenario import load_scenario  # noqa: E402
 
 CONFIGS = (("in process", 1, False), ("ray x1", 1, True), ("ray x2", 2, True))
 _RAY_ENV = {"env_vars": {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}}

@@ -1,11 +1,12 @@
 """Independent tasks, one per process, on Ray: a local Ray by default, a cluster when given an address.
 
 `TaskPool` takes tasks of several kinds as they become ready (a sweep's training cells, then its
-evaluation episodes) and hands them back as they finish. `run_tasks(fn, arguments, cluster)` calls `fn(*args)` once per entry of `arguments` and yields
-`(index, result)` as each finishes, in finishing order. On Ray each call is a task (`ray.remote` of the
-same `fn`, with the `Resources` it asks for); with one worker and no address it runs in this process,
-one call after the other, with no Ray at all. The task function is the same either way, so a result
-cannot depend on the path taken.
+evaluation episodes) and hands them back as they finish. `run_tasks(fn, arguments, cluster)` calls
+`fn(*args)` once per entry of `arguments` and yields `(index, result)` as each finishes, in finishing
+order. On Ray each call is a task (`ray.remote` of the same `fn`, with the `Resources` it asks for); with
+one worker and no address it runs in this process, one call after the other, with no Ray at all. The
+task function is the same either way, so a result cannot depend on the path taken. A task that no node
+of the cluster can place (more GPUs than it has) fails at once rather than waiting forever.
 
 - `Cluster(workers=N)`: a private local Ray with N CPUs (`ray.init(address="local")`: never another
   user's cluster that happens to run on the machine), shut down again afterwards.
