@@ -407,7 +407,7 @@ def generate_demos(scenario: Scenario, out_dir, episodes: int, layout: str, firs
     with tqdm(total=total, unit=unit, disable=not progress, file=sys.stderr,
               bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} " + unit + " [{elapsed}<{remaining}]") as bar:
         todo = []
-        for k, seed in enumerate(seeds):
+        for seed in seeds:
             name = episode_name(layout, seed, duration)
             if episode_written(out_dir, layout, name):
                 bar.update(duration if in_process else 1)
