@@ -194,3 +194,14 @@ study:
     pairs = sorted((tmp_path / "out" / "checkpoints").glob("*/pairs/**/*.npz"))
     assert len(pairs) == 4, sorted(p.relative_to(tmp_path) for p in (tmp_path / "out").rglob("*"))
     assert "Without" in (tmp_path / "out" / "table.md").read_text()
+
+
+def test_mae_against_violations_is_a_rank_correlation_across_rows():
+    from lapdrake.evaluation.sweep import mae_violation_correlation
+    rows = [_row("a", 3, 13, reference=True), _row("b", 9, 6), _row("c", 11, 5), _row("d", 14, 2)]
+    for row, mae in zip(rows, (0.148, 0.143, 0.142, 0.138)):   # Table 2's unfrozen-blocks rows, roughly
+        row["val_mae"] = mae
+    corr = mae_violation_correlation(rows)
+    assert corr["rows"] == 4 and corr["rho"] == pytest.approx(-1.0)
+    assert "Spearman ρ = -1.00" in markdown_table(rows)
+    assert mae_violation_correlation(rows[:2]) is None

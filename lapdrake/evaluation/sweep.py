@@ -42,7 +42,9 @@ How it runs (one TaskPool, so a training cell and the episodes of another cell r
 Output: `DIR/table.md`, `DIR/table.csv`, `DIR/table.tex` in Table 2's layout — trocar violations and
 full approach with Wilson 95 % intervals, lift, validation MAE, and Fisher's exact p of the violations
 and of the full approach of each row against the reference (scipy). Progress counts violation-free
-episodes, as in the paper. Grasp depth is not scored by the StageMonitor yet and is left out.
+episodes, as in the paper. Under the Markdown table, Spearman's rank correlation of validation MAE with
+the violation rate across the rows (the paper's MAE-against-violations question). Grasp depth is not
+scored by the StageMonitor yet and is left out.
 """
 
 # No `from __future__ import annotations`: yaml_load_typed reads the dataclasses' field types.
@@ -496,6 +498,21 @@ def table_rows(rows: list) -> list[dict]:
     return out
 
 
+def mae_violation_correlation(rows: list) -> dict | None:
+    """Spearman's rank correlation of offline validation MAE with the closed-loop violation rate across
+    rows (the paper's anti-correlation: lower MAE, more violations); None under 3 rows with an MAE."""
+    import math
+
+    from scipy.stats import spearmanr
+
+    pairs = [(r["val_mae"], r["counts"]["trocar_violation"] / r["n"]) for r in rows
+             if r["n"] and r["val_mae"] is not None and math.isfinite(r["val_mae"])]
+    if len(pairs) < 3 or len({m for m, _ in pairs}) < 2 or len({v for _, v in pairs}) < 2:
+        return None
+    result = spearmanr([m for m, _ in pairs], [v for _, v in pairs])
+    return {"rho": float(result.statistic), "p": float(result.pvalue), "rows": len(pairs)}
+
+
 def _fmt_p(p):
     return "" if p is None else (f"{p:.2g}" if p >= 0.001 else f"{p:.1e}")
 
@@ -518,6 +535,10 @@ def markdown_table(rows: list, study_name: str = "") -> str:
     n_eps = rows[0]["n"] if rows else 0
     note = (f"\n{title}{n_eps} episodes per configuration. Lift and full approach count violation-free "
             "episodes; Wilson 95 % intervals; Fisher's exact p (two-sided) against the reference.\n")
+    corr = mae_violation_correlation(rows)
+    if corr:
+        note += (f"Validation MAE against violation rate across the {corr['rows']} rows: Spearman "
+                 f"ρ = {corr['rho']:.2f} (p = {_fmt_p(corr['p'])}).\n")
     return head + "\n".join(lines) + "\n" + note
 
 
