@@ -2,6 +2,7 @@
 
     python benchmarks/bench_evaluate_scaling.py [--episodes 16] [--duration 15] [--seed 0] [--repeats 1]
                                                 [--policy CKPT] [--phase oracle] [--out result.json]
+                                                [--configs in_process ray_x1 ray_x2]
 
 Issue 11's target: 16 episodes with 2 workers take ≤ 0.55 × the wall time of 1 worker on the 2-core
 machine. Three configurations run in turn, each repeat in a rotated order so a change of machine load
@@ -88,11 +89,16 @@ def main():
     parser.add_argument("--policy", default=None)
     parser.add_argument("--phase", default=None)
     parser.add_argument("--out", default=None, help="write every run and the medians as JSON")
+    parser.add_argument("--configs", nargs="+", default=[c[0].replace(" ", "_") for c in CONFIGS],
+                        choices=[c[0].replace(" ", "_") for c in CONFIGS],
+                        help="which to run (default all; in_process and ray_x2 give the target's ratio)")
     args = parser.parse_args()
     scenario = configure(load_scenario(), args.policy, args.phase)
+    configs = [c for c in CONFIGS if c[0].replace(" ", "_") in args.configs]
     runs = []
     for r in range(args.repeats):
-        order = CONFIGS[r % 3:] + CONFIGS[:r % 3]   # rotate: no configuration always runs first
+        k = r % len(configs)
+        order = configs[k:] + configs[:k]   # rotate: no configuration always runs first
         for name, workers, use_ray in order:
             run = run_config(scenario, name, workers, use_ray, args)
             run["repeat"] = r
@@ -101,20 +107,26 @@ def main():
                   f"tasks {run['task_wall_s_median']:.1f} s median, overhead/task {run['overhead_per_task_s']:.2f} s, "
                   f"load {run['load_before'][0]:.2f}→{run['load_after'][0]:.2f}, steal {run['steal_pct']:.1f} %",
                   flush=True)
-    medians = {name: statistics.median(r["wall_s"] for r in runs if r["config"] == name) for name, _, _ in CONFIGS}
-    overhead = statistics.median(r["overhead_per_task_s"] for r in runs if r["config"] == "ray x1")
+    medians = {name: statistics.median(r["wall_s"] for r in runs if r["config"] == name) for name, _, _ in configs}
+    nan = float("nan")
+
+    def ratio(a, b):
+        return medians[a] / medians[b] if a in medians and b in medians else nan
+
+    ray1 = [r["overhead_per_task_s"] for r in runs if r["config"] == "ray x1"]
+    overhead = statistics.median(ray1) if ray1 else nan
     same = len({json.dumps(r["counts"], sort_keys=True) for r in runs}) == 1
     report = {
         "episodes": args.episodes, "duration_s": args.duration, "repeats": args.repeats,
         "median_wall_s": medians,
-        "ratio_2_vs_1": medians["ray x2"] / medians["in process"],
-        "ratio_2_vs_ray1": medians["ray x2"] / medians["ray x1"],
+        "ratio_2_vs_1": ratio("ray x2", "in process"),
+        "ratio_2_vs_ray1": ratio("ray x2", "ray x1"),
         "ray_overhead_per_task_s": overhead,
-        "ray_vs_in_process_per_task_s": (medians["ray x1"] - medians["in process"]) / args.episodes,
+        "ray_vs_in_process_per_task_s": (medians["ray x1"] - medians["in process"]) / args.episodes
+        if "ray x1" in medians and "in process" in medians else nan,
         "same_counts_everywhere": same, "runs": runs,
     }
-    print(f"median wall: in process {medians['in process']:.1f} s, ray x1 {medians['ray x1']:.1f} s, "
-          f"ray x2 {medians['ray x2']:.1f} s")
+    print("median wall: " + ", ".join(f"{name} {wall:.1f} s" for name, wall in medians.items()))
     print(f"ratio 2 workers / 1 (in process): {report['ratio_2_vs_1']:.3f} (target ≤ 0.55); "
           f"2 / ray x1: {report['ratio_2_vs_ray1']:.3f}")
     print(f"Ray per-task overhead (ray x1): {overhead:.2f} s; ray x1 − in process per task: "
