@@ -22,6 +22,8 @@ SUBCOMMANDS = {
     "train": ("train", "train the diffusion policy"),
     "train-phase": ("train_phase", "train the causal TCN phase predictor"),
     "gates": ("gates", "event-level acceptance gates of a checkpoint on held-out episodes"),
+    "evaluate": ("evaluate", "the paper's closed-loop protocol: seeded episodes on Ray, counts with Wilson intervals"),
+    "sweep": ("sweep", "a study of configurations (train or reuse, evaluate) on Ray, as the paper's Table 2"),
 }
 
 

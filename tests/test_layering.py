@@ -21,8 +21,8 @@ LAYERS = (
     ("systems", ("lapdrake.systems",)),
     ("stations", ("lapdrake.stations",)),
     ("builder", ("lapdrake.scenario", "lapdrake.builder")),
-    ("applications", ("lapdrake.profiling", "lapdrake.simulation", "lapdrake.demos", "lapdrake.identify", "lapdrake.replay",
-                      "lapdrake.cli", "lapdrake.apps")),
+    ("applications", ("lapdrake.profiling", "lapdrake.simulation", "lapdrake.demos", "lapdrake.identify",
+                      "lapdrake.replay", "lapdrake.evaluation", "lapdrake.cli", "lapdrake.apps")),
 )
 
 
