@@ -2,8 +2,9 @@
 
 `build_diagram(scenario)` is the only place a station diagram is built. It runs four named steps:
 
-1. `make_station` — the station the scenario's typed `station:` names (SimStation, ReplayStation; the
-   HardwareStation's config is read but the station is its own issue), and the rig it reports.
+1. `make_station` — the station the scenario's typed `station:` names (SimStation, ReplayStation,
+   HardwareStation), and the rig it reports. On hardware, optionally the simulated FR3 drivers on the
+   other side of the bus (`simulated_drivers`: tests and `lapdrake hardware --simulated-driver`).
 2. `add_control_stack` — LatencyCompensator, RCM differential IK and safety governor per arm, the
    energy interlock (its cutting-jaw gate reads the measured jaw from the right logger's Hall channel)
    and the driver (the learned policy through its chunk executor, or none). It is wired through the
@@ -47,6 +48,7 @@ class Station:
     rig: Rig                      # the rig it reports (what the control stack reads)
     sim: object = None            # SimStationHandles: the simulator's plant, appendix, ... (sim only)
     q0: dict | None = None        # arm -> initial joint positions, where the station knows them
+    hardware: object = None       # HardwareHandles (hardware only): the I/O, gate, monitors
 
     def ports(self) -> dict:
         """Port name -> InputPort/OutputPort of the station system."""
@@ -66,10 +68,14 @@ class BuiltDiagram:
     kinematics: dict              # arm -> RcmKinematics
     q0: dict | None               # arm -> initial joint positions (SimStation)
     surgeon_plan: object = None
+    hardware: object = None       # HardwareHandles on the HardwareStation, else None
+    simulated_drivers: dict | None = None  # arm -> SimulatedFrankaDriver, when asked for
 
 
-def make_station(builder: DiagramBuilder, scenario: Scenario, seed: int, episode=None) -> Station:
-    """Adds the station `scenario.station` names to `builder` (dispatch on its type)."""
+def make_station(builder: DiagramBuilder, scenario: Scenario, seed: int, episode=None,
+                 hardware_io=None) -> Station:
+    """Adds the station `scenario.station` names to `builder` (dispatch on its type). `hardware_io`
+    (a HardwareIo) is what a HardwareStation talks through; made from its config when None."""
     config = scenario.station
     if isinstance(config, SimStation):
         from lapdrake.stations.sim_station import make_sim_station
@@ -84,21 +90,26 @@ def make_station(builder: DiagramBuilder, scenario: Scenario, seed: int, episode
         builder.AddSystem(system)
         return Station(system=system, rig=rig)
     if isinstance(config, HardwareStation):
-        raise ScenarioError(
-            "scenario key `station` is a !HardwareStation, which is configured here but not built yet "
-            "(the FR3 LCM driver, BLE loggers, capture card and pedal are their own issue); use "
-            "!SimStation or !ReplayStation")
+        from lapdrake.stations.hardware_station import make_hardware_io, make_hardware_station
+        rig = resolve_rig(scenario.rig)
+        io = hardware_io or make_hardware_io(config, rig, duration_s=scenario.duration_s)
+        system, handles = make_hardware_station(config, rig, io)
+        builder.AddSystem(system)
+        return Station(system=system, rig=rig, hardware=handles)
     raise ScenarioError(f"scenario key `station` has an unknown type {type(config).__name__}")
 
 
 def build_diagram(scenario: Scenario, meshcat: Meshcat | None = None, seed: int | None = None,
-                  record_path: str | None = None, episode=None, latency_table=None) -> BuiltDiagram:
+                  record_path: str | None = None, episode=None, latency_table=None, hardware_io=None,
+                  simulated_drivers: dict | None = None) -> BuiltDiagram:
     """The diagram of `scenario`: station, control stack, simulation-only systems, optional drawing and
     recording. `episode` replays an already loaded Episode on a ReplayStation (else its episode_path);
-    `latency_table` (a LatencyTable) overrides the scenario's `control.latency_table`."""
+    `latency_table` (a LatencyTable) overrides the scenario's `control.latency_table`. On a
+    HardwareStation, `hardware_io` is its I/O (else made from the config) and `simulated_drivers`
+    (arm → fault list, see SimulatedFrankaDriver) adds simulated FR3 drivers on the same bus."""
     seed = scenario.seed if seed is None else seed
     builder = DiagramBuilder()
-    station = make_station(builder, scenario, seed, episode)
+    station = make_station(builder, scenario, seed, episode, hardware_io)
     ports = station.ports()
     missing = [p for p in contract.station_outputs() + contract.station_inputs() if p not in ports]
     if missing:
@@ -123,11 +134,20 @@ def build_diagram(scenario: Scenario, meshcat: Meshcat | None = None, seed: int 
                       _recording_metadata(scenario, station.rig, plan, seed),
                       scenario.station.camera.rate_hz if isinstance(scenario.station, SimStation) else 30.0)
 
+    drivers = None
+    if simulated_drivers is not None:
+        if station.hardware is None:
+            raise ScenarioError("simulated FR3 drivers stand on the other side of a !HardwareStation's bus")
+        from lapdrake.stations.hardware_station import add_simulated_drivers, simulated_driver_start
+        drivers = add_simulated_drivers(builder, scenario.station, station.hardware.io,
+                                        simulated_driver_start(scenario), simulated_drivers)
+
     diagram = builder.Build()
     diagram.set_name(f"lapdrake_{type(scenario.station).__name__}")
     return BuiltDiagram(diagram=diagram, station=station.sim, systems=systems,
                         control_systems=tuple(control["names"]), rig=station.rig,
-                        kinematics=station.rig.kinematics, q0=station.q0, surgeon_plan=plan)
+                        kinematics=station.rig.kinematics, q0=station.q0, surgeon_plan=plan,
+                        hardware=station.hardware, simulated_drivers=drivers)
 
 
 def _add(builder, systems, names, name, system):

@@ -84,6 +84,14 @@ _RANGES = {
     "station.camera.rate_hz": (1.0, 120.0),
     "station.camera.capture_latency_ms": (0.0, 500.0),
     "station.logger_buffer_s": (0.1, 60.0),
+    # Hardware: the bounds past which a silent stream holds and disarms, and the drivers' expiry.
+    "station.expire_sec": (0.01, 1.0),
+    "station.status_period_s": (1e-3, 0.02),
+    "station.status_stale_after_s": (0.005, 1.0),
+    "station.logger_stale_after_s": (0.02, 1.0),
+    "station.camera_stale_after_s": (0.05, 2.0),
+    "station.recover_after_s": (0.0, 10.0),
+    "station.resume_rate_rad_s": (0.01, 1.0),
     "control.rcm_ik.period_s": (1e-4, 0.01),
     "control.rcm_ik.max_tip_speed_m_s": (0.001, 0.5),
     "control.governor.abort_rcm_error_m": (1e-4, 0.05),
@@ -116,6 +124,8 @@ _CHOICES = {
     "rig.right.instrument": ("grasper", "dissector"),
     "control.driver": DRIVERS,
     "control.phase_source": ("oracle", "manual", "tcn"),
+    "station.logger_transport": ("bleak", "simulated"),
+    "station.operator_input": ("terminal", "scripted"),
 }
 _MISSING = object()
 

@@ -15,7 +15,7 @@ LAYERS = (
                              "lapdrake.latency", "lapdrake.phases", "lapdrake.chunks", "lapdrake.diagrams",
                              "lapdrake.models")),
     ("models and math", ("lapdrake.geometry", "lapdrake.surgeon_plan",
-                         "lapdrake.modeling", "lapdrake.control", "lapdrake.logger", "lapdrake.corpus",
+                         "lapdrake.modeling", "lapdrake.control", "lapdrake.logger", "lapdrake.hardware", "lapdrake.corpus",
                          "lapdrake.recording", "lapdrake.learning", "lapdrake.diagram_render",
                          "lapdrake.meshcat_screenshot", "lapdrake.meshcat_server")),
     ("systems", ("lapdrake.systems",)),

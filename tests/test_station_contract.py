@@ -5,8 +5,6 @@ The sim and the replay scenario share the rig and the control stack (diagrams/ri
 between a station and a control-stack system, is what keeps "identical everywhere" true.
 """
 
-import dataclasses
-
 import pytest
 
 from lapdrake import contract
@@ -152,20 +150,15 @@ def test_the_interlock_gate_reads_the_measured_jaw_and_the_station_switches():
     assert (("station", "operator_enable"), ("energy_interlock", "operator_enable")) in wires
 
 
-def test_the_hardware_station_is_configured_but_says_it_is_not_built_yet():
-    scenario = load_scenario(diagram_file("sim.yaml"))
-    scenario = dataclasses.replace(scenario, station=HardwareStation())
-    scenario.control.driver = "none"
-    with pytest.raises(ScenarioError, match="HardwareStation.*not built yet"):
-        build_diagram(scenario)
-
-
 def test_a_tagged_hardware_station_loads(tmp_path):
     path = tmp_path / "hw.yaml"
     path.write_text("scenario:\n  station: !HardwareStation\n    capture_device: /dev/video2\n"
-                    "  control:\n    driver: none\n")
+                    "    left: {status_channel: PANDA_STATUS_A}\n  control:\n    driver: none\n")
     scenario = load_scenario(path)
     assert isinstance(scenario.station, HardwareStation) and scenario.station.capture_device == "/dev/video2"
+    assert scenario.station.left.status_channel == "PANDA_STATUS_A"
+    # drake-franka-driver's default names, one driver per arm.
+    assert scenario.station.left.command_channel == "PANDA_COMMAND_LEFT"
 
 
 def test_the_scripted_surgeon_needs_the_simulator(tmp_path):

@@ -154,23 +154,67 @@ class ReplayStation:
 
 
 @dataclasses.dataclass
-class HardwareStation:
-    """`station: !HardwareStation`: the FR3s through drake-franka-driver over LCM, the loggers over BLE,
-    the endoscope through a capture card, the console's pedal and switches (DESIGN §8).
+class HardwareArm:
+    """One FR3 and its instrument on the hardware bus.
 
-    This section is what the hardware station will be built from; the station itself is its own issue,
-    and `make_station` says so when asked to build it.
+    command_channel / status_channel: drake-franka-driver's `--lcm_command_channel` /
+        `--lcm_status_channel` for this arm's driver (the driver's defaults are PANDA_COMMAND and
+        PANDA_STATUS; two arms need one driver each, so the names get the arm as a suffix).
+    jaw_channel: the instrument's jaw actuator command (lapdrake's own; HardwareCommandGate.jaw_message).
+    logger_address / logger_name: the instrument logger to scan for over BLE (address first).
     """
 
-    lcm_url: str = ""                          # "": LCM's default UDP multicast
-    left_command_channel: str = "PANDA_COMMAND_LEFT"
-    left_status_channel: str = "PANDA_STATUS_LEFT"
-    right_command_channel: str = "PANDA_COMMAND_RIGHT"
-    right_status_channel: str = "PANDA_STATUS_RIGHT"
-    left_logger_address: str = ""              # BLE address of the left instrument's logger
-    right_logger_address: str = ""
-    capture_device: str = "/dev/video0"
-    pedal_device: str = ""
+    command_channel: str = "PANDA_COMMAND"
+    status_channel: str = "PANDA_STATUS"
+    jaw_channel: str = "LAPDRAKE_JAW_COMMAND"
+    logger_address: str = ""
+    logger_name: str = ""
+
+
+@dataclasses.dataclass
+class HardwareStation:
+    """`station: !HardwareStation`: the FR3s through drake-franka-driver over LCM, the loggers over BLE,
+    the endoscope through OpenCV capture, the console's pedal and switches as keys (DESIGN §8;
+    lapdrake.stations.hardware_station).
+
+    lcm_url: "" is LCM's default UDP multicast (only ever inside a private network namespace off the
+        robot network), "memq://" one process.
+    command_period_s: how often commands go out (100 Hz: the RCM IK's and the governor's rate, so
+        each new command goes out once); status_period_s: how often a status stream is sampled (its
+        newest message; the driver publishes at 1 kHz); expire_sec: the drivers' `--expire_sec` (a
+        command older than this is dropped there); the diagram sends nothing while it lags the wall
+        clock by more than half of it.
+    *_stale_after_s: a stream silent this long holds the arms and disarms energy; recover_after_s: how
+        long an arm's status must be sane again before it counts as healthy.
+    resume_rate_rad_s: after a hold, the held command ramps back to the control stack's at this rate.
+    logger_transport: "bleak" (a real adapter) or "simulated" (the firmware model behind a transport at
+        bleak's interface: lapdrake.logger.ble_fake). logger_characteristic_uuid: the notify characteristic.
+    capture_device: a device index ("0"), a video file or a stream URL; "" = no camera (black frames).
+    operator_input: "terminal" (the console's keyboard or a foot switch presented as keys) or
+        "scripted" (a test or a dry run: nobody at the console).
+    real_hardware: must be true, and `lapdrake hardware` given --real-hardware, to command real robots.
+    """
+
+    lcm_url: str = ""
+    left: HardwareArm = dataclasses.field(default_factory=lambda: HardwareArm(
+        "PANDA_COMMAND_LEFT", "PANDA_STATUS_LEFT", "LAPDRAKE_JAW_COMMAND_LEFT"))
+    right: HardwareArm = dataclasses.field(default_factory=lambda: HardwareArm(
+        "PANDA_COMMAND_RIGHT", "PANDA_STATUS_RIGHT", "LAPDRAKE_JAW_COMMAND_RIGHT"))
+    energy_channel: str = "LAPDRAKE_ENERGY_COMMAND"
+    command_period_s: float = 0.01
+    expire_sec: float = 0.1
+    status_period_s: float = 0.01
+    status_stale_after_s: float = 0.05
+    logger_stale_after_s: float = 0.15
+    camera_stale_after_s: float = 0.25
+    recover_after_s: float = 0.5
+    resume_rate_rad_s: float = 0.25
+    logger_transport: str = "bleak"
+    logger_characteristic_uuid: str = "6e400003-b5a3-f393-e0a9-e50e24dcca9e"
+    logger_buffer_s: float = 2.0
+    capture_device: str = ""
+    operator_input: str = "terminal"
+    real_hardware: bool = False
 
 
 StationConfig = typing.Union[SimStation, ReplayStation, HardwareStation]

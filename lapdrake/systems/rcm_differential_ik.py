@@ -426,6 +426,12 @@ class RcmDifferentialIK(LeafSystem):
         output.SetFromVector(context.get_discrete_state(self._q_cmd_index).get_value())
 
     def _calc_rcm_error(self, context, output: BasicVector):
+        if self._measured_q(context) is None and not self.is_initialised(context):
+            # Nothing measured and nothing commanded yet (a hardware arm before its first status, a
+            # replay of hand-held demonstrations): unknown, not the error of a default posture. The
+            # governor holds on NaN; it would latch an abort on the default posture's error.
+            output.SetAtIndex(0, np.nan)
+            return
         output.SetAtIndex(0, self._kin.rcm_error(self._reported_q(context)))
 
     def _calc_tip_pose(self, context, output):

@@ -1,0 +1,259 @@
+"""HardwareStation: two FR3s over LCM, the loggers over BLE, the endoscope, the console (DESIGN §1, §8).
+
+The station port contract is the same as the simulator's and the replay's (lapdrake.contract); here is
+where each port comes from on the rig:
+
+- `{arm}_robot_state` — drake-franka-driver's `lcmt_panda_status` on the arm's status channel,
+  decoded by pydrake's PandaStatusReceiver (an LcmSubscriberSystem with the C++ serializer), gated by a
+  PandaStatusMonitor watching the same messages: NaN (the contract's "unknown") while the stream is
+  missing, silent past `status_stale_after_s`, non-finite, or its utime jumps.
+- `{arm}_position_command`, `{arm}_jaw_command`, `energy_command` — through the HardwareCommandGate:
+  `lcmt_panda_command` in position mode through pydrake's PandaCommandSender, stamped with the wall
+  clock; the jaws and the energy command as `lcmt_robot_state` messages on their own channels.
+- `{arm}_logger` — the instrument loggers over BLE (lapdrake.logger.ble_link, one asyncio thread),
+  drained by a LoggerLinkSource; the measured jaw is the logger's Hall channel, as in simulation.
+- `endoscope_image` — OpenCV capture on its own thread (lapdrake.hardware.capture), 320×192.
+- `pedal`, `operator_enable` — the console's keys (lapdrake.hardware.operator_input); `armed` — the
+  key switch, and nothing holding: any unhealthy stream (arm status, logger, camera), a take-over or an
+  e-stop holds the arms at their last command and disarms energy.
+
+Channel defaults are drake-franka-driver's flags (`--lcm_command_channel=PANDA_COMMAND`,
+`--lcm_status_channel=PANDA_STATUS`, `--control_mode=position`, `--expire_sec=0.1`, as read in its
+`franka_driver_v5` sources and lapdrake's FACTS.md), suffixed `_LEFT`/`_RIGHT` for one driver per arm.
+
+Time: the diagram runs against the wall clock (`Simulator.set_target_realtime_rate(1)`), its time
+starting at 0 at the station's HostClock epoch; every host stamp uses that clock, and command utimes
+are the wall clock itself (see HardwareCommandGate). Extra (non-contract) outputs: `{arm}_torque_external`
+(Drake's sign), `{arm}_status_report`, `logger_report`, `hardware_report` (the gate's), `hold`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import Multiplexer
+
+from lapdrake import contract
+from lapdrake.contract import ARMS, NUM_JOINTS
+from lapdrake.hardware.clock import HostClock
+from lapdrake.stations.config import HardwareStation
+from lapdrake.stations.rig import Rig, ScenarioError
+
+
+@dataclasses.dataclass
+class HardwareIo:
+    """What a HardwareStation talks through, made from its config (`make_hardware_io`) or by a test.
+
+    lcm: a DrakeLcm; clock: the station's HostClock; links: arm → lapdrake.logger.ble_link.LoggerLink;
+    grabber: an EndoscopeGrabber or None; operator: an OperatorInput; peripherals: the simulated BLE
+    peripherals when the transport is simulated (fault injection)."""
+
+    lcm: object
+    clock: HostClock
+    links: dict
+    grabber: object = None
+    operator: object = None
+    peripherals: dict = dataclasses.field(default_factory=dict)
+    ble_thread: object = None
+
+    def start(self):
+        """Starts the BLE thread and the capture thread (after the clock's epoch is set)."""
+        from lapdrake.logger.ble_link import BleLoggerThread
+        self.ble_thread = BleLoggerThread(self.links).start()
+        if self.grabber is not None:
+            self.grabber.start()
+        return self
+
+    def close(self):
+        if self.ble_thread is not None:
+            self.ble_thread.stop()
+            self.ble_thread = None
+        if self.grabber is not None:
+            self.grabber.stop()
+
+
+def make_hardware_io(config: HardwareStation, rig: Rig, *, duration_s: float = 60.0, lcm=None, clock=None,
+                     transport=None, operator=None) -> HardwareIo:
+    """The LCM bus, BLE links, capture and keys a HardwareStation config names (anything given is used
+    instead). A simulated logger transport replays the firmware model of the rig's logger generation."""
+    from pydrake.lcm import DrakeLcm
+    from lapdrake.hardware.operator_input import ScriptedKeys, TerminalKeys
+    from lapdrake.logger.ble_link import BleakTransport, LinkParams, LoggerLink
+
+    clock = clock or HostClock()
+    if lcm is None:
+        lcm = DrakeLcm(config.lcm_url) if config.lcm_url else DrakeLcm()
+    peripherals = {}
+    if transport is None:
+        if config.logger_transport == "bleak":
+            transport = BleakTransport()
+        elif config.logger_transport == "simulated":
+            from lapdrake.logger.ble_fake import FakeBleTransport, FakePeripheral, firmware_payloads
+            for i, arm in enumerate(ARMS):
+                offsets, payloads = firmware_payloads(rig.logger_generation, duration_s + 5.0, seed=11 + i)
+                a = getattr(config, arm)
+                peripherals[arm] = FakePeripheral(a.logger_address or f"SIM:{arm.upper()}",
+                                                  a.logger_name or f"lapdrake-{arm}", offsets, payloads)
+            transport = FakeBleTransport(peripherals.values())
+        else:
+            raise ScenarioError(f"scenario key `station.logger_transport` = {config.logger_transport!r} must be "
+                                "'bleak' or 'simulated'")
+    links = {}
+    for arm in ARMS:
+        a = getattr(config, arm)
+        address = a.logger_address or (f"SIM:{arm.upper()}" if peripherals else "")
+        if not (address or a.logger_name):
+            raise ScenarioError(f"scenario key `station.{arm}.logger_address`: give the {arm} logger's BLE "
+                                "address or name")
+        links[arm] = LoggerLink(LinkParams(address=address, name=a.logger_name,
+                                           characteristic_uuid=config.logger_characteristic_uuid),
+                                transport, clock.now)
+    grabber = None
+    if config.capture_device:
+        from lapdrake.hardware.capture import EndoscopeGrabber
+        grabber = EndoscopeGrabber(config.capture_device, clock.now)
+    if operator is None:
+        operator = TerminalKeys(clock.now) if config.operator_input == "terminal" else ScriptedKeys()
+    return HardwareIo(lcm=lcm, clock=clock, links=links, grabber=grabber, operator=operator,
+                      peripherals=peripherals)
+
+
+@dataclasses.dataclass
+class HardwareHandles:
+    io: HardwareIo
+    gate: object
+    monitors: dict
+    loggers: object
+    camera: object
+    console: object
+
+
+def make_hardware_station(config: HardwareStation, rig: Rig, io: HardwareIo):
+    """The HardwareStation diagram (contract ports plus the extras in the module docstring) and its
+    handles. Nothing is sent or received until the diagram runs and `io.start()` was called."""
+    from drake import lcmt_panda_status
+    from pydrake.manipulation import PandaStatusReceiver
+    from pydrake.systems.lcm import LcmInterfaceSystem, LcmSubscriberSystem
+
+    from lapdrake.systems.endoscope_grabber_source import EndoscopeGrabberSource
+    from lapdrake.systems.hardware_command_gate import STREAMS, HardwareCommandGate
+    from lapdrake.systems.logger_link_source import LoggerLinkSource
+    from lapdrake.systems.operator_console import OperatorConsole
+    from lapdrake.systems.panda_status_monitor import PandaStatusMonitor
+
+    b = DiagramBuilder()
+    b.AddNamedSystem("lcm_interface", LcmInterfaceSystem(io.lcm))
+    monitors = {}
+    for arm in ARMS:
+        channel = getattr(config, arm).status_channel
+        cpp = b.AddNamedSystem(f"{arm}_status_subscriber", LcmSubscriberSystem.Make(
+            channel, lcmt_panda_status, io.lcm, use_cpp_serializer=True))
+        receiver = b.AddNamedSystem(f"{arm}_panda_status_receiver", PandaStatusReceiver(NUM_JOINTS))
+        b.Connect(cpp.get_output_port(), receiver.get_input_port())
+        py = b.AddNamedSystem(f"{arm}_status_message", LcmSubscriberSystem.Make(
+            channel, lcmt_panda_status, io.lcm, use_cpp_serializer=False))
+        monitor = b.AddNamedSystem(f"{arm}_status_monitor", PandaStatusMonitor(
+            period_s=config.status_period_s, stale_after_s=config.status_stale_after_s,
+            recover_after_s=config.recover_after_s, wall=io.clock.wall_s))
+        b.Connect(py.get_output_port(), monitor.GetInputPort("lcmt_panda_status"))
+        for name in ("position_measured", "velocity_measured", "torque_external"):
+            b.Connect(receiver.GetOutputPort(name), monitor.GetInputPort(name))
+        monitors[arm] = monitor
+
+    loggers = b.AddNamedSystem("logger_link_source", LoggerLinkSource(
+        io.links, generation=rig.logger_generation, buffer_s=config.logger_buffer_s,
+        stale_after_s=config.logger_stale_after_s, now=io.clock.now))
+    camera = b.AddNamedSystem("endoscope_grabber_source", EndoscopeGrabberSource(
+        io.grabber, stale_after_s=config.camera_stale_after_s, now=io.clock.now))
+    console = b.AddNamedSystem("operator_console", OperatorConsole(io.operator))
+    gate = b.AddNamedSystem("hardware_command_gate", HardwareCommandGate(
+        io.lcm, io.clock, {arm: getattr(config, arm).command_channel for arm in ARMS},
+        {arm: getattr(config, arm).jaw_channel for arm in ARMS}, config.energy_channel,
+        period_s=config.command_period_s, resume_rate_rad_s=config.resume_rate_rad_s,
+        max_lag_s=0.5 * config.expire_sec))
+    health = b.AddNamedSystem("stream_health", Multiplexer([1, 1, 2, 1]))
+    assert len(STREAMS) == 5
+    b.Connect(monitors["left"].GetOutputPort("healthy"), health.get_input_port(0))
+    b.Connect(monitors["right"].GetOutputPort("healthy"), health.get_input_port(1))
+    b.Connect(loggers.GetOutputPort("logger_healthy"), health.get_input_port(2))
+    b.Connect(camera.GetOutputPort("endoscope_healthy"), health.get_input_port(3))
+    b.Connect(health.get_output_port(), gate.GetInputPort("stream_healthy"))
+    b.Connect(console.GetOutputPort("operator"), gate.GetInputPort("operator"))
+
+    b.ExportOutput(camera.GetOutputPort(contract.ENDOSCOPE_IMAGE), contract.ENDOSCOPE_IMAGE)
+    for arm in ARMS:
+        b.ExportOutput(loggers.GetOutputPort(contract.logger_port(arm)), contract.logger_port(arm))
+    for arm in ARMS:
+        b.ExportOutput(monitors[arm].GetOutputPort("robot_state"), contract.robot_state_port(arm))
+        b.Connect(monitors[arm].GetOutputPort("robot_state"), gate.GetInputPort(f"{arm}_robot_state"))
+    b.ExportOutput(console.GetOutputPort(contract.PEDAL), contract.PEDAL)
+    b.ExportOutput(gate.GetOutputPort("armed"), contract.ARMED)
+    b.ExportOutput(console.GetOutputPort(contract.OPERATOR_ENABLE), contract.OPERATOR_ENABLE)
+    for arm in ARMS:
+        b.ExportInput(gate.GetInputPort(contract.position_command_port(arm)), contract.position_command_port(arm))
+        b.ExportInput(gate.GetInputPort(contract.jaw_command_port(arm)), contract.jaw_command_port(arm))
+    b.ExportInput(gate.GetInputPort(contract.ENERGY_COMMAND), contract.ENERGY_COMMAND)
+    # Beyond the contract (no control-stack system reads these).
+    for arm in ARMS:
+        b.ExportOutput(monitors[arm].GetOutputPort("torque_external"), f"{arm}_torque_external")
+        b.ExportOutput(monitors[arm].GetOutputPort("report"), f"{arm}_status_report")
+    b.ExportOutput(loggers.GetOutputPort("logger_report"), "logger_report")
+    b.ExportOutput(gate.GetOutputPort("report"), "hardware_report")
+    b.ExportOutput(gate.GetOutputPort("hold"), "hold")
+    diagram = b.Build()
+    diagram.set_name("hardware_station")
+    return diagram, HardwareHandles(io=io, gate=gate, monitors=monitors, loggers=loggers, camera=camera,
+                                    console=console)
+
+
+def simulated_driver_start(scenario) -> dict:
+    """arm → the joint positions a simulated driver starts from: the SimStation's start pose for this
+    rig (the instruments through their trocars, pointing at the default appendix), a stand-in for the
+    surgeon placing the instruments."""
+    from lapdrake.control.rcm_kinematics import solve_initial_configuration
+    from lapdrake.stations.config import SimStation
+    from lapdrake.stations.rig import resolve_rig
+    from lapdrake.stations.sim_station import initial_trocar_coordinates
+
+    rig = resolve_rig(scenario.rig)
+    sim = SimStation()
+    site = np.asarray(sim.appendix.base_xyz, float) + np.array([0.5 * sim.appendix.length_m, 0.0, 0.0])
+    return {arm: solve_initial_configuration(rig.kinematics[arm], initial_trocar_coordinates(sim, rig, arm, site),
+                                             np.array(getattr(sim, arm).q_nominal), arm) for arm in ARMS}
+
+
+def add_simulated_drivers(builder: DiagramBuilder, config: HardwareStation, io: HardwareIo, q0: dict,
+                          faults: dict | None = None, period_s: float = 0.01) -> dict:
+    """Adds a SimulatedFrankaDriver per arm on the station's bus (the other side of the wire, in the same
+    process: `memq://`). faults: arm → SimulatedFrankaDriver faults. Returns arm → driver."""
+    from drake import lcmt_panda_command
+    from pydrake.systems.lcm import LcmSubscriberSystem
+    from lapdrake.systems.simulated_franka_driver import SimulatedFrankaDriver
+
+    drivers = {}
+    for arm in ARMS:
+        a = getattr(config, arm)
+        sub = builder.AddNamedSystem(f"sim_driver_{arm}_command", LcmSubscriberSystem.Make(
+            a.command_channel, lcmt_panda_command, io.lcm, use_cpp_serializer=False))
+        driver = builder.AddNamedSystem(f"sim_driver_{arm}", SimulatedFrankaDriver(
+            io.lcm, a.status_channel, q0[arm], io.clock, period_s=period_s, expire_sec=config.expire_sec,
+            faults=(faults or {}).get(arm, ())))
+        builder.Connect(sub.get_output_port(), driver.get_input_port())
+        drivers[arm] = driver
+    return drivers
+
+
+def start_on_wall_clock(diagram, io: HardwareIo):
+    """A Simulator for a hardware diagram, started on the wall clock: the clock's epoch is now, the I/O
+    threads start, the diagram's time starts at the clock's reading (so the time the threads took to
+    start is not a lag it carries), real-time rate 1. Returns the initialized Simulator."""
+    from pydrake.systems.analysis import Simulator
+    simulator = Simulator(diagram)
+    simulator.set_target_realtime_rate(1.0)
+    io.clock.restart()
+    io.start()
+    simulator.get_mutable_context().SetTime(io.clock.now())
+    simulator.Initialize()
+    return simulator
