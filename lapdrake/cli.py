@@ -22,6 +22,7 @@ SUBCOMMANDS = {
     "train": ("train", "train the diffusion policy"),
     "train-phase": ("train_phase", "train the causal TCN phase predictor"),
     "gates": ("gates", "event-level acceptance gates of a checkpoint on held-out episodes"),
+    "hardware": ("hardware", "the hardware diagram: FR3s over LCM, BLE loggers, endoscope, console keys"),
 }
 
 

@@ -198,8 +198,14 @@ def test_the_energy_gates_use_the_measured_jaw_on_hardware():
 def _monitor_run(messages):
     """PandaStatusMonitor alone, fed (time, utime, q) messages; returns (time, fault, healthy) per step."""
     from drake import lcmt_panda_status
-    times = {}
-    monitor = PandaStatusMonitor(period_s=0.005, stale_after_s=0.05, recover_after_s=0.2,
+    class Tap:  # the newest message, as lapdrake.hardware.lcm_tap.LcmTap holds it
+        message = None
+
+        def newest(self):
+            return None if self.message is None else (1, None, self.message)
+
+    times, tap = {}, Tap()
+    monitor = PandaStatusMonitor(tap, period_s=0.005, stale_after_s=0.05, recover_after_s=0.2,
                                  wall=lambda: 1.0 + times["context"].get_time())  # wall = diagram + 1 s
     context = times["context"] = monitor.CreateDefaultContext()
     simulator = Simulator(monitor, context)
@@ -208,7 +214,7 @@ def _monitor_run(messages):
         m = lcmt_panda_status()
         m.utime, m.num_joints = utime, 7
         m.joint_position = list(q)
-        monitor.GetInputPort("lcmt_panda_status").FixValue(context, m)
+        tap.message = m
         monitor.GetInputPort("position_measured").FixValue(context, np.asarray(q, float))
         monitor.GetInputPort("velocity_measured").FixValue(context, np.zeros(7))
         monitor.GetInputPort("torque_external").FixValue(context, np.ones(7))

@@ -22,6 +22,7 @@ LAYERS = (
     ("stations", ("lapdrake.stations",)),
     ("builder", ("lapdrake.scenario", "lapdrake.builder")),
     ("applications", ("lapdrake.simulation", "lapdrake.demos", "lapdrake.identify", "lapdrake.replay",
+                      "lapdrake.hardware_run",
                       "lapdrake.cli", "lapdrake.apps")),
 )
 

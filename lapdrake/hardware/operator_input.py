@@ -36,6 +36,9 @@ class OperatorState:
     estop: bool = False
     phase_presses: int = 0
 
+    def __deepcopy__(self, memo):
+        return self  # Immutable.
+
 
 class OperatorInput:
     def __init__(self, hold_timeout_s: float = 0.6):

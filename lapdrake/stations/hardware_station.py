@@ -5,7 +5,7 @@ where each port comes from on the rig:
 
 - `{arm}_robot_state` — drake-franka-driver's `lcmt_panda_status` on the arm's status channel,
   decoded by pydrake's PandaStatusReceiver (an LcmSubscriberSystem with the C++ serializer), gated by a
-  PandaStatusMonitor watching the same messages: NaN (the contract's "unknown") while the stream is
+  PandaStatusMonitor watching the same messages (through an LcmTap): NaN (the contract's "unknown") while the stream is
   missing, silent past `status_stale_after_s`, non-finite, or its utime jumps.
 - `{arm}_position_command`, `{arm}_jaw_command`, `energy_command` — through the HardwareCommandGate:
   `lcmt_panda_command` in position mode through pydrake's PandaCommandSender, stamped with the wall
@@ -57,6 +57,7 @@ class HardwareIo:
     operator: object = None
     peripherals: dict = dataclasses.field(default_factory=dict)
     ble_thread: object = None
+    dry_run: bool = False        # connect and measure; send no command at all
 
     def start(self):
         """Starts the BLE thread and the capture thread (after the clock's epoch is set)."""
@@ -137,6 +138,7 @@ def make_hardware_station(config: HardwareStation, rig: Rig, io: HardwareIo):
     from pydrake.manipulation import PandaStatusReceiver
     from pydrake.systems.lcm import LcmInterfaceSystem, LcmSubscriberSystem
 
+    from lapdrake.hardware.lcm_tap import LcmTap
     from lapdrake.systems.endoscope_grabber_source import EndoscopeGrabberSource
     from lapdrake.systems.hardware_command_gate import STREAMS, HardwareCommandGate
     from lapdrake.systems.logger_link_source import LoggerLinkSource
@@ -152,12 +154,9 @@ def make_hardware_station(config: HardwareStation, rig: Rig, io: HardwareIo):
             channel, lcmt_panda_status, io.lcm, use_cpp_serializer=True))
         receiver = b.AddNamedSystem(f"{arm}_panda_status_receiver", PandaStatusReceiver(NUM_JOINTS))
         b.Connect(cpp.get_output_port(), receiver.get_input_port())
-        py = b.AddNamedSystem(f"{arm}_status_message", LcmSubscriberSystem.Make(
-            channel, lcmt_panda_status, io.lcm, use_cpp_serializer=False))
         monitor = b.AddNamedSystem(f"{arm}_status_monitor", PandaStatusMonitor(
-            period_s=config.status_period_s, stale_after_s=config.status_stale_after_s,
+            LcmTap(io.lcm, channel, lcmt_panda_status), period_s=config.status_period_s, stale_after_s=config.status_stale_after_s,
             recover_after_s=config.recover_after_s, wall=io.clock.wall_s))
-        b.Connect(py.get_output_port(), monitor.GetInputPort("lcmt_panda_status"))
         for name in ("position_measured", "velocity_measured", "torque_external"):
             b.Connect(receiver.GetOutputPort(name), monitor.GetInputPort(name))
         monitors[arm] = monitor
@@ -172,7 +171,7 @@ def make_hardware_station(config: HardwareStation, rig: Rig, io: HardwareIo):
         io.lcm, io.clock, {arm: getattr(config, arm).command_channel for arm in ARMS},
         {arm: getattr(config, arm).jaw_channel for arm in ARMS}, config.energy_channel,
         period_s=config.command_period_s, resume_rate_rad_s=config.resume_rate_rad_s,
-        max_lag_s=0.5 * config.expire_sec))
+        max_lag_s=0.5 * config.expire_sec, send_commands=not io.dry_run))
     health = b.AddNamedSystem("stream_health", Multiplexer([1, 1, 2, 1]))
     assert len(STREAMS) == 5
     b.Connect(monitors["left"].GetOutputPort("healthy"), health.get_input_port(0))
@@ -229,18 +228,15 @@ def add_simulated_drivers(builder: DiagramBuilder, config: HardwareStation, io: 
     """Adds a SimulatedFrankaDriver per arm on the station's bus (the other side of the wire, in the same
     process: `memq://`). faults: arm → SimulatedFrankaDriver faults. Returns arm → driver."""
     from drake import lcmt_panda_command
-    from pydrake.systems.lcm import LcmSubscriberSystem
+    from lapdrake.hardware.lcm_tap import LcmTap
     from lapdrake.systems.simulated_franka_driver import SimulatedFrankaDriver
 
     drivers = {}
     for arm in ARMS:
         a = getattr(config, arm)
-        sub = builder.AddNamedSystem(f"sim_driver_{arm}_command", LcmSubscriberSystem.Make(
-            a.command_channel, lcmt_panda_command, io.lcm, use_cpp_serializer=False))
         driver = builder.AddNamedSystem(f"sim_driver_{arm}", SimulatedFrankaDriver(
-            io.lcm, a.status_channel, q0[arm], io.clock, period_s=period_s, expire_sec=config.expire_sec,
-            faults=(faults or {}).get(arm, ())))
-        builder.Connect(sub.get_output_port(), driver.get_input_port())
+            io.lcm, LcmTap(io.lcm, a.command_channel, lcmt_panda_command), a.status_channel, q0[arm],
+            io.clock, period_s=period_s, expire_sec=config.expire_sec, faults=(faults or {}).get(arm, ())))
         drivers[arm] = driver
     return drivers
 

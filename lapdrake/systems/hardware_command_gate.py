@@ -88,12 +88,15 @@ class HardwareCommandGate(LeafSystem):
     PandaCommandSender's `utime` is the wall clock in µs, what the driver compares with its own
     (`--expire_sec`). If the diagram lags the wall clock by more than `max_lag_s` its command is for a
     moment already gone: it is not sent (counted as late_skipped) and the driver holds the last one.
-    The jaw and energy commands go out on their channels as `jaw_message`s. Outputs depend on state only.
+    The jaw and energy commands go out on their channels as `jaw_message`s; `send_commands=False` (a
+    dry run) sends nothing at all. Outputs depend on state only.
     """
 
     def __init__(self, lcm, clock, command_channels: dict, jaw_channels: dict, energy_channel: str,
-                 period_s: float = 0.005, resume_rate_rad_s: float = 0.25, max_lag_s: float = 0.05):
+                 period_s: float = 0.01, resume_rate_rad_s: float = 0.25, max_lag_s: float = 0.05,
+                 send_commands: bool = True):
         super().__init__()
+        self._send_commands = bool(send_commands)
         from drake import lcmt_panda_command
         from pydrake.manipulation import PandaCommandSender, PandaControlMode
         from pydrake.systems.lcm import LcmPublisherSystem
@@ -202,7 +205,7 @@ class HardwareCommandGate(LeafSystem):
 
     def _publish(self, context):
         report: GateReport = context.get_abstract_state(self._report).get_value()
-        if not report.send:
+        if not (report.send and self._send_commands):
             return
         wall_s = self._clock.wall_s()
         utime = int(round(wall_s * 1e6))

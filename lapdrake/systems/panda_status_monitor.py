@@ -40,7 +40,6 @@ class PandaStatusMonitor(LeafSystem):
 
         name: PandaStatusMonitor
         input_ports:
-        - lcmt_panda_status
         - position_measured
         - velocity_measured
         - torque_external
@@ -50,8 +49,8 @@ class PandaStatusMonitor(LeafSystem):
         - torque_external
         - report
 
-    `lcmt_panda_status` is the Python-decoded message (an LcmSubscriberSystem on the status channel);
-    the three vectors are PandaStatusReceiver's outputs of the same messages. Every `period_s` it looks
+    `tap` (lapdrake.hardware.lcm_tap.LcmTap) holds the newest `lcmt_panda_status` on the arm's status
+    channel; the three vectors are PandaStatusReceiver's outputs of the same messages. Every `period_s` it looks
     at the newest message: a new `utime` is a new message, first seen now. Faults: none received
     (NO_STATUS); no new message for `stale_after_s` (STALE: the driver or the link died); a non-finite
     position/velocity or a joint count ≠ 7 (NAN); a utime that went backwards, or that makes the message
@@ -64,14 +63,13 @@ class PandaStatusMonitor(LeafSystem):
     MonitorState. Outputs depend on state only.
     """
 
-    def __init__(self, period_s: float = 0.005, stale_after_s: float = 0.05, recover_after_s: float = 0.5,
+    def __init__(self, tap, period_s: float = 0.01, stale_after_s: float = 0.05, recover_after_s: float = 0.5,
                  utime_tolerance_s: float = 0.05, wall=None):
         super().__init__()
         import time
         self._wall = wall or time.time
-        from drake import lcmt_panda_status
+        self._tap = tap
         self._p = dict(stale=float(stale_after_s), recover=float(recover_after_s), tol=float(utime_tolerance_s))
-        self._msg = self.DeclareAbstractInputPort("lcmt_panda_status", AbstractValue.Make(lcmt_panda_status()))
         self._q = self.DeclareVectorInputPort("position_measured", NUM_JOINTS)
         self._v = self.DeclareVectorInputPort("velocity_measured", NUM_JOINTS)
         self._tau = self.DeclareVectorInputPort("torque_external", NUM_JOINTS)
@@ -92,12 +90,13 @@ class PandaStatusMonitor(LeafSystem):
         p = self._p
         t = float(context.get_time())
         s: MonitorState = context.get_abstract_state(self._state).get_value()
-        msg = self._msg.Eval(context)
+        newest = self._tap.newest()
+        msg = newest[2] if newest is not None else None
         fault = StreamFault.NONE
         last_utime, last_seen, last_wall, messages = s.last_utime, s.last_seen_s, s.last_seen_wall_s, s.messages
         min_age = s.min_age_s
         x = np.array(context.get_discrete_state(self._x).value())
-        if msg.utime != s.last_utime and msg.utime != 0:
+        if msg is not None and msg.utime != s.last_utime and msg.utime != 0:
             q = np.asarray(self._q.Eval(context), float)
             v = np.asarray(self._v.Eval(context), float)
             if msg.num_joints != NUM_JOINTS or not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):

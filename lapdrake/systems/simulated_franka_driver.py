@@ -31,14 +31,12 @@ class SimulatedFrankaDriver(LeafSystem):
     .. pydrake_system::
 
         name: SimulatedFrankaDriver
-        input_ports:
-        - lcmt_panda_command
         output_ports:
         - position
         - driver_report
 
-    The other side of the wire: `lcmt_panda_command` is the Python-decoded command message (an
-    LcmSubscriberSystem on the arm's command channel). Every `period_s` a new message (a new `utime`)
+    The other side of the wire: `tap` (an LcmTap) holds the newest `lcmt_panda_command` on the arm's
+    command channel. Every `period_s` a new message (a new `utime`)
     is accepted only if its `utime` lies within `expire_sec` of this side's wall clock, as
     drake-franka-driver does (`--expire_sec`, position mode); an expired one is dropped and the arm
     keeps tracking the last accepted command. The arm answers a command after a pure delay of
@@ -50,16 +48,14 @@ class SimulatedFrankaDriver(LeafSystem):
     "nan" (NaN positions) or "utime_jump" (utime 10 s ahead).
     """
 
-    def __init__(self, lcm, status_channel: str, q0, clock, period_s: float = 0.005,
+    def __init__(self, lcm, tap, status_channel: str, q0, clock, period_s: float = 0.01,
                  expire_sec: float = 0.1, delay_s: float = FR3_DELAY_S, lag_s: float = FR3_LAG_S,
                  faults=()):
         super().__init__()
-        from drake import lcmt_panda_command
-        self._lcm, self._channel, self._clock = lcm, status_channel, clock
+        self._lcm, self._tap, self._channel, self._clock = lcm, tap, status_channel, clock
         self._period_s, self._expire_s = float(period_s), float(expire_sec)
         self._delay_s, self._alpha = float(delay_s), 1.0 - np.exp(-float(period_s) / float(lag_s))
         self.faults = list(faults)
-        self._command = self.DeclareAbstractInputPort("lcmt_panda_command", AbstractValue.Make(lcmt_panda_command()))
         self._x = self.DeclareDiscreteState(np.concatenate([np.asarray(q0, float), np.zeros(NUM_JOINTS)]))
         self._state = self.DeclareAbstractState(AbstractValue.Make(_DriverState()))
         self.DeclareStateOutputPort("position", self._x)
@@ -73,10 +69,11 @@ class SimulatedFrankaDriver(LeafSystem):
     def _update(self, context, state):
         t = float(context.get_time())
         s: _DriverState = context.get_abstract_state(self._state).get_value()
-        msg = self._command.Eval(context)
+        newest = self._tap.newest()
+        msg = newest[2] if newest is not None else None
         pending, target = list(s.pending), s.target
         accepted, expired, last, ages = s.accepted, s.expired, s.last_utime, s.ages_s
-        if msg.utime != s.last_utime and msg.utime != 0:
+        if msg is not None and msg.utime != s.last_utime and msg.utime != 0:
             last = int(msg.utime)
             age = self._clock.wall_s() - msg.utime * 1e-6
             if abs(age) <= self._expire_s and msg.num_joint_position == NUM_JOINTS:

@@ -1,0 +1,54 @@
+"""`lapdrake hardware`: the hardware diagram on the wall clock — two FR3s via drake-franka-driver over
+LCM, the loggers over BLE, the endoscope, the console's keys (lapdrake.hardware_run)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from lapdrake.scenario import ScenarioError, load_scenario
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--scenario", default=None, help="scenario YAML (default: the shipped diagrams/hardware.yaml)")
+    parser.add_argument("--simulated-driver", action="store_true",
+                        help="simulated FR3 drivers and BLE loggers in this process (memq://)")
+    parser.add_argument("--real-hardware", action="store_true",
+                        help="command real robots (the scenario must also say station.real_hardware: true)")
+    parser.add_argument("--policy", default=None, help="policy checkpoint (control.driver: policy)")
+    parser.add_argument("--duration", type=float, default=None, help="seconds of control (default: the scenario's)")
+    parser.add_argument("--dry-run", action="store_true",
+                        help="connect, run the hand-over check, print the latency budget and j0; command nothing")
+    parser.add_argument("--auto-operator", action="store_true",
+                        help="with --simulated-driver: arm and hold the dead-man for the whole run (no keyboard)")
+    parser.add_argument("--record", default=None, help="record the run to this MCAP file")
+    parser.add_argument("--summary", default=None, help="write the run's summary JSON here")
+
+
+def run(args: argparse.Namespace) -> int:
+    from lapdrake.hardware.operator_input import ScriptedKeys
+    from lapdrake.hardware_run import run_hardware
+    from lapdrake.resources import diagram_file
+
+    scenario = load_scenario(args.scenario or diagram_file("hardware.yaml"))
+    if args.policy:
+        scenario.control.driver, scenario.control.policy_checkpoint = "policy", args.policy
+    if args.auto_operator and not args.simulated_driver:
+        raise ScenarioError("--auto-operator holds the dead-man for you: only with --simulated-driver")
+    operator = None
+    if args.auto_operator:
+        end = (args.duration or scenario.duration_s) + 30.0
+        operator = ScriptedKeys([(0.0, "a")] + ScriptedKeys.held(" ", 0.0, end))
+    elif scenario.station.operator_input == "terminal" and not sys.stdin.isatty():
+        scenario.station.operator_input = "scripted"  # nobody at a keyboard: disarmed, no dead-man
+        print("lapdrake hardware: stdin is not a terminal: no console keys (disarmed, dead-man released)",
+              file=sys.stderr)
+    summary = run_hardware(scenario, simulated_driver=args.simulated_driver, real_hardware=args.real_hardware,
+                           duration_s=args.duration, dry_run=args.dry_run, record_path=args.record,
+                           operator=operator)
+    if args.summary:
+        Path(args.summary).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.summary).write_text(json.dumps(summary, indent=2))
+    return 0

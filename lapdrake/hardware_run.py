@@ -1,0 +1,271 @@
+"""Running the hardware diagram: the safety refusal, the hand-over check, the latency budget, the loop.
+
+`run_hardware` is what `lapdrake hardware` does (apps/hardware.py is a thin layer over it):
+
+1. Refuses to command real robots unless the scenario says `station.real_hardware: true` *and* the
+   caller passes `real_hardware=True`; with `simulated_driver=True` the drivers are SimulatedFrankaDrivers
+   on this process's `memq://` bus (and the loggers simulated unless the scenario names real ones).
+2. Builds the diagram with `build_diagram` and starts it on the wall clock (`start_on_wall_clock`).
+3. Waits (up to `connect_timeout_s`) for every stream, then runs the **hand-over check** of the paper's
+   deployment (`handover_check`): each arm's measured joint state inside the joint limits less the
+   governor's margin, the IK conditioning above the governor's minimum, the RCM error below the abort
+   bound, and — with a policy — each instrument channel of the compensated observation inside the
+   demonstration band (the training range stored in the checkpoint's min-max normaliser). It prints
+   what passed and what did not; the control stack's governor makes the same conditioning and limit
+   checks itself at hand-over, so a failed check here is a warning of the abort to come.
+4. `dry_run`: measures and prints the latency budget (`latency_budget`: observation age of each logger
+   channel group and the endoscope, the arm's pure delay, inference when a policy runs) and the `j0` it
+   implies at the action period, beside the paper's in-vivo j0 = {2, 2, 1, 1}; sends no command.
+5. Otherwise runs for `duration_s` with a live status line; the console's keys drive the shared autonomy
+   (n: next phase — only the ordinal is replaced, the timing channels stay predicted; t: take over / hand
+   back; e: e-stop; space: dead-man; a: arm). Returns a JSON-ready summary.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+import time
+
+import numpy as np
+
+from lapdrake import contract
+from lapdrake.contract import ARMS
+from lapdrake.scenario import Scenario, ScenarioError
+from lapdrake.stations.config import HardwareStation
+
+PAPER_J0 = {"tip": 2, "roll": 2, "jaw": 1, "energy": 1}
+FR3_PURE_DELAY_S = 0.085
+
+
+def check_may_command(scenario: Scenario, simulated_driver: bool, real_hardware: bool) -> None:
+    if not isinstance(scenario.station, HardwareStation):
+        raise ScenarioError(f"lapdrake hardware needs a !HardwareStation scenario, not "
+                            f"!{type(scenario.station).__name__}")
+    if simulated_driver:
+        return
+    if not (real_hardware and scenario.station.real_hardware):
+        raise ScenarioError("refusing to command real robots: set `station.real_hardware: true` in the scenario "
+                            "and pass --real-hardware (or run --simulated-driver)")
+    if scenario.station.lcm_url in ("", "memq://"):
+        raise ScenarioError("scenario key `station.lcm_url`: name the rig's LCM URL explicitly for real hardware "
+                            "(memq:// reaches no driver; the default multicast is not chosen silently)")
+
+
+def _port(built, context, name, system=None):
+    system = system or built.systems["station"]
+    return system.GetOutputPort(name).Eval(system.GetMyContextFromRoot(context))
+
+
+@dataclasses.dataclass
+class Check:
+    name: str
+    passed: bool
+    detail: str
+
+    def line(self) -> str:
+        return f"  [{'PASS' if self.passed else 'FAIL'}] {self.name}: {self.detail}"
+
+
+def demonstration_band(checkpoint: str):
+    """(low, high) of the policy observation (contract.OBS_NAMES) in the checkpoint's training data (its
+    min-max normaliser: offset ± scale), or None without a checkpoint."""
+    if not checkpoint:
+        return None
+    from lapdrake.learning.policy import load_checkpoint
+    state = load_checkpoint(checkpoint).get("state_dict") or {}
+    offset = next((v for k, v in state.items() if k.endswith("normalizer.obs_offset")), None)
+    scale = next((v for k, v in state.items() if k.endswith("normalizer.obs_scale")), None)
+    if offset is None or scale is None:
+        return None
+    offset, scale = np.asarray(offset, float), np.asarray(scale, float)
+    return offset - scale, offset + scale
+
+
+def handover_check(built, context, scenario: Scenario, band=None) -> list[Check]:
+    """The hand-over checks of the paper's deployment on the measured state now (see the module)."""
+    gov = scenario.control.governor
+    checks = []
+    for arm in ARMS:
+        kin = built.kinematics[arm]
+        x = np.asarray(_port(built, context, contract.robot_state_port(arm)), float)
+        q = x[:7]
+        if not np.all(np.isfinite(q)):
+            checks.append(Check(f"{arm} joint state", False, "no sane status from the driver"))
+            continue
+        clearance = np.minimum(q - kin.q_min, kin.q_max - q)
+        j = int(np.argmin(clearance))
+        checks.append(Check(f"{arm} joint limits", bool(clearance.min() >= gov.joint_limit_margin_rad),
+                            f"nearest joint {j + 1} {clearance[j]:.3f} rad from its limit (margin "
+                            f"{gov.joint_limit_margin_rad:.3f})"))
+        cond = float(kin.inverse_condition(q))
+        checks.append(Check(f"{arm} IK conditioning", bool(cond >= gov.min_inverse_condition),
+                            f"inverse condition {cond:.4f} (minimum {gov.min_inverse_condition:.4f})"))
+        rcm = float(kin.rcm_error(q))
+        checks.append(Check(f"{arm} RCM error", bool(rcm <= gov.abort_rcm_error_m),
+                            f"{1e3 * rcm:.2f} mm (abort {1e3 * gov.abort_rcm_error_m:.1f} mm)"))
+        buffer = _port(built, context, contract.logger_port(arm))
+        counts = {name: len(buffer.channels[name]) for name in contract.LOGGER_CHANNELS}
+        checks.append(Check(f"{arm} logger streaming", all(counts.values()),
+                            ", ".join(f"{k} {v}" for k, v in counts.items())))
+    if band is not None and "latency_compensator" in built.systems:
+        obs = _port(built, context, "observation", built.systems["latency_compensator"])
+        values = np.asarray(obs.obs, float).reshape(-1)
+        if values.size == len(contract.OBS_NAMES) and obs.valid:
+            lo, hi = band
+            for name, v, a, b in zip(contract.OBS_NAMES, values, lo, hi):
+                checks.append(Check(f"{name} in demonstration band", bool(a <= v <= b),
+                                    f"{v:.3f} in [{a:.3f}, {b:.3f}]"))
+        else:
+            checks.append(Check("instrument channels in demonstration band", False,
+                                "no compensated observation yet"))
+    elif band is None:
+        checks.append(Check("instrument channels in demonstration band", True,
+                            "not checked: no policy checkpoint (no demonstration band)"))
+    return checks
+
+
+def latency_budget(built, context, scenario: Scenario, inference_s: float = 0.0) -> dict:
+    """Observation age per channel group now (the newest sample's age on the station clock), the arm's
+    pure delay and inference, and the j0 they imply at the executor's action period."""
+    io = built.hardware.io
+    now = io.clock.now()
+    ages = {}
+    for arm in ARMS:
+        buffer = _port(built, context, contract.logger_port(arm))
+        for name in contract.LOGGER_CHANNELS:
+            c = buffer.channels[name]
+            ages[f"{arm}.{name}"] = float(now - c.host_time_s[-1]) if len(c) else math.inf
+    image = _port(built, context, contract.ENDOSCOPE_IMAGE)
+    ages["endoscope"] = float(now - image.capture_time_s) if np.isfinite(image.capture_time_s) else math.inf
+    period = scenario.control.executor.action_period_s
+    groups = {"tip": ("imu", "tof"), "roll": ("imu",), "jaw": ("hall",), "energy": ("hall",)}
+    j0 = {}
+    for group, channels in groups.items():
+        age = max([ages[f"{arm}.{c}"] for arm in ARMS for c in channels] + [ages["endoscope"]
+                                                                              if math.isfinite(ages["endoscope"]) else 0.0])
+        delay = FR3_PURE_DELAY_S if group in ("tip", "roll") else 0.0  # the jaws and the ESU: no arm delay
+        total = age + inference_s + delay
+        j0[group] = {"observation_age_s": age, "arm_delay_s": delay, "inference_s": inference_s,
+                     "total_s": total, "j0": int(math.ceil(total / period)) if math.isfinite(total) else None}
+    return {"ages_s": ages, "action_period_s": period, "j0": j0, "paper_j0": PAPER_J0}
+
+
+def status_line(built, context) -> str:
+    gate = _port(built, context, "hardware_report")
+    parts = [f"t={context.get_time():6.2f}", f"hold={gate.hold_reason or '-'}", f"armed={int(gate.armed)}",
+             f"energy={int(gate.energised)}", f"op={int(_port(built, context, contract.OPERATOR_ENABLE)[0])}"]
+    for arm in ARMS:
+        g = _port(built, context, "status", built.systems[f"{arm}_safety_governor"])
+        e = float(_port(built, context, "rcm_error", built.systems[f"{arm}_rcm_ik"])[0])
+        parts.append(f"{arm}={g.mode}/{g.reason} rcm={1e3 * e:.2f}mm")
+    if "phase_source" in built.systems:
+        parts.append(f"phase={int(_port(built, context, 'phase', built.systems['phase_source'])[0])}")
+    parts.append(f"late={gate.late_skipped}")
+    return " ".join(parts)
+
+
+def _jsonable(x):
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, (np.floating, float)):
+        return float(x) if math.isfinite(x) else None
+    if isinstance(x, np.integer):
+        return int(x)
+    return x
+
+
+def run_hardware(scenario: Scenario, *, simulated_driver: bool = False, real_hardware: bool = False,
+                 duration_s: float | None = None, dry_run: bool = False, record_path: str | None = None,
+                 operator=None, connect_timeout_s: float = 5.0, status_period_s: float = 0.5,
+                 out="stdout") -> dict:
+    from pydrake.lcm import DrakeLcm
+    from lapdrake.builder import build_diagram
+    from lapdrake.stations.hardware_station import make_hardware_io, start_on_wall_clock
+    from lapdrake.stations.rig import resolve_rig
+
+    check_may_command(scenario, simulated_driver, real_hardware)
+    station = scenario.station
+    if simulated_driver:
+        station = dataclasses.replace(station, lcm_url="memq://")
+        if not (station.left.logger_address or station.left.logger_name) or station.logger_transport == "bleak":
+            station = dataclasses.replace(station, logger_transport="simulated")
+        scenario = dataclasses.replace(scenario, station=station)
+    if dry_run:
+        scenario.control.driver = "none"
+    duration_s = scenario.duration_s if duration_s is None else duration_s
+    io = make_hardware_io(station, resolve_rig(scenario.rig), duration_s=duration_s + connect_timeout_s,
+                          lcm=DrakeLcm(station.lcm_url) if station.lcm_url else None, operator=operator)
+    io.dry_run = dry_run
+    built = build_diagram(scenario, record_path=record_path, hardware_io=io,
+                          simulated_drivers={} if simulated_driver else None)
+    if "phase_source" in built.systems and scenario.control.phase_source == "manual":
+        phase = built.systems["phase_source"]
+        io.operator.on_press = lambda key: phase.advance() if key == "n" else None
+    if out == "stdout":
+        out = sys.stdout  # looked up now, not at import (a caller may have replaced it)
+    say = (lambda line: print(line, file=out, flush=True)) if out is not None else (lambda line: None)
+    summary: dict = {"dry_run": dry_run, "simulated_driver": simulated_driver}
+    try:
+        simulator = start_on_wall_clock(built.diagram, io)
+        context = simulator.get_context()
+        # Connect: every stream healthy (the gate holds nothing but the operator's own switches).
+        t_connect = context.get_time()
+        while context.get_time() - t_connect < connect_timeout_s:
+            simulator.AdvanceTo(context.get_time() + 0.1)
+            reason = _port(built, context, "hardware_report").hold_reason
+            if not reason.endswith("_UNHEALTHY") and reason not in ("NO_STATE", "INITIALIZING"):
+                break
+        summary["connected_after_s"] = context.get_time() - t_connect
+        summary["connect_hold_reason"] = _port(built, context, "hardware_report").hold_reason
+        checks = handover_check(built, context, scenario, demonstration_band(scenario.control.policy_checkpoint))
+        say("hand-over check:")
+        for c in checks:
+            say(c.line())
+        summary["handover"] = [dataclasses.asdict(c) for c in checks]
+        if dry_run:
+            simulator.AdvanceTo(context.get_time() + 1.0)  # a second of streams for the ages
+            budget = latency_budget(built, context, scenario)
+            summary["latency_budget"] = budget
+            say("latency budget (observation age + inference + arm pure delay → j0 at "
+                f"{budget['action_period_s']:.2f} s):")
+            for group, b in budget["j0"].items():
+                say(f"  {group:6s} age {1e3 * b['observation_age_s']:6.1f} ms + inference "
+                    f"{1e3 * b['inference_s']:.1f} ms + arm {1e3 * b['arm_delay_s']:.0f} ms = "
+                    f"{1e3 * b['total_s']:6.1f} ms → j0 {b['j0']} (paper in vivo {PAPER_J0[group]})")
+        else:
+            t_end = context.get_time() + duration_s
+            next_status = context.get_time()
+            while context.get_time() < t_end - 1e-9:
+                simulator.AdvanceTo(min(t_end, context.get_time() + 0.1))
+                if context.get_time() >= next_status:
+                    say(status_line(built, context))
+                    next_status += status_period_s
+        gate = _port(built, context, "hardware_report")
+        summary["gate"] = {"published": gate.published, "late_skipped": gate.late_skipped,
+                           "holds": [list(h) for h in gate.holds], "hold_reason": gate.hold_reason}
+        summary["status_faults"] = {arm: [list(f) for f in _port(built, context, f"{arm}_status_report").faults]
+                                    for arm in ARMS}
+        summary["loggers"] = dict(zip(ARMS, _port(built, context, "logger_report")))
+        log = _port(built, context, "log", built.systems["energy_interlock"])
+        summary["interlock"] = {"grants": log.num_grants, "denials": log.denials_by_reason,
+                                "granted_with_jaw_open_s": log.granted_with_jaw_open_s}
+        summary["governor"] = {arm: dataclasses.asdict(_port(built, context, "status",
+                                                             built.systems[f"{arm}_safety_governor"]))
+                               for arm in ARMS}
+        summary["wall_lag_s"] = io.clock.now() - context.get_time()
+        if built.simulated_drivers:
+            summary["drivers"] = {}
+            for arm, d in built.simulated_drivers.items():
+                r = _port(built, context, "driver_report", d)
+                ages = np.asarray(r.ages_s, float)
+                summary["drivers"][arm] = {"accepted": r.accepted, "expired": r.expired,
+                                           "command_age_median_s": float(np.median(ages)) if ages.size else None,
+                                           "command_age_p99_s": float(np.percentile(ages, 99)) if ages.size else None}
+    finally:
+        io.close()
+        time.sleep(0.0)
+    return _jsonable(summary)

@@ -1,0 +1,34 @@
+"""`lapdrake hardware`: refuses real robots without both switches; runs against simulated drivers."""
+
+import json
+
+from lapdrake.cli import main
+
+
+def test_the_hardware_app_refuses_real_robots_without_the_explicit_flag(capsys):
+    assert main(["hardware", "--duration", "0.5"]) == 2
+    assert "refusing to command real robots" in capsys.readouterr().err
+
+
+def test_the_hardware_app_runs_against_simulated_drivers(tmp_path, capsys):
+    summary = tmp_path / "hw.json"
+    assert main(["hardware", "--simulated-driver", "--auto-operator", "--duration", "1.0",
+                 "--summary", str(summary)]) == 0
+    out = capsys.readouterr().out
+    assert "hand-over check:" in out and "[FAIL]" not in out and "hold=" in out
+    s = json.loads(summary.read_text())
+    assert all(c["passed"] for c in s["handover"])
+    assert s["gate"]["published"] > 0 and s["drivers"]["left"]["accepted"] > 0
+    assert s["drivers"]["left"]["expired"] <= 0.05 * s["drivers"]["left"]["accepted"]
+    assert s["governor"]["left"]["mode"] == "OK" and s["interlock"]["granted_with_jaw_open_s"] == 0.0
+
+
+def test_a_dry_run_measures_the_latency_budget_and_commands_nothing(tmp_path, capsys):
+    summary = tmp_path / "dry.json"
+    assert main(["hardware", "--simulated-driver", "--dry-run", "--summary", str(summary)]) == 0
+    out = capsys.readouterr().out
+    assert "latency budget" in out and "j0" in out
+    s = json.loads(summary.read_text())
+    assert s["drivers"]["left"]["accepted"] == 0 and s["drivers"]["right"]["accepted"] == 0
+    j0 = s["latency_budget"]["j0"]
+    assert set(j0) == {"tip", "roll", "jaw", "energy"} and all(v["j0"] >= 1 for v in j0.values())
