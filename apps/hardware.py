@@ -25,14 +25,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="with --simulated-driver: arm and hold the dead-man for the whole run (no keyboard)")
     parser.add_argument("--record", default=None, help="record the run to this MCAP file")
     parser.add_argument("--summary", default=None, help="write the run's summary JSON here")
+    parser.add_argument("--serve-drivers", action="store_true",
+                        help="be the other side of the wire: simulated FR3 drivers on the scenario's LCM URL "
+                             "for --duration (run it in a second process, inside a private network namespace)")
 
 
 def run(args: argparse.Namespace) -> int:
     from lapdrake.hardware.operator_input import ScriptedKeys
-    from lapdrake.hardware_run import run_hardware
+    from lapdrake.hardware_run import run_hardware, serve_simulated_drivers
     from lapdrake.resources import diagram_file
 
     scenario = load_scenario(args.scenario or diagram_file("hardware.yaml"))
+    if args.serve_drivers:
+        summary = serve_simulated_drivers(scenario, args.duration or scenario.duration_s)
+        if args.summary:
+            Path(args.summary).parent.mkdir(parents=True, exist_ok=True)
+            Path(args.summary).write_text(json.dumps(summary, indent=2))
+        return 0
     if args.policy:
         scenario.control.driver, scenario.control.policy_checkpoint = "policy", args.policy
     if args.auto_operator and not args.simulated_driver:

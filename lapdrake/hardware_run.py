@@ -249,6 +249,11 @@ def run_hardware(scenario: Scenario, *, simulated_driver: bool = False, real_har
                            "holds": [list(h) for h in gate.holds], "hold_reason": gate.hold_reason}
         summary["status_faults"] = {arm: [list(f) for f in _port(built, context, f"{arm}_status_report").faults]
                                     for arm in ARMS}
+        summary["status_age_s"] = {}
+        for arm in ARMS:
+            ages = np.asarray(_port(built, context, f"{arm}_status_report").ages_s, float)
+            summary["status_age_s"][arm] = ({"median": float(np.median(ages)), "p99": float(np.percentile(ages, 99)),
+                                             "n": int(ages.size)} if ages.size else None)
         summary["loggers"] = dict(zip(ARMS, _port(built, context, "logger_report")))
         log = _port(built, context, "log", built.systems["energy_interlock"])
         summary["interlock"] = {"grants": log.num_grants, "denials": log.denials_by_reason,
@@ -268,4 +273,45 @@ def run_hardware(scenario: Scenario, *, simulated_driver: bool = False, real_har
     finally:
         io.close()
         time.sleep(0.0)
+    return _jsonable(summary)
+
+
+def serve_simulated_drivers(scenario: Scenario, duration_s: float, out="stdout") -> dict:
+    """The other side of the wire in its own process: a SimulatedFrankaDriver per arm on the scenario's
+    LCM URL (UDP multicast only inside a private network namespace), on the wall clock, for duration_s.
+    Returns each driver's counts and the wall-clock age of the commands it accepted."""
+    from pydrake.lcm import DrakeLcm
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.lcm import LcmInterfaceSystem
+    from pydrake.systems.analysis import Simulator
+    from lapdrake.hardware.clock import HostClock
+    from lapdrake.stations.hardware_station import HardwareIo, add_simulated_drivers, simulated_driver_start
+
+    if not isinstance(scenario.station, HardwareStation):
+        raise ScenarioError("the simulated drivers serve a !HardwareStation scenario's channels")
+    station = scenario.station
+    lcm = DrakeLcm(station.lcm_url) if station.lcm_url else DrakeLcm()
+    io = HardwareIo(lcm=lcm, clock=HostClock(), links={})
+    builder = DiagramBuilder()
+    builder.AddNamedSystem("lcm_interface", LcmInterfaceSystem(lcm))
+    drivers = add_simulated_drivers(builder, station, io, simulated_driver_start(scenario))
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    simulator.set_target_realtime_rate(1.0)
+    io.clock.restart()
+    simulator.Initialize()
+    if out == "stdout":
+        out = sys.stdout
+    if out is not None:
+        print(f"simulated FR3 drivers serving {[getattr(station, a).command_channel for a in ARMS]} for "
+              f"{duration_s:.1f} s", file=out, flush=True)
+    simulator.AdvanceTo(duration_s)
+    context = simulator.get_context()
+    summary = {}
+    for arm, d in drivers.items():
+        r = d.GetOutputPort("driver_report").Eval(d.GetMyContextFromRoot(context))
+        ages = np.asarray(r.ages_s, float)
+        summary[arm] = {"accepted": r.accepted, "expired": r.expired,
+                        "command_age_median_s": float(np.median(ages)) if ages.size else None,
+                        "command_age_p99_s": float(np.percentile(ages, 99)) if ages.size else None}
     return _jsonable(summary)

@@ -45,7 +45,7 @@ def armed_and_held(t1=10.0):
 def video(tmp_path):
     path = tmp_path / "endoscope.avi"
     writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 30.0, (640, 384))
-    for i in range(200):
+    for i in range(600):  # 20 s at 30 Hz
         frame = np.full((384, 640, 3), i % 255, np.uint8)
         writer.write(frame)
     writer.release()
@@ -153,14 +153,33 @@ def test_silent_status_a_lost_logger_and_a_stalled_camera_each_hold_and_disarm(v
         assert run.out("hardware_report").hold_reason == "RIGHT_LOGGER_UNHEALTHY"
         assert run.out(contract.ARMED)[0] == 0.0
         peripheral.available = True
-        run.advance(2.9)
+        # The link retries with a doubling backoff (0.1 s … 2 s): back within a few seconds.
+        t = 2.4
+        while run.out("hardware_report").hold_reason != "" and t < 6.0:
+            t += 0.1
+            run.advance(t)
         assert run.out("hardware_report").hold_reason == ""
         stats = run.out("logger_report")[1]
-        assert stats["connects"] == 2 and 0.3 < stats["gaps_s"][0] < 1.0   # the gap is reported
+        assert stats["connects"] == 2 and 0.3 < stats["gaps_s"][0] < 5.0   # the gap is reported
 
         run.io.grabber.stalled_for_test = True
-        run.advance(3.6)   # camera_stale_after_s 0.25 past the last frame, on the wall clock
+        run.advance(t + 0.7)   # camera_stale_after_s 0.25 past the last frame, on the wall clock
         assert run.out("hardware_report").hold_reason == "ENDOSCOPE_UNHEALTHY"
+
+
+def test_an_rcm_error_past_5_mm_on_hardware_aborts_through_the_governor():
+    scenario = hardware_scenario()
+    with Run(scenario, armed_and_held(), faults={"right": [(0.8, 1.0, "displaced")]}) as run:
+        run.advance(0.7)
+        assert run.out("status", run.built.systems["right_safety_governor"]).mode == "OK"
+        run.advance(1.5)
+        rcm = float(run.out("rcm_error", run.built.systems["right_rcm_ik"])[0])
+        governor = run.out("status", run.built.systems["right_safety_governor"])
+        # Joint 1 reported 20 mrad off: the shaft leaves the trocar by more than the 5 mm abort.
+        assert (governor.mode, governor.reason) == ("ABORT", "RCM_ERROR") and 0.8 <= governor.since_s <= 0.9
+        assert rcm < scenario.control.governor.abort_rcm_error_m   # back on the trocar: still aborted
+        inhibit = run.out("energy_inhibit", run.built.systems["right_safety_governor"])[0]
+        assert inhibit == 1.0
 
 
 def test_the_energy_gates_use_the_measured_jaw_on_hardware():

@@ -28,6 +28,7 @@ class MonitorState:
     fault_s: float = -np.inf         # diagram time of the last faulty observation
     messages: int = 0
     faults: tuple = ()               # (time, fault) of every transition into a fault, oldest first
+    ages_s: tuple = ()               # host wall clock at sight − utime of the last 500 new messages
 
     def __deepcopy__(self, memo):
         return self
@@ -94,7 +95,7 @@ class PandaStatusMonitor(LeafSystem):
         msg = newest[2] if newest is not None else None
         fault = StreamFault.NONE
         last_utime, last_seen, last_wall, messages = s.last_utime, s.last_seen_s, s.last_seen_wall_s, s.messages
-        min_age = s.min_age_s
+        min_age, ages = s.min_age_s, s.ages_s
         x = np.array(context.get_discrete_state(self._x).value())
         if msg is not None and msg.utime != s.last_utime and msg.utime != 0:
             q = np.asarray(self._q.Eval(context), float)
@@ -112,6 +113,7 @@ class PandaStatusMonitor(LeafSystem):
                     fault = StreamFault.UTIME_JUMP
                     min_age = age  # a new time base: sane again if it stays consistent
             last_utime, last_seen, last_wall, messages = int(msg.utime), t, wall, messages + 1
+            ages = (ages + (age,))[-500:]
             if fault == StreamFault.NONE:
                 x = np.concatenate([q, v, -np.asarray(self._tau.Eval(context), float)])
         if fault == StreamFault.NONE:
@@ -127,7 +129,7 @@ class PandaStatusMonitor(LeafSystem):
         if fault not in (StreamFault.NONE, StreamFault.RECOVERING, s.fault):
             faults = (faults + ((t, fault),))[-32:]
         state.get_mutable_abstract_state(self._state).set_value(
-            MonitorState(last_utime, last_seen, last_wall, min_age, fault, fault_s, messages, faults))
+            MonitorState(last_utime, last_seen, last_wall, min_age, fault, fault_s, messages, faults, ages))
         state.get_mutable_discrete_state(self._x).SetFromVector(x)
         state.get_mutable_discrete_state(self._healthy).SetFromVector([1.0 if healthy else 0.0])
 

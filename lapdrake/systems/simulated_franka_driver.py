@@ -45,7 +45,8 @@ class SimulatedFrankaDriver(LeafSystem):
     the position, velocity, the command being tracked as `joint_position_desired`, and
     `joint_torque_external` in libfranka's sign. Fault injection for tests: `faults` is a list of
     (t_start_s, t_end_s, kind) in diagram time, kind "silent" (publishes nothing: the driver died),
-    "nan" (NaN positions) or "utime_jump" (utime 10 s ahead).
+    "nan" (NaN positions), "utime_jump" (utime 10 s ahead) or "displaced" (joint 1 reported 20 mrad off:
+    the arm pushed off its trocar).
     """
 
     def __init__(self, lcm, tap, status_channel: str, q0, clock, period_s: float = 0.01,
@@ -104,6 +105,8 @@ class SimulatedFrankaDriver(LeafSystem):
         q, v = list(x[:NUM_JOINTS]), list(x[NUM_JOINTS:])
         if fault == "nan":
             q = [float("nan")] * NUM_JOINTS
+        elif fault == "displaced":
+            q = [q[0] + 0.02] + q[1:]  # the arm pushed off its trocar (joint 1 by 20 mrad)
         m = lcmt_panda_status()
         m.utime = int(round((self._clock.wall_s() + (10.0 if fault == "utime_jump" else 0.0)) * 1e6))
         m.num_joints = NUM_JOINTS
