@@ -12,9 +12,10 @@ interface) and a 30 Hz video file as the endoscope, with the console armed and t
 - BLE: notification → station buffer: the station clock when a drain at the LoggerLinkSource's 5 ms
   period takes the sample − its host receive stamp (the buffer keeps mapped stamps, so measured on the
   link, in a pass of its own).
-- Camera: grab → port (diagram time − the frame's grab stamp, at the end of each chunk).
-- The latency budget and j0 per channel group (observation age + inference + the arm's pure delay, at the
-  executor's 0.1 s action period) beside the paper's in vivo j0 = {2, 2, 1, 1} at 5 Hz.
+- Camera: grab → port (the station clock − the grab stamp of the frame on `endoscope_image`, at the end
+  of each chunk: up to a frame period of waiting plus the 10 ms port update).
+- The latency budget and j0 per channel group (observation age + inference (`--inference-ms`, default the
+  paper's 23.5 ms median) + the arm's pure delay, at the executor's 0.1 s action period) beside the paper's in vivo j0 = {2, 2, 1, 1} at 5 Hz.
 
 Also prints the load (/proc/loadavg, CPU steal): on these shared two-core machines the diagram lags the
 wall clock under load, and the gate then sends nothing (counted as late).
@@ -47,7 +48,7 @@ def _video(path: Path):
     writer.release()
 
 
-def in_process(duration_s: float) -> dict:
+def in_process(duration_s: float, inference_s: float) -> dict:
     from pydrake.lcm import DrakeLcm
     from lapdrake import contract
     from lapdrake.builder import build_diagram
@@ -83,8 +84,8 @@ def in_process(duration_s: float) -> dict:
             lag.append(io.clock.now() - t)
             image = port(contract.ENDOSCOPE_IMAGE)
             if np.isfinite(image.capture_time_s):
-                camera.append(context.get_time() - image.capture_time_s)
-        budget = latency_budget(built, context, scenario)
+                camera.append(io.clock.now() - image.capture_time_s)  # the frame on the port, aged on the wall
+        budget = latency_budget(built, context, scenario, inference_s=inference_s)
         drivers = {}
         for arm, d in built.simulated_drivers.items():
             r = port("driver_report", d)
@@ -154,6 +155,8 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--duration", type=float, default=5.0)
     ap.add_argument("--udp", action="store_true")
+    ap.add_argument("--inference-ms", type=float, default=23.5,
+                    help="policy inference in the budget (default: the paper's median on an RTX 4090)")
     args = ap.parse_args()
     s0 = _steal()
     print(f"load {open('/proc/loadavg').read().strip()}")
@@ -168,7 +171,7 @@ def main():
               f"late-skipped {r['hardware']['gate']['late_skipped']} of "
               f"{r['hardware']['gate']['late_skipped'] + r['hardware']['gate']['published'] // 2} ticks")
     else:
-        r = in_process(args.duration)
+        r = in_process(args.duration, args.inference_ms * 1e-3)
         for arm in ("left", "right"):
             rt = np.median(r["drivers"][arm]) + np.median(r["status"][arm])
             print(f"{arm}: command → driver {_ms(r['drivers'][arm])}; status → monitor {_ms(r['status'][arm])}; "

@@ -18,7 +18,8 @@
    implies at the action period, beside the paper's in-vivo j0 = {2, 2, 1, 1}; sends no command.
 5. Otherwise runs for `duration_s` with a live status line; the console's keys drive the shared autonomy
    (n: next phase — only the ordinal is replaced, the timing channels stay predicted; t: take over / hand
-   back; e: e-stop; space: dead-man; a: arm). Returns a JSON-ready summary.
+   back; e: e-stop; space: dead-man; a: arm). Returns a JSON-ready summary. With `record_path` the
+   run is recorded by the same MCAP recorder as a simulation (closed as ended when it ran its course).
 """
 
 from __future__ import annotations
@@ -26,7 +27,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import sys
-import time
 
 import numpy as np
 
@@ -209,6 +209,7 @@ def run_hardware(scenario: Scenario, *, simulated_driver: bool = False, real_har
         out = sys.stdout  # looked up now, not at import (a caller may have replaced it)
     say = (lambda line: print(line, file=out, flush=True)) if out is not None else (lambda line: None)
     summary: dict = {"dry_run": dry_run, "simulated_driver": simulated_driver}
+    ended_by = None
     try:
         simulator = start_on_wall_clock(built.diagram, io)
         context = simulator.get_context()
@@ -244,6 +245,7 @@ def run_hardware(scenario: Scenario, *, simulated_driver: bool = False, real_har
                 if context.get_time() >= next_status:
                     say(status_line(built, context))
                     next_status += status_period_s
+        ended_by = "dry_run" if dry_run else "duration"
         gate = _port(built, context, "hardware_report")
         summary["gate"] = {"published": gate.published, "late_skipped": gate.late_skipped,
                            "holds": [list(h) for h in gate.holds], "hold_reason": gate.hold_reason}
@@ -262,6 +264,7 @@ def run_hardware(scenario: Scenario, *, simulated_driver: bool = False, real_har
                                                              built.systems[f"{arm}_safety_governor"]))
                                for arm in ARMS}
         summary["wall_lag_s"] = io.clock.now() - context.get_time()
+        summary["ran_s"] = context.get_time()
         if built.simulated_drivers:
             summary["drivers"] = {}
             for arm, d in built.simulated_drivers.items():
@@ -272,7 +275,9 @@ def run_hardware(scenario: Scenario, *, simulated_driver: bool = False, real_har
                                            "command_age_p99_s": float(np.percentile(ages, 99)) if ages.size else None}
     finally:
         io.close()
-        time.sleep(0.0)
+        if "mcap_recorder" in built.systems:
+            # Ended as planned: replayable as a whole episode; interrupted: reads back as truncated.
+            built.systems["mcap_recorder"].close(ended_by=ended_by, sim_s=summary.get("ran_s"))
     return _jsonable(summary)
 
 
