@@ -24,6 +24,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--auto-operator", action="store_true",
                         help="with --simulated-driver: arm and hold the dead-man for the whole run (no keyboard)")
     parser.add_argument("--record", default=None, help="record the run to this MCAP file")
+    parser.add_argument("--meshcat", action="store_true", help="draw the measured state in Meshcat (prints the URL)")
     parser.add_argument("--summary", default=None, help="write the run's summary JSON here")
     parser.add_argument("--serve-drivers", action="store_true",
                         help="be the other side of the wire: simulated FR3 drivers on the scenario's LCM URL "
@@ -54,9 +55,14 @@ def run(args: argparse.Namespace) -> int:
         scenario.station.operator_input = "scripted"  # nobody at a keyboard: disarmed, no dead-man
         print("lapdrake hardware: stdin is not a terminal: no console keys (disarmed, dead-man released)",
               file=sys.stderr)
+    meshcat = None
+    if args.meshcat:
+        from lapdrake.meshcat_server import start_meshcat
+        meshcat = start_meshcat()
+        print(f"Meshcat: {meshcat.web_url()}", flush=True)
     summary = run_hardware(scenario, simulated_driver=args.simulated_driver, real_hardware=args.real_hardware,
                            duration_s=args.duration, dry_run=args.dry_run, record_path=args.record,
-                           operator=operator)
+                           operator=operator, meshcat=meshcat)
     if args.summary:
         Path(args.summary).parent.mkdir(parents=True, exist_ok=True)
         Path(args.summary).write_text(json.dumps(summary, indent=2))

@@ -123,7 +123,9 @@ def build_diagram(scenario: Scenario, meshcat: Meshcat | None = None, seed: int 
         # A labelled recording's phases stand in for the simulator's oracle (not a contract port).
         builder.Connect(ports["oracle_phase"], systems["phase_source"].GetInputPort(ORACLE_PHASE_INPUT[1]))
 
-    if meshcat is not None:
+    if meshcat is not None and station.hardware is not None:
+        _add_measured_state_visualization(builder, meshcat, station.rig, ports)
+    elif meshcat is not None:
         if station.sim is None:
             raise ScenarioError("Meshcat drawing of the station is simulation-only; replay draws through "
                                 "lapdrake.replay")
@@ -357,6 +359,38 @@ def _add_visualization(builder, meshcat, sim, ports, systems, phase_port, interl
     builder.Connect(systems["right_rcm_ik"].GetOutputPort("tip_pose"), status.GetInputPort("cutting_tip_pose"))
     systems["deformable_visualizer"] = deformable
     systems["status_display"] = status
+
+
+def _add_measured_state_visualization(builder, meshcat, rig: Rig, ports):
+    """Meshcat of the measured state on hardware: both arms and instruments at the measured q, drawn
+    from a plant used for geometry only (never simulated: MultibodyPositionToGeometryPose), with the
+    trocar points. What the robots report, not what they were told."""
+    from pydrake.geometry import SceneGraph, Sphere
+    from pydrake.math import RigidTransform
+    from pydrake.multibody.plant import MultibodyPlant
+    from pydrake.systems.rendering import MultibodyPositionToGeometryPose
+    from lapdrake.modeling.rig import add_arm_with_instrument
+    from lapdrake.systems.measured_state_pose import MeasuredArmPositions
+
+    scene_graph = builder.AddNamedSystem("measured_scene_graph", SceneGraph())
+    plant = MultibodyPlant(0.0)
+    plant.RegisterAsSourceForSceneGraph(scene_graph)
+    handles = {arm: add_arm_with_instrument(plant, arm, a.X_WB, a.instrument) for arm, a in rig.arms.items()}
+    plant.Finalize()
+    indices = {arm: h.arm_position_indices(plant) for arm, h in handles.items()}
+    positions = builder.AddNamedSystem("measured_arm_positions", MeasuredArmPositions(
+        indices, plant.GetPositions(plant.CreateDefaultContext())))
+    for arm in ARMS:
+        builder.Connect(ports[contract.robot_state_port(arm)], positions.GetInputPort(contract.robot_state_port(arm)))
+    to_pose = builder.AddNamedSystem("measured_geometry_pose", MultibodyPositionToGeometryPose(plant))
+    builder.Connect(positions.get_output_port(), to_pose.get_input_port())
+    builder.Connect(to_pose.get_output_port(), scene_graph.get_source_pose_port(plant.get_source_id()))
+    meshcat.SetCameraPose([0.17, -0.16, 0.13], [0.0, 0.0, 0.01])
+    MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat,
+                                   MeshcatVisualizerParams(role=Role.kIllustration, prefix="measured"))
+    for arm, p_WT in rig.trocars.items():
+        meshcat.SetObject(f"trocars/{arm}", Sphere(0.004), Rgba(0.2, 0.8, 0.2, 0.6))
+        meshcat.SetTransform(f"trocars/{arm}", RigidTransform(np.asarray(p_WT, float)))
 
 
 def _recording_metadata(scenario, rig: Rig, plan, seed) -> dict:

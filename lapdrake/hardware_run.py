@@ -18,7 +18,8 @@
    implies at the action period, beside the paper's in-vivo j0 = {2, 2, 1, 1}; sends no command.
 5. Otherwise runs for `duration_s` with a live status line; the console's keys drive the shared autonomy
    (n: next phase — only the ordinal is replaced, the timing channels stay predicted; t: take over / hand
-   back; e: e-stop; space: dead-man; a: arm). Returns a JSON-ready summary. With `record_path` the
+   back; e: e-stop; space: dead-man; a: arm), and `meshcat` draws the measured state. Returns a JSON-ready
+   summary. With `record_path` the
    run is recorded by the same MCAP recorder as a simulation (closed as ended when it ran its course).
 """
 
@@ -181,7 +182,7 @@ def _jsonable(x):
 def run_hardware(scenario: Scenario, *, simulated_driver: bool = False, real_hardware: bool = False,
                  duration_s: float | None = None, dry_run: bool = False, record_path: str | None = None,
                  operator=None, connect_timeout_s: float = 5.0, status_period_s: float = 0.5,
-                 out="stdout") -> dict:
+                 meshcat=None, out="stdout") -> dict:
     from pydrake.lcm import DrakeLcm
     from lapdrake.builder import build_diagram
     from lapdrake.stations.hardware_station import make_hardware_io, start_on_wall_clock
@@ -200,7 +201,7 @@ def run_hardware(scenario: Scenario, *, simulated_driver: bool = False, real_har
     io = make_hardware_io(station, resolve_rig(scenario.rig), duration_s=duration_s + connect_timeout_s,
                           lcm=DrakeLcm(station.lcm_url) if station.lcm_url else None, operator=operator)
     io.dry_run = dry_run
-    built = build_diagram(scenario, record_path=record_path, hardware_io=io,
+    built = build_diagram(scenario, meshcat=meshcat, record_path=record_path, hardware_io=io,
                           simulated_drivers={} if simulated_driver else None)
     if "phase_source" in built.systems and scenario.control.phase_source == "manual":
         phase = built.systems["phase_source"]

@@ -168,6 +168,11 @@ def validate_scenario(s: Scenario) -> Scenario:
         if not 1e3 <= lo <= hi <= 1e6:
             raise ScenarioError(
                 f"scenario key `station.randomization.youngs_modulus_range_pa` = {[lo, hi]!r} is out of range")
+    if isinstance(s.station, HardwareStation):
+        if not s.station.command_period_s <= 0.5 * s.station.expire_sec:
+            raise ScenarioError(f"scenario key `station.command_period_s` = {s.station.command_period_s!r} must be at "
+                                f"most half of `station.expire_sec` ({s.station.expire_sec!r}), or the drivers "
+                                "drop commands between two sends")
     if s.control.driver == "policy" and not s.control.policy_checkpoint:
         raise ScenarioError("scenario key `control.policy_checkpoint` is required when control.driver is 'policy'")
     if s.control.driver == "scripted" and not isinstance(s.station, SimStation):

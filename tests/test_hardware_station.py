@@ -295,3 +295,23 @@ def test_the_interlock_never_grants_without_the_dead_man_held(presses):
             # The console samples every 10 ms: the dead-man was pressed within its hold timeout.
             assert any(entry.time_s - keys.hold_timeout_s - 0.011 <= t <= entry.time_s for t in space)
             assert entry.time_s < estop + 0.011
+
+
+def test_meshcat_draws_the_measured_state_on_hardware():
+    from lapdrake.meshcat_server import start_meshcat
+    meshcat = start_meshcat()  # localhost only
+    scenario = hardware_scenario()
+    io = make_hardware_io(scenario.station, resolve_rig(scenario.rig), duration_s=2.0, lcm=DrakeLcm("memq://"),
+                          operator=ScriptedKeys())
+    built = build_diagram(scenario, meshcat=meshcat, hardware_io=io, simulated_drivers={})
+    simulator = start_on_wall_clock(built.diagram, io)
+    try:
+        simulator.AdvanceTo(0.5)
+    finally:
+        io.close()
+    drawn = [s for s in built.diagram.GetSystems() if s.get_name() == "measured_arm_positions"][0]
+    q = drawn.get_output_port().Eval(drawn.GetMyContextFromRoot(simulator.get_context()))
+    left = built.simulated_drivers["left"]
+    q_left = left.GetOutputPort("position").Eval(left.GetMyContextFromRoot(simulator.get_context()))[:7]
+    assert any(np.allclose(q[i:i + 7], q_left, atol=1e-3) for i in range(len(q) - 6))
+    assert meshcat.HasPath("/drake/measured")

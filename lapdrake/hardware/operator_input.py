@@ -118,20 +118,23 @@ class TerminalKeys(OperatorInput):
         self._thread = threading.Thread(target=self._run, name="lapdrake-keys", daemon=True)
 
     def start(self):
+        """Puts the terminal in cbreak mode (restored at exit, however the process ends normally) and
+        starts reading."""
+        import atexit
+        import termios
+        import tty
+        if self._thread.is_alive():
+            return self
+        fd = self._stream.fileno()
+        old = termios.tcgetattr(fd)
+        atexit.register(termios.tcsetattr, fd, termios.TCSADRAIN, old)
+        tty.setcbreak(fd)
         self._thread.start()
         return self
 
     def _run(self):
-        import termios
-        import tty
-        fd = self._stream.fileno()
-        old = termios.tcgetattr(fd)
-        try:
-            tty.setcbreak(fd)
-            while True:
-                ch = self._stream.read(1)
-                if not ch:
-                    return
-                self.press(ch.lower() if ch != " " else ch, self._clock())
-        finally:
-            termios.tcsetattr(fd, termios.TCSADRAIN, old)
+        while True:
+            ch = self._stream.read(1)
+            if not ch:
+                return
+            self.press(ch.lower() if ch != " " else ch, self._clock())

@@ -65,6 +65,8 @@ class HardwareIo:
         self.ble_thread = BleLoggerThread(self.links).start()
         if self.grabber is not None:
             self.grabber.start()
+        if hasattr(self.operator, "start"):
+            self.operator.start()  # the terminal's keys
         return self
 
     def close(self):
