@@ -34,4 +34,5 @@ scenario:
     real_hardware: false
   control:
     driver: none                # policy (with control.policy_checkpoint) on the rig
-    phase_source: manual        # the surgeon sets the phase by keypress
+    phase_source: manual        # the surgeon sets the phase by keypress (n)
+    policy_synchronous: false   # inference on a worker thread: the diagram keeps the wall clock

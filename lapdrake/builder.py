@@ -119,8 +119,9 @@ def build_diagram(scenario: Scenario, meshcat: Meshcat | None = None, seed: int 
     plan = None
     if isinstance(scenario.station, SimStation):
         plan = add_simulation_only(builder, scenario, station, ports, systems, control, seed)
-    elif "phase_source" in systems:
-        # A labelled recording's phases stand in for the simulator's oracle (not a contract port).
+    elif "phase_source" in systems and "oracle_phase" in ports:
+        # A labelled recording's phases stand in for the simulator's oracle (not a contract port); the
+        # hardware has no oracle: its phase is the surgeon's keypress (manual) or the TCN's.
         builder.Connect(ports["oracle_phase"], systems["phase_source"].GetInputPort(ORACLE_PHASE_INPUT[1]))
 
     if meshcat is not None and station.hardware is not None:
@@ -259,7 +260,9 @@ def _add_policy_driver(builder, scenario, rig: Rig, ports, systems, names) -> di
     builder.Connect(compensator.GetOutputPort("observation"), policy.GetInputPort("observation"))
     builder.Connect(ports[contract.ENDOSCOPE_IMAGE], policy.GetInputPort(contract.ENDOSCOPE_IMAGE))
     builder.Connect(phase.GetOutputPort("phase"), policy.GetInputPort("phase"))
-    if control.phase_source == "tcn":
+    # The TCN predicts the phase ("tcn"), or under manual phase only the timing channels (shared autonomy:
+    # the surgeon's keypress replaces the ordinal, the timing stays predicted) when a predictor is given.
+    if control.phase_source == "tcn" or (control.phase_source == "manual" and control.phase_checkpoint):
         from lapdrake.systems.phase_predictor import PhasePredictorSystem
         if not control.phase_checkpoint:
             raise ScenarioError("control.phase_checkpoint: phase_source 'tcn' needs a phase predictor "

@@ -75,12 +75,12 @@ def demonstration_band(checkpoint: str):
     if not checkpoint:
         return None
     from lapdrake.learning.policy import load_checkpoint
-    state = load_checkpoint(checkpoint).get("state_dict") or {}
+    state = load_checkpoint(checkpoint).get("ema") or {}  # the normaliser's buffers travel in the weights
     offset = next((v for k, v in state.items() if k.endswith("normalizer.obs_offset")), None)
     scale = next((v for k, v in state.items() if k.endswith("normalizer.obs_scale")), None)
     if offset is None or scale is None:
         return None
-    offset, scale = np.asarray(offset, float), np.asarray(scale, float)
+    offset, scale = np.asarray(offset.cpu(), float), np.asarray(scale.cpu(), float)
     return offset - scale, offset + scale
 
 

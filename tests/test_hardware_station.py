@@ -52,6 +52,16 @@ def video(tmp_path):
     return str(path)
 
 
+@pytest.fixture(scope="module")
+def tiny_checkpoint(tmp_path_factory):
+    from lapdrake.learning.synthetic import tiny_config, write_corpus
+    from lapdrake.learning.train import train_policy
+    root = tmp_path_factory.mktemp("policy")
+    write_corpus(root / "data", num_episodes=2, num_frames=24)
+    train_policy(root / "data", tiny_config(), root / "ckpt.pt", steps=1, progress=False, log=lambda *_: None)
+    return root / "ckpt.pt"
+
+
 class Run:
     def __init__(self, scenario, keys, faults=None):
         self.io = make_hardware_io(scenario.station, resolve_rig(scenario.rig), duration_s=scenario.duration_s,
@@ -81,12 +91,15 @@ class Run:
         return np.asarray(self.out("position", self.built.simulated_drivers[arm]))[:7]
 
 
-def test_the_hardware_station_gets_the_identical_control_stack_through_contract_ports():
+@pytest.mark.parametrize("driver", ["none", "policy"])
+def test_the_hardware_station_gets_the_identical_control_stack_through_contract_ports(driver, tiny_checkpoint):
     sim = load_scenario(diagram_file("sim.yaml"))
     sim.station.camera.enabled = False
-    sim.control.driver, sim.control.phase_source = "none", "manual"
     hw = hardware_scenario()
-    hw.control.driver, hw.control.phase_source = "none", "manual"
+    for s in (sim, hw):
+        s.control.driver, s.control.phase_source = driver, "manual"
+        if driver == "policy":
+            s.control.policy_checkpoint = str(tiny_checkpoint)
     io = make_hardware_io(hw.station, resolve_rig(hw.rig), duration_s=1.0, lcm=DrakeLcm("memq://"),
                           operator=ScriptedKeys())
     a, b = build_diagram(sim, seed=0), build_diagram(hw, hardware_io=io)
@@ -315,3 +328,23 @@ def test_meshcat_draws_the_measured_state_on_hardware():
     q_left = left.GetOutputPort("position").Eval(left.GetMyContextFromRoot(simulator.get_context()))[:7]
     assert any(np.allclose(q[i:i + 7], q_left, atol=1e-3) for i in range(len(q) - 6))
     assert meshcat.HasPath("/drake/measured")
+
+
+def test_the_policy_runs_on_hardware_with_the_phase_by_keypress(tiny_checkpoint, video):
+    from lapdrake.hardware_run import demonstration_band, handover_check
+    scenario = hardware_scenario(capture_device=video)
+    scenario.control.driver, scenario.control.policy_checkpoint = "policy", str(tiny_checkpoint)
+    keys = ScriptedKeys([(0.1, "a"), (0.6, "n")] + ScriptedKeys.held(" ", 0.2, 10.0))
+    with Run(scenario, keys) as run:
+        phase = run.built.systems["phase_source"]
+        keys.on_press = lambda key: phase.advance() if key == "n" else None
+        assert run.built.systems["policy"].synchronous is False   # inference off the diagram's thread
+        run.advance(1.5)
+        assert run.out("phase", phase)[0] == 1.0                 # one "n": grasp approach → lift
+        executor = run.built.systems["chunk_executor"]
+        assert np.all(np.isfinite(run.out("left_trocar_target", executor)))
+        band = demonstration_band(str(tiny_checkpoint))
+        checks = handover_check(run.built, run.sim.get_context(), scenario, band)
+    names = [c.name for c in checks]
+    assert "left IK conditioning" in names and any("demonstration band" in n for n in names)
+    assert band is not None and band[0].shape == (len(contract.OBS_NAMES),)
