@@ -180,6 +180,17 @@ def test_silent_status_a_lost_logger_and_a_stalled_camera_each_hold_and_disarm(v
         assert run.out("hardware_report").hold_reason == "ENDOSCOPE_UNHEALTHY"
 
 
+def test_nan_positions_and_a_utime_jump_on_the_wire_hold_the_arms():
+    faults = {"left": [(0.8, 0.85, "nan")], "right": [(0.8, 0.85, "utime_jump")]}
+    with Run(hardware_scenario(), armed_and_held(), faults=faults) as run:
+        run.advance(1.0)
+        gate = run.out("hardware_report")
+        assert gate.hold_reason.endswith("STATUS_UNHEALTHY") and run.out(contract.ARMED)[0] == 0.0
+        assert [f for _, f in run.out("left_status_report").faults] == ["NAN"]
+        assert "UTIME_JUMP" in [f for _, f in run.out("right_status_report").faults]
+        assert any(reason.startswith("LEFT_STATUS") and t >= 0.8 for t, reason in gate.holds)
+
+
 def test_an_rcm_error_past_5_mm_on_hardware_aborts_through_the_governor():
     scenario = hardware_scenario()
     with Run(scenario, armed_and_held(), faults={"right": [(0.8, 1.0, "displaced")]}) as run:
