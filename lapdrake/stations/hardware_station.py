@@ -17,9 +17,11 @@ where each port comes from on the rig:
   key switch, and nothing holding: any unhealthy stream (arm status, logger, camera), a take-over or an
   e-stop holds the arms at their last command and disarms energy.
 
-Channel defaults are drake-franka-driver's flags (`--lcm_command_channel=PANDA_COMMAND`,
-`--lcm_status_channel=PANDA_STATUS`, `--control_mode=position`, `--expire_sec=0.1`, as read in its
-`franka_driver_v5` sources and lapdrake's FACTS.md), suffixed `_LEFT`/`_RIGHT` for one driver per arm.
+Channel defaults are drake-franka-driver's flags, as read in its `franka-driver/franka_driver.cc`
+(`--lcm_command_channel=PANDA_COMMAND`, `--lcm_status_channel=PANDA_STATUS`, `--expire_sec=0.1`; its
+default `--control_mode` is velocity, so run it with `--control_mode=position`), suffixed
+`_LEFT`/`_RIGHT` for one driver per arm. In position mode that driver low-pass filters (30 Hz) and
+rate-limits the commanded position, and on an expired command leaves the arm at the last one.
 
 Time: the diagram runs against the wall clock (`Simulator.set_target_realtime_rate(1)`), its time
 starting at 0 at the station's HostClock epoch; every host stamp uses that clock, and command utimes
