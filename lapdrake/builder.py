@@ -2,8 +2,9 @@
 
 `build_diagram(scenario)` is the only place a station diagram is built. It runs four named steps:
 
-1. `make_station` — the station the scenario's typed `station:` names (SimStation, ReplayStation; the
-   HardwareStation's config is read but the station is its own issue), and the rig it reports.
+1. `make_station` — the station the scenario's typed `station:` names (SimStation, ReplayStation,
+   HardwareStation), and the rig it reports. On hardware, optionally the simulated FR3 drivers on the
+   other side of the bus (`simulated_drivers`: tests and `lapdrake hardware --simulated-driver`).
 2. `add_control_stack` — LatencyCompensator, RCM differential IK and safety governor per arm, the
    energy interlock (its cutting-jaw gate reads the measured jaw from the right logger's Hall channel)
    and the driver (the learned policy through its chunk executor, or none). It is wired through the
@@ -47,6 +48,7 @@ class Station:
     rig: Rig                      # the rig it reports (what the control stack reads)
     sim: object = None            # SimStationHandles: the simulator's plant, appendix, ... (sim only)
     q0: dict | None = None        # arm -> initial joint positions, where the station knows them
+    hardware: object = None       # HardwareHandles (hardware only): the I/O, gate, monitors
 
     def ports(self) -> dict:
         """Port name -> InputPort/OutputPort of the station system."""
@@ -66,11 +68,14 @@ class BuiltDiagram:
     kinematics: dict              # arm -> RcmKinematics
     q0: dict | None               # arm -> initial joint positions (SimStation)
     surgeon_plan: object = None
+    hardware: object = None       # HardwareHandles on the HardwareStation, else None
+    simulated_drivers: dict | None = None  # arm -> SimulatedFrankaDriver, when asked for
 
 
 def make_station(builder: DiagramBuilder, scenario: Scenario, seed: int, episode=None,
-                 random_episodes: bool = False) -> Station:
-    """Adds the station `scenario.station` names to `builder` (dispatch on its type)."""
+                 random_episodes: bool = False, hardware_io=None) -> Station:
+    """Adds the station `scenario.station` names to `builder` (dispatch on its type). `hardware_io`
+    (a HardwareIo) is what a HardwareStation talks through; made from its config when None."""
     config = scenario.station
     if isinstance(config, SimStation):
         from lapdrake.stations.sim_station import make_sim_station
@@ -85,16 +90,19 @@ def make_station(builder: DiagramBuilder, scenario: Scenario, seed: int, episode
         builder.AddSystem(system)
         return Station(system=system, rig=rig)
     if isinstance(config, HardwareStation):
-        raise ScenarioError(
-            "scenario key `station` is a !HardwareStation, which is configured here but not built yet "
-            "(the FR3 LCM driver, BLE loggers, capture card and pedal are their own issue); use "
-            "!SimStation or !ReplayStation")
+        from lapdrake.stations.hardware_station import make_hardware_io, make_hardware_station
+        rig = resolve_rig(scenario.rig)
+        io = hardware_io or make_hardware_io(config, rig, duration_s=scenario.duration_s)
+        system, handles = make_hardware_station(config, rig, io)
+        builder.AddSystem(system)
+        return Station(system=system, rig=rig, hardware=handles)
     raise ScenarioError(f"scenario key `station` has an unknown type {type(config).__name__}")
 
 
 def build_diagram(scenario: Scenario, meshcat: Meshcat | None = None, seed: int | None = None,
                   record_path: str | None = None, episode=None, latency_table=None,
-                  random_episodes: bool = False, driver=None) -> BuiltDiagram:
+                  random_episodes: bool = False, driver=None, hardware_io=None,
+                  simulated_drivers: dict | None = None) -> BuiltDiagram:
     """The diagram of `scenario`: station, control stack, simulation-only systems, optional drawing and
     recording. `episode` replays an already loaded Episode on a ReplayStation (else its episode_path);
     `latency_table` (a LatencyTable) overrides the scenario's `control.latency_table`.
@@ -106,6 +114,9 @@ def build_diagram(scenario: Scenario, meshcat: Meshcat | None = None, seed: int 
     driver (with control.driver "external"): `driver(builder, ports, control)` feeds the inputs the stack
     leaves open (control["trocar_targets"][arm], ["jaw_inputs"][arm], ["energy_request_input"]) and may
     add what it observes (an experiment's log of a sim-only port); it returns its energy request port.
+
+    On a HardwareStation, `hardware_io` is its I/O (else made from the config) and `simulated_drivers`
+    (arm → fault list, see SimulatedFrankaDriver) adds simulated FR3 drivers on the same bus.
     """
     seed = scenario.seed if seed is None else seed
     if (driver is not None) != (scenario.control.driver == "external"):
@@ -113,7 +124,7 @@ def build_diagram(scenario: Scenario, meshcat: Meshcat | None = None, seed: int 
     if random_episodes and record_path:
         raise ValueError("a recording is one episode's: build per episode to record")
     builder = DiagramBuilder()
-    station = make_station(builder, scenario, seed, episode, random_episodes)
+    station = make_station(builder, scenario, seed, episode, random_episodes, hardware_io)
     ports = station.ports()
     missing = [p for p in contract.station_outputs() + contract.station_inputs() if p not in ports]
     if missing:
@@ -123,13 +134,16 @@ def build_diagram(scenario: Scenario, meshcat: Meshcat | None = None, seed: int 
     plan = None
     if isinstance(scenario.station, SimStation):
         plan = add_simulation_only(builder, scenario, station, ports, systems, control, seed)
-    elif "phase_source" in systems:
-        # A labelled recording's phases stand in for the simulator's oracle (not a contract port).
+    elif "phase_source" in systems and "oracle_phase" in ports:
+        # A labelled recording's phases stand in for the simulator's oracle (not a contract port); the
+        # hardware has no oracle: its phase is the surgeon's keypress (manual) or the TCN's.
         builder.Connect(ports["oracle_phase"], systems["phase_source"].GetInputPort(ORACLE_PHASE_INPUT[1]))
     if driver is not None:
         control["energy_request"] = driver(builder, ports, control)
 
-    if meshcat is not None:
+    if meshcat is not None and station.hardware is not None:
+        _add_measured_state_visualization(builder, meshcat, station.rig, ports)
+    elif meshcat is not None:
         if station.sim is None:
             raise ScenarioError("Meshcat drawing of the station is simulation-only; replay draws through "
                                 "lapdrake.replay")
@@ -140,11 +154,20 @@ def build_diagram(scenario: Scenario, meshcat: Meshcat | None = None, seed: int 
                       _recording_metadata(scenario, station.rig, plan, seed),
                       scenario.station.camera.rate_hz if isinstance(scenario.station, SimStation) else 30.0)
 
+    drivers = None
+    if simulated_drivers is not None:
+        if station.hardware is None:
+            raise ScenarioError("simulated FR3 drivers stand on the other side of a !HardwareStation's bus")
+        from lapdrake.stations.hardware_station import add_simulated_drivers, simulated_driver_start
+        drivers = add_simulated_drivers(builder, scenario.station, station.hardware.io,
+                                        simulated_driver_start(scenario), simulated_drivers)
+
     diagram = builder.Build()
     diagram.set_name(f"lapdrake_{type(scenario.station).__name__}")
     return BuiltDiagram(diagram=diagram, station=station.sim, systems=systems,
                         control_systems=tuple(control["names"]), rig=station.rig,
-                        kinematics=station.rig.kinematics, q0=station.q0, surgeon_plan=plan)
+                        kinematics=station.rig.kinematics, q0=station.q0, surgeon_plan=plan,
+                        hardware=station.hardware, simulated_drivers=drivers)
 
 
 def _add(builder, systems, names, name, system):
@@ -254,7 +277,9 @@ def _add_policy_driver(builder, scenario, rig: Rig, ports, systems, names) -> di
     builder.Connect(compensator.GetOutputPort("observation"), policy.GetInputPort("observation"))
     builder.Connect(ports[contract.ENDOSCOPE_IMAGE], policy.GetInputPort(contract.ENDOSCOPE_IMAGE))
     builder.Connect(phase.GetOutputPort("phase"), policy.GetInputPort("phase"))
-    if control.phase_source == "tcn":
+    # The TCN predicts the phase ("tcn"), or under manual phase only the timing channels (shared autonomy:
+    # the surgeon's keypress replaces the ordinal, the timing stays predicted) when a predictor is given.
+    if control.phase_source == "tcn" or (control.phase_source == "manual" and control.phase_checkpoint):
         from lapdrake.systems.phase_predictor import PhasePredictorSystem
         if not control.phase_checkpoint:
             raise ScenarioError("control.phase_checkpoint: phase_source 'tcn' needs a phase predictor "
@@ -366,6 +391,38 @@ def _add_visualization(builder, meshcat, sim, ports, systems, phase_port, interl
     builder.Connect(systems["right_rcm_ik"].GetOutputPort("tip_pose"), status.GetInputPort("cutting_tip_pose"))
     systems["deformable_visualizer"] = deformable
     systems["status_display"] = status
+
+
+def _add_measured_state_visualization(builder, meshcat, rig: Rig, ports):
+    """Meshcat of the measured state on hardware: both arms and instruments at the measured q, drawn
+    from a plant used for geometry only (never simulated: MultibodyPositionToGeometryPose), with the
+    trocar points. What the robots report, not what they were told."""
+    from pydrake.geometry import SceneGraph, Sphere
+    from pydrake.math import RigidTransform
+    from pydrake.multibody.plant import MultibodyPlant
+    from pydrake.systems.rendering import MultibodyPositionToGeometryPose
+    from lapdrake.modeling.rig import add_arm_with_instrument
+    from lapdrake.systems.measured_state_pose import MeasuredArmPositions
+
+    scene_graph = builder.AddNamedSystem("measured_scene_graph", SceneGraph())
+    plant = MultibodyPlant(0.0)
+    plant.RegisterAsSourceForSceneGraph(scene_graph)
+    handles = {arm: add_arm_with_instrument(plant, arm, a.X_WB, a.instrument) for arm, a in rig.arms.items()}
+    plant.Finalize()
+    indices = {arm: h.arm_position_indices(plant) for arm, h in handles.items()}
+    positions = builder.AddNamedSystem("measured_arm_positions", MeasuredArmPositions(
+        indices, plant.GetPositions(plant.CreateDefaultContext())))
+    for arm in ARMS:
+        builder.Connect(ports[contract.robot_state_port(arm)], positions.GetInputPort(contract.robot_state_port(arm)))
+    to_pose = builder.AddNamedSystem("measured_geometry_pose", MultibodyPositionToGeometryPose(plant))
+    builder.Connect(positions.get_output_port(), to_pose.get_input_port())
+    builder.Connect(to_pose.get_output_port(), scene_graph.get_source_pose_port(plant.get_source_id()))
+    meshcat.SetCameraPose([0.17, -0.16, 0.13], [0.0, 0.0, 0.01])
+    MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat,
+                                   MeshcatVisualizerParams(role=Role.kIllustration, prefix="measured"))
+    for arm, p_WT in rig.trocars.items():
+        meshcat.SetObject(f"trocars/{arm}", Sphere(0.004), Rgba(0.2, 0.8, 0.2, 0.6))
+        meshcat.SetTransform(f"trocars/{arm}", RigidTransform(np.asarray(p_WT, float)))
 
 
 def _recording_metadata(scenario, rig: Rig, plan, seed) -> dict:

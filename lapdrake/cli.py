@@ -24,6 +24,7 @@ SUBCOMMANDS = {
     "gates": ("gates", "event-level acceptance gates of a checkpoint on held-out episodes"),
     "evaluate": ("evaluate", "the paper's closed-loop protocol: seeded episodes on Ray, counts with Wilson intervals"),
     "sweep": ("sweep", "a study of configurations (train or reuse, evaluate) on Ray, as the paper's Table 2"),
+    "hardware": ("hardware", "the hardware diagram: FR3s over LCM, BLE loggers, endoscope, console keys"),
 }
 
 

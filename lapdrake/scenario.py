@@ -85,6 +85,14 @@ _RANGES = {
     "station.camera.rate_hz": (1.0, 120.0),
     "station.camera.capture_latency_ms": (0.0, 500.0),
     "station.logger_buffer_s": (0.1, 60.0),
+    # Hardware: the bounds past which a silent stream holds and disarms, and the drivers' expiry.
+    "station.expire_sec": (0.01, 1.0),
+    "station.status_period_s": (1e-3, 0.02),
+    "station.status_stale_after_s": (0.005, 1.0),
+    "station.logger_stale_after_s": (0.02, 1.0),
+    "station.camera_stale_after_s": (0.05, 2.0),
+    "station.recover_after_s": (0.0, 10.0),
+    "station.resume_rate_rad_s": (0.01, 1.0),
     "control.rcm_ik.period_s": (1e-4, 0.01),
     "control.rcm_ik.max_tip_speed_m_s": (0.001, 0.5),
     "control.governor.abort_rcm_error_m": (1e-4, 0.05),
@@ -117,6 +125,8 @@ _CHOICES = {
     "rig.right.instrument": ("grasper", "dissector"),
     "control.driver": DRIVERS,
     "control.phase_source": ("oracle", "manual", "tcn"),
+    "station.logger_transport": ("bleak", "simulated"),
+    "station.operator_input": ("terminal", "scripted"),
 }
 _MISSING = object()
 
@@ -159,6 +169,11 @@ def validate_scenario(s: Scenario) -> Scenario:
         if not 1e3 <= lo <= hi <= 1e6:
             raise ScenarioError(
                 f"scenario key `station.randomization.youngs_modulus_range_pa` = {[lo, hi]!r} is out of range")
+    if isinstance(s.station, HardwareStation):
+        if not s.station.command_period_s <= 0.5 * s.station.expire_sec:
+            raise ScenarioError(f"scenario key `station.command_period_s` = {s.station.command_period_s!r} must be at "
+                                f"most half of `station.expire_sec` ({s.station.expire_sec!r}), or the drivers "
+                                "drop commands between two sends")
     if s.control.driver == "policy" and not s.control.policy_checkpoint:
         raise ScenarioError("scenario key `control.policy_checkpoint` is required when control.driver is 'policy'")
     if s.control.driver == "scripted" and not isinstance(s.station, SimStation):

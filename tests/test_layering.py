@@ -15,14 +15,15 @@ LAYERS = (
                              "lapdrake.latency", "lapdrake.phases", "lapdrake.chunks", "lapdrake.diagrams",
                              "lapdrake.models")),
     ("models and math", ("lapdrake.geometry", "lapdrake.surgeon_plan",
-                         "lapdrake.modeling", "lapdrake.control", "lapdrake.logger", "lapdrake.corpus",
+                         "lapdrake.modeling", "lapdrake.control", "lapdrake.logger", "lapdrake.hardware", "lapdrake.corpus",
                          "lapdrake.recording", "lapdrake.learning", "lapdrake.diagram_render",
                          "lapdrake.meshcat_screenshot", "lapdrake.meshcat_server")),
     ("systems", ("lapdrake.systems",)),
     ("stations", ("lapdrake.stations",)),
     ("builder", ("lapdrake.scenario", "lapdrake.builder")),
     ("applications", ("lapdrake.profiling", "lapdrake.simulation", "lapdrake.demos", "lapdrake.identify",
-                      "lapdrake.replay", "lapdrake.evaluation", "lapdrake.cli", "lapdrake.apps")),
+                      "lapdrake.replay", "lapdrake.evaluation", "lapdrake.hardware_run", "lapdrake.cli",
+                      "lapdrake.apps")),
 )
 
 

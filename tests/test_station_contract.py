@@ -5,8 +5,6 @@ The sim and the replay scenario share the rig and the control stack (diagrams/ri
 between a station and a control-stack system, is what keeps "identical everywhere" true.
 """
 
-import dataclasses
-
 import pytest
 
 from lapdrake import contract
@@ -152,20 +150,15 @@ def test_the_interlock_gate_reads_the_measured_jaw_and_the_station_switches():
     assert (("station", "operator_enable"), ("energy_interlock", "operator_enable")) in wires
 
 
-def test_the_hardware_station_is_configured_but_says_it_is_not_built_yet():
-    scenario = load_scenario(diagram_file("sim.yaml"))
-    scenario = dataclasses.replace(scenario, station=HardwareStation())
-    scenario.control.driver = "none"
-    with pytest.raises(ScenarioError, match="HardwareStation.*not built yet"):
-        build_diagram(scenario)
-
-
 def test_a_tagged_hardware_station_loads(tmp_path):
     path = tmp_path / "hw.yaml"
     path.write_text("scenario:\n  station: !HardwareStation\n    capture_device: /dev/video2\n"
-                    "  control:\n    driver: none\n")
+                    "    left: {status_channel: PANDA_STATUS_A}\n  control:\n    driver: none\n")
     scenario = load_scenario(path)
     assert isinstance(scenario.station, HardwareStation) and scenario.station.capture_device == "/dev/video2"
+    assert scenario.station.left.status_channel == "PANDA_STATUS_A"
+    # drake-franka-driver's default names, one driver per arm.
+    assert scenario.station.left.command_channel == "PANDA_COMMAND_LEFT"
 
 
 def test_the_scripted_surgeon_needs_the_simulator(tmp_path):
@@ -175,23 +168,38 @@ def test_the_scripted_surgeon_needs_the_simulator(tmp_path):
         load_scenario(path)
 
 
-def test_every_station_type_of_the_union_is_built_or_says_why_not(tiny_checkpoint, episode):
-    # When the HardwareStation is built (its own issue), this compares its control stack too.
+def test_every_station_type_of_the_union_gets_the_identical_control_stack(tiny_checkpoint, episode):
+    import dataclasses
     import typing
 
+    from pydrake.lcm import DrakeLcm
+
+    from lapdrake.hardware.operator_input import ScriptedKeys
     from lapdrake.stations.config import ReplayStation, SimStation, StationConfig
+    from lapdrake.stations.hardware_station import make_hardware_io
+    from lapdrake.stations.rig import resolve_rig
     sim, _ = _scenarios("policy", tiny_checkpoint)
     reference = control_wiring(build_diagram(sim, seed=0))
     for station_type in typing.get_args(StationConfig):
         scenario = dataclasses.replace(sim, station=station_type())
+        kwargs = {}
         if station_type is SimStation:
             scenario.station.camera.enabled = False
-        try:
-            built = build_diagram(scenario, seed=0, episode=episode if station_type is ReplayStation else None)
-        except ScenarioError as e:
-            assert station_type is HardwareStation and "not built yet" in str(e)
-            continue
-        assert control_wiring(built) == reference, station_type.__name__
+        elif station_type is ReplayStation:
+            kwargs["episode"] = episode
+        elif station_type is HardwareStation:
+            scenario.station = load_scenario(diagram_file("hardware.yaml")).station   # its loggers' addresses
+            scenario.station.operator_input = "scripted"
+            scenario.control.phase_source = "manual"   # no simulator truth to read a phase from
+            kwargs["hardware_io"] = make_hardware_io(scenario.station, resolve_rig(scenario.rig), duration_s=1.0,
+                                                     lcm=DrakeLcm("memq://"), operator=ScriptedKeys())
+        built = build_diagram(scenario, seed=0, **kwargs)
+        if station_type is HardwareStation:
+            # The phase source differs by design (manual keys instead of the oracle); compare the rest.
+            keep = lambda w: {c for c in w if "phase" not in str(c)}  # noqa: E731
+            assert keep(control_wiring(built)) == keep(reference), station_type.__name__
+        else:
+            assert control_wiring(built) == reference, station_type.__name__
 
 
 def test_an_external_driver_is_given_exactly_when_the_scenario_says_so():
