@@ -187,12 +187,14 @@ class BatchReport:
 
 
 def replay_batch(sources, *, table=None, export=None, policy=None, meshcat=None, invert_lag: bool = False,
-                 realtime_rate: float = 1.0, video: bool = True, progress: bool = True) -> BatchReport:
+                 realtime_rate: float = 1.0, video: bool = True, progress: bool = True,
+                 table_of=None) -> BatchReport:
     """Every episode of `sources` (lapdrake.corpus.discover.episode_sources): the quality filters
     (DESIGN §9), then `export` (OUT/<episode>.npz training pairs; with `policy`, its open-loop actions
     beside the recorded ones) and/or Meshcat playback. `table` is the latency table (default: each
-    episode generation's shipped one). A bad episode is reported with its reason and skipped; the batch
-    goes on. Exports of this corpus's episodes that were not written this time are removed."""
+    episode generation's shipped one); `table_of(table)` transforms the table used for each episode (e.g.
+    an ablation without latency matching). A bad episode is reported with its reason and skipped; the
+    batch goes on. Exports of this corpus's episodes that were not written this time are removed."""
     import sys
     import time
 
@@ -215,6 +217,8 @@ def replay_batch(sources, *, table=None, export=None, policy=None, meshcat=None,
                 skipped.append((source.name, str(report)))
                 continue
             episode_table = table or default_latency_table(episode.generation)
+            if table_of is not None:
+                episode_table = table_of(episode_table)
             params = params_for_episode(episode, align=align)
             if export is not None:
                 out = export_path(export, source.name)

@@ -17,3 +17,15 @@ def local_ray():
              runtime_env={"env_vars": {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}})
     yield ray
     ray.shutdown()
+
+
+@pytest.fixture(scope="session")
+def tiny_checkpoint(tmp_path_factory):
+    """A policy checkpoint trained for one step on a tiny synthetic corpus: real weights and config for
+    the tests that build the control stack with a policy (its actions are not what they test)."""
+    from lapdrake.learning.synthetic import tiny_config, write_corpus
+    from lapdrake.learning.train import train_policy
+    root = tmp_path_factory.mktemp("policy")
+    write_corpus(root / "data", num_episodes=2, num_frames=24)
+    train_policy(root / "data", tiny_config(), root / "ckpt.pt", steps=1, progress=False, log=lambda *_: None)
+    return root / "ckpt.pt"

@@ -52,14 +52,6 @@ def video(tmp_path):
     return str(path)
 
 
-@pytest.fixture(scope="module")
-def tiny_checkpoint(tmp_path_factory):
-    from lapdrake.learning.synthetic import tiny_config, write_corpus
-    from lapdrake.learning.train import train_policy
-    root = tmp_path_factory.mktemp("policy")
-    write_corpus(root / "data", num_episodes=2, num_frames=24)
-    train_policy(root / "data", tiny_config(), root / "ckpt.pt", steps=1, progress=False, log=lambda *_: None)
-    return root / "ckpt.pt"
 
 
 class Run:

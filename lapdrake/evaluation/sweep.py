@@ -246,28 +246,14 @@ def train_spec(cell: Cell, checkpoints_dir: Path) -> TrainSpec:
 
 def export_pairs(demos: str, out_dir: Path, latency_matching: bool) -> tuple[int, list]:
     """Training pairs of every episode of a demonstration corpus that passes the quality filters, with the
-    generation's latency table or (latency_matching false) with no channel shifted. Returns (written,
-    skipped as (name, reason))."""
+    generation's latency table or (latency_matching false) with no channel shifted: the batch of
+    `lapdrake replay --export` (lapdrake.replay.replay_batch). Returns (written, skipped as (name, reason))."""
     from lapdrake.corpus.discover import episode_sources
-    from lapdrake.corpus.export import export_episode, export_path, params_for_episode
-    from lapdrake.corpus.quality import check_episode
-    from lapdrake.latency import default_latency_table
+    from lapdrake.replay import replay_batch
 
-    written, skipped = 0, []
-    for source in episode_sources(demos):
-        try:
-            episode = source.load()
-            report = check_episode(episode)
-            if not report.ok:
-                skipped.append((source.name, str(report)))
-                continue
-            table = default_latency_table(episode.generation)
-            export_episode(episode, table if latency_matching else _unmatched(table),
-                           export_path(out_dir, source.name), params_for_episode(episode))
-            written += 1
-        except Exception as e:  # noqa: BLE001 - one bad episode does not end the export (as replay)
-            skipped.append((source.name, f"{type(e).__name__}: {e}"))
-    return written, skipped
+    report = replay_batch(episode_sources(demos), export=out_dir, progress=False,
+                          table_of=None if latency_matching else _unmatched)
+    return report.done, report.skipped
 
 
 def train_task(spec: TrainSpec, num_threads: int = 1) -> dict:
