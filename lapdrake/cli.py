@@ -81,7 +81,7 @@ def main(argv=None) -> int:
         path = getattr(args, dest, None)
         problem = path is not None and output_problem(path)
         if problem:
-            print(f"lapdrake {args.command}: cannot write --{dest} {path}: {problem}", file=sys.stderr)
+            print(f"lapdrake {args.command}: cannot write --{dest.replace('_', '-')} {path}: {problem}", file=sys.stderr)
             return 2
     # Bad input is one line naming what was wrong, never a traceback, unless --debug asks for it.
     try:

@@ -30,6 +30,7 @@ from pathlib import Path
 from pydrake.common.yaml import yaml_dump_typed
 
 from lapdrake.yaml_io import load_frozen
+from lapdrake.atomic_files import write_text_atomically
 
 # Logger channel (contract.LOGGER_CHANNELS key) -> latency-table field.
 CHANNEL_FIELDS = {"imu": "attitude", "tof": "depth", "hall": "jaw"}
@@ -157,7 +158,7 @@ def load_latency_table(filename: str | Path) -> LatencyTable:
 
 
 def save_latency_table(table: LatencyTable, filename: str | Path) -> None:
-    Path(filename).write_text(yaml_dump_typed(table))
+    write_text_atomically(filename, yaml_dump_typed(table))
 
 
 def default_latency_table(generation: str) -> LatencyTable:

@@ -20,6 +20,7 @@ import collections
 import functools
 import json
 import time
+from lapdrake.atomic_files import write_text_atomically
 from pathlib import Path
 
 from pydrake.systems.framework import LeafSystem
@@ -148,4 +149,4 @@ class SystemProfiler:
         return "\n".join(lines)
 
     def write_json(self, path, wall_s: float | None = None) -> None:
-        Path(path).write_text(json.dumps(self.report(wall_s), indent=1) + "\n")
+        write_text_atomically(path, json.dumps(self.report(wall_s), indent=1) + "\n")

@@ -15,6 +15,7 @@ from lapdrake.builder import build_diagram
 from lapdrake.contract import ARMS
 from lapdrake.scenario import Scenario
 from lapdrake.systems.stage_monitor import STAGES
+from lapdrake.atomic_files import write_text_atomically
 
 SCORED_STAGES = STAGES[:5]
 
@@ -123,5 +124,4 @@ def run_episodes(scenario: Scenario, seeds, duration_s=None, meshcat=None, recor
 
 
 def write_summary(summary: dict, path) -> None:
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    Path(path).write_text(json.dumps(summary, indent=2))
+    write_text_atomically(path, json.dumps(summary, indent=2))

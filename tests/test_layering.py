@@ -11,7 +11,7 @@ import pathlib
 REPO = pathlib.Path(__file__).resolve().parents[1]
 
 LAYERS = (
-    ("values and contract", ("lapdrake", "lapdrake.contract", "lapdrake.resources", "lapdrake.yaml_io",
+    ("values and contract", ("lapdrake", "lapdrake.atomic_files", "lapdrake.contract", "lapdrake.resources", "lapdrake.yaml_io",
                              "lapdrake.latency", "lapdrake.phases", "lapdrake.chunks", "lapdrake.diagrams",
                              "lapdrake.models")),
     ("models and math", ("lapdrake.geometry", "lapdrake.surgeon_plan",

@@ -102,16 +102,10 @@ def export_path(out_dir: str | Path, episode_name: str) -> Path:
 def write_npz_atomically(out_path: str | Path, arrays: dict) -> Path:
     """np.savez to a temporary name beside `out_path`, then renamed: a stopped export never leaves a
     half-written .npz that training would read."""
-    out_path = Path(out_path)
-    out_path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out_path.with_name(f".{out_path.name}.partial")
-    try:
-        with open(tmp, "wb") as f:
-            np.savez(f, **arrays)
-        os.replace(tmp, out_path)
-    finally:
-        tmp.unlink(missing_ok=True)
-    return out_path
+    from lapdrake.atomic_files import replacing
+    with replacing(out_path) as tmp, open(tmp, "wb") as f:
+        np.savez(f, **arrays)
+    return Path(out_path)
 
 
 def export_episode(episode: Episode, table: LatencyTable, out_path: str | Path,

@@ -48,6 +48,7 @@ import numpy as np
 from lapdrake.contract import ARMS, LoggerChannelSamples
 from lapdrake.corpus.episode import (DEFAULT_SHAFT_LENGTH_M, CorpusError, Episode, boundaries_from_steps,
                                      equal_length_prefix, file_inside, steps_from_boundaries)
+from lapdrake.atomic_files import write_text_atomically
 from lapdrake.corpus.video import container_facts, write_mp4
 
 GENERATION = "exvivo"
@@ -331,9 +332,7 @@ def upsert_labels(root: str | Path, name: str, record: dict):
              if name not in line]
     if record["steps"]:
         lines.append(json.dumps(record))
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text("".join(line + "\n" for line in lines))
-    tmp.replace(path)  # a stopped writer never leaves a labels file cut mid-line
+    write_text_atomically(path, "".join(line + "\n" for line in lines))  # a stopped writer never leaves a line cut
 
 
 def write_exvivo_session(root: str | Path, episodes: list[Episode], video_frames: dict | None = None) -> Path:

@@ -28,6 +28,7 @@ from lapdrake.contract import ARMS, LOGGER_CHANNELS
 from lapdrake.corpus.discover import episode_sources
 from lapdrake.corpus.episode import CorpusError, Episode
 from lapdrake.corpus.quality import QualityThresholds, check_episode, packet_loss
+from lapdrake.atomic_files import write_text_atomically
 
 
 @dataclasses.dataclass
@@ -206,9 +207,9 @@ def table(rows: list[EpisodeRow]) -> str:
 
 def write_reports(rows: list[EpisodeRow], csv_path: str | Path | None = None, json_path: str | Path | None = None):
     if csv_path:
-        Path(csv_path).write_text(to_csv(rows))
+        write_text_atomically(csv_path, to_csv(rows))
     if json_path:
-        Path(json_path).write_text(to_json(rows) + "\n")
+        write_text_atomically(json_path, to_json(rows) + "\n")
 
 
 def plot(rows: list[EpisodeRow], path, thresholds: QualityThresholds | None = None) -> None:

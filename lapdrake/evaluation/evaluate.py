@@ -96,11 +96,8 @@ def episode_path(out_dir: Path, seed: int) -> Path:
 
 def write_json_atomic(path: Path, obj) -> None:
     """Writes JSON to a temporary name beside `path` and renames it: readers see no half-written file."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(obj, indent=2))
-    os.replace(tmp, path)
+    from lapdrake.atomic_files import write_text_atomically
+    write_text_atomically(path, json.dumps(obj, indent=2))
 
 
 def episode_task(scenario: Scenario, seed: int, duration_s: float) -> dict:

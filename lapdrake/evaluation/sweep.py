@@ -62,6 +62,7 @@ from lapdrake.evaluation import stats
 from lapdrake.evaluation.engine import Cluster, Resources, TaskFailed, TaskPool
 from lapdrake.evaluation.evaluate import Evaluation, EvaluationError, configure, write_json_atomic
 from lapdrake.scenario import Scenario
+from lapdrake.atomic_files import write_text_atomically
 
 
 class SweepError(ValueError):
@@ -597,9 +598,5 @@ def write_tables(rows: list, out_dir: Path, study: StudyConfig) -> dict:
         return out
     for ext, text in (("md", markdown_table(rows, study.name)), ("csv", csv_table(rows)),
                       ("tex", latex_table(rows, study.name))):
-        path = out_dir / f"table.{ext}"
-        tmp = path.with_name(f".{path.name}.tmp")
-        tmp.write_text(text)
-        tmp.replace(path)
-        out[ext] = path
+        out[ext] = write_text_atomically(out_dir / f"table.{ext}", text)
     return out

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 from lapdrake.evaluation.stats import SCORED_STAGES, full_approach
@@ -51,9 +50,8 @@ def plot_timeline(episodes: list[dict], path, duration_s: float | None = None, t
         ax.legend(handles, labels, fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.12 - 1.5 / (n + 4)),
                   ncol=6, frameon=False)
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.png")
-    fig.savefig(tmp, dpi=110)
+    from lapdrake.atomic_files import replacing
+    with replacing(path) as tmp:
+        fig.savefig(tmp, dpi=110)
     plt.close(fig)
-    os.replace(tmp, path)
     return path

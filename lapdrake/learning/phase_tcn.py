@@ -29,6 +29,7 @@ from lapdrake.learning.dataset import (NUM_PHASES, TIMING_DIM, episode_paths, hi
                                        resize_rgb, split_train_val)
 from lapdrake.learning.encoders import ImageEncoder, build_encoder
 from lapdrake.learning.files import load_weights_file
+from lapdrake.atomic_files import replacing
 
 PHASE_CHECKPOINT_FORMAT = "lapdrake.phase/1"
 
@@ -259,11 +260,9 @@ def train_phase(data_dir: str | os.PathLike, config: typing.Optional[PhaseConfig
         accuracy = float((logits[:, -1].argmax(-1) == phase[:, -1]).float().mean())
         timing_mae = float((timing_hat[:, -1] - timing[:, -1]).abs().mean())
     out_path = pathlib.Path(out_path)
-    out_path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out_path.with_name(out_path.name + ".tmp")
-    torch.save({"format": PHASE_CHECKPOINT_FORMAT, "config_yaml": config_to_yaml(config),
-                "model": predictor.state_dict(), "step": config.steps}, tmp)
-    os.replace(tmp, out_path)
+    with replacing(out_path) as tmp:
+        torch.save({"format": PHASE_CHECKPOINT_FORMAT, "config_yaml": config_to_yaml(config),
+                    "model": predictor.state_dict(), "step": config.steps}, tmp)
     seconds = time.perf_counter() - t_start
     log(f"phase TCN: {config.steps} steps, loss {float(loss.detach()):.4f}, held-out accuracy {accuracy:.3f}, "
         f"timing MAE {timing_mae:.3f}, {seconds:.1f} s -> {out_path}")

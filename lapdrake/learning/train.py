@@ -28,6 +28,7 @@ from lapdrake.learning.dataset import (Normalizer, WindowDataset, episode_paths,
                                        split_train_val)
 from lapdrake.learning.diffusion import Ema
 from lapdrake.learning.policy import CHECKPOINT_FORMAT, DiffusionPolicy, load_checkpoint
+from lapdrake.atomic_files import replacing
 
 
 @dataclasses.dataclass
@@ -108,16 +109,14 @@ def write_loss_curve(path: pathlib.Path, history: dict) -> None:
     ax.legend(loc="upper right")
     ax.set_title(path.stem.replace(".loss", ""))
     fig.tight_layout()
-    tmp = path.with_name(path.name + ".tmp.png")
-    fig.savefig(tmp)
+    with replacing(path) as tmp:
+        fig.savefig(tmp)
     plt.close(fig)
-    os.replace(tmp, path)
 
 
 def _save(path: pathlib.Path, payload: dict) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(payload, tmp)
-    os.replace(tmp, path)
+    with replacing(path) as tmp:
+        torch.save(payload, tmp)
 
 
 def train_policy(data_dir: str | os.PathLike, config: typing.Optional[PolicyConfig], out_path: str | os.PathLike,

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import os
 import tempfile
 from pathlib import Path
 
@@ -47,6 +46,7 @@ from lapdrake.systems.endoscope_capture import EndoscopeCapture
 from lapdrake.systems.instrument_logger_model import InstrumentLoggerModel
 from lapdrake.systems.pedal_mirror import PedalMirror
 from lapdrake.systems.instrument_state_sensor import InstrumentStateSensor
+from lapdrake.atomic_files import write_text_atomically
 
 SUPPORT_TOP_Z = 0.0
 # Drake reads the appendix mesh from a file. One file per distinct mesh, named by its content, shared by
@@ -58,10 +58,7 @@ def _mesh_file(mesh_dir: Path, vertices, tets) -> Path:
     text = vtk_text(vertices, tets)
     path = mesh_dir / f"appendix_{hashlib.sha1(text.encode()).hexdigest()[:16]}.vtk"
     if not path.exists():
-        mesh_dir.mkdir(parents=True, exist_ok=True)
-        partial = path.with_suffix(f".{os.getpid()}.partial")
-        partial.write_text(text)
-        os.replace(partial, path)  # atomic: a concurrent build reads the old or the whole new file
+        write_text_atomically(path, text)  # a concurrent build reads the old or the whole new file
     return path
 
 
