@@ -31,6 +31,10 @@ def add_arguments(parser):
     parser.add_argument("--ray-address", default=None, metavar="HOST:PORT",
                         help="a running Ray cluster (every node must see OUT at the same path)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--profile", action="store_true",
+                        help="profile each simulated demonstration and print the merged profile")
+    parser.add_argument("--profile-json", default=None, metavar="PROFILE.json",
+                        help="also write the merged profile as JSON (implies --profile)")
 
 
 def run(args) -> int:
@@ -53,10 +57,11 @@ def run(args) -> int:
     scenario = load_scenario(args.scenario)  # a ScenarioError exits 2 naming the key (lapdrake.cli)
     first = scenario.seed if args.seed is None else args.seed
     start = time.perf_counter()
+    profiles = [] if args.profile or args.profile_json else None
     try:
         written = generate_demos(scenario, args.out, args.episodes, args.layout, first,
                                  duration_s=args.duration, progress=not args.no_progress, append=args.append,
-                                 cluster=cluster)
+                                 cluster=cluster, profiles=profiles)
     except DemoFailures as e:
         print(f"lapdrake demos: {e}", file=sys.stderr)
         return 1
@@ -66,6 +71,14 @@ def run(args) -> int:
     elapsed = time.perf_counter() - start
     for path in written:
         print(path)
+    if profiles:
+        from lapdrake.profiling import SystemProfiler
+        merged = SystemProfiler.merged(profiles)
+        print(f"profile of the {len(profiles)} demonstration(s) simulated (shares of their simulation wall time):")
+        print(merged.table())
+        if args.profile_json:
+            merged.write_json(args.profile_json)
+            print(f"profile: {args.profile_json}")
     print(f"wrote {len(written)} {'corpus' if args.layout == 'exvivo' else 'episode'} folder(s) "
           f"in {elapsed:.1f} s")
     return 0 if written or args.append else 1

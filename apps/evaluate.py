@@ -32,6 +32,9 @@ def add_arguments(parser):
                         help="a running Ray cluster (ray start --head); 'auto' finds a local one")
     parser.add_argument("--scenario", default=None, help="scenario YAML (default: diagrams/sim.yaml)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--profile", action="store_true",
+                        help="profile each episode run (in its task); print the merged profile and write "
+                             "OUT/profile.json")
 
 
 def _fail(message: str) -> int:
@@ -54,7 +57,8 @@ def run(args) -> int:
     try:
         scenario = configure(scenario, args.policy, args.phase, args.phase_ckpt)
         result = evaluate(scenario, args.out, episodes=args.episodes, first_seed=args.seed,
-                          duration_s=args.duration, cluster=cluster, progress=not args.no_progress)
+                          duration_s=args.duration, cluster=cluster, progress=not args.no_progress,
+                          profile=args.profile)
     except EvaluationError as e:
         return _fail(str(e))
     except ConnectionError as e:
@@ -63,6 +67,10 @@ def run(args) -> int:
     print(f"{s['n']} episodes of {args.duration:g} s ({s['protocol']['driver']}); ran {len(result.ran)}, "
           f"kept {len(result.kept)}, in {result.wall_s:.1f} s wall")
     print("\n".join(format_summary(s)))
+    if result.profile is not None:
+        print(f"profile of the {len(result.ran)} episode(s) run (shares of their simulation wall time):")
+        print(result.profile.table())
+        print(f"profile: {result.out_dir / 'profile.json'}")
     print(f"summary: {result.out_dir / 'summary.json'}; timeline: {result.out_dir / 'timeline.png'}")
     if result.failed:
         for seed, message in sorted(result.failed.items()):

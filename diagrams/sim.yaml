@@ -6,7 +6,7 @@ scenario:
   duration_s: 15.0
   seed: 0
   station: !SimStation
-    time_step_s: 0.002          # SAP; grasp-and-lift slips at 5 ms (DESIGN §7)
+    time_step_s: 0.005          # SAP; grasp-and-lift holds at 5 ms with these arms and jaws (benchmarks/results/speedup.json)
     contact_approximation: sap
     command_period_s: 0.01     # = control.rcm_ik.period_s: the FR3 driver ramps between commands
     left:

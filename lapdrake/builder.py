@@ -72,15 +72,30 @@ class BuiltDiagram:
     simulated_drivers: dict | None = None  # arm -> SimulatedFrankaDriver, when asked for
 
 
+def endoscope_pixels_needed(scenario: Scenario, record_path: str | None = None, external_driver: bool = False) -> bool:
+    """Whether anything in the diagram of `scenario` looks at the endoscope's pixels: a policy (its image
+    encoder), the TCN phase predictor, a recording, an external driver (unknown), or the scenario's
+    `camera.render: always`. Otherwise the SimStation delivers the same stamped frame stream black and
+    skips the render (~8 ms a frame at 320×192, a tenth of a scripted episode's wall time)."""
+    config = scenario.station
+    if not isinstance(config, SimStation) or not config.camera.enabled:
+        return False
+    return (config.camera.render == "always" or bool(record_path) or external_driver
+            or scenario.control.driver == "policy" or scenario.control.phase_source == "tcn")
+
+
 def make_station(builder: DiagramBuilder, scenario: Scenario, seed: int, episode=None,
-                 random_episodes: bool = False, hardware_io=None) -> Station:
+                 random_episodes: bool = False, hardware_io=None, render_endoscope: bool = True) -> Station:
     """Adds the station `scenario.station` names to `builder` (dispatch on its type). `hardware_io`
-    (a HardwareIo) is what a HardwareStation talks through; made from its config when None."""
+    (a HardwareIo) is what a HardwareStation talks through; made from its config when None.
+    render_endoscope (SimStation): render the camera's pixels (endoscope_pixels_needed), else black frames
+    on the same stamps."""
     config = scenario.station
     if isinstance(config, SimStation):
         from lapdrake.stations.sim_station import make_sim_station
         rig = resolve_rig(scenario.rig)
-        system, handles = make_sim_station(config, rig, seed, random_episodes=random_episodes)
+        system, handles = make_sim_station(config, rig, seed, random_episodes=random_episodes,
+                                           render_endoscope=render_endoscope)
         builder.AddSystem(system)
         return Station(system=system, rig=rig, sim=handles, q0=handles.q0)
     if isinstance(config, ReplayStation):
@@ -124,7 +139,8 @@ def build_diagram(scenario: Scenario, meshcat: Meshcat | None = None, seed: int 
     if random_episodes and record_path:
         raise ValueError("a recording is one episode's: build per episode to record")
     builder = DiagramBuilder()
-    station = make_station(builder, scenario, seed, episode, random_episodes, hardware_io)
+    station = make_station(builder, scenario, seed, episode, random_episodes, hardware_io,
+                           render_endoscope=endoscope_pixels_needed(scenario, record_path, driver is not None))
     ports = station.ports()
     missing = [p for p in contract.station_outputs() + contract.station_inputs() if p not in ports]
     if missing:

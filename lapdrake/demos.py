@@ -188,6 +188,7 @@ def _station_scenario(scenario: Scenario, layout: str, duration_s: float | None)
         raise ValueError(f"unknown layout {layout!r}; expected one of {LAYOUTS}")
     s = copy.deepcopy(scenario)
     s.rig.logger_generation = layout
+    s.station.camera.render = "always"  # the corpus keeps the endoscope video (record_demo reads it)
     if duration_s is not None:
         s.duration_s = float(duration_s)
     if layout == "exvivo" and not s.station.camera.enabled:
@@ -335,10 +336,12 @@ class DemoOutcome:
     written: Path | None = None
     labels_record: dict | None = None
     recording: DemoRecording | None = None
+    profile: dict | None = None   # SystemProfiler report of the simulation, when asked for
 
 
 def demo_task(scenario: Scenario, out_dir: Path, layout: str, seed: int, duration_s: float,
-              keep_recording: bool = False, progress: Callable[[float], None] | None = None) -> DemoOutcome:
+              keep_recording: bool = False, progress: Callable[[float], None] | None = None,
+              profile: bool = False) -> DemoOutcome:
     """Simulates demonstration `seed` and writes its own files; one task of `generate_demos`.
 
     Episodes are named by seed (`episode_name`), so tasks never write the same file. In vivo an episode
@@ -347,9 +350,16 @@ def demo_task(scenario: Scenario, out_dir: Path, layout: str, seed: int, duratio
     """
     out_dir = Path(out_dir)
     name = episode_name(layout, seed, duration_s)
-    rec = record_demo(scenario, seed, layout, duration_s, progress=progress)
+    report = None
+    if profile:
+        from lapdrake.profiling import SystemProfiler
+        with SystemProfiler() as profiler:
+            rec = record_demo(scenario, seed, layout, duration_s, progress=progress)
+        report = profiler.report(wall_s=rec.wall_s)
+    else:
+        rec = record_demo(scenario, seed, layout, duration_s, progress=progress)
     outcome = DemoOutcome(seed=seed, name=name, ended_by=rec.ended_by, sim_s=rec.sim_s, wall_s=rec.wall_s,
-                          frames=len(rec.episode.frame_times_s))
+                          frames=len(rec.episode.frame_times_s), profile=report)
     if rec.ended_by != "duration":
         return outcome
     offset = episode_start_s(layout, seed, duration_s)  # simulation time starts at 0
@@ -370,7 +380,7 @@ def demo_task(scenario: Scenario, out_dir: Path, layout: str, seed: int, duratio
 def generate_demos(scenario: Scenario, out_dir, episodes: int, layout: str, first_seed: int,
                    duration_s: float | None = None, progress: bool = True,
                    on_recorded: Callable[[DemoRecording], None] | None = None, append: bool = False,
-                   cluster=None) -> list[Path]:
+                   cluster=None, profiles: list | None = None) -> list[Path]:
     """Simulates `episodes` scripted demonstrations (seeds first_seed, first_seed + 1, ...) and writes them.
 
     Returns what was written, one entry per layout unit: in vivo the episode folders
@@ -384,6 +394,9 @@ def generate_demos(scenario: Scenario, out_dir, episodes: int, layout: str, firs
     cluster: a lapdrake.evaluation.engine.Cluster; one task per episode (`demo_task`) on Ray when it asks
     for more than one worker or names an address, else in this process (the default). The layout is the
     same either way; ex vivo this process alone writes the shared labels file, as each task finishes.
+
+    profiles: a list to which each simulated episode's SystemProfiler report is appended (each task
+    profiles itself); None profiles nothing.
     """
     from tqdm import tqdm
 
@@ -421,13 +434,14 @@ def generate_demos(scenario: Scenario, out_dir, episodes: int, layout: str, firs
             return advance
 
         # Absolute: a Ray worker may run in another working directory (or on another node sharing OUT).
-        arguments = [(scenario, out_dir.resolve(), layout, seed, duration, on_recorded is not None) for seed in todo]
+        arguments = [(scenario, out_dir.resolve(), layout, seed, duration, on_recorded is not None, None,
+                      profiles is not None) for seed in todo]
         task = demo_task
         if in_process:  # the sim-time bar, advanced by the task as it simulates
             def task(*args):
                 bar.set_description(f"demo seed {args[3]}")
                 base = bar.n
-                outcome = demo_task(*args, progress=advance_from(base))
+                outcome = demo_task(*args[:6], progress=advance_from(base), profile=args[7])
                 bar.update(base + duration - bar.n)
                 return outcome
         failures = []
@@ -439,6 +453,8 @@ def generate_demos(scenario: Scenario, out_dir, episodes: int, layout: str, firs
                 failures.append(f"seed {seed}: {outcome.message}")
                 bar.write(f"seed {seed}: failed: {outcome.message}")
                 continue
+            if profiles is not None and outcome.profile is not None:
+                profiles.append(outcome.profile)
             if outcome.ended_by != "duration":
                 bar.write(f"seed {seed}: ended by {outcome.ended_by} at {outcome.sim_s:.2f} s; not written")
                 continue

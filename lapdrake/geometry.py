@@ -20,6 +20,8 @@ from __future__ import annotations
 
 import dataclasses
 
+import math
+
 import numpy as np
 from pydrake.math import RigidTransform, RotationMatrix
 
@@ -57,8 +59,17 @@ def rotations_from_trocar(roll, depression, heading) -> np.ndarray:
 
 
 def rotation_from_trocar(roll: float, depression: float, heading: float) -> RotationMatrix:
-    """R_WE of the tip frame (rotations_from_trocar of one pose)."""
-    return RotationMatrix(rotations_from_trocar(roll, depression, heading))
+    """R_WE of the tip frame (rotations_from_trocar of one pose, in scalar `math`: the IK and the
+    scripted surgeon call it every control tick, where numpy's per-call overhead dominated)."""
+    cd, sd = math.cos(depression), math.sin(depression)
+    ch, sh = math.cos(heading), math.sin(heading)
+    cr, sr = math.cos(roll), math.sin(roll)
+    z = (cd * ch, cd * sh, -sd)
+    h = (-sh, ch, 0.0)
+    y_ref = (z[1] * h[2] - z[2] * h[1], z[2] * h[0] - z[0] * h[2], z[0] * h[1] - z[1] * h[0])
+    x = tuple(cr * a + sr * b for a, b in zip(h, y_ref))
+    y = (z[1] * x[2] - z[2] * x[1], z[2] * x[0] - z[0] * x[2], z[0] * x[1] - z[1] * x[0])
+    return RotationMatrix(np.array([[x[0], y[0], z[0]], [x[1], y[1], z[1]], [x[2], y[2], z[2]]]))
 
 
 def tip_pose_from_trocar(p_WT: np.ndarray, coords: TrocarCoordinates) -> RigidTransform:
@@ -84,8 +95,18 @@ def trocar_from_rotations(R_WE) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def trocar_from_rotation(R_WE: RotationMatrix) -> tuple[float, float, float]:
-    """(roll, depression, heading) of a tip-frame orientation (trocar_from_rotations of one matrix)."""
-    return tuple(float(a) for a in trocar_from_rotations(R_WE.matrix()))
+    """(roll, depression, heading) of a tip-frame orientation (trocar_from_rotations of one matrix).
+
+    The same formulas in scalar `math`: it runs in the sensors and the IK several times per control
+    tick, where numpy's per-call overhead on 3-vectors cost ~250 µs a call.
+    """
+    (x0, _, z0), (x1, _, z1), (x2, _, z2) = R_WE.matrix().tolist()
+    depression = math.asin(min(1.0, max(-1.0, -z2)))
+    heading = math.atan2(z1, z0)
+    h0, h1 = -math.sin(heading), math.cos(heading)      # h = (h0, h1, 0)
+    y0, y1, y2 = -z2 * h1, z2 * h0, z0 * h1 - z1 * h0   # y_ref = z × h
+    roll = math.atan2(x0 * y0 + x1 * y1 + x2 * y2, x0 * h0 + x1 * h1)
+    return roll, depression, heading
 
 
 def trocar_from_tip_pose(p_WT: np.ndarray, X_WE: RigidTransform) -> TrocarCoordinates:

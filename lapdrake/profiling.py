@@ -117,6 +117,18 @@ class SystemProfiler:
 
     # --- reporting ------------------------------------------------------------------------------
 
+    @classmethod
+    def merged(cls, reports) -> "SystemProfiler":
+        """One profile of several runs' `report()`s (e.g. episodes that ran as separate tasks): seconds
+        and calls summed per system and kind, wall times summed."""
+        total = cls()
+        for r in reports:
+            total.wall_s += r["wall_s"]
+            for row in r["systems"]:
+                total.seconds[(row["system"], row["kind"])] += row["seconds"]
+                total.calls[(row["system"], row["kind"])] += row["calls"]
+        return total
+
     def report(self, wall_s: float | None = None) -> dict:
         """Shares of `wall_s` (default: the time inside the `with` block): one row per system and kind,
         largest first, and the remainder outside every Python callback."""

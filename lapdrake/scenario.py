@@ -71,7 +71,7 @@ class Scenario:
 
 # key path -> (min, max) for physical values; a `station.` key applies to the station types that have it.
 _RANGES = {
-    "station.time_step_s": (1e-4, 2e-3),
+    "station.time_step_s": (1e-4, 5e-3),
     "station.command_period_s": (1e-4, 0.05),
     "station.logger_update_period_s": (1e-3, 0.05),
     "station.appendix.youngs_modulus_pa": (1e3, 1e6),
@@ -120,6 +120,7 @@ _RANGES = {
 }
 _CHOICES = {
     "station.contact_approximation": ("sap", "lagged", "similar"),
+    "station.camera.render": ("auto", "always"),
     "rig.logger_generation": ("exvivo", "invivo"),
     "rig.left.instrument": ("grasper", "dissector"),
     "rig.right.instrument": ("grasper", "dissector"),
@@ -155,6 +156,11 @@ def validate_scenario(s: Scenario) -> Scenario:
         value = _get(s, key)
         if value is not _MISSING and value not in choices:
             raise ScenarioError(f"scenario key `{key}` = {value!r} must be one of {choices}")
+    step, period = _get(s, "station.time_step_s"), _get(s, "station.command_period_s")
+    if step is not _MISSING and period is not _MISSING and abs(period / step - round(period / step)) > 1e-6:
+        # The driver-style command ramp advances once per plant step (CommandInterpolator).
+        raise ScenarioError(f"scenario key `station.command_period_s` = {period!r} must be a whole number of "
+                            f"plant steps (station.time_step_s = {step!r})")
     for arm in ("left", "right"):
         cfg = getattr(s.rig, arm)
         _check_vector(f"rig.{arm}.base_xyz", cfg.base_xyz, 3)

@@ -9,7 +9,6 @@ from pathlib import Path
 
 import numpy as np
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import EventStatus
 
 from lapdrake.builder import build_diagram
 from lapdrake.contract import ARMS
@@ -32,6 +31,9 @@ def run_episode(scenario: Scenario, seed: int, duration_s: float | None = None, 
     return simulate_built(built, seed, duration_s, progress=progress, realtime_rate=realtime_rate)
 
 
+_PROGRESS_CHUNK_S = 0.1  # simulated seconds between progress reports
+
+
 def simulate_built(built, seed: int, duration_s: float, context=None, progress=None,
                    realtime_rate: float = 0.0) -> dict:
     """Simulates one episode of an already built diagram (in `context`, default a new default Context)."""
@@ -41,18 +43,19 @@ def simulate_built(built, seed: int, duration_s: float, context=None, progress=N
     simulator.set_target_realtime_rate(realtime_rate)
     monitor = built.systems["stage_monitor"]
     monitor_context = monitor.GetMyContextFromRoot(context)
-
-    def stop_on_violation(root_context):
-        if progress is not None:
-            progress(root_context.get_time())
-        if monitor.GetOutputPort("stages").Eval(monitor_context)[STAGES.index("trocar_violation")] > 0.5:
-            return EventStatus.ReachedTermination(diagram, "trocar violation")
-        return EventStatus.Succeeded()
-
-    simulator.set_monitor(stop_on_violation)
     simulator.Initialize()
     wall0 = time.perf_counter()
-    status = simulator.AdvanceTo(duration_s)
+    # The StageMonitor ends the episode on a trocar violation (its update returns ReachedTermination).
+    # Progress is reported between chunks of simulated time: a per-step monitor callback is Python at the
+    # plant's rate. Chunk boundaries change nothing (events at a boundary run at the next step either way).
+    status = None
+    for t_end in (np.append(np.arange(_PROGRESS_CHUNK_S, duration_s, _PROGRESS_CHUNK_S), duration_s)
+                  if progress is not None else (duration_s,)):
+        status = simulator.AdvanceTo(float(t_end))
+        if progress is not None:
+            progress(context.get_time())
+        if status.reason() != status.reason().kReachedBoundaryTime:
+            break
     wall = time.perf_counter() - wall0
     sim_s = context.get_time()
     ended_by = status.message() if status.reason() != status.reason().kReachedBoundaryTime else "duration"

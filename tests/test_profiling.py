@@ -75,3 +75,29 @@ def test_simulate_profile_prints_and_writes_the_shares(tmp_path, capsys):
     names = {row["system"] for row in report["systems"]}
     assert any(name.endswith("rcm_ik") for name in names) and any("logger" in name for name in names)
     assert 0 < report["python_share"] < 1 and report["wall_s"] > 0
+
+
+def test_evaluate_and_demos_profile_their_episodes_and_merge_them(tmp_path, capsys):
+    import json
+
+    import pytest
+
+    from lapdrake.cli import main
+    assert main(["evaluate", "--episodes", "2", "--duration", "0.2", "--no-progress", "--profile",
+                 "--out", str(tmp_path / "eval")]) == 0
+    printed = capsys.readouterr().out
+    assert "profile of the 2 episode(s) run" in printed and "remainder (plant discrete update" in printed
+    merged = json.loads((tmp_path / "eval" / "profile.json").read_text())
+    episodes = [json.loads(p.read_text())["task"]["profile"]
+                for p in sorted((tmp_path / "eval" / "episodes").glob("*.json"))]
+    assert len(episodes) == 2
+    # The merged profile is the sum of the episodes' own: calls and wall add up.
+    assert merged["wall_s"] == pytest.approx(sum(e["wall_s"] for e in episodes))
+    calls = lambda report, name: sum(r["calls"] for r in report["systems"] if r["system"] == name)
+    assert calls(merged, "stage_monitor") == sum(calls(e, "stage_monitor") for e in episodes) > 0
+
+    assert main(["demos", "--episodes", "1", "--duration", "0.3", "--layout", "invivo", "--no-progress",
+                 "--out", str(tmp_path / "demos"), "--profile-json", str(tmp_path / "demos.json")]) == 0
+    assert "profile of the 1 demonstration(s) simulated" in capsys.readouterr().out
+    report = json.loads((tmp_path / "demos.json").read_text())
+    assert any("logger" in row["system"] for row in report["systems"]) and 0 < report["python_share"] < 1

@@ -15,7 +15,7 @@ def _write(tmp_path, text):
 def test_default_scenario_loads_with_its_values():
     s = load_scenario(DEFAULT_SCENARIO)
     assert s.rig.left.instrument == "grasper" and s.rig.right.instrument == "dissector"
-    assert 1e-3 <= s.station.time_step_s <= 2e-3
+    assert 1e-3 <= s.station.time_step_s <= 5e-3
     assert 12e3 <= s.station.appendix.youngs_modulus_pa <= 30e3
     assert s.station.appendix.poissons_ratio == 0.45
     assert s.control.governor.abort_rcm_error_m == 0.005
@@ -30,7 +30,8 @@ def test_default_scenario_loads_with_its_values():
     ("scenario:\n  station: !Telescope {}\n", "station"),
     ("scenario:\n  rig:\n    right: {instrument: scalpel}\n", "rig.right.instrument"),
     ("scenario:\n  station:\n    appendix: {youngs_modulus_pa: 5.0e8}\n", "station.appendix.youngs_modulus_pa"),
-    ("scenario:\n  station:\n    time_step_s: 0.005\n", "station.time_step_s"),
+    ("scenario:\n  station:\n    time_step_s: 0.006\n", "station.time_step_s"),
+    ("scenario:\n  station:\n    time_step_s: 0.004\n", "station.command_period_s"),
     ("scenario:\n  control:\n    governor: {abort_rcm_error_m: .nan}\n", "control.governor.abort_rcm_error_m"),
     ("scenario:\n  rig:\n    left: {trocar_xyz: [0, 0]}\n", "rig.left.trocar_xyz"),
     ("scenario:\n  control:\n    driver: telepathy\n", "control.driver"),

@@ -1,5 +1,7 @@
 """The SimStation port contract and short closed-loop runs of the simulated appendectomy."""
 
+import copy
+
 import numpy as np
 import pytest
 
@@ -32,16 +34,40 @@ def test_sim_station_exposes_the_station_port_contract(scenario):
 def test_endoscope_renders_320x192_frames_late_by_the_capture_latency(scenario):
     from pydrake.systems.analysis import Simulator
     from lapdrake.builder import build_diagram
-    built = build_diagram(scenario, seed=0)
-    sim = Simulator(built.diagram)
-    sim.AdvanceTo(0.2)
-    station = built.systems["station"]
-    frame = station.GetOutputPort(contract.ENDOSCOPE_IMAGE).Eval(station.GetMyContextFromRoot(sim.get_context()))
+    scenario = copy.deepcopy(scenario)  # the fixture is the module's
+    frames = {}
+    for render in ("always", "auto"):
+        scenario.station.camera.render = render
+        built = build_diagram(scenario, seed=0)
+        sim = Simulator(built.diagram)
+        sim.AdvanceTo(0.2)
+        station = built.systems["station"]
+        frames[render] = station.GetOutputPort(contract.ENDOSCOPE_IMAGE).Eval(
+            station.GetMyContextFromRoot(sim.get_context()))
+    frame = frames["always"]
     assert frame.rgb.shape == (192, 320, 3)
     assert frame.rgb.std() > 5  # the scene is in view, not a blank frame
     latency = scenario.station.camera.capture_latency_ms / 1000
     assert frame.capture_time_s <= 0.2 + 1e-9
     assert frame.capture_time_s >= 0.2 - latency - 2 / scenario.station.camera.rate_hz
+    # Nothing in the scripted diagram looks at the pixels: the same stamped stream, black, unrendered.
+    skipped = frames["auto"]
+    assert (skipped.capture_time_s, skipped.frame_index) == (frame.capture_time_s, frame.frame_index)
+    assert skipped.rgb.shape == (192, 320, 3) and skipped.rgb.max() == 0
+
+
+def test_the_endoscope_is_rendered_wherever_something_looks_at_it(scenario, tmp_path):
+    from lapdrake.builder import endoscope_pixels_needed
+    scenario = copy.deepcopy(scenario)
+    assert not endoscope_pixels_needed(scenario)
+    assert endoscope_pixels_needed(scenario, record_path=str(tmp_path / "run.mcap"))
+    assert endoscope_pixels_needed(scenario, external_driver=True)
+    scenario.control.phase_source = "tcn"
+    assert endoscope_pixels_needed(scenario)
+    scenario.control.phase_source, scenario.control.driver = "oracle", "policy"
+    assert endoscope_pixels_needed(scenario)
+    scenario.control.driver, scenario.station.camera.enabled = "scripted", False
+    assert not endoscope_pixels_needed(scenario, record_path=str(tmp_path / "run.mcap"))
 
 
 def test_short_episode_keeps_both_trocars_and_reports_a_summary(scenario):

@@ -19,6 +19,7 @@ trocar-coordinate pose; it raises `UnreachableTrocarError` when no seed converge
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import numpy as np
 from pydrake.math import RigidTransform
@@ -75,25 +76,31 @@ class RcmSnapshot:
     def rcm_error(self) -> float:
         return float(np.linalg.norm(self.e_W))
 
-    @property
+    @functools.cached_property
     def J_task(self) -> np.ndarray:
-        """4×7: [tip translational velocity (m/s); roll rate (rad/s)]."""
-        return np.vstack([self.Jv_WE, self.J_roll])
+        """4×7: [tip translational velocity (m/s); roll rate (rad/s)]. (Computed once per snapshot, like
+        R_perp and J_rcm; read-only.)"""
+        return _read_only(np.vstack([self.Jv_WE, self.J_roll]))
 
-    @property
+    @functools.cached_property
     def R_perp(self) -> np.ndarray:
         """2×3: rows span the plane ⟂ to the shaft (E's x and y axes in W)."""
         R = self.X_WE.rotation().matrix()
-        return R[:, :2].T
+        return _read_only(np.ascontiguousarray(R[:, :2].T))
 
-    @property
+    @functools.cached_property
     def J_rcm(self) -> np.ndarray:
         """2×7: velocity of the shaft point at the trocar, ⟂ to the shaft. Zero rows keep the RCM.
 
         d/dt e_W = −P_s v_S + (terms along s_W), so these rows also give the rate of the RCM error
         vector to first order: R_perp ė = −J_rcm v.
         """
-        return self.R_perp @ self.Jv_WS
+        return _read_only(self.R_perp @ self.Jv_WS)
+
+
+def _read_only(a: np.ndarray) -> np.ndarray:
+    a.flags.writeable = False
+    return a
 
 
 class RcmKinematics:

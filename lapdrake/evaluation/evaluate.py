@@ -100,13 +100,24 @@ def write_json_atomic(path: Path, obj) -> None:
     write_text_atomically(path, json.dumps(obj, indent=2))
 
 
-def episode_task(scenario: Scenario, seed: int, duration_s: float) -> dict:
-    """One protocol episode, as a task runs it: the episode summary and where and how long it ran."""
+def episode_task(scenario: Scenario, seed: int, duration_s: float, profile: bool = False) -> dict:
+    """One protocol episode, as a task runs it: the episode summary and where and how long it ran;
+    with `profile`, also where its wall time went (lapdrake.profiling.SystemProfiler's report, shares of
+    the episode's simulation wall time)."""
     from lapdrake.simulation import run_episode
 
     t0 = time.perf_counter()
-    episode = run_episode(scenario, seed, duration_s)
+    report = None
+    if profile:
+        from lapdrake.profiling import SystemProfiler
+        with SystemProfiler() as profiler:
+            episode = run_episode(scenario, seed, duration_s)
+        report = profiler.report(wall_s=episode["wall_s"])
+    else:
+        episode = run_episode(scenario, seed, duration_s)
     task = {"wall_s": time.perf_counter() - t0, "host": socket.gethostname(), "pid": os.getpid(), "node": None}
+    if report is not None:
+        task["profile"] = report
     if "ray" in sys.modules:  # in a Ray worker: which node of the cluster ran it
         import ray
         if ray.is_initialized():
@@ -122,6 +133,7 @@ class EvaluationResult:
     kept: list           # seeds already on disk, not run again
     failed: dict         # seed -> one-line error
     wall_s: float
+    profile: object = None  # SystemProfiler merged over the episodes run, with evaluate(profile=True)
 
 
 def _load_finished(out_dir: Path, seeds, fingerprint: str) -> dict:
@@ -186,8 +198,8 @@ class Evaluation:
     def todo(self) -> list:
         return [s for s in self.seeds if s not in self.records and s not in self.failed]
 
-    def task(self, seed: int):
-        return episode_task, (self.scenario, seed, self.duration_s)
+    def task(self, seed: int, profile: bool = False):
+        return episode_task, (self.scenario, seed, self.duration_s, profile)
 
     def record(self, seed: int, result) -> None:
         if isinstance(result, TaskFailed):
@@ -219,8 +231,12 @@ class Evaluation:
 
 
 def evaluate(scenario: Scenario, out_dir, episodes: int = 16, first_seed: int = 0, duration_s: float = 15.0,
-             cluster: Cluster = Cluster(), progress: bool = True, plot: bool = True) -> EvaluationResult:
-    """Runs (or resumes) the protocol for `scenario` (already configured: `configure`) into `out_dir`."""
+             cluster: Cluster = Cluster(), progress: bool = True, plot: bool = True,
+             profile: bool = False) -> EvaluationResult:
+    """Runs (or resumes) the protocol for `scenario` (already configured: `configure`) into `out_dir`.
+
+    profile: each episode this call runs is profiled in its task (`task.profile` of its record); the
+    merged profile of those episodes is written to `out_dir/profile.json` and is `result.profile`."""
     from tqdm import tqdm
 
     ev = Evaluation.open(scenario, out_dir, episodes, first_seed, duration_s)
@@ -230,15 +246,21 @@ def evaluate(scenario: Scenario, out_dir, episodes: int = 16, first_seed: int = 
               desc=f"evaluate ({'in process' if cluster.in_process else 'Ray'})") as bar:
         if ev.kept:
             bar.write(f"{len(ev.kept)} episode(s) already in {ev.out_dir / 'episodes'}; kept")
-        for i, result in run_tasks(episode_task, [ev.task(s)[1] for s in todo], cluster, Resources(num_cpus=1)):
+        for i, result in run_tasks(episode_task, [ev.task(s, profile)[1] for s in todo], cluster,
+                                   Resources(num_cpus=1)):
             ev.record(todo[i], result)
             if isinstance(result, TaskFailed):
                 bar.write(f"seed {todo[i]}: failed: {result.message}")
             bar.update(1)
     wall = time.perf_counter() - t0
     summary = ev.finish(cluster, wall, plot=plot)
+    profiler = None
+    if profile:
+        from lapdrake.profiling import SystemProfiler
+        profiler = SystemProfiler.merged(ev.records[s]["task"]["profile"] for s in ev.ran)
+        profiler.write_json(ev.out_dir / "profile.json")
     return EvaluationResult(summary=summary, out_dir=ev.out_dir, ran=ev.ran, kept=ev.kept, failed=ev.failed,
-                            wall_s=wall)
+                            wall_s=wall, profile=profiler)
 
 
 def format_summary(summary: dict) -> list[str]:

@@ -68,9 +68,10 @@ def _noise_block(seed: int, stream: int, block: int, kind: str, parameter: float
 def _noise_blocks(seed, stream, idx, kind, parameter=0.0):
     idx = np.asarray(idx, dtype=np.int64) + _INDEX_BIAS
     blocks = idx // _BLOCK
+    if len(blocks) and blocks.min() == blocks.max():  # the live case: every index in one block
+        b = int(blocks[0])
+        return _noise_block(int(seed), stream, b, kind, parameter)[idx - b * _BLOCK]
     unique = np.unique(blocks)
-    if len(unique) == 1:  # the live case: every index in one block
-        return _noise_block(int(seed), stream, int(unique[0]), kind, parameter)[idx - unique[0] * _BLOCK]
     shape = _noise_block(int(seed), stream, 0, kind, parameter).shape[1:]
     out = np.empty((len(idx),) + shape)
     for b in unique:
@@ -137,33 +138,96 @@ _Q_C = Rotation.from_matrix([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
 
 
 def _quaternion_product(a, b):
-    """Hamilton products of scalar-last quaternion arrays (..., 4)."""
-    ax, ay, az, aw = np.moveaxis(a, -1, 0)
-    bx, by, bz, bw = np.moveaxis(b, -1, 0)
-    return np.stack([aw * bx + ax * bw + ay * bz - az * by,
-                     aw * by - ax * bz + ay * bw + az * bx,
-                     aw * bz + ax * by - ay * bx + az * bw,
-                     aw * bw - ax * bx - ay * by - az * bz], axis=-1)
+    """Hamilton products of scalar-last quaternion arrays (..., 4) (broadcast together)."""
+    if a.shape != b.shape:
+        a, b = np.broadcast_arrays(np.asarray(a, float), np.asarray(b, float))
+    ax, ay, az, aw = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
+    bx, by, bz, bw = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
+    out = np.empty(a.shape)
+    out[..., 0] = aw * bx + ax * bw + ay * bz - az * by
+    out[..., 1] = aw * by - ax * bz + ay * bw + az * bx
+    out[..., 2] = aw * bz + ax * by - ay * bx + az * bw
+    out[..., 3] = aw * bw - ax * bx - ay * by - az * bz
+    return out
+
+
+def _cross(a, b) -> np.ndarray:
+    """a × b for (..., 3) arrays (np.cross costs ~40 µs a call in its axis handling)."""
+    a, b = np.broadcast_arrays(a, b)
+    out = np.empty(a.shape)
+    out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
+    out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
+    out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+    return out
+
+
+def _z_quaternions(angle) -> np.ndarray:
+    """Unit quaternions (..., 4), scalar last, of rotations by `angle` about z."""
+    angle = np.asarray(angle, float)
+    out = np.zeros(angle.shape + (4,))
+    out[..., 2], out[..., 3] = np.sin(angle / 2), np.cos(angle / 2)
+    return out
+
+
+def _quaternion_conjugate(q) -> np.ndarray:
+    return q * np.array([-1.0, -1.0, -1.0, 1.0])
+
+
+def _quaternion_rotate(q, v) -> np.ndarray:
+    """R(q) v for unit quaternions q (..., 4) and vectors v (..., 3): v + 2w(u×v) + 2u×(u×v)."""
+    u, w = q[..., :3], q[..., 3:]
+    uv = _cross(u, v)
+    return v + 2.0 * (w * uv + _cross(u, uv))
+
+
+def _quaternion_rotvec(q) -> np.ndarray:
+    """Rotation vectors (..., 3) of unit quaternions, the angle in [0, π] (scipy's as_rotvec)."""
+    q = q * np.where(q[..., 3:] < 0, -1.0, 1.0)
+    u, w = q[..., :3], q[..., 3]
+    s = np.linalg.norm(u, axis=-1)
+    angle = 2.0 * np.arctan2(s, w)
+    # angle/sin(angle/2) → 2 as the angle → 0 (its series to second order there).
+    scale = np.where(s > 1e-6, angle / np.maximum(s, 1e-300), 2.0 + angle ** 2 / 12.0)
+    return scale[..., None] * u
+
+
+def _rotvec_quaternions(v) -> np.ndarray:
+    """Unit quaternions (..., 4), scalar last, of rotation vectors v (..., 3)."""
+    angle = np.linalg.norm(v, axis=-1)
+    # sin(angle/2)/angle → 1/2 as the angle → 0.
+    scale = np.where(angle > 1e-6, np.sin(angle / 2) / np.maximum(angle, 1e-300), 0.5 - angle ** 2 / 48.0)
+    return np.concatenate([scale[..., None] * v, np.cos(angle / 2)[..., None]], axis=-1)
+
+
+def trocar_quaternions(roll, depression, heading) -> np.ndarray:
+    """Unit quaternions (..., 4), scalar last, of R_WE for arrays of trocar angles."""
+    roll, depression, heading = np.broadcast_arrays(*(np.asarray(a, float) for a in (roll, depression, heading)))
+    q_d = np.zeros(depression.shape + (4,))
+    q_d[..., 0], q_d[..., 3] = np.sin(depression / 2), np.cos(depression / 2)
+    q_h = _z_quaternions(heading)
+    return _quaternion_product(_quaternion_product(q_h, np.broadcast_to(_Q_C, q_h.shape)),
+                               _quaternion_product(q_d, _z_quaternions(roll)))
 
 
 def rotations_from_trocar(roll, depression, heading) -> Rotation:
     """R_WE of the tip frame for arrays of trocar angles (geometry.rotations_from_trocar as a Rotation)."""
-    roll, depression, heading = np.broadcast_arrays(*(np.asarray(a, float) for a in (roll, depression, heading)))
-    zero = np.zeros_like(roll)
-    q_h = np.stack([zero, zero, np.sin(heading / 2), np.cos(heading / 2)], axis=-1)
-    q_d = np.stack([np.sin(depression / 2), zero, zero, np.cos(depression / 2)], axis=-1)
-    q_r = np.stack([zero, zero, np.sin(roll / 2), np.cos(roll / 2)], axis=-1)
-    q = _quaternion_product(_quaternion_product(q_h, np.broadcast_to(_Q_C, q_h.shape)),
-                            _quaternion_product(q_d, q_r))
+    q = trocar_quaternions(roll, depression, heading)
     return Rotation.from_quat(q.reshape(-1, 4) if q.ndim > 1 else q)
 
 
+def board_quaternions(truth: Truth, t, imu_params) -> np.ndarray:
+    """Unit quaternions (n, 4), scalar last, of R_WB of the board at host times t: the tip frame turned
+    by the mount roll, heading drifted (drift · R_WE · R_EB)."""
+    t = np.asarray(t, float)
+    # Rotations about one axis add: the drift joins the heading and the mount roll joins the roll
+    # (R_WE = Rz(heading) C Rx(depression) Rz(roll)), so R_WB is trocar_quaternions of the sums.
+    return trocar_quaternions(truth.at("roll", t) + imu_params.mount_roll_rad, truth.at("depression", t),
+                              truth.at("heading", t) + imu_params.heading_drift_rad_s * t)
+
+
 def board_rotations(truth: Truth, t, imu_params) -> Rotation:
-    """R_WB of the board at host times t: the tip frame turned by the mount roll, heading drifted."""
-    R_WE = rotations_from_trocar(truth.at("roll", t), truth.at("depression", t), truth.at("heading", t))
-    R_EB = Rotation.from_rotvec([0.0, 0.0, imu_params.mount_roll_rad])
-    drift = Rotation.from_rotvec(np.outer(imu_params.heading_drift_rad_s * np.asarray(t), [0, 0, 1.0]))
-    return drift * R_WE * R_EB
+    """R_WB of the board at host times t (board_quaternions as a Rotation)."""
+    return Rotation.from_quat(board_quaternions(truth, t, imu_params))
 
 
 # ---- Hall sensor ----------------------------------------------------------------------------------
@@ -270,23 +334,27 @@ class Packets:
 
 
 def _imu_values(params, state, truth, b_tick):
+    # Quaternion arrays rather than scipy Rotations: the live logger runs this for one or two reports
+    # per update, where each Rotation call's overhead (~20 µs) was most of the logger's cost.
     imu = params.imu
     j = np.floor((b_tick - imu.read_time_s - state.imu0_board_s) / imu.report_period_s).astype(np.int64)
     t_att = host_time_of_board(params, state.imu0_board_s + j * imu.report_period_s) - imu.fusion_delay_s
     h = _GYRO_DIFF_S
     n = len(j)
     # One call for the report instants and the central-difference instants around them.
-    R_all = board_rotations(truth, np.concatenate([t_att, t_att + h, t_att - h]), imu)
-    R_WB, R_plus, R_minus = R_all[:n], R_all[n:2 * n], R_all[2 * n:]
-    noise = Rotation.from_rotvec(imu.attitude_noise_std_rad * counter_normal(state.seed, _S_ATT, j, 3))
-    q_xyzw = (R_WB * noise).as_quat()
+    q_all = board_quaternions(truth, np.concatenate([t_att, t_att + h, t_att - h]), imu)
+    q_WB, q_plus, q_minus = q_all[:n], q_all[n:2 * n], q_all[2 * n:]
+    noise = _rotvec_quaternions(imu.attitude_noise_std_rad * counter_normal(state.seed, _S_ATT, j, 3))
+    q_xyzw = _quaternion_product(q_WB, noise)
     q = np.column_stack([q_xyzw[:, 3], q_xyzw[:, :3]])
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
     q *= np.where(q[:, :1] < 0, -1.0, 1.0)
     if imu.quaternion_quantum > 0:
         q = np.round(q / imu.quaternion_quantum) * imu.quaternion_quantum
-    w_W = (R_plus * R_minus.inv()).as_rotvec() / (2 * h)
-    w_B = R_WB.inv().apply(w_W) + imu.gyro_noise_std_rad_s * counter_normal(state.seed, _S_GYRO, j, 3)
-    f_B = R_WB.inv().apply(np.tile([0.0, 0.0, GRAVITY_M_S2], (len(j), 1)))
+    w_W = _quaternion_rotvec(_quaternion_product(q_plus, _quaternion_conjugate(q_minus))) / (2 * h)
+    q_BW = _quaternion_conjugate(q_WB)
+    w_B = _quaternion_rotate(q_BW, w_W) + imu.gyro_noise_std_rad_s * counter_normal(state.seed, _S_GYRO, j, 3)
+    f_B = _quaternion_rotate(q_BW, np.tile([0.0, 0.0, GRAVITY_M_S2], (n, 1)))
     f_B += imu.accel_noise_std_m_s2 * counter_normal(state.seed, _S_ACC, j, 3)
     return np.column_stack([q, w_B, f_B])
 

@@ -98,6 +98,9 @@ class CameraConfig:
     fov_y_rad: float = 1.0
     rate_hz: float = 30.0
     capture_latency_ms: float = 55.0
+    # "auto": render only where something looks at the pixels (a policy, the TCN phase, a recording);
+    # otherwise the same stamped frames come black. "always": render every frame.
+    render: str = "auto"
 
 
 @dataclasses.dataclass
@@ -113,7 +116,7 @@ class SimStation:
     """`station: !SimStation`: two FR3s, the instruments, a deformable appendix, an endoscope, the
     logger model (lapdrake.stations.sim_station)."""
 
-    time_step_s: float = 0.002
+    time_step_s: float = 0.005     # SAP; grasp and lift hold at 5 ms (benchmarks/results/speedup.json)
     contact_approximation: str = "sap"
     command_period_s: float = 0.01    # the driver interpolates position commands over this period
     left: SimArm = dataclasses.field(default_factory=SimArm)

@@ -29,7 +29,7 @@ from pydrake.multibody.tree import PdControllerGains, SpatialInertia
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.common.value import AbstractValue
 from pydrake.common import RandomDistribution
-from pydrake.systems.primitives import (ConstantValueSource, ConstantVectorSource, MatrixGain, PassThrough,
+from pydrake.systems.primitives import (ConstantValueSource, ConstantVectorSource, LinearSystem, PassThrough,
                                         RandomSource)
 from pydrake.systems.sensors import CameraInfo, ImageRgba8U, RgbdSensor
 
@@ -182,7 +182,7 @@ def initial_trocar_coordinates(config: SimStation, rig: Rig, arm: str, target_W)
 
 
 def add_sim_station(builder: DiagramBuilder, config: SimStation, rig: Rig, seed: int,
-                    mesh_dir: Path | None = None, random_episodes: bool = False):
+                    mesh_dir: Path | None = None, random_episodes: bool = False, render_endoscope: bool = True):
     """Adds the plant, scene graph, command interfaces, sensors; returns (ports dict, handles).
 
     The returned dict maps each station port name (contract names plus sim-only ones) to the
@@ -195,6 +195,10 @@ def add_sim_station(builder: DiagramBuilder, config: SimStation, rig: Rig, seed:
     built diagram runs many seeded episodes. An episode whose seed output reads s makes the logger noise
     of a station built with seed s. The appendix (pose, stiffness, mesh) stays the build's: Drake fixes
     a deformable body's reference mesh and material when it is registered.
+
+    render_endoscope: False delivers the endoscope's frame stream (same rate, stamps and frame indices)
+    with black pixels and no renderer, for diagrams in which nothing looks at them
+    (builder.endoscope_pixels_needed).
     """
     rng = np.random.default_rng(seed)
     mesh_dir = Path(mesh_dir) if mesh_dir else MESH_CACHE_DIR
@@ -234,12 +238,18 @@ def add_sim_station(builder: DiagramBuilder, config: SimStation, rig: Rig, seed:
         # Position command -> desired state by a first-order hold at the command period (driver-style).
         interpolator = builder.AddNamedSystem(
             f"{arm}_command_interpolator",
-            CommandInterpolator(contract.NUM_JOINTS, config.command_period_s, initial_position=q0[arm]))
+            CommandInterpolator(contract.NUM_JOINTS, config.command_period_s, initial_position=q0[arm],
+                                plant_step_s=config.time_step_s))
         builder.Connect(interpolator.get_output_port(), plant.get_desired_state_input_port(h.arm))
         ports[contract.position_command_port(arm)] = interpolator.get_input_port()
-        # Jaw aperture -> both jaw joints at the half opening, zero velocity.
+        # Jaw aperture -> both jaw joints at the half opening, zero velocity, sampled at the command
+        # period as the jaw actuator's driver samples it (and so the jaw command's producer is not
+        # evaluated at every plant step): x[n+1] = u[n], desired state = C x, starting open.
         h_max = h.geometry.max_half_opening_m
-        jaw = builder.AddNamedSystem(f"{arm}_jaw_actuation", MatrixGain(np.array([[h_max], [h_max], [0.0], [0.0]])))
+        jaw = builder.AddNamedSystem(f"{arm}_jaw_actuation", LinearSystem(
+            np.zeros((1, 1)), np.ones((1, 1)), np.array([[h_max], [h_max], [0.0], [0.0]]), np.zeros((4, 1)),
+            config.command_period_s))
+        jaw.configure_default_state([1.0])
         builder.Connect(jaw.get_output_port(), plant.get_desired_state_input_port(h.instrument))
         ports[contract.jaw_command_port(arm)] = jaw.get_input_port()
         ports[contract.robot_state_port(arm)] = plant.get_state_output_port(h.arm)
@@ -277,7 +287,7 @@ def add_sim_station(builder: DiagramBuilder, config: SimStation, rig: Rig, seed:
     ports["query_object"] = scene_graph.get_query_output_port()
 
     camera_pose = None
-    if config.camera.enabled:
+    if config.camera.enabled and render_endoscope:
         cam = config.camera
         scene_graph.AddRenderer("vtk", MakeRenderEngineVtk(RenderEngineVtkParams()))
         core = RenderCameraCore("vtk", CameraInfo(cam.width, cam.height, cam.fov_y_rad),
@@ -291,7 +301,8 @@ def add_sim_station(builder: DiagramBuilder, config: SimStation, rig: Rig, seed:
             "endoscope_capture", EndoscopeCapture(cam.rate_hz, cam.capture_latency_ms / 1000.0))
         builder.Connect(sensor.color_image_output_port(), capture.get_input_port())
     else:
-        # The contract holds without a camera: black frames, stamped at the camera's rate and latency.
+        # The contract holds without a camera (or without a consumer of its pixels): black frames,
+        # stamped at the camera's rate and latency.
         cam = config.camera
         black = builder.AddNamedSystem("endoscope_off", ConstantValueSource(
             AbstractValue.Make(ImageRgba8U(cam.width, cam.height))))
@@ -320,7 +331,7 @@ def set_initial_arm_positions(plant: MultibodyPlant, arms: dict, q0: dict, open_
 
 
 def make_sim_station(config: SimStation, rig: Rig, seed: int, mesh_dir: Path | None = None,
-                     random_episodes: bool = False):
+                     random_episodes: bool = False, render_endoscope: bool = True):
     """The SimStation as one Diagram exporting the contract ports (and the sim-only ones) by name.
 
     Returns (station_diagram, handles). The contract ports are identical to ReplayStation's and
@@ -328,7 +339,7 @@ def make_sim_station(config: SimStation, rig: Rig, seed: int, mesh_dir: Path | N
     `{arm}_instrument_state` and `energy_state` (contract.SIM_ONLY_OUTPUTS).
     """
     builder = DiagramBuilder()
-    ports, handles = add_sim_station(builder, config, rig, seed, mesh_dir, random_episodes)
+    ports, handles = add_sim_station(builder, config, rig, seed, mesh_dir, random_episodes, render_endoscope)
     for name, port in ports.items():
         if name.endswith(("_interpolator", "_instrument_sensor")):
             continue

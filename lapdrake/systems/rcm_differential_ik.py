@@ -2,6 +2,7 @@
 
 
 import dataclasses
+import math
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -237,14 +238,14 @@ class RcmDifferentialIK(LeafSystem):
         n = NUM_ARM_JOINTS
         q = snap.q
         # Desired tip velocity and roll rate.
-        dp = target.p_WE - snap.X_WE.translation()
-        v_tip = p.tip_gain_per_s * dp
-        speed = float(np.linalg.norm(v_tip))
+        # Scalar arithmetic where it is scalars: this runs every control tick of both arms.
+        v_tip = p.tip_gain_per_s * (target.p_WE - snap.X_WE.translation())
+        speed = math.sqrt(float(v_tip @ v_tip))
         if speed > p.max_tip_speed_m_s:
             v_tip *= p.max_tip_speed_m_s / speed
-        droll = float(geometry.wrap_angle(target.roll - snap.coords.roll))
-        roll_rate = float(np.clip(p.roll_gain_per_s * droll, -p.max_roll_rate_rad_s, p.max_roll_rate_rad_s))
-        V_des = speed_scale * np.append(v_tip, roll_rate)
+        droll = (target.roll - snap.coords.roll + math.pi) % (2 * math.pi) - math.pi  # geometry.wrap_angle
+        roll_rate = min(max(p.roll_gain_per_s * droll, -p.max_roll_rate_rad_s), p.max_roll_rate_rad_s)
+        V_des = speed_scale * np.array([v_tip[0], v_tip[1], v_tip[2], roll_rate])
 
         J_task = snap.J_task
         J_rcm = snap.J_rcm

@@ -60,7 +60,8 @@ class StageMonitor(LeafSystem):
     lift = while held, the held vertices are ≥ lift_m above their rest height; at_site = the right tip
     within at_site_radius_m of the (deformed) cut site; jaw_on_tissue = the right jaw holds tissue; cut =
     energy delivered for ≥ cut_energy_s with the right jaw holding tissue; trocar_violation = the distance
-    from a trocar to its shaft line exceeded trocar_violation_m (it ends the episode).
+    from a trocar to its shaft line exceeded trocar_violation_m (it ends the episode: the update that
+    sees it returns EventStatus.ReachedTermination, so the Simulator stops after that step).
     `stages` is a 0/1 vector in STAGES order, `stage_times` a dict of first times, `max_rcm_error`
     [left, right] in metres, `oracle_phase` [ordinal, fraction, time_to_boundary] from the stages.
     """
@@ -106,22 +107,25 @@ class StageMonitor(LeafSystem):
         config = self.get_input_port(1).Eval(context)
         return np.asarray(config.value(self._gid)).reshape(-1, 3)
 
-    def tip_pose(self, context, arm: str) -> RigidTransform:
+    def tip_pose(self, context, arm: str, body_poses=None) -> RigidTransform:
+        """X_WE of an arm's tip; `body_poses` is the input's value where the caller has it already (each
+        Eval of the plant's body poses converts every body's pose to Python)."""
         g = self._arms[arm]
-        return self.get_input_port(0).Eval(context)[g.tip_body_index] @ g.X_BE
+        poses = self.get_input_port(0).Eval(context) if body_poses is None else body_poses
+        return poses[g.tip_body_index] @ g.X_BE
 
     def _material_points(self, vertices: np.ndarray) -> np.ndarray:
         """The vertices, then the edge midpoints (a fixed linear function of the vertices)."""
         e = self._edges
         return np.concatenate([vertices, 0.5 * (vertices[e[:, 0]] + vertices[e[:, 1]])])
 
-    def held_vertices(self, context, arm: str, vertices: np.ndarray) -> np.ndarray:
+    def held_vertices(self, context, arm: str, vertices: np.ndarray, body_poses=None) -> np.ndarray:
         """Indices of the points `vertices` between the jaws of an arm when its jaw is closed on them."""
         g = self._arms[arm]
         aperture = self.get_input_port(2 if arm == "left" else 3).Eval(context)[4]
         if aperture > self._p.jaw_closed_on_tissue_max:
             return np.zeros(0, int)
-        X_EW = self.tip_pose(context, arm).inverse()
+        X_EW = self.tip_pose(context, arm, body_poses).inverse()
         p_E = (X_EW.rotation().matrix() @ vertices.T).T + X_EW.translation()
         half = aperture * g.max_half_opening_m  # inner jaw faces
         inside = ((np.abs(p_E[:, 0]) <= half + 0.0005) & (np.abs(p_E[:, 1]) <= g.jaw_width_m / 2 + 0.002)
@@ -135,18 +139,20 @@ class StageMonitor(LeafSystem):
         rcm = context.get_discrete_state(self._rcm).value().copy()
         cut_time = context.get_discrete_state(self._cut_time).value()[0]
         v = self.vertices(context)
+        poses = self.get_input_port(0).Eval(context)
         now = np.zeros(len(STAGES), bool)
+        tips = {arm: self.tip_pose(context, arm, poses) for arm in ARMS}
         for i, arm in enumerate(ARMS):
-            X = self.tip_pose(context, arm)
+            X = tips[arm]
             rcm[i] = max(rcm[i], rcm_error(self._arms[arm].p_WT, X.translation(), X.rotation().col(2)))
         points = self._material_points(v)
-        held_left = self.held_vertices(context, "left", points)
+        held_left = self.held_vertices(context, "left", points, poses)
         now[0] = len(held_left) >= 1
         now[1] = now[0] and np.mean(points[held_left, 2] - self._ref[held_left, 2]) >= self._p.lift_m
-        X_right = self.tip_pose(context, "right")
+        X_right = tips["right"]
         site = v[self._cut_site].mean(axis=0)
         now[2] = np.linalg.norm(X_right.translation() - site) <= self._p.at_site_radius_m
-        held_right = self.held_vertices(context, "right", points)
+        held_right = self.held_vertices(context, "right", points, poses)
         now[3] = len(held_right) >= 1
         energy = self.get_input_port(4).Eval(context)[0] >= 0.5
         if energy and now[3]:
@@ -160,6 +166,10 @@ class StageMonitor(LeafSystem):
         discrete_state.get_mutable_vector(self._times).SetFromVector(times)
         discrete_state.get_mutable_vector(self._rcm).SetFromVector(rcm)
         discrete_state.get_mutable_vector(self._cut_time).SetFromVector([cut_time])
+        if now[5]:
+            # The protocol ends the episode here; the Simulator stops after this step (no per-step
+            # monitor callback needed).
+            return EventStatus.ReachedTermination(self, "trocar violation")
         return EventStatus.Succeeded()
 
     def _stage_times(self, context, output):
