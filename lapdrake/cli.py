@@ -68,7 +68,22 @@ def _input_errors() -> tuple:
             NotADirectoryError, PermissionError, FileExistsError, ValueError)
 
 
+# Commands that simulate: their OpenMP pool (Drake's FEM) gets one thread unless OMP_NUM_THREADS says
+# otherwise. On a 2-core machine shared with other work, a second thread only spins against the
+# Python systems: a 4 s episode took 6.5–7.5 s wall with one thread and 7.2–9.4 s with two (load ~10).
+# Training keeps torch's own default; the evaluation's Ray tasks set one thread themselves.
+_SIMULATION_COMMANDS = ("simulate", "demos", "evaluate", "identify", "sim-driver", "hardware")
+
+
+def _one_openmp_thread_for_simulation(argv) -> None:
+    import os
+    command = next((a for a in argv if not a.startswith("-")), None)
+    if command in _SIMULATION_COMMANDS:
+        os.environ.setdefault("OMP_NUM_THREADS", "1")  # before pydrake loads libgomp
+
+
 def main(argv=None) -> int:
+    _one_openmp_thread_for_simulation(sys.argv[1:] if argv is None else argv)
     parser = argparse.ArgumentParser(prog="lapdrake", description=__doc__.splitlines()[0])
     parser.add_argument("--debug", action="store_true", help="show the Python traceback of an error")
     sub = parser.add_subparsers(dest="command", required=True)

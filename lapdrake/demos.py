@@ -203,6 +203,7 @@ def record_demo(scenario: Scenario, seed: int, layout: str, duration_s: float | 
     from pydrake.systems.analysis import Simulator
 
     from lapdrake.builder import build_diagram
+    from lapdrake.simulation import quiet_garbage_collector
     from lapdrake.systems.stage_monitor import STAGES
 
     scenario = _station_scenario(scenario, layout, duration_s)
@@ -234,34 +235,35 @@ def record_demo(scenario: Scenario, seed: int, layout: str, duration_s: float | 
     simulator.Initialize()
     wall0 = time.perf_counter()
     n_steps = int(np.ceil(duration_s / step_s - 1e-9))
-    for k in range(1, n_steps + 1):
-        simulator.AdvanceTo(min(k * step_s, duration_s))
-        t = context.get_time()
-        for arm in ARMS:
-            buffer = logger_ports[arm].Eval(station_context)
-            for ch, collector in collectors[arm].items():
-                collector.add(buffer.channels[ch])
-            truth[arm].append(np.array(state_ports[arm].Eval(station_context), float))
-        truth_t.append(t)
-        pedal = pedal_port.Eval(station_context)
-        if bool(pedal.pressed) != pressed:
-            pressed = bool(pedal.pressed)
-            pedal_t.append(float(pedal.host_time_s))
-            pedal_p.append(pressed)
-        if image_port is not None:
-            image = image_port.Eval(station_context)
-            if image.frame_index > last_frame:
-                if image.frame_index != last_frame + 1:
-                    raise RuntimeError(f"endoscope frames {last_frame + 1}..{image.frame_index - 1} were "
-                                       "delivered between two steps and missed")
-                frames.append(np.array(image.rgb, np.uint8, copy=True))
-                frame_times.append(float(image.capture_time_s))
-                last_frame = image.frame_index
-        if progress is not None:
-            progress(t)
-        if monitor.GetOutputPort("stages").Eval(monitor_context)[violation] > 0.5:
-            ended_by = "trocar violation"
-            break
+    with quiet_garbage_collector():
+        for k in range(1, n_steps + 1):
+            simulator.AdvanceTo(min(k * step_s, duration_s))
+            t = context.get_time()
+            for arm in ARMS:
+                buffer = logger_ports[arm].Eval(station_context)
+                for ch, collector in collectors[arm].items():
+                    collector.add(buffer.channels[ch])
+                truth[arm].append(np.array(state_ports[arm].Eval(station_context), float))
+            truth_t.append(t)
+            pedal = pedal_port.Eval(station_context)
+            if bool(pedal.pressed) != pressed:
+                pressed = bool(pedal.pressed)
+                pedal_t.append(float(pedal.host_time_s))
+                pedal_p.append(pressed)
+            if image_port is not None:
+                image = image_port.Eval(station_context)
+                if image.frame_index > last_frame:
+                    if image.frame_index != last_frame + 1:
+                        raise RuntimeError(f"endoscope frames {last_frame + 1}..{image.frame_index - 1} were "
+                                           "delivered between two steps and missed")
+                    frames.append(np.array(image.rgb, np.uint8, copy=True))
+                    frame_times.append(float(image.capture_time_s))
+                    last_frame = image.frame_index
+            if progress is not None:
+                progress(t)
+            if monitor.GetOutputPort("stages").Eval(monitor_context)[violation] > 0.5:
+                ended_by = "trocar violation"
+                break
     wall = time.perf_counter() - wall0
 
     loggers = {arm: {ch: c.samples() for ch, c in collectors[arm].items()} for arm in ARMS}

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import gc
 import json
 import time
 from pathlib import Path
@@ -34,6 +36,37 @@ def run_episode(scenario: Scenario, seed: int, duration_s: float | None = None, 
 _PROGRESS_CHUNK_S = 0.1  # simulated seconds between progress reports
 
 
+@contextlib.contextmanager
+def quiet_garbage_collector():
+    """Python's cyclic collector off the objects that exist when a run starts (gc.freeze): the built
+    diagram, pydrake, numpy and torch hold millions of them, and a per-step Python system allocates
+    enough to trigger a full scan of them every few milliseconds (~5 % of an episode's wall time)."""
+    gc.collect()
+    gc.freeze()
+    try:
+        yield
+    finally:
+        gc.unfreeze()
+
+
+def _advance(simulator, context, duration_s: float, progress):
+    """AdvanceTo(duration_s), reporting progress between chunks; the status of the last chunk.
+
+    The StageMonitor ends the episode on a trocar violation (its update returns ReachedTermination).
+    Progress is reported between chunks of simulated time: a per-step monitor callback is Python at the
+    plant's rate. Chunk boundaries change nothing (events at a boundary run at the next step either way).
+    """
+    status = None
+    for t_end in (np.append(np.arange(_PROGRESS_CHUNK_S, duration_s, _PROGRESS_CHUNK_S), duration_s)
+                  if progress is not None else (duration_s,)):
+        status = simulator.AdvanceTo(float(t_end))
+        if progress is not None:
+            progress(context.get_time())
+        if status.reason() != status.reason().kReachedBoundaryTime:
+            break
+    return status
+
+
 def simulate_built(built, seed: int, duration_s: float, context=None, progress=None,
                    realtime_rate: float = 0.0) -> dict:
     """Simulates one episode of an already built diagram (in `context`, default a new default Context)."""
@@ -45,17 +78,8 @@ def simulate_built(built, seed: int, duration_s: float, context=None, progress=N
     monitor_context = monitor.GetMyContextFromRoot(context)
     simulator.Initialize()
     wall0 = time.perf_counter()
-    # The StageMonitor ends the episode on a trocar violation (its update returns ReachedTermination).
-    # Progress is reported between chunks of simulated time: a per-step monitor callback is Python at the
-    # plant's rate. Chunk boundaries change nothing (events at a boundary run at the next step either way).
-    status = None
-    for t_end in (np.append(np.arange(_PROGRESS_CHUNK_S, duration_s, _PROGRESS_CHUNK_S), duration_s)
-                  if progress is not None else (duration_s,)):
-        status = simulator.AdvanceTo(float(t_end))
-        if progress is not None:
-            progress(context.get_time())
-        if status.reason() != status.reason().kReachedBoundaryTime:
-            break
+    with quiet_garbage_collector():
+        status = _advance(simulator, context, duration_s, progress)
     wall = time.perf_counter() - wall0
     sim_s = context.get_time()
     ended_by = status.message() if status.reason() != status.reason().kReachedBoundaryTime else "duration"

@@ -35,7 +35,7 @@ class CommandInterpolator(Diagram):
     def __init__(self, num_joints: int, period_s: float, initial_position=None, plant_step_s: float | None = None):
         """initial_position: where the ramp starts (the Context's default state), e.g. the arm's
         initial configuration, so that the first plant step sees no jump; default zeros.
-        plant_step_s: the plant's time step (default: period_s / 5, the SimStation's 2 ms at 10 ms)."""
+        plant_step_s: the plant's time step (default: period_s / 5)."""
         super().__init__()
         n = int(num_joints)
         h = float(plant_step_s) if plant_step_s else period_s / 5.0

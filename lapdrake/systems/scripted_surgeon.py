@@ -3,7 +3,7 @@
 from typing import Callable
 
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
 from lapdrake.contract import ARMS
 from lapdrake.geometry import trocar_from_tip_position
@@ -55,15 +55,20 @@ class ScriptedSurgeon(LeafSystem):
             self._seed = self.DeclareVectorInputPort("episode_seed", 1)
             self.DeclareInitializationUnrestrictedUpdateEvent(self._draw_plan)
         depends = {self.time_ticket(), self.abstract_state_ticket(self._plan_index)}
+        # Both arms' plan samples at the Context's time, once for every output that reads them (the
+        # trocar targets and jaw commands are read at each control tick).
+        self._samples = self.DeclareCacheEntry(
+            "plan_samples", ValueProducer(allocate=lambda: AbstractValue.Make({}), calc=self._calc_samples),
+            prerequisites_of_calc=depends)
         for arm in ARMS:
             self.DeclareVectorOutputPort(f"{arm}_trocar_target", 4,
                                          lambda c, o, arm=arm: self._trocar(c, o, arm),
-                                         prerequisites_of_calc=depends)
+                                         prerequisites_of_calc={self._samples.ticket()})
         for arm in ARMS:
             self.DeclareVectorOutputPort(
                 f"{arm}_jaw_command", 1,
-                lambda c, o, arm=arm: o.SetAtIndex(0, self.plan_in(c).sample(arm, c.get_time())[2]),
-                prerequisites_of_calc=depends)
+                lambda c, o, arm=arm: o.SetAtIndex(0, self._samples.Eval(c)[arm][2]),
+                prerequisites_of_calc={self._samples.ticket()})
         self.DeclareVectorOutputPort("energy_request", 1,
                                      lambda c, o: o.SetAtIndex(0, self.plan_in(c).energy_request(c.get_time())),
                                      prerequisites_of_calc=depends)
@@ -84,10 +89,13 @@ class ScriptedSurgeon(LeafSystem):
         seed = int(self._seed.Eval(context)[0] * 2**31)
         state.get_mutable_abstract_state(self._plan_index).set_value(_Plan(self._plan_for_seed(seed)))
 
+    def _calc_samples(self, context, value):
+        plan, t = self.plan_in(context), context.get_time()
+        value.set_value({arm: plan.sample(arm, t) for arm in ARMS})
+
     def _trocar(self, context, output: BasicVector, arm: str):
-        plan = self.plan_in(context)
-        p, roll, _ = plan.sample(arm, context.get_time())
-        output.SetFromVector(trocar_from_tip_position(plan.trocars[arm], p, roll).as_array())
+        p, roll, _ = self._samples.Eval(context)[arm]
+        output.SetFromVector(trocar_from_tip_position(self.plan_in(context).trocars[arm], p, roll).as_array())
 
     def _phase(self, context, output: BasicVector):
         phase, fraction, ttb = phase_channels(context.get_time(), self.plan_in(context).phase_boundaries_s)

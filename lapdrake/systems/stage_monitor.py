@@ -93,7 +93,10 @@ class StageMonitor(LeafSystem):
         self._times = self.DeclareDiscreteState(np.full(n, -1.0))
         self._rcm = self.DeclareDiscreteState(np.zeros(2))
         self._cut_time = self.DeclareDiscreteState(np.zeros(1))
-        self.DeclarePeriodicDiscreteUpdateEvent(params.period_s, 0.0, self._update)
+        # Unrestricted, like the loggers' updates at the same ticks: the Simulator applies unrestricted
+        # updates before it computes discrete ones, which invalidates every cache in between; in one
+        # phase the instrument-state sensors and the plant's body poses are computed once per tick.
+        self.DeclarePeriodicUnrestrictedUpdateEvent(params.period_s, 0.0, self._update)
         self.DeclareVectorOutputPort("stages", n, lambda c, o: o.SetFromVector(
             c.get_discrete_state(self._flags).value()))
         self.DeclareAbstractOutputPort("stage_times", lambda: AbstractValue.Make({}), self._stage_times)
@@ -132,7 +135,8 @@ class StageMonitor(LeafSystem):
                   & (np.abs(p_E[:, 2]) <= g.jaw_length_m / 2 + 0.001))
         return np.flatnonzero(inside)
 
-    def _update(self, context, discrete_state):
+    def _update(self, context, state):
+        discrete_state = state.get_mutable_discrete_state()
         t = context.get_time()
         flags = context.get_discrete_state(self._flags).value().copy()
         times = context.get_discrete_state(self._times).value().copy()
