@@ -162,6 +162,10 @@ def validate_scenario(s: Scenario) -> Scenario:
         raise ScenarioError(f"scenario key `station.command_period_s` = {period!r} must be a whole number of "
                             f"plant steps (station.time_step_s = {step!r})")
     for arm in ("left", "right"):
+        kp = _get(s, f"station.{arm}.jaw_kp")
+        if kp not in (_MISSING, None) and not (isinstance(kp, (int, float)) and 1e2 <= kp <= 1e6):
+            raise ScenarioError(f"scenario key `station.{arm}.jaw_kp` = {kp!r} is out of range [100, 1e6]")
+    for arm in ("left", "right"):
         cfg = getattr(s.rig, arm)
         _check_vector(f"rig.{arm}.base_xyz", cfg.base_xyz, 3)
         _check_vector(f"rig.{arm}.trocar_xyz", cfg.trocar_xyz, 3)

@@ -32,6 +32,7 @@ def test_default_scenario_loads_with_its_values():
     ("scenario:\n  station:\n    appendix: {youngs_modulus_pa: 5.0e8}\n", "station.appendix.youngs_modulus_pa"),
     ("scenario:\n  station:\n    time_step_s: 0.006\n", "station.time_step_s"),
     ("scenario:\n  station:\n    time_step_s: 0.004\n", "station.command_period_s"),
+    ("scenario:\n  station:\n    left: {jaw_kp: -5.0}\n", "station.left.jaw_kp"),
     ("scenario:\n  control:\n    governor: {abort_rcm_error_m: .nan}\n", "control.governor.abort_rcm_error_m"),
     ("scenario:\n  rig:\n    left: {trocar_xyz: [0, 0]}\n", "rig.left.trocar_xyz"),
     ("scenario:\n  control:\n    driver: telepathy\n", "control.driver"),

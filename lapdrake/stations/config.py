@@ -67,6 +67,8 @@ class SimArm:
     initial_depth_m: float = 0.09
     q_nominal: list[float] = dataclasses.field(
         default_factory=lambda: [0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.8])
+    # The jaw actuator's stiffness on this arm's instrument (N/m per jaw joint); None: station.jaw_kp.
+    jaw_kp: typing.Optional[float] = None
 
 
 @dataclasses.dataclass

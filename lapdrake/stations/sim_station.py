@@ -232,9 +232,9 @@ def add_sim_station(builder: DiagramBuilder, config: SimStation, rig: Rig, seed:
             actuator = plant.get_joint_actuator(index)
             k = int(actuator.joint().name()[-1]) - 1
             actuator.set_controller_gains(PdControllerGains(p=config.arm_kp[k], d=config.arm_kd[k]))
+        jaw_kp = getattr(config, arm).jaw_kp or config.jaw_kp
         for index in plant.GetJointActuatorIndices(h.instrument):
-            plant.get_joint_actuator(index).set_controller_gains(
-                PdControllerGains(p=config.jaw_kp, d=config.jaw_kd))
+            plant.get_joint_actuator(index).set_controller_gains(PdControllerGains(p=jaw_kp, d=config.jaw_kd))
         # Position command -> desired state by a first-order hold at the command period (driver-style).
         interpolator = builder.AddNamedSystem(
             f"{arm}_command_interpolator",
