@@ -11,12 +11,15 @@ Chunk steps past the last frame repeat the last frame's state.
 `export_arrays` returns the npz entries `lapdrake replay --export` writes and lapdrake.learning.dataset
 reads: t (N,) camera time since the episode start (float64), frame_index (N,), obs (N, 8) + obs_names,
 actions (N, 16, 11) + action_names, phase (N,), phase_fraction (N,), time_to_boundary (N,) (float32, as
-training reads them), valid (N,), tip_state (N, 2, 4) (float64), t0_s, and video (path of the episode's
-video relative to the npz, when it has one).
+training reads them), valid (N,), tip_state (N, 2, 4) (float64), t0_s, compensation (JSON text: the
+latency table applied, whether lags were inverted, and the resulting per-channel shift in ms; see
+`compensation_record`), and video (path of the episode's video relative to the npz, when it has one).
 """
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import os
 from pathlib import Path
 
@@ -25,7 +28,7 @@ import numpy as np
 from lapdrake.contract import ACTION_NAMES, ACTION_RATE_HZ, ARMS, CHUNK_LENGTH, OBS_NAMES
 from lapdrake.corpus.episode import CorpusError, Episode
 from lapdrake.geometry import rotations_from_trocar, shaft_direction, tip_deltas_in_anchor_frames
-from lapdrake.latency import LatencyTable
+from lapdrake.latency import CHANNEL_FIELDS, LatencyTable
 from lapdrake.phases import phase_channels
 from lapdrake.corpus.compensation import LatencyCompensatorParams, compensate_frames
 
@@ -35,6 +38,17 @@ def params_for_episode(episode: Episode, **overrides) -> LatencyCompensatorParam
     return LatencyCompensatorParams(
         shaft_length_m=tuple(episode.shaft_length_m(arm) for arm in ARMS),
         imu_mount_roll_rad=episode.imu_mount_roll_rad, **overrides)
+
+
+def compensation_record(table: LatencyTable, invert_lag: bool = False) -> dict:
+    """What compensation did to each channel, as plain JSON values: the latency table it applied
+    (`L_ms`, `T_ms` per logger channel, the endoscope's latency, the depth calibration), whether the lags
+    were inverted, and `shift_ms`: the host-time offset from an image's stamp at which each channel was
+    read (LatencyTable.shift_s; the pedal, a zero-latency channel, at −endoscope_ms)."""
+    shift_ms = {field: 1000.0 * table.shift_s(channel, invert_lag) for channel, field in CHANNEL_FIELDS.items()}
+    shift_ms["energy"] = -float(table.endoscope_ms)
+    return {"latency_table": dataclasses.asdict(table), "invert_lag": bool(invert_lag), "shift_ms": shift_ms,
+            "clock": "endoscope image capture time"}
 
 
 def chunk_deltas(tip_state: np.ndarray) -> np.ndarray:
@@ -77,6 +91,7 @@ def export_arrays(episode: Episode, table: LatencyTable, params: LatencyCompensa
         "phase_fraction": fraction.astype(np.float32), "time_to_boundary": to_boundary.astype(np.float32),
         "valid": valid.reshape(n, CHUNK_LENGTH)[:, 0] & np.all(np.isfinite(actions), axis=(1, 2)),
         "tip_state": tip_state[:, 0],
+        "compensation": np.array(json.dumps(compensation_record(table, params.align.invert_lag))),
     }
     if episode.video_path is not None:
         video = Path(episode.video_path)
