@@ -19,6 +19,7 @@ SUBCOMMANDS = {
     "demos": ("demos", "generate a synthetic demonstration corpus in a released layout"),
     "corpus": ("corpus", "inventory and quality check of a corpus before training (corpus check DIR)"),
     "replay": ("replay", "replay recorded episodes through the latency compensator"),
+    "export": ("export", "training pairs as a LeRobotDataset v3.0 (export --format lerobot PAIRS --out DATASET)"),
     "train": ("train", "train the diffusion policy"),
     "train-phase": ("train_phase", "train the causal TCN phase predictor"),
     "gates": ("gates", "event-level acceptance gates of a checkpoint on held-out episodes"),

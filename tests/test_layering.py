@@ -22,6 +22,7 @@ LAYERS = (
     ("stations", ("lapdrake.stations",)),
     ("builder", ("lapdrake.scenario", "lapdrake.builder")),
     ("applications", ("lapdrake.profiling", "lapdrake.simulation", "lapdrake.demos", "lapdrake.identify",
+                      "lapdrake.lerobot_export",
                       "lapdrake.replay", "lapdrake.evaluation", "lapdrake.hardware_run", "lapdrake.cli",
                       "lapdrake.apps")),
 )
