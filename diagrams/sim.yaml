@@ -31,3 +31,8 @@ scenario:
     operator:                   # the interlock's key switch and dead-man, fixed in simulation
       armed: true
       operator_enable: true
+    latency_faithful:           # see what the hardware will (stations.config.LatencyFaithfulConfig)
+      enabled: false            # true: FR3 command response and policy inference time, in simulated time
+      arm_delay_ms: 85.0        # the FR3's measured response (paper): pure delay
+      arm_lag_ms: 205.0         # ... and first-order lag
+      inference_device: cpu     # whose measured step latency to draw (diagrams/policy_latency.yaml)

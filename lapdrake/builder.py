@@ -22,7 +22,8 @@ import dataclasses
 import numpy as np
 from pydrake.geometry import Meshcat, MeshcatVisualizer, MeshcatVisualizerParams, Rgba, Role
 from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.primitives import Adder, ConstantVectorSource
+from pydrake.common import RandomDistribution
+from pydrake.systems.primitives import Adder, ConstantVectorSource, RandomSource
 
 from lapdrake import contract
 from lapdrake.contract import ARMS
@@ -275,6 +276,26 @@ def _add_no_driver(builder, ports, systems, names) -> dict:
             "jaw_commands": {arm: jaw.get_output_port() for arm in ARMS}}
 
 
+def _policy_with_step_latency(control, faithful):
+    """(the loaded policy, (p50, p95) ms of its step): `latency_faithful.inference_ms`, else the measured
+    latency of the checkpoint's encoder on `inference_device` (diagrams/policy_latency.yaml)."""
+    from lapdrake.latency import LatencyTableError, policy_step_latency_ms, validate_step_latency_ms
+    from lapdrake.learning.policy import load_policy
+
+    if not control.policy_synchronous:
+        raise ScenarioError("station.latency_faithful: simulates the inference time, which needs "
+                            "control.policy_synchronous: true (asynchronous inference has its real one)")
+    policy = load_policy(control.policy_checkpoint, device="cpu")
+    try:
+        if faithful.inference_ms:
+            if len(faithful.inference_ms) != 2:
+                raise LatencyTableError(f"needs [p50, p95], not {faithful.inference_ms}")
+            return policy, validate_step_latency_ms(*faithful.inference_ms, "inference_ms")
+        return policy, policy_step_latency_ms(policy.config.encoder.kind, faithful.inference_device)
+    except LatencyTableError as e:
+        raise ScenarioError(f"station.latency_faithful: {e}") from e
+
+
 def _add_policy_driver(builder, scenario, rig: Rig, ports, systems, names) -> dict:
     """PhaseSource → PolicySystem (on the compensated observation) → ChunkExecutor → IK targets."""
     from lapdrake.systems.chunk_executor import ChunkExecutor, tip_pose_port
@@ -287,9 +308,17 @@ def _add_policy_driver(builder, scenario, rig: Rig, ports, systems, names) -> di
         torch.set_num_threads(control.policy_num_threads)
     compensator = systems["latency_compensator"]
     phase = _add(builder, systems, names, "phase_source", PhaseSource(control.phase_source))
+    checkpoint, delay_ms = control.policy_checkpoint, None
+    faithful = getattr(scenario.station, "latency_faithful", None)
+    if faithful is not None and faithful.enabled:  # SimStation: inference takes its measured time
+        checkpoint, delay_ms = _policy_with_step_latency(control, faithful)
     policy = _add(builder, systems, names, "policy", PolicySystem(
-        control.policy_checkpoint, period_s=control.policy_period_s, synchronous=control.policy_synchronous,
-        seed=scenario.seed))
+        checkpoint, period_s=control.policy_period_s, synchronous=control.policy_synchronous,
+        seed=scenario.seed, inference_delay_ms=delay_ms))
+    if delay_ms is not None:  # a standard normal per policy period, from the Context's generator
+        noise = _add(builder, systems, names, "policy_inference_delay_noise",
+                     RandomSource(RandomDistribution.kGaussian, 1, control.policy_period_s))
+        builder.Connect(noise.get_output_port(), policy.GetInputPort("inference_delay_noise"))
     builder.Connect(compensator.GetOutputPort("observation"), policy.GetInputPort("observation"))
     builder.Connect(ports[contract.ENDOSCOPE_IMAGE], policy.GetInputPort(contract.ENDOSCOPE_IMAGE))
     builder.Connect(phase.GetOutputPort("phase"), policy.GetInputPort("phase"))

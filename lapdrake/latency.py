@@ -167,3 +167,35 @@ def default_latency_table(generation: str) -> LatencyTable:
         raise ValueError(f"unknown logger generation {generation!r}; expected one of {tuple(DEFAULTS)}")
     from lapdrake.resources import diagram_file
     return load_latency_table(diagram_file(f"latency_{generation}.yaml"))
+
+
+def policy_step_latency_ms(encoder: str, device: str, filename: str | Path | None = None) -> tuple[float, float]:
+    """(p50, p95) ms of one policy step for an encoder kind on a device, from diagrams/policy_latency.yaml
+    (or `filename`); LatencyTableError naming the file and the missing entry when it was not measured."""
+    import yaml
+    if filename is None:
+        from lapdrake.resources import diagram_file
+        filename = diagram_file("policy_latency.yaml")
+    try:
+        table = yaml.safe_load(Path(filename).read_text()) or {}
+    except (OSError, yaml.YAMLError) as e:
+        raise LatencyTableError(f"cannot read policy latency table {filename}: {e}") from e
+    entry = table.get(encoder, {}).get(device) if isinstance(table.get(encoder), dict) else None
+    if not isinstance(entry, dict) or not {"p50_ms", "p95_ms"} <= set(entry):
+        measured = sorted(f"{e}/{d}" for e, devices in table.items() if isinstance(devices, dict) for d in devices)
+        raise LatencyTableError(
+            f"{filename}: no measured step latency for encoder {encoder!r} on {device!r} (measured: {measured}); "
+            "run benchmarks/bench_policy_latency.py there and add it, or set "
+            "station.latency_faithful.inference_ms: [p50, p95]")
+    return validate_step_latency_ms(entry["p50_ms"], entry["p95_ms"], f"{filename}: {encoder}.{device}")
+
+
+def validate_step_latency_ms(p50_ms, p95_ms, where: str) -> tuple[float, float]:
+    """(p50, p95) as floats if 0 < p50 ≤ p95 ≤ 10 s; else LatencyTableError naming `where`."""
+    try:
+        p50, p95 = float(p50_ms), float(p95_ms)
+    except (TypeError, ValueError) as e:
+        raise LatencyTableError(f"{where}: p50 and p95 must be numbers of milliseconds") from e
+    if not (0.0 < p50 <= p95 <= 10_000.0):
+        raise LatencyTableError(f"{where}: need 0 < p50 ({p50}) <= p95 ({p95}) <= 10000 ms")
+    return p50, p95

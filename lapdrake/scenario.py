@@ -84,6 +84,8 @@ _RANGES = {
     "station.appendix.layers": (2, 40),
     "station.camera.rate_hz": (1.0, 120.0),
     "station.camera.capture_latency_ms": (0.0, 500.0),
+    "station.latency_faithful.arm_delay_ms": (0.0, 1000.0),
+    "station.latency_faithful.arm_lag_ms": (0.0, 2000.0),
     "station.logger_buffer_s": (0.1, 60.0),
     # Hardware: the bounds past which a silent stream holds and disarms, and the drivers' expiry.
     "station.expire_sec": (0.01, 1.0),

@@ -112,6 +112,30 @@ class RandomizationConfig:
 
 
 @dataclasses.dataclass
+class LatencyFaithfulConfig:
+    """`station.latency_faithful` (SimStation): the simulation sees the latencies the hardware will.
+
+    Off (the default), a policy chunk is published the instant the policy step runs and each simulated
+    FR3 follows its position command one interpolator period later; the executor's `j0`, which exists
+    to absorb inference and the arm's delay, is then tuned against a world without them. On:
+
+    - arm_delay_ms, arm_lag_ms: each arm's position command reaches the joint controller through the
+      FR3's measured command response, a pure delay and a first-order lag (paper, swept sines on the
+      FR3: 85 ms + 205 ms), as Drake systems in front of the command interpolator (sim_station).
+    - inference_device: the policy step's latency, in simulated time, is drawn per step from the one
+      measured for the checkpoint's encoder on this device (diagrams/policy_latency.yaml: "cpu",
+      "cuda"); the chunk reaches the executor only then, and no new step starts while one runs.
+    - inference_ms: [p50, p95] to use instead of the measured table (e.g. another GPU); [] = the table.
+    """
+
+    enabled: bool = False
+    arm_delay_ms: float = 85.0
+    arm_lag_ms: float = 205.0
+    inference_device: str = "cpu"
+    inference_ms: typing.List[float] = dataclasses.field(default_factory=list)
+
+
+@dataclasses.dataclass
 class SimStation:
     """`station: !SimStation`: two FR3s, the instruments, a deformable appendix, an endoscope, the
     logger model (lapdrake.stations.sim_station)."""
@@ -136,6 +160,7 @@ class SimStation:
     jaw_kp: float = 2e4
     jaw_kd: float = 40.0
     operator: OperatorConfig = dataclasses.field(default_factory=OperatorConfig)
+    latency_faithful: LatencyFaithfulConfig = dataclasses.field(default_factory=LatencyFaithfulConfig)
 
 
 @dataclasses.dataclass

@@ -41,6 +41,7 @@ from lapdrake.control.rcm_kinematics import solve_initial_configuration
 from lapdrake.geometry import TrocarCoordinates
 from lapdrake.stations.config import SimStation
 from lapdrake.stations.rig import Rig
+from lapdrake.stations.fr3_response import add_fr3_command_response
 from lapdrake.systems.command_interpolator import CommandInterpolator
 from lapdrake.systems.endoscope_capture import EndoscopeCapture
 from lapdrake.systems.instrument_logger_model import InstrumentLoggerModel
@@ -242,6 +243,12 @@ def add_sim_station(builder: DiagramBuilder, config: SimStation, rig: Rig, seed:
                                 plant_step_s=config.time_step_s))
         builder.Connect(interpolator.get_output_port(), plant.get_desired_state_input_port(h.arm))
         ports[contract.position_command_port(arm)] = interpolator.get_input_port()
+        if config.latency_faithful.enabled:  # the FR3's measured command response in front (85 + 205 ms)
+            lf = config.latency_faithful
+            command, response = add_fr3_command_response(builder, f"{arm}_fr3_response", q0[arm],
+                                                          lf.arm_delay_ms / 1e3, lf.arm_lag_ms / 1e3)
+            builder.Connect(response, interpolator.get_input_port())
+            ports[contract.position_command_port(arm)] = command
         # Jaw aperture -> both jaw joints at the half opening, zero velocity, sampled at the command
         # period as the jaw actuator's driver samples it (and so the jaw command's producer is not
         # evaluated at every plant step): x[n+1] = u[n], desired state = C x, starting open.

@@ -48,6 +48,9 @@ class _Published(_Immutable):
     # another Context of the same system) are ignored. No counter is shared between Contexts.
     session: int = 0
     error: str = ""  # the last failed inference, for inspection (the step held)
+    # Simulated inference delay: the chunk being inferred, published from `release_s` on.
+    pending: typing.Optional[ActionChunk] = None
+    release_s: float = np.inf
 
 
 @dataclasses.dataclass(frozen=True)
@@ -124,6 +127,7 @@ class PolicySystem(LeafSystem):
         - observation
         - endoscope_image
         - phase
+        - inference_delay_noise (only with inference_delay_ms)
         output_ports:
         - action_chunk
 
@@ -143,6 +147,13 @@ class PolicySystem(LeafSystem):
     (deterministic simulation) the step runs inside the event and its chunk is published at once. The
     DDIM noise is seeded from `seed` and the anchor time, so a replay gives the same chunks.
 
+    `inference_delay_ms` = (p50, p95) (synchronous only; a simulation that must see the hardware's
+    timing, SimStation `latency_faithful`): each step's chunk is computed at the step but published
+    only after a delay in simulated time, log-normal through p50 and p95, drawn from the standard normal
+    `inference_delay_noise` input (a Drake RandomSource, so the Context's random generator decides:
+    `SetRandomContext` reseeds it). While a chunk is in flight no new step starts (one inference worker,
+    as on hardware); the step after it is published starts the next. `action_chunk` then depends on time.
+
     An invalid or non-finite observation, phase or image, a failed inference or a non-finite chunk
     emits a hold: ActionChunk(valid=False). All time-varying values live in the Context's abstract state;
     the worker thread is a resource, not state (in asynchronous mode one system serves one Context).
@@ -150,7 +161,8 @@ class PolicySystem(LeafSystem):
 
     def __init__(self, policy, period_s: float = 0.1, synchronous: bool = False, seed: int = 0,
                  image_period_s: float = 1.0 / 30.0, image_history_s: float = 1.0,
-                 max_chunk_age_s: float = 1.6, device: typing.Optional[str] = None):
+                 max_chunk_age_s: float = 1.6, device: typing.Optional[str] = None,
+                 inference_delay_ms: typing.Optional[tuple[float, float]] = None):
         LeafSystem.__init__(self)
         from lapdrake.learning.policy import DiffusionPolicy, PolicyRunner, load_policy
 
@@ -165,15 +177,28 @@ class PolicySystem(LeafSystem):
         self._image_history_s, self._max_age_s = float(image_history_s), float(max_chunk_age_s)
         self._runner_lock = threading.Lock()
         self._worker = None if synchronous else _InferenceWorker(self._infer)
+        self._delay = None
+        if inference_delay_ms is not None:
+            if not synchronous:
+                raise ValueError("inference_delay_ms simulates the inference time: it needs synchronous=True "
+                                 "(asynchronous inference has its real one)")
+            p50_ms, p95_ms = (float(v) for v in inference_delay_ms)
+            if not 0.0 < p50_ms <= p95_ms:
+                raise ValueError(f"inference_delay_ms needs 0 < p50 <= p95, not {inference_delay_ms}")
+            # Log-normal: median p50, 95th percentile p95 (z95 = 1.645).
+            self._delay = (p50_ms / 1000.0, np.log(p95_ms / p50_ms) / 1.6448536269514722)
 
         self._observation = self.DeclareAbstractInputPort("observation", AbstractValue.Make(NoObservation()))
         self._image = self.DeclareAbstractInputPort(ENDOSCOPE_IMAGE, AbstractValue.Make(TimestampedImage()))
         self._phase = self.DeclareVectorInputPort("phase", 3)
+        if self._delay is not None:
+            self._delay_noise = self.DeclareVectorInputPort("inference_delay_noise", 1)
         self._frames_index = self.DeclareAbstractState(AbstractValue.Make(_Frames()))
         self._published_index = self.DeclareAbstractState(AbstractValue.Make(_Published()))
         self.DeclareAbstractOutputPort(
             "action_chunk", lambda: AbstractValue.Make(ActionChunk()), self._calc_chunk,
-            prerequisites_of_calc={self.abstract_state_ticket(self._published_index)})
+            prerequisites_of_calc={self.abstract_state_ticket(self._published_index)}
+            | ({self.time_ticket()} if self._delay is not None else set()))
         self.DeclareInitializationUnrestrictedUpdateEvent(self._initialize)
         self.DeclarePeriodicUnrestrictedUpdateEvent(image_period_s, 0.0, self._sample_image)
         self.DeclarePeriodicUnrestrictedUpdateEvent(self._period_s, 0.0, self._step)
@@ -221,6 +246,10 @@ class PolicySystem(LeafSystem):
         request = self._request(self._observation.Eval(context), frames, self._phase.Eval(context),
                                 published.session)
         error = published.error
+        if self._delay is not None:
+            state.get_mutable_abstract_state(self._published_index).set_value(
+                self._step_delayed(context, published, request))
+            return
         if isinstance(request, ActionChunk):  # nothing to infer from: hold
             chunk = request
         elif self._synchronous:
@@ -239,12 +268,35 @@ class PolicySystem(LeafSystem):
             state.get_mutable_abstract_state(self._published_index).set_value(
                 dataclasses.replace(published, chunk=chunk, error=error))
 
+    def inference_delay_s(self, context) -> float:
+        """The simulated inference time a step starting now would take (inference_delay_ms)."""
+        median_s, sigma = self._delay
+        return float(median_s * np.exp(sigma * self._delay_noise.Eval(context)[0]))
+
+    def _step_delayed(self, context, published: _Published, request) -> _Published:
+        t = context.get_time()
+        chunk, pending, release_s, error = published.chunk, published.pending, published.release_s, published.error
+        if pending is not None and t >= release_s:  # the inference in flight has finished
+            chunk, pending, release_s = pending, None, np.inf
+        if pending is None:  # the (one) worker is free
+            if isinstance(request, ActionChunk):  # nothing to infer from: hold at once
+                chunk = request
+            else:
+                pending, failure = self._infer(request)
+                error = failure or error
+                release_s = t + self.inference_delay_s(context)
+        return dataclasses.replace(published, chunk=chunk, pending=pending, release_s=release_s, error=error)
+
     def last_error(self, context) -> str:
         """The message of the last failed inference in this system's `context` ("" if none)."""
         return context.get_abstract_state(self._published_index).get_value().error
 
     def _calc_chunk(self, context, output):
-        output.set_value(context.get_abstract_state(self._published_index).get_value().chunk)
+        published = context.get_abstract_state(self._published_index).get_value()
+        if published.pending is not None and context.get_time() >= published.release_s:
+            output.set_value(published.pending)
+        else:
+            output.set_value(published.chunk)
 
     # -- one policy step ---------------------------------------------------------------------------
 
