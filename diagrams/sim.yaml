@@ -6,7 +6,7 @@ scenario:
   duration_s: 15.0
   seed: 0
   station: !SimStation
-    time_step_s: 0.005          # SAP; grasp-and-lift holds at 5 ms with these arms and jaws (benchmarks/results/speedup.json)
+    time_step_s: 0.0025         # SAP; grasp-and-lift holds at 2–2.5 ms and slips at 5 ms in 4 of 10 seeds (benchmarks/results/README.md)
     contact_approximation: sap
     command_period_s: 0.01     # = control.rcm_ik.period_s: the FR3 driver ramps between commands
     left:
