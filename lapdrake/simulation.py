@@ -88,6 +88,7 @@ def simulate_built(built, seed: int, duration_s: float, context=None, progress=N
     flags = monitor.GetOutputPort("stages").Eval(monitor_context)
     times = monitor.GetOutputPort("stage_times").Eval(monitor_context)
     rcm = monitor.GetOutputPort("max_rcm_error").Eval(monitor_context)
+    depth = monitor.GetOutputPort("grasp_depth").Eval(monitor_context)
     log = built.systems["energy_interlock"].GetOutputPort("log").Eval(
         built.systems["energy_interlock"].GetMyContextFromRoot(context))
     return {
@@ -96,6 +97,7 @@ def simulate_built(built, seed: int, duration_s: float, context=None, progress=N
         "stage_times_s": {name: times[name] for name in SCORED_STAGES},
         "trocar_violation": bool(flags[STAGES.index("trocar_violation")] > 0.5),
         "max_rcm_error_mm": {arm: float(rcm[i] * 1e3) for i, arm in enumerate(ARMS)},
+        "grasp_depth_mm": {arm: float(depth[i] * 1e3) for i, arm in enumerate(ARMS)},
         "energy": {
             "granted_s": float(log.granted_s),
             "granted_with_jaw_open_s": float(log.granted_with_jaw_open_s),

@@ -79,6 +79,7 @@ def test_short_episode_keeps_both_trocars_and_reports_a_summary(scenario):
     assert ep["max_rcm_error_mm"]["left"] < 0.3 and ep["max_rcm_error_mm"]["right"] < 0.3
     assert ep["energy"]["granted_with_jaw_open_s"] == 0.0
     assert set(ep["stages"]) == {"grasp", "lift", "at_site", "jaw_on_tissue", "cut"}
+    assert ep["grasp_depth_mm"] == {"left": 0.0, "right": 0.0}  # no jaw has closed on tissue yet
 
 
 def test_scripted_surgeon_is_seeded_and_within_its_speed(scenario):
@@ -96,6 +97,11 @@ def test_scripted_surgeon_is_seeded_and_within_its_speed(scenario):
     assert list(np.diff(a.phase_boundaries_s) > 0) == [True] * 4
 
 
+def build_jaw_length_m(scenario, arm: str) -> float:
+    from lapdrake.modeling.instruments import DISSECTOR, GRASPER
+    return {"grasper": GRASPER, "dissector": DISSECTOR}[getattr(scenario.rig, arm).instrument].jaw_length_m
+
+
 @pytest.mark.slow
 def test_full_fifteen_second_episode(scenario):
     from lapdrake.simulation import run_episode
@@ -104,6 +110,9 @@ def test_full_fifteen_second_episode(scenario):
     assert ep["stages"]["grasp"]
     assert not ep["trocar_violation"]
     assert ep["energy"]["granted_with_jaw_open_s"] == 0.0
+    # The grasper held tissue somewhere between its jaws: deeper than nothing, no deeper than the jaws.
+    jaw_mm = 1e3 * build_jaw_length_m(scenario, "left")
+    assert 0.0 < ep["grasp_depth_mm"]["left"] <= jaw_mm
 
 
 def test_station_logger_streams_arrive_with_host_and_board_stamps(scenario):

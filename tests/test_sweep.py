@@ -76,17 +76,18 @@ def test_tables_have_table2_layout_and_fisher_p_against_the_reference():
     # The paper's replanning rows: n_exec 3 (reference) 3/16 violations, 13/16 full approach;
     # n_exec 1: 11/16 and 5/16, p = 0.01 for both.
     rows = [_row("n_exec = 3", 3, 13, reference=True), _row("n_exec = 1", 11, 5, factor="Replanning")]
+    rows[0]["grasp_depth_mm"] = 10.8  # the paper's; the second row reports none
     entries = table_rows(rows)
     assert entries[0] == {"header": "Replanning"}
     assert entries[1]["row"]["reference"] and entries[1]["p_violation"] is None
     assert entries[2]["p_violation"] == pytest.approx(0.0113, abs=5e-4)
     assert entries[2]["p_full_approach"] == pytest.approx(0.0113, abs=5e-4)
     md = markdown_table(rows, "replanning")
-    assert "| **n_exec = 3** (reference) | 19% [7–43] | 81% | 81% [57–93] | 0.148 |  |  |" in md
-    assert "| n_exec = 1 | 69% [44–86] | 31% | 31% [14–56] | 0.148 | 0.011 | 0.011 |" in md
+    assert "| **n_exec = 3** (reference) | 19% [7–43] | 81% | 81% [57–93] | 10.8 | 0.148 |  |  |" in md
+    assert "| n_exec = 1 | 69% [44–86] | 31% | 31% [14–56] | — | 0.148 | 0.011 | 0.011 |" in md
     tex = latex_table(rows)
-    assert r"\textbf{n\_exec = 3} & 19\% [7--43] & 81\% & 81\% [57--93]" in tex
-    assert r"\multicolumn{7}{@{}l}{\textit{Replanning}}" in tex
+    assert r"\textbf{n\_exec = 3} & 19\% [7--43] & 81\% & 81\% [57--93] & 10.8 & 0.148" in tex
+    assert r"\multicolumn{8}{@{}l}{\textit{Replanning}}" in tex
     lines = csv_table(rows).splitlines()
     assert len(lines) == 3 and lines[0].startswith("factor,label,reference,n,trocar_violation")
 

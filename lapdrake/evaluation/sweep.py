@@ -43,8 +43,9 @@ Output: `DIR/table.md`, `DIR/table.csv`, `DIR/table.tex` in Table 2's layout —
 full approach with Wilson 95 % intervals, lift, validation MAE, and Fisher's exact p of the violations
 and of the full approach of each row against the reference (scipy). Progress counts violation-free
 episodes, as in the paper. Under the Markdown table, Spearman's rank correlation of validation MAE with
-the violation rate across the rows (the paper's MAE-against-violations question). Grasp depth is not
-scored by the StageMonitor yet and is left out.
+the violation rate across the rows (the paper's MAE-against-violations question). Grasp depth is the
+mean over a row's episodes of the StageMonitor's `grasp_depth_mm` of the cutting (right) jaw: how deep
+tissue reached between its jaws, 0 in an episode where it never closed on tissue.
 """
 
 # No `from __future__ import annotations`: yaml_load_typed reads the dataclasses' field types.
@@ -57,6 +58,8 @@ import re
 import time
 import typing
 from pathlib import Path
+
+import numpy as np
 
 from lapdrake.evaluation import stats
 from lapdrake.evaluation.engine import Cluster, Resources, TaskFailed, TaskPool
@@ -316,10 +319,17 @@ def cell_scenario(base: Scenario, cell: Cell, checkpoint: str, out_dir: Path) ->
     return s
 
 
+def grasp_depth_mm(episodes: list) -> float:
+    """Mean cutting-jaw grasp depth over episodes (mm); NaN when no episode reports one."""
+    depths = [e["grasp_depth_mm"]["right"] for e in episodes if "grasp_depth_mm" in e]
+    return float(np.mean(depths)) if depths else float("nan")
+
+
 def cell_row(cell: Cell, summary: dict, val_mae: float, checkpoint: str, wall_s: float) -> dict:
     n, counts = summary["n"], summary["counts"]
     return {"factor": cell.factor, "label": cell.label, "slug": cell.slug, "reference": cell.is_reference,
             "n": n, "counts": counts, "wilson95": summary["wilson95"], "val_mae": val_mae,
+            "grasp_depth_mm": grasp_depth_mm(summary["episodes"]),
             "checkpoint": checkpoint, "fingerprint": summary["protocol"]["fingerprint"],
             "episodes_missing": summary["protocol"]["seeds_missing"], "wall_s": wall_s}
 
@@ -504,20 +514,26 @@ def _fmt_p(p):
     return "" if p is None else (f"{p:.2g}" if p >= 0.001 else f"{p:.1e}")
 
 
+def _depth(row: dict) -> str:
+    d = row.get("grasp_depth_mm", float("nan"))
+    return "—" if not np.isfinite(d) else f"{d:.1f}"
+
+
 def markdown_table(rows: list, study_name: str = "") -> str:
-    head = ("| Configs | Trocar violation ↓ [95% CI] | Lift ↑ | Full approach ↑ [95% CI] | MAE ↓ "
-            "| p (violation) | p (full approach) |\n|---|---|---|---|---|---|---|\n")
+    head = ("| Configs | Trocar violation ↓ [95% CI] | Lift ↑ | Full approach ↑ [95% CI] | Grasp depth (mm) ↑ "
+            "| MAE ↓ | p (violation) | p (full approach) |\n|---|---|---|---|---|---|---|---|\n")
     lines = []
     for entry in table_rows(rows):
         if "header" in entry:
             if entry["header"]:
-                lines.append(f"| *{entry['header']}* | | | | | | |")
+                lines.append(f"| *{entry['header']}* | | | | | | | |")
             continue
         r, n, c = entry["row"], entry["row"]["n"], entry["row"]["counts"]
         label = f"**{r['label']}** (reference)" if r["reference"] else r["label"]
         lines.append(f"| {label} | {_pct(c['trocar_violation'], n)} {_ci(r, 'trocar_violation')} "
                      f"| {_pct(c['lift'], n)} | {_pct(c['full_approach'], n)} {_ci(r, 'full_approach')} "
-                     f"| {r['val_mae']:.3f} | {_fmt_p(entry['p_violation'])} | {_fmt_p(entry['p_full_approach'])} |")
+                     f"| {_depth(r)} | {r['val_mae']:.3f} | {_fmt_p(entry['p_violation'])} "
+                     f"| {_fmt_p(entry['p_full_approach'])} |")
     title = f"{study_name}: " if study_name else ""
     n_eps = rows[0]["n"] if rows else 0
     note = (f"\n{title}{n_eps} episodes per configuration. Lift and full approach count violation-free "
@@ -531,7 +547,8 @@ def markdown_table(rows: list, study_name: str = "") -> str:
 
 CSV_FIELDS = ("factor", "label", "reference", "n", "trocar_violation", "violation_rate", "violation_ci_low",
               "violation_ci_high", "lift", "lift_rate", "at_site", "jaw_on_tissue", "cut", "full_approach",
-              "full_approach_rate", "full_approach_ci_low", "full_approach_ci_high", "val_mae", "p_violation",
+              "full_approach_rate", "full_approach_ci_low", "full_approach_ci_high", "grasp_depth_mm", "val_mae",
+              "p_violation",
               "p_full_approach", "p_lift", "checkpoint", "wall_s")
 
 
@@ -552,7 +569,8 @@ def csv_table(rows: list) -> str:
             "jaw_on_tissue": c["jaw_on_tissue"], "cut": c["cut"], "full_approach": c["full_approach"],
             "full_approach_rate": c["full_approach"] / n,
             "full_approach_ci_low": r["wilson95"]["full_approach"][0],
-            "full_approach_ci_high": r["wilson95"]["full_approach"][1], "val_mae": r["val_mae"],
+            "full_approach_ci_high": r["wilson95"]["full_approach"][1],
+            "grasp_depth_mm": r.get("grasp_depth_mm", ""), "val_mae": r["val_mae"],
             "p_violation": "" if entry["p_violation"] is None else entry["p_violation"],
             "p_full_approach": "" if entry["p_full_approach"] is None else entry["p_full_approach"],
             "p_lift": "" if entry["p_lift"] is None else entry["p_lift"],
@@ -566,18 +584,18 @@ def _tex(text: str) -> str:
 
 def latex_table(rows: list, study_name: str = "") -> str:
     """A booktabs tabular in Table 2's layout (the reference row bold); `\\usepackage{booktabs}`."""
-    lines = [r"\begin{tabular}{@{}l l c l r r r@{}}", r"\toprule",
-             r" & & \multicolumn{2}{c}{Progress, violation-free episodes} & & \multicolumn{2}{c}{Fisher $p$ vs.\ reference} \\",
-             r"\cmidrule(lr){3-4}\cmidrule(lr){6-7}",
+    lines = [r"\begin{tabular}{@{}l l c l r r r r@{}}", r"\toprule",
+             r" & & \multicolumn{2}{c}{Progress, violation-free episodes} & Grasp & & \multicolumn{2}{c}{Fisher $p$ vs.\ reference} \\",
+             r"\cmidrule(lr){3-4}\cmidrule(lr){7-8}",
              r"Configs & Trocar violation $\downarrow$ [95\% CI] & Lift $\uparrow$ & Full approach $\uparrow$ [95\% CI]"
-             r" & MAE $\downarrow$ & violation & full approach \\", r"\midrule"]
+             r" & depth (mm) $\uparrow$ & MAE $\downarrow$ & violation & full approach \\", r"\midrule"]
     first = True
     for entry in table_rows(rows):
         if "header" in entry:
             if entry["header"]:
                 if not first:
                     lines.append(r"\midrule")
-                lines.append(r"\multicolumn{7}{@{}l}{\textit{" + _tex(entry["header"]) + r"}} \\")
+                lines.append(r"\multicolumn{8}{@{}l}{\textit{" + _tex(entry["header"]) + r"}} \\")
             first = False
             continue
         r, n, c = entry["row"], entry["row"]["n"], entry["row"]["counts"]
@@ -585,7 +603,8 @@ def latex_table(rows: list, study_name: str = "") -> str:
         ci_v = _ci(r, "trocar_violation").replace("–", "--")
         ci_f = _ci(r, "full_approach").replace("–", "--")
         lines.append(f"{label} & {_tex(_pct(c['trocar_violation'], n))} {ci_v} & {_tex(_pct(c['lift'], n))} & "
-                     f"{_tex(_pct(c['full_approach'], n))} {ci_f} & {r['val_mae']:.3f} & "
+                     f"{_tex(_pct(c['full_approach'], n))} {ci_f} & {_tex(_depth(r)).replace('—', '---')} & "
+                     f"{r['val_mae']:.3f} & "
                      f"{_fmt_p(entry['p_violation'])} & {_fmt_p(entry['p_full_approach'])} \\\\")
     lines += [r"\bottomrule", r"\end{tabular}"]
     caption = f"% {study_name}: {rows[0]['n'] if rows else 0} episodes per configuration; generated by lapdrake sweep\n"

@@ -53,6 +53,7 @@ class StageMonitor(LeafSystem):
         - stages
         - stage_times
         - max_rcm_error
+        - grasp_depth
         - oracle_phase
 
     At `period_s` (100 Hz): tissue is *held* by a jaw when appendix vertices lie between its jaws (in the
@@ -63,7 +64,9 @@ class StageMonitor(LeafSystem):
     from a trocar to its shaft line exceeded trocar_violation_m (it ends the episode: the update that
     sees it returns EventStatus.ReachedTermination, so the Simulator stops after that step).
     `stages` is a 0/1 vector in STAGES order, `stage_times` a dict of first times, `max_rcm_error`
-    [left, right] in metres, `oracle_phase` [ordinal, fraction, time_to_boundary] from the stages.
+    [left, right] in metres, `grasp_depth` [left, right] in metres: the deepest any held tissue reached
+    between an arm's jaws, measured from the jaws' distal end (0 when a jaw never closed on tissue; the
+    paper's Table 2 "grasp depth"), `oracle_phase` [ordinal, fraction, time_to_boundary] from the stages.
     """
 
     def __init__(self, params: StageMonitorParams, arms: dict, appendix_geometry_id,
@@ -93,6 +96,7 @@ class StageMonitor(LeafSystem):
         self._times = self.DeclareDiscreteState(np.full(n, -1.0))
         self._rcm = self.DeclareDiscreteState(np.zeros(2))
         self._cut_time = self.DeclareDiscreteState(np.zeros(1))
+        self._depth = self.DeclareDiscreteState(np.zeros(2))
         # Unrestricted, like the loggers' updates at the same ticks: the Simulator applies unrestricted
         # updates before it computes discrete ones, which invalidates every cache in between; in one
         # phase the instrument-state sensors and the plant's body poses are computed once per tick.
@@ -102,6 +106,8 @@ class StageMonitor(LeafSystem):
         self.DeclareAbstractOutputPort("stage_times", lambda: AbstractValue.Make({}), self._stage_times)
         self.DeclareVectorOutputPort("max_rcm_error", 2, lambda c, o: o.SetFromVector(
             c.get_discrete_state(self._rcm).value()))
+        self.DeclareVectorOutputPort("grasp_depth", 2, lambda c, o: o.SetFromVector(
+            c.get_discrete_state(self._depth).value()))
         self.DeclareVectorOutputPort("oracle_phase", 3, self._oracle_phase,
                                      prerequisites_of_calc={self.time_ticket(), self.all_state_ticket()})
 
@@ -124,16 +130,23 @@ class StageMonitor(LeafSystem):
 
     def held_vertices(self, context, arm: str, vertices: np.ndarray, body_poses=None) -> np.ndarray:
         """Indices of the points `vertices` between the jaws of an arm when its jaw is closed on them."""
+        return self._held(context, arm, vertices, body_poses)[0]
+
+    def _held(self, context, arm: str, vertices: np.ndarray, body_poses=None):
+        """(indices of the held points, their depth between the jaws in m): the depth of a point is its
+        distance from the jaws' distal end along the jaw (E's z points distally, E at the jaws' middle),
+        0 at the tip, the jaw length at the hinge."""
         g = self._arms[arm]
         aperture = self.get_input_port(2 if arm == "left" else 3).Eval(context)[4]
         if aperture > self._p.jaw_closed_on_tissue_max:
-            return np.zeros(0, int)
+            return np.zeros(0, int), np.zeros(0)
         X_EW = self.tip_pose(context, arm, body_poses).inverse()
         p_E = (X_EW.rotation().matrix() @ vertices.T).T + X_EW.translation()
         half = aperture * g.max_half_opening_m  # inner jaw faces
         inside = ((np.abs(p_E[:, 0]) <= half + 0.0005) & (np.abs(p_E[:, 1]) <= g.jaw_width_m / 2 + 0.002)
                   & (np.abs(p_E[:, 2]) <= g.jaw_length_m / 2 + 0.001))
-        return np.flatnonzero(inside)
+        held = np.flatnonzero(inside)
+        return held, np.clip(g.jaw_length_m / 2 - p_E[held, 2], 0.0, g.jaw_length_m)
 
     def _update(self, context, state):
         discrete_state = state.get_mutable_discrete_state()
@@ -150,13 +163,17 @@ class StageMonitor(LeafSystem):
             X = tips[arm]
             rcm[i] = max(rcm[i], rcm_error(self._arms[arm].p_WT, X.translation(), X.rotation().col(2)))
         points = self._material_points(v)
-        held_left = self.held_vertices(context, "left", points, poses)
+        held_left, depth_left = self._held(context, "left", points, poses)
         now[0] = len(held_left) >= 1
         now[1] = now[0] and np.mean(points[held_left, 2] - self._ref[held_left, 2]) >= self._p.lift_m
         X_right = tips["right"]
         site = v[self._cut_site].mean(axis=0)
         now[2] = np.linalg.norm(X_right.translation() - site) <= self._p.at_site_radius_m
-        held_right = self.held_vertices(context, "right", points, poses)
+        held_right, depth_right = self._held(context, "right", points, poses)
+        depth = context.get_discrete_state(self._depth).value().copy()
+        for i, d in enumerate((depth_left, depth_right)):
+            if len(d):
+                depth[i] = max(depth[i], float(d.max()))
         now[3] = len(held_right) >= 1
         energy = self.get_input_port(4).Eval(context)[0] >= 0.5
         if energy and now[3]:
@@ -170,6 +187,7 @@ class StageMonitor(LeafSystem):
         discrete_state.get_mutable_vector(self._times).SetFromVector(times)
         discrete_state.get_mutable_vector(self._rcm).SetFromVector(rcm)
         discrete_state.get_mutable_vector(self._cut_time).SetFromVector([cut_time])
+        discrete_state.get_mutable_vector(self._depth).SetFromVector(depth)
         if now[5]:
             # The protocol ends the episode here; the Simulator stops after this step (no per-step
             # monitor callback needed).
