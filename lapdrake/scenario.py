@@ -117,6 +117,11 @@ _RANGES = {
     "control.executor.action_period_s": (0.01, 1.0),
     "control.executor.n_exec": (1, 16),
     "control.executor.initial_jaw_aperture": (0.0, 1.0),
+    # The executor's energy latch (a request, the interlock still gates it): thresholds in the request
+    # range, and a release with the cutting jaw commanded open (never above 0.5 of its travel).
+    "control.executor.energy_on": (0.05, 1.0),
+    "control.executor.energy_off": (0.05, 1.0),
+    "control.executor.energy_jaw_closed_max": (0.0, 0.5),
 }
 _CHOICES = {
     "station.contact_approximation": ("sap", "lagged", "similar"),

@@ -88,7 +88,8 @@ def test_chunk_moves_trocar_target_in_measured_tip_frame():
 @pytest.mark.parametrize("j0, n_exec", [((2, 2, 1, 1), 3), ((0, 3, 5, 7), 2), ((4, 0, 0, 2), 5)])
 def test_step_indexing_per_channel_group(j0, n_exec):
     params = ChunkExecutorParams(j0_tip=j0[0], j0_roll=j0[1], j0_jaw=j0[2], j0_energy=j0[3],
-                                 n_exec=n_exec, interpolate=False)  # the staircase: one step per period
+                                 n_exec=n_exec, interpolate=False,  # the staircase: one step per period
+                                 energy_latch=False)  # energy passed through, so its index shows
     rig = Rig(ChunkExecutor(params, P_WT))
     steps = np.arange(CHUNK_LENGTH, dtype=float)
     rig.tick(0.0)
@@ -177,13 +178,66 @@ def test_hold_before_any_chunk_uses_measured_pose_and_initial_jaw():
 
 
 def test_energy_is_only_a_request():
-    rig = Rig()
+    rig = Rig(ChunkExecutor(ChunkExecutorParams(energy_latch=False), P_WT))
     rig.tick(0.0, _chunk(1.0, right_energy=np.full(CHUNK_LENGTH, 0.62)))
-    assert rig.energy == pytest.approx(0.62)  # Passed on as a value, not thresholded into a grant.
+    assert rig.energy == pytest.approx(0.62)  # Without the latch: passed on as a value.
     rig.tick(0.1, _chunk(1.1, right_energy=np.full(CHUNK_LENGTH, 1.7)))
     assert rig.energy == 1.0  # Clipped to the request range.
-    assert "energy_command" not in [EXECUTOR.get_output_port(i).get_name()
-                                    for i in range(EXECUTOR.num_output_ports())]
+    latched = Rig()
+    latched.tick(0.0, _chunk(1.0, right_energy=np.full(CHUNK_LENGTH, 0.62)))
+    assert latched.energy == 1.0  # With it (default): a binary request.
+    for executor in (EXECUTOR, rig.executor):  # Either way a request: the interlock owns the grant.
+        assert "energy_command" not in [executor.get_output_port(i).get_name()
+                                        for i in range(executor.num_output_ports())]
+
+
+def _energy_chunk(anchor, energy, right_jaw=0.06):
+    return _chunk(anchor, right_energy=np.full(CHUNK_LENGTH, energy), right_jaw=np.full(CHUNK_LENGTH, right_jaw))
+
+
+def test_energy_latch_holds_a_flickering_request_across_replans():
+    """A diffusion-sampled channel around the interlock's 0.5 threshold, one chunk per 0.1 s replan."""
+    flicker = [0.3, 0.56, 0.42, 0.61, 0.33, 0.52, 0.28, 0.58]
+    latched, passed = Rig(), Rig(ChunkExecutor(ChunkExecutorParams(energy_latch=False), P_WT))
+    seen = {"latched": [], "passed": []}
+    for k, e in enumerate(flicker):
+        for rig, name in ((latched, "latched"), (passed, "passed")):
+            rig.tick(0.1 * k + 0.01, _energy_chunk(0.1 * k, e))
+            seen[name].append(rig.energy)
+    assert seen["latched"] == [0.0] + [1.0] * 7  # on at the first chunk ≥ 0.5, held while ≥ 0.25
+    # Passed through, it is never above threshold on two consecutive chunks: SINGLE_REQUEST for ever.
+    above = np.array(seen["passed"]) >= 0.5
+    assert above.any() and not np.any(above[1:] & above[:-1])
+
+
+@pytest.mark.parametrize("release", ["below_off", "jaw_opens_next_chunk", "jaw_opens_mid_chunk", "hold"])
+def test_energy_latch_releases(release):
+    rig = Rig()
+    rig.tick(0.01, _energy_chunk(0.0, 0.9))
+    assert rig.energy == 1.0
+    t = 0.11
+    if release == "below_off":
+        rig.tick(t, _energy_chunk(0.1, 0.2))
+    elif release == "jaw_opens_next_chunk":
+        rig.tick(t, _energy_chunk(0.1, 0.9, right_jaw=0.8))
+    elif release == "jaw_opens_mid_chunk":
+        # Committed jaw steps 0.06, 0.35, 0.35: mean 0.25 ≤ 0.3, so the chunk keeps the latch ...
+        jaw = np.r_[np.full(PARAMS.j0_jaw + 1, 0.06), np.full(CHUNK_LENGTH - PARAMS.j0_jaw - 1, 0.35)]
+        opening = _chunk(0.1, right_energy=np.full(CHUNK_LENGTH, 0.9), right_jaw=jaw)
+        rig.tick(t, opening)
+        assert rig.energy == 1.0
+        t += PARAMS.action_period_s  # ... until its next committed jaw step (0.35 > 0.3) is commanded.
+        rig.tick(t, opening)
+    else:
+        rig.tick(t, ActionChunk(0.1, _energy_chunk(0.1, 0.9).actions, valid=False))
+    assert rig.energy == 0.0
+    rig.tick(t + 0.1, _energy_chunk(0.3, 0.4))
+    assert rig.energy == 0.0  # Once released, 0.4 < energy_on does not latch it again.
+
+
+def test_energy_latch_rejects_thresholds_that_invert_the_hysteresis():
+    with pytest.raises(ValueError, match="energy_off"):
+        ChunkExecutor(ChunkExecutorParams(energy_on=0.3, energy_off=0.5), P_WT)
 
 
 def test_rejects_j0_beyond_chunk():

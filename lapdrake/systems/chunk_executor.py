@@ -37,6 +37,18 @@ class ChunkExecutorParams:
     j0_tip, j0_roll, j0_jaw, j0_energy: first committed index per group (tip Δx Δy Δz; roll Δρ; jaw;
         energy); they absorb observation age, arm latency and inference time (paper in vivo 2, 2, 1, 1).
     initial_jaw_aperture: jaw command before any usable chunk (0 closed … 1 open).
+    energy_latch: the energy channel is a binary request (the pedal of the demonstrations), so it is
+        decided once per chunk and held across replans, with hysteresis: a chunk whose committed energy
+        steps (j0_energy … j0_energy + n_exec − 1) average ≥ `energy_on` while its committed cutting-jaw
+        steps average ≤ `energy_jaw_closed_max` latches the request (1); it stays latched through later
+        chunks until one averages < `energy_off`, the committed cutting-jaw command opens above
+        `energy_jaw_closed_max`, or a chunk is not usable. Off: the channel's value at the current step is
+        passed on clipped to [0, 1] (before issue 12: a diffusion-sampled channel that flickers around
+        the interlock's threshold from one chunk to the next never makes two consecutive requests).
+    energy_on, energy_off: the hysteresis thresholds on the committed steps' mean (request range 0 … 1).
+    energy_jaw_closed_max: the cutting (right) jaw command above which the request is released. A request
+        with the jaw commanded open would only be denied by the interlock (which gates on the *measured*
+        jaw); releasing it here keeps a latch from outliving the cut.
     interpolate: tip and roll targets move linearly from one committed step to the next, instead of
         jumping every action period. Off by default: with the CPU-trained policy it did not lower the
         RCM error transients (one seed: 11.2 mm against 4.4 mm with the staircase).
@@ -50,6 +62,10 @@ class ChunkExecutorParams:
     j0_jaw: int = 1
     j0_energy: int = 1
     initial_jaw_aperture: float = 0.0
+    energy_latch: bool = True
+    energy_on: float = 0.5
+    energy_off: float = 0.25
+    energy_jaw_closed_max: float = 0.3
     interpolate: bool = False
 
 
@@ -62,6 +78,7 @@ class _ExecutorState:
     targets: np.ndarray | None = None  # (len(ARMS), 4) trocar targets; None before the first tick.
     jaw: tuple = ()  # Per arm jaw commands.
     energy: float = 0.0
+    energy_latched: bool = False  # The latched binary request (energy_latch), held across replans.
 
     def __deepcopy__(self, memo):
         return self  # Immutable: every update builds a new one.
@@ -97,7 +114,10 @@ class ChunkExecutor(LeafSystem):
     roll = anchor roll + Δρ this gives `{arm}_trocar_target` = (roll, depression, heading, depth) about
     the arm's trocar point p_WT, which the RCM IK tracks. Roll is not wrapped (no ±π jump mid-chunk).
     `{arm}_jaw_command` is the absolute jaw aperture, clipped to [0, 1]; `energy_request` is the
-    right arm's energy channel clipped to [0, 1]: a request for the EnergyInterlock, never a grant.
+    right arm's energy channel as a request for the EnergyInterlock, never a grant: with `energy_latch`
+    (default) a binary request decided when each chunk arrives from its committed steps, with hysteresis,
+    and held across replans while the committed cutting jaw stays closed (ChunkExecutorParams); without,
+    the current step's value clipped to [0, 1].
 
     Hold: before any chunk, for a chunk with `valid=False`, any non-finite action anywhere in it (a
     policy that emits a NaN is not trusted for any of its chunk), or a non-finite anchor pose, the
@@ -115,6 +135,10 @@ class ChunkExecutor(LeafSystem):
             if not (0 <= j0 and j0 + p.n_exec <= CHUNK_LENGTH and p.n_exec >= 1):
                 raise ValueError(f"{name}={j0} with n_exec={p.n_exec} does not fit a "
                                  f"{CHUNK_LENGTH}-step chunk")
+        if p.energy_latch and not (0 < p.energy_off <= p.energy_on <= 1 and 0 <= p.energy_jaw_closed_max < 1):
+            raise ValueError(f"energy_on={p.energy_on}, energy_off={p.energy_off}, energy_jaw_closed_max="
+                             f"{p.energy_jaw_closed_max}: need 0 < energy_off ≤ energy_on ≤ 1 and a "
+                             "closed-jaw bound in [0, 1)")
         self._p_WT = {arm: np.asarray(trocar_points[arm], float).reshape(3) for arm in ARMS}
 
         self._chunk_port = self.DeclareAbstractInputPort("action_chunk", AbstractValue.Make(ActionChunk()))
@@ -161,6 +185,19 @@ class ChunkExecutor(LeafSystem):
             return 0.0
         return float(max(position - step, 0.0))
 
+    def energy_latched_after(self, chunk: ActionChunk, latched: bool) -> bool:
+        """Whether the binary energy request is latched once `chunk` (usable) arrives, given whether it
+        was latched before: hysteresis on the mean of the chunk's committed energy steps, and the
+        committed cutting-jaw steps closed (see ChunkExecutorParams.energy_latch)."""
+        p = self._params
+        if not p.energy_latch:
+            return False
+        energy = chunk.column("right.energy")[p.j0_energy:p.j0_energy + p.n_exec]
+        jaw = np.clip(chunk.column("right.jaw")[p.j0_jaw:p.j0_jaw + p.n_exec], 0.0, 1.0)
+        if float(np.mean(jaw)) > p.energy_jaw_closed_max:
+            return False
+        return bool(np.mean(energy) >= (p.energy_off if latched else p.energy_on))
+
     def _measured_poses(self, context) -> list[RigidTransform]:
         return [port.Eval(context) for port in self._tip_ports]
 
@@ -192,12 +229,14 @@ class ChunkExecutor(LeafSystem):
         if chunk.anchor_time_s != old.chunk.anchor_time_s:
             poses = tuple(RigidTransform(X) for X in self._measured_poses(context))
             usable = chunk.is_usable() and all(_is_finite_pose(X) for X in poses)
-            s = dataclasses.replace(s, chunk=chunk, received_s=t, usable=usable, X_WE_anchor=poses)
+            latched = usable and self.energy_latched_after(chunk, old.energy_latched)
+            s = dataclasses.replace(s, chunk=chunk, received_s=t, usable=usable, X_WE_anchor=poses,
+                                    energy_latched=latched)
         if s.targets is None:
             s = dataclasses.replace(s, targets=self._frozen(self._measured_targets(context, None)))
 
         if not s.usable:
-            s = dataclasses.replace(s, energy=0.0)
+            s = dataclasses.replace(s, energy=0.0, energy_latched=False)
         else:
             k = self.step_indices(t - s.received_s)
             f = self.step_fraction(t - s.received_s)
@@ -215,7 +254,13 @@ class ChunkExecutor(LeafSystem):
                 roll = roll_anchor + blended("roll", ACTION_INDEX[f"{arm}.droll"])
                 targets.append(trocar_from_tip_position(self._p_WT[arm], p_WE, roll).as_array())
                 jaw.append(float(np.clip(a[k["jaw"], ACTION_INDEX[f"{arm}.jaw"]], 0.0, 1.0)))
-            energy = float(np.clip(a[k["energy"], ACTION_INDEX["right.energy"]], 0.0, 1.0))
+            if self._params.energy_latch:
+                # The jaw commanded open mid-chunk releases the latch at once (and it stays released).
+                latched = s.energy_latched and jaw[ARMS.index("right")] <= self._params.energy_jaw_closed_max
+                s = dataclasses.replace(s, energy_latched=latched)
+                energy = 1.0 if latched else 0.0
+            else:
+                energy = float(np.clip(a[k["energy"], ACTION_INDEX["right.energy"]], 0.0, 1.0))
             s = dataclasses.replace(s, targets=self._frozen(np.array(targets)), jaw=tuple(jaw),
                                     energy=energy)
         state.get_mutable_abstract_state(self._state_index).set_value(s)
