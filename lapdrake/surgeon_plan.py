@@ -66,7 +66,16 @@ class SurgeonConfig:
     tremor_amplitude_m: float = 0.0002
     grasp_fraction: float = 0.78   # along the appendix from its base
     cut_fraction: float = 0.24
+    # Where along the appendix the surgeon cuts varies by ± this fraction (0.01 of 50 mm: ± 0.5 mm;
+    # the dissector's jaws bite only ~4 mm of the appendix's length, see `cut_lead_m`).
+    cut_fraction_spread: float = 0.01
     lift_m: float = 0.02
+    # The lift also draws the appendix this far along its axis toward its free end (counter-traction).
+    lift_traction_m: float = 0.004
+    # The dissector closes this far beyond the (lifted) cut site toward the grasper: squeezed between
+    # the jaws, the tensioned appendix creeps toward the grasper's traction by 1–2 mm while they close
+    # (issue 12: with the jaw centred 2.3 mm behind the site the tissue left the ~4 mm bite, seeds 0, 6).
+    cut_lead_m: float = 0.0015
     # An atraumatic grasp closes the grasper only part way: fully closed parallel jaws squeeze soft
     # tissue out sideways.
     grasp_jaw_aperture: float = 0.3
@@ -110,11 +119,14 @@ def plan_appendectomy(appendix, trocars: dict, start: dict, config: SurgeonConfi
     axis = appendix.axis_W
     # Grasp the top half of the appendix near its free end; cut near the base.
     grasp = appendix.point_on_axis(config.grasp_fraction + rng.uniform(-0.03, 0.03)) + UP * 0.0008
-    lift = grasp + UP * config.lift_m + axis * 0.004
-    # The lifted appendix raises the cut site a little (cantilever shape ~ x²(3L − x)).
+    lift = grasp + UP * config.lift_m + axis * config.lift_traction_m
+    # The lifted appendix raises the cut site a little (cantilever shape ~ x²(3L − x)) and stretches:
+    # a point at fraction r of the way from the base to the grasp moves r × the traction along the axis.
     r = config.cut_fraction / config.grasp_fraction
-    cut = appendix.point_on_axis(config.cut_fraction + rng.uniform(-0.02, 0.02)) \
-        + UP * (0.0012 + config.lift_m * r * r * (3 - r) / 2)
+    spread = config.cut_fraction_spread
+    cut = appendix.point_on_axis(config.cut_fraction + rng.uniform(-spread, spread)) \
+        + UP * (0.0012 + config.lift_m * r * r * (3 - r) / 2) \
+        + axis * (r * config.lift_traction_m + config.cut_lead_m)
 
     def approach(arm, target, t0, roll0):
         """Waypoints: turn and move to a point 15 mm back along the shaft line, then go in along it."""
