@@ -196,7 +196,7 @@ def _energy_chunk(anchor, energy, right_jaw=0.06):
 
 
 def test_energy_latch_holds_a_flickering_request_across_replans():
-    """A diffusion-sampled channel around the interlock's 0.5 threshold, one chunk per 0.1 s replan."""
+    """A channel around the interlock's 0.5 threshold, one chunk per 0.1 s replan."""
     flicker = [0.3, 0.56, 0.42, 0.61, 0.33, 0.52, 0.28, 0.58]
     latched, passed = Rig(), Rig(ChunkExecutor(ChunkExecutorParams(energy_latch=False), P_WT))
     seen = {"latched": [], "passed": []}
@@ -210,6 +210,19 @@ def test_energy_latch_holds_a_flickering_request_across_replans():
     assert above.any() and not np.any(above[1:] & above[:-1])
 
 
+def test_energy_latch_keeps_a_chunks_commitment_through_replans_that_do_not_ask():
+    """What the policy does (issue 12): chunks sampled anew say "on" or "off", rarely in between. An
+    asking chunk commits its n_exec = 3 committed steps (0.3 s); a replan that does not ask does not cut
+    that short, one that asks extends it."""
+    levels = [0.9, 0.05, 0.95, 0.1, 0.1, 0.1, 0.1]
+    rig = Rig()
+    seen = []
+    for k, e in enumerate(levels):
+        rig.tick(0.1 * k + 0.01, _energy_chunk(0.1 * k, e))
+        seen.append(rig.energy)
+    assert seen == [1.0, 1.0, 1.0, 1.0, 1.0, 0.0, 0.0]  # asked at 0.01 and 0.21: on until 0.51
+
+
 @pytest.mark.parametrize("release", ["below_off", "jaw_opens_next_chunk", "jaw_opens_mid_chunk", "hold"])
 def test_energy_latch_releases(release):
     rig = Rig()
@@ -218,10 +231,13 @@ def test_energy_latch_releases(release):
     t = 0.11
     if release == "below_off":
         rig.tick(t, _energy_chunk(0.1, 0.2))
+        assert rig.energy == 1.0  # the first chunk's commitment runs until 0.31
+        t = 0.01 + PARAMS.n_exec * PARAMS.action_period_s + 0.01
+        rig.tick(t, _energy_chunk(0.1, 0.2))
     elif release == "jaw_opens_next_chunk":
         rig.tick(t, _energy_chunk(0.1, 0.9, right_jaw=0.8))
     elif release == "jaw_opens_mid_chunk":
-        # Committed jaw steps 0.06, 0.35, 0.35: mean 0.25 ≤ 0.3, so the chunk keeps the latch ...
+        # Committed jaw steps 0.06, 0.35, 0.35: mean 0.25 ≤ 0.3, so the chunk asks ...
         jaw = np.r_[np.full(PARAMS.j0_jaw + 1, 0.06), np.full(CHUNK_LENGTH - PARAMS.j0_jaw - 1, 0.35)]
         opening = _chunk(0.1, right_energy=np.full(CHUNK_LENGTH, 0.9), right_jaw=jaw)
         rig.tick(t, opening)
@@ -232,7 +248,7 @@ def test_energy_latch_releases(release):
         rig.tick(t, ActionChunk(0.1, _energy_chunk(0.1, 0.9).actions, valid=False))
     assert rig.energy == 0.0
     rig.tick(t + 0.1, _energy_chunk(0.3, 0.4))
-    assert rig.energy == 0.0  # Once released, 0.4 < energy_on does not latch it again.
+    assert rig.energy == 0.0  # Once released, 0.4 < energy_on does not ask again.
 
 
 def test_energy_latch_rejects_thresholds_that_invert_the_hysteresis():

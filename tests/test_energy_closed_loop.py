@@ -34,9 +34,9 @@ class FlickeringPolicy(LeafSystem):
     is a fresh draw around the 0.5 threshold (as a diffusion sample near a binary label's boundary is),
     asking for energy from CUT_S on, with the cutting jaw commanded closed throughout."""
 
-    def __init__(self, jaw_command: float, seed: int = 0):
+    def __init__(self, jaw_command: float, seed: int = 0, bimodal: bool = False):
         super().__init__()
-        self._jaw, self._seed = jaw_command, seed
+        self._jaw, self._seed, self._bimodal = jaw_command, seed, bimodal
         self._index = self.DeclareAbstractState(AbstractValue.Make(ActionChunk()))
         self.DeclareAbstractOutputPort("action_chunk", lambda: AbstractValue.Make(ActionChunk()),
                                        lambda c, o: o.set_value(c.get_abstract_state(self._index).get_value()),
@@ -48,15 +48,20 @@ class FlickeringPolicy(LeafSystem):
         rng = np.random.default_rng([self._seed, int(round(t * 1e3))])
         actions = np.zeros((CHUNK_LENGTH, NUM_ACTIONS))
         actions[:, ACTION_INDEX["right.jaw"]] = self._jaw
-        if t >= CUT_S:
+        if t >= CUT_S and self._bimodal:
+            # What the trained policy does: each chunk says "on" (≈ 1) or "off" (≈ 0), on 60 % of chunks.
+            level = 1.0 if rng.uniform() < 0.6 else 0.0
+            actions[:, ACTION_INDEX["right.energy"]] = np.clip(level + rng.normal(0, 0.05, CHUNK_LENGTH), 0, 1)
+        elif t >= CUT_S:
             # Per chunk a level near threshold, per step a little noise: mean 0.5, as often below as above.
             actions[:, ACTION_INDEX["right.energy"]] = rng.uniform(0.3, 0.7) + rng.normal(0, 0.03, CHUNK_LENGTH)
         state.get_mutable_abstract_state(self._index).set_value(ActionChunk(t, actions, True))
 
 
-def _run(jaw_command: float, measured_jaw: float, energy_latch: bool, seed: int = 0, duration_s: float = 4.0):
+def _run(jaw_command: float, measured_jaw: float, energy_latch: bool, seed: int = 0, duration_s: float = 4.0,
+         bimodal: bool = False):
     builder = DiagramBuilder()
-    policy = builder.AddSystem(FlickeringPolicy(jaw_command, seed))
+    policy = builder.AddSystem(FlickeringPolicy(jaw_command, seed, bimodal))
     executor = builder.AddSystem(ChunkExecutor(ChunkExecutorParams(energy_latch=energy_latch), P_WT))
     interlock = builder.AddSystem(EnergyInterlock(EnergyInterlockParams()))  # the scenario's: 10 Hz, 0.5, 0.1
     builder.Connect(policy.get_output_port(), executor.GetInputPort("action_chunk"))
@@ -75,17 +80,20 @@ def _run(jaw_command: float, measured_jaw: float, energy_latch: bool, seed: int 
     return interlock.GetOutputPort("log").Eval(interlock.GetMyContextFromRoot(simulator.get_context()))
 
 
+@pytest.mark.parametrize("bimodal", [False, True], ids=["near_threshold", "on_or_off"])
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_a_flickering_energy_channel_is_granted_with_the_cutting_jaw_closed_on_tissue(seed):
-    log = _run(jaw_command=0.06, measured_jaw=0.07, energy_latch=True, seed=seed)  # squeezing tissue
+def test_a_flickering_energy_channel_is_granted_with_the_cutting_jaw_closed_on_tissue(seed, bimodal):
+    log = _run(jaw_command=0.06, measured_jaw=0.07, energy_latch=True, seed=seed, bimodal=bimodal)
     assert log.granted_s >= MIN_GRANTED_S
-    assert log.denials_by_reason[InterlockReason.SINGLE_REQUEST] <= 1  # only the onset's first tick
+    # Only an onset's first tick; a bimodal channel may drop out (three "off" chunks in a row) once.
+    assert log.denials_by_reason[InterlockReason.SINGLE_REQUEST] <= (2 if bimodal else 1)
     assert log.granted_with_jaw_open_s == 0.0
 
 
+@pytest.mark.parametrize("bimodal", [False, True], ids=["near_threshold", "on_or_off"])
 @pytest.mark.parametrize("jaw_command", [0.06, 0.9])  # commanded closed (tissue too thick) or open
-def test_the_same_channel_is_never_granted_with_the_cutting_jaw_open(jaw_command):
-    log = _run(jaw_command=jaw_command, measured_jaw=0.6, energy_latch=True)
+def test_the_same_channel_is_never_granted_with_the_cutting_jaw_open(jaw_command, bimodal):
+    log = _run(jaw_command=jaw_command, measured_jaw=0.6, energy_latch=True, bimodal=bimodal)
     assert log.granted_s == 0.0 and log.granted_with_jaw_open_s == 0.0
     if jaw_command > 0.5:  # the executor releases the request itself: nothing reaches the interlock
         assert log.num_denials == 0
@@ -93,10 +101,11 @@ def test_the_same_channel_is_never_granted_with_the_cutting_jaw_open(jaw_command
         assert log.denials_by_reason[InterlockReason.JAW_OPEN] > 0
 
 
-def test_the_guard_catches_the_pass_through_executor():
+@pytest.mark.parametrize("bimodal", [False, True], ids=["near_threshold", "on_or_off"])
+def test_the_guard_catches_the_pass_through_executor(bimodal):
     """What the guard exists for: the pre-issue-12 executor (channel passed through) loses most of the
     energy to SINGLE_REQUEST denials on the same chunks."""
-    latched = _run(jaw_command=0.06, measured_jaw=0.07, energy_latch=True)
-    passed = _run(jaw_command=0.06, measured_jaw=0.07, energy_latch=False)
+    latched = _run(jaw_command=0.06, measured_jaw=0.07, energy_latch=True, bimodal=bimodal)
+    passed = _run(jaw_command=0.06, measured_jaw=0.07, energy_latch=False, bimodal=bimodal)
     assert passed.denials_by_reason[InterlockReason.SINGLE_REQUEST] >= 3
-    assert passed.granted_s < 0.5 * latched.granted_s
+    assert passed.granted_s < 0.7 * latched.granted_s

@@ -37,14 +37,18 @@ class ChunkExecutorParams:
     j0_tip, j0_roll, j0_jaw, j0_energy: first committed index per group (tip Δx Δy Δz; roll Δρ; jaw;
         energy); they absorb observation age, arm latency and inference time (paper in vivo 2, 2, 1, 1).
     initial_jaw_aperture: jaw command before any usable chunk (0 closed … 1 open).
-    energy_latch: the energy channel is a binary request (the pedal of the demonstrations), so it is
-        decided once per chunk and held across replans, with hysteresis: a chunk whose committed energy
-        steps (j0_energy … j0_energy + n_exec − 1) average ≥ `energy_on` while its committed cutting-jaw
-        steps average ≤ `energy_jaw_closed_max` latches the request (1); it stays latched through later
-        chunks until one averages < `energy_off`, the committed cutting-jaw command opens above
-        `energy_jaw_closed_max`, or a chunk is not usable. Off: the channel's value at the current step is
-        passed on clipped to [0, 1] (before issue 12: a diffusion-sampled channel that flickers around
-        the interlock's threshold from one chunk to the next never makes two consecutive requests).
+    energy_latch: the energy channel is a binary request (the pedal of the demonstrations), decided
+        once per chunk and held across replans. A chunk *asks* for energy when its committed energy steps
+        (j0_energy … j0_energy + n_exec − 1) average ≥ `energy_on` (≥ `energy_off` while the request is
+        already on: hysteresis) and its committed cutting-jaw steps average ≤ `energy_jaw_closed_max`.
+        An asking chunk commits the request for its committed steps, n_exec action periods from its
+        arrival, and a later chunk that does not ask does not cut that commitment short (each one that
+        asks extends it); the request is released at once when the commanded cutting jaw opens above
+        `energy_jaw_closed_max` or a chunk is not usable. Off: the channel's value at the current step
+        is passed on clipped to [0, 1] (before issue 12). Why: replanning every action period, only one
+        step of each chunk was executed, and the policy's energy channel is sampled anew each chunk
+        (bimodal: most chunks say "on for the next steps" or "off", few say 0.5), so the interlock, which
+        needs two consecutive requests, saw isolated ones and denied them as SINGLE_REQUEST.
     energy_on, energy_off: the hysteresis thresholds on the committed steps' mean (request range 0 … 1).
     energy_jaw_closed_max: the cutting (right) jaw command above which the request is released. A request
         with the jaw commanded open would only be denied by the interlock (which gates on the *measured*
@@ -78,7 +82,7 @@ class _ExecutorState:
     targets: np.ndarray | None = None  # (len(ARMS), 4) trocar targets; None before the first tick.
     jaw: tuple = ()  # Per arm jaw commands.
     energy: float = 0.0
-    energy_latched: bool = False  # The latched binary request (energy_latch), held across replans.
+    energy_until_s: float = -np.inf  # energy_latch: the request is committed until this time.
 
     def __deepcopy__(self, memo):
         return self  # Immutable: every update builds a new one.
@@ -116,8 +120,8 @@ class ChunkExecutor(LeafSystem):
     `{arm}_jaw_command` is the absolute jaw aperture, clipped to [0, 1]; `energy_request` is the
     right arm's energy channel as a request for the EnergyInterlock, never a grant: with `energy_latch`
     (default) a binary request decided when each chunk arrives from its committed steps, with hysteresis,
-    and held across replans while the committed cutting jaw stays closed (ChunkExecutorParams); without,
-    the current step's value clipped to [0, 1].
+    held for those committed steps across replans while the commanded cutting jaw stays closed
+    (ChunkExecutorParams); without, the current step's value clipped to [0, 1].
 
     Hold: before any chunk, for a chunk with `valid=False`, any non-finite action anywhere in it (a
     policy that emits a NaN is not trusted for any of its chunk), or a non-finite anchor pose, the
@@ -185,18 +189,16 @@ class ChunkExecutor(LeafSystem):
             return 0.0
         return float(max(position - step, 0.0))
 
-    def energy_latched_after(self, chunk: ActionChunk, latched: bool) -> bool:
-        """Whether the binary energy request is latched once `chunk` (usable) arrives, given whether it
-        was latched before: hysteresis on the mean of the chunk's committed energy steps, and the
-        committed cutting-jaw steps closed (see ChunkExecutorParams.energy_latch)."""
+    def energy_asks(self, chunk: ActionChunk, on: bool) -> bool:
+        """Whether `chunk` (usable) asks for energy, given whether the request is on: hysteresis on the
+        mean of its committed energy steps, with its committed cutting-jaw steps closed on average (see
+        ChunkExecutorParams.energy_latch)."""
         p = self._params
-        if not p.energy_latch:
-            return False
         energy = chunk.column("right.energy")[p.j0_energy:p.j0_energy + p.n_exec]
         jaw = np.clip(chunk.column("right.jaw")[p.j0_jaw:p.j0_jaw + p.n_exec], 0.0, 1.0)
         if float(np.mean(jaw)) > p.energy_jaw_closed_max:
             return False
-        return bool(np.mean(energy) >= (p.energy_off if latched else p.energy_on))
+        return bool(np.mean(energy) >= (p.energy_off if on else p.energy_on))
 
     def _measured_poses(self, context) -> list[RigidTransform]:
         return [port.Eval(context) for port in self._tip_ports]
@@ -229,14 +231,16 @@ class ChunkExecutor(LeafSystem):
         if chunk.anchor_time_s != old.chunk.anchor_time_s:
             poses = tuple(RigidTransform(X) for X in self._measured_poses(context))
             usable = chunk.is_usable() and all(_is_finite_pose(X) for X in poses)
-            latched = usable and self.energy_latched_after(chunk, old.energy_latched)
+            until = old.energy_until_s
+            if usable and self._params.energy_latch and self.energy_asks(chunk, on=t < until):
+                until = max(until, t + self._params.n_exec * self._params.action_period_s)
             s = dataclasses.replace(s, chunk=chunk, received_s=t, usable=usable, X_WE_anchor=poses,
-                                    energy_latched=latched)
+                                    energy_until_s=until)
         if s.targets is None:
             s = dataclasses.replace(s, targets=self._frozen(self._measured_targets(context, None)))
 
         if not s.usable:
-            s = dataclasses.replace(s, energy=0.0, energy_latched=False)
+            s = dataclasses.replace(s, energy=0.0, energy_until_s=-np.inf)
         else:
             k = self.step_indices(t - s.received_s)
             f = self.step_fraction(t - s.received_s)
@@ -255,10 +259,9 @@ class ChunkExecutor(LeafSystem):
                 targets.append(trocar_from_tip_position(self._p_WT[arm], p_WE, roll).as_array())
                 jaw.append(float(np.clip(a[k["jaw"], ACTION_INDEX[f"{arm}.jaw"]], 0.0, 1.0)))
             if self._params.energy_latch:
-                # The jaw commanded open mid-chunk releases the latch at once (and it stays released).
-                latched = s.energy_latched and jaw[ARMS.index("right")] <= self._params.energy_jaw_closed_max
-                s = dataclasses.replace(s, energy_latched=latched)
-                energy = 1.0 if latched else 0.0
+                if jaw[ARMS.index("right")] > self._params.energy_jaw_closed_max:
+                    s = dataclasses.replace(s, energy_until_s=-np.inf)  # jaw opening: released at once
+                energy = 1.0 if t < s.energy_until_s else 0.0
             else:
                 energy = float(np.clip(a[k["energy"], ACTION_INDEX["right.energy"]], 0.0, 1.0))
             s = dataclasses.replace(s, targets=self._frozen(np.array(targets)), jaw=tuple(jaw),
