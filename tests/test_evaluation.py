@@ -89,8 +89,8 @@ def test_evaluate_writes_the_simulate_schema_and_the_protocol(in_process):
     out, result = in_process
     summary = json.loads((out / "summary.json").read_text())
     assert [e["seed"] for e in summary["episodes"]] == list(SEEDS)
-    simulate_fields = {"seed", "stages", "stage_times_s", "trocar_violation", "max_rcm_error_mm", "energy",
-                       "sim_s", "wall_s", "realtime_factor", "ended_by"}
+    simulate_fields = {"seed", "stages", "stage_times_s", "trocar_violation", "max_rcm_error_mm", "grasp_depth_mm",
+                       "energy", "sim_s", "wall_s", "realtime_factor", "ended_by"}
     for e in summary["episodes"]:
         assert set(e) == simulate_fields
         assert e["sim_s"] == pytest.approx(DURATION_S)
