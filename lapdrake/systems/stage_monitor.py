@@ -64,9 +64,9 @@ class StageMonitor(LeafSystem):
     from a trocar to its shaft line exceeded trocar_violation_m (it ends the episode: the update that
     sees it returns EventStatus.ReachedTermination, so the Simulator stops after that step).
     `stages` is a 0/1 vector in STAGES order, `stage_times` a dict of first times, `max_rcm_error`
-    [left, right] in metres, `grasp_depth` [left, right] in metres: the deepest any held tissue reached
-    between an arm's jaws, measured from the jaws' distal end (0 when a jaw never closed on tissue; the
-    paper's Table 2 "grasp depth"), `oracle_phase` [ordinal, fraction, time_to_boundary] from the stages.
+    [left, right] in metres, `grasp_depth` [left, right] in metres: the largest mean depth of the held
+    tissue between an arm's jaws over the episode, each point's depth measured from the jaws' distal end
+    (0 when a jaw never closed on tissue; lapdrake's reading of the paper's Table 2 "grasp depth"), `oracle_phase` [ordinal, fraction, time_to_boundary] from the stages.
     """
 
     def __init__(self, params: StageMonitorParams, arms: dict, appendix_geometry_id,
@@ -172,8 +172,8 @@ class StageMonitor(LeafSystem):
         held_right, depth_right = self._held(context, "right", points, poses)
         depth = context.get_discrete_state(self._depth).value().copy()
         for i, d in enumerate((depth_left, depth_right)):
-            if len(d):
-                depth[i] = max(depth[i], float(d.max()))
+            if len(d):  # the mean over the held points: a tip bite is shallow, a full bite half the jaw
+                depth[i] = max(depth[i], float(d.mean()))
         now[3] = len(held_right) >= 1
         energy = self.get_input_port(4).Eval(context)[0] >= 0.5
         if energy and now[3]:
