@@ -6,7 +6,7 @@ scenario:
   duration_s: 15.0
   seed: 0
   station: !SimStation
-    time_step_s: 0.0025         # SAP; grasp-and-lift holds at 2–2.5 ms and slips at 5 ms in 4 of 10 seeds (benchmarks/results/README.md)
+    time_step_s: 0.002          # SAP; 5 ms slips the grasp in 4 of 10 seeds, 2.5 ms misses cuts (benchmarks/results/plant_time_step_study.json)
     contact_approximation: sap
     command_period_s: 0.01     # = control.rcm_ik.period_s: the FR3 driver ramps between commands
     left:

@@ -142,7 +142,7 @@ class SimStation:
     """`station: !SimStation`: two FR3s, the instruments, a deformable appendix, an endoscope, the
     logger model (lapdrake.stations.sim_station)."""
 
-    time_step_s: float = 0.0025    # SAP; grasp and lift hold at 2–2.5 ms, slip at 5 ms (sim.yaml)
+    time_step_s: float = 0.002     # SAP; larger steps lose grasps and cuts (sim.yaml)
     contact_approximation: str = "sap"
     command_period_s: float = 0.01    # the driver interpolates position commands over this period
     left: SimArm = dataclasses.field(default_factory=SimArm)
