@@ -18,6 +18,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--real-hardware", action="store_true",
                         help="command real robots (the scenario must also say station.real_hardware: true)")
     parser.add_argument("--policy", default=None, help="policy checkpoint (control.driver: policy)")
+    parser.add_argument("--driver", choices=("scripted",), default=None,
+                        help="scripted: the scripted surgeon drives (only against `lapdrake sim-driver`, "
+                             "station.clock: sim_driver), planning from the rig the sim-driver was seeded with")
+    parser.add_argument("--seed", type=int, default=None,
+                        help="with --driver scripted: the sim-driver's seed (the appendix pose it placed)")
+    parser.add_argument("--sim-scenario", default=None,
+                        help="with --driver scripted: the sim-driver's scenario (default: the shipped diagrams/sim.yaml)")
     parser.add_argument("--duration", type=float, default=None, help="seconds of control (default: the scenario's)")
     parser.add_argument("--dry-run", action="store_true",
                         help="connect, run the hand-over check, print the latency budget and j0; command nothing")
@@ -43,10 +50,26 @@ def run(args: argparse.Namespace) -> int:
             Path(args.summary).parent.mkdir(parents=True, exist_ok=True)
             Path(args.summary).write_text(json.dumps(summary, indent=2))
         return 0
+    if args.policy and args.driver:
+        raise ScenarioError("--policy and --driver scripted: choose one")
     if args.policy:
         scenario.control.driver, scenario.control.policy_checkpoint = "policy", args.policy
-    if args.auto_operator and not args.simulated_driver:
-        raise ScenarioError("--auto-operator holds the dead-man for you: only with --simulated-driver")
+    placement = None
+    if args.driver == "scripted":
+        from lapdrake.scenario import validate_scenario
+        from lapdrake.stations.placement import placement_for_seed
+        from lapdrake.stations.rig import resolve_rig
+        scenario.control.driver = "scripted"
+        validate_scenario(scenario)  # scripted needs station.clock: sim_driver
+        sim = load_scenario(args.sim_scenario or diagram_file("sim.yaml"))
+        placement = placement_for_seed(sim.station, resolve_rig(scenario.rig),
+                                       sim.seed if args.seed is None else args.seed)
+    elif args.seed is not None:
+        raise ScenarioError("--seed is the sim-driver's, for --driver scripted")
+    follows = scenario.station.clock == "sim_driver"
+    if args.auto_operator and not (args.simulated_driver or follows):
+        raise ScenarioError("--auto-operator holds the dead-man for you: only with --simulated-driver or "
+                            "against the sim-driver (station.clock: sim_driver)")
     operator = None
     if args.auto_operator:
         end = (args.duration or scenario.duration_s) + 30.0
@@ -62,7 +85,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"Meshcat: {meshcat.web_url()}", flush=True)
     summary = run_hardware(scenario, simulated_driver=args.simulated_driver, real_hardware=args.real_hardware,
                            duration_s=args.duration, dry_run=args.dry_run, record_path=args.record,
-                           operator=operator, meshcat=meshcat)
+                           operator=operator, meshcat=meshcat, placement=placement)
     if args.summary:
         Path(args.summary).parent.mkdir(parents=True, exist_ok=True)
         Path(args.summary).write_text(json.dumps(summary, indent=2))

@@ -102,7 +102,7 @@ def make_station(builder: DiagramBuilder, scenario: Scenario, seed: int, episode
 def build_diagram(scenario: Scenario, meshcat: Meshcat | None = None, seed: int | None = None,
                   record_path: str | None = None, episode=None, latency_table=None,
                   random_episodes: bool = False, driver=None, hardware_io=None,
-                  simulated_drivers: dict | None = None) -> BuiltDiagram:
+                  simulated_drivers: dict | None = None, placement=None) -> BuiltDiagram:
     """The diagram of `scenario`: station, control stack, simulation-only systems, optional drawing and
     recording. `episode` replays an already loaded Episode on a ReplayStation (else its episode_path);
     `latency_table` (a LatencyTable) overrides the scenario's `control.latency_table`.
@@ -116,7 +116,9 @@ def build_diagram(scenario: Scenario, meshcat: Meshcat | None = None, seed: int 
     add what it observes (an experiment's log of a sim-only port); it returns its energy request port.
 
     On a HardwareStation, `hardware_io` is its I/O (else made from the config) and `simulated_drivers`
-    (arm → fault list, see SimulatedFrankaDriver) adds simulated FR3 drivers on the same bus.
+    (arm → fault list, see SimulatedFrankaDriver) adds simulated FR3 drivers on the same bus; with
+    control.driver "scripted" (against `lapdrake sim-driver`), `placement` (lapdrake.stations.placement)
+    is what the scripted surgeon plans from.
     """
     seed = scenario.seed if seed is None else seed
     if (driver is not None) != (scenario.control.driver == "external"):
@@ -134,6 +136,8 @@ def build_diagram(scenario: Scenario, meshcat: Meshcat | None = None, seed: int 
     plan = None
     if isinstance(scenario.station, SimStation):
         plan = add_simulation_only(builder, scenario, station, ports, systems, control, seed)
+    elif station.hardware is not None and scenario.control.driver == "scripted":
+        plan = add_scripted_surgeon_on_hardware(builder, scenario, station.rig, systems, control, placement)
     elif "phase_source" in systems and "oracle_phase" in ports:
         # A labelled recording's phases stand in for the simulator's oracle (not a contract port); the
         # hardware has no oracle: its phase is the surgeon's keypress (manual) or the TCN's.
@@ -301,22 +305,12 @@ def _add_policy_driver(builder, scenario, rig: Rig, ports, systems, names) -> di
             "phase": phase.GetOutputPort("phase")}
 
 
-def add_simulation_only(builder: DiagramBuilder, scenario: Scenario, station: Station, ports: dict,
-                        systems: dict, control: dict, seed: int):
-    """What only a simulator can supply, reading the SimStation's sim-only ports (contract.SIM_ONLY_OUTPUTS):
-    the StageMonitor (the protocol's stages, the oracle phase), and the scripted surgeon when it drives
-    (it plans from the true appendix pose and start tips). Returns the surgeon's plan or None."""
-    from lapdrake.surgeon_plan import plan_appendectomy
-    from lapdrake.stations.sim_station import SUPPORT_TOP_Z
-    from lapdrake.systems.scripted_surgeon import ScriptedSurgeon
+def add_stage_monitor(builder: DiagramBuilder, scenario: Scenario, sim, ports: dict):
+    """The StageMonitor on a SimStation's sim-only ports (`sim`: its SimStationHandles): the protocol's
+    stages, the oracle phase. The simulation and the sim-driver (lapdrake.sim_driver) score with it."""
     from lapdrake.systems.stage_monitor import ArmGeometry, StageMonitor, StageMonitorParams
 
-    sim, rig, cfg = station.sim, station.rig, scenario.control
-    if sim.appendix.body_id is None:  # station.appendix.enabled: false — nothing to score or plan on
-        if cfg.driver == "scripted" or "phase_source" in systems:
-            raise ScenarioError("scenario key `station.appendix.enabled` is false: the scripted surgeon and "
-                                "the oracle phase need the appendix")
-        return None
+    cfg = scenario.control
     arm_geometry = {}
     for arm in ARMS:
         h = sim.arms[arm]
@@ -337,6 +331,24 @@ def add_simulation_only(builder: DiagramBuilder, scenario: Scenario, station: St
     for arm in ARMS:
         builder.Connect(ports[f"{arm}_instrument_state"], monitor.GetInputPort(f"{arm}_instrument_state"))
     builder.Connect(ports["energy_state"], monitor.GetInputPort("energy_state"))
+    return monitor
+
+
+def add_simulation_only(builder: DiagramBuilder, scenario: Scenario, station: Station, ports: dict,
+                        systems: dict, control: dict, seed: int):
+    """What only a simulator can supply, reading the SimStation's sim-only ports (contract.SIM_ONLY_OUTPUTS):
+    the StageMonitor (the protocol's stages, the oracle phase), and the scripted surgeon when it drives
+    (it plans from the true appendix pose and start tips). Returns the surgeon's plan or None."""
+    from lapdrake.surgeon_plan import plan_appendectomy
+    from lapdrake.stations.sim_station import SUPPORT_TOP_Z
+
+    sim, rig, cfg = station.sim, station.rig, scenario.control
+    if sim.appendix.body_id is None:  # station.appendix.enabled: false — nothing to score or plan on
+        if cfg.driver == "scripted" or "phase_source" in systems:
+            raise ScenarioError("scenario key `station.appendix.enabled` is false: the scripted surgeon and "
+                                "the oracle phase need the appendix")
+        return None
+    monitor = add_stage_monitor(builder, scenario, sim, ports)
     systems["stage_monitor"] = monitor
     if "phase_source" in systems:
         builder.Connect(monitor.GetOutputPort("oracle_phase"), systems["phase_source"].GetInputPort(ORACLE_PHASE_INPUT[1]))
@@ -355,10 +367,32 @@ def add_simulation_only(builder: DiagramBuilder, scenario: Scenario, station: St
 
     plan = plan_for_seed(seed)
     random_episodes = "episode_seed" in ports
-    driver = builder.AddNamedSystem("scripted_surgeon", ScriptedSurgeon(
-        plan, plan_for_seed=plan_for_seed if random_episodes else None))
-    if random_episodes:
-        builder.Connect(ports["episode_seed"], driver.GetInputPort("episode_seed"))
+    _add_scripted_surgeon(builder, plan, systems, control, plan_for_seed if random_episodes else None,
+                          ports["episode_seed"] if random_episodes else None)
+    return plan
+
+
+def add_scripted_surgeon_on_hardware(builder: DiagramBuilder, scenario: Scenario, rig: Rig, systems: dict,
+                                     control: dict, placement) -> object:
+    """control.driver "scripted" on a HardwareStation (against `lapdrake sim-driver` only): the scripted
+    surgeon plans from the scenario's rig and `placement` (a lapdrake.stations.placement.Placement: the
+    appendix pose and start configuration the sim-driver was seeded with — a stand-in for the surgeon
+    who placed the instruments), exactly as it would in simulation with that seed. Returns the plan."""
+    from lapdrake.stations.placement import plan_from_placement
+
+    if placement is None:
+        raise ScenarioError("scenario key `control.driver` = 'scripted' on a !HardwareStation plans from the "
+                            "sim-driver's placement: pass its seed (lapdrake hardware --driver scripted --seed N)")
+    plan = plan_from_placement(placement, rig, scenario.control.surgeon, scenario.duration_s)
+    _add_scripted_surgeon(builder, plan, systems, control)
+    return plan
+
+
+def _add_scripted_surgeon(builder, plan, systems, control, plan_for_seed=None, seed_port=None):
+    from lapdrake.systems.scripted_surgeon import ScriptedSurgeon
+    driver = builder.AddNamedSystem("scripted_surgeon", ScriptedSurgeon(plan, plan_for_seed=plan_for_seed))
+    if seed_port is not None:
+        builder.Connect(seed_port, driver.GetInputPort("episode_seed"))
     for arm in ARMS:
         builder.Connect(driver.GetOutputPort(f"{arm}_trocar_target"), control["trocar_targets"][arm])
         builder.Connect(driver.GetOutputPort(f"{arm}_jaw_command"), control["jaw_inputs"][arm])
@@ -366,7 +400,6 @@ def add_simulation_only(builder: DiagramBuilder, scenario: Scenario, station: St
     systems["driver"] = systems["scripted_surgeon"] = driver
     control.update(energy_request=driver.GetOutputPort("energy_request"), phase=driver.GetOutputPort("phase"),
                    jaw_commands={arm: driver.GetOutputPort(f"{arm}_jaw_command") for arm in ARMS})
-    return plan
 
 
 def _initial_roll(scenario: Scenario, arm: str) -> float:

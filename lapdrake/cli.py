@@ -25,6 +25,7 @@ SUBCOMMANDS = {
     "evaluate": ("evaluate", "the paper's closed-loop protocol: seeded episodes on Ray, counts with Wilson intervals"),
     "sweep": ("sweep", "a study of configurations (train or reuse, evaluate) on Ray, as the paper's Table 2"),
     "hardware": ("hardware", "the hardware diagram: FR3s over LCM, BLE loggers, endoscope, console keys"),
+    "sim-driver": ("sim_driver", "the simulated rig on the hardware diagram's wire (FR3 drivers, jaws, loggers, endoscope), scored"),
 }
 
 
@@ -38,7 +39,7 @@ def _available():
 
 
 # Arguments that name a file or folder an application writes (every app uses these names).
-OUTPUT_ARGUMENTS = ("out", "summary", "record", "json", "csv", "plot", "report", "export", "profile_json")
+OUTPUT_ARGUMENTS = ("out", "summary", "placement", "record", "json", "csv", "plot", "report", "export", "profile_json")
 
 
 def output_problem(path) -> str | None:

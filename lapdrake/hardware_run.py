@@ -44,6 +44,11 @@ def check_may_command(scenario: Scenario, simulated_driver: bool, real_hardware:
     if not isinstance(scenario.station, HardwareStation):
         raise ScenarioError(f"lapdrake hardware needs a !HardwareStation scenario, not "
                             f"!{type(scenario.station).__name__}")
+    if scenario.station.clock == "sim_driver":
+        if simulated_driver:
+            raise ScenarioError("scenario key `station.clock` = 'sim_driver' follows `lapdrake sim-driver` in "
+                                "another process: not with --simulated-driver (simulated drivers in this process)")
+        return  # the simulated rig: no robot to refuse
     if simulated_driver:
         return
     if not (real_hardware and scenario.station.real_hardware):
@@ -182,10 +187,10 @@ def _jsonable(x):
 def run_hardware(scenario: Scenario, *, simulated_driver: bool = False, real_hardware: bool = False,
                  duration_s: float | None = None, dry_run: bool = False, record_path: str | None = None,
                  operator=None, connect_timeout_s: float = 5.0, status_period_s: float = 0.5,
-                 meshcat=None, out="stdout") -> dict:
+                 meshcat=None, out="stdout", placement=None) -> dict:
     from pydrake.lcm import DrakeLcm
     from lapdrake.builder import build_diagram
-    from lapdrake.stations.hardware_station import make_hardware_io, start_on_wall_clock
+    from lapdrake.stations.hardware_station import advance_to, make_hardware_io, start_on_wall_clock
     from lapdrake.stations.rig import resolve_rig
 
     check_may_command(scenario, simulated_driver, real_hardware)
@@ -202,7 +207,7 @@ def run_hardware(scenario: Scenario, *, simulated_driver: bool = False, real_har
                           lcm=DrakeLcm(station.lcm_url) if station.lcm_url else None, operator=operator)
     io.dry_run = dry_run
     built = build_diagram(scenario, meshcat=meshcat, record_path=record_path, hardware_io=io,
-                          simulated_drivers={} if simulated_driver else None)
+                          simulated_drivers={} if simulated_driver else None, placement=placement)
     if "phase_source" in built.systems and scenario.control.phase_source == "manual":
         phase = built.systems["phase_source"]
         io.operator.on_press = lambda key: phase.advance() if key == "n" else None
@@ -217,7 +222,7 @@ def run_hardware(scenario: Scenario, *, simulated_driver: bool = False, real_har
         # Connect: every stream healthy (the gate holds nothing but the operator's own switches).
         t_connect = context.get_time()
         while context.get_time() - t_connect < connect_timeout_s:
-            simulator.AdvanceTo(context.get_time() + 0.1)
+            advance_to(simulator, io, context.get_time() + 0.1)
             reason = _port(built, context, "hardware_report").hold_reason
             if not reason.endswith("_UNHEALTHY") and reason not in ("NO_STATE", "INITIALIZING"):
                 break
@@ -229,7 +234,7 @@ def run_hardware(scenario: Scenario, *, simulated_driver: bool = False, real_har
             say(c.line())
         summary["handover"] = [dataclasses.asdict(c) for c in checks]
         if dry_run:
-            simulator.AdvanceTo(context.get_time() + 1.0)  # a second of streams for the ages
+            advance_to(simulator, io, context.get_time() + 1.0)  # a second of streams for the ages
             budget = latency_budget(built, context, scenario)
             summary["latency_budget"] = budget
             say("latency budget (observation age + inference + arm pure delay → j0 at "
@@ -242,7 +247,7 @@ def run_hardware(scenario: Scenario, *, simulated_driver: bool = False, real_har
             t_end = context.get_time() + duration_s
             next_status = context.get_time()
             while context.get_time() < t_end - 1e-9:
-                simulator.AdvanceTo(min(t_end, context.get_time() + 0.1))
+                advance_to(simulator, io, min(t_end, context.get_time() + 0.1))
                 if context.get_time() >= next_status:
                     say(status_line(built, context))
                     next_status += status_period_s
@@ -265,6 +270,9 @@ def run_hardware(scenario: Scenario, *, simulated_driver: bool = False, real_har
                                                              built.systems[f"{arm}_safety_governor"]))
                                for arm in ARMS}
         summary["wall_lag_s"] = io.clock.now() - context.get_time()
+        if getattr(io.clock, "followed", False):
+            summary["clock"] = {"followed": station.sim_clock_channel, "messages": io.clock.messages,
+                                "rate": io.clock.rate, "lost": io.clock.lost()}
         summary["ran_s"] = context.get_time()
         if built.simulated_drivers:
             summary["drivers"] = {}

@@ -93,6 +93,7 @@ _RANGES = {
     "station.camera_stale_after_s": (0.05, 2.0),
     "station.recover_after_s": (0.0, 10.0),
     "station.resume_rate_rad_s": (0.01, 1.0),
+    "station.clock_lost_after_s": (0.1, 60.0),
     "control.rcm_ik.period_s": (1e-4, 0.01),
     "control.rcm_ik.max_tip_speed_m_s": (0.001, 0.5),
     "control.governor.abort_rcm_error_m": (1e-4, 0.05),
@@ -125,7 +126,8 @@ _CHOICES = {
     "rig.right.instrument": ("grasper", "dissector"),
     "control.driver": DRIVERS,
     "control.phase_source": ("oracle", "manual", "tcn"),
-    "station.logger_transport": ("bleak", "simulated"),
+    "station.logger_transport": ("bleak", "simulated", "sim_driver"),
+    "station.clock": ("wall", "sim_driver"),
     "station.operator_input": ("terminal", "scripted"),
 }
 _MISSING = object()
@@ -176,9 +178,14 @@ def validate_scenario(s: Scenario) -> Scenario:
                                 "drop commands between two sends")
     if s.control.driver == "policy" and not s.control.policy_checkpoint:
         raise ScenarioError("scenario key `control.policy_checkpoint` is required when control.driver is 'policy'")
-    if s.control.driver == "scripted" and not isinstance(s.station, SimStation):
+    if s.control.driver == "scripted" and not isinstance(s.station, SimStation) and not (
+            isinstance(s.station, HardwareStation) and s.station.clock == "sim_driver"):
         raise ScenarioError(f"scenario key `control.driver` = 'scripted' needs the simulator's truth (a "
-                            f"!SimStation); a !{type(s.station).__name__} runs 'policy' or 'none'")
+                            f"!SimStation, or a !HardwareStation against `lapdrake sim-driver`: "
+                            f"station.clock: sim_driver); a !{type(s.station).__name__} runs 'policy' or 'none'")
+    if isinstance(s.station, HardwareStation) and s.station.clock == "sim_driver" and s.station.real_hardware:
+        raise ScenarioError("scenario key `station.clock` = 'sim_driver' follows the simulated rig's clock: "
+                            "never with `station.real_hardware: true` (real robots run on the wall clock)")
     return s
 
 

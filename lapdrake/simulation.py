@@ -58,25 +58,30 @@ def simulate_built(built, seed: int, duration_s: float, context=None, progress=N
     ended_by = status.message() if status.reason() != status.reason().kReachedBoundaryTime else "duration"
     if "mcap_recorder" in built.systems:
         built.systems["mcap_recorder"].close(ended_by=ended_by, sim_s=sim_s)
+    log = built.systems["energy_interlock"].GetOutputPort("log").Eval(
+        built.systems["energy_interlock"].GetMyContextFromRoot(context))
+    energy = {"granted_s": float(log.granted_s), "granted_with_jaw_open_s": float(log.granted_with_jaw_open_s),
+              "denials": {reason: int(n) for reason, n in log.denial_counts}}
+    return episode_summary(monitor, monitor_context, seed, sim_s, wall, ended_by, energy)
+
+
+def episode_summary(monitor, monitor_context, seed: int, sim_s: float, wall_s: float, ended_by: str,
+                    energy: dict) -> dict:
+    """One episode of the summary schema (`episodes[i]`), from its StageMonitor now and the energy record
+    ({granted_s, granted_with_jaw_open_s, denials}); `lapdrake simulate` and `lapdrake sim-driver` write it."""
     flags = monitor.GetOutputPort("stages").Eval(monitor_context)
     times = monitor.GetOutputPort("stage_times").Eval(monitor_context)
     rcm = monitor.GetOutputPort("max_rcm_error").Eval(monitor_context)
-    log = built.systems["energy_interlock"].GetOutputPort("log").Eval(
-        built.systems["energy_interlock"].GetMyContextFromRoot(context))
     return {
         "seed": int(seed),
         "stages": {name: bool(flags[i] > 0.5) for i, name in enumerate(SCORED_STAGES)},
         "stage_times_s": {name: times[name] for name in SCORED_STAGES},
         "trocar_violation": bool(flags[STAGES.index("trocar_violation")] > 0.5),
         "max_rcm_error_mm": {arm: float(rcm[i] * 1e3) for i, arm in enumerate(ARMS)},
-        "energy": {
-            "granted_s": float(log.granted_s),
-            "granted_with_jaw_open_s": float(log.granted_with_jaw_open_s),
-            "denials": {reason: int(n) for reason, n in log.denial_counts},
-        },
+        "energy": energy,
         "sim_s": float(sim_s),
-        "wall_s": float(wall),
-        "realtime_factor": float(sim_s / wall) if wall > 0 else float("inf"),
+        "wall_s": float(wall_s),
+        "realtime_factor": float(sim_s / wall_s) if wall_s > 0 else float("inf"),
         "ended_by": ended_by,
     }
 

@@ -22,7 +22,8 @@ LAYERS = (
     ("stations", ("lapdrake.stations",)),
     ("builder", ("lapdrake.scenario", "lapdrake.builder")),
     ("applications", ("lapdrake.profiling", "lapdrake.simulation", "lapdrake.demos", "lapdrake.identify",
-                      "lapdrake.replay", "lapdrake.evaluation", "lapdrake.hardware_run", "lapdrake.cli",
+                      "lapdrake.replay", "lapdrake.evaluation", "lapdrake.hardware_run", "lapdrake.sim_driver",
+                      "lapdrake.cli",
                       "lapdrake.apps")),
 )
 

@@ -31,17 +31,17 @@ def test_ports_are_the_contract():
     model = InstrumentLoggerModel("exvivo")
     assert model.get_input_port().get_name() == "instrument_state"
     assert model.get_input_port().size() == 5
-    assert model.get_output_port().get_name() == "logger"
+    assert model.GetOutputPort("logger").get_name() == "logger"
     context = model.CreateDefaultContext()
     model.get_input_port().FixValue(context, X[:, 0])
-    buffer = model.get_output_port().Eval(context)
+    buffer = model.GetOutputPort("logger").Eval(context)
     assert isinstance(buffer, LoggerBuffer) and buffer.generation == "exvivo"
     assert set(buffer.channels) == set(LOGGER_CHANNELS) and all(len(c) == 0 for c in buffer.channels.values())
 
 
 def test_buffer_matches_the_offline_firmware_with_the_same_seed():
     model, context = _simulate("invivo", 3.0, buffer_duration_s=10.0)
-    buffer = model.get_output_port().Eval(context)
+    buffer = model.GetOutputPort("logger").Eval(context)
     _, packets = firmware.advance(model.params, firmware.initial_state(model.params, 3, 0.0),
                                   firmware.Truth(T, *X), 3.0)
     offline = packets.samples()
@@ -56,7 +56,7 @@ def test_buffer_matches_the_offline_firmware_with_the_same_seed():
 
 def test_buffer_keeps_only_the_newest_two_seconds():
     model, context = _simulate("exvivo", 3.5)
-    imu = model.get_output_port().Eval(context).channels["imu"]
+    imu = model.GetOutputPort("logger").Eval(context).channels["imu"]
     span = imu.host_time_s[-1] - imu.host_time_s[0]
     assert 1.9 < span <= 2.0 + 1 / model.params.link.rate_hz
     assert len(imu) <= 2.0 * model.params.link.rate_hz + 1
@@ -66,5 +66,5 @@ def test_state_lives_in_the_context():
     model, context = _simulate("exvivo", 1.0)
     fresh = model.CreateDefaultContext()
     model.get_input_port().FixValue(fresh, X[:, 0])
-    assert len(model.get_output_port().Eval(fresh).channels["imu"]) == 0
-    assert len(model.get_output_port().Eval(context).channels["imu"]) > 50
+    assert len(model.GetOutputPort("logger").Eval(fresh).channels["imu"]) == 0
+    assert len(model.GetOutputPort("logger").Eval(context).channels["imu"]) > 50

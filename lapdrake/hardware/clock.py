@@ -31,3 +31,104 @@ class HostClock:
     def restart(self):
         """A new epoch: now() is 0 (call right before the simulator starts)."""
         self.epoch_s = self._wall()
+
+
+SIM_CLOCK_CHANNEL = "LAPDRAKE_SIM_CLOCK"
+
+
+class FollowedClock:
+    """The sim-driver's clock, followed: the hardware diagram's time base against `lapdrake sim-driver`.
+
+    The simulated rig runs slower than real time here (real-time factor 0.05–0.27 on these machines),
+    so a hardware diagram on the wall clock would see every arm, logger and frame arrive 4–20× late and
+    every bound (command expiry, stream staleness) would mean something else than on the rig. Instead
+    the sim-driver publishes its simulated time (`lcmt_header` on `SIM_CLOCK_CHANNEL`: utime = sim time
+    in µs, every status period) and stamps everything it sends with it (status `utime`, logger board
+    clocks); this clock follows it, and the hardware diagram advances to `now()` (never past it) instead
+    of keeping the wall clock. So command expiry, stream staleness, hold-and-recover and the latency
+    budget are all measured in simulated seconds, the seconds the simulated FR3s and tissue live in.
+
+    `wall_s()` plays the wall clock's part: the newest sim time received plus the host time since then
+    scaled by the measured rate (sim s per host s, over the last `rate_window` messages), but never more
+    than `max_lead_s` ahead of the newest message: when the simulator stalls, so does this clock, as a
+    real robot's wall clock never would and a simulated one must. It never goes backwards. When no
+    message has come for `lost_after_s` of host time the sim-driver is gone: from then on the clock runs
+    on at its last rate without bound, so every stream goes stale on it and the diagram holds and
+    disarms within its bounds (measured on this clock, plus the `lost_after_s` of host time it took to
+    declare the loss).
+
+    Its handler runs wherever the bus is handled (the diagram's LcmInterfaceSystem, and the pacing loop
+    of lapdrake.stations.hardware_station.advance_to while it waits). Same interface as HostClock.
+    """
+
+    followed = True
+
+    def __init__(self, lcm, channel: str = SIM_CLOCK_CHANNEL, max_lead_s: float = 0.005,
+                 lost_after_s: float = 2.0, rate_window: int = 50, monotonic=time.monotonic):
+        import collections
+        import threading
+        self.channel = channel
+        self._lcm = lcm
+        self._mono = monotonic
+        self.max_lead_s, self.lost_after_s = float(max_lead_s), float(lost_after_s)
+        self._lock = threading.Lock()
+        self._history = collections.deque(maxlen=int(rate_window))  # (sim s, host monotonic s)
+        self._rate = 1.0
+        self._last_out = float("-inf")
+        self.messages = 0
+        self.epoch_s = 0.0
+        self._subscription = lcm.Subscribe(channel, self._handle)
+
+    def _handle(self, data: bytes):
+        from drake import lcmt_header
+        received = self._mono()
+        sim_s = lcmt_header.decode(data).utime * 1e-6
+        with self._lock:
+            if self._history and sim_s <= self._history[-1][0]:
+                return  # an old or repeated stamp: nothing new
+            self._history.append((sim_s, received))
+            (s0, h0), (s1, h1) = self._history[0], self._history[-1]
+            if h1 - h0 > 0.05:
+                self._rate = min(max((s1 - s0) / (h1 - h0), 1e-3), 10.0)
+            self.messages += 1
+
+    @property
+    def rate(self) -> float:
+        """Sim seconds per host second, as last measured (the real-time factor of the sim-driver)."""
+        return self._rate
+
+    def started(self) -> bool:
+        return self.messages > 0
+
+    def lost(self) -> bool:
+        with self._lock:
+            return not self._history or self._mono() - self._history[-1][1] > self.lost_after_s
+
+    def wall_s(self) -> float:
+        with self._lock:
+            if not self._history:
+                return 0.0
+            sim_s, received = self._history[-1]
+            elapsed = self._mono() - received
+            lead = self._rate * elapsed
+            if elapsed <= self.lost_after_s:
+                lead = min(lead, self.max_lead_s)
+            out = max(self._last_out, sim_s + lead)
+            self._last_out = out
+            return out
+
+    def now(self) -> float:
+        return self.wall_s() - self.epoch_s
+
+    def wall_utime(self, t: float) -> int:
+        return int(round((self.epoch_s + t) * 1e6))
+
+    def restart(self):
+        self.epoch_s = self.wall_s()
+
+    def wait_started(self, timeout_s: float) -> bool:
+        """Handles the bus until the first clock message (or timeout, host seconds)."""
+        end = self._mono() + timeout_s
+        while not self.started() and self._mono() < end:
+            self._lcm.HandleSubscriptions(10)
+        return self.started()

@@ -190,12 +190,19 @@ class HardwareStation:
     *_stale_after_s: a stream silent this long holds the arms and disarms energy; recover_after_s: how
         long an arm's status must be sane again before it counts as healthy.
     resume_rate_rad_s: after a hold, the held command ramps back to the control stack's at this rate.
-    logger_transport: "bleak" (a real adapter) or "simulated" (the firmware model behind a transport at
-        bleak's interface: lapdrake.logger.ble_fake). logger_characteristic_uuid: the notify characteristic.
+    logger_transport: "bleak" (a real adapter), "simulated" (the firmware model behind a transport at
+        bleak's interface in this process: lapdrake.logger.ble_fake) or "sim_driver" (the loggers of
+        `lapdrake sim-driver`, their notifications carried over the bus: lapdrake.logger.ble_lcm).
+        logger_characteristic_uuid: the notify characteristic.
     capture_device: a device index ("0"), a video file or a stream URL; "" = no camera (black frames).
     operator_input: "terminal" (the console's keyboard or a foot switch presented as keys) or
         "scripted" (a test or a dry run: nobody at the console).
     real_hardware: must be true, and `lapdrake hardware` given --real-hardware, to command real robots.
+    clock: "wall" (the rig: the diagram keeps the wall clock) or "sim_driver" (against `lapdrake
+        sim-driver`: the diagram follows the simulated time it publishes on `sim_clock_channel`,
+        lapdrake.hardware.clock.FollowedClock; every bound above is then in simulated seconds);
+        clock_lost_after_s: host seconds without a clock message after which the sim-driver counts as
+        gone (the followed clock runs on, so every stream goes stale and the arms hold).
     """
 
     lcm_url: str = ""
@@ -218,6 +225,9 @@ class HardwareStation:
     capture_device: str = ""
     operator_input: str = "terminal"
     real_hardware: bool = False
+    clock: str = "wall"
+    sim_clock_channel: str = "LAPDRAKE_SIM_CLOCK"
+    clock_lost_after_s: float = 2.0
 
 
 StationConfig = typing.Union[SimStation, ReplayStation, HardwareStation]

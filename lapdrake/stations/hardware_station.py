@@ -87,13 +87,21 @@ def make_hardware_io(config: HardwareStation, rig: Rig, *, duration_s: float = 6
     from lapdrake.hardware.operator_input import ScriptedKeys, TerminalKeys
     from lapdrake.logger.ble_link import BleakTransport, LinkParams, LoggerLink
 
-    clock = clock or HostClock()
     if lcm is None:
         lcm = DrakeLcm(config.lcm_url) if config.lcm_url else DrakeLcm()
+    if clock is None and config.clock == "sim_driver":
+        from lapdrake.hardware.clock import FollowedClock
+        clock = FollowedClock(lcm, config.sim_clock_channel, lost_after_s=config.clock_lost_after_s)
+    clock = clock or HostClock()
     peripherals = {}
     if transport is None:
         if config.logger_transport == "bleak":
             transport = BleakTransport()
+        elif config.logger_transport == "sim_driver":
+            from lapdrake.logger.ble_lcm import LcmBleTransport
+            # Over UDP the BLE thread handles its own subscriber; one memq:// bus is the diagram's to handle.
+            own = lcm.get_lcm_url() != "memq://"
+            transport = LcmBleTransport(DrakeLcm(lcm.get_lcm_url()) if own else lcm, pump=own, now=clock.now)
         elif config.logger_transport == "simulated":
             from lapdrake.logger.ble_fake import FakeBleTransport, FakePeripheral, firmware_payloads
             for i, arm in enumerate(ARMS):
@@ -104,15 +112,16 @@ def make_hardware_io(config: HardwareStation, rig: Rig, *, duration_s: float = 6
             transport = FakeBleTransport(peripherals.values())
         else:
             raise ScenarioError(f"scenario key `station.logger_transport` = {config.logger_transport!r} must be "
-                                "'bleak' or 'simulated'")
+                                "'bleak', 'simulated' or 'sim_driver'")
     links = {}
     for arm in ARMS:
         a = getattr(config, arm)
         address = a.logger_address or (f"SIM:{arm.upper()}" if peripherals else "")
-        if not (address or a.logger_name):
+        name = a.logger_name or (f"lapdrake-{arm}" if config.logger_transport == "sim_driver" else "")
+        if not (address or name):
             raise ScenarioError(f"scenario key `station.{arm}.logger_address`: give the {arm} logger's BLE "
                                 "address or name")
-        links[arm] = LoggerLink(LinkParams(address=address, name=a.logger_name,
+        links[arm] = LoggerLink(LinkParams(address=address, name=name,
                                            characteristic_uuid=config.logger_characteristic_uuid),
                                 transport, clock.now)
     grabber = None
@@ -245,15 +254,39 @@ def add_simulated_drivers(builder: DiagramBuilder, config: HardwareStation, io: 
     return drivers
 
 
-def start_on_wall_clock(diagram, io: HardwareIo):
+def start_on_wall_clock(diagram, io: HardwareIo, clock_timeout_s: float = 30.0):
     """A Simulator for a hardware diagram, started on the wall clock: the clock's epoch is now, the I/O
     threads start, the diagram's time starts at the clock's reading (so the time the threads took to
-    start is not a lag it carries), real-time rate 1. Returns the initialized Simulator."""
+    start is not a lag it carries), real-time rate 1. Returns the initialized Simulator.
+
+    On a FollowedClock (station.clock: sim_driver) it first waits up to `clock_timeout_s` (host) for the
+    sim-driver's clock, and the Simulator keeps no real-time rate: `advance_to` paces it."""
     from pydrake.systems.analysis import Simulator
     simulator = Simulator(diagram)
-    simulator.set_target_realtime_rate(1.0)
+    if getattr(io.clock, "followed", False):
+        if not io.clock.wait_started(clock_timeout_s):
+            raise ScenarioError(f"no sim-driver clock on `{io.clock.channel}` after {clock_timeout_s:.0f} s: "
+                                "is `lapdrake sim-driver` running on the same LCM URL?")
+    else:
+        simulator.set_target_realtime_rate(1.0)
     io.clock.restart()
     io.start()
     simulator.get_mutable_context().SetTime(io.clock.now())
     simulator.Initialize()
     return simulator
+
+
+def advance_to(simulator, io: HardwareIo, t: float, max_step_s: float = 0.01):
+    """Advances a hardware diagram to time t on its clock. On the wall clock the Simulator's real-time
+    rate paces it. On a FollowedClock the diagram never runs ahead of the clock: it advances in steps of
+    at most `max_step_s` to the clock's reading, and while the clock has not moved on it handles the bus
+    (which is what moves it), so the diagram keeps the sim-driver's time as it would keep the wall."""
+    if not getattr(io.clock, "followed", False):
+        return simulator.AdvanceTo(t)
+    context = simulator.get_context()
+    while context.get_time() < t - 1e-9:
+        target = min(t, io.clock.now(), context.get_time() + max_step_s)
+        if target - context.get_time() >= 1e-4 or target >= t - 1e-9:
+            simulator.AdvanceTo(max(target, context.get_time()))
+        else:
+            io.lcm.HandleSubscriptions(1)  # waits up to 1 ms for the next message (the clock's, among others)

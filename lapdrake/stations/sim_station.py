@@ -258,7 +258,7 @@ def add_sim_station(builder: DiagramBuilder, config: SimStation, rig: Rig, seed:
         if episode_seed is not None:
             builder.Connect(episode_seed.get_output_port(), logger.GetInputPort("episode_seed"))
         builder.Connect(sensor.get_output_port(), logger.GetInputPort("instrument_state"))
-        ports[contract.logger_port(arm)] = logger.get_output_port()
+        ports[contract.logger_port(arm)] = logger.GetOutputPort("logger")
         ports[f"{arm}_interpolator"] = interpolator
         ports[f"{arm}_instrument_sensor"] = sensor
 

@@ -19,6 +19,7 @@ class _ModelState:
     truth: firmware.Truth
     in_flight: firmware.Packets
     buffer: LoggerBuffer
+    arrived: tuple = ()   # (update time, sequence numbers, firmware.Packets) that reached the host then
 
     def __deepcopy__(self, memo):
         return self  # Immutable (every field is): the Context clones state on every update.
@@ -49,6 +50,7 @@ class InstrumentLoggerModel(LeafSystem):
         - episode_seed (optional)
         output_ports:
         - logger
+        - arrived_packets
 
     `instrument_state` is the true [roll, depression, heading, depth_m, jaw_aperture] of the instrument
     (trocar coordinates about its trocar, jaw 0..1; InstrumentStateSensor). `logger` is the
@@ -63,7 +65,10 @@ class InstrumentLoggerModel(LeafSystem):
     model exactly as in the offline `simulate_logger`; noise is a function of the seed and the event
     index, so the same seed gives the same samples in both. Packets whose host arrival lies after the
     context time wait in the state until it comes. Everything lives in one abstract state value; the
-    output depends on that state only.
+    output depends on that state only. `arrived_packets` is (update time, sequence numbers,
+    firmware.Packets) of the packets that reached the host in the newest update (a sequence number counts
+    main-loop iterations from the firmware's first): what a simulated BLE peripheral sends as
+    notifications (SimulatedLoggerPeripheral, the sim-driver's).
 
     The noise seed is part of that state: `seed` by default, or, when `seed_stream` is given and
     `episode_seed` (a uniform draw in [0, 1): a RandomSource that `Diagram.SetRandomContext` reseeds) is
@@ -95,6 +100,9 @@ class InstrumentLoggerModel(LeafSystem):
         self.DeclareAbstractOutputPort(
             "logger", lambda: AbstractValue.Make(LoggerBuffer(generation=params.generation)),
             self._calc_logger, prerequisites_of_calc={self.abstract_state_ticket(self._state_index)})
+        self.DeclareAbstractOutputPort(
+            "arrived_packets", lambda: AbstractValue.Make((-np.inf, np.zeros(0, np.int64), _empty_packets())),
+            self._calc_arrived, prerequisites_of_calc={self.abstract_state_ticket(self._state_index)})
         self.DeclarePeriodicUnrestrictedUpdateEvent(self._update_period_s, 0.0, self._update)
 
     @property
@@ -118,15 +126,23 @@ class InstrumentLoggerModel(LeafSystem):
         in_flight = _concatenate(s.in_flight, packets)
         arrived = in_flight.host_s <= now
         buffer = s.buffer
+        delivered = ()
         if arrived.any():
-            new = _take(in_flight, arrived).samples()
+            packets = _take(in_flight, arrived)
+            seq = np.round((packets.board_s - fw.tick0_board_s) * self._params.link.rate_hz).astype(np.int64)
+            delivered = (float(now), seq, packets)
+            new = packets.samples()
             buffer = LoggerBuffer(generation=buffer.generation, channels={
                 name: buffer.channels[name].appended(new[name].host_time_s, new[name].board_time_s,
                                                      new[name].values, self._capacity)
                 for name in LOGGER_CHANNELS})
             in_flight = _take(in_flight, ~arrived)
         state.get_mutable_abstract_state(self._state_index).set_value(
-            _ModelState(fw, truth, in_flight, buffer))
+            _ModelState(fw, truth, in_flight, buffer, delivered))
 
     def _calc_logger(self, context, output):
         output.set_value(context.get_abstract_state(self._state_index).get_value().buffer)
+
+    def _calc_arrived(self, context, output):
+        arrived = context.get_abstract_state(self._state_index).get_value().arrived
+        output.set_value(arrived if arrived else (-np.inf, np.zeros(0, np.int64), _empty_packets()))

@@ -1,0 +1,51 @@
+"""`lapdrake sim-driver`: the simulated rig served on the hardware diagram's wire — two FR3s as
+drake-franka-driver presents them, the jaws, two BLE loggers, the endoscope stream, scored by the
+StageMonitor (lapdrake.sim_driver). Run it in a second process; `lapdrake hardware` with a scenario
+whose `station.clock` is `sim_driver` follows its clock."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import threading
+
+from lapdrake.scenario import ScenarioError, load_scenario
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--scenario", default=None, help="the simulated rig (default: the shipped diagrams/sim.yaml)")
+    parser.add_argument("--hardware-scenario", default=None,
+                        help="whose channels, LCM URL and expiry to serve (default: the shipped diagrams/hardware.yaml)")
+    parser.add_argument("--duration", type=float, default=None, help="simulated seconds to serve (default: the scenario's)")
+    parser.add_argument("--seed", type=int, default=None, help="the rig's seed: appendix pose and stiffness (default: the scenario's)")
+    parser.add_argument("--summary", default=None, help="write the `lapdrake simulate` summary JSON here when it stops")
+    parser.add_argument("--placement", default=None, help="write the placement JSON (appendix pose, start q) here at start")
+    parser.add_argument("--no-endoscope", action="store_true", help="serve no endoscope stream")
+
+
+def run(args: argparse.Namespace) -> int:
+    from lapdrake.atomic_files import write_text_atomically
+    from lapdrake.resources import diagram_file
+    from lapdrake.sim_driver import run_sim_driver
+    from lapdrake.stations.config import HardwareStation
+
+    scenario = load_scenario(args.scenario or diagram_file("sim.yaml"))
+    hardware = load_scenario(args.hardware_scenario or diagram_file("hardware.yaml")).station
+    if not isinstance(hardware, HardwareStation):
+        raise ScenarioError("--hardware-scenario must name a !HardwareStation scenario")
+    if args.duration is not None and not args.duration > 0:
+        raise ScenarioError(f"--duration must be positive, got {args.duration}")
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())  # stop at the next step and write the summary
+    if args.placement:
+        from lapdrake.stations.placement import placement_for_seed
+        from lapdrake.stations.rig import resolve_rig
+        seed = scenario.seed if args.seed is None else args.seed
+        write_text_atomically(args.placement, placement_for_seed(scenario.station, resolve_rig(scenario.rig), seed).to_json())
+    summary = run_sim_driver(scenario, hardware, duration_s=args.duration, seed=args.seed,
+                             stream_endoscope=not args.no_endoscope, stop=stop)
+    if args.summary:
+        write_text_atomically(args.summary, json.dumps(summary, indent=2))
+    return 0

@@ -1,0 +1,253 @@
+"""The simulated rig on the other side of the hardware diagram's wire (`lapdrake sim-driver`).
+
+A separate process serves what the HardwareStation talks to on the rig, from the SimStation plant of a
+simulation scenario (diagrams/sim.yaml), on the channels of a hardware scenario (diagrams/hardware.yaml):
+
+- **each FR3** as drake-franka-driver presents it in position mode: `lcmt_panda_command` on the arm's
+  command channel through an LcmSubscriberSystem (C++ serializer) into pydrake's PandaCommandReceiver,
+  whose `position` an ExpiringCommandLatch takes only from a command whose utime is within
+  `station.expire_sec` of the sim-driver's clock (the driver's `--expire_sec`; otherwise the arm holds
+  the last accepted one), into the SimStation's position command (the FR3's 1 kHz joint loop as implicit
+  PD). PandaStatusSender → LcmPublisherSystem sends `lcmt_panda_status` every `status_period_s`
+  (default: the plant's time step, 2 ms; the real driver sends at 1 kHz) stamped with the simulated
+  time, with the accepted command as `joint_position_desired`;
+- **the jaw actuators and the electrosurgical unit**: the HardwareCommandGate's `jaw_message`s
+  (lcmt_robot_state, one joint) through the same expiry; energy falls back to off when no fresh
+  command arrived for `expire_sec`;
+- **the two instrument loggers** as BLE peripherals: each arm's InstrumentLoggerModel (the firmware
+  model) sends every packet that reaches the host as a notification over the bus
+  (SimulatedLoggerPeripheral, lapdrake.logger.ble_lcm), found by the station's address or name;
+- **the endoscope** as an MJPEG stream on 127.0.0.1 only (lapdrake.hardware.mjpeg_server), which the
+  station's OpenCV capture opens by URL (printed, and in the summary);
+- **the StageMonitor**, so a hardware run is scored like a simulated one; when the sim-driver stops
+  (its duration, a trocar violation, or SIGTERM/SIGINT) it writes the `lapdrake simulate` summary
+  schema (`{"episodes": [...]}`, lapdrake.simulation.episode_summary) plus a `sim_driver` record.
+
+Time base: the simulated rig runs slower than real time here (real-time factor 0.05–0.27), so it
+publishes its simulated time (SimClockPublisher, `station.sim_clock_channel` of the hardware scenario)
+and stamps everything with it; a hardware scenario with `station.clock: sim_driver` follows that clock
+(lapdrake.hardware.clock.FollowedClock), so expiry here and staleness there are both in simulated
+seconds. The simulator is held to at most real time (on a machine fast enough it is the wall clock).
+What differs on the real rig: the diagram keeps the wall clock, drake-franka-driver compares utimes with
+its own wall clock, the status comes at 1 kHz from libfranka, the loggers over BLE through bleak, the
+endoscope from a capture card; nothing follows a published clock.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import sys
+import threading
+import time
+
+import numpy as np
+
+from lapdrake import contract
+from lapdrake.contract import ARMS, NUM_JOINTS
+from lapdrake.scenario import Scenario, ScenarioError
+from lapdrake.stations.config import HardwareStation, SimStation
+
+
+@dataclasses.dataclass
+class SimDriverHandles:
+    sim: object                      # SimStationHandles
+    q0: dict
+    placement: object                # lapdrake.stations.placement.Placement
+    monitor: object                  # StageMonitor
+    tally: object                    # EnergyTally
+    latches: dict                    # "{arm}_position" / "{arm}_jaw" / "energy" -> ExpiringCommandLatch
+    peripherals: dict                # arm -> SimulatedLoggerPeripheral
+    stream: object = None            # MjpegServer or None
+
+
+def logger_address(hardware: HardwareStation, arm: str) -> tuple[str, str]:
+    """(address, name) a sim-driver logger advertises: the hardware scenario's, else SIM:<ARM> and
+    lapdrake-<arm> (the names the station scans for when the scenario gives none)."""
+    a = getattr(hardware, arm)
+    return a.logger_address or f"SIM:{arm.upper()}", a.logger_name or f"lapdrake-{arm}"
+
+
+def add_sim_driver(builder, scenario: Scenario, hardware: HardwareStation, lcm, seed: int,
+                   status_period_s: float | None = None, stream=None, interface: bool = True) -> SimDriverHandles:
+    """Adds the sim-driver (see the module docstring) to `builder`: the SimStation of `scenario`, seeded
+    with `seed`, on `hardware`'s channels of `lcm`. `stream`: an MjpegServer for the endoscope (None: no
+    stream). `interface`: add the LcmInterfaceSystem (False when the builder has one for this bus)."""
+    from drake import lcmt_panda_command, lcmt_panda_status, lcmt_robot_state
+    from pydrake.manipulation import PandaCommandReceiver, PandaControlMode, PandaStatusSender
+    from pydrake.systems.lcm import LcmInterfaceSystem, LcmPublisherSystem, LcmSubscriberSystem
+    from pydrake.systems.primitives import ConstantVectorSource, Demultiplexer
+
+    from lapdrake.builder import add_stage_monitor
+    from lapdrake.hardware.lcm_tap import LcmTap
+    from lapdrake.stations.placement import placement_of
+    from lapdrake.stations.rig import resolve_rig
+    from lapdrake.stations.sim_station import add_sim_station
+    from lapdrake.systems.endoscope_stream_publisher import EndoscopeStreamPublisher
+    from lapdrake.systems.energy_tally import EnergyTally
+    from lapdrake.systems.expiring_command_latch import ExpiringCommandLatch
+    from lapdrake.systems.sim_clock_publisher import SimClockPublisher
+    from lapdrake.systems.simulated_logger_peripheral import SimulatedLoggerPeripheral
+
+    config = scenario.station
+    if not isinstance(config, SimStation):
+        raise ScenarioError(f"lapdrake sim-driver simulates a !SimStation scenario, not !{type(config).__name__}")
+    if not config.appendix.enabled:
+        raise ScenarioError("scenario key `station.appendix.enabled` is false: the sim-driver scores the "
+                            "appendectomy and needs the appendix")
+    status_period_s = float(status_period_s or config.time_step_s)
+    rig = resolve_rig(scenario.rig)
+    if interface:
+        builder.AddNamedSystem("sim_driver_lcm_interface", LcmInterfaceSystem(lcm))
+    ports, sim = add_sim_station(builder, config, rig, seed)
+    expire = hardware.expire_sec
+    latches, peripherals = {}, {}
+    zeros = builder.AddNamedSystem("sim_driver_zero_torque", ConstantVectorSource(np.zeros(NUM_JOINTS)))
+    for arm in ARMS:
+        a = getattr(hardware, arm)
+        state = builder.AddNamedSystem(f"{arm}_measured_split", Demultiplexer([NUM_JOINTS, NUM_JOINTS]))
+        builder.Connect(ports[contract.robot_state_port(arm)], state.get_input_port())
+        subscriber = builder.AddNamedSystem(f"{arm}_command_subscriber", LcmSubscriberSystem.Make(
+            a.command_channel, lcmt_panda_command, lcm, use_cpp_serializer=True))
+        receiver = builder.AddNamedSystem(f"{arm}_panda_command_receiver",
+                                          PandaCommandReceiver(NUM_JOINTS, PandaControlMode.kPosition))
+        builder.Connect(subscriber.get_output_port(), receiver.get_message_input_port())
+        builder.Connect(state.get_output_port(0), receiver.get_position_measured_input_port())
+        latch = builder.AddNamedSystem(f"{arm}_command_expiry", ExpiringCommandLatch(
+            LcmTap(lcm, a.command_channel, lcmt_panda_command), NUM_JOINTS, sim.q0[arm], expire_sec=expire,
+            period_s=config.command_period_s))
+        builder.Connect(receiver.get_commanded_position_output_port(), latch.GetInputPort("value"))
+        builder.Connect(latch.GetOutputPort("command"), ports[contract.position_command_port(arm)])
+        latches[f"{arm}_position"] = latch
+
+        sender = builder.AddNamedSystem(f"{arm}_panda_status_sender", PandaStatusSender(NUM_JOINTS))
+        builder.Connect(state.get_output_port(0), sender.GetInputPort("position_measured"))
+        builder.Connect(state.get_output_port(1), sender.GetInputPort("velocity_measured"))
+        builder.Connect(latch.GetOutputPort("command"), sender.GetInputPort("position_commanded"))
+        builder.Connect(zeros.get_output_port(), sender.GetInputPort("torque_commanded"))
+        publisher = builder.AddNamedSystem(f"{arm}_status_publisher", LcmPublisherSystem.Make(
+            a.status_channel, lcmt_panda_status, lcm, publish_period=status_period_s, use_cpp_serializer=True))
+        builder.Connect(sender.get_output_port(), publisher.get_input_port())
+
+        jaw = builder.AddNamedSystem(f"{arm}_jaw_expiry", ExpiringCommandLatch(
+            LcmTap(lcm, a.jaw_channel, lcmt_robot_state), 1, [1.0], expire_sec=expire,
+            period_s=config.command_period_s, extract=lambda m: m.joint_position[:1]))
+        builder.Connect(jaw.GetOutputPort("command"), ports[contract.jaw_command_port(arm)])
+        latches[f"{arm}_jaw"] = jaw
+
+        address, name = logger_address(hardware, arm)
+        peripheral = builder.AddNamedSystem(f"{arm}_logger_peripheral", SimulatedLoggerPeripheral(
+            lcm, address, name, period_s=config.logger_update_period_s))
+        model = builder.GetSubsystemByName(f"{arm}_instrument_logger")
+        builder.Connect(model.GetOutputPort("arrived_packets"), peripheral.GetInputPort("arrived_packets"))
+        peripherals[arm] = peripheral
+
+    energy = builder.AddNamedSystem("energy_expiry", ExpiringCommandLatch(
+        LcmTap(lcm, hardware.energy_channel, lcmt_robot_state), 1, [0.0], expire_sec=expire,
+        period_s=config.command_period_s, extract=lambda m: m.joint_position[:1], fallback_after_s=expire))
+    builder.Connect(energy.GetOutputPort("command"), ports[contract.ENERGY_COMMAND])
+    latches["energy"] = energy
+    builder.AddNamedSystem("sim_clock_publisher", SimClockPublisher(lcm, hardware.sim_clock_channel, status_period_s))
+    monitor = add_stage_monitor(builder, scenario, sim, ports)
+    tally = builder.AddNamedSystem("energy_tally", EnergyTally(scenario.control.interlock.jaw_closed_max))
+    builder.Connect(ports["energy_state"], tally.GetInputPort("energy_state"))
+    builder.Connect(ports["right_instrument_state"], tally.GetInputPort("cutting_instrument_state"))
+    if stream is not None:
+        builder.AddNamedSystem("endoscope_stream", EndoscopeStreamPublisher(stream, 0.5 / config.camera.rate_hz))
+        builder.Connect(ports[contract.ENDOSCOPE_IMAGE], builder.GetSubsystemByName("endoscope_stream").get_input_port())
+    return SimDriverHandles(sim=sim, q0=sim.q0, placement=placement_of(config, rig, seed, sim.appendix, sim.q0),
+                            monitor=monitor, tally=tally, latches=latches, peripherals=peripherals, stream=stream)
+
+
+def sim_driver_report(handles: SimDriverHandles, root_context) -> dict:
+    """What went over the wire, from the sim-driver's side: per latch the accepted and expired commands
+    and their ages on the sim clock (median, p99); per logger the notifications sent; the frames streamed."""
+    out = {"commands": {}, "loggers": {arm: {"notifications": p.sent} for arm, p in handles.peripherals.items()}}
+    for name, latch in handles.latches.items():
+        r = latch.GetOutputPort("report").Eval(latch.GetMyContextFromRoot(root_context))
+        ages = np.asarray(r.ages_s, float)
+        out["commands"][name] = {"accepted": r.accepted, "expired": r.expired,
+                                 "age_median_s": float(np.median(ages)) if ages.size else None,
+                                 "age_p99_s": float(np.percentile(ages, 99)) if ages.size else None}
+    out["endoscope_frames"] = handles.stream.frames if handles.stream is not None else 0
+    out["endoscope_url"] = handles.stream.url if handles.stream is not None else ""
+    return out
+
+
+def episode_of(handles: SimDriverHandles, root_context, seed: int, wall_s: float, ended_by: str) -> dict:
+    """The `episodes[i]` summary of the run so far (lapdrake.simulation's schema)."""
+    from lapdrake.simulation import episode_summary
+    tally = handles.tally.GetOutputPort("tally").Eval(handles.tally.GetMyContextFromRoot(root_context))
+    energy = {"granted_s": float(tally[0]), "granted_with_jaw_open_s": float(tally[1]),
+              "denials": {}}  # the interlock decides on the hardware diagram's side (its summary has them)
+    return episode_summary(handles.monitor, handles.monitor.GetMyContextFromRoot(root_context), seed,
+                           root_context.get_time(), wall_s, ended_by, energy)
+
+
+def run_sim_driver(scenario: Scenario, hardware: HardwareStation, duration_s: float | None = None,
+                   seed: int | None = None, stream_endoscope: bool = True, stop: threading.Event | None = None,
+                   out="stdout", status_every_s: float = 10.0) -> dict:
+    """Serves the simulated rig (the module docstring) on `hardware.lcm_url` until `duration_s` of
+    simulated time, a trocar violation or `stop` is set; returns the summary (`episodes`, `sim_driver`,
+    `placement`). Prints "sim-driver serving ..." once it serves, the placement JSON, and a status line
+    every `status_every_s` of host time."""
+    from pydrake.lcm import DrakeLcm
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import DiagramBuilder
+    from lapdrake.systems.stage_monitor import STAGES
+
+    if hardware.lcm_url == "memq://":
+        raise ScenarioError("the hardware scenario's `station.lcm_url` is memq://, which reaches no other "
+                            "process: give the sim-driver a UDP URL (only inside a private network namespace)")
+    seed = scenario.seed if seed is None else int(seed)
+    duration_s = scenario.duration_s if duration_s is None else float(duration_s)
+    if out == "stdout":
+        out = sys.stdout
+    say = (lambda line: print(line, file=out, flush=True)) if out is not None else (lambda line: None)
+    lcm = DrakeLcm(hardware.lcm_url) if hardware.lcm_url else DrakeLcm()
+    stream = None
+    if stream_endoscope and scenario.station.camera.enabled:
+        from lapdrake.hardware.mjpeg_server import MjpegServer
+        stream = MjpegServer()
+    stop = stop or threading.Event()
+    ended_by, wall0 = "interrupted", time.perf_counter()
+    try:
+        builder = DiagramBuilder()
+        handles = add_sim_driver(builder, scenario, hardware, lcm, seed, stream=stream)
+        diagram = builder.Build()
+        diagram.set_name("lapdrake_sim_driver")
+        simulator = Simulator(diagram)
+        simulator.set_target_realtime_rate(1.0)  # never faster than the wall clock
+        context = simulator.get_context()
+        monitor_context = handles.monitor.GetMyContextFromRoot(context)
+        simulator.Initialize()
+        say(f"placement: {handles.placement.to_json()}")
+        if stream is not None:
+            say(f"endoscope: {stream.url}")
+        say(f"sim-driver serving {[getattr(hardware, a).command_channel for a in ARMS]} on "
+            f"{hardware.lcm_url or 'the default LCM URL'}, clock on {hardware.sim_clock_channel}, seed {seed}")
+        wall0 = time.perf_counter()
+        next_status = wall0 + status_every_s
+        ended_by = "duration"
+        while context.get_time() < duration_s - 1e-9:
+            if stop.is_set():
+                ended_by = "stopped"
+                break
+            simulator.AdvanceTo(min(duration_s, context.get_time() + 0.02))
+            stages = handles.monitor.GetOutputPort("stages").Eval(monitor_context)
+            if stages[STAGES.index("trocar_violation")] > 0.5:
+                ended_by = "trocar violation"
+                break
+            if time.perf_counter() >= next_status:
+                wall = time.perf_counter() - wall0
+                done = [s for s, v in zip(STAGES, stages) if v > 0.5]
+                say(f"sim t={context.get_time():6.2f} s rtf={context.get_time() / wall:.3f} "
+                    f"stages={','.join(done) or '-'}")
+                next_status += status_every_s
+        wall = time.perf_counter() - wall0
+        return {"episodes": [episode_of(handles, context, seed, wall, ended_by)],
+                "sim_driver": sim_driver_report(handles, context),
+                "placement": json.loads(handles.placement.to_json())}
+    finally:
+        if stream is not None:
+            stream.close()

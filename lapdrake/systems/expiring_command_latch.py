@@ -1,0 +1,77 @@
+"""ExpiringCommandLatch: the sim-driver's side of command expiry, as drake-franka-driver does it."""
+
+import dataclasses
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import LeafSystem
+
+
+@dataclasses.dataclass(frozen=True)
+class LatchReport:
+    last_utime: int = 0
+    accepted: int = 0
+    expired: int = 0
+    accepted_s: float = -np.inf     # diagram time of the newest accepted command
+    ages_s: tuple = ()              # diagram time − utime of the last accepted commands (last 2000)
+
+    def __deepcopy__(self, memo):
+        return self
+
+
+class ExpiringCommandLatch(LeafSystem):
+    """
+    .. pydrake_system::
+
+        name: ExpiringCommandLatch
+        input_ports:
+        - value (optional)
+        output_ports:
+        - command
+        - report
+
+    `tap` (lapdrake.hardware.lcm_tap.LcmTap) holds the newest command message on one channel. Every
+    `period_s` a message with a new `utime` is accepted only if its utime lies within `expire_sec` of
+    this diagram's time (the sim-driver's clock, which it publishes and the hardware diagram follows),
+    as drake-franka-driver drops a command older than `--expire_sec` on its wall clock; an expired one
+    is dropped and `command` keeps the last accepted value (before any, `initial`). The value of an
+    accepted message is the `value` input (e.g. PandaCommandReceiver's `position`, decoded from the same
+    message) or, with `extract`, `extract(message)`. With `fallback_after_s`, `command` returns to
+    `initial` once no command has been accepted for that long (the energy command: off unless renewed).
+    `report` counts accepted and expired messages and keeps their ages.
+    """
+
+    def __init__(self, tap, size: int, initial, expire_sec: float = 0.1, period_s: float = 0.01,
+                 extract=None, fallback_after_s: float | None = None):
+        super().__init__()
+        self._tap, self._extract = tap, extract
+        self._expire_s = float(expire_sec)
+        self._initial = np.asarray(initial, float).reshape(size)
+        self._fallback_s = fallback_after_s
+        self._value = None if extract is not None else self.DeclareVectorInputPort("value", size)
+        self._x = self.DeclareDiscreteState(self._initial.copy())
+        self._report = self.DeclareAbstractState(AbstractValue.Make(LatchReport()))
+        self.DeclareStateOutputPort("command", self._x)
+        self.DeclareStateOutputPort("report", self._report)
+        self.DeclarePeriodicUnrestrictedUpdateEvent(period_s, 0.0, self._update)
+
+    def _update(self, context, state):
+        t = float(context.get_time())
+        r: LatchReport = context.get_abstract_state(self._report).get_value()
+        x = np.array(context.get_discrete_state(self._x).value())
+        newest = self._tap.newest()
+        msg = newest[2] if newest is not None else None
+        if msg is not None and msg.utime != r.last_utime and msg.utime != 0:
+            age = t - msg.utime * 1e-6
+            value = (np.asarray(self._extract(msg), float) if self._extract is not None
+                     else np.asarray(self._value.Eval(context), float))
+            if abs(age) <= self._expire_s and value.shape == x.shape and np.all(np.isfinite(value)):
+                x = value
+                r = dataclasses.replace(r, last_utime=int(msg.utime), accepted=r.accepted + 1, accepted_s=t,
+                                        ages_s=(r.ages_s + (age,))[-2000:])
+            else:
+                r = dataclasses.replace(r, last_utime=int(msg.utime), expired=r.expired + 1)
+        if self._fallback_s is not None and t - r.accepted_s > self._fallback_s:
+            x = self._initial.copy()
+        state.get_mutable_discrete_state(self._x).SetFromVector(x)
+        state.get_mutable_abstract_state(self._report).set_value(r)
