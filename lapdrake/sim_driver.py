@@ -186,7 +186,7 @@ def episode_of(handles: SimDriverHandles, root_context, seed: int, wall_s: float
 
 def run_sim_driver(scenario: Scenario, hardware: HardwareStation, duration_s: float | None = None,
                    seed: int | None = None, stream_endoscope: bool = True, stop: threading.Event | None = None,
-                   out="stdout", status_every_s: float = 10.0) -> dict:
+                   out="stdout", status_every_s: float = 10.0, endoscope_port: int = 0) -> dict:
     """Serves the simulated rig (the module docstring) on `hardware.lcm_url` until `duration_s` of
     simulated time, a trocar violation or `stop` is set; returns the summary (`episodes`, `sim_driver`,
     `placement`). Prints "sim-driver serving ..." once it serves, the placement JSON, and a status line
@@ -208,7 +208,7 @@ def run_sim_driver(scenario: Scenario, hardware: HardwareStation, duration_s: fl
     stream = None
     if stream_endoscope and scenario.station.camera.enabled:
         from lapdrake.hardware.mjpeg_server import MjpegServer
-        stream = MjpegServer()
+        stream = MjpegServer(port=endoscope_port)
     stop = stop or threading.Event()
     ended_by, wall0 = "interrupted", time.perf_counter()
     try:

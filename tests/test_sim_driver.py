@@ -106,3 +106,52 @@ def test_the_sim_driver_app_refuses_a_memq_bus_in_one_line(capsys):
     assert main(["sim-driver", "--duration", "0.1"]) == 2  # the shipped hardware.yaml is memq://
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "memq://" in err
+
+
+class _Host:
+    def __init__(self):
+        self.t = 100.0
+
+    def __call__(self):
+        return self.t
+
+
+def _clock_message(sim_s: float) -> bytes:
+    from drake import lcmt_header
+    m = lcmt_header()
+    m.utime = int(round(sim_s * 1e6))
+    m.frame_name = "test"
+    return m.encode()
+
+
+def test_the_followed_clock_runs_at_the_sim_rate_stalls_with_it_and_runs_on_once_lost():
+    from pydrake.lcm import DrakeLcm
+    from lapdrake.hardware.clock import SIM_CLOCK_CHANNEL, FollowedClock
+
+    lcm, host = DrakeLcm("memq://"), _Host()
+    clock = FollowedClock(lcm, max_lead_s=0.005, lost_after_s=2.0, monotonic=host)
+    assert not clock.started() and clock.lost()
+    # The sim at a real-time factor of 0.1: a 2 ms stamp every 20 ms of host time.
+    for k in range(60):
+        lcm.Publish(SIM_CLOCK_CHANNEL, _clock_message(0.002 * k))
+        lcm.HandleSubscriptions(0)
+        host.t += 0.02
+    assert clock.rate == pytest.approx(0.1, rel=1e-6)
+    newest = 0.002 * 59
+    clock.restart()
+    assert clock.now() == pytest.approx(0.0, abs=1e-12)
+    # Between stamps it moves at the measured rate; when the simulator stalls, it stops at the lead cap.
+    assert clock.wall_s() == pytest.approx(newest + 0.1 * 0.02)
+    host.t += 1.0
+    stalled = clock.wall_s()
+    assert stalled == pytest.approx(newest + 0.005)
+    host.t += 0.5
+    assert clock.wall_s() == stalled and not clock.lost()
+    # A stamp from the past (behind the reading) never moves it back.
+    lcm.Publish(SIM_CLOCK_CHANNEL, _clock_message(newest + 0.001))
+    lcm.HandleSubscriptions(0)
+    assert clock.wall_s() >= stalled
+    # Silent past lost_after_s of host time: the sim-driver is gone, the clock runs on at the rate last
+    # measured (the stall lowered it) without bound, so every stream goes stale on it.
+    host.t += 3.0
+    assert clock.lost() and clock.wall_s() > stalled + 3.0 * 0.5 * clock.rate

@@ -89,4 +89,5 @@ class EndoscopeGrabber:
         self._stop.set()
         if self._thread.is_alive():
             self._thread.join(2.0)
-        self._cap.release()
+        if not self._thread.is_alive():
+            self._cap.release()  # never under a grab still blocked on a stream (the daemon thread keeps it)

@@ -6,6 +6,9 @@ time starting at 0 like every other station's, so the control stack's timing is 
 grabbed frame, a key press) is taken with it, so stamps and diagram time compare directly.
 `wall_utime(t)` is the Unix time in µs of diagram time t, what drake-franka-driver compares a command's
 `utime` with. A test may pass its own `wall` function.
+
+Against `lapdrake sim-driver` (station.clock: sim_driver) the same interface is a `FollowedClock`: the
+simulated time the sim-driver publishes takes the wall clock's place (see its docstring).
 """
 
 from __future__ import annotations

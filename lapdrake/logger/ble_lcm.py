@@ -18,9 +18,12 @@ A radio link reports its own loss (the supervision timeout); here a peripheral s
 on the station's clock counts as disconnected: the client calls `disconnected_callback` once and
 delivers nothing more, and the link finds the peripheral again from its advertisements.
 
-`pump`: the transport has its own DrakeLcm (UDP) and handles its messages on the BLE thread's event
-loop; without it (one `memq://` bus shared with the diagram) the diagram's LcmInterfaceSystem handles
-them, and notifications are stamped on the diagram's thread.
+The transport subscribes on the station's own DrakeLcm and never handles it: its messages are handled
+where the bus is (the diagram's LcmInterfaceSystem, and the pacing loop while the diagram waits for
+the sim-driver's clock), so the receive stamp is taken on the diagram's thread, within one handling of
+the bus of the packet's arrival (a diagram step: ≤ 10 ms). A second DrakeLcm handled on the BLE
+thread's loop crashed the process here (pydrake's DrakeLcm is handled from one thread only), and one
+bus is what the rig has.
 """
 
 from __future__ import annotations
@@ -108,9 +111,8 @@ class LcmBleClient:
 class LcmBleTransport:
     """bleak's interface over LCM (see the module docstring). `now`: the station's clock (s)."""
 
-    def __init__(self, lcm, pump: bool = False, silence_s: float = 0.5, now=time.monotonic,
-                 advertised_within_s: float = 1.0):
-        self._lcm, self._pump = lcm, bool(pump)
+    def __init__(self, lcm, silence_s: float = 0.5, now=time.monotonic, advertised_within_s: float = 1.0):
+        self._lcm = lcm
         self.now, self.silence_s, self._within_s = now, float(silence_s), float(advertised_within_s)
         self._lock = threading.Lock()
         self._seen: dict[str, tuple[str, float]] = {}      # address -> (name, last advertisement)
@@ -118,7 +120,6 @@ class LcmBleTransport:
         # Both subscriptions now, on the caller's thread (a DrakeLcm is not subscribed to from two threads).
         self._subscriptions = [lcm.Subscribe(ADVERTISE_CHANNEL, self._on_advertisement),
                                lcm.SubscribeMultichannel(NOTIFY_PREFIX + ".*", self._on_notify)]
-        self._pump_task = None
         self.scans = 0
 
     def _on_advertisement(self, data: bytes):
@@ -142,17 +143,7 @@ class LcmBleTransport:
         if client is not None:
             client._deliver(data)
 
-    async def _pump_forever(self):
-        while True:
-            self._lcm.HandleSubscriptions(0)
-            await asyncio.sleep(0.001)
-
-    def _ensure_pump(self):
-        if self._pump and self._pump_task is None:
-            self._pump_task = asyncio.ensure_future(self._pump_forever())
-
     async def find_device(self, address: str, name: str, timeout_s: float):
-        self._ensure_pump()
         self.scans += 1
         end = time.monotonic() + timeout_s
         while True:

@@ -25,7 +25,9 @@ rate-limits the commanded position, and on an expired command leaves the arm at 
 
 Time: the diagram runs against the wall clock (`Simulator.set_target_realtime_rate(1)`), its time
 starting at 0 at the station's HostClock epoch; every host stamp uses that clock, and command utimes
-are the wall clock itself (see HardwareCommandGate). Extra (non-contract) outputs: `{arm}_torque_external`
+are the wall clock itself (see HardwareCommandGate). Against `lapdrake sim-driver` (`clock: sim_driver`)
+the clock is a FollowedClock of the simulated time it publishes, the diagram is paced by `advance_to`
+instead of a real-time rate, and every bound is in simulated seconds (lapdrake.sim_driver). Extra (non-contract) outputs: `{arm}_torque_external`
 (Drake's sign), `{arm}_status_report`, `logger_report`, `hardware_report` (the gate's), `hold`.
 """
 
@@ -99,9 +101,7 @@ def make_hardware_io(config: HardwareStation, rig: Rig, *, duration_s: float = 6
             transport = BleakTransport()
         elif config.logger_transport == "sim_driver":
             from lapdrake.logger.ble_lcm import LcmBleTransport
-            # Over UDP the BLE thread handles its own subscriber; one memq:// bus is the diagram's to handle.
-            own = lcm.get_lcm_url() != "memq://"
-            transport = LcmBleTransport(DrakeLcm(lcm.get_lcm_url()) if own else lcm, pump=own, now=clock.now)
+            transport = LcmBleTransport(lcm, now=clock.now)
         elif config.logger_transport == "simulated":
             from lapdrake.logger.ble_fake import FakeBleTransport, FakePeripheral, firmware_payloads
             for i, arm in enumerate(ARMS):
