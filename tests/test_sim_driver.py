@@ -17,6 +17,7 @@ HARDWARE = """scenario:
   station: !HardwareStation
     lcm_url: "memq://"
     clock: sim_driver
+    clock_lost_after_s: 0.5
     logger_transport: sim_driver
     operator_input: scripted
   control:
@@ -63,16 +64,28 @@ def test_the_hardware_diagram_follows_the_sim_driver_in_one_process(tmp_path):
     hw = start_on_wall_clock(built.diagram, io, clock_timeout_s=5.0)
     try:
         # One thread steps both: the rig by a command period, then the hardware up to the clock it follows.
-        while rig.get_context().get_time() < 1.2:
+        while rig.get_context().get_time() < 1.0:
             rig.AdvanceTo(rig.get_context().get_time() + 0.01)
             hw.AdvanceTo(max(hw.get_context().get_time(), io.clock.now()))
         context = hw.get_context()
         gate = station.GetOutputPort("hardware_report").Eval(station.GetMyContextFromRoot(context))
         loggers = station.GetOutputPort("logger_report").Eval(station.GetMyContextFromRoot(context))
+        wall_then = io.clock.wall_s()
+        # The sim-driver dies (nothing steps it): the followed clock stops, and after clock_lost_after_s
+        # of host time runs on, so the status streams go stale on it: the arms hold, energy is disarmed.
+        t_stop = context.get_time()
+        while context.get_time() < t_stop + 0.2:
+            hw.AdvanceTo(max(context.get_time(), io.clock.now()))
+        dead = station.GetOutputPort("hardware_report").Eval(station.GetMyContextFromRoot(context))
+        status = station.GetOutputPort("left_status_report").Eval(station.GetMyContextFromRoot(context))
     finally:
         io.close()
-    # The hardware time is the sim-driver's (less its start), within a status period and the clock's lead.
-    assert abs(io.clock.wall_s() - rig.get_context().get_time()) <= 0.01
+    assert io.clock.lost() and dead.hold_reason.endswith("STATUS_UNHEALTHY") and not dead.armed, dead
+    stale_at = next(t for t, fault in status.faults if fault == "STALE")
+    # Held within the staleness bound on the followed clock (+ one status sample), from the last status.
+    assert stale_at - (wall_then - io.clock.epoch_s) <= hardware.station.status_stale_after_s + 0.02
+    # The hardware time was the sim-driver's (less its start), within a status period and the clock's lead.
+    assert abs(wall_then - rig.get_context().get_time()) <= 0.01
     assert gate.hold_reason == "" and gate.published > 50, gate
     report = sim_driver_report(rig_side, rig.get_context())
     for arm in ARMS:
