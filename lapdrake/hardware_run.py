@@ -20,7 +20,8 @@
    (n: next phase — only the ordinal is replaced, the timing channels stay predicted; t: take over / hand
    back; e: e-stop; space: dead-man; a: arm), and `meshcat` draws the measured state. Returns a JSON-ready
    summary. With `record_path` the
-   run is recorded by the same MCAP recorder as a simulation (closed as ended when it ran its course).
+   run is recorded by the same MCAP recorder as a simulation (closed as ended when it ran its course),
+   with the surgeon's phase keypresses as its phase labels (`keypress_phase_boundaries`).
 """
 
 from __future__ import annotations
@@ -158,6 +159,18 @@ def latency_budget(built, context, scenario: Scenario, inference_s: float = 0.0)
     return {"ages_s": ages, "action_period_s": period, "j0": j0, "paper_j0": PAPER_J0}
 
 
+def keypress_phase_boundaries(presses, end_s) -> list:
+    """The phase labels of a hardware session from the surgeon's keypresses: phase 0 from the start (0),
+    each `n` press the start of the next phase, the last phase to `end_s`. Complete (len(PHASES) + 1
+    increasing boundaries) only if the surgeon pressed `n` at least len(PHASES) − 1 times; presses past
+    the last phase are ignored (the phase source stays in it). An incomplete labelling is recorded as
+    pressed, and a replay treats the episode as unlabelled."""
+    from lapdrake.contract import PHASES
+    starts = sorted(float(t) for t, key in presses if key == "n")[:len(PHASES) - 1]
+    end = [float(end_s)] if end_s is not None and len(starts) == len(PHASES) - 1 else []
+    return [0.0] + starts + end
+
+
 def status_line(built, context) -> str:
     gate = _port(built, context, "hardware_report")
     parts = [f"t={context.get_time():6.2f}", f"hold={gate.hold_reason or '-'}", f"armed={int(gate.armed)}",
@@ -286,7 +299,11 @@ def run_hardware(scenario: Scenario, *, simulated_driver: bool = False, real_har
         io.close()
         if "mcap_recorder" in built.systems:
             # Ended as planned: replayable as a whole episode; interrupted: reads back as truncated.
-            built.systems["mcap_recorder"].close(ended_by=ended_by, sim_s=summary.get("ran_s"))
+            labels = None
+            if scenario.control.phase_source == "manual" and built.surgeon_plan is None:  # a plan labels itself
+                labels = {"phase_boundaries_s": keypress_phase_boundaries(io.operator.presses, summary.get("ran_s")),
+                          "source": "keypress"}
+            built.systems["mcap_recorder"].close(ended_by=ended_by, sim_s=summary.get("ran_s"), phase_labels=labels)
     return _jsonable(summary)
 
 

@@ -32,3 +32,22 @@ def test_a_dry_run_measures_the_latency_budget_and_commands_nothing(tmp_path, ca
     assert s["drivers"]["left"]["accepted"] == 0 and s["drivers"]["right"]["accepted"] == 0
     j0 = s["latency_budget"]["j0"]
     assert set(j0) == {"tip", "roll", "jaw", "energy"} and all(v["j0"] >= 1 for v in j0.values())
+
+
+def test_a_hardware_recording_carries_the_phase_labels_the_surgeon_pressed(tmp_path):
+    from lapdrake.corpus.mcap_episode import read_mcap_episode
+    from lapdrake.hardware.operator_input import ScriptedKeys
+    from lapdrake.hardware_run import keypress_phase_boundaries, run_hardware
+    from lapdrake.resources import diagram_file
+    from lapdrake.scenario import load_scenario
+
+    presses = [(0.0, "a")] + ScriptedKeys.held(" ", 0.0, 5.0) + [(0.3, "n"), (0.5, "n"), (0.7, "n"), (0.8, "n")]
+    path = tmp_path / "session.mcap"
+    summary = run_hardware(load_scenario(diagram_file("hardware.yaml")), simulated_driver=True, duration_s=1.0,
+                           record_path=str(path), operator=ScriptedKeys(presses), out=None)
+    episode = read_mcap_episode(path)
+    # Phase 0 from the start, each `n` the next phase's start (a fourth press stays in the last phase),
+    # the last phase to the end of the session: a complete labelling, replayable like a labelled episode.
+    assert list(episode.phase_boundaries_s) == [0.0, 0.3, 0.5, 0.7, summary["ran_s"]]
+    assert not episode.issues
+    assert keypress_phase_boundaries([(0.4, "n")], 2.0) == [0.0, 0.4]  # incomplete: recorded as pressed

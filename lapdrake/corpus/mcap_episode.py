@@ -6,7 +6,9 @@ A recording of the live diagram (`lapdrake simulate --record`, or a hardware ses
 `board_time_s`; the endoscope frames on `/endoscope/image` stamped with their capture time; the pedal on
 `/pedal`, one message per change. What no topic carries sits in the `lapdrake.episode` metadata record
 (JSON strings): `generation`, `shaft_length_m` and `board_ids` per arm, `imu_mount_roll_rad`, and the
-phase labels `phase_boundaries_s` when the recording has them (the scripted surgeon's plan).
+phase labels `phase_boundaries_s` when the recording has them (the scripted surgeon's plan); labels known
+only at the end (the surgeon's phase keypresses on hardware) are the `lapdrake.phase_labels` record,
+written at close, which then takes precedence.
 
 `read_mcap_episode` returns the same `Episode` the HDF5 readers return, with the same quirk repair
 (Hall saturation from the raw ADC) and the same truncation reporting, so `lapdrake replay run.mcap`
@@ -73,6 +75,9 @@ def read_mcap_episode(path: str | Path) -> Episode:
         if meta_raw is None:
             raise CorpusError(f"no '{schemas.EPISODE_METADATA}' metadata record (not an episode recording)")
         meta = {key: json.loads(value) for key, value in meta_raw.items()}
+        labels = records.get(schemas.PHASE_LABELS_METADATA)
+        if labels is not None and "phase_boundaries_s" in labels:  # known at the end (keypresses)
+            meta["phase_boundaries_s"] = json.loads(labels["phase_boundaries_s"])
         topics = {logger_topic(arm, ch): (arm, ch) for arm in ARMS for ch in LOGGER_CHANNELS}
         rows = {key: [] for key in topics.values()}
         frame_times, pedal_t, pedal_p = [], [], []

@@ -100,6 +100,10 @@ EPISODE_METADATA = "lapdrake.episode"
 # violation): {"ended_by": ..., "sim_s": ...}. A recording without it was stopped early (Ctrl-C, a crash
 # after which the writer's finaliser still closed the file) and replays as truncated.
 EPISODE_END_METADATA = "lapdrake.episode_end"
+# Phase labels known only when the episode ends (a hardware session: the surgeon's phase keypresses),
+# written at close: {"phase_boundaries_s": JSON list, "source": "keypress"}. When present it is the
+# recording's labelling (it replaces the `lapdrake.episode` record's `phase_boundaries_s`).
+PHASE_LABELS_METADATA = "lapdrake.phase_labels"
 # Metadata record of a swept-sine identification session (`lapdrake.logger.sweep_recording`).
 SWEEP_METADATA = "lapdrake.sweep"
 

@@ -154,10 +154,17 @@ class McapRecorder(LeafSystem):
     def writer(self) -> McapWriter:
         return self._writer
 
-    def close(self, ended_by: str | None = None, sim_s: float | None = None) -> None:
+    def close(self, ended_by: str | None = None, sim_s: float | None = None,
+              phase_labels: dict | None = None) -> None:
         """Finishes the file if this recorder opened it, else flushes the caller's writer. `ended_by`
         (the episode ended as planned, e.g. "duration") is recorded as the end-of-episode metadata; a
-        recording closed without it (interrupted) reads back as truncated."""
+        recording closed without it (interrupted) reads back as truncated. `phase_labels`
+        ({"phase_boundaries_s": [...], "source": ...}, e.g. the surgeon's keypresses on hardware) is
+        written as the `lapdrake.phase_labels` record."""
+        if phase_labels is not None:
+            import json
+            from lapdrake.recording.schemas import PHASE_LABELS_METADATA
+            self._writer.write_metadata(PHASE_LABELS_METADATA, {k: json.dumps(v) for k, v in phase_labels.items()})
         if ended_by is not None:
             from lapdrake.recording.schemas import EPISODE_END_METADATA
             self._writer.write_metadata(EPISODE_END_METADATA, {"ended_by": ended_by, "sim_s": sim_s})
