@@ -20,7 +20,11 @@ interface) and a 30 Hz video file as the endoscope, with the console armed and t
 Also prints the load (/proc/loadavg, CPU steal): on these shared two-core machines the diagram lags the
 wall clock under load, and the gate then sends nothing (counted as late).
 
-Usage: python benchmarks/bench_hardware_latency.py [--duration 5] [--udp]
+`--sim-driver` runs the hardware diagram (the scripted surgeon driving) against `lapdrake sim-driver` in
+a second process over UDP inside `unshare -n`, following its clock: the same one-way ages, on the
+simulated clock (what the bounds are measured on there), with the sim-driver's real-time factor.
+
+Usage: python benchmarks/bench_hardware_latency.py [--duration 5] [--udp | --sim-driver]
 """
 
 import argparse
@@ -146,6 +150,35 @@ def udp_two_processes(duration_s: float) -> dict:
     return {"drivers": json.loads((tmp / "d.json").read_text()), "hardware": json.loads((tmp / "h.json").read_text())}
 
 
+def udp_sim_driver(duration_s: float) -> dict:
+    """The hardware diagram against `lapdrake sim-driver` (the simulated rig, its clock followed) in two
+    processes over UDP multicast inside `unshare -n`; the scripted surgeon drives. Ages are on the
+    sim-driver's clock (simulated seconds)."""
+    tmp = Path(tempfile.mkdtemp())
+    scenario = tmp / "hw_sim_driver.yaml"
+    scenario.write_text(f"""scenario:
+  duration_s: {duration_s}
+  station: !HardwareStation
+    lcm_url: "udpm://239.255.76.67:7667?ttl=0"
+    clock: sim_driver
+    logger_transport: sim_driver
+    capture_device: "http://127.0.0.1:8765/endoscope.mjpg"
+    operator_input: scripted
+  control:
+    driver: none
+    phase_source: manual
+""")
+    lapdrake = f"{sys.executable} -m lapdrake.cli"
+    log = tmp / "s.log"
+    script = (f"ip link set lo up && ip route add 224.0.0.0/4 dev lo && ({lapdrake} sim-driver --hardware-scenario "
+              f"{scenario} --duration 600 --endoscope-port 8765 --summary {tmp / 's.json'} > {log} 2>&1 & S=$!; "
+              f"until grep -q serving {log}; do sleep 0.2; done; {lapdrake} hardware --scenario {scenario} "
+              f"--driver scripted --auto-operator --duration {duration_s} --summary {tmp / 'h.json'} > /dev/null; "
+              f"kill -TERM $S; wait $S)")
+    subprocess.run(["unshare", "-n", "sh", "-c", script], check=True, timeout=900)
+    return {"sim_driver": json.loads((tmp / "s.json").read_text()), "hardware": json.loads((tmp / "h.json").read_text())}
+
+
 def _ms(x):
     x = np.asarray(x, float)
     return f"median {1e3 * np.median(x):6.1f} ms, p99 {1e3 * np.percentile(x, 99):6.1f} ms (n {x.size})"
@@ -155,12 +188,31 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--duration", type=float, default=5.0)
     ap.add_argument("--udp", action="store_true")
+    ap.add_argument("--sim-driver", action="store_true",
+                    help="against `lapdrake sim-driver` in a second process (UDP, unshare -n), on its clock")
     ap.add_argument("--inference-ms", type=float, default=23.5,
                     help="policy inference in the budget (default: the paper's median on an RTX 4090)")
     args = ap.parse_args()
     s0 = _steal()
     print(f"load {open('/proc/loadavg').read().strip()}")
-    if args.udp:
+    if args.sim_driver:
+        r = udp_sim_driver(args.duration)
+        wire, h = r["sim_driver"]["sim_driver"], r["hardware"]
+        episode = r["sim_driver"]["episodes"][0]
+        print(f"sim-driver real-time factor {episode['realtime_factor']:.3f} (followed rate {h['clock']['rate']:.3f}); "
+              f"ages below are in simulated ms")
+        for arm in ("left", "right"):
+            c, st = wire["commands"][f"{arm}_position"], h["status_age_s"][arm]
+            print(f"{arm}: command → sim-driver median {1e3 * c['age_median_s']:.1f} ms p99 {1e3 * c['age_p99_s']:.1f} ms "
+                  f"(accepted {c['accepted']}, expired {c['expired']}); status → monitor median "
+                  f"{1e3 * st['median']:.1f} ms p99 {1e3 * st['p99']:.1f} ms; round trip (medians) "
+                  f"{1e3 * (c['age_median_s'] + st['median']):.1f} ms")
+        print(f"loggers over the bus: " + ", ".join(f"{arm} {s['accepted']} decoded, {sum(s['dropped'].values())} dropped"
+                                                    for arm, s in h["loggers"].items())
+              + f"; endoscope frames streamed {wire['endoscope_frames']}")
+        print(f"hardware gate: published {h['gate']['published']}, late-skipped {h['gate']['late_skipped']}; "
+              f"stages {[k for k, v in episode['stages'].items() if v]}, trocar violation {episode['trocar_violation']}")
+    elif args.udp:
         r = udp_two_processes(args.duration)
         for arm in ("left", "right"):
             d, h = r["drivers"][arm], r["hardware"]["status_age_s"][arm]

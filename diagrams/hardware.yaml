@@ -3,7 +3,9 @@
 # from sim.yaml and replay.yaml; the rig and the control stack come from rig_and_control.yaml.
 # `lapdrake hardware --scenario diagrams/hardware.yaml --simulated-driver` runs it in one process
 # against simulated FR3 drivers and simulated BLE loggers (memq://); real robots need
-# real_hardware: true here *and* --real-hardware on the command line.
+# real_hardware: true here *and* --real-hardware on the command line. Against `lapdrake sim-driver` in a
+# second process: lcm_url a UDP URL (inside a private network namespace), clock: sim_driver,
+# logger_transport: sim_driver, capture_device the stream URL it prints (README, "The simulated rig").
 scenario:
   duration_s: 10.0
   station: !HardwareStation
@@ -32,6 +34,7 @@ scenario:
     capture_device: ""          # "0", /dev/video0, a file or a stream URL; "" = no camera (black frames)
     operator_input: terminal    # the console's keyboard / foot switch
     real_hardware: false
+    clock: wall                 # sim_driver: follow `lapdrake sim-driver`'s published clock (never on the rig)
   control:
     driver: none                # policy (with control.policy_checkpoint) on the rig
     phase_source: manual        # the surgeon sets the phase by keypress (n)

@@ -114,6 +114,13 @@ def test_scripted_on_hardware_needs_the_sim_driver_clock(tmp_path):
         load_scenario(path)
 
 
+def test_hardware_driver_scripted_on_the_wall_clock_is_refused_in_one_line(capsys):
+    from lapdrake.cli import main
+    assert main(["hardware", "--driver", "scripted", "--seed", "0", "--duration", "0.1"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "sim_driver" in err
+
+
 def test_the_sim_driver_app_refuses_a_memq_bus_in_one_line(capsys):
     from lapdrake.cli import main
     assert main(["sim-driver", "--duration", "0.1"]) == 2  # the shipped hardware.yaml is memq://
