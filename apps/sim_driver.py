@@ -22,6 +22,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--summary", default=None, help="write the `lapdrake simulate` summary JSON here when it stops")
     parser.add_argument("--placement", default=None, help="write the placement JSON (appendix pose, start q) here at start")
     parser.add_argument("--no-endoscope", action="store_true", help="serve no endoscope stream")
+    parser.add_argument("--free-run", action="store_true",
+                        help="let the rig's time run however far the hardware diagram lags (default: at most "
+                             "20 ms of simulated time ahead of its newest command)")
     parser.add_argument("--endoscope-port", type=int, default=0,
                         help="the MJPEG stream's port on 127.0.0.1 (default: a free one, printed)")
 
@@ -47,7 +50,8 @@ def run(args: argparse.Namespace) -> int:
         seed = scenario.seed if args.seed is None else args.seed
         write_text_atomically(args.placement, placement_for_seed(scenario.station, resolve_rig(scenario.rig), seed).to_json())
     summary = run_sim_driver(scenario, hardware, duration_s=args.duration, seed=args.seed,
-                             stream_endoscope=not args.no_endoscope, stop=stop, endoscope_port=args.endoscope_port)
+                             stream_endoscope=not args.no_endoscope, stop=stop, endoscope_port=args.endoscope_port,
+                             pace_to_hardware=not args.free_run)
     if args.summary:
         write_text_atomically(args.summary, json.dumps(summary, indent=2))
     return 0

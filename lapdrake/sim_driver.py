@@ -27,10 +27,12 @@ Time base: the simulated rig runs slower than real time here (real-time factor 0
 publishes its simulated time (SimClockPublisher, `station.sim_clock_channel` of the hardware scenario)
 and stamps everything with it; a hardware scenario with `station.clock: sim_driver` follows that clock
 (lapdrake.hardware.clock.FollowedClock), so expiry here and staleness there are both in simulated
-seconds. The simulator is held to at most real time (on a machine fast enough it is the wall clock).
+seconds. The simulator is held to at most real time (on a machine fast enough it is the wall clock), and
+by default never more than 20 ms ahead of the hardware diagram's newest command (HardwarePacer: on these
+machines the hardware diagram's Python can be the slower side).
 What differs on the real rig: the diagram keeps the wall clock, drake-franka-driver compares utimes with
 its own wall clock, the status comes at 1 kHz from libfranka, the loggers over BLE through bleak, the
-endoscope from a capture card; nothing follows a published clock.
+endoscope from a capture card; nothing follows a published clock and nothing waits for the diagram.
 """
 
 from __future__ import annotations
@@ -184,13 +186,52 @@ def episode_of(handles: SimDriverHandles, root_context, seed: int, wall_s: float
                            root_context.get_time(), wall_s, ended_by, energy)
 
 
+class HardwarePacer:
+    """Keeps the simulated rig from outrunning the hardware diagram that drives it (see run_sim_driver).
+
+    The hardware diagram stamps every command with the followed clock, so the newest command's utime is
+    how far the hardware has come. `wait(t)` handles the bus until that is within `ahead_s` of the
+    simulated time t — unless no command has come for `timeout_s` of host time (the hardware has not
+    started, is holding without sending, or is gone), when the rig runs free, as a robot's world would."""
+
+    def __init__(self, lcm, channels, ahead_s: float = 0.02, timeout_s: float = 1.0):
+        from drake import lcmt_panda_command
+        from lapdrake.hardware.lcm_tap import LcmTap
+        self._lcm, self.ahead_s, self.timeout_s = lcm, float(ahead_s), float(timeout_s)
+        self._taps = [LcmTap(lcm, c, lcmt_panda_command, clock=time.monotonic) for c in channels]
+        self.waited_s = 0.0
+
+    def _newest(self):
+        newest = [n for n in (tap.newest() for tap in self._taps) if n is not None]
+        if not newest:
+            return None, None
+        return max(n[2].utime for n in newest) * 1e-6, max(n[1] for n in newest)
+
+    def wait(self, t: float):
+        start = time.monotonic()
+        while True:
+            utime_s, received = self._newest()
+            if utime_s is None or time.monotonic() - received > self.timeout_s or utime_s >= t - self.ahead_s:
+                break
+            self._lcm.HandleSubscriptions(1)
+        self.waited_s += time.monotonic() - start
+
+
 def run_sim_driver(scenario: Scenario, hardware: HardwareStation, duration_s: float | None = None,
                    seed: int | None = None, stream_endoscope: bool = True, stop: threading.Event | None = None,
-                   out="stdout", status_every_s: float = 10.0, endoscope_port: int = 0) -> dict:
+                   out="stdout", status_every_s: float = 10.0, endoscope_port: int = 0,
+                   pace_to_hardware: bool = True) -> dict:
     """Serves the simulated rig (the module docstring) on `hardware.lcm_url` until `duration_s` of
     simulated time, a trocar violation or `stop` is set; returns the summary (`episodes`, `sim_driver`,
     `placement`). Prints "sim-driver serving ..." once it serves, the placement JSON, and a status line
-    every `status_every_s` of host time."""
+    every `status_every_s` of host time.
+
+    `pace_to_hardware`: while the hardware diagram is sending commands, the rig never runs more than
+    20 ms of simulated time ahead of the newest one (HardwarePacer): on these two shared cores the
+    hardware diagram's Python can be the slower side, and a diagram lagging its (followed) clock skips
+    its commands, which on the rig would mean a host too slow for the robot — a fact about the host
+    that the wall-clock tests measure, not one this test should invent. With it off (`--free-run`) the
+    rig's time runs regardless of the hardware, as a real robot's does."""
     from pydrake.lcm import DrakeLcm
     from pydrake.systems.analysis import Simulator
     from pydrake.systems.framework import DiagramBuilder
@@ -226,6 +267,7 @@ def run_sim_driver(scenario: Scenario, hardware: HardwareStation, duration_s: fl
             say(f"endoscope: {stream.url}")
         say(f"sim-driver serving {[getattr(hardware, a).command_channel for a in ARMS]} on "
             f"{hardware.lcm_url or 'the default LCM URL'}, clock on {hardware.sim_clock_channel}, seed {seed}")
+        pacer = HardwarePacer(lcm, [getattr(hardware, a).command_channel for a in ARMS]) if pace_to_hardware else None
         wall0 = time.perf_counter()
         next_status = wall0 + status_every_s
         ended_by = "duration"
@@ -233,7 +275,9 @@ def run_sim_driver(scenario: Scenario, hardware: HardwareStation, duration_s: fl
             if stop.is_set():
                 ended_by = "stopped"
                 break
-            simulator.AdvanceTo(min(duration_s, context.get_time() + 0.02))
+            if pacer is not None:
+                pacer.wait(context.get_time())
+            simulator.AdvanceTo(min(duration_s, context.get_time() + 0.01))
             stages = handles.monitor.GetOutputPort("stages").Eval(monitor_context)
             if stages[STAGES.index("trocar_violation")] > 0.5:
                 ended_by = "trocar violation"
@@ -245,8 +289,10 @@ def run_sim_driver(scenario: Scenario, hardware: HardwareStation, duration_s: fl
                     f"stages={','.join(done) or '-'}")
                 next_status += status_every_s
         wall = time.perf_counter() - wall0
+        report = sim_driver_report(handles, context)
+        report["waited_for_hardware_s"] = pacer.waited_s if pacer is not None else 0.0
         return {"episodes": [episode_of(handles, context, seed, wall, ended_by)],
-                "sim_driver": sim_driver_report(handles, context),
+                "sim_driver": report,
                 "placement": json.loads(handles.placement.to_json())}
     finally:
         if stream is not None:

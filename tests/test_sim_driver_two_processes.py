@@ -57,6 +57,8 @@ def test_the_scripted_surgeon_grasps_and_lifts_through_the_hardware_diagram_agai
     assert all(c["passed"] for c in hardware["handover"]), hardware["handover"]
     assert hardware["clock"]["messages"] > 1000 and not hardware["clock"]["lost"], hardware["clock"]
     assert hardware["gate"]["published"] > 500, hardware["gate"]
+    # The rig waits for the hardware diagram (HardwarePacer), so the diagram keeps its followed clock.
+    assert hardware["gate"]["late_skipped"] <= 0.02 * hardware["gate"]["published"], hardware["gate"]
     for arm in ("left", "right"):
         assert hardware["governor"][arm]["mode"] == "OK", hardware["governor"]
         # Ages on the followed clock (sim seconds): within the staleness bound the scenario sets.

@@ -89,6 +89,8 @@ class FollowedClock:
         with self._lock:
             if self._history and sim_s <= self._history[-1][0]:
                 return  # an old or repeated stamp: nothing new
+            if not self._history:
+                self.epoch_s = sim_s  # until restart(): time since the first message, as HostClock's since construction
             self._history.append((sim_s, received))
             (s0, h0), (s1, h1) = self._history[0], self._history[-1]
             if h1 - h0 > 0.05:

@@ -109,7 +109,8 @@ class LcmBleClient:
 
 
 class LcmBleTransport:
-    """bleak's interface over LCM (see the module docstring). `now`: the station's clock (s)."""
+    """bleak's interface over LCM (see the module docstring). `now`: the station's clock (s), monotonic
+    (the HostClock's or FollowedClock's `wall_s`)."""
 
     def __init__(self, lcm, silence_s: float = 0.5, now=time.monotonic, advertised_within_s: float = 1.0):
         self._lcm = lcm

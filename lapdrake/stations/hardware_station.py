@@ -101,7 +101,7 @@ def make_hardware_io(config: HardwareStation, rig: Rig, *, duration_s: float = 6
             transport = BleakTransport()
         elif config.logger_transport == "sim_driver":
             from lapdrake.logger.ble_lcm import LcmBleTransport
-            transport = LcmBleTransport(lcm, now=clock.now)
+            transport = LcmBleTransport(lcm, now=clock.wall_s)  # never steps back at the clock's restart
         elif config.logger_transport == "simulated":
             from lapdrake.logger.ble_fake import FakeBleTransport, FakePeripheral, firmware_payloads
             for i, arm in enumerate(ARMS):
