@@ -210,6 +210,7 @@ def main():
         print(f"loggers over the bus: " + ", ".join(f"{arm} {s['accepted']} decoded, {sum(s['dropped'].values())} dropped"
                                                     for arm, s in h["loggers"].items())
               + f"; endoscope frames streamed {wire['endoscope_frames']}")
+        print(f"the rig waited {wire['waited_for_hardware_s']:.1f} s of host time for the hardware diagram")
         print(f"hardware gate: published {h['gate']['published']}, late-skipped {h['gate']['late_skipped']}; "
               f"stages {[k for k, v in episode['stages'].items() if v]}, trocar violation {episode['trocar_violation']}")
     elif args.udp:
