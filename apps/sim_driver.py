@@ -24,7 +24,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-endoscope", action="store_true", help="serve no endoscope stream")
     parser.add_argument("--free-run", action="store_true",
                         help="let the rig's time run however far the hardware diagram lags (default: at most "
-                             "20 ms of simulated time ahead of its newest command)")
+                             "10 ms and a plant step ahead of the hardware diagram's reported progress)")
     parser.add_argument("--endoscope-port", type=int, default=0,
                         help="the MJPEG stream's port on 127.0.0.1 (default: a free one, printed)")
 

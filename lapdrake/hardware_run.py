@@ -246,6 +246,11 @@ def run_hardware(scenario: Scenario, *, simulated_driver: bool = False, real_har
         for c in checks:
             say(c.line())
         summary["handover"] = [dataclasses.asdict(c) for c in checks]
+        surgeon = built.systems.get("scripted_surgeon")
+        if surgeon is not None and not dry_run:  # the scripted surgeon starts at the hand-over, as a policy
+            surgeon.set_plan_start(surgeon.GetMyMutableContextFromRoot(simulator.get_mutable_context()),
+                                   context.get_time())
+            summary["plan_start_s"] = context.get_time()
         if dry_run:
             advance_to(simulator, io, context.get_time() + 1.0)  # a second of streams for the ages
             budget = latency_budget(built, context, scenario)
@@ -300,7 +305,11 @@ def run_hardware(scenario: Scenario, *, simulated_driver: bool = False, real_har
         if "mcap_recorder" in built.systems:
             # Ended as planned: replayable as a whole episode; interrupted: reads back as truncated.
             labels = None
-            if scenario.control.phase_source == "manual" and built.surgeon_plan is None:  # a plan labels itself
+            if built.surgeon_plan is not None:  # the scripted surgeon's plan, from the hand-over
+                labels = {"phase_boundaries_s": [float(b) + summary.get("plan_start_s", 0.0)
+                                                 for b in built.surgeon_plan.phase_boundaries_s],
+                          "source": "scripted plan"}
+            elif scenario.control.phase_source == "manual":
                 labels = {"phase_boundaries_s": keypress_phase_boundaries(io.operator.presses, summary.get("ran_s")),
                           "source": "keypress"}
             built.systems["mcap_recorder"].close(ended_by=ended_by, sim_s=summary.get("ran_s"), phase_labels=labels)

@@ -28,7 +28,7 @@ publishes its simulated time (SimClockPublisher, `station.sim_clock_channel` of 
 and stamps everything with it; a hardware scenario with `station.clock: sim_driver` follows that clock
 (lapdrake.hardware.clock.FollowedClock), so expiry here and staleness there are both in simulated
 seconds. The simulator is held to at most real time (on a machine fast enough it is the wall clock), and
-by default never more than 20 ms ahead of the hardware diagram's newest command (HardwarePacer: on these
+by default never more than 10 ms and a plant step ahead of the hardware diagram's reported progress (HardwarePacer: on these
 machines the hardware diagram's Python can be the slower side).
 What differs on the real rig: the diagram keeps the wall clock, drake-franka-driver compares utimes with
 its own wall clock, the status comes at 1 kHz from libfranka, the loggers over BLE through bleak, the
@@ -189,31 +189,43 @@ def episode_of(handles: SimDriverHandles, root_context, seed: int, wall_s: float
 class HardwarePacer:
     """Keeps the simulated rig from outrunning the hardware diagram that drives it (see run_sim_driver).
 
-    The hardware diagram stamps every command with the followed clock, so the newest command's utime is
-    how far the hardware has come. `wait(t)` handles the bus until that is within `ahead_s` of the
-    simulated time t — unless no command has come for `timeout_s` of host time (the hardware has not
-    started, is holding without sending, or is gone), when the rig runs free, as a robot's world would."""
+    The hardware diagram reports its time on the followed clock as it advances
+    (HARDWARE_PROGRESS_CHANNEL, lapdrake.stations.hardware_station.advance_to). `wait(t)` handles the bus
+    until that is within `ahead_s` of the simulated time t, repeating the clock's time every `heartbeat_s`
+    meanwhile (the followed clock then knows the sim-driver is alive and paused, not gone) — unless no
+    report has come for `timeout_s`
+    of host time (no hardware diagram yet, or it is gone), when the rig runs free, as a robot's world
+    would. (The commands cannot be the measure: a diagram lagging its clock sends none.)"""
 
-    def __init__(self, lcm, channels, ahead_s: float = 0.02, timeout_s: float = 1.0):
-        from drake import lcmt_panda_command
+    def __init__(self, lcm, clock_channel: str, ahead_s: float = 0.01, timeout_s: float = 3.0,
+                 heartbeat_s: float = 0.1):
+        from drake import lcmt_header
+        from lapdrake.hardware.clock import HARDWARE_PROGRESS_CHANNEL
         from lapdrake.hardware.lcm_tap import LcmTap
-        self._lcm, self.ahead_s, self.timeout_s = lcm, float(ahead_s), float(timeout_s)
-        self._taps = [LcmTap(lcm, c, lcmt_panda_command, clock=time.monotonic) for c in channels]
+        self._lcm, self._clock_channel = lcm, clock_channel
+        self.ahead_s, self.timeout_s, self.heartbeat_s = float(ahead_s), float(timeout_s), float(heartbeat_s)
+        self._tap = LcmTap(lcm, HARDWARE_PROGRESS_CHANNEL, lcmt_header, clock=time.monotonic)
         self.waited_s = 0.0
 
-    def _newest(self):
-        newest = [n for n in (tap.newest() for tap in self._taps) if n is not None]
-        if not newest:
-            return None, None
-        return max(n[2].utime for n in newest) * 1e-6, max(n[1] for n in newest)
+    def _heartbeat(self, t: float):
+        """The clock, repeated while paused: the sim-driver is alive, its time has not moved."""
+        from drake import lcmt_header
+        m = lcmt_header()
+        m.utime = int(round(t * 1e6))
+        m.frame_name = "lapdrake_sim_driver"
+        self._lcm.Publish(self._clock_channel, m.encode())
 
     def wait(self, t: float):
-        start = time.monotonic()
+        start = beat = time.monotonic()
         while True:
-            utime_s, received = self._newest()
-            if utime_s is None or time.monotonic() - received > self.timeout_s or utime_s >= t - self.ahead_s:
+            newest = self._tap.newest()
+            if (newest is None or time.monotonic() - newest[1] > self.timeout_s
+                    or newest[2].utime * 1e-6 >= t - self.ahead_s):
                 break
             self._lcm.HandleSubscriptions(1)
+            if time.monotonic() - beat >= self.heartbeat_s:
+                self._heartbeat(t)
+                beat = time.monotonic()
         self.waited_s += time.monotonic() - start
 
 
@@ -226,8 +238,8 @@ def run_sim_driver(scenario: Scenario, hardware: HardwareStation, duration_s: fl
     `placement`). Prints "sim-driver serving ..." once it serves, the placement JSON, and a status line
     every `status_every_s` of host time.
 
-    `pace_to_hardware`: while the hardware diagram is sending commands, the rig never runs more than
-    20 ms of simulated time ahead of the newest one (HardwarePacer): on these two shared cores the
+    `pace_to_hardware`: while the hardware diagram reports its progress, the rig never runs more than
+    10 ms (and a plant step) of simulated time ahead of it (HardwarePacer): on these two shared cores the
     hardware diagram's Python can be the slower side, and a diagram lagging its (followed) clock skips
     its commands, which on the rig would mean a host too slow for the robot — a fact about the host
     that the wall-clock tests measure, not one this test should invent. With it off (`--free-run`) the
@@ -267,7 +279,10 @@ def run_sim_driver(scenario: Scenario, hardware: HardwareStation, duration_s: fl
             say(f"endoscope: {stream.url}")
         say(f"sim-driver serving {[getattr(hardware, a).command_channel for a in ARMS]} on "
             f"{hardware.lcm_url or 'the default LCM URL'}, clock on {hardware.sim_clock_channel}, seed {seed}")
-        pacer = HardwarePacer(lcm, [getattr(hardware, a).command_channel for a in ARMS]) if pace_to_hardware else None
+        pacer = HardwarePacer(lcm, hardware.sim_clock_channel) if pace_to_hardware else None
+        # Paced: one plant step at a time (the rig then leads the hardware by at most 10 ms + a step, well
+        # inside the gate's lag bound of expire_sec / 2); free: chunks of 20 ms.
+        step_s = scenario.station.time_step_s if pacer is not None else 0.02
         wall0 = time.perf_counter()
         next_status = wall0 + status_every_s
         ended_by = "duration"
@@ -277,7 +292,7 @@ def run_sim_driver(scenario: Scenario, hardware: HardwareStation, duration_s: fl
                 break
             if pacer is not None:
                 pacer.wait(context.get_time())
-            simulator.AdvanceTo(min(duration_s, context.get_time() + 0.01))
+            simulator.AdvanceTo(min(duration_s, context.get_time() + step_s))
             stages = handles.monitor.GetOutputPort("stages").Eval(monitor_context)
             if stages[STAGES.index("trocar_violation")] > 0.5:
                 ended_by = "trocar violation"

@@ -167,11 +167,51 @@ def test_the_followed_clock_runs_at_the_sim_rate_stalls_with_it_and_runs_on_once
     assert stalled == pytest.approx(newest + 0.005)
     host.t += 0.5
     assert clock.wall_s() == stalled and not clock.lost()
-    # A stamp from the past (behind the reading) never moves it back.
+    # A stamp from the past (behind the reading) never moves it back; repeated (a paused sim-driver's
+    # heartbeat) it keeps the clock from being declared lost.
     lcm.Publish(SIM_CLOCK_CHANNEL, _clock_message(newest + 0.001))
     lcm.HandleSubscriptions(0)
     assert clock.wall_s() >= stalled
+    host.t += 1.5
+    stalled = clock.wall_s()  # newest + 1 ms + the lead cap
+    for _ in range(3):
+        lcm.Publish(SIM_CLOCK_CHANNEL, _clock_message(newest + 0.001))
+        lcm.HandleSubscriptions(0)
+        host.t += 1.5
+        assert clock.wall_s() == stalled and not clock.lost()
     # Silent past lost_after_s of host time: the sim-driver is gone, the clock runs on at the rate last
     # measured (the stall lowered it) without bound, so every stream goes stale on it.
     host.t += 3.0
-    assert clock.lost() and clock.wall_s() > stalled + 3.0 * 0.5 * clock.rate
+    assert clock.lost() and clock.wall_s() > stalled + 2.0 * clock.rate
+
+
+def test_the_loopback_mjpeg_stream_reaches_the_capture_which_survives_a_pause_and_stops_promptly():
+    import threading
+    import time
+    from lapdrake.hardware.capture import EndoscopeGrabber
+    from lapdrake.hardware.mjpeg_server import MjpegServer
+
+    server = MjpegServer()
+    assert server.url.startswith("http://127.0.0.1:")  # loopback only
+    server.offer(0, np.zeros((192, 320, 3), np.uint8))
+
+    def feed(first, last):
+        for k in range(first, last):
+            time.sleep(0.05)
+            server.offer(k, np.full((192, 320, 3), 10 * k, np.uint8))
+
+    threading.Thread(target=feed, args=(1, 8), daemon=True).start()
+    grabber = EndoscopeGrabber(server.url, time.monotonic).start()
+    try:
+        time.sleep(1.5)   # the stream pauses (a paused simulator) past the capture's read timeout
+        before = grabber.frames
+        feed(8, 12)       # and resumes: the capture is still there
+        time.sleep(0.3)
+        assert before >= 4 and grabber.frames > before and not grabber.ended
+        stamp, _, rgb = grabber.newest()
+        assert rgb.shape == (192, 320, 3)
+    finally:
+        t0 = time.monotonic()
+        grabber.stop()
+        server.close()
+    assert time.monotonic() - t0 < 2.0 and not grabber._thread.is_alive()

@@ -15,7 +15,7 @@ import pytest
 
 PORT = 8765  # inside the private namespace: nothing else listens there
 HARDWARE = f"""scenario:
-  duration_s: 7.0
+  duration_s: 9.0
   station: !HardwareStation
     lcm_url: "udpm://239.255.76.67:7667?ttl=0"
     clock: sim_driver
@@ -36,14 +36,14 @@ def test_the_scripted_surgeon_grasps_and_lifts_through_the_hardware_diagram_agai
     lapdrake = f"{sys.executable} -m lapdrake.cli"
     s_log, h_log = tmp_path / "sim_driver.log", tmp_path / "hardware.log"
     s_json, h_json = tmp_path / "sim_driver.json", tmp_path / "hardware.json"
-    # The sim-driver serves first; the hardware runs 6.5 s of the sim-driver's time after its hand-over
+    # The sim-driver serves first; the hardware runs 9 s of the sim-driver's time after its hand-over
     # check (the plan lifts by ~5 s); then the sim-driver is stopped (SIGTERM) and writes its summary.
     script = (f"ip link set lo up && ip route add 224.0.0.0/4 dev lo && "
               f"({lapdrake} sim-driver --hardware-scenario {scenario} --seed 0 --duration 120 "
               f"--endoscope-port {PORT} --summary {s_json} > {s_log} 2>&1 & S=$!; "
               f"until grep -q serving {s_log}; do kill -0 $S || exit 3; sleep 0.2; done; "
               f"{lapdrake} hardware --scenario {scenario} --driver scripted --seed 0 --auto-operator "
-              f"--duration 6.5 --summary {h_json} > {h_log} 2>&1; H=$?; kill -TERM $S; wait $S; exit $H)")
+              f"--duration 9 --summary {h_json} > {h_log} 2>&1; H=$?; kill -TERM $S; wait $S; exit $H)")
     env = dict(os.environ, PYTHONFAULTHANDLER="1")  # a crash in either process leaves its traceback in its log
     done = subprocess.run(["unshare", "-n", "sh", "-c", script], capture_output=True, text=True, timeout=900, env=env)
     logs = "\n".join([done.stderr[-2000:], "--- hardware:", h_log.read_text()[-3000:] if h_log.exists() else "",

@@ -3,8 +3,9 @@
 `EndoscopeGrabber(source, clock)` opens `cv2.VideoCapture` on a device index ("0"), a file or a
 stream URL, and grabs continuously on a daemon thread: each frame is stamped with `clock()` right
 after `grab()` returns (the earliest host point at which the frame exists), decoded, converted to RGB,
-resized to the contract's 320×192 and kept as the newest frame. A file is paced at its own frame rate
-(`CAP_PROP_FPS`) so that it plays like a camera; at its end it stops (`ended`) or loops. `newest()`
+resized to the contract's 320×192 and kept as the newest frame. A stream URL is read with a 0.5 s read
+timeout: a stream silent past it (a paused simulator) is opened again, and never holds `stop()`. A file
+is paced at its own frame rate (`CAP_PROP_FPS`) so that it plays like a camera; at its end it stops (`ended`) or loops. `newest()`
 returns (stamp, index, rgb) or None, without blocking the diagram.
 """
 
@@ -19,10 +20,21 @@ import numpy as np
 from lapdrake.contract import IMAGE_HEIGHT, IMAGE_WIDTH
 
 
+STREAM_READ_TIMEOUT_MS = 500  # a network stream's grab gives up after this (stop() is never held longer)
+
+
+def _is_stream(source: str) -> bool:
+    return "://" in source
+
+
 def _open(source: str):
     import cv2
     src = int(source) if source.isdigit() else source
-    cap = cv2.VideoCapture(src)
+    if _is_stream(source):  # FFmpeg's read timeout, so that a silent stream never blocks a grab for good
+        cap = cv2.VideoCapture(src, cv2.CAP_FFMPEG, [cv2.CAP_PROP_OPEN_TIMEOUT_MSEC, 1000,
+                                                    cv2.CAP_PROP_READ_TIMEOUT_MSEC, STREAM_READ_TIMEOUT_MS])
+    else:
+        cap = cv2.VideoCapture(src)
     if not cap.isOpened():
         raise FileNotFoundError(f"endoscope capture could not open {source!r}")
     return cap
@@ -42,6 +54,7 @@ class EndoscopeGrabber:
         self._lock = threading.Lock()
         self._newest = None
         self.frames = 0
+        self.reconnects = 0
         self.ended = False
         self.stalled_for_test = False  # a test's stalled camera: the thread stops delivering
         self._stop = threading.Event()
@@ -68,6 +81,9 @@ class EndoscopeGrabber:
                 if self._loop and Path(self.source).exists():
                     self._cap.set(self._cv2.CAP_PROP_POS_FRAMES, 0)
                     continue
+                if _is_stream(self.source):
+                    self._reopen()  # silent past the read timeout (a paused simulator): FFmpeg gave up on it
+                    continue
                 self.ended = True
                 return
             ok, bgr = self._cap.retrieve()
@@ -80,6 +96,17 @@ class EndoscopeGrabber:
             with self._lock:
                 self._newest = (stamp, self.frames, rgb)
                 self.frames += 1
+
+    def _reopen(self):
+        """A stream again, after FFmpeg gave up on it; until it answers, every 0.2 s (or until stop)."""
+        self._cap.release()
+        while not self._stop.is_set():
+            try:
+                self._cap = _open(self.source)
+                self.reconnects += 1
+                return
+            except FileNotFoundError:
+                self._stop.wait(0.2)
 
     def newest(self):
         with self._lock:

@@ -37,6 +37,9 @@ class HostClock:
 
 
 SIM_CLOCK_CHANNEL = "LAPDRAKE_SIM_CLOCK"
+# The hardware diagram's progress on the followed clock (lcmt_header, utime = its time on the sim-driver's
+# clock, µs), published as it advances: how the sim-driver knows not to outrun it (HardwarePacer).
+HARDWARE_PROGRESS_CHANNEL = "LAPDRAKE_HARDWARE_PROGRESS"
 
 
 class FollowedClock:
@@ -55,13 +58,16 @@ class FollowedClock:
     scaled by the measured rate (sim s per host s, over the last `rate_window` messages), but never more
     than `max_lead_s` ahead of the newest message: when the simulator stalls, so does this clock, as a
     real robot's wall clock never would and a simulated one must. It never goes backwards. When no
-    message has come for `lost_after_s` of host time the sim-driver is gone: from then on the clock runs
-    on at its last rate without bound, so every stream goes stale on it and the diagram holds and
+    message (a new time, or a paused sim-driver's heartbeat repeating its time) has come for
+    `lost_after_s` of host time the sim-driver is gone: from then on the clock runs on at its last rate
+    without bound, so every stream goes stale on it and the diagram holds and
     disarms within its bounds (measured on this clock, plus the `lost_after_s` of host time it took to
     declare the loss).
 
     Its handler runs wherever the bus is handled (the diagram's LcmInterfaceSystem, and the pacing loop
-    of lapdrake.stations.hardware_station.advance_to while it waits). Same interface as HostClock.
+    of lapdrake.stations.hardware_station.advance_to while it waits), which also reports the diagram's
+    progress back (`report_progress`), so that the sim-driver does not outrun a slower diagram. Same
+    interface as HostClock.
     """
 
     followed = True
@@ -78,6 +84,7 @@ class FollowedClock:
         self._history = collections.deque(maxlen=int(rate_window))  # (sim s, host monotonic s)
         self._rate = 1.0
         self._last_out = float("-inf")
+        self._heard = float("-inf")     # host time of the newest message, new time or not
         self.messages = 0
         self.epoch_s = 0.0
         self._subscription = lcm.Subscribe(channel, self._handle)
@@ -87,8 +94,9 @@ class FollowedClock:
         received = self._mono()
         sim_s = lcmt_header.decode(data).utime * 1e-6
         with self._lock:
+            self._heard = received
             if self._history and sim_s <= self._history[-1][0]:
-                return  # an old or repeated stamp: nothing new
+                return  # an old or repeated stamp (a paused sim-driver's heartbeat): alive, no new time
             if not self._history:
                 self.epoch_s = sim_s  # until restart(): time since the first message, as HostClock's since construction
             self._history.append((sim_s, received))
@@ -107,17 +115,19 @@ class FollowedClock:
 
     def lost(self) -> bool:
         with self._lock:
-            return not self._history or self._mono() - self._history[-1][1] > self.lost_after_s
+            return not self._history or self._mono() - self._heard > self.lost_after_s
 
     def wall_s(self) -> float:
         with self._lock:
             if not self._history:
                 return 0.0
             sim_s, received = self._history[-1]
-            elapsed = self._mono() - received
-            lead = self._rate * elapsed
-            if elapsed <= self.lost_after_s:
+            now = self._mono()
+            lead = self._rate * (now - received)
+            if now - self._heard <= self.lost_after_s:
                 lead = min(lead, self.max_lead_s)
+            else:  # gone: run on from when it was last heard
+                lead = min(lead, self.max_lead_s) + self._rate * (now - self._heard - self.lost_after_s)
             out = max(self._last_out, sim_s + lead)
             self._last_out = out
             return out
@@ -130,6 +140,14 @@ class FollowedClock:
 
     def restart(self):
         self.epoch_s = self.wall_s()
+
+    def report_progress(self, t: float):
+        """Publishes that the diagram has reached its time t (HARDWARE_PROGRESS_CHANNEL)."""
+        from drake import lcmt_header
+        m = lcmt_header()
+        m.utime = self.wall_utime(t)
+        m.frame_name = "lapdrake_hardware"
+        self._lcm.Publish(HARDWARE_PROGRESS_CHANNEL, m.encode())
 
     def wait_started(self, timeout_s: float) -> bool:
         """Handles the bus until the first clock message (or timeout, host seconds)."""

@@ -272,6 +272,8 @@ def start_on_wall_clock(diagram, io: HardwareIo, clock_timeout_s: float = 30.0):
     io.clock.restart()
     io.start()
     simulator.get_mutable_context().SetTime(io.clock.now())
+    if getattr(io.clock, "followed", False):
+        io.clock.report_progress(simulator.get_context().get_time())  # the sim-driver waits from now on
     simulator.Initialize()
     return simulator
 
@@ -280,7 +282,8 @@ def advance_to(simulator, io: HardwareIo, t: float, max_step_s: float = 0.01):
     """Advances a hardware diagram to time t on its clock. On the wall clock the Simulator's real-time
     rate paces it. On a FollowedClock the diagram never runs ahead of the clock: it advances in steps of
     at most `max_step_s` to the clock's reading, and while the clock has not moved on it handles the bus
-    (which is what moves it), so the diagram keeps the sim-driver's time as it would keep the wall."""
+    (which is what moves it), so the diagram keeps the sim-driver's time as it would keep the wall; after
+    each step it reports its progress (FollowedClock.report_progress) for the sim-driver's pacer."""
     if not getattr(io.clock, "followed", False):
         return simulator.AdvanceTo(t)
     context = simulator.get_context()
@@ -288,5 +291,6 @@ def advance_to(simulator, io: HardwareIo, t: float, max_step_s: float = 0.01):
         target = min(t, io.clock.now(), context.get_time() + max_step_s)
         if target - context.get_time() >= 1e-4 or target >= t - 1e-9:
             simulator.AdvanceTo(max(target, context.get_time()))
+            io.clock.report_progress(context.get_time())
         else:
             io.lcm.HandleSubscriptions(1)  # waits up to 1 ms for the next message (the clock's, among others)

@@ -3,7 +3,7 @@
 from typing import Callable
 
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.systems.framework import BasicVector, LeafSystem, NumericParameterIndex
 
 from lapdrake.contract import ARMS
 from lapdrake.geometry import trocar_from_tip_position
@@ -43,6 +43,9 @@ class ScriptedSurgeon(LeafSystem):
     a function of time and of the episode's plan, which lives in the Context: `plan` by default, or, when
     `plan_for_seed` is given and `episode_seed` (a uniform draw in [0, 1): a RandomSource that
     `Diagram.SetRandomContext` reseeds) is connected, the plan drawn for that seed at initialization.
+    The plan's clock starts at the numeric parameter `plan_start_s` (default 0; before it, the plan's
+    first sample): on hardware the surgeon starts at the hand-over, as a policy would
+    (`set_plan_start`), not while the station is still connecting.
     """
 
     def __init__(self, plan: SurgeonPlan, plan_for_seed: Callable[[int], SurgeonPlan] | None = None):
@@ -54,7 +57,9 @@ class ScriptedSurgeon(LeafSystem):
         if plan_for_seed is not None:
             self._seed = self.DeclareVectorInputPort("episode_seed", 1)
             self.DeclareInitializationUnrestrictedUpdateEvent(self._draw_plan)
-        depends = {self.time_ticket(), self.abstract_state_ticket(self._plan_index)}
+        self._start = self.DeclareNumericParameter(BasicVector([0.0]))
+        depends = {self.time_ticket(), self.abstract_state_ticket(self._plan_index),
+                   self.numeric_parameter_ticket(NumericParameterIndex(self._start))}
         for arm in ARMS:
             self.DeclareVectorOutputPort(f"{arm}_trocar_target", 4,
                                          lambda c, o, arm=arm: self._trocar(c, o, arm),
@@ -62,10 +67,10 @@ class ScriptedSurgeon(LeafSystem):
         for arm in ARMS:
             self.DeclareVectorOutputPort(
                 f"{arm}_jaw_command", 1,
-                lambda c, o, arm=arm: o.SetAtIndex(0, self.plan_in(c).sample(arm, c.get_time())[2]),
+                lambda c, o, arm=arm: o.SetAtIndex(0, self.plan_in(c).sample(arm, self._plan_time(c))[2]),
                 prerequisites_of_calc=depends)
         self.DeclareVectorOutputPort("energy_request", 1,
-                                     lambda c, o: o.SetAtIndex(0, self.plan_in(c).energy_request(c.get_time())),
+                                     lambda c, o: o.SetAtIndex(0, self.plan_in(c).energy_request(self._plan_time(c))),
                                      prerequisites_of_calc=depends)
         self.DeclareVectorOutputPort("phase", 3, self._phase, prerequisites_of_calc=depends)
 
@@ -84,11 +89,21 @@ class ScriptedSurgeon(LeafSystem):
         seed = int(self._seed.Eval(context)[0] * 2**31)
         state.get_mutable_abstract_state(self._plan_index).set_value(_Plan(self._plan_for_seed(seed)))
 
+    def set_plan_start(self, context, t: float):
+        """The plan's time 0 is `t` of this Context's time (this system's Context)."""
+        context.get_mutable_numeric_parameter(self._start).SetAtIndex(0, float(t))
+
+    def plan_start(self, context) -> float:
+        return float(context.get_numeric_parameter(self._start).GetAtIndex(0))
+
+    def _plan_time(self, context) -> float:
+        return max(0.0, context.get_time() - self.plan_start(context))
+
     def _trocar(self, context, output: BasicVector, arm: str):
         plan = self.plan_in(context)
-        p, roll, _ = plan.sample(arm, context.get_time())
+        p, roll, _ = plan.sample(arm, self._plan_time(context))
         output.SetFromVector(trocar_from_tip_position(plan.trocars[arm], p, roll).as_array())
 
     def _phase(self, context, output: BasicVector):
-        phase, fraction, ttb = phase_channels(context.get_time(), self.plan_in(context).phase_boundaries_s)
+        phase, fraction, ttb = phase_channels(self._plan_time(context), self.plan_in(context).phase_boundaries_s)
         output.SetFromVector([float(phase[0]), float(fraction[0]), float(ttb[0])])
