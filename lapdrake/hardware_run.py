@@ -20,7 +20,8 @@
    (n: next phase — only the ordinal is replaced, the timing channels stay predicted; t: take over / hand
    back; e: e-stop; space: dead-man; a: arm), and `meshcat` draws the measured state. Returns a JSON-ready
    summary. With `record_path` the
-   run is recorded by the same MCAP recorder as a simulation (closed as ended when it ran its course).
+   run is recorded by the same MCAP recorder as a simulation (closed as ended when it ran its course),
+   with the surgeon's phase keypresses as its phase labels (`keypress_phase_boundaries`).
 """
 
 from __future__ import annotations
@@ -44,6 +45,11 @@ def check_may_command(scenario: Scenario, simulated_driver: bool, real_hardware:
     if not isinstance(scenario.station, HardwareStation):
         raise ScenarioError(f"lapdrake hardware needs a !HardwareStation scenario, not "
                             f"!{type(scenario.station).__name__}")
+    if scenario.station.clock == "sim_driver":
+        if simulated_driver:
+            raise ScenarioError("scenario key `station.clock` = 'sim_driver' follows `lapdrake sim-driver` in "
+                                "another process: not with --simulated-driver (simulated drivers in this process)")
+        return  # the simulated rig: no robot to refuse
     if simulated_driver:
         return
     if not (real_hardware and scenario.station.real_hardware):
@@ -153,6 +159,18 @@ def latency_budget(built, context, scenario: Scenario, inference_s: float = 0.0)
     return {"ages_s": ages, "action_period_s": period, "j0": j0, "paper_j0": PAPER_J0}
 
 
+def keypress_phase_boundaries(presses, end_s) -> list:
+    """The phase labels of a hardware session from the surgeon's keypresses: phase 0 from the start (0),
+    each `n` press the start of the next phase, the last phase to `end_s`. Complete (len(PHASES) + 1
+    increasing boundaries) only if the surgeon pressed `n` at least len(PHASES) − 1 times; presses past
+    the last phase are ignored (the phase source stays in it). An incomplete labelling is recorded as
+    pressed, and a replay treats the episode as unlabelled."""
+    from lapdrake.contract import PHASES
+    starts = sorted(float(t) for t, key in presses if key == "n")[:len(PHASES) - 1]
+    end = [float(end_s)] if end_s is not None and len(starts) == len(PHASES) - 1 else []
+    return [0.0] + starts + end
+
+
 def status_line(built, context) -> str:
     gate = _port(built, context, "hardware_report")
     parts = [f"t={context.get_time():6.2f}", f"hold={gate.hold_reason or '-'}", f"armed={int(gate.armed)}",
@@ -182,10 +200,10 @@ def _jsonable(x):
 def run_hardware(scenario: Scenario, *, simulated_driver: bool = False, real_hardware: bool = False,
                  duration_s: float | None = None, dry_run: bool = False, record_path: str | None = None,
                  operator=None, connect_timeout_s: float = 5.0, status_period_s: float = 0.5,
-                 meshcat=None, out="stdout") -> dict:
+                 meshcat=None, out="stdout", placement=None) -> dict:
     from pydrake.lcm import DrakeLcm
     from lapdrake.builder import build_diagram
-    from lapdrake.stations.hardware_station import make_hardware_io, start_on_wall_clock
+    from lapdrake.stations.hardware_station import advance_to, make_hardware_io, start_on_wall_clock
     from lapdrake.stations.rig import resolve_rig
 
     check_may_command(scenario, simulated_driver, real_hardware)
@@ -202,7 +220,7 @@ def run_hardware(scenario: Scenario, *, simulated_driver: bool = False, real_har
                           lcm=DrakeLcm(station.lcm_url) if station.lcm_url else None, operator=operator)
     io.dry_run = dry_run
     built = build_diagram(scenario, meshcat=meshcat, record_path=record_path, hardware_io=io,
-                          simulated_drivers={} if simulated_driver else None)
+                          simulated_drivers={} if simulated_driver else None, placement=placement)
     if "phase_source" in built.systems and scenario.control.phase_source == "manual":
         phase = built.systems["phase_source"]
         io.operator.on_press = lambda key: phase.advance() if key == "n" else None
@@ -217,7 +235,7 @@ def run_hardware(scenario: Scenario, *, simulated_driver: bool = False, real_har
         # Connect: every stream healthy (the gate holds nothing but the operator's own switches).
         t_connect = context.get_time()
         while context.get_time() - t_connect < connect_timeout_s:
-            simulator.AdvanceTo(context.get_time() + 0.1)
+            advance_to(simulator, io, context.get_time() + 0.1)
             reason = _port(built, context, "hardware_report").hold_reason
             if not reason.endswith("_UNHEALTHY") and reason not in ("NO_STATE", "INITIALIZING"):
                 break
@@ -228,8 +246,13 @@ def run_hardware(scenario: Scenario, *, simulated_driver: bool = False, real_har
         for c in checks:
             say(c.line())
         summary["handover"] = [dataclasses.asdict(c) for c in checks]
+        surgeon = built.systems.get("scripted_surgeon")
+        if surgeon is not None and not dry_run:  # the scripted surgeon starts at the hand-over, as a policy
+            surgeon.set_plan_start(surgeon.GetMyMutableContextFromRoot(simulator.get_mutable_context()),
+                                   context.get_time())
+            summary["plan_start_s"] = context.get_time()
         if dry_run:
-            simulator.AdvanceTo(context.get_time() + 1.0)  # a second of streams for the ages
+            advance_to(simulator, io, context.get_time() + 1.0)  # a second of streams for the ages
             budget = latency_budget(built, context, scenario)
             summary["latency_budget"] = budget
             say("latency budget (observation age + inference + arm pure delay → j0 at "
@@ -242,7 +265,7 @@ def run_hardware(scenario: Scenario, *, simulated_driver: bool = False, real_har
             t_end = context.get_time() + duration_s
             next_status = context.get_time()
             while context.get_time() < t_end - 1e-9:
-                simulator.AdvanceTo(min(t_end, context.get_time() + 0.1))
+                advance_to(simulator, io, min(t_end, context.get_time() + 0.1))
                 if context.get_time() >= next_status:
                     say(status_line(built, context))
                     next_status += status_period_s
@@ -265,6 +288,9 @@ def run_hardware(scenario: Scenario, *, simulated_driver: bool = False, real_har
                                                              built.systems[f"{arm}_safety_governor"]))
                                for arm in ARMS}
         summary["wall_lag_s"] = io.clock.now() - context.get_time()
+        if getattr(io.clock, "followed", False):
+            summary["clock"] = {"followed": station.sim_clock_channel, "messages": io.clock.messages,
+                                "rate": io.clock.rate, "lost": io.clock.lost()}
         summary["ran_s"] = context.get_time()
         if built.simulated_drivers:
             summary["drivers"] = {}
@@ -278,7 +304,15 @@ def run_hardware(scenario: Scenario, *, simulated_driver: bool = False, real_har
         io.close()
         if "mcap_recorder" in built.systems:
             # Ended as planned: replayable as a whole episode; interrupted: reads back as truncated.
-            built.systems["mcap_recorder"].close(ended_by=ended_by, sim_s=summary.get("ran_s"))
+            labels = None
+            if built.surgeon_plan is not None:  # the scripted surgeon's plan, from the hand-over
+                labels = {"phase_boundaries_s": [float(b) + summary.get("plan_start_s", 0.0)
+                                                 for b in built.surgeon_plan.phase_boundaries_s],
+                          "source": "scripted plan"}
+            elif scenario.control.phase_source == "manual":
+                labels = {"phase_boundaries_s": keypress_phase_boundaries(io.operator.presses, summary.get("ran_s")),
+                          "source": "keypress"}
+            built.systems["mcap_recorder"].close(ended_by=ended_by, sim_s=summary.get("ran_s"), phase_labels=labels)
     return _jsonable(summary)
 
 

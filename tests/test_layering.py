@@ -23,7 +23,8 @@ LAYERS = (
     ("builder", ("lapdrake.scenario", "lapdrake.builder")),
     ("applications", ("lapdrake.profiling", "lapdrake.simulation", "lapdrake.demos", "lapdrake.identify",
                       "lapdrake.lerobot_export",
-                      "lapdrake.replay", "lapdrake.evaluation", "lapdrake.hardware_run", "lapdrake.cli",
+                      "lapdrake.replay", "lapdrake.evaluation", "lapdrake.hardware_run", "lapdrake.sim_driver",
+                      "lapdrake.cli",
                       "lapdrake.apps")),
 )
 
