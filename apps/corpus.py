@@ -5,7 +5,8 @@
 Reads every episode under DIR (released in-vivo or ex-vivo layout, or lapdrake MCAP recordings) and
 prints, per episode, duration, IMU rate, packet loss, where the sides came from, the clock check and the
 quality filter's verdict with its reasons; then the totals. See lapdrake.corpus.inventory. Exit 0 when
-the folder could be listed (whatever the verdicts), 1 when it holds no episode or cannot be read.
+the folder could be listed (whatever the verdicts), 1 when it holds no episode or a report cannot be
+written, 2 when DIR is neither a folder nor a recording (lapdrake.cli's exit-status policy).
 """
 
 from __future__ import annotations
@@ -25,14 +26,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from lapdrake.corpus.episode import CorpusError
     from lapdrake.corpus.inventory import inventory, plot, table, write_reports
 
-    try:
-        rows = inventory(args.path, progress=not args.no_progress)
-    except CorpusError as e:
-        print(f"lapdrake corpus check: {e}", file=sys.stderr)
-        return 1
+    rows = inventory(args.path, progress=not args.no_progress)  # a CorpusError (not a corpus) exits 2
     if not rows:
         print(f"lapdrake corpus check: no episode found under {args.path}", file=sys.stderr)
         return 1

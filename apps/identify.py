@@ -54,9 +54,9 @@ def run(args) -> int:
         from lapdrake.logger.sweep_recording import SweepRecordingError, identify_recording
         try:
             result = identify_recording(args.from_log)
-        except SweepRecordingError as e:
-            print(f"identify: {e}", file=sys.stderr)
-            return 1
+        except SweepRecordingError as e:  # not a swept-sine recording: an input error
+            print(f"lapdrake identify: --from-log {args.from_log}: {e}", file=sys.stderr)
+            return 2
     else:
         from lapdrake.identify import identify
         result = identify(args.logger, args.truth, args.seed, progress=not args.quiet, record_path=args.record)

@@ -18,8 +18,7 @@ import sys
 from pathlib import Path
 
 from lapdrake.corpus.discover import episode_sources
-from lapdrake.corpus.episode import CorpusError
-from lapdrake.latency import LatencyTableError, load_latency_table
+from lapdrake.latency import load_latency_table
 from lapdrake.replay import replay_batch, replay_in_meshcat  # noqa: F401 (replay_in_meshcat: the app's API)
 
 
@@ -41,19 +40,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args) -> int:
-    try:
-        sources = episode_sources(args.path)
-    except CorpusError as e:
-        print(f"replay: {e}", file=sys.stderr)
-        return 1
+    """Exit 0 when at least one episode replayed, 1 when none did (none found, or every one skipped), 2
+    (lapdrake.cli) when PATH is not a folder or a recording or the latency table is bad."""
+    sources = episode_sources(args.path)  # a CorpusError (not a corpus) exits 2 (lapdrake.cli)
     if not sources:
-        print(f"replay: no episodes under {args.path}", file=sys.stderr)
+        print(f"lapdrake replay: no episodes under {args.path}", file=sys.stderr)
         return 1
-    try:
-        table = load_latency_table(args.latency) if args.latency else None
-    except LatencyTableError as e:
-        print(f"replay: {e}", file=sys.stderr)
-        return 2
+    table = load_latency_table(args.latency) if args.latency else None  # a LatencyTableError exits 2
     meshcat = None
     if args.meshcat:
         from lapdrake.meshcat_server import start_meshcat

@@ -3,6 +3,18 @@
 Each application module defines `add_arguments(parser)` and `run(args) -> int` and stays a thin layer
 over library functions that tests call directly. A bad scenario (lapdrake.scenario.ScenarioError, which
 names the key) ends any subcommand here, the same way: its message on stderr, exit status 2.
+
+Exit status, the same for every subcommand:
+
+- 0: the work ran and produced what was asked (`gates`: and every gate passed).
+- 1: the work ran but failed or produced nothing: no episode replayed or found, an evaluation seed or a
+  sweep cell failed, a gate failed, an output could not be written after the work, or a lapdrake bug
+  ("internal error", with `--debug` for the traceback).
+- 2: usage or input error, found before or while reading the input: a bad argument, a file or folder
+  that is missing or is not what the argument names, a scenario, latency table, study, config or
+  checkpoint that does not load or is out of range, an output path that cannot be written. One line on
+  stderr names the argument, file or key and what was expected.
+- 130: interrupted (Ctrl-C).
 """
 
 from __future__ import annotations
@@ -43,21 +55,20 @@ OUTPUT_ARGUMENTS = ("out", "summary", "record", "json", "csv", "plot", "report",
 
 
 def output_problem(path) -> str | None:
-    """Why `path` cannot be written (None when it can): its folder must exist or be creatable, and be
-    writable. Creates the missing folders (the application would)."""
+    """Why `path` cannot be written (None when it can): its nearest existing ancestor must be a folder
+    that this user can create entries in. Creates nothing: `main` creates the missing folders just before
+    the run and removes them again when the run is refused or fails, so no empty folder is left behind."""
     import os
     import pathlib
-    parent = pathlib.Path(path).absolute().parent
-    for ancestor in (parent, *parent.parents):
+    target = pathlib.Path(path).absolute()
+    if target.is_dir() and not os.access(target, os.W_OK | os.X_OK):
+        return f"{target} is not writable"  # a folder argument (--out DIR, --export OUT) written into
+    for ancestor in target.parents:
         if ancestor.exists():
             if not ancestor.is_dir():
                 return f"{ancestor} is a file, not a folder"
-            break
-    try:
-        parent.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        return f"cannot create {parent}: {e.strerror or e}"
-    return None if os.access(parent, os.W_OK | os.X_OK) else f"{parent} is not writable"
+            return None if os.access(ancestor, os.W_OK | os.X_OK) else f"{ancestor} is not writable"
+    return None
 
 
 def _input_errors() -> tuple:
@@ -93,13 +104,50 @@ def main(argv=None) -> int:
         module.add_arguments(p)
         p.set_defaults(_run=module.run)
     args = parser.parse_args(argv)
-    for dest in OUTPUT_ARGUMENTS:  # found now, not after the work has run and its results are lost
-        path = getattr(args, dest, None)
+    outputs = [getattr(args, dest, None) for dest in OUTPUT_ARGUMENTS]
+    for dest, path in zip(OUTPUT_ARGUMENTS, outputs):  # found now, not after the work has run and its results are lost
         problem = path is not None and output_problem(path)
         if problem:
             print(f"lapdrake {args.command}: cannot write --{dest.replace('_', '-')} {path}: {problem}", file=sys.stderr)
             return 2
-    # Bad input is one line naming what was wrong, never a traceback, unless --debug asks for it.
+    try:
+        created = _create_output_folders(path for path in outputs if path is not None)
+    except OSError as e:
+        print(f"lapdrake {args.command}: cannot create the output folder {e.filename}: {e.strerror or e}",
+              file=sys.stderr)
+        return 2
+    status = 1
+    try:
+        status = _run_reporting_errors(args)
+        return status
+    finally:
+        if status != 0:  # a refused or failed run leaves no empty folder behind
+            _remove_empty(created)
+
+
+def _create_output_folders(paths) -> list:
+    """Creates the missing folders the outputs go into; returns those created, deepest first."""
+    import pathlib
+    created = []
+    for path in paths:
+        missing = [p for p in pathlib.Path(path).absolute().parents if not p.exists()]
+        for folder in reversed(missing):
+            folder.mkdir()
+            created.append(folder)
+    return created[::-1]
+
+
+def _remove_empty(folders) -> None:
+    for folder in folders:
+        try:
+            folder.rmdir()
+        except OSError:  # the run wrote something there after all
+            pass
+
+
+def _run_reporting_errors(args) -> int:
+    """The subcommand's exit status; bad input is one line naming what was wrong, never a traceback,
+    unless --debug asks for it."""
     try:
         return int(args._run(args) or 0)
     except KeyboardInterrupt:

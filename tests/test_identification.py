@@ -171,6 +171,6 @@ def test_from_log_rejects_a_file_that_is_not_a_session(tmp_path, capsys):
     plain = tmp_path / "plain.mcap"
     with McapWriter(plain) as w:
         w.write_log("hello", 1.0)
-    assert main(["identify", "--from-log", str(plain)]) == 1
+    assert main(["identify", "--from-log", str(plain)]) == 2   # an input error (lapdrake.cli exit-status policy)
     assert "not a swept-sine session" in capsys.readouterr().err
     assert main(["identify"]) == 2

@@ -75,7 +75,7 @@ def test_the_exported_chunks_load_in_the_training_dataset(corpus, tmp_path):
 
 
 def test_a_path_that_is_not_a_folder_fails_cleanly(tmp_path, capsys):
-    assert main(["replay", str(tmp_path / "nothing")]) == 1
+    assert main(["replay", str(tmp_path / "nothing")]) == 2   # an input error (lapdrake.cli exit-status policy)
     assert "is neither a folder nor an MCAP recording" in capsys.readouterr().err
 
 
