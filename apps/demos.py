@@ -50,10 +50,7 @@ def run(args) -> int:
     if args.duration is not None and args.duration <= 0:
         print("lapdrake demos: --duration must be positive", file=sys.stderr)
         return 2
-    if args.workers is not None and args.workers < 1:
-        print("lapdrake demos: --workers must be at least 1", file=sys.stderr)
-        return 2
-    cluster = Cluster(workers=args.workers if args.workers or args.ray_address else 1, address=args.ray_address)
+    cluster = Cluster.from_arguments(args.workers, args.ray_address)  # a ValueError exits 2 (lapdrake.cli)
     scenario = load_scenario(args.scenario)  # a ScenarioError exits 2 naming the key (lapdrake.cli)
     first = scenario.seed if args.seed is None else args.seed
     start = time.perf_counter()

@@ -46,14 +46,10 @@ def run(args) -> int:
     from lapdrake.evaluation.engine import Cluster
     from lapdrake.evaluation.evaluate import EvaluationError, configure, evaluate, format_summary
 
-    if args.workers is not None and args.workers < 1:
-        return _fail("--workers must be at least 1")
-    if args.ray_address is not None and not args.ray_address.strip():
-        return _fail("--ray-address must not be empty")
+    cluster = Cluster.from_arguments(args.workers, args.ray_address)  # a ValueError exits 2 (lapdrake.cli)
     if args.phase is not None and not args.policy:
         return _fail("--phase applies to a policy: give --policy CKPT")
     scenario = load_scenario(args.scenario)  # a ScenarioError exits 2 naming the key (lapdrake.cli)
-    cluster = Cluster(workers=args.workers if args.workers or args.ray_address else 1, address=args.ray_address)
     try:
         scenario = configure(scenario, args.policy, args.phase, args.phase_ckpt)
         result = evaluate(scenario, args.out, episodes=args.episodes, first_seed=args.seed,

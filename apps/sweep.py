@@ -31,9 +31,7 @@ def run(args) -> int:
     from lapdrake.evaluation.evaluate import EvaluationError
     from lapdrake.evaluation.sweep import SweepError, load_study, stats_line, sweep
 
-    if args.workers is not None and args.workers < 1:
-        return _fail("--workers must be at least 1")
-    cluster = Cluster(workers=args.workers if args.workers or args.ray_address else 1, address=args.ray_address)
+    cluster = Cluster.from_arguments(args.workers, args.ray_address)  # a ValueError exits 2 (lapdrake.cli)
     try:
         study = load_study(args.study)
         result = sweep(study, args.out, cluster, progress=not args.no_progress)

@@ -144,7 +144,7 @@ def test_two_ray_workers_give_the_results_of_one_process(in_process, local_ray, 
 
 
 @pytest.mark.parametrize("argv, message", [
-    (["--workers", "0"], "--workers must be at least 1"),
+    (["--workers", "0"], "--workers 0 must be at least 1"),
     (["--episodes", "0"], "--episodes must be at least 1"),
     (["--duration", "-1"], "--duration must be positive"),
     (["--policy", "/nonexistent/ckpt.pt"], "no such checkpoint"),

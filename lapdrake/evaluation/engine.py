@@ -44,6 +44,28 @@ class Cluster:
     def in_process(self) -> bool:
         return self.address is None and (self.workers or 1) == 1
 
+    @classmethod
+    def from_arguments(cls, workers: int | None, address: str | None) -> "Cluster":
+        """The Cluster of the apps' `--workers N` and `--ray-address ADDR` (evaluate, sweep, demos), checked
+        before any work: N ≥ 1; ADDR "HOST:PORT" of a cluster that answers, "auto" or "ray://...";
+        "local" is the private local Ray, as no address. Without an address and N, one worker in this
+        process; with an address and no N, no cap on the tasks in flight. Raises ValueError naming the
+        argument (lapdrake.cli: exit 2)."""
+        if workers is not None and workers < 1:
+            raise ValueError(f"--workers {workers} must be at least 1")
+        if address is not None:
+            address = address.strip()
+            if not address:
+                raise ValueError("--ray-address must not be empty")
+            if address == "local":
+                address = None
+            else:
+                try:
+                    _check_reachable(address)
+                except ConnectionError as e:
+                    raise ValueError(f"--ray-address {address}: {e}") from None
+        return cls(workers=workers if workers or address else 1, address=address)
+
 
 @dataclasses.dataclass(frozen=True)
 class Resources:
@@ -74,8 +96,8 @@ def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
     if address in ("auto", "local") or address.startswith("ray://"):
         return
     host, _, port = address.rpartition(":")
-    if not host or not port.isdigit():
-        raise ConnectionError(f"{address!r} is not HOST:PORT")
+    if not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise ConnectionError(f"{address!r} is not HOST:PORT, 'auto' or ray://HOST:PORT")
     try:
         socket.create_connection((host, int(port)), timeout=timeout_s).close()
     except OSError as e:
