@@ -7,7 +7,9 @@
 scenario:
   duration_s: 10.0
   station: !HardwareStation
-    lcm_url: "memq://"          # "" = LCM's UDP multicast: only inside a private network namespace
+    lcm_url: "memq://"          # "" = LCM's UDP multicast: only inside a private network namespace;
+                                # udpm://... stays on this host (ttl=0 added); ttl > 0 needs lcm_open
+    lcm_open: false             # true lets multicast leave the host (warned): anyone reached can command
     left:                       # one drake-franka-driver per arm (its flags: --lcm_command_channel, ...)
       command_channel: PANDA_COMMAND_LEFT
       status_channel: PANDA_STATUS_LEFT

@@ -183,7 +183,6 @@ def run_hardware(scenario: Scenario, *, simulated_driver: bool = False, real_har
                  duration_s: float | None = None, dry_run: bool = False, record_path: str | None = None,
                  operator=None, connect_timeout_s: float = 5.0, status_period_s: float = 0.5,
                  meshcat=None, out="stdout") -> dict:
-    from pydrake.lcm import DrakeLcm
     from lapdrake.builder import build_diagram
     from lapdrake.stations.hardware_station import make_hardware_io, start_on_wall_clock
     from lapdrake.stations.rig import resolve_rig
@@ -199,7 +198,7 @@ def run_hardware(scenario: Scenario, *, simulated_driver: bool = False, real_har
         scenario.control.driver = "none"
     duration_s = scenario.duration_s if duration_s is None else duration_s
     io = make_hardware_io(station, resolve_rig(scenario.rig), duration_s=duration_s + connect_timeout_s,
-                          lcm=DrakeLcm(station.lcm_url) if station.lcm_url else None, operator=operator)
+                          operator=operator)
     io.dry_run = dry_run
     built = build_diagram(scenario, meshcat=meshcat, record_path=record_path, hardware_io=io,
                           simulated_drivers={} if simulated_driver else None)
@@ -286,17 +285,17 @@ def serve_simulated_drivers(scenario: Scenario, duration_s: float, out="stdout")
     """The other side of the wire in its own process: a SimulatedFrankaDriver per arm on the scenario's
     LCM URL (UDP multicast only inside a private network namespace), on the wall clock, for duration_s.
     Returns each driver's counts and the wall-clock age of the commands it accepted."""
-    from pydrake.lcm import DrakeLcm
     from pydrake.systems.framework import DiagramBuilder
     from pydrake.systems.lcm import LcmInterfaceSystem
     from pydrake.systems.analysis import Simulator
     from lapdrake.hardware.clock import HostClock
+    from lapdrake.hardware.lcm_url import make_lcm
     from lapdrake.stations.hardware_station import HardwareIo, add_simulated_drivers, simulated_driver_start
 
     if not isinstance(scenario.station, HardwareStation):
         raise ScenarioError("the simulated drivers serve a !HardwareStation scenario's channels")
     station = scenario.station
-    lcm = DrakeLcm(station.lcm_url) if station.lcm_url else DrakeLcm()
+    lcm = make_lcm(station.lcm_url, station.lcm_open)
     io = HardwareIo(lcm=lcm, clock=HostClock(), links={})
     builder = DiagramBuilder()
     builder.AddNamedSystem("lcm_interface", LcmInterfaceSystem(lcm))

@@ -19,6 +19,7 @@ from pathlib import Path
 import yaml
 from pydrake.common.yaml import yaml_load_typed
 
+from lapdrake.hardware.lcm_url import checked_lcm_url
 from lapdrake.resources import diagram_file
 from lapdrake.stations.config import (AppendixConfig, ArmRig, CameraConfig, HardwareStation,  # noqa: F401
                                       OperatorConfig, RandomizationConfig, ReplayStation, RigConfig,
@@ -182,6 +183,10 @@ def validate_scenario(s: Scenario) -> Scenario:
             raise ScenarioError(
                 f"scenario key `station.randomization.youngs_modulus_range_pa` = {[lo, hi]!r} is out of range")
     if isinstance(s.station, HardwareStation):
+        try:  # the bus stays on this host unless opened deliberately
+            s.station.lcm_url = checked_lcm_url(s.station.lcm_url, s.station.lcm_open)
+        except ValueError as e:
+            raise ScenarioError(f"scenario key `station.lcm_url`: {e}") from None
         if not s.station.command_period_s <= 0.5 * s.station.expire_sec:
             raise ScenarioError(f"scenario key `station.command_period_s` = {s.station.command_period_s!r} must be at "
                                 f"most half of `station.expire_sec` ({s.station.expire_sec!r}), or the drivers "

@@ -16,6 +16,10 @@ of the cluster can place (more GPUs than it has) fails at once rather than waiti
   alone writes the outputs. `workers`, if given, caps the tasks in flight. Ray 2.60 clusters
   authenticate by token: give every node and the driver the cluster's (`RAY_AUTH_MODE=token` and
   `RAY_AUTH_TOKEN`, or the token file ~/.ray/auth_token), as tests/test_ray_cluster.py does.
+- What listens: the local Ray starts no dashboard (`include_dashboard=False`). Its own services (GCS,
+  raylet, workers) listen on every interface in Ray 2.60 whatever `_node_ip_address` says (Ray turns
+  127.0.0.1 into the node's address, `services.resolve_ip_for_localhost`); Ray 2.60's token
+  authentication, on by default, is what guards them.
 - A Ray that this process already started (`ray.is_initialized()`, as a test fixture does) is used as is
   and left running.
 

@@ -211,7 +211,10 @@ class HardwareStation:
     lapdrake.stations.hardware_station).
 
     lcm_url: "" is LCM's default UDP multicast (only ever inside a private network namespace off the
-        robot network), "memq://" one process.
+        robot network), "memq://" one process. A multicast URL stays on this host: `ttl=0` is added
+        when it gives none, and a ttl > 0 is refused unless lcm_open (lapdrake.hardware.lcm_url).
+    lcm_open: let LCM multicast leave this host (a ttl > 0 in lcm_url);
+        warned on stderr. Anyone the multicast reaches can read status and publish commands.
     command_period_s: how often commands go out (100 Hz: the RCM IK's and the governor's rate, so
         each new command goes out once); status_period_s: how often a status stream is sampled (its
         newest message; the driver publishes at 1 kHz); expire_sec: the drivers' `--expire_sec` (a
@@ -229,6 +232,7 @@ class HardwareStation:
     """
 
     lcm_url: str = ""
+    lcm_open: bool = False
     left: HardwareArm = dataclasses.field(default_factory=lambda: HardwareArm(
         "PANDA_COMMAND_LEFT", "PANDA_STATUS_LEFT", "LAPDRAKE_JAW_COMMAND_LEFT"))
     right: HardwareArm = dataclasses.field(default_factory=lambda: HardwareArm(

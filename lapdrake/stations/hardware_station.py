@@ -83,13 +83,13 @@ def make_hardware_io(config: HardwareStation, rig: Rig, *, duration_s: float = 6
                      transport=None, operator=None) -> HardwareIo:
     """The LCM bus, BLE links, capture and keys a HardwareStation config names (anything given is used
     instead). A simulated logger transport replays the firmware model of the rig's logger generation."""
-    from pydrake.lcm import DrakeLcm
+    from lapdrake.hardware.lcm_url import make_lcm
     from lapdrake.hardware.operator_input import ScriptedKeys, TerminalKeys
     from lapdrake.logger.ble_link import BleakTransport, LinkParams, LoggerLink
 
     clock = clock or HostClock()
     if lcm is None:
-        lcm = DrakeLcm(config.lcm_url) if config.lcm_url else DrakeLcm()
+        lcm = make_lcm(config.lcm_url, config.lcm_open)
     peripherals = {}
     if transport is None:
         if config.logger_transport == "bleak":
