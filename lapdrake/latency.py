@@ -123,7 +123,8 @@ def _check_keys(text: str, where: str):
     try:
         raw = yaml.safe_load(text)
     except yaml.YAMLError as e:
-        raise LatencyTableError(f"{where}: not YAML: {e}") from e
+        from lapdrake.yaml_io import yaml_problem
+        raise LatencyTableError(f"{where}: {yaml_problem(e)}") from None
     if not isinstance(raw, dict):
         raise LatencyTableError(f"{where}: expected a mapping with keys {list(REQUIRED)}")
     missing = [k for k in REQUIRED if k not in raw]

@@ -19,8 +19,10 @@ from pathlib import Path
 import yaml
 from pydrake.common.yaml import yaml_load_typed
 
+from lapdrake.arguments import MAX_DURATION_S
 from lapdrake.hardware.lcm_url import checked_lcm_url
 from lapdrake.resources import diagram_file
+from lapdrake.yaml_io import yaml_problem
 from lapdrake.stations.config import (AppendixConfig, ArmRig, CameraConfig, HardwareStation,  # noqa: F401
                                       OperatorConfig, RandomizationConfig, ReplayStation, RigConfig,
                                       SimArm, SimStation, StationConfig)
@@ -102,7 +104,7 @@ _RANGES = {
     "control.trocar_violation_m": (1e-4, 0.1),
     "control.surgeon.max_speed_m_s": (0.005, 0.3),
     "control.policy_period_s": (0.02, 1.0),
-    "duration_s": (0.0, 3600.0),
+    "duration_s": (0.0, MAX_DURATION_S),
     # Safety parameters: ranges that keep every gate meaningful (DESIGN §6). The interlock decides at
     # the policy's action rate or faster; a request counts only above a positive threshold (≤ 0 would
     # grant with no request); the cutting jaw counts as closed only within the first 30 % of its travel
@@ -214,7 +216,14 @@ def _load(path: Path, child_name: str, defaults: Scenario) -> Scenario:
     path = Path(path)
     if not path.exists():
         raise ScenarioError(f"scenario file not found: {path}")
-    raw = yaml.load(path.read_text(), Loader=_TaggedLoader) or {}
+    try:
+        raw = yaml.load(path.read_text(), Loader=_TaggedLoader) or {}
+    except yaml.YAMLError as e:
+        raise ScenarioError(f"{path}: {yaml_problem(e)}") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise ScenarioError(f"{path}: cannot read the scenario: {getattr(e, 'strerror', None) or e}") from None
+    if not isinstance(raw, dict):
+        raise ScenarioError(f"{path}: expected a mapping with the top-level key `{child_name}`")
     if child_name not in raw:
         raise ScenarioError(f"{path}: the top-level key `{child_name}` is missing")
     _check_node(raw[child_name], Scenario, "", defaults)

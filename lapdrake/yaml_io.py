@@ -70,3 +70,15 @@ def load_frozen(schema, filename=None, data: str | None = None, child_name: str 
         child_name=child_name, defaults=None if defaults is None else thaw(defaults, schema),
         allow_schema_with_no_yaml=True)
     return freeze(loaded, schema)
+
+
+def yaml_problem(error: Exception) -> str:
+    """One line for a YAML syntax error: the problem and where (`line 3, column 7`), not PyYAML's
+    several lines with a caret under the text."""
+    import yaml
+
+    mark = getattr(error, "problem_mark", None)
+    if isinstance(error, yaml.MarkedYAMLError) and mark is not None:
+        return f"not valid YAML: {error.problem or error.context} (line {mark.line + 1}, column {mark.column + 1})"
+    lines = [line.strip() for line in str(error).splitlines() if line.strip()]
+    return f"not valid YAML: {lines[0] if lines else type(error).__name__}"

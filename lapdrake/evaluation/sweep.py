@@ -122,14 +122,19 @@ class StudyConfig:
 
 def load_study(path) -> StudyConfig:
     """The study of a YAML file (top-level key `study`); relative paths in it are taken from its folder."""
+    import yaml
     from pydrake.common.yaml import yaml_load_typed
+
+    from lapdrake.yaml_io import yaml_problem
 
     path = Path(path)
     if not path.is_file():
         raise SweepError(f"study file not found: {path}")
     try:
         study = yaml_load_typed(schema=StudyConfig, filename=str(path), child_name="study")
-    except (RuntimeError, ValueError, TypeError, AssertionError) as e:
+    except yaml.YAMLError as e:
+        raise SweepError(f"{path}: {yaml_problem(e)}") from None
+    except (RuntimeError, ValueError, TypeError, AssertionError, KeyError) as e:
         raise SweepError(f"{path}: {e}".splitlines()[0]) from None
     base = path.resolve().parent
 

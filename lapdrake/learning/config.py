@@ -159,11 +159,18 @@ def load_config(path: typing.Optional[str | os.PathLike], schema: type = PolicyC
     """Loads a config YAML into `schema`; None gives the defaults. An unknown key fails naming it."""
     if path is None:
         return schema()
+    import yaml
+
+    from lapdrake.yaml_io import yaml_problem
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"config file not found: {path}")
     try:
         config = yaml_load_typed(schema=schema, filename=os.fspath(path))
         validate(config)
-    except (RuntimeError, ValueError, TypeError, AssertionError) as e:
-        raise ValueError(f"{path}: {e}") from None
+    except yaml.YAMLError as e:
+        raise ValueError(f"{path}: {yaml_problem(e)}") from None
+    except (RuntimeError, ValueError, TypeError, AssertionError, KeyError) as e:
+        raise ValueError(f"{path}: {e}".splitlines()[0]) from None
     return config
 
 
