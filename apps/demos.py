@@ -11,16 +11,17 @@ from __future__ import annotations
 import sys
 import time
 
+from lapdrake import arguments
 from lapdrake.scenario import ScenarioError, load_scenario
 
 
 def add_arguments(parser):
-    parser.add_argument("--episodes", type=int, default=1, help="number of episodes (seeds SEED, SEED+1, ...)")
+    parser.add_argument("--episodes", type=arguments.positive_int, default=1, help="number of episodes (seeds SEED, SEED+1, ...)")
     parser.add_argument("--out", required=True, metavar="DIR", help="output folder")
     parser.add_argument("--layout", required=True, choices=("exvivo", "invivo"),
                         help="released corpus layout, and the logger generation simulated")
-    parser.add_argument("--seed", type=int, default=None, help="first episode seed (default: scenario seed)")
-    parser.add_argument("--duration", type=float, default=None, help="seconds per episode (default: scenario, 15)")
+    parser.add_argument("--seed", type=arguments.non_negative_int, default=None, help="first episode seed (default: scenario seed)")
+    parser.add_argument("--duration", type=arguments.duration_s, default=None, help="seconds per episode (default: scenario, 15)")
     parser.add_argument("--scenario", default=None, help="scenario YAML (default: diagrams/sim.yaml)")
     parser.add_argument("--append", action="store_true",
                         help="add to a folder that already holds a corpus (episodes already there are kept, "
@@ -41,15 +42,6 @@ def run(args) -> int:
     from lapdrake.demos import DemoFailures, generate_demos
     from lapdrake.evaluation.engine import Cluster
 
-    if args.episodes < 1:
-        print("lapdrake demos: --episodes must be at least 1", file=sys.stderr)
-        return 2
-    if args.seed is not None and args.seed < 0:
-        print("lapdrake demos: --seed must be non-negative", file=sys.stderr)
-        return 2
-    if args.duration is not None and args.duration <= 0:
-        print("lapdrake demos: --duration must be positive", file=sys.stderr)
-        return 2
     cluster = Cluster.from_arguments(args.workers, args.ray_address)  # a ValueError exits 2 (lapdrake.cli)
     scenario = load_scenario(args.scenario)  # a ScenarioError exits 2 naming the key (lapdrake.cli)
     first = scenario.seed if args.seed is None else args.seed

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from lapdrake import arguments
 from lapdrake.diagram_render import GraphvizNotFound, render_diagram
 from lapdrake.scenario import ScenarioError, load_scenario
 
@@ -12,7 +13,7 @@ from lapdrake.scenario import ScenarioError, load_scenario
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scenario", default=None, help="scenario YAML (default: the shipped diagrams/sim.yaml)")
     parser.add_argument("--out", required=True, help="output file; .svg, .png or .pdf")
-    parser.add_argument("--max-depth", type=int, default=2, help="diagram nesting depth drawn (default: %(default)s)")
+    parser.add_argument("--max-depth", type=arguments.non_negative_int, default=2, help="diagram nesting depth drawn (default: %(default)s)")
 
 
 # The scenario file is missing or invalid: lapdrake.cli reports it (naming the key) and exits 2.

@@ -13,15 +13,16 @@ from __future__ import annotations
 
 import sys
 
+from lapdrake import arguments
 from lapdrake.scenario import load_scenario
 
 
 def add_arguments(parser):
     parser.add_argument("--out", required=True, metavar="DIR", help="output folder (resumed if it holds this evaluation)")
     parser.add_argument("--policy", default=None, metavar="CKPT.pt", help="a trained policy (default: scripted surgeon)")
-    parser.add_argument("--episodes", type=int, default=16, help="episodes, seeds FIRST, FIRST+1, ... (default 16)")
-    parser.add_argument("--duration", type=float, default=15.0, help="seconds per episode (default 15)")
-    parser.add_argument("--seed", type=int, default=0, help="first seed (default 0)")
+    parser.add_argument("--episodes", type=arguments.positive_int, default=16, help="episodes, seeds FIRST, FIRST+1, ... (default 16)")
+    parser.add_argument("--duration", type=arguments.duration_s, default=15.0, help="seconds per episode (default 15)")
+    parser.add_argument("--seed", type=arguments.non_negative_int, default=0, help="first seed (default 0)")
     parser.add_argument("--phase", default=None, help="phase source for the policy: oracle, manual or tcn "
                         "(default: the scenario's, oracle)")
     parser.add_argument("--phase-ckpt", default=None, metavar="PHASE.pt", help="TCN phase predictor for --phase tcn")

@@ -12,6 +12,8 @@ from __future__ import annotations
 import argparse
 import pathlib
 
+from lapdrake import arguments
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from lapdrake.learning.gates import GateParams
@@ -20,9 +22,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--ckpt", required=True, help="policy checkpoint")
     parser.add_argument("--data", required=True, help="folder of exported episode .npz files")
     parser.add_argument("--json", default=None, help="also write the report as JSON to this file")
-    parser.add_argument("--anchor-period-s", type=float, default=defaults.anchor_period_s,
+    parser.add_argument("--anchor-period-s", type=arguments.positive, default=defaults.anchor_period_s,
                         help="policy period: anchor spacing and the jaw-timing tolerance (s)")
-    parser.add_argument("--seed", type=int, default=0, help="DDIM noise seed")
+    parser.add_argument("--seed", type=arguments.non_negative_int, default=0, help="DDIM noise seed")
     parser.add_argument("--device", default="cpu")
 
 

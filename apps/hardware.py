@@ -8,6 +8,7 @@ import json
 import sys
 from pathlib import Path
 
+from lapdrake import arguments
 from lapdrake.scenario import ScenarioError, load_scenario
 
 
@@ -18,7 +19,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--real-hardware", action="store_true",
                         help="command real robots (the scenario must also say station.real_hardware: true)")
     parser.add_argument("--policy", default=None, help="policy checkpoint (control.driver: policy)")
-    parser.add_argument("--duration", type=float, default=None, help="seconds of control (default: the scenario's)")
+    parser.add_argument("--duration", type=arguments.duration_s, default=None, help="seconds of control (default: the scenario's)")
     parser.add_argument("--dry-run", action="store_true",
                         help="connect, run the hand-over check, print the latency budget and j0; command nothing")
     parser.add_argument("--auto-operator", action="store_true",

@@ -25,6 +25,8 @@ import json
 import sys
 from pathlib import Path
 
+from lapdrake import arguments
+
 
 def add_arguments(parser) -> None:
     parser.add_argument("--logger", choices=("exvivo", "invivo"), default=None,
@@ -38,7 +40,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--out", type=Path, default=None, help="latency table YAML to write")
     parser.add_argument("--plot", type=Path, default=None, help="delay/gain vs frequency PNG to write")
     parser.add_argument("--report", type=Path, default=None, help="JSON report to write")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=arguments.non_negative_int, default=0)
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
 
 

@@ -17,6 +17,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from lapdrake import arguments
 from lapdrake.corpus.discover import episode_sources
 from lapdrake.latency import load_latency_table
 from lapdrake.replay import replay_batch, replay_in_meshcat  # noqa: F401 (replay_in_meshcat: the app's API)
@@ -35,13 +36,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="let Meshcat listen on all network interfaces (default: localhost only)")
     parser.add_argument("--invert-lag", action="store_true",
                         help="undo first-order channel lags before shifting (beyond the paper)")
-    parser.add_argument("--realtime", type=float, default=1.0, help="Meshcat playback rate")
+    parser.add_argument("--realtime", type=arguments.positive, default=1.0, help="Meshcat playback rate")
     parser.add_argument("--no-video", action="store_true", help="do not decode the endoscope video")
 
 
 def run(args) -> int:
     """Exit 0 when at least one episode replayed, 1 when none did (none found, or every one skipped), 2
     (lapdrake.cli) when PATH is not a folder or a recording or the latency table is bad."""
+    if args.policy is not None:
+        if args.export is None and not args.meshcat:
+            print("lapdrake replay: --policy runs with --export OUT or --meshcat (alone it would produce "
+                  "nothing)", file=sys.stderr)
+            return 2
+        from lapdrake.learning.policy import load_checkpoint
+        load_checkpoint(args.policy)  # a bad file exits 2 now (lapdrake.cli), not once per episode
     sources = episode_sources(args.path)  # a CorpusError (not a corpus) exits 2 (lapdrake.cli)
     if not sources:
         print(f"lapdrake replay: no episodes under {args.path}", file=sys.stderr)

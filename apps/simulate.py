@@ -6,14 +6,15 @@ import contextlib
 import json
 import sys
 
+from lapdrake import arguments
 from lapdrake.scenario import load_scenario
 
 
 def add_arguments(parser):
     parser.add_argument("--scenario", default=None, help="scenario YAML (default: diagrams/sim.yaml)")
-    parser.add_argument("--duration", type=float, default=None, help="seconds per episode (default: scenario, 15)")
-    parser.add_argument("--seed", type=int, default=None, help="first episode seed (default: scenario seed)")
-    parser.add_argument("--episodes", type=int, default=1)
+    parser.add_argument("--duration", type=arguments.duration_s, default=None, help="seconds per episode (default: scenario, 15)")
+    parser.add_argument("--seed", type=arguments.non_negative_int, default=None, help="first episode seed (default: scenario seed)")
+    parser.add_argument("--episodes", type=arguments.positive_int, default=1, help="number of episodes (default 1)")
     parser.add_argument("--one-diagram", action="store_true",
                         help="build once and seed each episode through the Context (logger noise, surgeon); "
                              "the appendix stays the first seed's")
@@ -36,12 +37,6 @@ def add_arguments(parser):
 def run(args) -> int:
     from lapdrake.simulation import run_episodes, write_summary
 
-    for name, value, ok, expected in (("--duration", args.duration, args.duration is None or args.duration > 0, "> 0"),
-                                      ("--seed", args.seed, args.seed is None or args.seed >= 0, ">= 0"),
-                                      ("--episodes", args.episodes, args.episodes >= 1, ">= 1")):
-        if not ok:
-            print(f"lapdrake simulate: {name} {value} must be {expected}", file=sys.stderr)
-            return 2
     if args.one_diagram and args.record:
         print("lapdrake simulate: --record needs a diagram per episode; drop --one-diagram", file=sys.stderr)
         return 2

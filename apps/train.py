@@ -10,12 +10,14 @@ from __future__ import annotations
 
 import argparse
 
+from lapdrake import arguments
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--data", required=True, help="folder of exported episode .npz files")
     parser.add_argument("--config", default=None, help="policy config YAML (default: built-in defaults)")
     parser.add_argument("--out", required=True, help="checkpoint path, e.g. ckpt.pt")
-    parser.add_argument("--steps", type=int, default=None, help="total optimiser steps (overrides config)")
+    parser.add_argument("--steps", type=arguments.positive_int, default=None, help="total optimiser steps (overrides config)")
     parser.add_argument("--resume", action="store_true", help="continue from --out if it exists")
     parser.add_argument("--device", default=None, help="torch device (default: cuda if present, else cpu)")
     parser.add_argument("--no-progress", action="store_true", help="no tqdm progress bar")

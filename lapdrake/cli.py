@@ -94,16 +94,30 @@ def _one_openmp_thread_for_simulation(argv) -> None:
         os.environ.setdefault("OMP_NUM_THREADS", "1")  # before pydrake loads libgomp
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with its usage errors in one line, as every other input error (subparsers inherit it)."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: {message} (see {self.prog} --help)\n")
+
+
 def main(argv=None) -> int:
+    import os
     _one_openmp_thread_for_simulation(sys.argv[1:] if argv is None else argv)
-    parser = argparse.ArgumentParser(prog="lapdrake", description=__doc__.splitlines()[0])
+    # OpenCV's own warnings (a clip it cannot open) would be a second, unexplained stderr line: the
+    # readers report the file and the reason themselves.
+    os.environ.setdefault("OPENCV_LOG_LEVEL", "ERROR")
+    parser = _Parser(prog="lapdrake", description=__doc__.splitlines()[0])
     parser.add_argument("--debug", action="store_true", help="show the Python traceback of an error")
     sub = parser.add_subparsers(dest="command", required=True)
     for name, module, help_text in _available():
         p = sub.add_parser(name, help=help_text, description=help_text)
         module.add_arguments(p)
         p.set_defaults(_run=module.run)
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as e:  # a usage error (one line, _Parser.error) or --help: its status, for callers of main
+        return e.code if isinstance(e.code, int) else 0
     outputs = [getattr(args, dest, None) for dest in OUTPUT_ARGUMENTS]
     for dest, path in zip(OUTPUT_ARGUMENTS, outputs):  # found now, not after the work has run and its results are lost
         problem = path is not None and output_problem(path)
@@ -145,6 +159,11 @@ def _remove_empty(folders) -> None:
             pass
 
 
+def _one_line(error: Exception) -> str:
+    """An exception's message on one line (some libraries' messages run over several)."""
+    return " ".join(line.strip() for line in str(error).splitlines() if line.strip())
+
+
 def _run_reporting_errors(args) -> int:
     """The subcommand's exit status; bad input is one line naming what was wrong, never a traceback,
     unless --debug asks for it."""
@@ -158,13 +177,13 @@ def _run_reporting_errors(args) -> int:
     except _input_errors() as e:
         if args.debug:
             raise
-        print(f"lapdrake {args.command}: {e}", file=sys.stderr)
+        print(f"lapdrake {args.command}: {_one_line(e)}", file=sys.stderr)
         return 2
     except Exception as e:  # a lapdrake bug: still one line, with the way to the traceback
         if args.debug:
             raise
-        print(f"lapdrake {args.command}: internal error {type(e).__name__}: {e} (run with --debug for the "
-              "traceback)", file=sys.stderr)
+        print(f"lapdrake {args.command}: internal error {type(e).__name__}: {_one_line(e)} (run with --debug "
+              "for the traceback)", file=sys.stderr)
         return 1
 
 

@@ -19,9 +19,10 @@ def _one_line_error(capsys, *needles):
 
 
 @pytest.mark.parametrize("argv, needle", [
-    (["simulate", "--duration", "-1"], "--duration -1.0 must be > 0"),
-    (["simulate", "--seed", "-3"], "--seed -3 must be >= 0"),
-    (["simulate", "--episodes", "0"], "--episodes 0 must be >= 1"),
+    (["simulate", "--duration", "-1"], "argument --duration: -1 must be > 0"),
+    (["simulate", "--duration", "nan"], "argument --duration: nan is not a finite number"),
+    (["simulate", "--seed", "-3"], "argument --seed: -3 must be >= 0"),
+    (["simulate", "--episodes", "0"], "argument --episodes: 0 must be >= 1"),
     (["train", "--data", "/nonexistent/pairs", "--out", "/tmp/x.pt"], "no episode .npz files"),
 ])
 def test_bad_arguments_are_one_line_and_exit_2(argv, needle, capsys):

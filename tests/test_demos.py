@@ -166,8 +166,8 @@ def test_collected_samples_leave_out_values_sent_before_the_first_reading():
 def test_demos_cli_rejects_bad_arguments(tmp_path, capsys):
     assert cli_main(["demos", "--episodes", "0", "--layout", "invivo", "--out", str(tmp_path)]) == 2
     assert "--episodes" in capsys.readouterr().err
-    with pytest.raises(SystemExit):
-        cli_main(["demos", "--layout", "nowhere", "--out", str(tmp_path)])
+    assert cli_main(["demos", "--layout", "nowhere", "--out", str(tmp_path)]) == 2
+    assert "argument --layout: invalid choice: 'nowhere'" in capsys.readouterr().err
 
 
 @pytest.mark.slow

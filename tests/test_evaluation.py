@@ -145,8 +145,9 @@ def test_two_ray_workers_give_the_results_of_one_process(in_process, local_ray, 
 
 @pytest.mark.parametrize("argv, message", [
     (["--workers", "0"], "--workers 0 must be at least 1"),
-    (["--episodes", "0"], "--episodes must be at least 1"),
-    (["--duration", "-1"], "--duration must be positive"),
+    (["--episodes", "0"], "argument --episodes: 0 must be >= 1"),
+    (["--duration", "-1"], "argument --duration: -1 must be > 0"),
+    (["--duration", "nan"], "argument --duration: nan is not a finite number"),
     (["--policy", "/nonexistent/ckpt.pt"], "no such checkpoint"),
     (["--phase", "tcn"], "--phase applies to a policy"),
     (["--ray-address", "127.0.0.1:1"], "no Ray cluster answers at 127.0.0.1:1"),
@@ -158,14 +159,17 @@ def test_evaluate_cli_refuses_bad_arguments_in_one_line(tmp_path, capsys, argv, 
     assert message in err and len(err.splitlines()) == 1
 
 
-def test_configure_drives_with_the_policy_and_phase(tmp_path):
-    ckpt = tmp_path / "ckpt.pt"
-    ckpt.write_bytes(b"x")
+def test_configure_drives_with_the_policy_and_phase(tiny_checkpoint, tmp_path):
+    ckpt = tiny_checkpoint
     s = configure(load_scenario(), str(ckpt), "manual")
     assert s.control.driver == "policy" and s.control.phase_source == "manual"
     assert s.control.policy_checkpoint == str(ckpt.resolve())
     with pytest.raises(ValueError, match="expected one of"):
         configure(load_scenario(), str(ckpt), "keyboard")
+    bad = tmp_path / "ckpt.pt"
+    bad.write_bytes(b"x")   # read before any episode runs, not in each episode's task
+    with pytest.raises(ValueError, match="not a readable lapdrake policy checkpoint"):
+        configure(load_scenario(), str(bad), "manual")
 
 
 def test_a_task_no_node_can_place_fails_instead_of_waiting_forever(local_ray):

@@ -149,12 +149,11 @@ def dataclasses_replace(cell, **fields):
     return dataclasses.replace(cell, config=dataclasses.replace(cell.config, **fields))
 
 
-def test_latency_matching_off_runs_the_compensator_with_no_channel_shifted(study_dir, tmp_path):
+def test_latency_matching_off_runs_the_compensator_with_no_channel_shifted(study_dir, tmp_path, tiny_checkpoint):
     from lapdrake.evaluation.sweep import cell_scenario
     from lapdrake.latency import load_latency_table
     from lapdrake.scenario import load_scenario
-    ckpt = tmp_path / "ckpt.pt"
-    ckpt.write_bytes(b"x")
+    ckpt = tiny_checkpoint
     ref, n1 = resolve_cells(load_study(study_dir / "study.yaml"))
     on = cell_scenario(load_scenario(), ref, str(ckpt), tmp_path)
     assert on.control.latency_table == "" and on.control.executor.n_exec == 3

@@ -23,6 +23,7 @@ import copy
 import dataclasses
 import hashlib
 import json
+import math
 import os
 import socket
 import sys
@@ -47,6 +48,8 @@ def configure(scenario: Scenario, policy: str | None = None, phase: str | None =
     if policy:
         if not Path(policy).is_file():
             raise EvaluationError(f"--policy {policy}: no such checkpoint file")
+        from lapdrake.learning.policy import load_checkpoint
+        load_checkpoint(policy)  # read once here: a bad file is refused before any episode runs
         s.control.driver = "policy"
         s.control.policy_checkpoint = str(Path(policy).resolve())
     if phase:
@@ -56,6 +59,8 @@ def configure(scenario: Scenario, policy: str | None = None, phase: str | None =
     if phase_checkpoint:
         if not Path(phase_checkpoint).is_file():
             raise EvaluationError(f"--phase-ckpt {phase_checkpoint}: no such checkpoint file")
+        from lapdrake.learning.phase_tcn import load_phase_predictor
+        load_phase_predictor(phase_checkpoint)  # a bad file is refused before any episode runs
         s.control.phase_checkpoint = str(Path(phase_checkpoint).resolve())
     if s.control.driver == "policy" and s.control.phase_source == "tcn" and not s.control.phase_checkpoint:
         raise EvaluationError("--phase tcn needs --phase-ckpt (a TCN phase predictor, lapdrake train-phase)")
@@ -176,8 +181,8 @@ class Evaluation:
              duration_s: float = 15.0) -> "Evaluation":
         if episodes < 1:
             raise EvaluationError("--episodes must be at least 1")
-        if duration_s <= 0:
-            raise EvaluationError("--duration must be positive")
+        if not (math.isfinite(duration_s) and duration_s > 0):
+            raise EvaluationError(f"--duration {duration_s} must be a finite number > 0")
         if first_seed < 0:
             raise EvaluationError("--seed must be non-negative")
         out_dir = Path(out_dir)
@@ -266,6 +271,8 @@ def evaluate(scenario: Scenario, out_dir, episodes: int = 16, first_seed: int = 
 def format_summary(summary: dict) -> list[str]:
     """The protocol's table in lines of text (counts of violation-free episodes, Wilson 95 %)."""
     n = summary["n"]
+    if not n:
+        return ["  no episode finished"]
     lines = []
     for name in (*stats.SCORED_STAGES, "full_approach", "trocar_violation"):
         k = summary["counts"][name]
