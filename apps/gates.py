@@ -10,9 +10,9 @@ gates and their definitions are in lapdrake.learning.gates.
 from __future__ import annotations
 
 import argparse
-import pathlib
 
 from lapdrake import arguments
+from lapdrake.atomic_files import write_text_atomically
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -35,5 +35,5 @@ def run(args: argparse.Namespace) -> int:
                                  seed=args.seed, device=args.device)
     print(report.table())
     if args.json:
-        pathlib.Path(args.json).write_text(report.to_json() + "\n")
+        write_text_atomically(args.json, report.to_json() + "\n")
     return 0 if report.passed else 1

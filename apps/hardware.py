@@ -6,10 +6,10 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from pathlib import Path
 
 from lapdrake import arguments
-from lapdrake.scenario import ScenarioError, load_scenario
+from lapdrake.atomic_files import write_text_atomically
+from lapdrake.scenario import HardwareStation, ScenarioError, load_scenario
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -38,11 +38,13 @@ def run(args: argparse.Namespace) -> int:
     from lapdrake.resources import diagram_file
 
     scenario = load_scenario(args.scenario or diagram_file("hardware.yaml"))
+    if not isinstance(scenario.station, HardwareStation):
+        raise ScenarioError(f"scenario key `station`: lapdrake hardware needs a !HardwareStation, not "
+                            f"!{type(scenario.station).__name__}")
     if args.serve_drivers:
         summary = serve_simulated_drivers(scenario, args.duration or scenario.duration_s)
         if args.summary:
-            Path(args.summary).parent.mkdir(parents=True, exist_ok=True)
-            Path(args.summary).write_text(json.dumps(summary, indent=2))
+            write_text_atomically(args.summary, json.dumps(summary, indent=2))
         return 0
     if args.policy:
         scenario.control.driver, scenario.control.policy_checkpoint = "policy", args.policy
@@ -65,6 +67,5 @@ def run(args: argparse.Namespace) -> int:
                            duration_s=args.duration, dry_run=args.dry_run, record_path=args.record,
                            operator=operator, meshcat=meshcat)
     if args.summary:
-        Path(args.summary).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.summary).write_text(json.dumps(summary, indent=2))
+        write_text_atomically(args.summary, json.dumps(summary, indent=2))
     return 0

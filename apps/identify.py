@@ -26,6 +26,7 @@ import sys
 from pathlib import Path
 
 from lapdrake import arguments
+from lapdrake.atomic_files import write_text_atomically
 
 
 def add_arguments(parser) -> None:
@@ -49,7 +50,7 @@ def run(args) -> int:
     from lapdrake.logger.plots import plot_latency
 
     if (args.logger is None) == (args.from_log is None):
-        print("identify: give exactly one of --logger (simulate the protocol) and --from-log (a recording)",
+        print("lapdrake identify: give exactly one of --logger (simulate the protocol) and --from-log (a recording)",
               file=sys.stderr)
         return 2
     if args.from_log is not None:
@@ -57,7 +58,7 @@ def run(args) -> int:
         try:
             result = identify_recording(args.from_log)
         except SweepRecordingError as e:  # not a swept-sine recording: an input error
-            print(f"lapdrake identify: --from-log {args.from_log}: {e}", file=sys.stderr)
+            print(f"lapdrake identify: {e}", file=sys.stderr)
             return 2
     else:
         from lapdrake.identify import identify
@@ -74,7 +75,7 @@ def run(args) -> int:
     if args.out is not None:
         save_latency_table(result.latency_table(), args.out)
     if args.report is not None:
-        args.report.write_text(json.dumps(report, indent=2))
+        write_text_atomically(args.report, json.dumps(report, indent=2))
     if args.plot is not None:
         plot_latency(result, args.plot)
     return 0

@@ -100,12 +100,13 @@ _RANGES = {
     "station.resume_rate_rad_s": (0.01, 1.0),
     "control.rcm_ik.period_s": (1e-4, 0.01),
     "control.rcm_ik.max_tip_speed_m_s": (0.001, 0.5),
-    "control.governor.abort_rcm_error_m": (1e-4, 0.05),
     "control.trocar_violation_m": (1e-4, 0.1),
     "control.surgeon.max_speed_m_s": (0.005, 0.3),
     "control.policy_period_s": (0.02, 1.0),
     "duration_s": (0.0, MAX_DURATION_S),
-    # Safety parameters: ranges that keep every gate meaningful (DESIGN §6). The interlock decides at
+    # Safety parameters: ranges that keep every gate meaningful (DESIGN §6; README "Safety parameters",
+    # which gives each range and why; the systems refuse values that defeat a gate however they come).
+    # The interlock decides at
     # the policy's action rate or faster; a request counts only above a positive threshold (≤ 0 would
     # grant with no request); the cutting jaw counts as closed only within the first 30 % of its travel
     # (the paper's cautery samples were at most 0.7 % open; 1.0 would grant with the jaw fully open).
@@ -113,10 +114,12 @@ _RANGES = {
     "control.interlock.activation_threshold": (0.05, 1.0),
     "control.interlock.jaw_closed_max": (0.0, 0.3),
     # The governor runs at ≥ 20 Hz; the hardware abort is 5 mm, never above the protocol's 10 mm
-    # violation; a stream may be stale at most 1 s before the arm holds.
+    # violation; a hand-over needs a Jacobian at least 1e-3 from singular (0 would accept any); a stream
+    # may be stale at most 1 s before the arm holds.
     "control.governor.period_s": (1e-3, 0.05),
+    "control.governor.abort_rcm_error_m": (1e-4, 0.01),
     "control.governor.joint_limit_margin_rad": (0.0, 0.5),
-    "control.governor.min_inverse_condition": (0.0, 1.0),
+    "control.governor.min_inverse_condition": (1e-3, 1.0),
     "control.governor.stale_after_s": (0.01, 1.0),
     "control.executor.period_s": (1e-3, 0.1),
     "control.executor.action_period_s": (0.01, 1.0),

@@ -131,6 +131,9 @@ def load_study(path) -> StudyConfig:
     if not path.is_file():
         raise SweepError(f"study file not found: {path}")
     try:
+        raw = yaml.safe_load(path.read_text())
+        if not isinstance(raw, dict) or not isinstance(raw.get("study"), dict):
+            raise SweepError(f"{path}: expected a mapping with the top-level key `study` (a mapping)")
         study = yaml_load_typed(schema=StudyConfig, filename=str(path), child_name="study")
     except yaml.YAMLError as e:
         raise SweepError(f"{path}: {yaml_problem(e)}") from None

@@ -3,6 +3,7 @@
 # No `from __future__ import annotations`: yaml_load_typed needs real field types, not strings.
 import copy
 import dataclasses
+import math
 from typing import Callable, Optional
 
 import numpy as np
@@ -114,6 +115,16 @@ class SafetyGovernor(LeafSystem):
     def __init__(self, params: SafetyGovernorParams, q_min, q_max,
                  conditioning: Optional[Callable[[np.ndarray], float]] = None, q_initial=None):
         LeafSystem.__init__(self)
+        # However the parameters came (a scenario checks its tighter ranges too), none may defeat a gate:
+        # a non-positive or non-finite abort never aborts, a conditioning minimum of 0 accepts a singular
+        # hand-over, a negative margin lets the arm reach its limit, an infinite stale time never holds.
+        p = params
+        if not (0 < p.period_s < math.inf and 0 < p.abort_rcm_error_m < math.inf
+                and 0 <= p.joint_limit_margin_rad < math.inf and 0 < p.min_inverse_condition < math.inf
+                and 0 < p.stale_after_s < math.inf):
+            raise ValueError(f"SafetyGovernorParams {params} would defeat a gate: need period_s, "
+                             "abort_rcm_error_m, min_inverse_condition and stale_after_s finite and > 0, "
+                             "joint_limit_margin_rad finite and ≥ 0")
         self._params = copy.deepcopy(params)
         self._q_min = np.asarray(q_min, float).reshape(NUM_JOINTS)
         self._q_max = np.asarray(q_max, float).reshape(NUM_JOINTS)
