@@ -50,11 +50,11 @@ def run(args) -> int:
             return 2
         from lapdrake.learning.policy import load_checkpoint
         load_checkpoint(args.policy)  # a bad file exits 2 now (lapdrake.cli), not once per episode
+    table = load_latency_table(args.latency) if args.latency else None  # a LatencyTableError exits 2
     sources = episode_sources(args.path)  # a CorpusError (not a corpus) exits 2 (lapdrake.cli)
     if not sources:
         print(f"lapdrake replay: no episodes under {args.path}", file=sys.stderr)
         return 1
-    table = load_latency_table(args.latency) if args.latency else None  # a LatencyTableError exits 2
     meshcat = None
     if args.meshcat:
         from lapdrake.meshcat_server import start_meshcat

@@ -48,6 +48,12 @@ def run(args) -> int:
         scenario.control.phase_source = args.phase
     if args.phase_ckpt:
         scenario.control.phase_checkpoint = args.phase_ckpt
+    if scenario.control.driver == "policy":  # read once now: a bad file exits 2 before the episode starts
+        from lapdrake.learning.policy import load_checkpoint
+        load_checkpoint(scenario.control.policy_checkpoint)
+        if scenario.control.phase_source == "tcn" and scenario.control.phase_checkpoint:
+            from lapdrake.learning.phase_tcn import load_phase_predictor
+            load_phase_predictor(scenario.control.phase_checkpoint)
     meshcat = None
     if args.meshcat:
         from lapdrake.meshcat_server import start_meshcat
