@@ -299,6 +299,9 @@ def test_scientific_notation_is_a_number_and_ranges_are_named(tmp_path, capsys):
     (["train", "--data", "{tmp}", "--out", "{tmp}/c.pt", "--config", "{tmp}/syntax.yaml"], "{tmp}/syntax.yaml: not valid YAML"),
     (["train", "--data", "{tmp}", "--out", "{tmp}/c.pt", "--config", "{tmp}/missing.yaml"], "config file not found"),
     (["hardware", "--scenario", "{tmp}/sim.yaml", "--simulated-driver", "--dry-run"], "needs a !HardwareStation"),
+    (["train", "--data", "{tmp}/npz", "--out", "{tmp}/c.pt", "--steps", "1"], "{tmp}/npz/ep.npz: not a readable exported episode"),
+    (["sweep", "{tmp}/study_nan.yaml", "--out", "{tmp}/sw"], "study key `protocol.duration_s` = nan"),
+    (["sweep", "{tmp}/study_cpus.yaml", "--out", "{tmp}/sw"], "study key `resources.eval_cpus` = -1.0 must be > 0"),
     (["evaluate", "--out", "{tmp}/ev", "--ray-address", "nohost"], "--ray-address nohost"),
     (["demos", "--layout", "invivo", "--out", "{tmp}/d", "--workers", "0"], "--workers 0 must be at least 1"),
 ])
@@ -306,5 +309,10 @@ def test_bad_input_is_one_line_never_a_traceback(tmp_path, capsys, argv, needle)
     (tmp_path / "bad.pt").write_bytes(b"PK\x03\x04cut")
     (tmp_path / "syntax.yaml").write_text("scenario:\n  duration_s: [1,\n")
     (tmp_path / "list.yaml").write_text("- 1\n- 2\n")
+    (tmp_path / "npz").mkdir()
+    (tmp_path / "npz" / "ep.npz").write_bytes(b"PK\x03\x04 a cut export")
+    for name, protocol in (("study_nan", "protocol: {episodes: 1, duration_s: .nan}"),
+                           ("study_cpus", "resources: {eval_cpus: -1}")):
+        (tmp_path / f"{name}.yaml").write_text(f"study:\n  name: x\n  {protocol}\n  reference: {{label: R}}\n")
     _scenario(tmp_path, "  duration_s: 1.0\n", "sim.yaml")
     _refused(capsys, [a.format(tmp=tmp_path) for a in argv], 2, needle.format(tmp=tmp_path))

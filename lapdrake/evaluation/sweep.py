@@ -148,7 +148,30 @@ def load_study(path) -> StudyConfig:
         for name in ("checkpoint", "corpus", "demos", "policy_config", "phase_checkpoint"):
             setattr(cell, name, rel(getattr(cell, name)))
     study.scenario = rel(study.scenario)
+    problem = study_problem(study)
+    if problem:
+        raise SweepError(f"{path}: {problem}")
     return study
+
+
+def study_problem(study: StudyConfig) -> str | None:
+    """What is out of range in a study's protocol and resources (None when nothing is)."""
+    import math
+
+    from lapdrake.arguments import MAX_DURATION_S
+
+    p, r = study.protocol, study.resources
+    checks = (("protocol.episodes", p.episodes, p.episodes >= 1, "≥ 1"),
+              ("protocol.duration_s", p.duration_s, math.isfinite(p.duration_s) and 0 < p.duration_s <= MAX_DURATION_S,
+               f"in (0, {MAX_DURATION_S:g}]"),
+              ("protocol.first_seed", p.first_seed, p.first_seed >= 0, "≥ 0"),
+              ("resources.train_cpus", r.train_cpus, math.isfinite(r.train_cpus) and r.train_cpus > 0, "> 0"),
+              ("resources.eval_cpus", r.eval_cpus, math.isfinite(r.eval_cpus) and r.eval_cpus > 0, "> 0"),
+              ("resources.train_gpus", r.train_gpus, math.isfinite(r.train_gpus) and r.train_gpus >= 0, "≥ 0"))
+    for key, value, ok, expected in checks:
+        if not ok:
+            return f"study key `{key}` = {value!r} must be {expected}"
+    return None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -349,12 +372,13 @@ def sweep(study: StudyConfig, out_dir, cluster: Cluster = Cluster(), progress: b
 
     from lapdrake.scenario import load_scenario
 
+    problem = study_problem(study)
+    if problem:
+        raise SweepError(problem)
     out_dir = Path(out_dir).resolve()  # tasks may run in another working directory, or on another node
     out_dir.mkdir(parents=True, exist_ok=True)
     cells = resolve_cells(study)
     p = study.protocol
-    if p.episodes < 1 or p.duration_s <= 0 or p.first_seed < 0:
-        raise SweepError("study.protocol: episodes ≥ 1, duration_s > 0 and first_seed ≥ 0 are needed")
     base = load_scenario(study.scenario or None)
     if study.logger_generation:
         if study.logger_generation not in ("exvivo", "invivo"):

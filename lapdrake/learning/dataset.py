@@ -121,7 +121,21 @@ def _check_names(path, data, key, expected):
 
 
 def load_episode(path: str | os.PathLike, height: int, width: int) -> Episode:
+    """One exported episode (`lapdrake replay --export`); a file that is not one is a ValueError naming it
+    (a cut or foreign .npz, a missing key, arrays of the wrong shape)."""
+    import zipfile
+
     path = pathlib.Path(path)
+    try:
+        return _load_episode(path, height, width)
+    except (OSError, EOFError, KeyError, zipfile.BadZipFile, ValueError) as e:
+        if str(path) in str(e):
+            raise
+        reason = f"{type(e).__name__}: {e}".splitlines()[0][:160]
+        raise ValueError(f"{path}: not a readable exported episode ({reason})") from None
+
+
+def _load_episode(path: pathlib.Path, height: int, width: int) -> Episode:
     with np.load(path, allow_pickle=False) as data:
         _check_names(path, data, "obs_names", contract.OBS_NAMES)
         _check_names(path, data, "action_names", contract.ACTION_NAMES)
