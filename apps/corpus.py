@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -28,6 +29,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from lapdrake.corpus.inventory import inventory, plot, table, write_reports
 
+    if args.plot and Path(args.plot).suffix.lower() not in (".png", ".svg", ".pdf"):
+        print(f"lapdrake corpus check: --plot {args.plot}: expected a .png, .svg or .pdf file", file=sys.stderr)
+        return 2
     rows = inventory(args.path, progress=not args.no_progress)  # a CorpusError (not a corpus) exits 2
     if not rows:
         print(f"lapdrake corpus check: no episode found under {args.path}", file=sys.stderr)

@@ -9,7 +9,7 @@ import sys
 
 from lapdrake import arguments
 from lapdrake.atomic_files import write_text_atomically
-from lapdrake.scenario import HardwareStation, ScenarioError, load_scenario
+from lapdrake.scenario import ScenarioError, load_scenario
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -34,13 +34,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from lapdrake.hardware.operator_input import ScriptedKeys
-    from lapdrake.hardware_run import run_hardware, serve_simulated_drivers
+    from lapdrake.hardware_run import check_may_command, run_hardware, serve_simulated_drivers
     from lapdrake.resources import diagram_file
 
     scenario = load_scenario(args.scenario or diagram_file("hardware.yaml"))
-    if not isinstance(scenario.station, HardwareStation):
-        raise ScenarioError(f"scenario key `station`: lapdrake hardware needs a !HardwareStation, not "
-                            f"!{type(scenario.station).__name__}")
+    if not args.serve_drivers:  # (the drivers check their scenario themselves)
+        check_may_command(scenario, args.simulated_driver, args.real_hardware)  # before any notice below
     if args.serve_drivers:
         summary = serve_simulated_drivers(scenario, args.duration or scenario.duration_s)
         if args.summary:

@@ -42,7 +42,7 @@ FR3_PURE_DELAY_S = 0.085
 
 def check_may_command(scenario: Scenario, simulated_driver: bool, real_hardware: bool) -> None:
     if not isinstance(scenario.station, HardwareStation):
-        raise ScenarioError(f"lapdrake hardware needs a !HardwareStation scenario, not "
+        raise ScenarioError(f"scenario key `station`: lapdrake hardware needs a !HardwareStation, not "
                             f"!{type(scenario.station).__name__}")
     if simulated_driver:
         return

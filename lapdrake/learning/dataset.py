@@ -132,6 +132,8 @@ def load_episode(path: str | os.PathLike, height: int, width: int) -> Episode:
         if str(path) in str(e):
             raise
         reason = f"{type(e).__name__}: {e}".splitlines()[0][:160]
+        if "pickle" in reason:  # numpy's advice to load it unsafely is not passed on (it would run code)
+            reason = "not an .npz archive of arrays"
         raise ValueError(f"{path}: not a readable exported episode ({reason})") from None
 
 
