@@ -379,6 +379,20 @@ def demo_task(scenario: Scenario, out_dir: Path, layout: str, seed: int, duratio
     return outcome
 
 
+def _refuse_other_layout(out_dir: Path, layout: str) -> None:
+    """Appending one layout to a corpus of the other would hide it: a folder with MCU/ reads as one
+    ex-vivo corpus, and its in-vivo episodes would no longer be found (FileExistsError)."""
+    from lapdrake.corpus.discover import episode_sources
+    from lapdrake.corpus.exvivo import is_exvivo_corpus
+
+    if layout == "invivo" and is_exvivo_corpus(out_dir):
+        raise FileExistsError(f"{out_dir} holds an ex-vivo corpus: --layout invivo --append would mix the "
+                              "layouts; write the in-vivo episodes to another folder")
+    if layout == "exvivo" and not is_exvivo_corpus(out_dir) and episode_sources(out_dir):
+        raise FileExistsError(f"{out_dir} holds in-vivo episodes: --layout exvivo --append would hide them "
+                              "behind an ex-vivo corpus; write it to another folder")
+
+
 def generate_demos(scenario: Scenario, out_dir, episodes: int, layout: str, first_seed: int,
                    duration_s: float | None = None, progress: bool = True,
                    on_recorded: Callable[[DemoRecording], None] | None = None, append: bool = False,
@@ -411,6 +425,8 @@ def generate_demos(scenario: Scenario, out_dir, episodes: int, layout: str, firs
     if not append and out_dir.is_dir() and any(out_dir.iterdir()):
         raise FileExistsError(f"{out_dir} already holds data; pass --append (append=True) to add to it "
                               "(episodes already there are kept)")
+    if append and out_dir.is_dir():
+        _refuse_other_layout(out_dir, layout)
     out_dir.mkdir(parents=True, exist_ok=True)
     duration = scenario.duration_s if duration_s is None else float(duration_s)
     _station_scenario(scenario, layout, duration)  # refuse a bad scenario before any task starts

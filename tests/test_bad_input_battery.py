@@ -182,6 +182,22 @@ def test_a_refused_demos_run_keeps_the_corpus_there_byte_for_byte(tmp_path, caps
     assert {p: p.read_bytes() for p in folder.rglob("*") if p.is_file()} == before
 
 
+@pytest.mark.parametrize("there, layout, needle", [("invivo", "exvivo", "holds in-vivo episodes"),
+                                                   ("exvivo", "invivo", "holds an ex-vivo corpus")])
+def test_demos_never_append_one_layout_to_a_corpus_of_the_other(tmp_path, capsys, episode, there, layout, needle):
+    from lapdrake.corpus.discover import episode_sources
+    from lapdrake.corpus.exvivo import write_exvivo_session
+    corpus = tmp_path / "corpus"
+    if there == "invivo":
+        write_invivo_episode(corpus / "batch_0000" / episode.name, episode)
+    else:
+        ep = make_episode("exvivo", duration_s=3.0, seed=2, name="20260915_101500")[0]
+        write_exvivo_session(corpus, [ep], video_frames={ep.name: list(synthetic_frames(len(ep.frame_times_s), 24, 40))})
+    before = [s.name for s in episode_sources(corpus)]
+    _refused(capsys, ["demos", "--layout", layout, "--append", "--out", corpus, "--duration", "0.5"], 2, corpus, needle)
+    assert [s.name for s in episode_sources(corpus)] == before
+
+
 # -- Silent wrong results become refusals or skipped episodes ----------------------------------------
 
 _TABLE = {"attitude": {"L_ms": 6.0, "T_ms": 0.0}, "depth": {"L_ms": 20.0, "T_ms": 40.0},
