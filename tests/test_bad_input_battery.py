@@ -14,6 +14,9 @@ traceback. Cases already tested elsewhere are not repeated here; the list of whe
 - bad checkpoints through `gates`, an output path under a file, a negative seed and duration, YAML 1.2
   numbers (youngs_modulus_pa: 2e4), duplicate keys, random loader input (hypothesis): test_cli_errors;
 - an unreachable trocar: test_scenario.
+
+Property tests of the study and training-config loaders are at the end (the scenario's and the latency
+table's are in test_cli_errors).
 """
 
 import dataclasses
@@ -22,6 +25,7 @@ import json
 import numpy as np
 import pytest
 import yaml
+from hypothesis import HealthCheck, given, settings, strategies as st
 
 from lapdrake.cli import main
 from lapdrake.corpus.invivo import write_invivo_episode
@@ -335,3 +339,40 @@ def test_bad_input_is_one_line_never_a_traceback(tmp_path, capsys, argv, needle)
         (tmp_path / f"{name}.yaml").write_text(f"study:\n  name: x\n  {protocol}\n  reference: {{label: R}}\n")
     _scenario(tmp_path, "  duration_s: 1.0\n", "sim.yaml")
     _refused(capsys, [a.format(tmp=tmp_path) for a in argv], 2, needle.format(tmp=tmp_path))
+
+
+# -- Loaders: random input of the right shape raises only the project's own error --------------------
+
+
+_SCALARS = st.one_of(st.none(), st.booleans(), st.integers(-10**6, 10**6), st.floats(allow_nan=True),
+                     st.text(max_size=6), st.lists(st.integers(-3, 3), max_size=3))
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(study=st.dictionaries(st.sampled_from(["name", "protocol", "resources", "reference", "factors", "bogus"]),
+                             st.one_of(_SCALARS, st.dictionaries(st.sampled_from(
+                                 ["episodes", "duration_s", "first_seed", "train_cpus", "eval_cpus", "label",
+                                  "checkpoint", "x"]), _SCALARS, max_size=3)), max_size=4))
+def test_random_study_files_raise_only_sweep_errors(tmp_path, study):
+    from lapdrake.evaluation.sweep import SweepError, load_study
+    path = tmp_path / "study.yaml"
+    path.write_text(yaml.safe_dump({"study": study}))
+    try:
+        load_study(path)
+    except SweepError:
+        pass
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(config=st.dictionaries(st.sampled_from(["train", "data", "model", "bogus"]),
+                              st.one_of(_SCALARS, st.dictionaries(st.sampled_from(
+                                  ["steps", "lr", "batch_size", "n_obs", "image_height", "x"]), _SCALARS,
+                                  max_size=3)), max_size=3))
+def test_random_training_configs_raise_only_value_errors_naming_the_file(tmp_path, config):
+    from lapdrake.learning.config import load_config
+    path = tmp_path / "config.yaml"
+    path.write_text(yaml.safe_dump(config))
+    try:
+        load_config(path)
+    except ValueError as e:
+        assert str(path) in str(e)
