@@ -205,9 +205,9 @@ def test_bad_input_is_one_line_and_exit_2(pairs_arg, message, tmp_path, capsys):
 
 
 def test_bad_image_size_is_refused_by_the_parser(pairs, tmp_path, capsys):
-    with pytest.raises(SystemExit) as raised:
-        main(["export", "--format", "lerobot", str(pairs), "--out", str(tmp_path / "ds"), "--image-size", "33x20"])
-    assert raised.value.code == 2 and "width and height must be positive and even" in capsys.readouterr().err
+    assert main(["export", "--format", "lerobot", str(pairs), "--out", str(tmp_path / "ds"), "--image-size", "33x20"]) == 2
+    err = capsys.readouterr().err   # one line, as every usage error (lapdrake.cli), and main returns its status
+    assert "width and height must be positive and even" in err and len(err.strip().splitlines()) == 1
 
 
 def test_refuses_a_dataset_folder_that_holds_data(pairs, dataset, capsys):
