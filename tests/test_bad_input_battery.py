@@ -315,7 +315,7 @@ def test_scientific_notation_is_a_number_and_ranges_are_named(tmp_path, capsys):
     (["simulate", "--scenario", "{tmp}/syntax.yaml"], "{tmp}/syntax.yaml: not valid YAML"),
     (["replay", "{tmp}", "--latency", "{tmp}/syntax.yaml"], "{tmp}/syntax.yaml: not valid YAML"),
     (["sweep", "{tmp}/syntax.yaml", "--out", "{tmp}/sw"], "{tmp}/syntax.yaml: not valid YAML"),
-    (["sweep", "{tmp}/list.yaml", "--out", "{tmp}/sw"], "top-level key `study`"),
+    (["sweep", "{tmp}/list.yaml", "--out", "{tmp}/sw"], "lapdrake sweep: {tmp}/list.yaml: expected a mapping with the top-level key `study`"),
     (["train", "--data", "{tmp}", "--out", "{tmp}/c.pt", "--config", "{tmp}/syntax.yaml"], "{tmp}/syntax.yaml: not valid YAML"),
     (["train", "--data", "{tmp}", "--out", "{tmp}/c.pt", "--config", "{tmp}/missing.yaml"], "config file not found"),
     (["hardware", "--scenario", "{tmp}/sim.yaml", "--simulated-driver", "--dry-run"], "needs a !HardwareStation"),

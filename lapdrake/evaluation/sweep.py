@@ -137,6 +137,8 @@ def load_study(path) -> StudyConfig:
         study = yaml_load_typed(schema=StudyConfig, filename=str(path), child_name="study")
     except yaml.YAMLError as e:
         raise SweepError(f"{path}: {yaml_problem(e)}") from None
+    except SweepError:
+        raise
     except (RuntimeError, ValueError, TypeError, AssertionError, KeyError) as e:
         raise SweepError(f"{path}: {e}".splitlines()[0]) from None
     base = path.resolve().parent
