@@ -13,15 +13,16 @@ from __future__ import annotations
 
 import sys
 
+from lapdrake import arguments
 from lapdrake.scenario import load_scenario
 
 
 def add_arguments(parser):
     parser.add_argument("--out", required=True, metavar="DIR", help="output folder (resumed if it holds this evaluation)")
     parser.add_argument("--policy", default=None, metavar="CKPT.pt", help="a trained policy (default: scripted surgeon)")
-    parser.add_argument("--episodes", type=int, default=16, help="episodes, seeds FIRST, FIRST+1, ... (default 16)")
-    parser.add_argument("--duration", type=float, default=15.0, help="seconds per episode (default 15)")
-    parser.add_argument("--seed", type=int, default=0, help="first seed (default 0)")
+    parser.add_argument("--episodes", type=arguments.positive_int, default=16, help="episodes, seeds FIRST, FIRST+1, ... (default 16)")
+    parser.add_argument("--duration", type=arguments.duration_s, default=15.0, help="seconds per episode (default 15)")
+    parser.add_argument("--seed", type=arguments.non_negative_int, default=0, help="first seed (default 0)")
     parser.add_argument("--phase", default=None, help="phase source for the policy: oracle, manual or tcn "
                         "(default: the scenario's, oracle)")
     parser.add_argument("--phase-ckpt", default=None, metavar="PHASE.pt", help="TCN phase predictor for --phase tcn")
@@ -46,14 +47,10 @@ def run(args) -> int:
     from lapdrake.evaluation.engine import Cluster
     from lapdrake.evaluation.evaluate import EvaluationError, configure, evaluate, format_summary
 
-    if args.workers is not None and args.workers < 1:
-        return _fail("--workers must be at least 1")
-    if args.ray_address is not None and not args.ray_address.strip():
-        return _fail("--ray-address must not be empty")
+    cluster = Cluster.from_arguments(args.workers, args.ray_address)  # a ValueError exits 2 (lapdrake.cli)
     if args.phase is not None and not args.policy:
         return _fail("--phase applies to a policy: give --policy CKPT")
     scenario = load_scenario(args.scenario)  # a ScenarioError exits 2 naming the key (lapdrake.cli)
-    cluster = Cluster(workers=args.workers if args.workers or args.ray_address else 1, address=args.ray_address)
     try:
         scenario = configure(scenario, args.policy, args.phase, args.phase_ckpt)
         result = evaluate(scenario, args.out, episodes=args.episodes, first_seed=args.seed,

@@ -6,8 +6,9 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from pathlib import Path
 
+from lapdrake import arguments
+from lapdrake.atomic_files import write_text_atomically
 from lapdrake.scenario import ScenarioError, load_scenario
 
 
@@ -21,11 +22,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--driver", choices=("scripted",), default=None,
                         help="scripted: the scripted surgeon drives (only against `lapdrake sim-driver`, "
                              "station.clock: sim_driver), planning from the rig the sim-driver was seeded with")
-    parser.add_argument("--seed", type=int, default=None,
+    parser.add_argument("--seed", type=arguments.non_negative_int, default=None,
                         help="with --driver scripted: the sim-driver's seed (the appendix pose it placed)")
     parser.add_argument("--sim-scenario", default=None,
                         help="with --driver scripted: the sim-driver's scenario (default: the shipped diagrams/sim.yaml)")
-    parser.add_argument("--duration", type=float, default=None, help="seconds of control (default: the scenario's)")
+    parser.add_argument("--duration", type=arguments.duration_s, default=None, help="seconds of control (default: the scenario's)")
     parser.add_argument("--dry-run", action="store_true",
                         help="connect, run the hand-over check, print the latency budget and j0; command nothing")
     parser.add_argument("--auto-operator", action="store_true",
@@ -40,15 +41,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from lapdrake.hardware.operator_input import ScriptedKeys
-    from lapdrake.hardware_run import run_hardware, serve_simulated_drivers
+    from lapdrake.hardware_run import check_may_command, run_hardware, serve_simulated_drivers
     from lapdrake.resources import diagram_file
 
     scenario = load_scenario(args.scenario or diagram_file("hardware.yaml"))
+    if not args.serve_drivers:  # (the drivers check their scenario themselves)
+        check_may_command(scenario, args.simulated_driver, args.real_hardware)  # before any notice below
     if args.serve_drivers:
         summary = serve_simulated_drivers(scenario, args.duration or scenario.duration_s)
         if args.summary:
-            Path(args.summary).parent.mkdir(parents=True, exist_ok=True)
-            Path(args.summary).write_text(json.dumps(summary, indent=2))
+            write_text_atomically(args.summary, json.dumps(summary, indent=2))
         return 0
     if args.policy and args.driver:
         raise ScenarioError("--policy and --driver scripted: choose one")
@@ -87,6 +89,5 @@ def run(args: argparse.Namespace) -> int:
                            duration_s=args.duration, dry_run=args.dry_run, record_path=args.record,
                            operator=operator, meshcat=meshcat, placement=placement)
     if args.summary:
-        Path(args.summary).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.summary).write_text(json.dumps(summary, indent=2))
+        write_text_atomically(args.summary, json.dumps(summary, indent=2))
     return 0

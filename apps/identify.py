@@ -25,6 +25,9 @@ import json
 import sys
 from pathlib import Path
 
+from lapdrake import arguments
+from lapdrake.atomic_files import write_text_atomically
+
 
 def add_arguments(parser) -> None:
     parser.add_argument("--logger", choices=("exvivo", "invivo"), default=None,
@@ -38,7 +41,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--out", type=Path, default=None, help="latency table YAML to write")
     parser.add_argument("--plot", type=Path, default=None, help="delay/gain vs frequency PNG to write")
     parser.add_argument("--report", type=Path, default=None, help="JSON report to write")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=arguments.non_negative_int, default=0)
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
@@ -47,16 +50,16 @@ def run(args) -> int:
     from lapdrake.logger.plots import plot_latency
 
     if (args.logger is None) == (args.from_log is None):
-        print("identify: give exactly one of --logger (simulate the protocol) and --from-log (a recording)",
+        print("lapdrake identify: give exactly one of --logger (simulate the protocol) and --from-log (a recording)",
               file=sys.stderr)
         return 2
     if args.from_log is not None:
         from lapdrake.logger.sweep_recording import SweepRecordingError, identify_recording
         try:
             result = identify_recording(args.from_log)
-        except SweepRecordingError as e:
-            print(f"identify: {e}", file=sys.stderr)
-            return 1
+        except SweepRecordingError as e:  # not a swept-sine recording: an input error
+            print(f"lapdrake identify: {e}", file=sys.stderr)
+            return 2
     else:
         from lapdrake.identify import identify
         result = identify(args.logger, args.truth, args.seed, progress=not args.quiet, record_path=args.record)
@@ -72,7 +75,7 @@ def run(args) -> int:
     if args.out is not None:
         save_latency_table(result.latency_table(), args.out)
     if args.report is not None:
-        args.report.write_text(json.dumps(report, indent=2))
+        write_text_atomically(args.report, json.dumps(report, indent=2))
     if args.plot is not None:
         plot_latency(result, args.plot)
     return 0

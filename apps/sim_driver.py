@@ -11,14 +11,15 @@ import signal
 import threading
 
 from lapdrake.scenario import ScenarioError, load_scenario
+from lapdrake import arguments
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scenario", default=None, help="the simulated rig (default: the shipped diagrams/sim.yaml)")
     parser.add_argument("--hardware-scenario", default=None,
                         help="whose channels, LCM URL and expiry to serve (default: the shipped diagrams/hardware.yaml)")
-    parser.add_argument("--duration", type=float, default=None, help="simulated seconds to serve (default: the scenario's)")
-    parser.add_argument("--seed", type=int, default=None, help="the rig's seed: appendix pose and stiffness (default: the scenario's)")
+    parser.add_argument("--duration", type=arguments.duration_s, default=None, help="simulated seconds to serve (default: the scenario's)")
+    parser.add_argument("--seed", type=arguments.non_negative_int, default=None, help="the rig's seed: appendix pose and stiffness (default: the scenario's)")
     parser.add_argument("--summary", default=None, help="write the `lapdrake simulate` summary JSON here when it stops")
     parser.add_argument("--placement", default=None, help="write the placement JSON (appendix pose, start q) here at start")
     parser.add_argument("--no-endoscope", action="store_true", help="serve no endoscope stream")

@@ -19,7 +19,10 @@ from pathlib import Path
 import yaml
 from pydrake.common.yaml import yaml_load_typed
 
+from lapdrake.arguments import MAX_DURATION_S
+from lapdrake.hardware.lcm_url import checked_lcm_url
 from lapdrake.resources import diagram_file
+from lapdrake.yaml_io import yaml_problem
 from lapdrake.stations.config import (AppendixConfig, ArmRig, CameraConfig, HardwareStation,  # noqa: F401
                                       OperatorConfig, RandomizationConfig, ReplayStation, RigConfig,
                                       SimArm, SimStation, StationConfig)
@@ -98,12 +101,13 @@ _RANGES = {
     "station.clock_lost_after_s": (0.1, 60.0),
     "control.rcm_ik.period_s": (1e-4, 0.01),
     "control.rcm_ik.max_tip_speed_m_s": (0.001, 0.5),
-    "control.governor.abort_rcm_error_m": (1e-4, 0.05),
     "control.trocar_violation_m": (1e-4, 0.1),
     "control.surgeon.max_speed_m_s": (0.005, 0.3),
     "control.policy_period_s": (0.02, 1.0),
-    "duration_s": (0.0, 3600.0),
-    # Safety parameters: ranges that keep every gate meaningful (DESIGN §6). The interlock decides at
+    "duration_s": (0.0, MAX_DURATION_S),
+    # Safety parameters: ranges that keep every gate meaningful (DESIGN §6; README "Safety parameters",
+    # which gives each range and why; the systems refuse values that defeat a gate however they come).
+    # The interlock decides at
     # the policy's action rate or faster; a request counts only above a positive threshold (≤ 0 would
     # grant with no request); the cutting jaw counts as closed only within the first 30 % of its travel
     # (the paper's cautery samples were at most 0.7 % open; 1.0 would grant with the jaw fully open).
@@ -111,10 +115,12 @@ _RANGES = {
     "control.interlock.activation_threshold": (0.05, 1.0),
     "control.interlock.jaw_closed_max": (0.0, 0.3),
     # The governor runs at ≥ 20 Hz; the hardware abort is 5 mm, never above the protocol's 10 mm
-    # violation; a stream may be stale at most 1 s before the arm holds.
+    # violation; a hand-over needs a Jacobian at least 1e-3 from singular (0 would accept any); a stream
+    # may be stale at most 1 s before the arm holds.
     "control.governor.period_s": (1e-3, 0.05),
+    "control.governor.abort_rcm_error_m": (1e-4, 0.01),
     "control.governor.joint_limit_margin_rad": (0.0, 0.5),
-    "control.governor.min_inverse_condition": (0.0, 1.0),
+    "control.governor.min_inverse_condition": (1e-3, 1.0),
     "control.governor.stale_after_s": (0.01, 1.0),
     "control.executor.period_s": (1e-3, 0.1),
     "control.executor.action_period_s": (0.01, 1.0),
@@ -189,6 +195,10 @@ def validate_scenario(s: Scenario) -> Scenario:
             raise ScenarioError(
                 f"scenario key `station.randomization.youngs_modulus_range_pa` = {[lo, hi]!r} is out of range")
     if isinstance(s.station, HardwareStation):
+        try:  # the bus stays on this host unless opened deliberately
+            s.station.lcm_url = checked_lcm_url(s.station.lcm_url, s.station.lcm_open)
+        except ValueError as e:
+            raise ScenarioError(f"scenario key `station.lcm_url`: {e}") from None
         if not s.station.command_period_s <= 0.5 * s.station.expire_sec:
             raise ScenarioError(f"scenario key `station.command_period_s` = {s.station.command_period_s!r} must be at "
                                 f"most half of `station.expire_sec` ({s.station.expire_sec!r}), or the drivers "
@@ -221,7 +231,14 @@ def _load(path: Path, child_name: str, defaults: Scenario) -> Scenario:
     path = Path(path)
     if not path.exists():
         raise ScenarioError(f"scenario file not found: {path}")
-    raw = yaml.load(path.read_text(), Loader=_TaggedLoader) or {}
+    try:
+        raw = yaml.load(path.read_text(), Loader=_TaggedLoader) or {}
+    except yaml.YAMLError as e:
+        raise ScenarioError(f"{path}: {yaml_problem(e)}") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise ScenarioError(f"{path}: cannot read the scenario: {getattr(e, 'strerror', None) or e}") from None
+    if not isinstance(raw, dict):
+        raise ScenarioError(f"{path}: expected a mapping with the top-level key `{child_name}`")
     if child_name not in raw:
         raise ScenarioError(f"{path}: the top-level key `{child_name}` is missing")
     _check_node(raw[child_name], Scenario, "", defaults)

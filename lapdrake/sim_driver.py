@@ -47,6 +47,7 @@ import numpy as np
 
 from lapdrake import contract
 from lapdrake.contract import ARMS, NUM_JOINTS
+from lapdrake.hardware.lcm_url import make_lcm
 from lapdrake.scenario import Scenario, ScenarioError
 from lapdrake.stations.config import HardwareStation, SimStation
 
@@ -257,7 +258,7 @@ def run_sim_driver(scenario: Scenario, hardware: HardwareStation, duration_s: fl
     if out == "stdout":
         out = sys.stdout
     say = (lambda line: print(line, file=out, flush=True)) if out is not None else (lambda line: None)
-    lcm = DrakeLcm(hardware.lcm_url) if hardware.lcm_url else DrakeLcm()
+    lcm = make_lcm(hardware.lcm_url, hardware.lcm_open)  # ttl=0 unless the scenario opens it (lcm_url)
     stream = None
     if stream_endoscope and scenario.station.camera.enabled:
         from lapdrake.hardware.mjpeg_server import MjpegServer

@@ -16,6 +16,10 @@ of the cluster can place (more GPUs than it has) fails at once rather than waiti
   alone writes the outputs. `workers`, if given, caps the tasks in flight. Ray 2.60 clusters
   authenticate by token: give every node and the driver the cluster's (`RAY_AUTH_MODE=token` and
   `RAY_AUTH_TOKEN`, or the token file ~/.ray/auth_token), as tests/test_ray_cluster.py does.
+- What listens: the local Ray starts no dashboard (`include_dashboard=False`). Its own services (GCS,
+  raylet, workers) listen on every interface in Ray 2.60 whatever `_node_ip_address` says (Ray turns
+  127.0.0.1 into the node's address, `services.resolve_ip_for_localhost`); Ray 2.60's token
+  authentication, on by default, is what guards them.
 - A Ray that this process already started (`ray.is_initialized()`, as a test fixture does) is used as is
   and left running.
 
@@ -43,6 +47,28 @@ class Cluster:
     @property
     def in_process(self) -> bool:
         return self.address is None and (self.workers or 1) == 1
+
+    @classmethod
+    def from_arguments(cls, workers: int | None, address: str | None) -> "Cluster":
+        """The Cluster of the apps' `--workers N` and `--ray-address ADDR` (evaluate, sweep, demos), checked
+        before any work: N ≥ 1; ADDR "HOST:PORT" of a cluster that answers, "auto" or "ray://...";
+        "local" is the private local Ray, as no address. Without an address and N, one worker in this
+        process; with an address and no N, no cap on the tasks in flight. Raises ValueError naming the
+        argument (lapdrake.cli: exit 2)."""
+        if workers is not None and workers < 1:
+            raise ValueError(f"--workers {workers} must be at least 1")
+        if address is not None:
+            address = address.strip()
+            if not address:
+                raise ValueError("--ray-address must not be empty")
+            if address == "local":
+                address = None
+            else:
+                try:
+                    _check_reachable(address)
+                except ConnectionError as e:
+                    raise ValueError(f"--ray-address {address}: {e}") from None
+        return cls(workers=workers if workers or address else 1, address=address)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -74,8 +100,8 @@ def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
     if address in ("auto", "local") or address.startswith("ray://"):
         return
     host, _, port = address.rpartition(":")
-    if not host or not port.isdigit():
-        raise ConnectionError(f"{address!r} is not HOST:PORT")
+    if not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise ConnectionError(f"{address!r} is not HOST:PORT, 'auto' or ray://HOST:PORT")
     try:
         socket.create_connection((host, int(port)), timeout=timeout_s).close()
     except OSError as e:
