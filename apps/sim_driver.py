@@ -10,8 +10,8 @@ import json
 import signal
 import threading
 
-from lapdrake.scenario import ScenarioError, load_scenario
 from lapdrake import arguments
+from lapdrake.scenario import ScenarioError, load_scenario
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
