@@ -96,9 +96,10 @@ def test_a_logger_reconnects_after_a_disconnect_resumes_and_reports_the_gap():
     assert len(seqs) == len(set(seqs))                       # every duplicate delivery dropped
     assert link.decoder.dropped["duplicate"] > 20            # after the reconnect each came twice
     assert 0.0 < link.gaps_s[0] < 1.0 and link.callback_errors == 0
-    # The lower-envelope map never places a sample after its receipt, and removes arrival jitter.
+    # The lower-envelope map never places a sample after its receipt, and removes arrival jitter (the
+    # bound leaves room for a loaded 2-core machine's scheduling: 12 ms seen at load 6, 1-3 ms quiet).
     lag = np.array([s.receive_s - s.host_s for s in samples])
-    assert np.all(lag >= 0.0) and np.median(lag[-50:]) < 0.01
+    assert np.all(lag >= 0.0) and np.median(lag[-50:]) < 0.03
 
 
 def test_a_logger_that_cannot_be_found_is_retried_with_backoff():
