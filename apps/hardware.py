@@ -45,6 +45,10 @@ def run(args: argparse.Namespace) -> int:
     from lapdrake.resources import diagram_file
 
     scenario = load_scenario(args.scenario or diagram_file("hardware.yaml"))
+    if args.driver == "scripted" and getattr(scenario.station, "clock", None) != "sim_driver":
+        # Said first: the scripted surgeon plans for the simulated rig, never for real robots.
+        raise ScenarioError("--driver scripted drives the simulated rig: the scenario needs "
+                            "`station.clock: sim_driver` (run it against `lapdrake sim-driver`)")
     if not args.serve_drivers:  # (the drivers check their scenario themselves)
         check_may_command(scenario, args.simulated_driver, args.real_hardware)  # before any notice below
     if args.serve_drivers:
