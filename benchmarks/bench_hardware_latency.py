@@ -38,6 +38,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from lapdrake.hardware.lcm_url import PRIVATE_LOOPBACK_MULTICAST
+
 
 def _steal():
     fields = open("/proc/stat").readline().split()[1:]
@@ -143,7 +145,7 @@ def udp_two_processes(duration_s: float) -> dict:
     driver: none
 """)
     lapdrake = Path(sys.executable).with_name("lapdrake")
-    script = (f"ip link set lo up && ip route add 224.0.0.0/4 dev lo && ({lapdrake} hardware --scenario {scenario} --serve-drivers --duration "
+    script = (f"{PRIVATE_LOOPBACK_MULTICAST} && ({lapdrake} hardware --scenario {scenario} --serve-drivers --duration "
               f"{duration_s + 12} --summary {tmp / 'd.json'} & sleep 4; {lapdrake} hardware --scenario {scenario} "
               f"--real-hardware --duration {duration_s} --summary {tmp / 'h.json'} > /dev/null; wait)")
     subprocess.run(["unshare", "-n", "sh", "-c", script], check=True, timeout=300)
@@ -170,7 +172,7 @@ def udp_sim_driver(duration_s: float) -> dict:
 """)
     lapdrake = f"{sys.executable} -m lapdrake.cli"
     log = tmp / "s.log"
-    script = (f"ip link set lo up && ip route add 224.0.0.0/4 dev lo && ({lapdrake} sim-driver --hardware-scenario "
+    script = (f"{PRIVATE_LOOPBACK_MULTICAST} && ({lapdrake} sim-driver --hardware-scenario "
               f"{scenario} --duration 600 --endoscope-port 8765 --summary {tmp / 's.json'} > {log} 2>&1 & S=$!; "
               f"until grep -q serving {log}; do sleep 0.2; done; {lapdrake} hardware --scenario {scenario} "
               f"--driver scripted --auto-operator --duration {duration_s} --summary {tmp / 'h.json'} > /dev/null; "

@@ -10,6 +10,8 @@ from pathlib import Path
 
 import pytest
 
+from lapdrake.hardware.lcm_url import PRIVATE_LOOPBACK_MULTICAST
+
 SCENARIO = """scenario:
   duration_s: 3.0
   station: !HardwareStation
@@ -33,7 +35,7 @@ def test_the_hardware_diagram_commands_a_driver_in_another_process_over_udp_in_a
     # The drivers start first (serving once they print so); the hardware runs 6 s after its hand-over
     # check; 2 s after that check the drivers' process is killed.
     d_log, h_log = tmp_path / "drivers.log", tmp_path / "hardware.log"
-    script = (f"ip link set lo up && ip route add 224.0.0.0/4 dev lo && "
+    script = (f"{PRIVATE_LOOPBACK_MULTICAST} && "
               f"({lapdrake} hardware --scenario {scenario} --serve-drivers --duration 120 > {d_log} 2>&1 & D=$!; "
               f"until grep -q serving {d_log}; do sleep 0.2; done; "
               f"{lapdrake} hardware --scenario {scenario} --real-hardware --duration 6 "

@@ -15,6 +15,8 @@ import sys
 
 import pytest
 
+from lapdrake.hardware.lcm_url import PRIVATE_LOOPBACK_MULTICAST
+
 HARDWARE = """scenario:
   duration_s: 9.0
   station: !HardwareStation
@@ -38,7 +40,7 @@ def test_the_scripted_surgeon_grasps_and_lifts_through_the_hardware_diagram_agai
     s_json, h_json = tmp_path / "sim_driver.json", tmp_path / "hardware.json"
     # The sim-driver serves first; the hardware runs 9 s of the sim-driver's time after its hand-over
     # check (the plan lifts by ~5 s); then the sim-driver is stopped (SIGTERM) and writes its summary.
-    script = (f"ip link set lo up && ip route add 224.0.0.0/4 dev lo && "
+    script = (f"{PRIVATE_LOOPBACK_MULTICAST} && "
               f"({lapdrake} sim-driver --hardware-scenario {scenario} --seed 0 --duration 120 "
               f"--no-endoscope --summary {s_json} > {s_log} 2>&1 & S=$!; "
               f"until grep -q serving {s_log}; do kill -0 $S || exit 3; sleep 0.2; done; "

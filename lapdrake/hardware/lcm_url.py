@@ -65,3 +65,8 @@ def make_lcm(url: str, open_to_network: bool = False):
         print(f"warning: LCM multicast {url} leaves this host: anyone on the network can read the robots' "
               "status and publish commands (station.lcm_open)", file=sys.stderr)
     return DrakeLcm(url) if url else DrakeLcm()
+
+
+# What a shell inside `unshare -n` runs first so that LCM's UDP multicast works there and nowhere else:
+# the namespace's own loopback up, multicast routed to it (tests and benchmarks of two processes).
+PRIVATE_LOOPBACK_MULTICAST = "ip link set lo up && ip route add 224.0.0.0/4 dev lo"
