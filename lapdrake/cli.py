@@ -53,15 +53,20 @@ def _available():
 
 # Arguments that name a file or folder an application writes (every app uses these names).
 OUTPUT_ARGUMENTS = ("out", "summary", "placement", "record", "json", "csv", "plot", "report", "export", "profile_json")
+# Of those, the ones that always name a file (`--out` and `--export` are a folder or a file by command).
+FILE_ARGUMENTS = ("summary", "placement", "record", "json", "csv", "plot", "report", "profile_json")
 
 
-def output_problem(path) -> str | None:
+def output_problem(path, is_file: bool = False) -> str | None:
     """Why `path` cannot be written (None when it can): its nearest existing ancestor must be a folder
-    that this user can create entries in. Creates nothing: `main` creates the missing folders just before
-    the run and removes them again when the run is refused or fails, so no empty folder is left behind."""
+    that this user can create entries in, and a file output must not be an existing folder. Creates
+    nothing: `main` creates the missing folders just before the run and removes them again when the run
+    is refused or fails, so no empty folder is left behind."""
     import os
     import pathlib
     target = pathlib.Path(path).absolute()
+    if is_file and target.is_dir():
+        return f"{target} is a folder, not a file"
     if target.is_dir() and not os.access(target, os.W_OK | os.X_OK):
         return f"{target} is not writable"  # a folder argument (--out DIR, --export OUT) written into
     for ancestor in target.parents:
@@ -121,7 +126,7 @@ def main(argv=None) -> int:
         return e.code if isinstance(e.code, int) else 0
     outputs = [getattr(args, dest, None) for dest in OUTPUT_ARGUMENTS]
     for dest, path in zip(OUTPUT_ARGUMENTS, outputs):  # found now, not after the work has run and its results are lost
-        problem = path is not None and output_problem(path)
+        problem = path is not None and output_problem(path, is_file=dest in FILE_ARGUMENTS)
         if problem:
             print(f"lapdrake {args.command}: cannot write --{dest.replace('_', '-')} {path}: {problem}", file=sys.stderr)
             return 2

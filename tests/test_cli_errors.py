@@ -105,3 +105,10 @@ def test_every_output_path_is_checked_before_the_work_starts(tmp_path, capsys, a
     bad = str(tmp_path / "file")
     assert main([a.format(bad=bad) for a in argv]) == 2
     _one_line_error(capsys, "cannot write --", "is a file, not a folder")
+
+
+def test_a_file_output_that_is_an_existing_folder_is_refused_before_the_work(tmp_path, capsys):
+    from lapdrake.cli import main
+    assert main(["simulate", "--duration", "0.1", "--summary", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--summary" in err and "is a folder, not a file" in err
