@@ -38,7 +38,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from lapdrake.hardware.lcm_url import PRIVATE_LOOPBACK_MULTICAST
+from lapdrake.hardware.lcm_url import in_private_network
 
 
 def _steal():
@@ -145,10 +145,10 @@ def udp_two_processes(duration_s: float) -> dict:
     driver: none
 """)
     lapdrake = Path(sys.executable).with_name("lapdrake")
-    script = (f"{PRIVATE_LOOPBACK_MULTICAST} && ({lapdrake} hardware --scenario {scenario} --serve-drivers --duration "
+    script = (f"({lapdrake} hardware --scenario {scenario} --serve-drivers --duration "
               f"{duration_s + 12} --summary {tmp / 'd.json'} & sleep 4; {lapdrake} hardware --scenario {scenario} "
               f"--real-hardware --duration {duration_s} --summary {tmp / 'h.json'} > /dev/null; wait)")
-    subprocess.run(["unshare", "-n", "sh", "-c", script], check=True, timeout=300)
+    subprocess.run(in_private_network(script), check=True, timeout=300)
     return {"drivers": json.loads((tmp / "d.json").read_text()), "hardware": json.loads((tmp / "h.json").read_text())}
 
 
@@ -172,12 +172,12 @@ def udp_sim_driver(duration_s: float) -> dict:
 """)
     lapdrake = f"{sys.executable} -m lapdrake.cli"
     log = tmp / "s.log"
-    script = (f"{PRIVATE_LOOPBACK_MULTICAST} && ({lapdrake} sim-driver --hardware-scenario "
+    script = (f"({lapdrake} sim-driver --hardware-scenario "
               f"{scenario} --duration 600 --endoscope-port 8765 --summary {tmp / 's.json'} > {log} 2>&1 & S=$!; "
               f"until grep -q serving {log}; do sleep 0.2; done; {lapdrake} hardware --scenario {scenario} "
               f"--driver scripted --auto-operator --duration {duration_s} --summary {tmp / 'h.json'} > /dev/null; "
               f"kill -TERM $S; wait $S)")
-    subprocess.run(["unshare", "-n", "sh", "-c", script], check=True, timeout=900)
+    subprocess.run(in_private_network(script), check=True, timeout=900)
     return {"sim_driver": json.loads((tmp / "s.json").read_text()), "hardware": json.loads((tmp / "h.json").read_text())}
 
 

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from lapdrake.hardware.lcm_url import PRIVATE_LOOPBACK_MULTICAST
+from lapdrake.hardware.lcm_url import in_private_network
 
 SCENARIO = """scenario:
   duration_s: 3.0
@@ -35,13 +35,12 @@ def test_the_hardware_diagram_commands_a_driver_in_another_process_over_udp_in_a
     # The drivers start first (serving once they print so); the hardware runs 6 s after its hand-over
     # check; 2 s after that check the drivers' process is killed.
     d_log, h_log = tmp_path / "drivers.log", tmp_path / "hardware.log"
-    script = (f"{PRIVATE_LOOPBACK_MULTICAST} && "
-              f"({lapdrake} hardware --scenario {scenario} --serve-drivers --duration 120 > {d_log} 2>&1 & D=$!; "
+    script = (f"({lapdrake} hardware --scenario {scenario} --serve-drivers --duration 120 > {d_log} 2>&1 & D=$!; "
               f"until grep -q serving {d_log}; do sleep 0.2; done; "
               f"{lapdrake} hardware --scenario {scenario} --real-hardware --duration 6 "
               f"--summary {tmp_path / 'hardware.json'} > {h_log} 2>&1 & H=$!; "
               f"until grep -q 'hand-over' {h_log}; do sleep 0.2; done; sleep 2; kill $D; wait $H)")
-    done = subprocess.run(["unshare", "-n", "sh", "-c", script], capture_output=True, text=True, timeout=120)
+    done = subprocess.run(in_private_network(script), capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, (done.stderr[-2000:], h_log.read_text()[-2000:])
     hardware = json.loads((tmp_path / "hardware.json").read_text())
     assert hardware["gate"]["published"] > 0, hardware["gate"]

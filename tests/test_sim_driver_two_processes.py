@@ -15,7 +15,7 @@ import sys
 
 import pytest
 
-from lapdrake.hardware.lcm_url import PRIVATE_LOOPBACK_MULTICAST
+from lapdrake.hardware.lcm_url import in_private_network
 
 HARDWARE = """scenario:
   duration_s: 9.0
@@ -40,14 +40,13 @@ def test_the_scripted_surgeon_grasps_and_lifts_through_the_hardware_diagram_agai
     s_json, h_json = tmp_path / "sim_driver.json", tmp_path / "hardware.json"
     # The sim-driver serves first; the hardware runs 9 s of the sim-driver's time after its hand-over
     # check (the plan lifts by ~5 s); then the sim-driver is stopped (SIGTERM) and writes its summary.
-    script = (f"{PRIVATE_LOOPBACK_MULTICAST} && "
-              f"({lapdrake} sim-driver --hardware-scenario {scenario} --seed 0 --duration 120 "
+    script = (f"({lapdrake} sim-driver --hardware-scenario {scenario} --seed 0 --duration 120 "
               f"--no-endoscope --summary {s_json} > {s_log} 2>&1 & S=$!; "
               f"until grep -q serving {s_log}; do kill -0 $S || exit 3; sleep 0.2; done; "
               f"{lapdrake} hardware --scenario {scenario} --driver scripted --seed 0 --auto-operator "
               f"--duration 9 --summary {h_json} > {h_log} 2>&1; H=$?; kill -TERM $S; wait $S; exit $H)")
     env = dict(os.environ, PYTHONFAULTHANDLER="1")  # a crash in either process leaves its traceback in its log
-    done = subprocess.run(["unshare", "-n", "sh", "-c", script], capture_output=True, text=True, timeout=900, env=env)
+    done = subprocess.run(in_private_network(script), capture_output=True, text=True, timeout=900, env=env)
     logs = "\n".join([done.stderr[-2000:], "--- hardware:", h_log.read_text()[-3000:] if h_log.exists() else "",
                       "--- sim-driver:", s_log.read_text()[-2000:] if s_log.exists() else ""])
     assert done.returncode == 0, print(logs)

@@ -70,3 +70,9 @@ def make_lcm(url: str, open_to_network: bool = False):
 # What a shell inside `unshare -n` runs first so that LCM's UDP multicast works there and nowhere else:
 # the namespace's own loopback up, multicast routed to it (tests and benchmarks of two processes).
 PRIVATE_LOOPBACK_MULTICAST = "ip link set lo up && ip route add 224.0.0.0/4 dev lo"
+
+
+def in_private_network(script: str) -> list[str]:
+    """The argv that runs the shell `script` in a new network namespace whose only network is its own
+    loopback with multicast routed to it: UDP multicast LCM between processes, never on a real network."""
+    return ["unshare", "-n", "sh", "-c", f"{PRIVATE_LOOPBACK_MULTICAST} && {script}"]
