@@ -352,14 +352,9 @@ def demo_task(scenario: Scenario, out_dir: Path, layout: str, seed: int, duratio
     """
     out_dir = Path(out_dir)
     name = episode_name(layout, seed, duration_s)
-    report = None
-    if profile:
-        from lapdrake.profiling import SystemProfiler
-        with SystemProfiler() as profiler:
-            rec = record_demo(scenario, seed, layout, duration_s, progress=progress)
-        report = profiler.report(wall_s=rec.wall_s)
-    else:
-        rec = record_demo(scenario, seed, layout, duration_s, progress=progress)
+    from lapdrake.profiling import run_profiled
+    rec, report = run_profiled(lambda: record_demo(scenario, seed, layout, duration_s, progress=progress),
+                               lambda r: r.wall_s, profile)
     outcome = DemoOutcome(seed=seed, name=name, ended_by=rec.ended_by, sim_s=rec.sim_s, wall_s=rec.wall_s,
                           frames=len(rec.episode.frame_times_s), profile=report)
     if rec.ended_by != "duration":

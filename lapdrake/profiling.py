@@ -162,3 +162,14 @@ class SystemProfiler:
 
     def write_json(self, path, wall_s: float | None = None) -> None:
         write_text_atomically(path, json.dumps(self.report(wall_s), indent=1) + "\n")
+
+
+def run_profiled(run, wall_s_of, profile: bool = True):
+    """(run()'s result, its profile report or None): with `profile`, `run` builds and simulates inside a
+    SystemProfiler and the report gives shares of `wall_s_of(result)` (the run's simulation wall time);
+    one task of `evaluate --profile` or `demos --profile`."""
+    if not profile:
+        return run(), None
+    with SystemProfiler() as profiler:
+        result = run()
+    return result, profiler.report(wall_s=wall_s_of(result))

@@ -109,17 +109,11 @@ def episode_task(scenario: Scenario, seed: int, duration_s: float, profile: bool
     """One protocol episode, as a task runs it: the episode summary and where and how long it ran;
     with `profile`, also where its wall time went (lapdrake.profiling.SystemProfiler's report, shares of
     the episode's simulation wall time)."""
+    from lapdrake.profiling import run_profiled
     from lapdrake.simulation import run_episode
 
     t0 = time.perf_counter()
-    report = None
-    if profile:
-        from lapdrake.profiling import SystemProfiler
-        with SystemProfiler() as profiler:
-            episode = run_episode(scenario, seed, duration_s)
-        report = profiler.report(wall_s=episode["wall_s"])
-    else:
-        episode = run_episode(scenario, seed, duration_s)
+    episode, report = run_profiled(lambda: run_episode(scenario, seed, duration_s), lambda e: e["wall_s"], profile)
     task = {"wall_s": time.perf_counter() - t0, "host": socket.gethostname(), "pid": os.getpid(), "node": None}
     if report is not None:
         task["profile"] = report
