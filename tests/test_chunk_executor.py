@@ -14,6 +14,9 @@ P_WT = {"left": np.array([0.45, 0.12, 0.30]), "right": np.array([0.45, -0.12, 0.
 TIP = {"left": TrocarCoordinates(0.3, 0.9, 2.8, 0.08), "right": TrocarCoordinates(-0.5, 1.0, -2.6, 0.1)}
 PARAMS = ChunkExecutorParams()  # In vivo: j0 = tip 2, roll 2, jaw 1, energy 1; n_exec 3.
 EXECUTOR = ChunkExecutor(PARAMS, P_WT)
+# Replanning every action period, each newer chunk adopted at once: the configuration the energy latch
+# was made for (a committing executor sees a chunk every n_exec periods, where the latch matters less).
+PREEMPTING = ChunkExecutor(ChunkExecutorParams(preempt=True), P_WT)
 TOL_M = 1e-12  # Pure geometry, no sensors: round-off only.
 
 
@@ -117,18 +120,40 @@ def test_step_indexing_per_channel_group(j0, n_exec):
     assert EXECUTOR.step_indices(10.0) == {"tip": 4, "roll": 4, "jaw": 3, "energy": 3}
 
 
-def test_new_chunk_restarts_indexing_and_relatches_anchor():
+def test_new_chunk_waits_for_the_commitment_then_restarts_indexing_and_relatches_anchor():
     rig = Rig()
     chunk = _chunk(1.0, left_dx=np.full(CHUNK_LENGTH, 0.01), left_jaw=np.arange(CHUNK_LENGTH) / 20)
     rig.tick(0.0, chunk)
     rig.tick(0.25, chunk)
     assert rig.jaw("left") == pytest.approx(3 / 20)
+    committed_target = rig.target("left")
     moved = _X_WE("left", TrocarCoordinates(0.3, 0.9, 2.8, 0.09))
-    rig.tick(0.26, _chunk(1.2, left_dx=np.full(CHUNK_LENGTH, 0.01), left_jaw=np.arange(CHUNK_LENGTH) / 20),
-             poses={"left": moved})
+    newer = _chunk(1.2, left_dx=np.full(CHUNK_LENGTH, 0.01), left_jaw=np.arange(CHUNK_LENGTH) / 20)
+    # A newer chunk during the n_exec = 3 committed steps (0.0 … 0.3 s) waits: nothing changes.
+    rig.tick(0.26, newer, poses={"left": moved})
+    assert rig.jaw("left") == pytest.approx(3 / 20)
+    np.testing.assert_allclose(rig.target("left"), committed_target, atol=TOL_M)
+    # At the end of the commitment it is adopted: indexing restarts, the anchor is the pose then.
+    rig.tick(0.30, newer)
     assert rig.jaw("left") == pytest.approx(1 / 20)
     p_WE = tip_pose_from_trocar(P_WT["left"], TrocarCoordinates.from_array(rig.target("left"))).translation()
     np.testing.assert_allclose(p_WE, moved.multiply([0.01, 0.0, 0.0]), atol=TOL_M)
+
+
+def test_preempt_adopts_a_newer_chunk_at_once():
+    rig = Rig(ChunkExecutor(ChunkExecutorParams(preempt=True), P_WT))
+    rig.tick(0.0, _chunk(1.0, left_jaw=np.arange(CHUNK_LENGTH) / 20))
+    rig.tick(0.25)
+    assert rig.jaw("left") == pytest.approx(3 / 20)
+    rig.tick(0.26, _chunk(1.2, left_jaw=np.arange(CHUNK_LENGTH) / 20))
+    assert rig.jaw("left") == pytest.approx(1 / 20)
+
+
+def test_an_unusable_chunk_is_replaced_at_once():
+    rig = Rig()
+    rig.tick(0.0, ActionChunk(0.5, np.zeros((CHUNK_LENGTH, NUM_ACTIONS)), False))  # the policy has nothing
+    rig.tick(0.01, _chunk(1.0, left_jaw=np.arange(CHUNK_LENGTH) / 20))
+    assert rig.jaw("left") == pytest.approx(1 / 20)
 
 
 @pytest.mark.parametrize("spoil", ["invalid", "nan_unused_row", "inf_energy", "nan_pose"])
@@ -181,7 +206,7 @@ def test_energy_is_only_a_request():
     rig = Rig(ChunkExecutor(ChunkExecutorParams(energy_latch=False), P_WT))
     rig.tick(0.0, _chunk(1.0, right_energy=np.full(CHUNK_LENGTH, 0.62)))
     assert rig.energy == pytest.approx(0.62)  # Without the latch: passed on as a value.
-    rig.tick(0.1, _chunk(1.1, right_energy=np.full(CHUNK_LENGTH, 1.7)))
+    rig.tick(0.3, _chunk(1.1, right_energy=np.full(CHUNK_LENGTH, 1.7)))
     assert rig.energy == 1.0  # Clipped to the request range.
     latched = Rig()
     latched.tick(0.0, _chunk(1.0, right_energy=np.full(CHUNK_LENGTH, 0.62)))
@@ -198,7 +223,8 @@ def _energy_chunk(anchor, energy, right_jaw=0.06):
 def test_energy_latch_holds_a_flickering_request_across_replans():
     """A channel around the interlock's 0.5 threshold, one chunk per 0.1 s replan."""
     flicker = [0.3, 0.56, 0.42, 0.61, 0.33, 0.52, 0.28, 0.58]
-    latched, passed = Rig(), Rig(ChunkExecutor(ChunkExecutorParams(energy_latch=False), P_WT))
+    latched = Rig(PREEMPTING)
+    passed = Rig(ChunkExecutor(ChunkExecutorParams(energy_latch=False, preempt=True), P_WT))
     seen = {"latched": [], "passed": []}
     for k, e in enumerate(flicker):
         for rig, name in ((latched, "latched"), (passed, "passed")):
@@ -215,7 +241,7 @@ def test_energy_latch_keeps_a_chunks_commitment_through_replans_that_do_not_ask(
     asking chunk commits its n_exec = 3 committed steps (0.3 s); a replan that does not ask does not cut
     that short, one that asks extends it."""
     levels = [0.9, 0.05, 0.95, 0.1, 0.1, 0.1, 0.1]
-    rig = Rig()
+    rig = Rig(PREEMPTING)
     seen = []
     for k, e in enumerate(levels):
         rig.tick(0.1 * k + 0.01, _energy_chunk(0.1 * k, e))
@@ -225,7 +251,7 @@ def test_energy_latch_keeps_a_chunks_commitment_through_replans_that_do_not_ask(
 
 @pytest.mark.parametrize("release", ["below_off", "jaw_opens_next_chunk", "jaw_opens_mid_chunk", "hold"])
 def test_energy_latch_releases(release):
-    rig = Rig()
+    rig = Rig(PREEMPTING)
     rig.tick(0.01, _energy_chunk(0.0, 0.9))
     assert rig.energy == 1.0
     t = 0.11

@@ -59,10 +59,10 @@ class FlickeringPolicy(LeafSystem):
 
 
 def _run(jaw_command: float, measured_jaw: float, energy_latch: bool, seed: int = 0, duration_s: float = 4.0,
-         bimodal: bool = False):
+         bimodal: bool = False, preempt: bool = False):
     builder = DiagramBuilder()
     policy = builder.AddSystem(FlickeringPolicy(jaw_command, seed, bimodal))
-    executor = builder.AddSystem(ChunkExecutor(ChunkExecutorParams(energy_latch=energy_latch), P_WT))
+    executor = builder.AddSystem(ChunkExecutor(ChunkExecutorParams(energy_latch=energy_latch, preempt=preempt), P_WT))
     interlock = builder.AddSystem(EnergyInterlock(EnergyInterlockParams()))  # the scenario's: 10 Hz, 0.5, 0.1
     builder.Connect(policy.get_output_port(), executor.GetInputPort("action_chunk"))
     for arm in ARMS:
@@ -80,20 +80,31 @@ def _run(jaw_command: float, measured_jaw: float, energy_latch: bool, seed: int 
     return interlock.GetOutputPort("log").Eval(interlock.GetMyContextFromRoot(simulator.get_context()))
 
 
+# The executor commits n_exec steps of a chunk (default) or adopts every chunk at once (preempt: the
+# executor before issue 12's finding, and what the latch was made for): the guard holds for both.
+@pytest.mark.parametrize("preempt", [False, True], ids=["commit", "preempt"])
 @pytest.mark.parametrize("bimodal", [False, True], ids=["near_threshold", "on_or_off"])
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_a_flickering_energy_channel_is_granted_with_the_cutting_jaw_closed_on_tissue(seed, bimodal):
-    log = _run(jaw_command=0.06, measured_jaw=0.07, energy_latch=True, seed=seed, bimodal=bimodal)
+def test_a_flickering_energy_channel_is_granted_with_the_cutting_jaw_closed_on_tissue(seed, bimodal, preempt):
+    # Committing, the executor decides once per n_exec action periods (0.3 s): a longer window.
+    log = _run(jaw_command=0.06, measured_jaw=0.07, energy_latch=True, seed=seed, bimodal=bimodal,
+               preempt=preempt, duration_s=4.0 if preempt else 8.0)
     assert log.granted_s >= MIN_GRANTED_S
-    # Only an onset's first tick; a bimodal channel may drop out (three "off" chunks in a row) once.
-    assert log.denials_by_reason[InterlockReason.SINGLE_REQUEST] <= (2 if bimodal else 1)
+    # No request is isolated: a SINGLE_REQUEST denial is only ever a run's first tick, granted next.
+    entries = log.entries
+    for k, entry in enumerate(entries):
+        if entry.reason == InterlockReason.SINGLE_REQUEST:
+            assert k + 1 < len(entries) and entries[k + 1].granted, entry
+    if preempt:  # only an onset's first tick; a bimodal channel may drop out (three "off" chunks) once
+        assert log.denials_by_reason[InterlockReason.SINGLE_REQUEST] <= (2 if bimodal else 1)
     assert log.granted_with_jaw_open_s == 0.0
 
 
+@pytest.mark.parametrize("preempt", [False, True], ids=["commit", "preempt"])
 @pytest.mark.parametrize("bimodal", [False, True], ids=["near_threshold", "on_or_off"])
 @pytest.mark.parametrize("jaw_command", [0.06, 0.9])  # commanded closed (tissue too thick) or open
-def test_the_same_channel_is_never_granted_with_the_cutting_jaw_open(jaw_command, bimodal):
-    log = _run(jaw_command=jaw_command, measured_jaw=0.6, energy_latch=True, bimodal=bimodal)
+def test_the_same_channel_is_never_granted_with_the_cutting_jaw_open(jaw_command, bimodal, preempt):
+    log = _run(jaw_command=jaw_command, measured_jaw=0.6, energy_latch=True, bimodal=bimodal, preempt=preempt)
     assert log.granted_s == 0.0 and log.granted_with_jaw_open_s == 0.0
     if jaw_command > 0.5:  # the executor releases the request itself: nothing reaches the interlock
         assert log.num_denials == 0
@@ -105,7 +116,7 @@ def test_the_same_channel_is_never_granted_with_the_cutting_jaw_open(jaw_command
 def test_the_guard_catches_the_pass_through_executor(bimodal):
     """What the guard exists for: the pre-issue-12 executor (channel passed through) loses most of the
     energy to SINGLE_REQUEST denials on the same chunks."""
-    latched = _run(jaw_command=0.06, measured_jaw=0.07, energy_latch=True, bimodal=bimodal)
-    passed = _run(jaw_command=0.06, measured_jaw=0.07, energy_latch=False, bimodal=bimodal)
+    latched = _run(jaw_command=0.06, measured_jaw=0.07, energy_latch=True, bimodal=bimodal, preempt=True)
+    passed = _run(jaw_command=0.06, measured_jaw=0.07, energy_latch=False, bimodal=bimodal, preempt=True)
     assert passed.denials_by_reason[InterlockReason.SINGLE_REQUEST] >= 3
     assert passed.granted_s < 0.7 * latched.granted_s

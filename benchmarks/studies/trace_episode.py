@@ -67,6 +67,13 @@ def trace(scenario, seed: int, duration_s: float, period_s: float = 0.01) -> dic
         foot = (np.abs(p_E[:, 1]) <= g_right.jaw_width_m / 2 + 0.002) & (np.abs(p_E[:, 2]) <= g_right.jaw_length_m / 2 + 0.001)
         site = p_E[cut_site]
         X_WE = monitor.tip_pose(mc, "right")
+        rcm_mm, p_WE_arm = {}, {}
+        for arm in ("left", "right"):
+            X = monitor.tip_pose(mc, arm)
+            z = X.rotation().col(2)
+            d = monitor._arms[arm].p_WT - X.translation()
+            rcm_mm[arm] = float(np.linalg.norm(d - (d @ z) * z) * 1e3)  # trocar point to the shaft line
+            p_WE_arm[arm] = X.translation().copy()
         state = monitor.get_input_port(3).Eval(mc)
         decision = interlock.GetOutputPort("decision").Eval(ic)
         row = {
@@ -79,6 +86,8 @@ def trace(scenario, seed: int, duration_s: float, period_s: float = 0.01) -> dic
             "site_in_E_mm": site.mean(axis=0) * 1e3,
             "site_spread_x_mm": float(np.ptp(site[:, 0]) * 1e3),
             "p_WE_right": X_WE.translation().copy(),
+            "p_WE_left": p_WE_arm["left"],
+            "rcm_left_mm": rcm_mm["left"], "rcm_right_mm": rcm_mm["right"],
             "R_WE_right": X_WE.rotation().matrix().copy(),
             "site_W": v[cut_site].mean(axis=0),
             "energy_request": float(interlock.get_input_port(0).Eval(ic)[0]),
@@ -125,14 +134,16 @@ def main():
     parser.add_argument("--phase", default="oracle")
     parser.add_argument("--no-energy-latch", action="store_true",
                         help="the executor passes the energy channel through (before issue 12)")
+    parser.add_argument("--scenario", default=None, help="scenario YAML (default diagrams/sim.yaml)")
     parser.add_argument("--out", required=True)
     args = parser.parse_args()
-    scenario = load_scenario()
+    scenario = load_scenario(args.scenario) if args.scenario else load_scenario()
     if args.policy:
         scenario.control.driver = "policy"
         scenario.control.policy_checkpoint = args.policy
         scenario.control.phase_source = args.phase
-    scenario.control.executor.energy_latch = not args.no_energy_latch
+    if args.no_energy_latch:
+        scenario.control.executor.energy_latch = False
     out = trace(scenario, args.seed, args.duration)
     np.savez_compressed(args.out, **out)
     print(out["summary"])

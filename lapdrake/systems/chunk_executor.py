@@ -56,6 +56,14 @@ class ChunkExecutorParams:
     interpolate: tip and roll targets move linearly from one committed step to the next, instead of
         jumping every action period. Off by default: with the CPU-trained policy it did not lower the
         RCM error transients (one seed: 11.2 mm against 4.4 mm with the staircase).
+    preempt: a newer chunk replaces the current one at once, whatever is left of its committed steps
+        (lapdrake before issue 12). Off: the executor commits — a chunk is adopted only when the current
+        one's n_exec action periods are over (or it is not usable), the paper's "commits n_exec actions
+        from index j0 of each chunk and replans". Why: with the policy at the action rate and preempting,
+        only step j0 of any chunk was ever executed, so `n_exec` changed nothing but the energy latch,
+        and every action period the arm was sent j0 steps ahead of where it was: the policy ran its
+        demonstrations ~1.9× too fast (grasp→lift 0.96 s against 1.76 s, lift→cutting jaw on tissue
+        1.94 s against 3.74 s: 16 episodes each, the 6k checkpoint) and missed the cut site (at site 5/16).
     """
 
     period_s: float = 0.01
@@ -71,6 +79,7 @@ class ChunkExecutorParams:
     energy_off: float = 0.25
     energy_jaw_closed_max: float = 0.3
     interpolate: bool = False
+    preempt: bool = False
 
 
 @dataclasses.dataclass(frozen=True)
@@ -108,9 +117,12 @@ class ChunkExecutor(LeafSystem):
         - right_jaw_command
         - energy_request
 
-    Every `period_s` (default 10 ms) it executes the latest ActionChunk (`action_chunk`). When the
-    chunk's anchor time changes it latches the measured tip poses X_WE (`{arm}_tip_pose`) as the chunk's
-    anchor frames, so the chunk is unwound in the robot's own measured tip frame and the demonstration
+    Every `period_s` (default 10 ms) it executes the adopted ActionChunk. A chunk on `action_chunk` with
+    a new anchor time is adopted when the current one's committed steps are over (n_exec action periods
+    after its adoption), or at once when there is no usable current chunk, when the new one is not
+    usable (it holds: see Hold), or with `preempt`; a policy faster than that is simply sampled at the
+    end of each commitment. On adoption it latches the
+    measured tip poses X_WE (`{arm}_tip_pose`) as the chunk's anchor frames, so the chunk is unwound in the robot's own measured tip frame and the demonstration
     trocar needs no registration. At time t it uses, per channel group g (tip, roll, jaw, energy),
     step `j0_g + min(floor((t − t_received) / action_period_s), n_exec − 1)`.
 
@@ -200,6 +212,15 @@ class ChunkExecutor(LeafSystem):
             return False
         return bool(np.mean(energy) >= (p.energy_off if on else p.energy_on))
 
+    def _commitment_over(self, s: _ExecutorState, t: float) -> bool:
+        """Whether a usable new chunk may replace `s.chunk` at time t (see ChunkExecutorParams.preempt).
+        An unusable one (invalid, non-finite, or with a non-finite anchor pose) always does: it holds."""
+        p = self._params
+        if p.preempt or not s.usable:
+            return True
+        # The 1e-6 as in step_indices: a tick on the boundary ends the commitment despite rounding.
+        return (t - s.received_s) / p.action_period_s + 1e-6 >= p.n_exec
+
     def _measured_poses(self, context) -> list[RigidTransform]:
         return [port.Eval(context) for port in self._tip_ports]
 
@@ -228,11 +249,17 @@ class ChunkExecutor(LeafSystem):
         old = self._state(context)
         chunk = self._chunk_port.Eval(context)
         s = old
+        poses = None
         if chunk.anchor_time_s != old.chunk.anchor_time_s:
             poses = tuple(RigidTransform(X) for X in self._measured_poses(context))
             usable = chunk.is_usable() and all(_is_finite_pose(X) for X in poses)
+            if usable and not self._commitment_over(old, t):
+                poses = None  # a usable newer chunk waits for the end of the commitment
+        if poses is not None:
             until = old.energy_until_s
-            if usable and self._params.energy_latch and self.energy_asks(chunk, on=t < until):
+            # "On" is the request as it stands (not t < until: a committing executor adopts exactly when
+            # the commitment ends, which would lose the hysteresis).
+            if usable and self._params.energy_latch and self.energy_asks(chunk, on=old.energy > 0.0):
                 until = max(until, t + self._params.n_exec * self._params.action_period_s)
             s = dataclasses.replace(s, chunk=chunk, received_s=t, usable=usable, X_WE_anchor=poses,
                                     energy_until_s=until)
