@@ -60,6 +60,23 @@ def test_study_cells_are_the_reference_with_what_they_set(study_dir):
     assert cells[1].config.corpus == str(study_dir / "data")   # relative to the study file
 
 
+def test_a_cell_sets_the_executor_and_the_controller_limit_of_its_scenario(study_dir, tmp_path, tiny_checkpoint):
+    from lapdrake.evaluation.sweep import cell_scenario
+    from lapdrake.scenario import ScenarioError, load_scenario
+    text = STUDY.format(duration=0.5) + "  - name: Controller limit\n    cells:\n" \
+        "    - {label: slow, max_tip_speed_m_s: 0.05}\n    - {label: absurd, max_tip_speed_m_s: 9.0}\n"
+    (study_dir / "limits.yaml").write_text(text)
+    reference, n_exec_1, slow, absurd = resolve_cells(load_study(study_dir / "limits.yaml"))
+    base = load_scenario()
+    checkpoint = tiny_checkpoint
+    s = cell_scenario(base, n_exec_1, str(checkpoint), tmp_path)
+    assert s.control.executor.n_exec == 1 and s.control.rcm_ik.max_tip_speed_m_s == base.control.rcm_ik.max_tip_speed_m_s
+    s = cell_scenario(base, slow, str(checkpoint), tmp_path)
+    assert s.control.rcm_ik.max_tip_speed_m_s == 0.05 and s.control.executor.n_exec == 3
+    with pytest.raises(ScenarioError, match="max_tip_speed_m_s"):
+        cell_scenario(base, absurd, str(checkpoint), tmp_path)
+
+
 def test_study_file_refuses_an_unknown_key_naming_it(tmp_path):
     (tmp_path / "s.yaml").write_text("study:\n  reference: {label: a, n_exce: 1}\n")
     with pytest.raises(SweepError, match="n_exce"):

@@ -27,7 +27,8 @@ What a cell may set: how the checkpoint is made — `checkpoint` (reuse a file: 
 `corpus` or `demos`, `policy_config`, `encoder` (encoder kind), `trainable_blocks`, `train_steps`,
 `latency_matching` (with `demos`, the pairs are exported with the generation's latency table, or with
 every channel's latency zeroed; at run time the compensator uses the same table) — and how it is run:
-`phase` (oracle, manual, tcn with `phase_checkpoint`), `n_exec`.
+`phase` (oracle, manual, tcn with `phase_checkpoint`), `n_exec`, `max_tip_speed_m_s` (the RCM controller's
+tip-speed limit, `control.rcm_ik.max_tip_speed_m_s`; the paper's FR3 controller: 50 mm/s).
 
 How it runs (one TaskPool, so a training cell and the episodes of another cell run side by side):
 
@@ -64,7 +65,7 @@ import numpy as np
 from lapdrake.evaluation import stats
 from lapdrake.evaluation.engine import Cluster, Resources, TaskFailed, TaskPool
 from lapdrake.evaluation.evaluate import Evaluation, EvaluationError, configure, write_json_atomic
-from lapdrake.scenario import Scenario
+from lapdrake.scenario import Scenario, validate_scenario
 from lapdrake.atomic_files import write_text_atomically
 
 
@@ -88,6 +89,7 @@ class CellConfig:
     phase: typing.Optional[str] = None
     phase_checkpoint: typing.Optional[str] = None
     n_exec: typing.Optional[int] = None
+    max_tip_speed_m_s: typing.Optional[float] = None
 
 
 @dataclasses.dataclass
@@ -347,6 +349,9 @@ def cell_scenario(base: Scenario, cell: Cell, checkpoint: str, out_dir: Path) ->
     s = configure(base, checkpoint, c.phase, c.phase_checkpoint)
     if c.n_exec is not None:
         s.control.executor = dataclasses.replace(s.control.executor, n_exec=int(c.n_exec))
+    if c.max_tip_speed_m_s is not None:
+        s.control.rcm_ik = dataclasses.replace(s.control.rcm_ik, max_tip_speed_m_s=float(c.max_tip_speed_m_s))
+        validate_scenario(s)  # the scenario's range check, so a cell cannot set what a scenario file cannot
     if c.latency_matching is False:
         s.control.latency_table = _latency_table_file(out_dir, s)
     return s

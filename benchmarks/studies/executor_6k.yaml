@@ -1,0 +1,23 @@
+# The executor and controller on one existing checkpoint: the default policy trained 6000 steps on 40
+# in-vivo-layout demonstrations (benchmarks/e2e_policy.sh OUT 40; copied to out/checkpoints/), the
+# checkpoint of benchmarks/results/closed_loop_policy_6k_40demos_*.json.
+# - Replanning, n_exec 3 vs 1. n_exec = 1 replans every action period, which is what lapdrake's executor
+#   did for any n_exec before it committed (issue 12). Paper: violations 19 % vs 69 %, full approach
+#   81 % vs 31 % (p = 0.01).
+# - The RCM controller's tip-speed limit: lapdrake's default 150 mm/s against the paper's FR3 controller
+#   limit of 50 mm/s ("j0 absorbs the difference" with demonstrations at up to 110 mm/s).
+study:
+  name: executor_6k
+  protocol: {episodes: 16, duration_s: 15.0, first_seed: 0}
+  reference:
+    label: n_exec = 3
+    checkpoint: ../../out/checkpoints/policy_6k_40demos.pt
+    phase: oracle
+    n_exec: 3
+  factors:
+  - name: Replanning
+    cells:
+    - {label: n_exec = 1, n_exec: 1}
+  - name: Controller limit
+    cells:
+    - {label: 50 mm/s tip speed, max_tip_speed_m_s: 0.05}
