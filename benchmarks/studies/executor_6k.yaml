@@ -4,8 +4,8 @@
 # - Replanning, n_exec 3 vs 1. n_exec = 1 replans every action period, which is what lapdrake's executor
 #   did for any n_exec before it committed (issue 12). Paper: violations 19 % vs 69 %, full approach
 #   81 % vs 31 % (p = 0.01).
-# - The RCM controller's tip-speed limit: lapdrake's default 150 mm/s against the paper's FR3 controller
-#   limit of 50 mm/s ("j0 absorbs the difference" with demonstrations at up to 110 mm/s).
+# - (below, commented out) the RCM controller's tip-speed limit: lapdrake's default 150 mm/s against the
+#   paper's FR3 controller limit of 50 mm/s ("j0 absorbs the difference", demonstrations up to 110 mm/s).
 study:
   name: executor_6k
   protocol: {episodes: 16, duration_s: 15.0, first_seed: 0}
@@ -18,6 +18,8 @@ study:
   - name: Replanning
     cells:
     - {label: n_exec = 1, n_exec: 1}
-  - name: Controller limit
-    cells:
-    - {label: 50 mm/s tip speed, max_tip_speed_m_s: 0.05}
+# A third factor, the controller limit, is ready but was not run on 16 episodes this session (on 3 seeds
+# 50 mm/s lowered the peak RCM error from 1.9/5.6 mm to 0.35/0.8 mm and lost the cut site):
+#  - name: Controller limit
+#    cells:
+#    - {label: 50 mm/s tip speed, max_tip_speed_m_s: 0.05}
