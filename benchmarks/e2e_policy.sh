@@ -1,16 +1,32 @@
 #!/usr/bin/env bash
-# The policy issue's end-to-end target on this machine: scripted demonstrations → compensated training
-# pairs → CPU-trained default policy → gates → 16 seeded closed-loop episodes with the oracle phase,
-# and the TCN phase predictor. Usage: benchmarks/e2e_policy.sh OUT_DIR [EPISODES]
-# (40 episodes ≈ 40 min, training ≈ 20–30 min, the closed loop ≈ 15 min on the 2-core machine).
+# The policy issue's end-to-end run, one command: scripted demonstrations → quality check → compensated
+# training pairs → the default policy → gates → 16 seeded closed-loop episodes with the oracle phase →
+# the TCN phase predictor. Resumable: rerun the same command after a stop and finished stages are kept
+# (the corpus is appended to, training continues from its last checkpoint, episodes already evaluated
+# are not run again).
+#
+#   benchmarks/e2e_policy.sh OUT_DIR [EPISODES] [WORKERS]
+#
+# EPISODES (default 40) demonstrations of 13 s from seed 100, WORKERS (default 2) parallel Ray tasks for
+# the corpus and the evaluation. On the 2-core machine a demonstration takes ~45 s of one core, 6000
+# training steps ~20–30 min on one thread, the closed loop ~8 min with 2 workers; 200 episodes ≈ 75 min
+# of corpus with 2 workers.
 set -euo pipefail
-OUT=${1:?usage: e2e_policy.sh OUT_DIR [EPISODES]}
+OUT=${1:?usage: e2e_policy.sh OUT_DIR [EPISODES] [WORKERS]}
 EPISODES=${2:-40}
+WORKERS=${3:-2}
 cd "$(dirname "$0")/.."
 mkdir -p "$OUT"
-lapdrake demos --episodes "$EPISODES" --out "$OUT/demos" --layout invivo --seed 100 --duration 13
+APPEND=""
+[ -d "$OUT/demos" ] && APPEND="--append"
+lapdrake demos --episodes "$EPISODES" --out "$OUT/demos" --layout invivo --seed 100 --duration 13 \
+  --workers "$WORKERS" $APPEND
+lapdrake corpus check "$OUT/demos" | tee "$OUT/corpus_check.txt" || true  # the export applies the filter
 lapdrake replay "$OUT/demos" --export "$OUT/pairs"
-lapdrake train --data "$OUT/pairs" --config diagrams/policy_default.yaml --out "$OUT/ckpt.pt" --no-progress
+RESUME=""
+[ -f "$OUT/ckpt.pt" ] && RESUME="--resume"
+lapdrake train --data "$OUT/pairs" --config diagrams/policy_default.yaml --out "$OUT/ckpt.pt" --no-progress $RESUME
 lapdrake gates --ckpt "$OUT/ckpt.pt" --data "$OUT/pairs" --json "$OUT/gates.json" || true  # a REJECTED policy is still evaluated
-python benchmarks/bench_protocol.py --policy "$OUT/ckpt.pt" --phase oracle --out "$OUT/closed_loop.json"
+lapdrake evaluate --policy "$OUT/ckpt.pt" --phase oracle --episodes 16 --duration 15 --workers "$WORKERS" \
+  --out "$OUT/closed_loop"
 lapdrake train-phase --data "$OUT/pairs" --out "$OUT/phase.pt" --encoder-ckpt "$OUT/ckpt.pt" --no-progress
