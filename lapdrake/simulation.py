@@ -89,13 +89,27 @@ def simulate_built(built, seed: int, duration_s: float, context=None, progress=N
         built.systems["energy_interlock"].GetMyContextFromRoot(context))
     energy = {"granted_s": float(log.granted_s), "granted_with_jaw_open_s": float(log.granted_with_jaw_open_s),
               "denials": {reason: int(n) for reason, n in log.denial_counts}}
-    return episode_summary(monitor, monitor_context, seed, sim_s, wall, ended_by, energy)
+    return episode_summary(monitor, monitor_context, seed, sim_s, wall, ended_by, energy,
+                           governor_status(built.systems, context))
+
+
+def governor_status(systems: dict, root_context) -> dict:
+    """Per arm, each SafetyGovernor's status at the end: {mode, reason, since_s}. An ABORT is latched, so
+    a governor that aborted at any time during the episode still says so here."""
+    out = {}
+    for arm in ARMS:
+        governor = systems.get(f"{arm}_safety_governor")
+        if governor is not None:
+            status = governor.GetOutputPort("status").Eval(governor.GetMyContextFromRoot(root_context))
+            out[arm] = {"mode": str(status.mode), "reason": str(status.reason), "since_s": float(status.since_s)}
+    return out
 
 
 def episode_summary(monitor, monitor_context, seed: int, sim_s: float, wall_s: float, ended_by: str,
-                    energy: dict) -> dict:
-    """One episode of the summary schema (`episodes[i]`), from its StageMonitor now and the energy record
-    ({granted_s, granted_with_jaw_open_s, denials}); `lapdrake simulate` and `lapdrake sim-driver` write it."""
+                    energy: dict, governor: dict | None = None) -> dict:
+    """One episode of the summary schema (`episodes[i]`), from its StageMonitor now, the energy record
+    ({granted_s, granted_with_jaw_open_s, denials}) and the governors' final status (governor_status);
+    `lapdrake simulate` and `lapdrake sim-driver` write it."""
     flags = monitor.GetOutputPort("stages").Eval(monitor_context)
     times = monitor.GetOutputPort("stage_times").Eval(monitor_context)
     rcm = monitor.GetOutputPort("max_rcm_error").Eval(monitor_context)
@@ -108,6 +122,7 @@ def episode_summary(monitor, monitor_context, seed: int, sim_s: float, wall_s: f
         "max_rcm_error_mm": {arm: float(rcm[i] * 1e3) for i, arm in enumerate(ARMS)},
         "grasp_depth_mm": {arm: float(depth[i] * 1e3) for i, arm in enumerate(ARMS)},
         "energy": energy,
+        "governor": governor or {},
         "sim_s": float(sim_s),
         "wall_s": float(wall_s),
         "realtime_factor": float(sim_s / wall_s) if wall_s > 0 else float("inf"),

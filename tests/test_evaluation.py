@@ -48,9 +48,12 @@ def test_counts_score_progress_only_without_a_violation():
     full = ("grasp", "lift", "at_site", "jaw_on_tissue")
     episodes = [_episode(0, full), _episode(1, full, violation=True), _episode(2, ("grasp", "lift")),
                 _episode(3, (*full, "cut"))]
+    # Episode 2's right governor aborted (latched), episode 3's held: only an ABORT counts.
+    episodes[2]["governor"] = {"left": {"mode": "OK"}, "right": {"mode": "ABORT", "reason": "RCM_ERROR"}}
+    episodes[3]["governor"] = {"left": {"mode": "HOLD"}, "right": {"mode": "OK"}}
     c = stats.counts(episodes)
     assert c == {"grasp": 3, "lift": 3, "at_site": 2, "jaw_on_tissue": 2, "cut": 1,
-                 "trocar_violation": 1, "full_approach": 2}
+                 "trocar_violation": 1, "full_approach": 2, "governor_abort": 1}
     s = stats.protocol_statistics(episodes)
     assert s["n"] == 4 and s["rates"]["full_approach"] == 0.5
     assert s["wilson95"]["full_approach"] == list(stats.wilson_interval(2, 4))
@@ -90,12 +93,14 @@ def test_evaluate_writes_the_simulate_schema_and_the_protocol(in_process):
     summary = json.loads((out / "summary.json").read_text())
     assert [e["seed"] for e in summary["episodes"]] == list(SEEDS)
     simulate_fields = {"seed", "stages", "stage_times_s", "trocar_violation", "max_rcm_error_mm", "grasp_depth_mm",
-                       "energy", "sim_s", "wall_s", "realtime_factor", "ended_by"}
+                       "energy", "governor", "sim_s", "wall_s", "realtime_factor", "ended_by"}
     for e in summary["episodes"]:
         assert set(e) == simulate_fields
+        assert {g["mode"] for g in e["governor"].values()} <= {"OK", "HOLD"}  # the scripted surgeon never aborts
+        assert set(e["governor"]) == {"left", "right"}
         assert e["sim_s"] == pytest.approx(DURATION_S)
     assert summary["n"] == len(SEEDS)
-    assert set(summary["counts"]) == {*SCORED_STAGES, "trocar_violation", "full_approach"}
+    assert set(summary["counts"]) == {*SCORED_STAGES, "trocar_violation", "full_approach", "governor_abort"}
     assert summary["counts"] == stats.counts(summary["episodes"])
     assert summary["wilson95"]["full_approach"] == list(stats.wilson_interval(summary["counts"]["full_approach"], 2))
     assert summary["protocol"]["driver"] == "scripted" and summary["protocol"]["duration_s"] == DURATION_S

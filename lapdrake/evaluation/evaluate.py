@@ -268,9 +268,11 @@ def format_summary(summary: dict) -> list[str]:
     if not n:
         return ["  no episode finished"]
     lines = []
-    for name in (*stats.SCORED_STAGES, "full_approach", "trocar_violation"):
+    for name in (*stats.SCORED_STAGES, "full_approach", "trocar_violation", "governor_abort"):
+        if name not in summary["counts"]:
+            continue  # a summary written before the governor record
         k = summary["counts"][name]
         lo, hi = summary["wilson95"][name]
-        note = "" if name == "trocar_violation" else "  (violation-free)"
+        note = "" if name in ("trocar_violation", "governor_abort") else "  (violation-free)"
         lines.append(f"  {name:16s} {k:2d}/{n}  {100 * k / n:3.0f} %  [{100 * lo:.0f}–{100 * hi:.0f} %]{note}")
     return lines

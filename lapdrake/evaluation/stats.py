@@ -42,6 +42,10 @@ def counts(episodes: list[dict]) -> dict:
            for stage in SCORED_STAGES}
     out["trocar_violation"] = sum(1 for e in episodes if e["trocar_violation"])
     out["full_approach"] = sum(1 for e in episodes if full_approach(e))
+    # The hardware's 5 mm RCM abort (or another latched abort) of either arm's SafetyGovernor; episodes
+    # written before the summary had a `governor` record count as none.
+    out["governor_abort"] = sum(1 for e in episodes
+                                if any(g.get("mode") == "ABORT" for g in e.get("governor", {}).values()))
     return out
 
 
