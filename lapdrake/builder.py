@@ -370,7 +370,8 @@ def add_stage_monitor(builder: DiagramBuilder, scenario: Scenario, sim, ports: d
     cut_site = np.flatnonzero(np.abs(fraction - cut) <= np.abs(fraction - cut).min() + 1e-9)
     monitor = builder.AddNamedSystem("stage_monitor", StageMonitor(
         StageMonitorParams(trocar_violation_m=cfg.trocar_violation_m), arm_geometry,
-        sim.appendix.geometry_id, ref, cut_site, tets=sim.appendix.tets))
+        sim.appendix.geometry_id, ref, cut_site, tets=sim.appendix.tets,
+        nominal_phase_durations_s=tuple(cfg.oracle_phase_durations_s)))
     builder.Connect(ports["body_poses"], monitor.GetInputPort("body_poses"))
     builder.Connect(ports["deformable_configuration"], monitor.GetInputPort("deformable_configuration"))
     for arm in ARMS:
