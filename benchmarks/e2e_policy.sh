@@ -7,7 +7,8 @@
 #
 #   benchmarks/e2e_policy.sh OUT_DIR [EPISODES] [WORKERS]
 #
-# EPISODES (default 40) demonstrations of 13 s from seed 100, WORKERS (default 2) parallel Ray tasks for
+# EPISODES (default 40) demonstrations of 15 s — the evaluation's length: with 13 s demonstrations the
+# policy was never shown the 2 s after the cut, and its largest RCM errors came there — from seed 100, WORKERS (default 2) parallel Ray tasks for
 # the corpus and the evaluation. On the 2-core machine a demonstration takes ~45 s of one core, 6000
 # training steps ~20–30 min on one thread, the closed loop ~8 min with 2 workers; 200 episodes ≈ 75 min
 # of corpus with 2 workers.
@@ -19,7 +20,7 @@ cd "$(dirname "$0")/.."
 mkdir -p "$OUT"
 APPEND=""
 [ -d "$OUT/demos" ] && APPEND="--append"
-lapdrake demos --episodes "$EPISODES" --out "$OUT/demos" --layout invivo --seed 100 --duration 13 \
+lapdrake demos --episodes "$EPISODES" --out "$OUT/demos" --layout invivo --seed 100 --duration 15 \
   --workers "$WORKERS" $APPEND
 lapdrake corpus check "$OUT/demos" | tee "$OUT/corpus_check.txt" || true  # the export applies the filter
 lapdrake replay "$OUT/demos" --export "$OUT/pairs"
