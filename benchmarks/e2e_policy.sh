@@ -7,9 +7,9 @@
 #
 #   benchmarks/e2e_policy.sh OUT_DIR [EPISODES] [WORKERS]
 #
-# EPISODES (default 40) demonstrations of 15 s — the evaluation's length: with 13 s demonstrations the
-# policy was never shown the 2 s after the cut, and its largest RCM errors came there — from seed 100, WORKERS (default 2) parallel Ray tasks for
-# the corpus and the evaluation. On the 2-core machine a demonstration takes ~45 s of one core, 6000
+# EPISODES (default 40) demonstrations from seed 100, of 15 s: the evaluation's length (with 13 s the
+# policy was never shown the 2 s after the cut, and its largest RCM errors came there). WORKERS
+# (default 2) parallel Ray tasks for the corpus and the evaluation. On the 2-core machine a demonstration takes ~45 s of one core, 6000
 # training steps ~20–30 min on one thread, the closed loop ~8 min with 2 workers; 200 episodes ≈ 75 min
 # of corpus with 2 workers.
 set -euo pipefail
