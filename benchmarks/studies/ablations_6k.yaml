@@ -27,7 +27,7 @@ study:
   - name: Phase input
     cells:
     - {label: TCN phase, phase: tcn, phase_checkpoint: ../../out/checkpoints/phase_6k_40demos.pt}
-# A third factor, the controller limit, is ready but was not run on 16 episodes this session (on 3 seeds
+# A third factor, the controller limit, is ready but was not run on 16 episodes this session (on 2 seeds
 # 50 mm/s lowered the peak RCM error from 1.9/5.6 mm to 0.35/0.8 mm and lost the cut site):
 #  - name: Controller limit
 #    cells:
