@@ -137,7 +137,11 @@ def main():
     parser.add_argument("--scenario", default=None, help="scenario YAML (default diagrams/sim.yaml)")
     parser.add_argument("--out", required=True)
     args = parser.parse_args()
-    scenario = load_scenario(args.scenario) if args.scenario else load_scenario()
+    from lapdrake.scenario import ScenarioError
+    try:
+        scenario = load_scenario(args.scenario) if args.scenario else load_scenario()
+    except ScenarioError as e:
+        parser.error(str(e))  # one line, exit status 2
     if args.policy:
         scenario.control.driver = "policy"
         scenario.control.policy_checkpoint = args.policy

@@ -50,6 +50,7 @@ tissue reached between its jaws, 0 in an episode where it never closed on tissue
 """
 
 # No `from __future__ import annotations`: yaml_load_typed reads the dataclasses' field types.
+import copy
 import csv
 import dataclasses
 import hashlib
@@ -65,7 +66,7 @@ import numpy as np
 from lapdrake.evaluation import stats
 from lapdrake.evaluation.engine import Cluster, Resources, TaskFailed, TaskPool
 from lapdrake.evaluation.evaluate import Evaluation, EvaluationError, configure, write_json_atomic
-from lapdrake.scenario import Scenario, validate_scenario
+from lapdrake.scenario import Scenario, ScenarioError, validate_scenario
 from lapdrake.atomic_files import write_text_atomically
 
 
@@ -229,8 +230,6 @@ def resolve_cells(study: StudyConfig) -> list[Cell]:
                 raise SweepError(f"cell {cell.label!r}: {name} {value}: not found")
         if c.phase and c.phase not in ("oracle", "manual", "tcn"):
             raise SweepError(f"cell {cell.label!r}: phase {c.phase!r}: expected oracle, manual or tcn")
-        if c.n_exec is not None and c.n_exec < 1:
-            raise SweepError(f"cell {cell.label!r}: n_exec must be at least 1")
     return cells
 
 
@@ -344,14 +343,19 @@ def _latency_table_file(out_dir: Path, scenario: Scenario) -> str:
     return str(path)
 
 
-def cell_scenario(base: Scenario, cell: Cell, checkpoint: str, out_dir: Path) -> Scenario:
-    c = cell.config
-    s = configure(base, checkpoint, c.phase, c.phase_checkpoint)
+def with_run_settings(s: Scenario, c: CellConfig) -> Scenario:
+    """`s` (modified) with the cell's run-time executor and controller settings, checked by the scenario's
+    own ranges: a cell cannot set what a scenario file cannot."""
     if c.n_exec is not None:
         s.control.executor = dataclasses.replace(s.control.executor, n_exec=int(c.n_exec))
     if c.max_tip_speed_m_s is not None:
         s.control.rcm_ik = dataclasses.replace(s.control.rcm_ik, max_tip_speed_m_s=float(c.max_tip_speed_m_s))
-        validate_scenario(s)  # the scenario's range check, so a cell cannot set what a scenario file cannot
+    return validate_scenario(s)
+
+
+def cell_scenario(base: Scenario, cell: Cell, checkpoint: str, out_dir: Path) -> Scenario:
+    c = cell.config
+    s = with_run_settings(configure(base, checkpoint, c.phase, c.phase_checkpoint), c)
     if c.latency_matching is False:
         s.control.latency_table = _latency_table_file(out_dir, s)
     return s
@@ -401,6 +405,11 @@ def sweep(study: StudyConfig, out_dir, cluster: Cluster = Cluster(), progress: b
         if study.logger_generation not in ("exvivo", "invivo"):
             raise SweepError(f"study.logger_generation {study.logger_generation!r}: expected exvivo or invivo")
         base.rig = dataclasses.replace(base.rig, logger_generation=study.logger_generation)
+    for cell in cells:  # before any training: a bad run-time setting would otherwise surface an hour later
+        try:
+            with_run_settings(copy.deepcopy(base), cell.config)
+        except ScenarioError as e:
+            raise SweepError(f"cell {cell.label!r}: {e}") from None
     r = study.resources
     train_res = Resources(num_cpus=r.train_cpus, num_gpus=r.train_gpus)
     eval_res = Resources(num_cpus=r.eval_cpus)

@@ -121,9 +121,9 @@ class ChunkExecutor(LeafSystem):
     a new anchor time is adopted when the current one's committed steps are over (n_exec action periods
     after its adoption), or at once when there is no usable current chunk, when the new one is not
     usable (it holds: see Hold), or with `preempt`; a policy faster than that is simply sampled at the
-    end of each commitment. On adoption it latches the
-    measured tip poses X_WE (`{arm}_tip_pose`) as the chunk's anchor frames, so the chunk is unwound in the robot's own measured tip frame and the demonstration
-    trocar needs no registration. At time t it uses, per channel group g (tip, roll, jaw, energy),
+    end of each commitment. On adoption it latches the measured tip poses X_WE (`{arm}_tip_pose`) as
+    the chunk's anchor frames, so the chunk is unwound in the robot's own measured tip frame and the
+    demonstration trocar needs no registration. At time t it uses, per channel group g (tip, roll, jaw, energy),
     step `j0_g + min(floor((t − t_received) / action_period_s), n_exec − 1)`.
 
     Tip deltas (Δx, Δy, Δz) are expressed in the anchor tip frame: p_WE = X_WE_anchor · Δp; with
@@ -249,13 +249,13 @@ class ChunkExecutor(LeafSystem):
         old = self._state(context)
         chunk = self._chunk_port.Eval(context)
         s = old
-        poses = None
+        adopt = False
         if chunk.anchor_time_s != old.chunk.anchor_time_s:
-            poses = tuple(RigidTransform(X) for X in self._measured_poses(context))
-            usable = chunk.is_usable() and all(_is_finite_pose(X) for X in poses)
-            if usable and not self._commitment_over(old, t):
-                poses = None  # a usable newer chunk waits for the end of the commitment
-        if poses is not None:
+            measured = self._measured_poses(context)
+            usable = chunk.is_usable() and all(_is_finite_pose(X) for X in measured)
+            adopt = not usable or self._commitment_over(old, t)  # a usable newer chunk waits
+        if adopt:
+            poses = tuple(RigidTransform(X) for X in measured)  # copied only when latched
             until = old.energy_until_s
             # "On" is the request as it stands (not t < until: a committing executor adopts exactly when
             # the commitment ends, which would lose the hysteresis).
