@@ -113,7 +113,7 @@ class DemoRecording:
     fps: the endoscope frame rate.
     truth_time_s, truth_state: the simulator's true instrument state at each step, per arm (N, 5)
         [roll, depression, heading, depth_m, jaw] (InstrumentStateSensor), for checks against the logger.
-    ended_by: "duration" or "trocar violation".
+    ended_by: "duration", "trocar violation" or "simulator error: …" (lapdrake.simulation.simulator_error).
     sim_s: simulated seconds (the episode's length in simulation time).
     wall_s: wall-clock seconds the simulation took.
     """
@@ -203,7 +203,7 @@ def record_demo(scenario: Scenario, seed: int, layout: str, duration_s: float | 
     from pydrake.systems.analysis import Simulator
 
     from lapdrake.builder import build_diagram
-    from lapdrake.simulation import quiet_garbage_collector
+    from lapdrake.simulation import quiet_garbage_collector, simulator_error
     from lapdrake.systems.stage_monitor import STAGES
 
     scenario = _station_scenario(scenario, layout, duration_s)
@@ -237,7 +237,11 @@ def record_demo(scenario: Scenario, seed: int, layout: str, duration_s: float | 
     n_steps = int(np.ceil(duration_s / step_s - 1e-9))
     with quiet_garbage_collector():
         for k in range(1, n_steps + 1):
-            simulator.AdvanceTo(min(k * step_s, duration_s))
+            try:
+                simulator.AdvanceTo(min(k * step_s, duration_s))
+            except RuntimeError as e:  # Drake stopped the plant: the demonstration is not kept
+                ended_by = simulator_error(e)
+                break
             t = context.get_time()
             for arm in ARMS:
                 buffer = logger_ports[arm].Eval(station_context)

@@ -293,7 +293,12 @@ def run_sim_driver(scenario: Scenario, hardware: HardwareStation, duration_s: fl
                 break
             if pacer is not None:
                 pacer.wait(context.get_time())
-            simulator.AdvanceTo(min(duration_s, context.get_time() + step_s))
+            try:
+                simulator.AdvanceTo(min(duration_s, context.get_time() + step_s))
+            except RuntimeError as e:  # Drake stopped the plant: report the episode as far as it got
+                from lapdrake.simulation import simulator_error
+                ended_by = simulator_error(e)
+                break
             stages = handles.monitor.GetOutputPort("stages").Eval(monitor_context)
             if stages[STAGES.index("trocar_violation")] > 0.5:
                 ended_by = "trocar violation"

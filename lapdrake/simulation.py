@@ -19,6 +19,15 @@ from lapdrake.systems.stage_monitor import STAGES
 from lapdrake.atomic_files import write_text_atomically
 
 SCORED_STAGES = STAGES[:5]
+# `ended_by` of an episode that Drake stopped with an error (e.g. an inverted appendix FEM element: "A mesh
+# field element was degenerate"): the episode is scored as far as it got, and a study keeps its row.
+SIMULATOR_ERROR = "simulator error"
+
+
+def simulator_error(error: RuntimeError) -> str:
+    """The `ended_by` of an episode stopped by `error`: its kind and the error's first line."""
+    lines = str(error).strip().splitlines()
+    return f"{SIMULATOR_ERROR}: {lines[0] if lines else type(error).__name__}"
 
 
 def run_episode(scenario: Scenario, seed: int, duration_s: float | None = None, meshcat=None,
@@ -79,10 +88,13 @@ def simulate_built(built, seed: int, duration_s: float, context=None, progress=N
     simulator.Initialize()
     wall0 = time.perf_counter()
     with quiet_garbage_collector():
-        status = _advance(simulator, context, duration_s, progress)
+        try:
+            status = _advance(simulator, context, duration_s, progress)
+            ended_by = status.message() if status.reason() != status.reason().kReachedBoundaryTime else "duration"
+        except RuntimeError as e:  # Drake's errors; a Python system's own exceptions keep their types
+            ended_by = simulator_error(e)
     wall = time.perf_counter() - wall0
     sim_s = context.get_time()
-    ended_by = status.message() if status.reason() != status.reason().kReachedBoundaryTime else "duration"
     if "mcap_recorder" in built.systems:
         built.systems["mcap_recorder"].close(ended_by=ended_by, sim_s=sim_s)
     log = built.systems["energy_interlock"].GetOutputPort("log").Eval(

@@ -205,3 +205,22 @@ def test_demos_refuse_a_folder_that_holds_data_before_simulating(tmp_path, capsy
     assert "already holds data; pass --append" in capsys.readouterr().err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["notes.txt"]
     assert cli_main(["demos", "--layout", "invivo", "--out", str(tmp_path / "x"), "--seed", "-1"]) == 2
+
+
+def test_a_demo_that_drake_stops_is_reported_and_not_written(tmp_path, capsys, monkeypatch):
+    import pydrake.systems.analysis as analysis
+
+    class StoppingSimulator(analysis.Simulator):
+        """Stops past 0.3 s with the error Drake raised when an appendix FEM element inverted."""
+        def AdvanceTo(self, boundary_time):
+            if boundary_time > 0.3:
+                raise RuntimeError("A mesh field element was degenerate; cannot compute gradient.")
+            return super().AdvanceTo(boundary_time)
+
+    monkeypatch.setattr(analysis, "Simulator", StoppingSimulator)
+    args = ["demos", "--layout", "invivo", "--out", str(tmp_path / "demos"), "--seed", "3", "--duration", "0.6",
+            "--episodes", "1", "--no-progress"]
+    assert cli_main(args) == 1  # nothing written
+    out = capsys.readouterr().out
+    assert "seed 3: ended by simulator error: A mesh field element was degenerate" in out and "not written" in out
+    assert not list((tmp_path / "demos").rglob("*.mcap")) and not list((tmp_path / "demos").rglob("*.h5"))

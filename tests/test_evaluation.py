@@ -3,6 +3,7 @@
 import json
 
 import pytest
+from pydrake.systems.analysis import Simulator
 
 from lapdrake.cli import main as cli_main
 from lapdrake.evaluation import stats
@@ -51,9 +52,10 @@ def test_counts_score_progress_only_without_a_violation():
     # Episode 2's right governor aborted (latched), episode 3's held: only an ABORT counts.
     episodes[2]["governor"] = {"left": {"mode": "OK"}, "right": {"mode": "ABORT", "reason": "RCM_ERROR"}}
     episodes[3]["governor"] = {"left": {"mode": "HOLD"}, "right": {"mode": "OK"}}
+    episodes[2]["ended_by"] = "simulator error: A mesh field element was degenerate"
     c = stats.counts(episodes)
     assert c == {"grasp": 3, "lift": 3, "at_site": 2, "jaw_on_tissue": 2, "cut": 1,
-                 "trocar_violation": 1, "full_approach": 2, "governor_abort": 1}
+                 "trocar_violation": 1, "full_approach": 2, "governor_abort": 1, "simulator_error": 1}
     s = stats.protocol_statistics(episodes)
     assert s["n"] == 4 and s["rates"]["full_approach"] == 0.5
     assert s["wilson95"]["full_approach"] == list(stats.wilson_interval(2, 4))
@@ -100,7 +102,8 @@ def test_evaluate_writes_the_simulate_schema_and_the_protocol(in_process):
         assert set(e["governor"]) == {"left", "right"}
         assert e["sim_s"] == pytest.approx(DURATION_S)
     assert summary["n"] == len(SEEDS)
-    assert set(summary["counts"]) == {*SCORED_STAGES, "trocar_violation", "full_approach", "governor_abort"}
+    assert set(summary["counts"]) == {*SCORED_STAGES, "trocar_violation", "full_approach", "governor_abort",
+                                      "simulator_error"}
     assert summary["counts"] == stats.counts(summary["episodes"])
     assert summary["wilson95"]["full_approach"] == list(stats.wilson_interval(summary["counts"]["full_approach"], 2))
     assert summary["protocol"]["driver"] == "scripted" and summary["protocol"]["duration_s"] == DURATION_S
@@ -185,3 +188,47 @@ def test_a_task_no_node_can_place_fails_instead_of_waiting_forever(local_ray):
     results = dict(run_tasks(task, [(0, 0)], Cluster(workers=2), Resources(num_cpus=1, num_gpus=gpus + 1)))
     assert isinstance(results[0], TaskFailed) and "GPU" in results[0].message
     assert dict(run_tasks(task, [(0, 0)], Cluster(workers=2))) == {0: (0.0, 1.0)}
+
+
+def test_a_worker_whose_sources_differ_from_the_drivers_refuses_its_task(local_ray, monkeypatch):
+    from lapdrake.evaluation import engine
+    worker_digest = engine.code_digest()
+    assert len(worker_digest) == 16 and engine.code_digest() == worker_digest  # once per process
+    # The driver as it was before a source file changed (the workers hash the files as they are now).
+    monkeypatch.setattr(engine, "code_digest", lambda: "0123456789abcdef")
+    results = dict(run_tasks(stats.wilson_interval, [(0, 0)], Cluster(workers=2)))
+    assert isinstance(results[0], TaskFailed)
+    assert results[0].message.startswith("CodeMismatch: this worker's lapdrake sources")
+    assert f"(digest {worker_digest}) are not the driver's (0123456789abcdef)" in results[0].message
+    monkeypatch.undo()
+    assert dict(run_tasks(stats.wilson_interval, [(0, 0)], Cluster(workers=2))) == {0: (0.0, 1.0)}
+
+
+class _StoppingSimulator(Simulator):
+    """Drake's Simulator, stopped at 0.2 s by the error Drake raised when an appendix FEM element inverted
+    in a study's episode (no cheap scene reproduces the inversion itself)."""
+
+    def AdvanceTo(self, boundary_time):
+        if boundary_time > 0.2:
+            super().AdvanceTo(0.2)
+            raise RuntimeError("A mesh field element was degenerate; cannot compute gradient.\n(detail)")
+        return super().AdvanceTo(boundary_time)
+
+
+def test_a_simulator_error_ends_the_episode_scored_as_far_as_it_got(monkeypatch, tmp_path):
+    import lapdrake.simulation as simulation
+    from lapdrake.evaluation.evaluate import format_summary
+    from lapdrake.evaluation.sweep import markdown_table
+
+    monkeypatch.setattr(simulation, "Simulator", _StoppingSimulator)
+    scenario = load_scenario()
+    scenario.station.camera.enabled = False
+    episode = simulation.run_episode(scenario, seed=0, duration_s=DURATION_S)
+    assert episode["ended_by"] == "simulator error: A mesh field element was degenerate; cannot compute gradient."
+    assert episode["sim_s"] == pytest.approx(0.2)
+    assert episode["stages"]["grasp"] is False and episode["max_rcm_error_mm"]["left"] >= 0.0
+    summary = stats.protocol_statistics([episode, _episode(1, ("grasp",))])
+    assert summary["counts"]["simulator_error"] == 1
+    assert any(line.split()[0] == "simulator_error" and "1/2" in line for line in format_summary(summary))
+    row = {"factor": "", "label": "ref", "reference": True, "val_mae": 0.05, **summary}
+    assert "stopped by a simulator error, scored as far as they got: ref 1." in markdown_table([row])

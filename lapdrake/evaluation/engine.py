@@ -25,13 +25,20 @@ of the cluster can place (more GPUs than it has) fails at once rather than waiti
 
 A task that raises does not stop the others; its exception is yielded as its result (`TaskFailed`), so
 the caller can keep what finished and name what did not.
+
+Every Ray task first checks that its worker runs the driver's lapdrake (`code_digest`, a hash of the
+package's Python sources): a worker started after a source file changed mid-run, or a cluster node with
+another lapdrake installed, refuses the task in one line instead of running other code than the driver's.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
+import hashlib
 import logging
 import os
+import pathlib
 import traceback
 import typing
 
@@ -93,6 +100,31 @@ class TaskFailed:
 _TASK_ENV = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 
+@functools.cache
+def code_digest() -> str:
+    """A short sha256 of lapdrake's Python sources (relative paths and contents) as this process first
+    sees them: computed once per process, so a driver and a worker that read the same files agree."""
+    root = pathlib.Path(__file__).resolve().parents[1]
+    digest = hashlib.sha256()
+    for path in sorted(root.rglob("*.py")):
+        digest.update(path.relative_to(root).as_posix().encode() + b"\0" + path.read_bytes() + b"\0")
+    return digest.hexdigest()[:16]
+
+
+class CodeMismatch(RuntimeError):
+    """A Ray worker's lapdrake differs from the driver's."""
+
+
+def _checked_task(driver_digest: str, fn: typing.Callable, args: tuple):
+    """fn(*args) in a Ray worker whose lapdrake sources are the driver's."""
+    mine = code_digest()
+    if mine != driver_digest:
+        raise CodeMismatch(f"this worker's lapdrake sources (digest {mine}) are not the driver's ({driver_digest}): "
+                           "a file changed after the run started, or this node has another lapdrake; "
+                           "run again once the sources are the same everywhere")
+    return fn(*args)
+
+
 def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
     """Raises ConnectionError when nothing listens at HOST:PORT (ray.init would retry for minutes)."""
     import socket
@@ -145,6 +177,7 @@ class TaskPool:
 
     def __enter__(self):
         if not self.cluster.in_process:
+            code_digest()  # the driver's sources, before any task can start a worker
             self._started = _start_ray(self.cluster)
         return self
 
@@ -180,13 +213,14 @@ class TaskPool:
     def _remote(self, fn, resources: Resources):
         import ray
 
-        key = (fn, resources)
-        if key not in self._remotes:
-            options = {"num_cpus": resources.num_cpus, "num_gpus": resources.num_gpus, "max_retries": 0}
-            if resources.memory_bytes:
-                options["memory"] = int(resources.memory_bytes)
-            self._remotes[key] = ray.remote(fn).options(**options)
-        return self._remotes[key]
+        if "checked" not in self._remotes:
+            self._remotes["checked"] = ray.remote(_checked_task)
+        options = {"num_cpus": resources.num_cpus, "num_gpus": resources.num_gpus, "max_retries": 0,
+                   # named after the task's function, as Ray's process titles and dashboard show it
+                   "name": getattr(fn, "__qualname__", "task")}
+        if resources.memory_bytes:
+            options["memory"] = int(resources.memory_bytes)
+        return self._remotes["checked"].options(**options)
 
     def next(self):
         if not self.pending():
@@ -204,7 +238,7 @@ class TaskPool:
         cap = self.cluster.workers or float("inf")
         while self._queue and len(self._in_flight) < cap:
             tag, fn, args, resources = self._queue.pop(0)
-            self._in_flight[self._remote(fn, resources).remote(*args)] = tag
+            self._in_flight[self._remote(fn, resources).remote(code_digest(), fn, args)] = tag
         (ref,), _ = ray.wait(list(self._in_flight), num_returns=1)
         tag = self._in_flight.pop(ref)
         try:

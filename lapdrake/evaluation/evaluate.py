@@ -268,11 +268,13 @@ def format_summary(summary: dict) -> list[str]:
     if not n:
         return ["  no episode finished"]
     lines = []
-    for name in (*stats.SCORED_STAGES, "full_approach", "trocar_violation", "governor_abort"):
+    for name in (*stats.SCORED_STAGES, "full_approach", "trocar_violation", "governor_abort", "simulator_error"):
         if name not in summary["counts"]:
             continue  # a summary written before the governor record
         k = summary["counts"][name]
+        if name == "simulator_error" and not k:
+            continue
         lo, hi = summary["wilson95"][name]
-        note = "" if name in ("trocar_violation", "governor_abort") else "  (violation-free)"
+        note = "" if name in ("trocar_violation", "governor_abort", "simulator_error") else "  (violation-free)"
         lines.append(f"  {name:16s} {k:2d}/{n}  {100 * k / n:3.0f} %  [{100 * lo:.0f}–{100 * hi:.0f} %]{note}")
     return lines

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from scipy import stats as _scipy_stats
 
+from lapdrake.simulation import SIMULATOR_ERROR
 from lapdrake.systems.stage_monitor import STAGES
 
 SCORED_STAGES = STAGES[:5]
@@ -46,6 +47,8 @@ def counts(episodes: list[dict]) -> dict:
     # written before the summary had a `governor` record count as none.
     out["governor_abort"] = sum(1 for e in episodes
                                 if any(g.get("mode") == "ABORT" for g in e.get("governor", {}).values()))
+    # Episodes Drake stopped with an error, scored above as far as they got.
+    out["simulator_error"] = sum(1 for e in episodes if e.get("ended_by", "").startswith(SIMULATOR_ERROR))
     return out
 
 

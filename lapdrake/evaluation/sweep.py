@@ -586,6 +586,11 @@ def markdown_table(rows: list, study_name: str = "") -> str:
     n_eps = rows[0]["n"] if rows else 0
     note = (f"\n{title}{n_eps} episodes per configuration. Lift and full approach count violation-free "
             "episodes; Wilson 95 % intervals; Fisher's exact p (two-sided) against the reference.\n")
+    stopped = [f"{r['label']} {r['counts']['simulator_error']}" for r in rows
+               if r["counts"].get("simulator_error")]
+    if stopped:
+        note += ("Episodes stopped by a simulator error, scored as far as they got: "
+                 f"{', '.join(stopped)}.\n")
     corr = mae_violation_correlation(rows)
     if corr:
         note += (f"Validation MAE against violation rate across the {corr['rows']} rows: Spearman "
@@ -595,9 +600,8 @@ def markdown_table(rows: list, study_name: str = "") -> str:
 
 CSV_FIELDS = ("factor", "label", "reference", "n", "trocar_violation", "violation_rate", "violation_ci_low",
               "violation_ci_high", "lift", "lift_rate", "at_site", "jaw_on_tissue", "cut", "full_approach",
-              "full_approach_rate", "full_approach_ci_low", "full_approach_ci_high", "grasp_depth_mm", "val_mae",
-              "p_violation",
-              "p_full_approach", "p_lift", "checkpoint", "wall_s")
+              "simulator_error", "full_approach_rate", "full_approach_ci_low", "full_approach_ci_high",
+              "grasp_depth_mm", "val_mae", "p_violation", "p_full_approach", "p_lift", "checkpoint", "wall_s")
 
 
 def csv_table(rows: list) -> str:
@@ -615,7 +619,7 @@ def csv_table(rows: list) -> str:
             "violation_ci_high": r["wilson95"]["trocar_violation"][1],
             "lift": c["lift"], "lift_rate": c["lift"] / n, "at_site": c["at_site"],
             "jaw_on_tissue": c["jaw_on_tissue"], "cut": c["cut"], "full_approach": c["full_approach"],
-            "full_approach_rate": c["full_approach"] / n,
+            "simulator_error": c.get("simulator_error", 0), "full_approach_rate": c["full_approach"] / n,
             "full_approach_ci_low": r["wilson95"]["full_approach"][0],
             "full_approach_ci_high": r["wilson95"]["full_approach"][1],
             "grasp_depth_mm": r.get("grasp_depth_mm", ""), "val_mae": r["val_mae"],
