@@ -64,9 +64,10 @@ def test_a_cell_sets_the_executor_and_the_controller_limit_of_its_scenario(study
     from lapdrake.evaluation.sweep import cell_scenario
     from lapdrake.scenario import ScenarioError, load_scenario
     text = STUDY.format(duration=0.5) + "  - name: Controller limit\n    cells:\n" \
-        "    - {label: slow, max_tip_speed_m_s: 0.05}\n    - {label: absurd, max_tip_speed_m_s: 9.0}\n"
+        "    - {label: slow, max_tip_speed_m_s: 0.05}\n    - {label: absurd, max_tip_speed_m_s: 9.0}\n" \
+        "    - {label: faithful, latency_faithful: true}\n"
     (study_dir / "limits.yaml").write_text(text)
-    reference, n_exec_1, slow, absurd = resolve_cells(load_study(study_dir / "limits.yaml"))
+    reference, n_exec_1, slow, absurd, faithful = resolve_cells(load_study(study_dir / "limits.yaml"))
     base = load_scenario()
     checkpoint = tiny_checkpoint
     s = cell_scenario(base, n_exec_1, str(checkpoint), tmp_path)
@@ -75,6 +76,9 @@ def test_a_cell_sets_the_executor_and_the_controller_limit_of_its_scenario(study
     assert s.control.rcm_ik.max_tip_speed_m_s == 0.05 and s.control.executor.n_exec == 3
     with pytest.raises(ScenarioError, match="max_tip_speed_m_s"):
         cell_scenario(base, absurd, str(checkpoint), tmp_path)
+    s = cell_scenario(base, faithful, str(checkpoint), tmp_path)
+    assert s.station.latency_faithful.enabled and not base.station.latency_faithful.enabled
+    assert s.station.latency_faithful.arm_delay_ms == base.station.latency_faithful.arm_delay_ms
 
 
 def test_study_file_refuses_an_unknown_key_naming_it(tmp_path):

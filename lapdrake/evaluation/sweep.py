@@ -91,6 +91,7 @@ class CellConfig:
     phase_checkpoint: typing.Optional[str] = None
     n_exec: typing.Optional[int] = None
     max_tip_speed_m_s: typing.Optional[float] = None
+    latency_faithful: typing.Optional[bool] = None   # the SimStation's station.latency_faithful.enabled
 
 
 @dataclasses.dataclass
@@ -350,6 +351,11 @@ def with_run_settings(s: Scenario, c: CellConfig) -> Scenario:
         s.control.executor = dataclasses.replace(s.control.executor, n_exec=int(c.n_exec))
     if c.max_tip_speed_m_s is not None:
         s.control.rcm_ik = dataclasses.replace(s.control.rcm_ik, max_tip_speed_m_s=float(c.max_tip_speed_m_s))
+    if c.latency_faithful is not None:
+        faithful = getattr(s.station, "latency_faithful", None)
+        if faithful is None:
+            raise ScenarioError("latency_faithful: a cell may set it only over a SimStation scenario")
+        s.station.latency_faithful = dataclasses.replace(faithful, enabled=bool(c.latency_faithful))
     return validate_scenario(s)
 
 
