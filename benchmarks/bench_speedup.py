@@ -1,7 +1,7 @@
 """Speed-up of the simulated appendectomy against an older checkout, side by side, interleaved.
 
     python benchmarks/bench_speedup.py --baseline ../base5e5 [--seeds 1 2] [--duration 15]
-        [--policy CKPT.pt] [--no-plant-rows] [--out benchmarks/results/speedup.json]
+        [--policy CKPT.pt [--policy-only]] [--no-plant-rows] [--out benchmarks/results/speedup.json]
 
 `--baseline` is a git worktree of the code before the change (e.g. `git worktree add ../base5e5 5e5e1db`).
 For every seed, in this order, each run in a fresh subprocess with PYTHONPATH at its checkout:
@@ -9,7 +9,8 @@ For every seed, in this order, each run in a fresh subprocess with PYTHONPATH at
 - baseline full: the checkout's default scenario (diagrams/sim.yaml: endoscope on, default mesh), the
   scripted surgeon, one 15 s episode;
 - current full, the same; then the same under lapdrake.profiling.SystemProfiler (per-system shares);
-- with --policy: baseline and current with that checkpoint driving (oracle phase);
+- with --policy: baseline and current with that checkpoint driving (oracle phase); with --policy-only,
+  these two rows alone (and whether their outcomes — stages, peak RCM — are identical);
 - unless --no-plant-rows, two rows of the current checkout's plant alone (benchmarks/bench_realtime):
   the station replaying the full run's recorded commands (same contact, no control stack) and the
   station with its commands held (no contact).
@@ -112,9 +113,13 @@ def main(argv=None) -> int:
     parser.add_argument("--seeds", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--duration", type=float, default=15.0)
     parser.add_argument("--policy", default=None, help="also time this checkpoint driving (both checkouts)")
+    parser.add_argument("--policy-only", action="store_true", help="with --policy: only the two policy rows")
     parser.add_argument("--no-plant-rows", action="store_true", help="skip the replayed and bare plant rows")
     parser.add_argument("--out", type=Path, default=REPO / "benchmarks" / "results" / "speedup.json")
     args = parser.parse_args(argv)
+    if args.policy_only and not args.policy:
+        parser.error("--policy-only needs --policy")
+    scripted = not args.policy_only
     baseline, current = args.baseline.resolve(), REPO
     policy = str(Path(args.policy).resolve()) if args.policy else ""
     rows = []
@@ -129,29 +134,38 @@ def main(argv=None) -> int:
               f"{row.get('stages', '')} {row.get('python_share', '')}", flush=True)
 
     for seed in args.seeds:
-        record("baseline_full", baseline, _EPISODE, seed, args.duration, "", "0")
-        record("current_full", current, _EPISODE, seed, args.duration, "", "0")
-        record("current_profiled", current, _EPISODE, seed, args.duration, "", "1")
+        if scripted:
+            record("baseline_full", baseline, _EPISODE, seed, args.duration, "", "0")
+            record("current_full", current, _EPISODE, seed, args.duration, "", "0")
+            record("current_profiled", current, _EPISODE, seed, args.duration, "", "1")
         if policy:
             record("baseline_policy", baseline, _EPISODE, seed, args.duration, policy, "0")
             record("current_policy", current, _EPISODE, seed, args.duration, policy, "0")
-        if not args.no_plant_rows:
+        if scripted and not args.no_plant_rows:
             record("current_plant", current, _PLANT, seed, args.duration)
 
     def wall(label, seed):
         return next(r["wall_s"] for r in rows if r["label"] == label and r["seed"] == seed)
 
-    summary = {"speedup_full": statistics.median(wall("baseline_full", s) / wall("current_full", s)
-                                                for s in args.seeds),
-               "rtf_baseline_full": statistics.median(r["rtf"] for r in rows if r["label"] == "baseline_full"),
-               "rtf_current_full": statistics.median(r["rtf"] for r in rows if r["label"] == "current_full"),
-               "python_share_current": statistics.median(r["python_share"] for r in rows
-                                                         if r["label"] == "current_profiled")}
+    summary = {}
+    if scripted:
+        summary = {"speedup_full": statistics.median(wall("baseline_full", s) / wall("current_full", s)
+                                                    for s in args.seeds),
+                   "rtf_baseline_full": statistics.median(r["rtf"] for r in rows if r["label"] == "baseline_full"),
+                   "rtf_current_full": statistics.median(r["rtf"] for r in rows if r["label"] == "current_full"),
+                   "python_share_current": statistics.median(r["python_share"] for r in rows
+                                                             if r["label"] == "current_profiled")}
     if policy:
+        def outcome(label, seed):
+            row = next(r for r in rows if r["label"] == label and r["seed"] == seed)
+            return row["stages"], row["trocar_violation"], row["max_rcm_error_mm"]
+
+        summary["policy_outcomes_identical"] = all(outcome("baseline_policy", s) == outcome("current_policy", s)
+                                                   for s in args.seeds)
         summary["speedup_policy"] = statistics.median(wall("baseline_policy", s) / wall("current_policy", s)
                                                       for s in args.seeds)
         summary["rtf_current_policy"] = statistics.median(r["rtf"] for r in rows if r["label"] == "current_policy")
-    if not args.no_plant_rows:
+    if scripted and not args.no_plant_rows:
         summary["rtf_current_replayed_plant"] = statistics.median(r["replayed_rtf"] for r in rows
                                                                   if r["label"] == "current_plant")
         summary["rtf_current_bare_plant"] = statistics.median(r["bare_rtf"] for r in rows

@@ -316,9 +316,12 @@ def _add_policy_driver(builder, scenario, rig: Rig, ports, systems, names) -> di
     faithful = getattr(scenario.station, "latency_faithful", None)
     if faithful is not None and faithful.enabled:  # SimStation: inference takes its measured time
         checkpoint, delay_ms = _policy_with_step_latency(control, faithful)
+    # Only a simulation whose sole reader of the chunks is the executor may skip the unadopted ones.
+    on_demand = (control.policy_on_demand and isinstance(scenario.station, SimStation)
+                 and control.policy_synchronous and delay_ms is None)
     policy = _add(builder, systems, names, "policy", PolicySystem(
         checkpoint, period_s=control.policy_period_s, synchronous=control.policy_synchronous,
-        seed=scenario.seed, inference_delay_ms=delay_ms))
+        seed=scenario.seed, inference_delay_ms=delay_ms, on_demand=on_demand))
     if delay_ms is not None:  # a standard normal per policy period, from the Context's generator
         noise = _add(builder, systems, names, "policy_inference_delay_noise",
                      RandomSource(RandomDistribution.kGaussian, 1, control.policy_period_s))
@@ -338,6 +341,7 @@ def _add_policy_driver(builder, scenario, rig: Rig, ports, systems, names) -> di
         builder.Connect(predictor.GetOutputPort("predicted_phase"), phase.GetInputPort("predicted_phase"))
     executor = _add(builder, systems, names, "chunk_executor", ChunkExecutor(control.executor, rig.trocars))
     builder.Connect(policy.GetOutputPort("action_chunk"), executor.GetInputPort("action_chunk"))
+    builder.Connect(executor.GetOutputPort("next_adoption_s"), policy.GetInputPort("next_adoption_s"))
     jaw_commands = {}
     for arm in ARMS:
         ik = systems[f"{arm}_rcm_ik"]

@@ -56,6 +56,9 @@ class ControlConfig:
     invert_lag: bool = False          # undo first-order channel lags before shifting (beyond the paper)
     policy_period_s: float = 0.1
     policy_synchronous: bool = True   # deterministic simulation; hardware runs inference off-thread
+    # SimStation, synchronous, no simulated inference delay: infer only the chunks the executor adopts
+    # (PolicySystem on_demand: the same chunks, a third of the inferences with n_exec 3).
+    policy_on_demand: bool = True
     # Torch intra-op threads for inference. The simulation already keeps one core busy; on two cores
     # a second torch thread oversubscribes and a policy step gets ~10× slower.
     policy_num_threads: int = 1

@@ -140,6 +140,22 @@ def test_new_chunk_waits_for_the_commitment_then_restarts_indexing_and_relatches
     np.testing.assert_allclose(p_WE, moved.multiply([0.01, 0.0, 0.0]), atol=TOL_M)
 
 
+def test_next_adoption_is_the_end_of_the_commitment_and_minus_infinity_while_any_chunk_is_taken():
+    rig = Rig()
+    next_adoption = lambda: rig.executor.GetOutputPort("next_adoption_s").Eval(rig.context)[0]  # noqa: E731
+    rig.tick(0.0)
+    assert next_adoption() == -np.inf  # nothing adopted yet: any chunk is taken at once
+    rig.tick(0.02, _chunk(1.0))
+    assert next_adoption() == pytest.approx(0.32, abs=1e-6) and next_adoption() < 0.32
+    rig.tick(0.32, _chunk(1.1))  # adopted at that very time
+    assert next_adoption() == pytest.approx(0.62, abs=1e-6)
+    rig.tick(0.33, ActionChunk(1.2, np.zeros((CHUNK_LENGTH, NUM_ACTIONS)), False))  # a hold, adopted at once
+    assert next_adoption() == -np.inf
+    preempting = Rig(PREEMPTING)
+    preempting.tick(0.0, _chunk(1.0))
+    assert preempting.executor.GetOutputPort("next_adoption_s").Eval(preempting.context)[0] == -np.inf
+
+
 def test_preempt_adopts_a_newer_chunk_at_once():
     rig = Rig(ChunkExecutor(ChunkExecutorParams(preempt=True), P_WT))
     rig.tick(0.0, _chunk(1.0, left_jaw=np.arange(CHUNK_LENGTH) / 20))

@@ -41,3 +41,48 @@ def test_policy_drives_the_simulated_diagram(tiny_checkpoint):
     log = built.systems["energy_interlock"].GetOutputPort("log").Eval(
         built.systems["energy_interlock"].GetMyContextFromRoot(root))
     assert log.granted_with_jaw_open_s == 0.0
+
+
+def _run_counting_inferences(checkpoint, on_demand: bool, until_s: float):
+    from pydrake.systems.analysis import Simulator
+    from lapdrake.builder import build_diagram
+    scenario = load_scenario(DEFAULT_SCENARIO)
+    scenario.control.driver = "policy"
+    scenario.control.policy_checkpoint = str(checkpoint)
+    scenario.control.policy_on_demand = on_demand
+    built = build_diagram(scenario, seed=0)
+    policy, executor = built.systems["policy"], built.systems["chunk_executor"]
+    inferred, adopted = [], []
+    infer = policy._infer
+
+    def counting_infer(request):
+        inferred.append(request.anchor_time_s)
+        return infer(request)
+
+    policy._infer = counting_infer  # instrumentation only: the system runs unchanged
+    sim = Simulator(built.diagram)
+    executor_context = executor.GetMyContextFromRoot(sim.get_mutable_context())
+
+    def monitor(root_context):
+        chunk = executor._state(executor_context).chunk
+        if chunk.valid and (not adopted or adopted[-1][0] != chunk.anchor_time_s):
+            adopted.append((chunk.anchor_time_s, np.array(chunk.actions)))
+
+    sim.set_monitor(monitor)
+    sim.AdvanceTo(until_s)
+    discrete = sim.get_context().get_discrete_state()
+    state = np.concatenate([discrete.get_vector(i).CopyToVector() for i in range(discrete.num_groups())])
+    return inferred, adopted, state
+
+
+def test_on_demand_inference_adopts_the_same_chunks_with_a_third_of_the_inferences(tiny_checkpoint):
+    every_inferred, every_adopted, every_state = _run_counting_inferences(tiny_checkpoint, False, 2.5)
+    demand_inferred, demand_adopted, demand_state = _run_counting_inferences(tiny_checkpoint, True, 2.5)
+    assert len(every_adopted) >= 5
+    assert [a for a, _ in demand_adopted] == [a for a, _ in every_adopted]
+    for (_, every), (_, demand) in zip(every_adopted, demand_adopted):
+        np.testing.assert_array_equal(demand, every)
+    np.testing.assert_array_equal(demand_state, every_state)   # the plant and every discrete state
+    # n_exec = 3 at the action rate: one inference per commitment, plus the ones before the first chunk.
+    assert len(demand_inferred) <= len(every_inferred) / 3 + 3
+    assert set(a for a, _ in demand_adopted) <= set(demand_inferred)

@@ -47,8 +47,35 @@ def test_docstring_opens_with_the_pydrake_system_block(policy):
     assert doc[0] == ".. pydrake_system::"
     system = PolicySystem(policy, synchronous=True)
     assert [system.get_input_port(i).get_name() for i in range(system.num_input_ports())] == \
-        ["observation", "endoscope_image", "phase"]
+        ["observation", "endoscope_image", "phase", "next_adoption_s"]
     assert system.get_output_port(0).get_name() == "action_chunk"
+
+
+def test_on_demand_skips_the_steps_whose_chunk_the_executor_would_not_adopt(policy):
+    def chunk_with_next_adoption(next_adoption_s, on_demand=True):
+        system = PolicySystem(policy, period_s=0.1, synchronous=True, seed=3, on_demand=on_demand)
+        simulator = Simulator(system)
+        context = simulator.get_mutable_context()
+        system.GetInputPort("observation").FixValue(context, AbstractValue.Make(observation(0.05)))
+        system.GetInputPort("endoscope_image").FixValue(context, AbstractValue.Make(image(0.05)))
+        system.GetInputPort("phase").FixValue(context, np.array([1.0, 0.5, 0.2]))
+        if next_adoption_s is not None:
+            system.GetInputPort("next_adoption_s").FixValue(context, [next_adoption_s])
+        simulator.AdvanceTo(0.05)  # the step at t = 0 only
+        return system.GetOutputPort("action_chunk").Eval(context)
+
+    every = chunk_with_next_adoption(None, on_demand=False)
+    assert every.valid
+    # The executor adopts within the next period (or takes any chunk): the step infers, the same chunk.
+    for wanted in (-np.inf, 0.05, 0.1 - 1e-7):
+        chunk = chunk_with_next_adoption(wanted)
+        assert chunk.valid and chunk.anchor_time_s == every.anchor_time_s
+        np.testing.assert_array_equal(chunk.actions, every.actions)
+    # The next step comes before the commitment ends: this step's chunk would never be adopted.
+    assert not chunk_with_next_adoption(0.25).valid
+    assert chunk_with_next_adoption(None).valid  # unconnected: every step infers
+    with pytest.raises(ValueError, match="on_demand"):
+        PolicySystem(policy, synchronous=False, on_demand=True)
 
 
 def test_synchronous_step_publishes_a_valid_deterministic_chunk(policy):

@@ -166,14 +166,16 @@ class PolicyRunner:
         data = self.config.data
         keys = [self._key(t, rgb) for t, rgb in frames]
         missing = [(key, rgb) for key, (_, rgb) in zip(keys, frames) if key not in self._cache]
-        if missing:
-            batch = np.stack([resize_rgb(rgb, data.image_height, data.image_width) for _, rgb in missing])
-            images = torch.from_numpy(batch).permute(0, 3, 1, 2).to(self.device)
+        # One frame at a time: a frame's features must not depend on which others were missing with it
+        # (batched convolutions round differently), or a chunk would depend on the cache's history.
+        for key, rgb in missing:
+            if key in self._cache:
+                continue  # the same frame twice in one window
+            image = torch.from_numpy(resize_rgb(rgb, data.image_height, data.image_width)[None])
             with torch.autocast("cuda", dtype=torch.float16, enabled=self._autocast):
-                features = self.policy.encoder(images).float()
-            for (key, _), f in zip(missing, features):
-                self._cache[key] = f
-                self._cache.move_to_end(key)
+                self._cache[key] = self.policy.encoder(image.permute(0, 3, 1, 2).to(self.device)).float()[0]
+            self._cache.move_to_end(key)
+        if missing:
             while len(self._cache) > self._cache_size:
                 self._cache.popitem(last=False)
         return torch.stack([self._cache[key] for key in keys])

@@ -25,6 +25,7 @@ def trocar_target_port(arm: str) -> str:
 
 
 ENERGY_REQUEST = "energy_request"
+NEXT_ADOPTION = "next_adoption_s"
 
 
 @dataclasses.dataclass
@@ -116,6 +117,7 @@ class ChunkExecutor(LeafSystem):
         - left_jaw_command
         - right_jaw_command
         - energy_request
+        - next_adoption_s
 
     Every `period_s` (default 10 ms) it executes the adopted ActionChunk. A chunk on `action_chunk` with
     a new anchor time is adopted when the current one's committed steps are over (n_exec action periods
@@ -139,6 +141,11 @@ class ChunkExecutor(LeafSystem):
     policy that emits a NaN is not trusted for any of its chunk), or a non-finite anchor pose, the
     targets stay at their last value (the first tick initialises them from the measured poses), the
     jaws are unchanged and the energy request is 0. Outputs come from state only (no feedthrough).
+
+    `next_adoption_s` (BasicVector 1): the earliest time at which a usable newer chunk would be adopted,
+    the end of the current commitment; −∞ while any new chunk is adopted at once (no usable chunk, or
+    `preempt`). A synchronous simulated policy reads it to infer only the chunks that will be adopted
+    (PolicySystem `on_demand`).
     The update is also a forced event (for `ExecuteForcedEvents`).
     """
 
@@ -177,6 +184,9 @@ class ChunkExecutor(LeafSystem):
                 prerequisites_of_calc=ticket)
         self.DeclareVectorOutputPort(
             ENERGY_REQUEST, 1, lambda context, output: output.SetAtIndex(0, self._state(context).energy),
+            prerequisites_of_calc=ticket)
+        self.DeclareVectorOutputPort(
+            NEXT_ADOPTION, 1, lambda context, output: output.SetAtIndex(0, self.next_adoption_s(self._state(context))),
             prerequisites_of_calc=ticket)
 
         self.DeclareInitializationUnrestrictedUpdateEvent(self._initialize)
@@ -220,6 +230,14 @@ class ChunkExecutor(LeafSystem):
             return True
         # The 1e-6 as in step_indices: a tick on the boundary ends the commitment despite rounding.
         return (t - s.received_s) / p.action_period_s + 1e-6 >= p.n_exec
+
+    def next_adoption_s(self, s: _ExecutorState) -> float:
+        """The first time at which `_commitment_over` holds for `s` (its rounding included); −∞ when any
+        time does."""
+        p = self._params
+        if p.preempt or not s.usable:
+            return -np.inf
+        return s.received_s + (p.n_exec - 1e-6) * p.action_period_s
 
     def _measured_poses(self, context) -> list[RigidTransform]:
         return [port.Eval(context) for port in self._tip_ports]

@@ -128,6 +128,7 @@ class PolicySystem(LeafSystem):
         - endoscope_image
         - phase
         - inference_delay_noise (only with inference_delay_ms)
+        - next_adoption_s (optional; read only with on_demand)
         output_ports:
         - action_chunk
 
@@ -154,6 +155,15 @@ class PolicySystem(LeafSystem):
     `SetRandomContext` reseeds it). While a chunk is in flight no new step starts (one inference worker,
     as on hardware); the step after it is published starts the next. `action_chunk` then depends on time.
 
+    `on_demand` (synchronous, without inference_delay_ms: a simulation) infers only the chunks the
+    ChunkExecutor will adopt. `next_adoption_s` is the executor's output of that name (the end of its
+    commitment; unconnected, every step infers). A chunk published at step t is on the port until the next step, t + period_s (the
+    executor's update at that instant still reads it), so a step whose next step comes before the end of
+    the commitment is skipped: its chunk would be replaced before anyone adopted it. Holds are still
+    published at every step. The DDIM noise depends only on the seed and the anchor time, and the encoder
+    sees each frame alone, so the adopted chunks are the ones every-step inference gives, at a third of
+    the inferences with n_exec = 3. Not for a consumer that reads every chunk (replay, gates).
+
     An invalid or non-finite observation, phase or image, a failed inference or a non-finite chunk
     emits a hold: ActionChunk(valid=False). All time-varying values live in the Context's abstract state;
     the worker thread is a resource, not state (in asynchronous mode one system serves one Context).
@@ -162,7 +172,7 @@ class PolicySystem(LeafSystem):
     def __init__(self, policy, period_s: float = 0.1, synchronous: bool = False, seed: int = 0,
                  image_period_s: float = 1.0 / 30.0, image_history_s: float = 1.0,
                  max_chunk_age_s: float = 1.6, device: typing.Optional[str] = None,
-                 inference_delay_ms: typing.Optional[tuple[float, float]] = None):
+                 inference_delay_ms: typing.Optional[tuple[float, float]] = None, on_demand: bool = False):
         LeafSystem.__init__(self)
         from lapdrake.learning.policy import DiffusionPolicy, PolicyRunner, load_policy
 
@@ -188,11 +198,18 @@ class PolicySystem(LeafSystem):
             # Log-normal: median p50, 95th percentile p95 (z95 = 1.645).
             self._delay = (p50_ms / 1000.0, np.log(p95_ms / p50_ms) / 1.6448536269514722)
 
+        if on_demand and not (synchronous and self._delay is None):
+            raise ValueError("on_demand skips inference steps in a synchronous simulation without an "
+                             "inference delay (the delayed step and the hardware decide when to infer)")
+        self._on_demand = bool(on_demand)
+
         self._observation = self.DeclareAbstractInputPort("observation", AbstractValue.Make(NoObservation()))
         self._image = self.DeclareAbstractInputPort(ENDOSCOPE_IMAGE, AbstractValue.Make(TimestampedImage()))
         self._phase = self.DeclareVectorInputPort("phase", 3)
         if self._delay is not None:
             self._delay_noise = self.DeclareVectorInputPort("inference_delay_noise", 1)
+        # Declared and wired on every station (one control stack); only on_demand reads it.
+        self._next_adoption = self.DeclareVectorInputPort("next_adoption_s", 1)
         self._frames_index = self.DeclareAbstractState(AbstractValue.Make(_Frames()))
         self._published_index = self.DeclareAbstractState(AbstractValue.Make(_Published()))
         self.DeclareAbstractOutputPort(
@@ -252,6 +269,9 @@ class PolicySystem(LeafSystem):
             return
         if isinstance(request, ActionChunk):  # nothing to infer from: hold
             chunk = request
+        elif self._on_demand and self._next_adoption.HasValue(context) and \
+                self._next_adoption.Eval(context)[0] > context.get_time() + self._period_s + 1e-9:
+            return  # the next step's chunk is the one the executor will adopt
         elif self._synchronous:
             chunk, failure = self._infer(request)
             error = failure or error
