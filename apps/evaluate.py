@@ -32,6 +32,9 @@ def add_arguments(parser):
     parser.add_argument("--ray-address", default=None, metavar="HOST:PORT",
                         help="a running Ray cluster (ray start --head); 'auto' finds a local one")
     parser.add_argument("--scenario", default=None, help="scenario YAML (default: diagrams/sim.yaml)")
+    parser.add_argument("--latency-faithful", action="store_true",
+                        help="the SimStation's station.latency_faithful on: the FR3's measured command response "
+                             "and the policy's measured inference time, in simulated time")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--profile", action="store_true",
                         help="profile each episode run (in its task); print the merged profile and write "
@@ -52,7 +55,8 @@ def run(args) -> int:
         return _fail("--phase applies to a policy: give --policy CKPT")
     scenario = load_scenario(args.scenario)  # a ScenarioError exits 2 naming the key (lapdrake.cli)
     try:
-        scenario = configure(scenario, args.policy, args.phase, args.phase_ckpt)
+        scenario = configure(scenario, args.policy, args.phase, args.phase_ckpt,
+                             latency_faithful=args.latency_faithful or None)
         result = evaluate(scenario, args.out, episodes=args.episodes, first_seed=args.seed,
                           duration_s=args.duration, cluster=cluster, progress=not args.no_progress,
                           profile=args.profile)

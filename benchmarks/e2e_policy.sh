@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The policy issue's end-to-end run, one command: scripted demonstrations → quality check → compensated
 # training pairs → the default policy → gates → 16 seeded closed-loop episodes with the oracle phase →
-# the TCN phase predictor. Resumable: rerun the same command after a stop and finished stages are kept
+# the TCN phase predictor and the same 16 episodes with it → the same 16 with the latency-faithful
+# simulation (the FR3's command response and the measured inference time). Resumable: rerun the same command after a stop and finished stages are kept
 # (the corpus is appended to, training continues from its last checkpoint, episodes already evaluated
 # are not run again).
 #
@@ -31,3 +32,7 @@ lapdrake gates --ckpt "$OUT/ckpt.pt" --data "$OUT/pairs" --json "$OUT/gates.json
 lapdrake evaluate --policy "$OUT/ckpt.pt" --phase oracle --episodes 16 --duration 15 --workers "$WORKERS" \
   --out "$OUT/closed_loop"
 lapdrake train-phase --data "$OUT/pairs" --out "$OUT/phase.pt" --encoder-ckpt "$OUT/ckpt.pt" --no-progress
+lapdrake evaluate --policy "$OUT/ckpt.pt" --phase tcn --phase-ckpt "$OUT/phase.pt" --episodes 16 --duration 15 \
+  --workers "$WORKERS" --out "$OUT/closed_loop_tcn"
+lapdrake evaluate --policy "$OUT/ckpt.pt" --phase oracle --latency-faithful --episodes 16 --duration 15 \
+  --workers "$WORKERS" --out "$OUT/closed_loop_latency_faithful"

@@ -178,6 +178,17 @@ def test_configure_drives_with_the_policy_and_phase(tiny_checkpoint, tmp_path):
     bad.write_bytes(b"x")   # read before any episode runs, not in each episode's task
     with pytest.raises(ValueError, match="not a readable lapdrake policy checkpoint"):
         configure(load_scenario(), str(bad), "manual")
+    base = load_scenario()
+    assert configure(base, str(ckpt), latency_faithful=True).station.latency_faithful.enabled
+    assert not base.station.latency_faithful.enabled   # a copy
+    assert configure(base).station.latency_faithful.enabled is False
+
+
+def test_evaluate_refuses_latency_faithful_off_a_sim_station(capsys):
+    from lapdrake.resources import diagram_file
+    assert cli_main(["evaluate", "--out", "/tmp/never", "--latency-faithful",
+                     "--scenario", str(diagram_file("hardware.yaml"))]) == 2
+    assert "--latency-faithful: the scenario's station is not a SimStation" in capsys.readouterr().err
 
 
 def test_a_task_no_node_can_place_fails_instead_of_waiting_forever(local_ray):

@@ -42,9 +42,14 @@ class EvaluationError(ValueError):
 
 
 def configure(scenario: Scenario, policy: str | None = None, phase: str | None = None,
-              phase_checkpoint: str | None = None) -> Scenario:
-    """A copy of `scenario` driven by `policy` (a checkpoint; None: the scripted surgeon) and `phase`."""
+              phase_checkpoint: str | None = None, latency_faithful: bool | None = None) -> Scenario:
+    """A copy of `scenario` driven by `policy` (a checkpoint; None: the scripted surgeon) and `phase`;
+    `latency_faithful` (unless None) turns the SimStation's station.latency_faithful on or off."""
     s = copy.deepcopy(scenario)
+    if latency_faithful is not None:
+        if getattr(s.station, "latency_faithful", None) is None:
+            raise EvaluationError("--latency-faithful: the scenario's station is not a SimStation")
+        s.station.latency_faithful.enabled = bool(latency_faithful)
     if policy:
         if not Path(policy).is_file():
             raise EvaluationError(f"--policy {policy}: no such checkpoint file")

@@ -351,17 +351,12 @@ def with_run_settings(s: Scenario, c: CellConfig) -> Scenario:
         s.control.executor = dataclasses.replace(s.control.executor, n_exec=int(c.n_exec))
     if c.max_tip_speed_m_s is not None:
         s.control.rcm_ik = dataclasses.replace(s.control.rcm_ik, max_tip_speed_m_s=float(c.max_tip_speed_m_s))
-    if c.latency_faithful is not None:
-        faithful = getattr(s.station, "latency_faithful", None)
-        if faithful is None:
-            raise ScenarioError("latency_faithful: a cell may set it only over a SimStation scenario")
-        s.station.latency_faithful = dataclasses.replace(faithful, enabled=bool(c.latency_faithful))
     return validate_scenario(s)
 
 
 def cell_scenario(base: Scenario, cell: Cell, checkpoint: str, out_dir: Path) -> Scenario:
     c = cell.config
-    s = with_run_settings(configure(base, checkpoint, c.phase, c.phase_checkpoint), c)
+    s = with_run_settings(configure(base, checkpoint, c.phase, c.phase_checkpoint, c.latency_faithful), c)
     if c.latency_matching is False:
         s.control.latency_table = _latency_table_file(out_dir, s)
     return s
@@ -413,8 +408,8 @@ def sweep(study: StudyConfig, out_dir, cluster: Cluster = Cluster(), progress: b
         base.rig = dataclasses.replace(base.rig, logger_generation=study.logger_generation)
     for cell in cells:  # before any training: a bad run-time setting would otherwise surface an hour later
         try:
-            with_run_settings(copy.deepcopy(base), cell.config)
-        except ScenarioError as e:
+            with_run_settings(configure(base, latency_faithful=cell.config.latency_faithful), cell.config)
+        except (ScenarioError, EvaluationError) as e:
             raise SweepError(f"cell {cell.label!r}: {e}") from None
     r = study.resources
     train_res = Resources(num_cpus=r.train_cpus, num_gpus=r.train_gpus)
