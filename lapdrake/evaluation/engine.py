@@ -104,7 +104,9 @@ _TASK_ENV = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 def code_digest() -> str:
     """A short sha256 of lapdrake's Python sources (relative paths and contents) as this process first
     sees them: computed once per process, so a driver and a worker that read the same files agree."""
-    root = pathlib.Path(__file__).resolve().parents[1]
+    import lapdrake
+
+    root = pathlib.Path(lapdrake.__file__).resolve().parent  # the installed package, wherever it is
     digest = hashlib.sha256()
     for path in sorted(root.rglob("*.py")):
         digest.update(path.relative_to(root).as_posix().encode() + b"\0" + path.read_bytes() + b"\0")
