@@ -106,6 +106,16 @@ def test_tables_have_table2_layout_and_fisher_p_against_the_reference():
     md = markdown_table(rows, "replanning")
     assert "| **n_exec = 3** (reference) | 19% [7–43] | 81% | 81% [57–93] | 10.8 | 0.148 |  |  |" in md
     assert "| n_exec = 1 | 69% [44–86] | 31% | 31% [14–56] | — | 0.148 | 0.011 | 0.011 |" in md
+    assert "Cut" not in md  # rows without the closed-loop extras: Table 2 alone
+    from lapdrake.evaluation.sweep import closed_loop_extras
+    episodes = [{"max_rcm_error_mm": {"left": 0.3, "right": 0.7}, "energy": {"granted_with_jaw_open_s": 0.0}},
+                {"max_rcm_error_mm": {"left": 1.9, "right": 0.5}, "energy": {"granted_with_jaw_open_s": 0.02}}]
+    extras = closed_loop_extras(episodes)
+    assert extras == {"max_rcm_error_mm": {"left": 1.9, "right": 0.7}, "rcm_within_target": 1,
+                      "energy_with_jaw_open_s": 0.02}
+    rows[0].update(extras)
+    rows[0]["counts"].update(cut=12, governor_abort=2)
+    assert "| n_exec = 3 | 75% | 1/16 | 1.90 / 0.70 | 2/16 | 0.02 |" in markdown_table(rows, "replanning")
     tex = latex_table(rows)
     assert r"\textbf{n\_exec = 3} & 19\% [7--43] & 81\% & 81\% [57--93] & 10.8 & 0.148" in tex
     assert r"\multicolumn{8}{@{}l}{\textit{Replanning}}" in tex
