@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import copy
-import json
 import statistics
 import sys
 from pathlib import Path
@@ -24,7 +23,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from bench_realtime import bare_plant_rtf  # noqa: E402
-from bench_speedup import _cpu_counters, _load  # noqa: E402
+from bench_speedup import _cpu_counters, _load, write_result  # noqa: E402
 
 import lapdrake.stations.sim_station as sim_station  # noqa: E402
 from lapdrake.builder import build_diagram  # noqa: E402
@@ -73,10 +72,7 @@ def main(argv=None) -> int:
             print(f"{repeat} {name:38s} rtf {rtf:.3f}  load {load0[0]:.2f}", flush=True)
     medians = {name: statistics.median(r["rtf"] for r in rows if r["variant"] == name) for name, _, _ in variants}
     result = {"duration_s": args.duration, "repeats": args.repeats, "median_rtf": medians, "rows": rows}
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=1) + "\n")
-    print(json.dumps(medians, indent=1))
-    print(f"wrote {args.out}")
+    write_result(args.out, result, medians)
     return 0
 
 

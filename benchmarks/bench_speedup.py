@@ -107,6 +107,14 @@ def _run(checkout: Path, program: str, *args) -> dict:
     return out
 
 
+def write_result(path: Path, result: dict, headline: dict) -> None:
+    """Writes a benchmark's JSON and prints its headline figures."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(result, indent=1) + "\n")
+    print(json.dumps(headline, indent=1))
+    print(f"wrote {path}")
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--baseline", required=True, type=Path, help="worktree of the code before the change")
@@ -173,10 +181,7 @@ def main(argv=None) -> int:
     result = {"baseline": str(baseline), "seeds": args.seeds, "duration_s": args.duration,
               "nproc": os.cpu_count(), "omp_num_threads": os.environ.get("OMP_NUM_THREADS"),
               "summary": summary, "rows": rows}
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=1) + "\n")
-    print(json.dumps(summary, indent=1))
-    print(f"wrote {args.out}")
+    write_result(args.out, result, summary)
     return 0
 
 
