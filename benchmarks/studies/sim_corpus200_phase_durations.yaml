@@ -1,0 +1,41 @@
+# diagrams/sim.yaml with the oracle phase timing of the 200-demonstration corpus (median phase durations 3.57 / 2.20 / 3.20 / 5.82 s over its 200 episodes; the 15 s recordings make the last phase ~5.8 s, not the nominal 2.0 s)
+# The simulated bimanual appendectomy: two FR3s holding a grasper (left) and a dissector (right)
+# through trocars, a deformable appendix on its supporting tissue, an endoscope, the control stack.
+# The rig and the control stack come from rig_and_control.yaml; this file gives the station.
+# Loaded by lapdrake.scenario.load_scenario into typed dataclasses (unknown keys fail).
+scenario:
+  duration_s: 15.0
+  seed: 0
+  station: !SimStation
+    time_step_s: 0.002          # SAP; 5 ms slips the grasp in 4 of 10 seeds, 2.5 ms misses cuts (benchmarks/results/plant_time_step_study.json)
+    contact_approximation: sap
+    command_period_s: 0.01     # = control.rcm_ik.period_s: the FR3 driver ramps between commands
+    left:
+      initial_depression_rad: 0.75
+      initial_depth_m: 0.09
+    right:
+      initial_depression_rad: 0.95
+      initial_depth_m: 0.09
+    appendix:
+      base_xyz: [-0.025, 0.0, 0.0042]
+      radius_m: 0.004
+      length_m: 0.05
+      rings: 1
+      sectors: 8
+      layers: 8
+      youngs_modulus_pa: 20000.0
+      poissons_ratio: 0.45
+    camera:
+      enabled: true
+      rate_hz: 30.0
+      capture_latency_ms: 55.0
+    operator:                   # the interlock's key switch and dead-man, fixed in simulation
+      armed: true
+      operator_enable: true
+    latency_faithful:           # see what the hardware will (stations.config.LatencyFaithfulConfig)
+      enabled: false            # true: FR3 command response and policy inference time, in simulated time
+      arm_delay_ms: 85.0        # the FR3's measured response (paper): pure delay
+      arm_lag_ms: 205.0         # ... and first-order lag
+      inference_device: cpu     # whose measured step latency to draw (diagrams/policy_latency.yaml)
+  control:
+    oracle_phase_durations_s: [3.57, 2.2, 3.2, 5.82]
