@@ -46,6 +46,13 @@ def main(argv=None) -> int:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "results" / "plant_parts.json")
     args = parser.parse_args(argv)
+    if args.repeats < 1 or not args.duration > 0:
+        parser.error("--repeats must be at least 1 and --duration > 0")
+    try:  # before minutes of simulation, not after
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.touch()
+    except OSError as e:
+        parser.error(f"--out {args.out}: {e.strerror}")
     base = load_scenario(DEFAULT_SCENARIO)
     q0 = build_diagram(base, seed=0).q0
     off = copy.deepcopy(base)

@@ -50,7 +50,6 @@ tissue reached between its jaws, 0 in an episode where it never closed on tissue
 """
 
 # No `from __future__ import annotations`: yaml_load_typed reads the dataclasses' field types.
-import copy
 import csv
 import dataclasses
 import hashlib

@@ -175,9 +175,8 @@ class PolicyRunner:
             with torch.autocast("cuda", dtype=torch.float16, enabled=self._autocast):
                 self._cache[key] = self.policy.encoder(image.permute(0, 3, 1, 2).to(self.device)).float()[0]
             self._cache.move_to_end(key)
-        if missing:
-            while len(self._cache) > self._cache_size:
-                self._cache.popitem(last=False)
+        while len(self._cache) > self._cache_size:
+            self._cache.popitem(last=False)
         return torch.stack([self._cache[key] for key in keys])
 
     @torch.no_grad()
