@@ -354,6 +354,23 @@ def _add_policy_driver(builder, scenario, rig: Rig, ports, systems, names) -> di
             "phase": phase.GetOutputPort("phase")}
 
 
+def oracle_phase_durations(control) -> tuple:
+    """The oracle phase's clock: `control.oracle_phase_durations_s` when set, else the policy checkpoint's
+    (its training corpus's median phase durations) when the policy drives and the checkpoint has them,
+    else phases.NOMINAL_PHASE_DURATIONS_S. A policy shown a 5.8 s cut phase and told it lasts 2 s reads
+    the pedal as over 0.6 s after its jaw closes and never asks for energy."""
+    from lapdrake.phases import NOMINAL_PHASE_DURATIONS_S
+
+    if control.oracle_phase_durations_s:
+        return tuple(float(d) for d in control.oracle_phase_durations_s)
+    if control.driver == "policy" and control.policy_checkpoint:
+        from lapdrake.learning.policy import checkpoint_phase_durations
+        durations = checkpoint_phase_durations(control.policy_checkpoint)
+        if durations is not None:
+            return durations
+    return NOMINAL_PHASE_DURATIONS_S
+
+
 def add_stage_monitor(builder: DiagramBuilder, scenario: Scenario, sim, ports: dict):
     """The StageMonitor on a SimStation's sim-only ports (`sim`: its SimStationHandles): the protocol's
     stages, the oracle phase. The simulation and the sim-driver (lapdrake.sim_driver) score with it."""
@@ -375,7 +392,7 @@ def add_stage_monitor(builder: DiagramBuilder, scenario: Scenario, sim, ports: d
     monitor = builder.AddNamedSystem("stage_monitor", StageMonitor(
         StageMonitorParams(trocar_violation_m=cfg.trocar_violation_m), arm_geometry,
         sim.appendix.geometry_id, ref, cut_site, tets=sim.appendix.tets,
-        nominal_phase_durations_s=tuple(cfg.oracle_phase_durations_s)))
+        nominal_phase_durations_s=oracle_phase_durations(cfg)))
     builder.Connect(ports["body_poses"], monitor.GetInputPort("body_poses"))
     builder.Connect(ports["deformable_configuration"], monitor.GetInputPort("deformable_configuration"))
     for arm in ARMS:

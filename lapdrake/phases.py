@@ -15,6 +15,9 @@ import numpy as np
 from lapdrake.contract import PHASES
 
 TIME_TO_BOUNDARY_NORM_S = 5.0
+# Seconds of each phase (grasp approach, lift, cut approach, cut) where nothing better is known: the
+# oracle's clock for the scripted surgeon, or for a checkpoint that does not carry its corpus's.
+NOMINAL_PHASE_DURATIONS_S = (3.0, 1.5, 3.0, 2.0)
 
 
 def phase_channels(t, boundaries_s) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -29,3 +32,27 @@ def phase_channels(t, boundaries_s) -> tuple[np.ndarray, np.ndarray, np.ndarray]
     fraction = np.clip((t - start) / duration, 0.0, 1.0)
     time_to_boundary = np.clip((end - t) / TIME_TO_BOUNDARY_NORM_S, 0.0, 1.0)
     return phase, fraction, time_to_boundary
+
+
+def phase_durations_from_channels(t, phase, fraction) -> np.ndarray:
+    """(len(PHASES),) seconds of each phase of one episode, read back from its channels (the inverse of
+    `phase_channels` on the samples strictly inside a phase: the slope of time over fraction between
+    the phase's first and last such sample); NaN for a phase with fewer than two of them."""
+    t, phase, fraction = (np.asarray(a, float).reshape(-1) for a in (t, phase, fraction))
+    durations = np.full(len(PHASES), np.nan)
+    for k in range(len(PHASES)):
+        inside = np.flatnonzero((phase == k) & (fraction > 0.0) & (fraction < 1.0))
+        if len(inside) >= 2:
+            i, j = inside[0], inside[-1]
+            if fraction[j] - fraction[i] > 1e-3:
+                durations[k] = (t[j] - t[i]) / (fraction[j] - fraction[i])
+    return durations
+
+
+def corpus_phase_durations(per_episode) -> np.ndarray | None:
+    """The median over episodes of each phase's duration (rows from `phase_durations_from_channels`),
+    None when some phase is never seen: the clock a policy trained on those episodes was shown."""
+    rows = np.asarray(list(per_episode), float).reshape(-1, len(PHASES))
+    if len(rows) == 0 or np.any(np.all(np.isnan(rows), axis=0)):
+        return None
+    return np.nanmedian(rows, axis=0)

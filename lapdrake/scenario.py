@@ -63,10 +63,10 @@ class ControlConfig:
     # a second torch thread oversubscribes and a policy step gets ~10× slower.
     policy_num_threads: int = 1
     phase_checkpoint: str = ""        # the TCN phase predictor, for phase_source: tcn
-    # The oracle phase's timing channels (SimStation): nominal seconds of each phase from its start (the
-    # StageMonitor's events: grasp, lift, cutting jaw on tissue). They should be the training corpus's.
-    oracle_phase_durations_s: typing.List[float] = dataclasses.field(
-        default_factory=lambda: [3.0, 1.5, 3.0, 2.0])
+    # The oracle phase's timing channels (SimStation): seconds of each phase from its start (the
+    # StageMonitor's events: grasp, lift, cutting jaw on tissue). Empty: the policy checkpoint's (its
+    # training corpus's median, the clock it was shown), else phases.NOMINAL_PHASE_DURATIONS_S.
+    oracle_phase_durations_s: typing.List[float] = dataclasses.field(default_factory=list)
     executor: ChunkExecutorParams = dataclasses.field(default_factory=ChunkExecutorParams)
 
 
@@ -179,10 +179,11 @@ def validate_scenario(s: Scenario) -> Scenario:
         if value is not _MISSING and value not in choices:
             raise ScenarioError(f"scenario key `{key}` = {value!r} must be one of {choices}")
     durations = _get(s, "control.oracle_phase_durations_s")
-    if durations is not _MISSING and not (len(durations) == 4 and all(
+    if durations is not _MISSING and len(durations) != 0 and not (len(durations) == 4 and all(
             isinstance(d, (int, float)) and math.isfinite(d) and 0.1 <= d <= 60.0 for d in durations)):
         raise ScenarioError(f"scenario key `control.oracle_phase_durations_s` = {durations!r}: need 4 phase "
-                            "durations in [0.1, 60] s (grasp approach, lift, cut approach, cut)")
+                            "durations in [0.1, 60] s (grasp approach, lift, cut approach, cut), or [] for "
+                            "the policy checkpoint's")
     step, period = _get(s, "station.time_step_s"), _get(s, "station.command_period_s")
     if step is not _MISSING and period is not _MISSING and abs(period / step - round(period / step)) > 1e-6:
         # The driver-style command ramp advances once per plant step (CommandInterpolator).

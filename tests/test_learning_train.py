@@ -89,3 +89,34 @@ def test_training_reduces_the_loss(corpus, tmp_path):
     losses = np.array(load_checkpoint(tmp_path / "fit.pt")["history"]["loss"])
     # A tiny U-Net learns slowly; 80 steps take the epsilon MSE from ~1.05 to ~0.83 (batch noise ~0.03).
     assert losses[-10:].mean() < 0.9 * losses[:10].mean()
+
+
+def test_phase_durations_read_back_from_the_channels_of_an_episode():
+    from lapdrake.phases import corpus_phase_durations, phase_channels, phase_durations_from_channels
+    boundaries = np.array([0.4, 3.9, 6.1, 9.4, 15.0])
+    t = np.arange(0.0, 15.0, 1 / 15)
+    phase, fraction, _ = phase_channels(t, boundaries)
+    durations = phase_durations_from_channels(t, phase, fraction.astype(np.float32))
+    np.testing.assert_allclose(durations, np.diff(boundaries), rtol=1e-5)
+    # A phase the episode never reaches is unknown, and a corpus in which no episode reaches it has no clock.
+    short = t < 5.0
+    partial = phase_durations_from_channels(t[short], phase[short], fraction[short])
+    assert np.isnan(partial[2:]).all() and np.isfinite(partial[:2]).all()
+    assert corpus_phase_durations([partial]) is None
+    np.testing.assert_allclose(corpus_phase_durations([durations, partial, durations + 1.0])[:2],
+                               np.diff(boundaries)[:2], rtol=1e-5)  # the median of three per phase
+    np.testing.assert_allclose(corpus_phase_durations([durations, partial, durations + 1.0])[2:],
+                               np.diff(boundaries)[2:] + 0.5, rtol=1e-5)  # of the two that reach it
+
+
+def test_checkpoint_carries_the_phase_clock_of_its_training_episodes(corpus, tmp_path):
+    from lapdrake.learning.dataset import load_episode
+    from lapdrake.phases import corpus_phase_durations, phase_durations_from_channels
+    _train(corpus, tmp_path / "ckpt.pt", steps=1)
+    checkpoint = load_checkpoint(tmp_path / "ckpt.pt")
+    episodes = [load_episode(p, 48, 80) for p in checkpoint["data"]["train"]]
+    expected = corpus_phase_durations(phase_durations_from_channels(e.t, e.phase, e.timing[:, 0])
+                                      for e in episodes)
+    np.testing.assert_allclose(checkpoint["phase_durations_s"], expected)
+    # Four contiguous phases that tile each synthetic episode.
+    assert abs(sum(checkpoint["phase_durations_s"]) - episodes[0].t[-1]) < 0.25 * episodes[0].t[-1]

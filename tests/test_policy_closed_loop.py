@@ -43,6 +43,27 @@ def test_policy_drives_the_simulated_diagram(tiny_checkpoint):
     assert log.granted_with_jaw_open_s == 0.0
 
 
+def test_oracle_phase_runs_on_the_clock_of_the_policy_s_training_corpus(tiny_checkpoint):
+    from lapdrake.builder import build_diagram, oracle_phase_durations
+    from lapdrake.learning.policy import checkpoint_phase_durations
+    from lapdrake.phases import NOMINAL_PHASE_DURATIONS_S
+    scenario = load_scenario(DEFAULT_SCENARIO)
+    assert oracle_phase_durations(scenario.control) == NOMINAL_PHASE_DURATIONS_S  # the scripted surgeon
+    scenario.control.driver = "policy"
+    scenario.control.policy_checkpoint = str(tiny_checkpoint)
+    corpus_clock = checkpoint_phase_durations(tiny_checkpoint)
+    assert len(corpus_clock) == 4 and abs(corpus_clock[0] - NOMINAL_PHASE_DURATIONS_S[0]) > 0.5
+    built = build_diagram(scenario, seed=0)
+    monitor = built.systems["stage_monitor"]
+    context = built.diagram.CreateDefaultContext()
+    context.SetTime(0.2)
+    oracle = monitor.GetOutputPort("oracle_phase").Eval(monitor.GetMyContextFromRoot(context))
+    assert oracle[0] == 0 and oracle[1] == pytest.approx(0.2 / corpus_clock[0])
+    # A scenario that names the durations wins over the checkpoint.
+    scenario.control.oracle_phase_durations_s = [3.5, 2.0, 3.0, 5.0]
+    assert oracle_phase_durations(scenario.control) == (3.5, 2.0, 3.0, 5.0)
+
+
 def _run_counting_inferences(checkpoint, on_demand: bool, until_s: float):
     from pydrake.systems.analysis import Simulator
     from lapdrake.builder import build_diagram

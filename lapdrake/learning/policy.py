@@ -12,6 +12,7 @@ submodule, so `state_dict()` carries it; `load_policy` rebuilds a policy from a 
 from __future__ import annotations
 
 import collections
+import functools
 import hashlib
 import os
 import typing
@@ -122,6 +123,20 @@ def load_checkpoint(path: str | os.PathLike, map_location="cpu") -> dict:
     if not isinstance(checkpoint, dict) or checkpoint.get("format") != CHECKPOINT_FORMAT:
         raise ValueError(f"{path}: not a lapdrake policy checkpoint (format {checkpoint.get('format') if isinstance(checkpoint, dict) else type(checkpoint).__name__!r})")
     return checkpoint
+
+
+@functools.lru_cache(maxsize=8)
+def _phase_durations_of(path: str, mtime_ns: int, size: int):
+    durations = load_checkpoint(path).get("phase_durations_s")
+    return None if durations is None else tuple(float(d) for d in durations)
+
+
+def checkpoint_phase_durations(path: str | os.PathLike) -> tuple | None:
+    """The median phase durations of the checkpoint's training episodes (4 seconds, contract.PHASES
+    order), None for a checkpoint written before it kept them. Cached per file version: a 16-episode
+    evaluation builds 16 diagrams from one checkpoint."""
+    stat = os.stat(path)
+    return _phase_durations_of(os.fspath(path), stat.st_mtime_ns, stat.st_size)
 
 
 def policy_from_checkpoint(checkpoint: dict, weights: str = "ema", device="cpu") -> DiffusionPolicy:

@@ -2,7 +2,8 @@
 
 `train_policy` is what `lapdrake train` calls. Its checkpoint (a `torch.save` dict, written atomically)
 holds the config YAML, the raw and EMA weights (normaliser included), optimiser, LR schedule, step, the
-torch / numpy RNG states and the loss history, so `--resume` continues the same run bit for bit on CPU
+torch / numpy RNG states, the loss history and `phase_durations_s` (the median phase durations of its
+training episodes, the clock the simulator's oracle phase then runs on), so `--resume` continues the same run bit for bit on CPU
 (batches are drawn from a numpy generator whose state is saved; augmentation and noise use torch's global
 RNG, also saved). A loss-curve PNG is written beside it.
 
@@ -29,6 +30,7 @@ from lapdrake.learning.dataset import (Normalizer, WindowDataset, episode_paths,
 from lapdrake.learning.diffusion import Ema
 from lapdrake.learning.policy import CHECKPOINT_FORMAT, DiffusionPolicy, load_checkpoint
 from lapdrake.atomic_files import replacing
+from lapdrake.phases import corpus_phase_durations, phase_durations_from_channels
 
 
 @dataclasses.dataclass
@@ -154,6 +156,9 @@ def train_policy(data_dir: str | os.PathLike, config: typing.Optional[PolicyConf
     train_set, val_set = WindowDataset(train_episodes, config.data), WindowDataset(val_episodes, config.data)
     if len(train_set) == 0:
         raise ValueError(f"{data_dir}: no valid training windows")
+    # The phase clock this policy is shown; the simulator's oracle phase runs on it (builder).
+    phase_durations = corpus_phase_durations(
+        phase_durations_from_channels(e.t, e.phase, e.timing[:, 0]) for e in train_episodes)
 
     policy = DiffusionPolicy(config, Normalizer.fit(train_episodes, config.data.normalizer),
                              load_weights=checkpoint is None).to(device)
@@ -196,6 +201,7 @@ def train_policy(data_dir: str | os.PathLike, config: typing.Optional[PolicyConf
             "rng": {"numpy_batches": batch_rng.bit_generator.state, "torch": torch.get_rng_state(),
                     "cuda": torch.cuda.get_rng_state() if device.type == "cuda" else None},
             "history": history,
+            "phase_durations_s": None if phase_durations is None else [float(d) for d in phase_durations],
             "data": {"train": [str(p) for p in train_paths], "val": [str(p) for p in val_paths]},
         })
         write_loss_curve(curve, history)
