@@ -236,6 +236,9 @@ def add_control_stack(builder: DiagramBuilder, scenario: Scenario, rig: Rig, por
         builder.Connect(engage.get_output_port(), gov.GetInputPort("engage"))
         builder.Connect(gov.GetOutputPort("position_command"), ports[contract.position_command_port(arm)])
         builder.Connect(gov.GetOutputPort("energy_inhibit"), inhibit_sum.get_input_port(i))
+    for arm, other in zip(ARMS, reversed(ARMS)):  # each instrument keeps clear of the other (measured)
+        builder.Connect(systems[f"{other}_rcm_ik"].GetOutputPort("tip_pose"),
+                        systems[f"{arm}_rcm_ik"].GetInputPort("other_tip_pose"))
 
     interlock = _add(builder, systems, names, "energy_interlock", EnergyInterlock(control.interlock))
     # The cutting instrument is the right arm's (contract.ARMS); its jaw as the logger measures it.

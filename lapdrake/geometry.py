@@ -131,6 +131,11 @@ def rcm_error(p_WT: np.ndarray, p_WS: np.ndarray, s_W: np.ndarray) -> float:
     return float(np.linalg.norm(r - (r @ s_W) * s_W))
 
 
+def skew(a: np.ndarray) -> np.ndarray:
+    """The cross-product matrix [a]×: skew(a) @ b = a × b."""
+    return np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
+
+
 def wrap_angle(a):
     """Wraps angles to (−π, π]."""
     return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
@@ -160,3 +165,28 @@ def tip_deltas_in_anchor_frame(X_WE_anchor: RigidTransform, p_WE: np.ndarray, ro
         X_WE_anchor.rotation().matrix()[None], X_WE_anchor.translation()[None],
         np.asarray(p_WE, float).reshape(1, -1, 3), np.asarray(roll, float).reshape(1, -1),
         np.array([roll_anchor], float))[0]
+
+
+def closest_points_of_segments(a0, a1, b0, b1) -> tuple[np.ndarray, np.ndarray]:
+    """The closest points (on [a0, a1], on [b0, b1]) of two line segments in 3-D (Ericson, Real-Time
+    Collision Detection §5.1.9; parallel or degenerate segments take a0's end)."""
+    a0, a1, b0, b1 = (np.asarray(x, float) for x in (a0, a1, b0, b1))
+    d1, d2, r = a1 - a0, b1 - b0, a0 - b0
+    a, e, f = float(d1 @ d1), float(d2 @ d2), float(d2 @ r)
+    eps = 1e-18
+    if a <= eps and e <= eps:
+        return a0, b0
+    if a <= eps:
+        return a0, b0 + min(max(f / e, 0.0), 1.0) * d2
+    c = float(d1 @ r)
+    if e <= eps:
+        return a0 + min(max(-c / a, 0.0), 1.0) * d1, b0
+    b = float(d1 @ d2)
+    denom = a * e - b * b
+    s = min(max((b * f - c * e) / denom, 0.0), 1.0) if denom > eps else 0.0
+    t = (b * s + f) / e
+    if t < 0.0:
+        t, s = 0.0, min(max(-c / a, 0.0), 1.0)
+    elif t > 1.0:
+        t, s = 1.0, min(max((b - c) / a, 0.0), 1.0)
+    return a0 + s * d1, b0 + t * d2

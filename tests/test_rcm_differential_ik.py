@@ -11,10 +11,10 @@ import functools
 import numpy as np
 import pytest
 from pydrake.common.value import AbstractValue
-from pydrake.math import RigidTransform, RollPitchYaw
+from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import BasicVector, DiagramBuilder, LeafSystem
-from pydrake.systems.primitives import VectorLogSink
+from pydrake.systems.primitives import ConstantValueSource, VectorLogSink
 
 from lapdrake import geometry
 from lapdrake.control.rcm_kinematics import (RcmKinematics, UnreachableTrocarError,
@@ -74,7 +74,8 @@ class TrocarScript(LeafSystem):
         return float(self._t[-1])
 
 
-def _run(targets_system, duration_s: float, params: RcmIkParams | None = None, port="trocar_target"):
+def _run(targets_system, duration_s: float, params: RcmIkParams | None = None, port="trocar_target",
+         X_WE_other: RigidTransform | None = None):
     kin, q0 = _setup()
     builder = DiagramBuilder()
     ik = builder.AddSystem(RcmDifferentialIK(kin, params or RcmIkParams(period_s=PERIOD_S)))
@@ -83,6 +84,9 @@ def _run(targets_system, duration_s: float, params: RcmIkParams | None = None, p
     builder.Connect(ik.GetOutputPort("position_command"), robot.get_input_port())
     builder.Connect(robot.get_output_port(), ik.GetInputPort("robot_state"))
     builder.Connect(source.get_output_port(), ik.GetInputPort(port))
+    if X_WE_other is not None:  # the other instrument, standing still
+        other = builder.AddSystem(ConstantValueSource(AbstractValue.Make(X_WE_other)))
+        builder.Connect(other.get_output_port(), ik.GetInputPort("other_tip_pose"))
     logs = {}
     for name in ("position_command", "rcm_error", "trocar_state"):
         sink = builder.AddSystem(VectorLogSink(ik.GetOutputPort(name).size(), PERIOD_S))
@@ -323,3 +327,80 @@ def test_stepped_targets_keep_rcm_within_0p1_mm():
     kin, ik, ik_context, data = _run(SteppedTargets(), 2.0)
     assert data["rcm_error"].data().max() <= RCM_BOUND_M
     assert ik.qp_failure_count(ik_context) == 0
+
+
+def test_acceleration_bound_smooths_stepped_targets_and_still_reaches_them():
+    def tip_accelerations(params):
+        kin, ik, ik_context, data = _run(SteppedTargets(), 1.0, params)
+        p = _tip_positions(kin, data["position_command"].data())
+        a = np.linalg.norm(np.diff(p, 2, axis=0), axis=1) / PERIOD_S ** 2
+        return a, data, ik, ik_context, kin
+
+    free, *_ = tip_accelerations(RcmIkParams(period_s=PERIOD_S))
+    bound = 1.0
+    bounded, data, ik, ik_context, kin = tip_accelerations(
+        RcmIkParams(period_s=PERIOD_S, max_tip_accel_m_s2=bound, max_roll_accel_rad_s2=20.0))
+    assert free.max() > 20 * bound  # the staircase asks for a lurch at every step
+    # The bound is on the desired velocity; the QP's damping, posture and roll rows (1 rad roll steps here)
+    # make the achieved tip velocity differ from it a little.
+    assert np.percentile(bounded, 90) <= 1.1 * bound and bounded.max() <= 2.0 * bound
+    assert data["rcm_error"].data().max() <= RCM_BOUND_M and ik.qp_failure_count(ik_context) == 0
+    # A held target is still reached: a 12 mm jump at 1 m/s² takes ~0.25 s (bang-bang: 2·sqrt(d/a)).
+    jump = TrocarCoordinates(START.roll, START.depression + 0.1, START.heading + 0.1, START.depth)
+    kin, ik, ik_context, data = _run(TrocarScript([START, jump, jump], [0.005, 1.0]), 1.0,
+                                     RcmIkParams(period_s=PERIOD_S, max_tip_accel_m_s2=bound))
+    tip = _tip_positions(kin, data["position_command"].data())
+    goal = geometry.tip_pose_from_trocar(kin.p_WT, jump).translation()
+    assert np.linalg.norm(tip[0] - goal) > 0.01 and np.linalg.norm(tip[-1] - goal) < 1e-3
+    assert data["rcm_error"].data().max() <= RCM_BOUND_M
+
+
+def test_instrument_clearance_stops_short_of_the_other_instrument_and_never_pushes():
+    kin, q0 = _setup()
+    goal = TrocarCoordinates(START.roll, START.depression + 0.3, START.heading + 0.3, START.depth)
+    # The other instrument (through another trocar: its axis across ours) lies where our tip goes.
+    X_goal = geometry.tip_pose_from_trocar(kin.p_WT, goal)
+    R_other = X_goal.rotation() @ RotationMatrix(RollPitchYaw(np.pi / 2, 0.0, 0.0))
+    X_other = RigidTransform(R_other, X_goal.translation() + 0.02 * R_other.col(2))
+    clearance = 0.01
+    params = RcmIkParams(period_s=PERIOD_S, instrument_clearance_m=clearance)
+    ik_free = RcmDifferentialIK(kin, params)
+
+    def axis_distances(data, ik, X_other_pose=None):
+        other = ik.instrument_axis(X_other if X_other_pose is None else X_other_pose)
+        return np.array([np.linalg.norm(np.subtract(*geometry.closest_points_of_segments(
+            *ik.instrument_axis(kin.tip_pose(q)), *other))) for q in data["position_command"].data().T])
+
+    def script():
+        return TrocarScript([START, goal, goal], [0.005, 1.5])
+
+    _, _, _, unguarded = _run(script(), 1.5, RcmIkParams(period_s=PERIOD_S))
+    assert axis_distances(unguarded, ik_free)[-1] < 1e-3  # without the row it drives into the other
+    _, ik, ik_context, data = _run(script(), 1.5, params, X_WE_other=X_other)
+    d = axis_distances(data, ik)
+    assert d[0] > 2 * clearance and d.min() >= 0.98 * clearance and d[-1] < 1.2 * clearance
+    assert data["rcm_error"].data().max() <= RCM_BOUND_M and ik.qp_failure_count(ik_context) == 0
+    # Inside the clearance already, holding its own target: the arm is not pushed away.
+    X_start = geometry.tip_pose_from_trocar(kin.p_WT, START)
+    X_near = RigidTransform(R_other, X_start.translation() + 0.005 * X_start.rotation().col(0))
+    _, ik, ik_context, data = _run(TrocarScript([START, START], [1.0]), 0.5, params, X_WE_other=X_near)
+    d = axis_distances(data, ik, X_near)
+    assert 0.0 < d[0] < clearance  # the row is active, and the tip holds (it is not pushed away)
+    tips = _tip_positions(kin, data["position_command"].data())
+    assert np.linalg.norm(tips - tips[0], axis=1).max() < 1e-5 and abs(d[-1] - d[0]) < 1e-5
+
+
+def test_closest_points_of_segments_match_a_dense_sampling():
+    rng = np.random.default_rng(3)
+    u = np.linspace(0.0, 1.0, 801)
+    for _ in range(50):
+        a0, a1, b0, b1 = rng.normal(size=(4, 3))
+        p, q = geometry.closest_points_of_segments(a0, a1, b0, b1)
+        A, B = a0 + u[:, None] * (a1 - a0), b0 + u[:, None] * (b1 - b0)
+        sampled = np.linalg.norm(A[:, None] - B[None], axis=2).min()
+        assert sampled - 1e-2 <= np.linalg.norm(p - q) <= sampled + 1e-12
+    # Parallel segments and a point.
+    p, q = geometry.closest_points_of_segments([0, 0, 0], [1, 0, 0], [0.5, 1, 0], [2, 1, 0])
+    assert np.linalg.norm(p - q) == pytest.approx(1.0)
+    p, q = geometry.closest_points_of_segments([0, 0, 0], [0, 0, 0], [1, -1, 0], [1, 1, 0])
+    np.testing.assert_allclose(q, [1, 0, 0])

@@ -135,6 +135,8 @@ def main():
     parser.add_argument("--no-energy-latch", action="store_true",
                         help="the executor passes the energy channel through (before issue 12)")
     parser.add_argument("--scenario", default=None, help="scenario YAML (default diagrams/sim.yaml)")
+    parser.add_argument("--max-tip-accel", type=float, default=None,
+                        help="control.rcm_ik.max_tip_accel_m_s2 (and 20× it for the roll, rad/s²)")
     parser.add_argument("--out", required=True)
     args = parser.parse_args()
     from lapdrake.scenario import ScenarioError
@@ -146,6 +148,9 @@ def main():
         scenario.control.driver = "policy"
         scenario.control.policy_checkpoint = args.policy
         scenario.control.phase_source = args.phase
+    if args.max_tip_accel is not None:
+        scenario.control.rcm_ik.max_tip_accel_m_s2 = args.max_tip_accel
+        scenario.control.rcm_ik.max_roll_accel_rad_s2 = 20.0 * args.max_tip_accel
     if args.no_energy_latch:
         scenario.control.executor.energy_latch = False
     out = trace(scenario, args.seed, args.duration)

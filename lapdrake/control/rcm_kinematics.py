@@ -45,10 +45,6 @@ class UnreachableTrocarError(ValueError):
     """No joint configuration of the named arm places its instrument at the requested trocar pose."""
 
 
-def _skew(a: np.ndarray) -> np.ndarray:
-    return np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
-
-
 @dataclasses.dataclass(frozen=True)
 class RcmSnapshot:
     """Everything the RCM controller needs at one arm configuration q (7), all in W.
@@ -170,11 +166,11 @@ class RcmKinematics:
         p_WS = p_WE + along * s_W
         e_W = self.p_WT - p_WS
         # v_S = v_E + ω × p_ES for the instrument-fixed point at S.
-        Jv_WS = Jv_WE - _skew(p_WS - p_WE) @ Jw_WE
+        Jv_WS = Jv_WE - geometry.skew(p_WS - p_WE) @ Jw_WE
         coords = geometry.trocar_from_tip_pose(self.p_WT, X_WE)
         # Roll ρ: ρ̇ = ω·s + sinθ ψ̇ (the reference axis h turns with the heading ψ; θ = depression),
         # with ṡ = ω × s and ψ = atan2(s_y, s_x).
-        Js = -_skew(s_W) @ Jw_WE
+        Js = -geometry.skew(s_W) @ Jw_WE
         rho_xy = s_W[0] ** 2 + s_W[1] ** 2
         J_heading = (s_W[0] * Js[1] - s_W[1] * Js[0]) / max(rho_xy, 1e-12)
         J_roll = (s_W @ Jw_WE + (-s_W[2]) * J_heading).reshape(1, -1)

@@ -59,6 +59,19 @@ class RcmIkParams:
         it finds minus the linear prediction, kept in discrete state) and pre-cancels it in the
         equality's right-hand side, as δ changes slowly along a smooth motion. Reset after a resync.
     max_rcm_drift_m: bound on the compensated drift per step (a safety clip, not normally active).
+    max_tip_accel_m_s2, max_roll_accel_rad_s2: bound on how fast the desired tip velocity and roll rate
+        may change from the tip's velocity of the last step (J_task times its joint velocity); ≤ 0 is no
+        bound. Why: a target that jumps (a policy's action steps at 10 Hz) asked for 0 → 130 mm/s in one
+        5 ms step; the PD-tracked arm lags each joint differently in such a lurch, and its shaft left the
+        trocar by 1–4 mm for ~50 ms, while the scripted surgeon's minimum-jerk motions (≤ 0.5 m/s²) stay
+        within 0.06 mm.
+    instrument_clearance_m, clearance_gain_per_s: with `other_tip_pose` connected, the distance between
+        the two instruments' distal axes (from clearance_distal_m beyond each tip to clearance_shaft_m up
+        each shaft) may shrink at most at clearance_gain_per_s × (distance − instrument_clearance_m), and
+        not at all below it (a velocity damper on this arm's own motion: it never pushes the arm away, so
+        a still arm is never moved by the other). ≤ 0 is off. Why: the policy brought its dissector
+        into the grasper (axes 0.2 mm apart); the 20–30 N between the jaws pushed the grasper's shaft
+        1.8 mm off its trocar. The scripted surgeon keeps the axes ≥ 15 mm apart.
     """
 
     period_s: float = 0.005
@@ -82,6 +95,12 @@ class RcmIkParams:
     osqp_eps: float = 1e-6
     rcm_drift_compensation: bool = True
     max_rcm_drift_m: float = 2e-4
+    max_tip_accel_m_s2: float = 0.0
+    max_roll_accel_rad_s2: float = 0.0
+    instrument_clearance_m: float = 0.0
+    clearance_gain_per_s: float = 10.0
+    clearance_distal_m: float = 0.006
+    clearance_shaft_m: float = 0.06
 
 
 @dataclasses.dataclass(frozen=True)
@@ -101,6 +120,7 @@ class RcmDifferentialIK(LeafSystem):
         - robot_state
         - trocar_target
         - tip_pose_target
+        - other_tip_pose
         output_ports:
         - position_command
         - rcm_error
@@ -114,7 +134,9 @@ class RcmDifferentialIK(LeafSystem):
     Inputs: ``robot_state`` BasicVector(14), measured q then v of the 7 arm joints (optional; unconnected
     or non-finite means "no robot" — the controller then runs on its own command); ``trocar_target``
     BasicVector(4), (roll, depression, heading, depth) about p_WT; ``tip_pose_target``
-    AbstractValue[RigidTransform], X_WE. The controller tracks ``trocar_target`` when it is connected,
+    AbstractValue[RigidTransform], X_WE; ``other_tip_pose`` AbstractValue[RigidTransform], the other
+    arm's measured X_WE, which the instrument clearance row keeps this instrument away from (optional;
+    unconnected or non-finite: no clearance row). The controller tracks ``trocar_target`` when it is connected,
     otherwise ``tip_pose_target``, otherwise holds the tip. Only the tip position and the roll of a target
     are tracked: with the shaft through the trocar, the tip position fixes the shaft direction.
 
@@ -130,11 +152,14 @@ class RcmDifferentialIK(LeafSystem):
         s.t. R_perp J_S v = R_perp (k_rcm e_W + δ̂/dt)    (2 rows: RCM, existing error decays)
              d_min ≤ depth + dt s·J_E v ≤ d_max            (insertion depth)
              q_min + m ≤ q + v dt ≤ q_max − m, |v| ≤ f v_max
+             n·J_C v ≥ min(−k_c (d − d_c), 0)                  (instrument clearance, when connected)
 
     J_task = [tip translation; trocar-coordinate roll rate], V_des = gains × error clipped to the speed
     limits, J_S the Jacobian of the instrument point currently nearest the trocar, e_W = p_WT − p_WS,
     P_N the projector onto the null space of [J_task; R_perp J_S], v_post = k_post (q_posture − q),
-    δ̂ the last step's observed non-linear drift of e_W (RcmIkParams.rcm_drift_compensation).
+    δ̂ the last step's observed non-linear drift of e_W (RcmIkParams.rcm_drift_compensation), d the
+    distance between the two instruments' distal axes, C this instrument's point closest to the other's,
+    n the unit vector from the other's closest point to C (RcmIkParams.instrument_clearance_m).
     Where a bound is already violated, that bound is relaxed to allow v = 0. If the QP fails the arm holds
     (v = 0) and the failure is counted. Then q_cmd ← q_cmd + v dt.
     """
@@ -166,6 +191,8 @@ class RcmDifferentialIK(LeafSystem):
         self._trocar_target = self.DeclareVectorInputPort("trocar_target", 4)
         self._tip_pose_target = self.DeclareAbstractInputPort(
             "tip_pose_target", AbstractValue.Make(RigidTransform()))
+        self._other_tip_pose = self.DeclareAbstractInputPort(
+            "other_tip_pose", AbstractValue.Make(RigidTransform()))
 
         q_default = np.asarray(params.q_nominal, float) if params.q_nominal else np.zeros(NUM_ARM_JOINTS)
         self._q_cmd_index = self.DeclareDiscreteState(q_default)
@@ -200,6 +227,7 @@ class RcmDifferentialIK(LeafSystem):
         self._rcm = prog.AddLinearEqualityConstraint(np.zeros((2, n)), np.zeros(2), self._v)
         self._depth = prog.AddLinearConstraint(np.zeros((1, n)), [-1.0], [1.0], self._v)
         self._bounds = prog.AddBoundingBoxConstraint(-self._v_max, self._v_max, self._v)
+        self._clearance = prog.AddLinearConstraint(np.zeros((1, n)), [-np.inf], [np.inf], self._v)
         self._prog = prog
         self._options = SolverOptions()
         if self._params.solver == "osqp":
@@ -227,12 +255,15 @@ class RcmDifferentialIK(LeafSystem):
         return self._params
 
     def update_qp(self, snap: RcmSnapshot, target: TipTarget, q_posture: np.ndarray,
-                  drift_W: np.ndarray | None = None, speed_scale: float = 1.0) -> None:
+                  drift_W: np.ndarray | None = None, speed_scale: float = 1.0,
+                  v_last: np.ndarray | None = None, X_WE_other: RigidTransform | None = None) -> None:
         """Writes the QP coefficients for one step at the linearisation `snap` (in place).
 
         drift_W: the expected non-linear change of the trocar offset e_W over this step, cancelled by
         the RCM rows (see RcmIkParams.rcm_drift_compensation); None for none.
         speed_scale: factor (0 … 1) on the desired tip velocity and roll rate.
+        v_last: the last step's joint velocity, from which the acceleration bounds are measured.
+        X_WE_other: the other arm's tip pose, for the instrument clearance row; None for no row.
         """
         p, dt = self._params, self._dt
         n = NUM_ARM_JOINTS
@@ -248,6 +279,8 @@ class RcmDifferentialIK(LeafSystem):
         V_des = speed_scale * np.array([v_tip[0], v_tip[1], v_tip[2], roll_rate])
 
         J_task = snap.J_task
+        if v_last is not None and (p.max_tip_accel_m_s2 > 0.0 or p.max_roll_accel_rad_s2 > 0.0):
+            V_des = self._acceleration_bounded(V_des, J_task @ v_last)
         J_rcm = snap.J_rcm
         # Null-space projector of the task and RCM rows (1-D for 7 joints and 6 rows).
         _, sigma, Vt = np.linalg.svd(np.vstack([J_task, J_rcm]))
@@ -274,6 +307,43 @@ class RcmDifferentialIK(LeafSystem):
         lo = np.maximum(-self._v_max, np.minimum((self._q_lo - q) / dt, 0.0))
         hi = np.minimum(self._v_max, np.maximum((self._q_hi - q) / dt, 0.0))
         self._bounds.evaluator().set_bounds(lo, hi)
+        self._update_clearance(snap, X_WE_other)
+
+    def instrument_axis(self, X_WE: RigidTransform) -> tuple[np.ndarray, np.ndarray]:
+        """The distal axis segment of an instrument at tip pose X_WE (E's z points distally)."""
+        p, z = X_WE.translation(), X_WE.rotation().col(2)
+        return p + self._params.clearance_distal_m * z, p - self._params.clearance_shaft_m * z
+
+    def _update_clearance(self, snap: RcmSnapshot, X_WE_other: RigidTransform | None) -> None:
+        p = self._params
+        row, lower = np.zeros((1, NUM_ARM_JOINTS)), -np.inf
+        if p.instrument_clearance_m > 0.0 and X_WE_other is not None:
+            c_self, c_other = geometry.closest_points_of_segments(
+                *self.instrument_axis(snap.X_WE), *self.instrument_axis(X_WE_other))
+            gap = c_self - c_other
+            distance = math.sqrt(float(gap @ gap))
+            # Beyond the distance the damper could ever bind at (the arm's top speed), no row at all.
+            if 1e-9 < distance < p.instrument_clearance_m + p.max_tip_speed_m_s / p.clearance_gain_per_s:
+                J_C = snap.Jv_WE - geometry.skew(c_self - snap.X_WE.translation()) @ snap.Jw_WE
+                row = (gap / distance) @ J_C
+                lower = min(-p.clearance_gain_per_s * (distance - p.instrument_clearance_m), 0.0)
+                row = row.reshape(1, -1)
+        self._clearance.evaluator().UpdateCoefficients(row, [lower], [np.inf])
+
+    def _acceleration_bounded(self, V_des: np.ndarray, V_last: np.ndarray) -> np.ndarray:
+        """V_des moved toward from V_last by at most the acceleration bounds over one step."""
+        p, dt = self._params, self._dt
+        V = V_des.copy()
+        if p.max_tip_accel_m_s2 > 0.0:
+            change = V_des[:3] - V_last[:3]
+            norm = math.sqrt(float(change @ change))
+            limit = p.max_tip_accel_m_s2 * dt
+            if norm > limit:
+                V[:3] = V_last[:3] + change * (limit / norm)
+        if p.max_roll_accel_rad_s2 > 0.0:
+            limit = p.max_roll_accel_rad_s2 * dt
+            V[3] = V_last[3] + min(max(V_des[3] - V_last[3], -limit), limit)
+        return V
 
     def solve_qp(self, v_guess: np.ndarray | None = None) -> np.ndarray | None:
         """Solves the QP as last written; the joint velocity, or None if the solver failed."""
@@ -287,12 +357,13 @@ class RcmDifferentialIK(LeafSystem):
 
     def step(self, q_cmd: np.ndarray, target: TipTarget | None, q_posture: np.ndarray,
              e_predicted_W: np.ndarray | None = None, speed_scale: float = 1.0,
-             v_guess: np.ndarray | None = None):
+             v_guess: np.ndarray | None = None, X_WE_other: RigidTransform | None = None):
         """One controller step from the linearisation point q_cmd.
 
         e_predicted_W: the trocar offset that the last step's linearisation predicted for q_cmd (None
         or NaN: unknown); the difference from the actual offset is the drift to pre-cancel.
-        v_guess: the solver's starting point (the last step's joint velocity).
+        v_guess: the last step's joint velocity: the solver's starting point, and what the acceleration
+            bounds are measured from.
         Returns (new q_cmd, QP succeeded, the linear prediction of the trocar offset at the new q_cmd).
         """
         snap = self._kin.snapshot(q_cmd)
@@ -306,7 +377,7 @@ class RcmDifferentialIK(LeafSystem):
             norm = float(np.linalg.norm(drift_W))
             if norm > self._params.max_rcm_drift_m:
                 drift_W *= self._params.max_rcm_drift_m / norm
-        self.update_qp(snap, target, q_posture, drift_W, speed_scale)
+        self.update_qp(snap, target, q_posture, drift_W, speed_scale, v_guess, X_WE_other)
         v = self.solve_qp(v_guess)
         if v is None:
             return np.array(q_cmd, float), False, snap.e_W.copy()
@@ -340,6 +411,12 @@ class RcmDifferentialIK(LeafSystem):
             roll, _, _ = geometry.trocar_from_rotation(X_WE.rotation())
             return self._clamped(np.array(p_WE), roll)
         return None
+
+    def _other_pose(self, context) -> RigidTransform | None:
+        if self._params.instrument_clearance_m <= 0.0 or not self._other_tip_pose.HasValue(context):
+            return None
+        X = self._other_tip_pose.Eval(context)
+        return X if np.all(np.isfinite(X.GetAsMatrix4())) else None
 
     def _measured_q(self, context) -> np.ndarray | None:
         if not self._robot_state.HasValue(context):
@@ -396,9 +473,6 @@ class RcmDifferentialIK(LeafSystem):
         # discrete_state arrives holding the current state (plus any initialisation just above).
         q_cmd = np.array(discrete_state.get_vector(self._q_cmd_index).get_value())
         q_meas = self._measured_q(context)
-        if q_meas is not None:
-            lead = q_cmd - q_meas
-            gap = float(np.max(np.abs(lead)))
         e_predicted = np.array(discrete_state.get_vector(self._e_predicted_index).get_value())
         speed_scale = 1.0
         if q_meas is not None:
@@ -414,7 +488,7 @@ class RcmDifferentialIK(LeafSystem):
         q_posture = np.array(discrete_state.get_vector(self._posture_index).get_value())
         v_last = np.array(discrete_state.get_vector(self._v_last_index).get_value())
         q_next, ok, e_next = self.step(q_cmd, self.target(context), q_posture, e_predicted, speed_scale,
-                                       v_last)
+                                       v_last, self._other_pose(context))
         discrete_state.get_mutable_vector(self._v_last_index).set_value((q_next - q_cmd) / self._dt)
         if not ok:
             status.SetAtIndex(_QP_FAILURES, status.GetAtIndex(_QP_FAILURES) + 1)
