@@ -107,12 +107,14 @@ def test_tables_have_table2_layout_and_fisher_p_against_the_reference():
     assert "| **n_exec = 3** (reference) | 19% [7–43] | 81% | 81% [57–93] | 10.8 | 0.148 |  |  |" in md
     assert "| n_exec = 1 | 69% [44–86] | 31% | 31% [14–56] | — | 0.148 | 0.011 | 0.011 |" in md
     assert "Cut" not in md  # rows without the closed-loop extras: Table 2 alone
-    from lapdrake.evaluation.sweep import closed_loop_extras
-    episodes = [{"max_rcm_error_mm": {"left": 0.3, "right": 0.7}, "energy": {"granted_with_jaw_open_s": 0.0}},
-                {"max_rcm_error_mm": {"left": 1.9, "right": 0.5}, "energy": {"granted_with_jaw_open_s": 0.02}}]
+    from lapdrake.evaluation.stats import closed_loop_extras
+    episodes = [{"max_rcm_error_mm": {"left": 0.3, "right": 0.7},
+                 "energy": {"granted_s": 1.5, "granted_with_jaw_open_s": 0.0}},
+                {"max_rcm_error_mm": {"left": 1.9, "right": 0.5},
+                 "energy": {"granted_s": 0.5, "granted_with_jaw_open_s": 0.02}}]
     extras = closed_loop_extras(episodes)
     assert extras == {"max_rcm_error_mm": {"left": 1.9, "right": 0.7}, "rcm_within_target": 1,
-                      "energy_with_jaw_open_s": 0.02}
+                      "energy_granted_s": 1.0, "energy_with_jaw_open_s": 0.02}
     rows[0].update(extras)
     rows[0]["counts"].update(cut=12, governor_abort=2)
     assert "| n_exec = 3 | 75% | 1/16 | 1.90 / 0.70 | 2/16 | 0.02 |" in markdown_table(rows, "replanning")

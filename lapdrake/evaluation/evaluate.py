@@ -282,4 +282,12 @@ def format_summary(summary: dict) -> list[str]:
         lo, hi = summary["wilson95"][name]
         note = "" if name in ("trocar_violation", "governor_abort", "simulator_error") else "  (violation-free)"
         lines.append(f"  {name:16s} {k:2d}/{n}  {100 * k / n:3.0f} %  [{100 * lo:.0f}–{100 * hi:.0f} %]{note}")
+    if not summary.get("episodes"):
+        return lines  # counts alone (stats.protocol_statistics)
+    extras = stats.closed_loop_extras(summary["episodes"])
+    rcm = extras["max_rcm_error_mm"]
+    lines.append(f"  peak RCM error   left {rcm['left']:.2f} / right {rcm['right']:.2f} mm (the largest); "
+                 f"{extras['rcm_within_target']}/{n} episodes within {stats.RCM_TARGET_MM} mm on both arms")
+    lines.append(f"  energy granted   {extras['energy_granted_s']:.2f} s per episode; "
+                 f"{extras['energy_with_jaw_open_s']:.2f} s with the cutting jaw open (the most)")
     return lines

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from scipy import stats as _scipy_stats
 
+from lapdrake.contract import ARMS
 from lapdrake.simulation import SIMULATOR_ERROR
 from lapdrake.systems.stage_monitor import STAGES
 
@@ -62,3 +63,21 @@ def protocol_statistics(episodes: list[dict]) -> dict:
         "rates": {name: (k / n if n else float("nan")) for name, k in c.items()},
         "wilson95": {name: list(wilson_interval(k, n)) for name, k in c.items()},
     }
+
+
+RCM_TARGET_MM = 0.8
+
+
+def closed_loop_extras(episodes: list) -> dict:
+    """What the policy issue reports beyond Table 2: per arm the largest peak RCM error, the episodes
+    whose peak stays within RCM_TARGET_MM on both arms, the energy granted per episode (mean) and with
+    the cutting jaw open (the most in any episode; it must be 0)."""
+    rcm = {arm: [e["max_rcm_error_mm"][arm] for e in episodes if "max_rcm_error_mm" in e] for arm in ARMS}
+    within = sum(1 for e in episodes if "max_rcm_error_mm" in e
+                 and max(e["max_rcm_error_mm"].values()) <= RCM_TARGET_MM)
+    open_s = [e["energy"]["granted_with_jaw_open_s"] for e in episodes if "energy" in e]
+    granted = [e["energy"]["granted_s"] for e in episodes if "granted_s" in e.get("energy", {})]
+    return {"max_rcm_error_mm": {arm: (max(v) if v else float("nan")) for arm, v in rcm.items()},
+            "rcm_within_target": within,
+            "energy_granted_s": sum(granted) / len(granted) if granted else float("nan"),
+            "energy_with_jaw_open_s": max(open_s) if open_s else float("nan")}

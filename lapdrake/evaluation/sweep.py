@@ -62,7 +62,6 @@ from pathlib import Path
 
 import numpy as np
 
-from lapdrake.contract import ARMS
 from lapdrake.evaluation import stats
 from lapdrake.evaluation.engine import Cluster, Resources, TaskFailed, TaskPool
 from lapdrake.evaluation.evaluate import Evaluation, EvaluationError, configure, write_json_atomic
@@ -369,28 +368,12 @@ def grasp_depth_mm(episodes: list) -> float:
 
 
 # The policy issue's closed-loop bound on the peak RCM error under policy control, in every episode.
-RCM_TARGET_MM = 0.8
-
-
-def closed_loop_extras(episodes: list) -> dict:
-    """What the policy issue reports beyond Table 2: per arm the largest peak RCM error, the episodes
-    whose peak stays within RCM_TARGET_MM on both arms, and the energy granted with the cutting jaw
-    open (the most in any episode; it must be 0)."""
-    rcm = {arm: [e["max_rcm_error_mm"][arm] for e in episodes if "max_rcm_error_mm" in e] for arm in ARMS}
-    within = sum(1 for e in episodes if "max_rcm_error_mm" in e
-                 and max(e["max_rcm_error_mm"].values()) <= RCM_TARGET_MM)
-    open_s = [e["energy"]["granted_with_jaw_open_s"] for e in episodes if "energy" in e]
-    return {"max_rcm_error_mm": {arm: (max(v) if v else float("nan")) for arm, v in rcm.items()},
-            "rcm_within_target": within,
-            "energy_with_jaw_open_s": max(open_s) if open_s else float("nan")}
-
-
 def cell_row(cell: Cell, summary: dict, val_mae: float, checkpoint: str, wall_s: float) -> dict:
     n, counts = summary["n"], summary["counts"]
     return {"factor": cell.factor, "label": cell.label, "slug": cell.slug, "reference": cell.is_reference,
             "n": n, "counts": counts, "wilson95": summary["wilson95"], "val_mae": val_mae,
             "grasp_depth_mm": grasp_depth_mm(summary["episodes"]),
-            **closed_loop_extras(summary["episodes"]),
+            **stats.closed_loop_extras(summary["episodes"]),
             "checkpoint": checkpoint, "fingerprint": summary["protocol"]["fingerprint"],
             "episodes_missing": summary["protocol"]["seeds_missing"], "wall_s": wall_s}
 
@@ -605,7 +588,7 @@ def markdown_table(rows: list, study_name: str = "") -> str:
     n_eps = rows[0]["n"] if rows else 0
     extras = [r for r in rows if "max_rcm_error_mm" in r]
     if extras:  # rows written before these fields have none
-        lines += ["", f"| Configs | Cut ↑ | Peak RCM ≤ {RCM_TARGET_MM} mm ↑ | Peak RCM left / right (mm) ↓ "
+        lines += ["", f"| Configs | Cut ↑ | Peak RCM ≤ {stats.RCM_TARGET_MM} mm ↑ | Peak RCM left / right (mm) ↓ "
                   "| Governor aborts ↓ | Energy, jaw open (s) ↓ |", "|---|---|---|---|---|---|"]
         for r in extras:
             n, c = r["n"], r["counts"]
