@@ -65,9 +65,12 @@ def test_a_cell_sets_the_executor_and_the_controller_limit_of_its_scenario(study
     from lapdrake.scenario import ScenarioError, load_scenario
     text = STUDY.format(duration=0.5) + "  - name: Controller limit\n    cells:\n" \
         "    - {label: slow, max_tip_speed_m_s: 0.05}\n    - {label: absurd, max_tip_speed_m_s: 9.0}\n" \
-        "    - {label: faithful, latency_faithful: true}\n"
+        "    - {label: faithful, latency_faithful: true}\n" \
+        "    - {label: smooth, max_tip_accel_m_s2: 1.0, max_roll_accel_rad_s2: 20.0, instrument_clearance_m: 0.01}\n" \
+        "    - {label: backwards, max_tip_accel_m_s2: -1.0}\n"
     (study_dir / "limits.yaml").write_text(text)
-    reference, n_exec_1, slow, absurd, faithful = resolve_cells(load_study(study_dir / "limits.yaml"))
+    reference, n_exec_1, slow, absurd, faithful, smooth, backwards = resolve_cells(
+        load_study(study_dir / "limits.yaml"))
     base = load_scenario()
     checkpoint = tiny_checkpoint
     s = cell_scenario(base, n_exec_1, str(checkpoint), tmp_path)
@@ -79,6 +82,12 @@ def test_a_cell_sets_the_executor_and_the_controller_limit_of_its_scenario(study
     s = cell_scenario(base, faithful, str(checkpoint), tmp_path)
     assert s.station.latency_faithful.enabled and not base.station.latency_faithful.enabled
     assert s.station.latency_faithful.arm_delay_ms == base.station.latency_faithful.arm_delay_ms
+    s = cell_scenario(base, smooth, str(checkpoint), tmp_path)
+    ik = s.control.rcm_ik
+    assert (ik.max_tip_accel_m_s2, ik.max_roll_accel_rad_s2, ik.instrument_clearance_m) == (1.0, 20.0, 0.01)
+    assert ik.period_s == base.control.rcm_ik.period_s
+    with pytest.raises(ScenarioError, match="max_tip_accel_m_s2"):
+        cell_scenario(base, backwards, str(checkpoint), tmp_path)
 
 
 def test_study_file_refuses_an_unknown_key_naming_it(tmp_path):

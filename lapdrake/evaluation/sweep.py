@@ -28,7 +28,8 @@ What a cell may set: how the checkpoint is made — `checkpoint` (reuse a file: 
 `latency_matching` (with `demos`, the pairs are exported with the generation's latency table, or with
 every channel's latency zeroed; at run time the compensator uses the same table) — and how it is run:
 `phase` (oracle, manual, tcn with `phase_checkpoint`), `n_exec`, `max_tip_speed_m_s` (the RCM controller's
-tip-speed limit, `control.rcm_ik.max_tip_speed_m_s`; the paper's FR3 controller: 50 mm/s).
+tip-speed limit, `control.rcm_ik.max_tip_speed_m_s`; the paper's FR3 controller: 50 mm/s), and the same
+controller's `max_tip_accel_m_s2`, `max_roll_accel_rad_s2` and `instrument_clearance_m` (0 = off).
 
 How it runs (one TaskPool, so a training cell and the episodes of another cell run side by side):
 
@@ -90,6 +91,9 @@ class CellConfig:
     phase_checkpoint: typing.Optional[str] = None
     n_exec: typing.Optional[int] = None
     max_tip_speed_m_s: typing.Optional[float] = None
+    max_tip_accel_m_s2: typing.Optional[float] = None       # control.rcm_ik's, 0 = off
+    max_roll_accel_rad_s2: typing.Optional[float] = None
+    instrument_clearance_m: typing.Optional[float] = None   # control.rcm_ik's, 0 = off
     latency_faithful: typing.Optional[bool] = None   # the SimStation's station.latency_faithful.enabled
 
 
@@ -348,8 +352,9 @@ def with_run_settings(s: Scenario, c: CellConfig) -> Scenario:
     own ranges: a cell cannot set what a scenario file cannot."""
     if c.n_exec is not None:
         s.control.executor = dataclasses.replace(s.control.executor, n_exec=int(c.n_exec))
-    if c.max_tip_speed_m_s is not None:
-        s.control.rcm_ik = dataclasses.replace(s.control.rcm_ik, max_tip_speed_m_s=float(c.max_tip_speed_m_s))
+    for key in ("max_tip_speed_m_s", "max_tip_accel_m_s2", "max_roll_accel_rad_s2", "instrument_clearance_m"):
+        if getattr(c, key) is not None:
+            s.control.rcm_ik = dataclasses.replace(s.control.rcm_ik, **{key: float(getattr(c, key))})
     return validate_scenario(s)
 
 
