@@ -15,7 +15,7 @@ study:
   factors:
   - name: Controller
     cells:
-    - {label: "tip acceleration <= 1 m/s^2", max_tip_accel_m_s2: 1.0, max_roll_accel_rad_s2: 20.0}
+    - {label: "tip acceleration <= 2 m/s^2", max_tip_accel_m_s2: 2.0, max_roll_accel_rad_s2: 40.0}
   - name: Phase input
     cells:
     - {label: TCN phase, phase: tcn, phase_checkpoint: ../../out/e2e200/phase14k.pt}
