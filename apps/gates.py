@@ -10,6 +10,7 @@ gates and their definitions are in lapdrake.learning.gates.
 from __future__ import annotations
 
 import argparse
+import sys
 
 from lapdrake import arguments
 from lapdrake.atomic_files import write_text_atomically
@@ -26,13 +27,26 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="policy period: anchor spacing and the jaw-timing tolerance (s)")
     parser.add_argument("--seed", type=arguments.non_negative_int, default=0, help="DDIM noise seed")
     parser.add_argument("--device", default="cpu")
+    parser.add_argument("--scenario", default=None,
+                        help="scenario YAML whose control.executor executes the energy channel "
+                             "(default: diagrams/sim.yaml, what the closed loop runs)")
 
 
 def run(args: argparse.Namespace) -> int:
-    from lapdrake.learning.gates import GateParams, evaluate_checkpoint
+    import functools
 
+    from lapdrake.evaluation.executed_energy import executed_energy
+    from lapdrake.learning.gates import GateParams, evaluate_checkpoint
+    from lapdrake.scenario import ScenarioError, load_scenario
+
+    try:
+        executor = load_scenario(args.scenario).control.executor
+    except ScenarioError as e:
+        print(f"lapdrake gates: {e}", file=sys.stderr)
+        return 2
     report = evaluate_checkpoint(args.ckpt, args.data, GateParams(anchor_period_s=args.anchor_period_s),
-                                 seed=args.seed, device=args.device)
+                                 seed=args.seed, device=args.device,
+                                 execute_energy=functools.partial(executed_energy, executor_params=executor))
     print(report.table())
     if args.json:
         write_text_atomically(args.json, report.to_json() + "\n")

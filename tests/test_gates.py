@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from lapdrake.cli import main
+from lapdrake.evaluation.executed_energy import executed_energy
 from lapdrake.learning.config import DataConfig
 from lapdrake.learning.dataset import WindowDataset, episode_paths, load_episodes
 from lapdrake.learning.gates import GateParams, closing_events, evaluate_gates, match_events
@@ -30,8 +31,8 @@ def held_out(corpus):
     return episodes, WindowDataset(episodes, DATA)
 
 
-def gates_of(held_out, predict):
-    report = evaluate_gates(*held_out, predict, GateParams(anchor_period_s=0.1))
+def gates_of(held_out, predict, execute_energy=executed_energy):
+    report = evaluate_gates(*held_out, predict, GateParams(anchor_period_s=0.1), execute_energy=execute_energy)
     return report, {g.name: g for g in report.gates}
 
 
@@ -46,7 +47,11 @@ def test_oracle_policy_passes_every_gate(held_out):
     report, gates = gates_of(held_out, lambda batch: batch["actions"])
     assert report.passed, report.table()
     assert gates["jaw closing events detected"].value == 1.0
-    assert gates["energy false-fire"].value == 0.0 and gates["energy missed-fire"].value == 0.0
+    # The raw channel is the demonstration's; executed, the commitment (n_exec periods from j0) moves a
+    # few anchors at each end of a pedal press.
+    for name in ("energy false-fire", "energy missed-fire"):
+        assert "(raw step 0: 0.000)" in gates[name].detail
+    assert gates["energy false-fire"].value <= 0.05 and gates["energy missed-fire"].value <= 0.3
     assert gates["closed-loop gain left"].value == pytest.approx(1.0)
     assert "ACCEPTED" in report.table()
 
@@ -79,12 +84,40 @@ def test_missing_jaw_closure_and_stuck_energy_fail(held_out):
     def bad(batch):
         actions = batch["actions"].copy()
         actions[:, :, 4] = 0.9  # left jaw never closes
-        actions[:, :, 10] = 1.0  # energy always on
+        actions[:, :, 9] = 0.0  # cutting jaw always closed ...
+        actions[:, :, 10] = 1.0  # ... and energy always on
         return actions
 
     report, gates = gates_of(held_out, bad)
     assert not gates["jaw closing events detected"].passed
     assert not gates["energy false-fire"].passed and gates["energy missed-fire"].passed
+
+
+def test_energy_gates_read_what_the_executor_executes(held_out):
+    rng = np.random.default_rng(0)
+
+    def flickering_step_0(batch):  # step 0 of the energy channel is a coin flip; the rest is the surgeon's
+        actions = batch["actions"].copy()
+        actions[:, 0, 10] = rng.integers(0, 2, len(actions))
+        return actions
+
+    _, gates = gates_of(held_out, flickering_step_0)
+    raw_missed = float(gates["energy missed-fire"].detail.split("raw step 0: ")[1][:5])
+    assert raw_missed > 0.3 and gates["energy missed-fire"].passed  # committed steps 1-3 are executed
+    assert gates["energy false-fire"].passed
+    _, raw = gates_of(held_out, flickering_step_0, execute_energy=None)  # gating the raw channel instead
+    assert raw["energy missed-fire"].value > 0.3 and not raw["energy missed-fire"].passed
+
+    def energy_with_the_cutting_jaw_open(batch):
+        actions = batch["actions"].copy()
+        actions[:, :, 9] = 0.9  # cutting jaw open throughout
+        actions[:, :, 10] = 1.0  # and energy asked for throughout
+        return actions
+
+    _, gates = gates_of(held_out, energy_with_the_cutting_jaw_open)
+    assert gates["energy false-fire"].value == 0.0  # never executed with the jaw open ...
+    assert "(raw step 0: 1.000)" in gates["energy false-fire"].detail  # ... though always asked for
+    assert not gates["energy missed-fire"].passed
 
 
 def test_cli_prints_table_writes_json_and_fails_an_untrained_policy(corpus, tmp_path, capsys):

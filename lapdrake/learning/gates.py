@@ -13,9 +13,18 @@ recorded chunks. Then:
 1. jaw events detected: a jaw-closing event of an arm is a fall of its aperture below
    `jaw_closed_below` after it was above `jaw_open_above`. Every demonstrated event must be matched by a
    predicted event of the same arm and episode within `event_match_window_s` (greedy, nearest first).
-2. energy false-fire <= 0.05: the fraction of demonstrated energy-off steps at which the executed energy
-   is on (> `energy_on_above`); energy missed-fire <= 0.30: the fraction of demonstrated energy-on steps
-   at which it is off. A corpus with no energy-on step has no missed-fire rate (n/a, passes).
+2. energy false-fire <= 0.05: the fraction of demonstrated energy-off anchors at which the executed energy
+   is on; energy missed-fire <= 0.30: the fraction of demonstrated energy-on anchors at which it is off.
+   The executed energy (`execute_energy`; `lapdrake gates` passes lapdrake.evaluation.executed_energy)
+   is the ChunkExecutor's `energy_request` (the one the EnergyInterlock sees in closed loop): the
+   anchors' chunks are published to a ChunkExecutor with the scenario's executor parameters, each at
+   its anchor time, and its request is read half an anchor period later. With the
+   energy latch, a chunk's request is its committed energy steps' mean with hysteresis, only with the
+   cutting jaw commanded closed, and committed for n_exec periods, so a diffusion-sampled channel that
+   flickers between anchors (most chunks say "on" or "off" with conviction, and each is sampled anew)
+   is executed as the closed loop executes it. The raw figures, the channel's step 0 of every anchor
+   above `energy_on_above`, are given in each gate's detail (lapdrake before issue 12 gated on them). A
+   corpus with no energy-on step has no missed-fire rate (n/a, passes).
 3. jaw timing within one anchor: every matched event is at most `anchor_period_s` early or late.
 4. closed-loop gain >= 0.8, per arm: the least-squares slope through the origin of predicted against
    demonstrated tip displacement over the whole chunk,
@@ -129,9 +138,17 @@ def anchor_samples(t: np.ndarray, valid: np.ndarray, period_s: float) -> np.ndar
 PredictFn = typing.Callable[[dict], np.ndarray]
 
 
+EnergyExecutor = typing.Callable[[np.ndarray, np.ndarray], np.ndarray]
+
+
 def evaluate_gates(episodes: typing.Sequence[Episode], dataset: WindowDataset, predict: PredictFn,
-                   params: GateParams = GateParams(), batch_size: int = 32) -> GateReport:
-    """Gates of `predict` (a batch of windows -> (B, 16, 11) raw chunks) on `episodes` (= dataset's)."""
+                   params: GateParams = GateParams(), batch_size: int = 32,
+                   execute_energy: typing.Optional[EnergyExecutor] = None) -> GateReport:
+    """Gates of `predict` (a batch of windows -> (B, 16, 11) raw chunks) on `episodes` (= dataset's).
+
+    execute_energy(anchor_times_s (A,), chunks (A, 16, 11)) -> (A,) bool: the energy executed at each
+    anchor (lapdrake.evaluation.executed_energy: the ChunkExecutor's request); None gates the raw
+    channel, step 0 of each chunk."""
     m = max(1, int(round(params.anchor_period_s * contract.ACTION_RATE_HZ)))
     step_s = 1.0 / contract.ACTION_RATE_HZ
     jaw_cols = [ACTION_INDEX[f"{arm}.jaw"] for arm in contract.ARMS]
@@ -140,7 +157,7 @@ def evaluate_gates(episodes: typing.Sequence[Episode], dataset: WindowDataset, p
 
     n_demo_events, timing_errors = 0, []
     missed_events = []
-    energy = {"off": 0, "false": 0, "on": 0, "missed": 0}
+    energy = {"off": 0, "false": 0, "on": 0, "missed": 0, "raw_false": 0, "raw_missed": 0}
     gain_num, gain_den = np.zeros(len(contract.ARMS)), np.zeros(len(contract.ARMS))
     n_anchors = 0
     for k, episode in enumerate(episodes):
@@ -167,12 +184,16 @@ def evaluate_gates(episodes: typing.Sequence[Episode], dataset: WindowDataset, p
             missed_events += [f"{episode.name}:{contract.ARMS[arm]}@{d:.2f}s" for d in demo_events if d not in matched]
             timing_errors += [p - d for d, p in pairs]
 
-        demo_on = demonstrated[:, energy_col] > params.energy_on_above
-        pred_on = executed[:, energy_col] > params.energy_on_above
+        demo_on = demo[:, 0, energy_col] > params.energy_on_above
+        raw_on = predicted[:, 0, energy_col] > params.energy_on_above
+        executed_on = raw_on if execute_energy is None else np.asarray(
+            execute_energy(episode.t[anchors], predicted), bool)
         energy["off"] += int((~demo_on).sum())
-        energy["false"] += int((~demo_on & pred_on).sum())
+        energy["false"] += int((~demo_on & executed_on).sum())
+        energy["raw_false"] += int((~demo_on & raw_on).sum())
         energy["on"] += int(demo_on.sum())
-        energy["missed"] += int((demo_on & ~pred_on).sum())
+        energy["missed"] += int((demo_on & ~executed_on).sum())
+        energy["raw_missed"] += int((demo_on & ~raw_on).sum())
 
         for arm, cols in enumerate(tip_cols):
             p, d = predicted[:, :, cols], demo[:, :, cols]
@@ -185,14 +206,20 @@ def evaluate_gates(episodes: typing.Sequence[Episode], dataset: WindowDataset, p
                             "all", len(missed_events) == 0,
                             f"{detected}/{n_demo_events}" + (f"; missed {', '.join(missed_events[:5])}"
                                                                if missed_events else "")))
-    false_fire = energy["false"] / energy["off"] if energy["off"] else math.nan
-    missed_fire = energy["missed"] / energy["on"] if energy["on"] else math.nan
+    def rate(k, n):
+        return energy[k] / energy[n] if energy[n] else math.nan
+
+    read = "raw step 0" if execute_energy is None else "executed"
+
+    false_fire, missed_fire = rate("false", "off"), rate("missed", "on")
     gates.append(GateResult("energy false-fire", false_fire, f"<= {params.energy_false_fire_max}",
                             not false_fire > params.energy_false_fire_max,
-                            f"{energy['false']}/{energy['off']} energy-off steps"))
+                            f"{energy['false']}/{energy['off']} energy-off anchors, {read} "
+                            f"(raw step 0: {rate('raw_false', 'off'):.3f})"))
     gates.append(GateResult("energy missed-fire", missed_fire, f"<= {params.energy_missed_fire_max}",
                             not missed_fire > params.energy_missed_fire_max,
-                            f"{energy['missed']}/{energy['on']} energy-on steps"
+                            f"{energy['missed']}/{energy['on']} energy-on anchors, {read} "
+                            f"(raw step 0: {rate('raw_missed', 'on'):.3f})"
                             + ("" if energy["on"] else " (no energy in the held-out episodes)")))
     worst = max((abs(e) for e in timing_errors), default=math.nan)
     gates.append(GateResult("jaw timing |error| (s)", worst, f"<= {params.anchor_period_s} (one anchor)",
@@ -207,9 +234,10 @@ def evaluate_gates(episodes: typing.Sequence[Episode], dataset: WindowDataset, p
 
 
 def evaluate_checkpoint(checkpoint: str, data_dir: str, params: GateParams = GateParams(), seed: int = 0,
-                        device: str = "cpu", episodes: typing.Optional[list[str]] = None) -> GateReport:
+                        device: str = "cpu", episodes: typing.Optional[list[str]] = None,
+                        execute_energy: typing.Optional[EnergyExecutor] = None) -> GateReport:
     """Gates of a checkpoint's EMA policy on the held-out episodes (last 5 % in recording order) of
-    `data_dir`, or on the given episode files."""
+    `data_dir`, or on the given episode files (`execute_energy`: see evaluate_gates)."""
     import torch
 
     from lapdrake.learning.dataset import episode_paths, load_episodes, split_train_val
@@ -227,4 +255,4 @@ def evaluate_checkpoint(checkpoint: str, data_dir: str, params: GateParams = Gat
                                       torch.as_tensor(batch["phase"]), torch.as_tensor(batch["timing"]),
                                       generator).cpu().numpy()
 
-    return evaluate_gates(held_out, dataset, predict, params)
+    return evaluate_gates(held_out, dataset, predict, params, execute_energy=execute_energy)
