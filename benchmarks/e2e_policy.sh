@@ -17,7 +17,7 @@
 # training steps ~20–30 min on one thread, the closed loop ~8 min with 2 workers; 200 episodes ≈ 75 min
 # of corpus with 2 workers.
 set -euo pipefail
-OUT=${1:?usage: e2e_policy.sh OUT_DIR [EPISODES] [WORKERS]}
+OUT=${1:?usage: e2e_policy.sh OUT_DIR [EPISODES] [WORKERS] [STEPS]}
 EPISODES=${2:-40}
 WORKERS=${3:-2}
 STEPS=${4:+--steps $4}

@@ -139,7 +139,7 @@ def main():
                         help="control.rcm_ik.max_tip_accel_m_s2 (and 20× it for the roll, rad/s²)")
     parser.add_argument("--out", required=True)
     args = parser.parse_args()
-    from lapdrake.scenario import ScenarioError
+    from lapdrake.scenario import ScenarioError, validate_scenario
     try:
         scenario = load_scenario(args.scenario) if args.scenario else load_scenario()
     except ScenarioError as e:
@@ -153,6 +153,10 @@ def main():
         scenario.control.rcm_ik.max_roll_accel_rad_s2 = 20.0 * args.max_tip_accel
     if args.no_energy_latch:
         scenario.control.executor.energy_latch = False
+    try:
+        validate_scenario(scenario)  # the overrides obey the scenario's ranges (a negative bound is refused)
+    except ScenarioError as e:
+        parser.error(str(e))
     out = trace(scenario, args.seed, args.duration)
     np.savez_compressed(args.out, **out)
     print(out["summary"])

@@ -65,6 +65,7 @@ def protocol_statistics(episodes: list[dict]) -> dict:
     }
 
 
+# The policy issue's closed-loop bound on the peak RCM error under policy control, in every episode.
 RCM_TARGET_MM = 0.8
 
 

@@ -372,7 +372,6 @@ def grasp_depth_mm(episodes: list) -> float:
     return float(np.mean(depths)) if depths else float("nan")
 
 
-# The policy issue's closed-loop bound on the peak RCM error under policy control, in every episode.
 def cell_row(cell: Cell, summary: dict, val_mae: float, checkpoint: str, wall_s: float) -> dict:
     n, counts = summary["n"], summary["counts"]
     return {"factor": cell.factor, "label": cell.label, "slug": cell.slug, "reference": cell.is_reference,

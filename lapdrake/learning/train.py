@@ -3,9 +3,9 @@
 `train_policy` is what `lapdrake train` calls. Its checkpoint (a `torch.save` dict, written atomically)
 holds the config YAML, the raw and EMA weights (normaliser included), optimiser, LR schedule, step, the
 torch / numpy RNG states, the loss history and `phase_durations_s` (the median phase durations of its
-training episodes, the clock the simulator's oracle phase then runs on), so `--resume` continues the same run bit for bit on CPU
-(batches are drawn from a numpy generator whose state is saved; augmentation and noise use torch's global
-RNG, also saved). A loss-curve PNG is written beside it.
+training episodes, the clock the simulator's oracle phase then runs on), so `--resume` continues the same
+run bit for bit on CPU (batches are drawn from a numpy generator whose state is saved; augmentation and
+noise use torch's global RNG, also saved). A loss-curve PNG is written beside it.
 
 LR: linear warm-up over `warmup_steps`, then cosine from `lr` to 0.1 `lr` at `steps`. On CUDA the forward
 pass runs under bf16 autocast when `train.amp`.

@@ -227,7 +227,9 @@ class RcmDifferentialIK(LeafSystem):
         self._rcm = prog.AddLinearEqualityConstraint(np.zeros((2, n)), np.zeros(2), self._v)
         self._depth = prog.AddLinearConstraint(np.zeros((1, n)), [-1.0], [1.0], self._v)
         self._bounds = prog.AddBoundingBoxConstraint(-self._v_max, self._v_max, self._v)
-        self._clearance = prog.AddLinearConstraint(np.zeros((1, n)), [-np.inf], [np.inf], self._v)
+        # The clearance row exists only where it is asked for: off, the QP is the one without it.
+        self._clearance = (prog.AddLinearConstraint(np.zeros((1, n)), [-np.inf], [np.inf], self._v)
+                           if self._params.instrument_clearance_m > 0.0 else None)
         self._prog = prog
         self._options = SolverOptions()
         if self._params.solver == "osqp":
@@ -307,7 +309,8 @@ class RcmDifferentialIK(LeafSystem):
         lo = np.maximum(-self._v_max, np.minimum((self._q_lo - q) / dt, 0.0))
         hi = np.minimum(self._v_max, np.maximum((self._q_hi - q) / dt, 0.0))
         self._bounds.evaluator().set_bounds(lo, hi)
-        self._update_clearance(snap, X_WE_other)
+        if self._clearance is not None:
+            self._update_clearance(snap, X_WE_other)
 
     def instrument_axis(self, X_WE: RigidTransform) -> tuple[np.ndarray, np.ndarray]:
         """The distal axis segment of an instrument at tip pose X_WE (E's z points distally)."""
@@ -316,19 +319,20 @@ class RcmDifferentialIK(LeafSystem):
 
     def _update_clearance(self, snap: RcmSnapshot, X_WE_other: RigidTransform | None) -> None:
         p = self._params
-        row, lower = np.zeros((1, NUM_ARM_JOINTS)), -np.inf
-        if p.instrument_clearance_m > 0.0 and X_WE_other is not None:
+        evaluator = self._clearance.evaluator()
+        if X_WE_other is not None:
             c_self, c_other = geometry.closest_points_of_segments(
                 *self.instrument_axis(snap.X_WE), *self.instrument_axis(X_WE_other))
             gap = c_self - c_other
             distance = math.sqrt(float(gap @ gap))
-            # Beyond the distance the damper could ever bind at (the arm's top speed), no row at all.
+            # Beyond the distance the damper could ever bind at (the arm's top speed), the row is inert.
             if 1e-9 < distance < p.instrument_clearance_m + p.max_tip_speed_m_s / p.clearance_gain_per_s:
                 J_C = snap.Jv_WE - geometry.skew(c_self - snap.X_WE.translation()) @ snap.Jw_WE
-                row = (gap / distance) @ J_C
                 lower = min(-p.clearance_gain_per_s * (distance - p.instrument_clearance_m), 0.0)
-                row = row.reshape(1, -1)
-        self._clearance.evaluator().UpdateCoefficients(row, [lower], [np.inf])
+                evaluator.UpdateCoefficients(((gap / distance) @ J_C).reshape(1, -1), [lower], [np.inf])
+                return
+        if np.isfinite(evaluator.lower_bound()[0]):  # active last tick: made inert (once, not every tick)
+            evaluator.UpdateCoefficients(np.zeros((1, NUM_ARM_JOINTS)), [-np.inf], [np.inf])
 
     def _acceleration_bounded(self, V_des: np.ndarray, V_last: np.ndarray) -> np.ndarray:
         """V_des moved toward from V_last by at most the acceleration bounds over one step."""
@@ -413,7 +417,7 @@ class RcmDifferentialIK(LeafSystem):
         return None
 
     def _other_pose(self, context) -> RigidTransform | None:
-        if self._params.instrument_clearance_m <= 0.0 or not self._other_tip_pose.HasValue(context):
+        if self._clearance is None or not self._other_tip_pose.HasValue(context):
             return None
         X = self._other_tip_pose.Eval(context)
         return X if np.all(np.isfinite(X.GetAsMatrix4())) else None
