@@ -377,6 +377,7 @@ def oracle_phase_durations(control) -> tuple:
 def add_stage_monitor(builder: DiagramBuilder, scenario: Scenario, sim, ports: dict):
     """The StageMonitor on a SimStation's sim-only ports (`sim`: its SimStationHandles): the protocol's
     stages, the oracle phase. The simulation and the sim-driver (lapdrake.sim_driver) score with it."""
+    from lapdrake.modeling.tet_mesh import barycentric_point
     from lapdrake.systems.stage_monitor import ArmGeometry, StageMonitor, StageMonitorParams
 
     cfg = scenario.control
@@ -389,12 +390,12 @@ def add_stage_monitor(builder: DiagramBuilder, scenario: Scenario, sim, ports: d
             p_WT=sim.trocars[arm], max_half_opening_m=g.max_half_opening_m,
             jaw_thickness_m=g.jaw_thickness_m, jaw_width_m=g.jaw_width_m, jaw_length_m=g.jaw_length_m)
     ref = sim.plant.deformable_model().GetReferencePositions(sim.appendix.body_id).reshape(-1, 3)
-    fraction = (ref - sim.appendix.X_WA.translation()) @ sim.appendix.axis_W / sim.appendix.length_m
-    cut = cfg.surgeon.cut_fraction
-    cut_site = np.flatnonzero(np.abs(fraction - cut) <= np.abs(fraction - cut).min() + 1e-9)
+    # The cut site is the material point on the axis at the surgeon's cut fraction, whatever the mesh.
+    cut_site, cut_weights = barycentric_point(ref, sim.appendix.tets,
+                                              sim.appendix.point_on_axis(cfg.surgeon.cut_fraction))
     monitor = builder.AddNamedSystem("stage_monitor", StageMonitor(
         StageMonitorParams(trocar_violation_m=cfg.trocar_violation_m), arm_geometry,
-        sim.appendix.geometry_id, ref, cut_site, tets=sim.appendix.tets,
+        sim.appendix.geometry_id, ref, cut_site, cut_site_weights=cut_weights, tets=sim.appendix.tets,
         nominal_phase_durations_s=oracle_phase_durations(cfg)))
     builder.Connect(ports["body_poses"], monitor.GetInputPort("body_poses"))
     builder.Connect(ports["deformable_configuration"], monitor.GetInputPort("deformable_configuration"))

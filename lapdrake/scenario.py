@@ -114,6 +114,7 @@ _RANGES = {
     "control.rcm_ik.clearance_gain_per_s": (0.1, 100.0),
     "control.trocar_violation_m": (1e-4, 0.1),
     "control.surgeon.max_speed_m_s": (0.005, 0.3),
+    "control.surgeon.release_retract_m": (0.0, 0.03),      # 0: the dissector stays clamped after the cut
     "control.policy_period_s": (0.02, 1.0),
     "duration_s": (0.0, MAX_DURATION_S),
     # Safety parameters: ranges that keep every gate meaningful (DESIGN §6; README "Safety parameters",

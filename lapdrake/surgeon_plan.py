@@ -7,7 +7,6 @@ Motions follow laparoscopic habit: approach along the shaft line (a pure depth c
 closing axis across the appendix before closing.
 """
 
-from __future__ import annotations
 
 import dataclasses
 
@@ -81,6 +80,9 @@ class SurgeonConfig:
     grasp_jaw_aperture: float = 0.3
     # The dissector closes to a thin gap: tissue squeezed between the jaws for the energised cut.
     cut_jaw_aperture: float = 0.06
+    # After the energised cut the dissector opens and backs out this far along its shaft (0: it stays
+    # clamped on the divided tissue to the end of the episode). No random draw: the plan before is the same.
+    release_retract_m: float = 0.0
 
 
 def _min_jerk_duration(distance: float, peak_speed: float, minimum: float = 0.35) -> float:
@@ -166,6 +168,14 @@ def plan_appendectomy(appendix, trocars: dict, start: dict, config: SurgeonConfi
     t_cut = t + pause(0.15, 0.3)
     energy = [(t_cut, t_cut + rng.uniform(1.4, 1.8))]
     end = max(duration_s, energy[0][1] + 0.5)
+    if config.release_retract_m > 0:
+        # Open 0.1 s after the pedal, then back out along the shaft line (toward the trocar).
+        t_off, p_cut = energy[0][1], wps["right"][-1].p_WE
+        s_back = trocars["right"] - p_cut
+        p_back = p_cut + config.release_retract_m * s_back / np.linalg.norm(s_back)
+        wps["right"] += [Waypoint(t_off + 0.1, p_cut, roll_r, config.cut_jaw_aperture),
+                         Waypoint(t_off + 0.5, p_cut, roll_r, 1.0), Waypoint(t_off + 1.0, p_back, roll_r, 1.0)]
+        end = max(end, t_off + 1.0)
     for arm in wps:
         last = wps[arm][-1]
         wps[arm].append(Waypoint(end, last.p_WE, last.roll, last.jaw))

@@ -71,3 +71,23 @@ def test_appendix_vtk_loads_as_a_drake_deformable(tmp_path):
     plant.Finalize()
     ref = plant.deformable_model().GetReferencePositions(body).reshape(-1, 3)
     np.testing.assert_allclose(ref, v, atol=1e-12)  # vertex order is preserved: the monitor relies on it
+
+
+@pytest.mark.parametrize("layers", [5, 6, 8])
+def test_cut_site_material_point_is_on_the_axis_at_any_resolution_and_moves_with_the_tissue(layers):
+    from lapdrake.modeling.tet_mesh import barycentric_point
+    v, t = appendix.tube_tet_mesh(0.004, 0.05, 1, 8, layers)
+    p = np.array([0.3 * 0.05, 0.0, 0.0])  # 15 mm along the axis: between two layers for 5, 6 and 8
+    indices, w = barycentric_point(v, t, p)
+    assert w.sum() == pytest.approx(1.0) and np.all(w >= 0)
+    np.testing.assert_allclose(w @ v[indices], p, atol=1e-12)
+    # An affine deformation of the tissue carries the material point exactly.
+    A = np.array([[1.1, 0.2, 0.0], [0.0, 0.9, 0.1], [0.05, 0.0, 1.2]])
+    b = np.array([0.01, -0.02, 0.003])
+    np.testing.assert_allclose(w @ (v[indices] @ A.T + b), A @ p + b, atol=1e-12)
+    # The old nearest-ring site sits up to half a layer away from the point the surgeon aims at.
+    fraction = v[:, 0] / 0.05
+    ring = np.flatnonzero(np.abs(fraction - 0.3) <= np.abs(fraction - 0.3).min() + 1e-9)
+    assert np.linalg.norm(v[ring].mean(axis=0) - p) <= 0.5 * 0.05 / layers + 1e-12
+    with pytest.raises(ValueError, match="outside"):
+        barycentric_point(v, t, [0.02, 0.01, 0.0])

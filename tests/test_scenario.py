@@ -57,3 +57,29 @@ def test_unreachable_trocar_fails_at_build_time_naming_the_arm(tmp_path):
     s.station.camera.enabled = False
     with pytest.raises(UnreachableTrocarError, match="right"):
         build_diagram(s)
+
+
+def test_every_scenario_field_has_a_real_type_so_yaml_can_override_it(tmp_path):
+    # pydrake's yaml_load_typed reads dataclass field types as given: a module with
+    # `from __future__ import annotations` turns them into strings, and an override of such a field
+    # (e.g. control.surgeon.cut_jaw_aperture) then fails with a bare "AssertionError: 0.008".
+    import dataclasses
+    import typing
+    from lapdrake.scenario import Scenario
+    stack, seen = [(Scenario, "")], set()
+    while stack:
+        cls, path = stack.pop()
+        if cls in seen:
+            continue
+        seen.add(cls)
+        for f in dataclasses.fields(cls):
+            assert not isinstance(f.type, str), f"{path}{f.name}: annotation {f.type!r} is a string"
+            stack += [(a, f"{path}{f.name}.") for a in typing.get_args(f.type) or (f.type,)
+                      if dataclasses.is_dataclass(a)]
+    assert len(seen) > 10
+    path = tmp_path / "release.yaml"
+    path.write_text(DEFAULT_SCENARIO.read_text().replace(
+        "  station: !SimStation\n", "  control:\n    surgeon:\n      release_retract_m: 0.008\n"
+        "      cut_jaw_aperture: 0.05\n  station: !SimStation\n", 1))
+    surgeon = load_scenario(path).control.surgeon
+    assert (surgeon.release_retract_m, surgeon.cut_jaw_aperture) == (0.008, 0.05)

@@ -35,3 +35,31 @@ def boundary_faces(tets: np.ndarray, vertices: np.ndarray | None = None) -> np.n
     keys = np.sort(faces, axis=1)
     _, inverse, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
     return faces[counts[inverse.ravel()] == 1].astype(np.int32)
+
+
+def barycentric_point(vertices: np.ndarray, tets: np.ndarray, p) -> tuple[np.ndarray, np.ndarray]:
+    """A material point: the tet of the mesh that contains `p` and p's barycentric weights in it.
+
+    The point then moves with the tissue as `weights @ deformed_vertices[indices]`, at any mesh
+    resolution (the nearest vertex would sit up to half an element away). A point on a shared face or
+    edge goes to the tet that contains it most deeply; one outside the mesh raises ValueError.
+
+    Args:
+        vertices: (N, 3) reference positions.
+        tets: (T, 4) vertex indices.
+        p: (3,) the point, in the vertices' frame.
+
+    Returns:
+        (indices (4,) int, weights (4,) summing to 1, each ≥ 0 within 1e-9).
+    """
+    v = np.asarray(vertices, float)
+    tets = np.asarray(tets, np.int64).reshape(-1, 4)
+    a = v[tets[:, 0]]
+    edges = np.stack([v[tets[:, i]] - a for i in (1, 2, 3)], axis=2)  # (T, 3, 3): columns v_i − v_0
+    tail = np.linalg.solve(edges, (np.asarray(p, float) - a)[:, :, None])[:, :, 0]
+    weights = np.column_stack([1.0 - tail.sum(axis=1), tail])
+    best = int(np.argmax(weights.min(axis=1)))
+    if weights[best].min() < -1e-9:
+        raise ValueError(f"point {np.asarray(p).tolist()} lies outside the tetrahedral mesh")
+    w = np.clip(weights[best], 0.0, None)
+    return tets[best].copy(), w / w.sum()

@@ -71,7 +71,8 @@ class StageMonitor(LeafSystem):
 
     def __init__(self, params: StageMonitorParams, arms: dict, appendix_geometry_id,
                  reference_vertices_W: np.ndarray, cut_site_vertices: np.ndarray,
-                 nominal_phase_durations_s=(3.0, 1.5, 3.0, 2.0), tets: np.ndarray | None = None):
+                 nominal_phase_durations_s=(3.0, 1.5, 3.0, 2.0), tets: np.ndarray | None = None,
+                 cut_site_weights: np.ndarray | None = None):
         super().__init__()
         self._p = params
         self._arms = arms
@@ -81,7 +82,13 @@ class StageMonitor(LeafSystem):
         # jaw length) still counts as held.
         self._edges = _unique_edges(tets) if tets is not None else np.zeros((0, 2), int)
         self._ref = self._material_points(np.asarray(reference_vertices_W, float))
+        # The cut site moves with the tissue: a weighted mean of these vertices (equal weights by default;
+        # the builder gives a material point's barycentric weights, tet_mesh.barycentric_point).
         self._cut_site = np.asarray(cut_site_vertices, int)
+        self._cut_weights = (np.full(len(self._cut_site), 1.0 / len(self._cut_site)) if cut_site_weights is None
+                             else np.asarray(cut_site_weights, float))
+        if self._cut_weights.shape != self._cut_site.shape or abs(self._cut_weights.sum() - 1.0) > 1e-9:
+            raise ValueError("cut_site_weights: one weight per cut-site vertex, summing to 1")
         self._durations = np.asarray(nominal_phase_durations_s, float)
         self.DeclareAbstractInputPort("body_poses", AbstractValue.Make([RigidTransform()]))
         self.DeclareAbstractInputPort("deformable_configuration",
@@ -167,7 +174,7 @@ class StageMonitor(LeafSystem):
         now[0] = len(held_left) >= 1
         now[1] = now[0] and np.mean(points[held_left, 2] - self._ref[held_left, 2]) >= self._p.lift_m
         X_right = tips["right"]
-        site = v[self._cut_site].mean(axis=0)
+        site = self._cut_weights @ v[self._cut_site]
         now[2] = np.linalg.norm(X_right.translation() - site) <= self._p.at_site_radius_m
         held_right, depth_right = self._held(context, "right", points, poses)
         depth = context.get_discrete_state(self._depth).value().copy()
