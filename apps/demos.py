@@ -66,8 +66,8 @@ def run(args) -> int:
         print(f"profile of the {len(profiles)} demonstration(s) simulated (shares of their simulation wall time):")
         print(merged.table())
         if args.profile_json:
-            merged.write_json(args.profile_json)
-            print(f"profile: {args.profile_json}")
+            plot = merged.write_json(args.profile_json)
+            print(f"profile: {args.profile_json}" + (f"; wall-time timeline: {plot}" if plot else ""))
     print(f"wrote {len(written)} {'corpus' if args.layout == 'exvivo' else 'episode'} folder(s) "
           f"in {elapsed:.1f} s")
     return 0 if written or args.append else 1

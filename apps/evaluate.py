@@ -38,7 +38,7 @@ def add_arguments(parser):
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--profile", action="store_true",
                         help="profile each episode run (in its task); print the merged profile and write "
-                             "OUT/profile.json")
+                             "OUT/profile.json (and its wall-time timeline, OUT/profile_timeline.png)")
 
 
 def _fail(message: str) -> int:
@@ -71,7 +71,8 @@ def run(args) -> int:
     if result.profile is not None:
         print(f"profile of the {len(result.ran)} episode(s) run (shares of their simulation wall time):")
         print(result.profile.table())
-        print(f"profile: {result.out_dir / 'profile.json'}")
+        timeline = result.out_dir / "profile_timeline.png"
+        print(f"profile: {result.out_dir / 'profile.json'}" + (f"; wall-time timeline: {timeline}" if timeline.exists() else ""))
     print(f"summary: {result.out_dir / 'summary.json'}; timeline: {result.out_dir / 'timeline.png'}")
     if result.failed:
         for seed, message in sorted(result.failed.items()):

@@ -26,7 +26,8 @@ def add_arguments(parser):
     parser.add_argument("--profile", action="store_true",
                         help="print where the wall time went: each Python system's callbacks and the C++ rest")
     parser.add_argument("--profile-json", default=None, metavar="PROFILE.json",
-                        help="also write the profile as JSON (implies --profile)")
+                        help="also write the profile as JSON, and its wall-time timeline beside it as "
+                             "PROFILE_timeline.png (implies --profile)")
     parser.add_argument("--phase", default=None, choices=("manual", "tcn", "oracle"),
                         help="phase source for the policy (default: scenario, oracle)")
     parser.add_argument("--phase-ckpt", default=None, metavar="PHASE.pt",
@@ -74,8 +75,8 @@ def run(args) -> int:
     if profiler is not None:
         print(profiler.table())
         if args.profile_json:
-            profiler.write_json(args.profile_json)
-            print(f"profile: {args.profile_json}")
+            plot = profiler.write_json(args.profile_json, episodes=summary["episodes"])
+            print(f"profile: {args.profile_json}" + (f"; wall-time timeline: {plot}" if plot else ""))
     if args.summary:
         write_summary(summary, args.summary)
         print(f"summary: {args.summary}")

@@ -9,9 +9,16 @@ output (an input port pulling an upstream calc) is charged only for its own work
 the two. What no Python callback covers — the plant's discrete update (SAP contact and FEM), C++
 systems, and the simulator's own bookkeeping — is the remainder of the run's wall time.
 
+The profile also keeps a *wall-time timeline* of each episode simulated while it is active
+(lapdrake.simulation asks `SystemProfiler.active()`): per 0.1 s of simulated time, the wall seconds it
+took and the plant's contact count at its end (deformable contact polygons, and rigid point or
+hydroelastic pairs). A slow episode then shows *when* it is slow: in this scene, while the jaws hold
+tissue, when SAP solves the appendix's contact (`plot_wall_timeline`).
+
 A profile is a measurement about the run, not state of the diagram: it lives on the profiler object,
 never in a system's Context, and changes nothing the simulation computes. Its own cost is two
-`perf_counter` calls and a little arithmetic per callback (measured by benchmarks/bench_profiler.py).
+`perf_counter` calls and a little arithmetic per callback (measured by benchmarks/bench_profiler.py),
+and one contact-results read per 0.1 s chunk.
 """
 
 from __future__ import annotations
@@ -60,6 +67,20 @@ class SystemProfiler:
         self._originals = {}
         self.wall_s = 0.0
         self._wall0 = None
+        self.timeline = []    # {seed, t_s, wall_s, deformable_polygons, rigid_contacts} per 0.1 s chunk
+
+    _active: list = []        # the profilers inside their `with` blocks, innermost last
+
+    @classmethod
+    def active(cls) -> "SystemProfiler | None":
+        """The innermost profiler whose `with` block is running, or None."""
+        return cls._active[-1] if cls._active else None
+
+    def record_chunk(self, seed: int, t_s: float, wall_s: float, contacts: tuple[int, int]) -> None:
+        """One chunk of an episode's timeline: simulated time at its end, its wall seconds, and the
+        plant's (deformable contact polygons, rigid contact pairs) at its end."""
+        self.timeline.append({"seed": int(seed), "t_s": float(t_s), "wall_s": float(wall_s),
+                              "deformable_polygons": int(contacts[0]), "rigid_contacts": int(contacts[1])})
 
     # --- wrapping -------------------------------------------------------------------------------
 
@@ -106,12 +127,14 @@ class SystemProfiler:
             self._originals[method] = original
             setattr(LeafSystem, method, self._patched(method, original))
         self._wall0 = time.perf_counter()
+        SystemProfiler._active.append(self)
         return self
 
     def __exit__(self, *exc):
         for method, original in self._originals.items():
             setattr(LeafSystem, method, original)
         self._originals.clear()
+        SystemProfiler._active.remove(self)
         self.wall_s += time.perf_counter() - self._wall0
         return False
 
@@ -124,6 +147,7 @@ class SystemProfiler:
         total = cls()
         for r in reports:
             total.wall_s += r["wall_s"]
+            total.timeline += r.get("timeline", [])
             for row in r["systems"]:
                 total.seconds[(row["system"], row["kind"])] += row["seconds"]
                 total.calls[(row["system"], row["kind"])] += row["calls"]
@@ -142,7 +166,7 @@ class SystemProfiler:
                 "remainder_s": wall - python,
                 "remainder_share": (wall - python) / wall if wall > 0 else float("nan"),
                 "remainder_is": "plant discrete update (SAP, FEM), C++ systems and the simulator",
-                "systems": rows}
+                "systems": rows, "timeline": list(self.timeline)}
 
     def table(self, wall_s: float | None = None, top: int = 20) -> str:
         r = self.report(wall_s)
@@ -160,8 +184,68 @@ class SystemProfiler:
         lines.append(f"{'wall':43s} {r['wall_s']:17.2f}")
         return "\n".join(lines)
 
-    def write_json(self, path, wall_s: float | None = None) -> None:
-        write_text_atomically(path, json.dumps(self.report(wall_s), indent=1) + "\n")
+    def write_json(self, path, wall_s: float | None = None, episodes: list[dict] | None = None) -> Path:
+        """Writes the report as JSON and, when it has a timeline, its plot beside it
+        (`<stem>_timeline.png`, plot_wall_timeline; `episodes` mark their stages on it); the plot's path
+        or None."""
+        report = self.report(wall_s)
+        write_text_atomically(path, json.dumps(report, indent=1) + "\n")
+        if not report["timeline"]:
+            return None
+        return plot_wall_timeline(report, Path(path).with_name(Path(path).stem + "_timeline.png"), episodes)
+
+
+def plant_contacts(plant, plant_context) -> tuple[int, int]:
+    """(deformable contact polygons, rigid point-pair and hydroelastic contacts) in the plant's contact
+    results now (the last step's, from its sampled output port)."""
+    results = plant.get_contact_results_output_port().Eval(plant_context)
+    polygons = sum(results.deformable_contact_info(i).contact_mesh().num_faces()
+                   for i in range(results.num_deformable_contacts()))
+    return polygons, results.num_point_pair_contacts() + results.num_hydroelastic_contacts()
+
+
+def plot_wall_timeline(report: dict, path, episodes: list[dict] | None = None) -> Path:
+    """Writes a PNG of a profile's timeline: the real-time factor of each 0.1 s chunk over simulated
+    time (one line per seed), the deformable contact polygons below it, and, given the episodes'
+    summaries, each stage's first time as a marker on its seed's line."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from lapdrake.atomic_files import replacing
+
+    markers = {"grasp": "o", "lift": "^", "at_site": "s", "jaw_on_tissue": "D", "cut": "*"}
+    path = Path(path)
+    seeds = sorted({row["seed"] for row in report["timeline"]})
+    stage_times = {e["seed"]: e["stage_times_s"] for e in episodes or ()}
+    fig, (ax, ax_c) = plt.subplots(2, 1, figsize=(8, 4.8), sharex=True, gridspec_kw={"height_ratios": [3, 2]})
+    for k, seed in enumerate(seeds):
+        rows = [r for r in report["timeline"] if r["seed"] == seed]
+        t = [r["t_s"] for r in rows]
+        starts = [0.0] + t[:-1]
+        rtf = [(b - a) / r["wall_s"] if r["wall_s"] > 0 else float("nan") for a, b, r in zip(starts, t, rows)]
+        color = f"C{k % 10}"
+        ax.step(t, rtf, where="pre", color=color, lw=1, label=f"seed {seed}" if len(seeds) <= 8 else None)
+        ax_c.step(t, [r["deformable_polygons"] for r in rows], where="pre", color=color, lw=1)
+        for stage, ts in (stage_times.get(seed) or {}).items():
+            if ts is not None and stage in markers:
+                y = next((v for tt, v in zip(t, rtf) if tt >= ts), rtf[-1] if rtf else 0.0)
+                ax.scatter([ts], [y], marker=markers[stage], color=color, s=28, zorder=3,
+                           label=stage.replace("_", " ") if k == 0 else None)
+    ax.axhline(1.0, color="0.6", lw=0.8, ls="--")
+    ax.set_ylabel("real-time factor per 0.1 s")
+    ax.set_ylim(bottom=0)
+    ax.set_title(f"where the wall time goes over the episode: {report['wall_s']:.1f} s wall, "
+                 f"Python systems {100 * report['python_share']:.0f} %", fontsize=9)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=7, ncol=4, loc="upper right", frameon=False)
+    ax_c.set_ylabel("deformable contact\npolygons", fontsize=8)
+    ax_c.set_xlabel("simulated time (s)")
+    fig.tight_layout()
+    with replacing(path) as tmp:
+        fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    return path
 
 
 def run_profiled(run, wall_s_of, profile: bool = True):

@@ -58,22 +58,40 @@ def quiet_garbage_collector():
         gc.unfreeze()
 
 
-def _advance(simulator, context, duration_s: float, progress):
+def _advance(simulator, context, duration_s: float, progress, on_chunk=None):
     """AdvanceTo(duration_s), reporting progress between chunks; the status of the last chunk.
 
     The StageMonitor ends the episode on a trocar violation (its update returns ReachedTermination).
     Progress is reported between chunks of simulated time: a per-step monitor callback is Python at the
     plant's rate. Chunk boundaries change nothing (events at a boundary run at the next step either way).
+    `on_chunk(t, wall_s)`, if given, hears each chunk's end time and wall seconds (the profile's timeline).
     """
     status = None
+    chunked = progress is not None or on_chunk is not None
     for t_end in (np.append(np.arange(_PROGRESS_CHUNK_S, duration_s, _PROGRESS_CHUNK_S), duration_s)
-                  if progress is not None else (duration_s,)):
+                  if chunked else (duration_s,)):
+        wall0 = time.perf_counter()
         status = simulator.AdvanceTo(float(t_end))
+        if on_chunk is not None:
+            on_chunk(context.get_time(), time.perf_counter() - wall0)
         if progress is not None:
             progress(context.get_time())
         if status.reason() != status.reason().kReachedBoundaryTime:
             break
     return status
+
+
+def _profile_timeline(built, seed: int, context):
+    """The active SystemProfiler's per-chunk recorder for this episode, or None (no profiler, or no
+    simulated plant to count contacts in)."""
+    from lapdrake.profiling import SystemProfiler, plant_contacts
+
+    profiler = SystemProfiler.active()
+    if profiler is None or built.station is None:
+        return None
+    plant = built.station.plant
+    plant_context = plant.GetMyContextFromRoot(context)
+    return lambda t, wall: profiler.record_chunk(seed, t, wall, plant_contacts(plant, plant_context))
 
 
 def simulate_built(built, seed: int, duration_s: float, context=None, progress=None,
@@ -89,7 +107,7 @@ def simulate_built(built, seed: int, duration_s: float, context=None, progress=N
     wall0 = time.perf_counter()
     with quiet_garbage_collector():
         try:
-            status = _advance(simulator, context, duration_s, progress)
+            status = _advance(simulator, context, duration_s, progress, _profile_timeline(built, seed, context))
             ended_by = status.message() if status.reason() != status.reason().kReachedBoundaryTime else "duration"
         except RuntimeError as e:  # Drake's errors; a Python system's own exceptions keep their types
             ended_by = simulator_error(e)

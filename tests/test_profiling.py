@@ -3,6 +3,7 @@
 import time
 
 import numpy as np
+import pytest
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import BasicVector, DiagramBuilder, LeafSystem
 
@@ -75,6 +76,13 @@ def test_simulate_profile_prints_and_writes_the_shares(tmp_path, capsys):
     names = {row["system"] for row in report["systems"]}
     assert any(name.endswith("rcm_ik") for name in names) and any("logger" in name for name in names)
     assert 0 < report["python_share"] < 1 and report["wall_s"] > 0
+    # The wall-time timeline: one row per 0.1 s chunk of simulation (the profile's wall includes the build).
+    timeline = report["timeline"]
+    assert [row["t_s"] for row in timeline] == pytest.approx([0.1, 0.2])
+    assert 0 < sum(row["wall_s"] for row in timeline) < report["wall_s"]
+    # The appendix rests on the tissue bed from the first step: deformable contact from the start.
+    assert all(row["deformable_polygons"] > 0 and row["rigid_contacts"] == 0 for row in timeline)
+    assert (tmp_path / "p_timeline.png").stat().st_size > 1000 and "wall-time timeline" in printed
 
 
 def test_evaluate_and_demos_profile_their_episodes_and_merge_them(tmp_path, capsys):
@@ -95,6 +103,8 @@ def test_evaluate_and_demos_profile_their_episodes_and_merge_them(tmp_path, caps
     assert merged["wall_s"] == pytest.approx(sum(e["wall_s"] for e in episodes))
     calls = lambda report, name: sum(r["calls"] for r in report["systems"] if r["system"] == name)
     assert calls(merged, "stage_monitor") == sum(calls(e, "stage_monitor") for e in episodes) > 0
+    assert sorted({row["seed"] for row in merged["timeline"]}) == [0, 1] and len(merged["timeline"]) == 4
+    assert (tmp_path / "eval" / "profile_timeline.png").exists()
 
     assert main(["demos", "--episodes", "1", "--duration", "0.3", "--layout", "invivo", "--no-progress",
                  "--out", str(tmp_path / "demos"), "--profile-json", str(tmp_path / "demos.json")]) == 0

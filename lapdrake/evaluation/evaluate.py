@@ -262,7 +262,7 @@ def evaluate(scenario: Scenario, out_dir, episodes: int = 16, first_seed: int = 
     if profile:
         from lapdrake.profiling import SystemProfiler
         profiler = SystemProfiler.merged(ev.records[s]["task"]["profile"] for s in ev.ran)
-        profiler.write_json(ev.out_dir / "profile.json")
+        profiler.write_json(ev.out_dir / "profile.json", episodes=[ev.records[s]["episode"] for s in ev.ran])
     return EvaluationResult(summary=summary, out_dir=ev.out_dir, ran=ev.ran, kept=ev.kept, failed=ev.failed,
                             wall_s=wall, profile=profiler)
 
