@@ -82,7 +82,9 @@ class SurgeonConfig:
     cut_jaw_aperture: float = 0.06
     # After the energised cut the dissector opens and backs out this far along its shaft (0: it stays
     # clamped on the divided tissue to the end of the episode). No random draw: the plan before is the same.
-    release_retract_m: float = 0.0
+    # A clamp held on tissue is the plant's most expensive contact (issue 10: released, a 15 s episode
+    # ran 1.14x faster; the 16-seed protocol's stages were unchanged).
+    release_retract_m: float = 0.008
 
 
 def _min_jerk_duration(distance: float, peak_speed: float, minimum: float = 0.35) -> float:

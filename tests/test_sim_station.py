@@ -101,10 +101,11 @@ def test_scripted_surgeon_is_seeded_and_within_its_speed(scenario):
 def test_release_after_the_cut_opens_then_backs_out_along_the_shaft_and_changes_nothing_before(scenario):
     import copy
     from lapdrake.builder import build_diagram
-    held = build_diagram(scenario, seed=3).surgeon_plan
-    released_scenario = copy.deepcopy(scenario)
-    released_scenario.control.surgeon.release_retract_m = 0.008
-    released = build_diagram(released_scenario, seed=3).surgeon_plan
+    assert scenario.control.surgeon.release_retract_m == 0.008  # the default
+    held_scenario = copy.deepcopy(scenario)
+    held_scenario.control.surgeon.release_retract_m = 0.0
+    held = build_diagram(held_scenario, seed=3).surgeon_plan
+    released = build_diagram(scenario, seed=3).surgeon_plan
     t_off = held.energy_intervals[0][1]
     assert released.energy_intervals == held.energy_intervals
     for t in np.arange(0.0, t_off + 0.1, 0.01):  # the plan up to the pedal's release is the same plan
@@ -113,7 +114,7 @@ def test_release_after_the_cut_opens_then_backs_out_along_the_shaft_and_changes_
             np.testing.assert_allclose(a[0], b[0], atol=1e-15)
             assert a[1:] == pytest.approx(b[1:], abs=1e-15)
     p_cut, _, jaw_cut = held.sample("right", t_off)
-    assert held.sample("right", t_off + 2.0)[2] == pytest.approx(jaw_cut)  # default: clamped to the end
+    assert held.sample("right", t_off + 2.0)[2] == pytest.approx(jaw_cut)  # 0: clamped to the end
     assert released.sample("right", t_off + 0.5)[2] == pytest.approx(1.0)  # open ...
     p_back = released.sample("right", t_off + 1.5)[0]
     tremor = 2 * scenario.control.surgeon.tremor_amplitude_m
