@@ -7,7 +7,7 @@ scenario:
   seed: 0
   station: !SimStation
     time_step_s: 0.002          # SAP; 5 ms slips the grasp in 4 of 10 seeds, 2.5 ms misses cuts (benchmarks/results/plant_time_step_study.json)
-    contact_approximation: sap
+    contact_approximation: sap  # similar: ~1.8x faster, but the jaw and arm PD track worse and the grasp slips (issue 10)
     command_period_s: 0.01     # = control.rcm_ik.period_s: the FR3 driver ramps between commands
     left:
       initial_depression_rad: 0.75
