@@ -72,7 +72,8 @@ def run(args) -> int:
         print(f"profile of the {len(result.ran)} episode(s) run (shares of their simulation wall time):")
         print(result.profile.table())
         timeline = result.out_dir / "profile_timeline.png"
-        print(f"profile: {result.out_dir / 'profile.json'}" + (f"; wall-time timeline: {timeline}" if timeline.exists() else ""))
+        print(f"profile: {result.out_dir / 'profile.json'}"
+              + (f"; wall-time timeline: {timeline}" if result.profile.timeline else ""))
     print(f"summary: {result.out_dir / 'summary.json'}; timeline: {result.out_dir / 'timeline.png'}")
     if result.failed:
         for seed, message in sorted(result.failed.items()):

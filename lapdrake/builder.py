@@ -395,7 +395,7 @@ def add_stage_monitor(builder: DiagramBuilder, scenario: Scenario, sim, ports: d
                                               sim.appendix.point_on_axis(cfg.surgeon.cut_fraction))
     monitor = builder.AddNamedSystem("stage_monitor", StageMonitor(
         StageMonitorParams(trocar_violation_m=cfg.trocar_violation_m), arm_geometry,
-        sim.appendix.geometry_id, ref, cut_site, cut_site_weights=cut_weights, tets=sim.appendix.tets,
+        sim.appendix.geometry_id, ref, cut_site, cut_weights, tets=sim.appendix.tets,
         nominal_phase_durations_s=oracle_phase_durations(cfg)))
     builder.Connect(ports["body_poses"], monitor.GetInputPort("body_poses"))
     builder.Connect(ports["deformable_configuration"], monitor.GetInputPort("deformable_configuration"))

@@ -184,7 +184,7 @@ class SystemProfiler:
         lines.append(f"{'wall':43s} {r['wall_s']:17.2f}")
         return "\n".join(lines)
 
-    def write_json(self, path, wall_s: float | None = None, episodes: list[dict] | None = None) -> Path:
+    def write_json(self, path, wall_s: float | None = None, episodes: list[dict] | None = None) -> Path | None:
         """Writes the report as JSON and, when it has a timeline, its plot beside it
         (`<stem>_timeline.png`, plot_wall_timeline; `episodes` mark their stages on it); the plot's path
         or None."""
@@ -213,8 +213,8 @@ def plot_wall_timeline(report: dict, path, episodes: list[dict] | None = None) -
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from lapdrake.atomic_files import replacing
+    from lapdrake.systems.stage_monitor import STAGE_MARKERS as markers
 
-    markers = {"grasp": "o", "lift": "^", "at_site": "s", "jaw_on_tissue": "D", "cut": "*"}
     path = Path(path)
     seeds = sorted({row["seed"] for row in report["timeline"]})
     stage_times = {e["seed"]: e["stage_times_s"] for e in episodes or ()}

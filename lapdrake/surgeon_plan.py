@@ -7,7 +7,6 @@ Motions follow laparoscopic habit: approach along the shaft line (a pure depth c
 closing axis across the appendix before closing.
 """
 
-
 import dataclasses
 
 import numpy as np

@@ -5,8 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from lapdrake.evaluation.stats import SCORED_STAGES, full_approach
-
-_MARKERS = {"grasp": "o", "lift": "^", "at_site": "s", "jaw_on_tissue": "D", "cut": "*"}
+from lapdrake.systems.stage_monitor import STAGE_MARKERS
 
 
 def plot_timeline(episodes: list[dict], path, duration_s: float | None = None, title: str = "") -> Path:
@@ -33,7 +32,7 @@ def plot_timeline(episodes: list[dict], path, duration_s: float | None = None, t
         for k, stage in enumerate(SCORED_STAGES):
             t = e["stage_times_s"].get(stage)
             if t is not None:
-                ax.scatter([t], [y], marker=_MARKERS[stage], color=f"C{k}", s=40, zorder=3, label=label(stage))
+                ax.scatter([t], [y], marker=STAGE_MARKERS[stage], color=f"C{k}", s=40, zorder=3, label=label(stage))
         if e["trocar_violation"]:
             ax.scatter([e["sim_s"]], [y], marker="x", color="red", s=80, lw=2, zorder=4,
                        label=label("trocar_violation"))

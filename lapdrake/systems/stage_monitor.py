@@ -12,8 +12,11 @@ from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
 from lapdrake.contract import ARMS
 from lapdrake.geometry import rcm_error
+from lapdrake.phases import NOMINAL_PHASE_DURATIONS_S
 
 STAGES = ("grasp", "lift", "at_site", "jaw_on_tissue", "cut", "trocar_violation")
+# Each scored stage's marker in the plots that mark stages (the evaluation's timeline, the profile's).
+STAGE_MARKERS = {"grasp": "o", "lift": "^", "at_site": "s", "jaw_on_tissue": "D", "cut": "*"}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -70,9 +73,8 @@ class StageMonitor(LeafSystem):
     """
 
     def __init__(self, params: StageMonitorParams, arms: dict, appendix_geometry_id,
-                 reference_vertices_W: np.ndarray, cut_site_vertices: np.ndarray,
-                 nominal_phase_durations_s=(3.0, 1.5, 3.0, 2.0), tets: np.ndarray | None = None,
-                 cut_site_weights: np.ndarray | None = None):
+                 reference_vertices_W: np.ndarray, cut_site_vertices: np.ndarray, cut_site_weights: np.ndarray,
+                 nominal_phase_durations_s=NOMINAL_PHASE_DURATIONS_S, tets: np.ndarray | None = None):
         super().__init__()
         self._p = params
         self._arms = arms
@@ -82,11 +84,10 @@ class StageMonitor(LeafSystem):
         # jaw length) still counts as held.
         self._edges = _unique_edges(tets) if tets is not None else np.zeros((0, 2), int)
         self._ref = self._material_points(np.asarray(reference_vertices_W, float))
-        # The cut site moves with the tissue: a weighted mean of these vertices (equal weights by default;
-        # the builder gives a material point's barycentric weights, tet_mesh.barycentric_point).
+        # The cut site moves with the tissue: a material point, the weighted mean of these vertices (the
+        # builder gives its barycentric weights in its reference tet, tet_mesh.barycentric_point).
         self._cut_site = np.asarray(cut_site_vertices, int)
-        self._cut_weights = (np.full(len(self._cut_site), 1.0 / len(self._cut_site)) if cut_site_weights is None
-                             else np.asarray(cut_site_weights, float))
+        self._cut_weights = np.asarray(cut_site_weights, float)
         if self._cut_weights.shape != self._cut_site.shape or abs(self._cut_weights.sum() - 1.0) > 1e-9:
             raise ValueError("cut_site_weights: one weight per cut-site vertex, summing to 1")
         self._durations = np.asarray(nominal_phase_durations_s, float)
