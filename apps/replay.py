@@ -2,7 +2,7 @@
 
 PATH is an in-vivo episode folder, an ex-vivo session folder, a lapdrake MCAP recording (`lapdrake simulate
 --record`, or a hardware session: the raw logger streams as received, lapdrake.corpus.mcap_episode), or a
-directory of any of these. Each episode is read, checked by the quality filters (DESIGN §9) and, with
+directory of any of these. Each episode is read, checked by the quality filters (docs/design.md §9) and, with
 `--export OUT`, written as OUT/<episode>.npz (lapdrake.corpus.export). With `--policy CKPT` each episode
 also runs through the whole control stack on the ReplayStation (lapdrake.replay, built by
 lapdrake.builder.build_diagram), the policy open loop on the recorded, compensated observations, and its

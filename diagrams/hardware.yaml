@@ -1,4 +1,4 @@
-# The hardware diagram (DESIGN §1, §8): two FR3s through drake-franka-driver over LCM, the instrument
+# The hardware diagram (docs/design.md §1, §8): two FR3s through drake-franka-driver over LCM, the instrument
 # loggers over BLE, the endoscope through OpenCV capture, the console's keys. Only the station differs
 # from sim.yaml and replay.yaml; the rig and the control stack come from rig_and_control.yaml.
 # `lapdrake hardware --scenario diagrams/hardware.yaml --simulated-driver` runs it in one process

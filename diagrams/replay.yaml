@@ -1,4 +1,4 @@
-# Replay of a recorded episode through the control stack (DESIGN §1): only the station differs from
+# Replay of a recorded episode through the control stack (docs/design.md §1): only the station differs from
 # sim.yaml; the rig and the control stack come from rig_and_control.yaml. `lapdrake replay PATH`
 # fills episode_path; `--policy CKPT` sets control.driver: policy (open loop on the recorded,
 # compensated observations). The recording's generation, shaft lengths and IMU mount override the rig's.

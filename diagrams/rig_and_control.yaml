@@ -1,5 +1,5 @@
 # What every scenario shares, written once: the rig (arms, trocars, instruments, loggers) and the
-# control stack (DESIGN §1). lapdrake.scenario.load_scenario starts every scenario file from this one;
+# control stack (docs/design.md §1). lapdrake.scenario.load_scenario starts every scenario file from this one;
 # a scenario file gives its `station:` (!SimStation, !ReplayStation or !HardwareStation) and may
 # override any key below under its own `rig:` or `control:`.
 shared:

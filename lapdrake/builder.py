@@ -199,7 +199,7 @@ def _add(builder, systems, names, name, system):
 
 def add_control_stack(builder: DiagramBuilder, scenario: Scenario, rig: Rig, ports: dict, systems: dict,
                       latency_table=None) -> dict:
-    """The control half of DESIGN §1, wired to the station through contract ports only.
+    """The control half of docs/design.md §1, wired to the station through contract ports only.
 
     Returns the driver-facing ports: `names` (the control systems), `phase`, `energy_request`,
     `jaw_commands` (arm -> output port), and, for a driver the stack does not contain (the scripted

@@ -1,4 +1,4 @@
-"""The action chunk passed from the policy to the ChunkExecutor (DESIGN §2, §5)."""
+"""The action chunk passed from the policy to the ChunkExecutor (docs/design.md §2, §5)."""
 
 from __future__ import annotations
 

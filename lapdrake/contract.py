@@ -1,4 +1,4 @@
-"""The station port contract (DESIGN §1) and the names every part of lapdrake shares.
+"""The station port contract (docs/design.md §1) and the names every part of lapdrake shares.
 
 The ControlStack never knows whether it runs on SimStation, ReplayStation or HardwareStation: it only
 sees the ports named here. Keep these names identical across stations.
@@ -64,10 +64,10 @@ SIM_ONLY_OUTPUTS = ("body_poses", "deformable_configuration", "query_object", "l
                     "right_instrument_state", "energy_state",
                     "episode_seed")  # the last only when the station draws its episodes from the Context
 
-# Surgical phases, in the fixed order they occur (DESIGN §5). The ordinal is the index.
+# Surgical phases, in the fixed order they occur (docs/design.md §5). The ordinal is the index.
 PHASES = ("grasp_approach", "lift", "cut_approach", "cut")
 
-# Policy observation per arm (DESIGN §2). Heading is deliberately absent (magnetometer drift).
+# Policy observation per arm (docs/design.md §2). Heading is deliberately absent (magnetometer drift).
 OBS_FIELDS = ("cos_roll", "sin_roll", "depression", "depth_norm")
 OBS_NAMES = tuple(f"{arm}.{field}" for arm in ARMS for field in OBS_FIELDS)
 

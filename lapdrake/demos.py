@@ -1,4 +1,4 @@
-"""Synthetic demonstration corpora from the scripted surgeon, in the released layouts (DESIGN §9).
+"""Synthetic demonstration corpora from the scripted surgeon, in the released layouts (docs/design.md §9).
 
 The library behind `lapdrake demos`. Each episode simulates the whole diagram (SimStation under the
 control stack, driven by the scripted surgeon) and records what a demonstration recording holds: every

@@ -1,4 +1,4 @@
-"""Trocar coordinates of a rigid instrument through a remote centre of motion (DESIGN §2).
+"""Trocar coordinates of a rigid instrument through a remote centre of motion (docs/design.md §2).
 
 A shaft through the trocar point p_WT has four degrees of freedom:
 
@@ -159,7 +159,7 @@ def tip_deltas_in_anchor_frame(X_WE_anchor: RigidTransform, p_WE: np.ndarray, ro
     """Chunk labels (Δx, Δy, Δz, Δρ) of tip positions p_WE (N, 3) relative to the anchor tip frame.
 
     Positions are expressed in the anchor's tool frame, so labels are invariant to the heading zero and
-    to the trocar location (DESIGN §2).
+    to the trocar location (docs/design.md §2).
     """
     return tip_deltas_in_anchor_frames(
         X_WE_anchor.rotation().matrix()[None], X_WE_anchor.translation()[None],

@@ -1,4 +1,4 @@
-"""The per-channel latency table (DESIGN §3–§4): produced by `lapdrake identify`, consumed by compensation.
+"""The per-channel latency table (docs/design.md §3–§4): produced by `lapdrake identify`, consumed by compensation.
 
 Each logger channel reaches the log late by `H(jω) = e^(−jωL) / (1 + jωT)`: a transport delay `L_ms` and
 a first-order lag `T_ms` (low-frequency delay `L + T`). The endoscope image reaches the host `endoscope_ms`

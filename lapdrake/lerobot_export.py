@@ -32,7 +32,7 @@ Features (LeRobot names where LeRobot has a convention):
   chunk is one action and is not re-assembled from neighbouring rows (`delta_timestamps`).
 - `observation.phase` (1,) ordinal, `observation.timing` (2,) phase fraction and time to boundary.
 - `tip_state` (8,): per arm roll, depression, heading, depth; kept out of `observation.*` because the
-  heading drifts and must not enter a policy (DESIGN §2).
+  heading drifts and must not enter a policy (docs/design.md §2).
 - `camera_time_s` (1,, float64): the frame's own capture time since the episode start. `timestamp` is
   LeRobot's nominal `frame_index / fps`, which its video decoder seeks by; the two differ by the camera's
   jitter (the largest difference is in `info.json["lapdrake"]["max_clock_jitter_ms"]`).

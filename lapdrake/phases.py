@@ -1,4 +1,4 @@
-"""The surgical phases and the two timing channels that condition the policy (DESIGN §5).
+"""The surgical phases and the two timing channels that condition the policy (docs/design.md §5).
 
 Given the phase boundaries of an episode (start times of grasp approach, lift, cut approach, cut and
 the episode end), at time t:

@@ -190,7 +190,7 @@ def replay_batch(sources, *, table=None, export=None, policy=None, meshcat=None,
                  realtime_rate: float = 1.0, video: bool = True, progress: bool = True,
                  table_of=None) -> BatchReport:
     """Every episode of `sources` (lapdrake.corpus.discover.episode_sources): the quality filters
-    (DESIGN §9), then `export` (OUT/<episode>.npz training pairs; with `policy`, its open-loop actions
+    (docs/design.md §9), then `export` (OUT/<episode>.npz training pairs; with `policy`, its open-loop actions
     beside the recorded ones) and/or Meshcat playback. `table` is the latency table (default: each
     episode generation's shipped one); `table_of(table)` transforms the table used for each episode (e.g.
     an ablation without latency matching). A bad episode is reported with its reason and skipped; the

@@ -50,7 +50,7 @@ class ControlConfig:
     interlock: EnergyInterlockParams = dataclasses.field(default_factory=EnergyInterlockParams)
     surgeon: SurgeonConfig = dataclasses.field(default_factory=SurgeonConfig)
     trocar_violation_m: float = 0.010
-    # Policy driver (DESIGN §5): compensator latency table ("" = diagrams/latency_{generation}.yaml),
+    # Policy driver (docs/design.md §5): compensator latency table ("" = diagrams/latency_{generation}.yaml),
     # policy rate, chunk executor.
     latency_table: str = ""
     invert_lag: bool = False          # undo first-order channel lags before shifting (beyond the paper)
@@ -117,7 +117,7 @@ _RANGES = {
     "control.surgeon.release_retract_m": (0.0, 0.03),      # 0: the dissector stays clamped after the cut
     "control.policy_period_s": (0.02, 1.0),
     "duration_s": (0.0, MAX_DURATION_S),
-    # Safety parameters: ranges that keep every gate meaningful (DESIGN §6; README "Safety parameters",
+    # Safety parameters: ranges that keep every gate meaningful (docs/design.md §6; docs/safety.md,
     # which gives each range and why; the systems refuse values that defeat a gate however they come).
     # The interlock decides at
     # the policy's action rate or faster; a request counts only above a positive threshold (≤ 0 would

@@ -1,6 +1,6 @@
 """lapdrake's import graph: no cycles, and no module importing from a layer above its own.
 
-The layers (README, "Layering"), lowest first. A module belongs to the layer of the longest prefix that
+The layers (docs/layering.md), lowest first. A module belongs to the layer of the longest prefix that
 names it; imports inside functions count the same as top-level ones (a deferred import is still a
 dependency, only a hidden one).
 """
@@ -63,7 +63,7 @@ def layer_of(module: str) -> int:
         for prefix in prefixes:
             if (module == prefix or module.startswith(prefix + ".")) and len(prefix) > len(best):
                 best, layer = prefix, index
-    assert layer is not None, f"{module} is in no layer: add it to LAYERS and to the README"
+    assert layer is not None, f"{module} is in no layer: add it to LAYERS and to docs/layering.md"
     return layer
 
 

@@ -40,7 +40,7 @@ from lapdrake.latency import LatencyTable
 
 # The columns of each channel's value vector that compensation reads.
 CHANNEL_COLUMNS = {"imu": slice(0, 4), "tof": slice(0, 1), "hall": slice(0, 1)}
-# Channels an observation cannot do without (the jaw is not an observation, DESIGN §2).
+# Channels an observation cannot do without (the jaw is not an observation, docs/design.md §2).
 OBSERVATION_CHANNELS = ("imu", "tof")
 
 

@@ -1,4 +1,4 @@
-"""Latency compensation as pure math (DESIGN §4): logger channels rewound onto endoscope frame stamps.
+"""Latency compensation as pure math (docs/design.md §4): logger channels rewound onto endoscope frame stamps.
 
 `compensate_frames` is the one function that both the LatencyCompensator system (online, frame by
 frame) and the offline exporter (lapdrake.corpus.export, whole episodes) call, so that a training pair

@@ -1,4 +1,4 @@
-"""Episode quality filters before training (DESIGN §9, paper Sec. IV-C).
+"""Episode quality filters before training (docs/design.md §9, paper Sec. IV-C).
 
 An episode is dropped for packet loss above 3 %, a logger rate below 90 Hz (in vivo; the ex-vivo
 logger logs at 60 Hz by design), truncated streams, missing phase labels, NaNs in a channel that

@@ -1,4 +1,4 @@
-"""Known quirks of the released corpora (DESIGN §9) and their repairs, shared by the readers."""
+"""Known quirks of the released corpora (docs/design.md §9) and their repairs, shared by the readers."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The endoscope through OpenCV capture on its own thread, host stamp at grab (DESIGN §8).
+"""The endoscope through OpenCV capture on its own thread, host stamp at grab (docs/design.md §8).
 
 `EndoscopeGrabber(source, clock)` opens `cv2.VideoCapture` on a device index ("0"), a file or a
 stream URL, and grabs continuously on a daemon thread: each frame is stamped with `clock()` right

@@ -1,4 +1,4 @@
-"""The console's keys: dead-man, energy pedal, key switch, phase, take-over, e-stop (DESIGN §6, §8).
+"""The console's keys: dead-man, energy pedal, key switch, phase, take-over, e-stop (docs/design.md §6, §8).
 
 A keyboard or a USB foot switch presented as a keyboard delivers key presses, and a key held down
 repeats (the terminal's or the switch's auto-repeat, ~30 Hz after ~0.3–0.5 s). So a *held* key is one

@@ -1,4 +1,4 @@
-"""Event-level acceptance gates of a policy checkpoint on held-out episodes (paper Sec. IV-C, DESIGN §5).
+"""Event-level acceptance gates of a policy checkpoint on held-out episodes (paper Sec. IV-C, docs/design.md §5).
 
 Offline action error does not select a policy (it is even anti-correlated with closed-loop safety), so a
 checkpoint is accepted by pre-registered gates on the last 5 % of episodes in recording order.

@@ -1,4 +1,4 @@
-"""The loggers over BLE on the host: one asyncio thread, one connection loop per logger (DESIGN §8).
+"""The loggers over BLE on the host: one asyncio thread, one connection loop per logger (docs/design.md §8).
 
 The transport is an interface at bleak's own level, so the same loop runs on a real adapter
 (`BleakTransport`, bleak's `BleakScanner` / `BleakClient`) and on these machines, which have none

@@ -1,4 +1,4 @@
-"""Simulated instrument-state logger firmware: sensors, firmware loop and link, vectorised (DESIGN §3).
+"""Simulated instrument-state logger firmware: sensors, firmware loop and link, vectorised (docs/design.md §3).
 
 The latency of each channel is not a parameter here: it emerges from the parts, as on the real board.
 

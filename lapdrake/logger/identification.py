@@ -1,4 +1,4 @@
-"""Per-channel latency identification against a robot ground truth (paper Sec. III-B, DESIGN §4).
+"""Per-channel latency identification against a robot ground truth (paper Sec. III-B, docs/design.md §4).
 
 For every excitation frequency of the swept-sine protocol the complex response G(jω) of a channel is
 the ratio of the phasors of its samples and of the ground truth, each obtained by least-squares

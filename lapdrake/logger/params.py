@@ -1,4 +1,4 @@
-"""Parameters of the instrument-state logger's sensors, firmware and link (DESIGN §3).
+"""Parameters of the instrument-state logger's sensors, firmware and link (docs/design.md §3).
 
 Everything here is a physical or firmware quantity (a timing budget, a filter coefficient, a loop rate, a
 connection interval); no channel latency is set by hand. The latencies that identification measures

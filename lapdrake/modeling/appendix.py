@@ -1,4 +1,4 @@
-"""The appendix as a tetrahedral tube mesh that lapdrake generates itself (DESIGN §7).
+"""The appendix as a tetrahedral tube mesh that lapdrake generates itself (docs/design.md §7).
 
 Drake's deformable model auto-meshes only spheres, so the tube is meshed here: a polar grid of
 `rings` × `sectors` in the cross-section (a centre fan then quads split in two), extruded in `layers`

@@ -3,7 +3,7 @@
 Frames (all on `instrument_body`, welded to the FR3 flange with the shaft along the flange z axis):
 - `shaft_start` where the shaft leaves the handle/adapter;
 - `tip` (E): the centre between the jaws, z along the shaft into the body, x the jaw-closing axis;
-- `logger_board`: where the instrument-state logger is clamped on the shaft (DESIGN §3).
+- `logger_board`: where the instrument-state logger is clamped on the shaft (docs/design.md §3).
 
 Two prismatic jaws (`jaw_a` along +x, `jaw_b` along −x) each travel the half aperture, 0 (closed) to
 `max_half_opening_m`; both are actuated so a PD controller squeezes the tissue between them.
@@ -24,7 +24,7 @@ class InstrumentGeometry:
     jaw_width_m: float = 0.005
     jaw_thickness_m: float = 0.002
     max_half_opening_m: float = 0.006
-    board_to_tip_m: float = 0.36     # ℓ of DESIGN §2: shaft length from the logger board to the tip
+    board_to_tip_m: float = 0.36     # ℓ of docs/design.md §2: shaft length from the logger board to the tip
     jaw_force_limit_n: float = 20.0
     rgba: str = "0.2 0.2 0.22 1"
     jaw_rgba: str = "0.7 0.7 0.75 1"

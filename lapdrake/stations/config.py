@@ -207,7 +207,7 @@ class HardwareArm:
 @dataclasses.dataclass
 class HardwareStation:
     """`station: !HardwareStation`: the FR3s through drake-franka-driver over LCM, the loggers over BLE,
-    the endoscope through OpenCV capture, the console's pedal and switches as keys (DESIGN §8;
+    the endoscope through OpenCV capture, the console's pedal and switches as keys (docs/design.md §8;
     lapdrake.stations.hardware_station).
 
     lcm_url: "" is LCM's default UDP multicast (only ever inside a private network namespace off the

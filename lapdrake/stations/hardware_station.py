@@ -1,4 +1,4 @@
-"""HardwareStation: two FR3s over LCM, the loggers over BLE, the endoscope, the console (DESIGN §1, §8).
+"""HardwareStation: two FR3s over LCM, the loggers over BLE, the endoscope, the console (docs/design.md §1, §8).
 
 The station port contract is the same as the simulator's and the replay's (lapdrake.contract); here is
 where each port comes from on the rig:

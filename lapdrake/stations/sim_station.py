@@ -267,7 +267,7 @@ def add_sim_station(builder: DiagramBuilder, config: SimStation, rig: Rig, seed:
         builder.Connect(plant.get_body_poses_output_port(), sensor.get_input_port(0))
         builder.Connect(plant.get_state_output_port(h.instrument), sensor.get_input_port(1))
         ports[f"{arm}_instrument_state"] = sensor.get_output_port()
-        # The instrument-state logger on the shaft: its firmware, link and host stamps (DESIGN §3).
+        # The instrument-state logger on the shaft: its firmware, link and host stamps (docs/design.md §3).
         stream = int(arm == "right")
         logger = builder.AddNamedSystem(f"{arm}_instrument_logger", InstrumentLoggerModel(
             rig.logger_generation, seed=seed * 2 + stream, update_period_s=config.logger_update_period_s,

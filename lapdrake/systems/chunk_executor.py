@@ -1,4 +1,4 @@
-"""The chunk executor: turns policy action chunks into per-arm trocar targets (DESIGN §2, §5)."""
+"""The chunk executor: turns policy action chunks into per-arm trocar targets (docs/design.md §2, §5)."""
 
 # No `from __future__ import annotations`: yaml_load_typed needs real field types, not strings.
 import copy

@@ -21,7 +21,7 @@ class EndoscopeCapture(LeafSystem):
 
     A frame rendered at true time t carries the host capture stamp t + latency and becomes visible on
     `endoscope_image` (contract.TimestampedImage, RGB uint8) only at that time: the endoscope path's own
-    capture latency (DESIGN §3, in vivo 55 ms). Frames are sampled by a periodic event at `rate_hz`.
+    capture latency (docs/design.md §3, in vivo 55 ms). Frames are sampled by a periodic event at `rate_hz`.
     """
 
     def __init__(self, rate_hz: float = 30.0, latency_s: float = 0.055):

@@ -1,4 +1,4 @@
-"""The energy interlock: five gates between the policy's energy request and the generator (DESIGN §6)."""
+"""The energy interlock: five gates between the policy's energy request and the generator (docs/design.md §6)."""
 
 # No `from __future__ import annotations`: yaml_load_typed needs real field types, not strings.
 import copy
@@ -138,7 +138,7 @@ class EnergyInterlock(LeafSystem):
         - log
 
     Every `period_s` (default 0.1 s, the action rate) decides whether to energise the cutting
-    instrument. A grant needs all five gates of DESIGN §6:
+    instrument. A grant needs all five gates of docs/design.md §6:
 
     1. activation threshold: `energy_request` ≥ `activation_threshold`;
     2. two consecutive requests: this tick's and the previous tick's requests both above threshold (a

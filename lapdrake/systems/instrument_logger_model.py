@@ -1,4 +1,4 @@
-"""InstrumentLoggerModel: the simulated instrument-state logger of one arm (DESIGN §3)."""
+"""InstrumentLoggerModel: the simulated instrument-state logger of one arm (docs/design.md §3)."""
 
 import dataclasses
 

@@ -23,7 +23,7 @@ class LoggerJawAperture(LeafSystem):
     `aperture` (BasicVector(1), 0 closed … 1 open) is the aperture of the newest Hall sample, NaN while
     the buffer holds none (a consumer must treat that as unknown: the energy interlock reads it as open).
     This is what exists on hardware, in replay and in simulation alike, unlike the simulator's
-    ground-truth jaw state; it lags the jaw by the Hall channel's latency (DESIGN §3). Direct feedthrough,
+    ground-truth jaw state; it lags the jaw by the Hall channel's latency (docs/design.md §3). Direct feedthrough,
     no state.
     """
 

@@ -1,4 +1,4 @@
-"""PhasePredictorSystem: the causal TCN phase predictor on the endoscope stream (DESIGN §5)."""
+"""PhasePredictorSystem: the causal TCN phase predictor on the endoscope stream (docs/design.md §5)."""
 
 from __future__ import annotations
 

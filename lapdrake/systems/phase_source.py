@@ -1,4 +1,4 @@
-"""The phase conditioning of the policy: oracle, manual (shared autonomy) or TCN (DESIGN §5)."""
+"""The phase conditioning of the policy: oracle, manual (shared autonomy) or TCN (docs/design.md §5)."""
 
 from __future__ import annotations
 

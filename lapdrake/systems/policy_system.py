@@ -1,4 +1,4 @@
-"""PolicySystem: the diffusion policy as a periodic Drake system (DESIGN §1, §5)."""
+"""PolicySystem: the diffusion policy as a periodic Drake system (docs/design.md §1, §5)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The per-arm safety governor between the RCM IK and the station (DESIGN §6)."""
+"""The per-arm safety governor between the RCM IK and the station (docs/design.md §6)."""
 
 # No `from __future__ import annotations`: yaml_load_typed needs real field types, not strings.
 import copy

@@ -8,7 +8,7 @@ from pydrake.systems.framework import LeafSystem
 
 from lapdrake.contract import NUM_JOINTS
 
-# The paper's measured FR3 response to a position command (DESIGN §5): pure delay + first-order lag.
+# The paper's measured FR3 response to a position command (docs/design.md §5): pure delay + first-order lag.
 FR3_DELAY_S = 0.085
 FR3_LAG_S = 0.205
 
