@@ -59,14 +59,12 @@ def run(args: argparse.Namespace) -> int:
     if args.policy and args.driver:
         raise ScenarioError("--policy and --driver scripted: choose one")
     if args.policy:
-        scenario.control.driver, scenario.control.policy_checkpoint = "policy", args.policy
+        scenario = scenario.with_overrides({"control.driver": "policy", "control.policy_checkpoint": args.policy})
     placement = None
     if args.driver == "scripted":
-        from lapdrake.scenario import validate_scenario
         from lapdrake.stations.placement import placement_for_seed
         from lapdrake.stations.rig import resolve_rig
-        scenario.control.driver = "scripted"
-        validate_scenario(scenario)  # scripted needs station.clock: sim_driver
+        scenario = scenario.with_overrides({"control.driver": "scripted"})  # needs station.clock: sim_driver
         sim = load_scenario(args.sim_scenario or diagram_file("sim.yaml"))
         placement = placement_for_seed(sim.station, resolve_rig(scenario.rig),
                                        sim.seed if args.seed is None else args.seed)
@@ -81,7 +79,8 @@ def run(args: argparse.Namespace) -> int:
         end = (args.duration or scenario.duration_s) + 30.0
         operator = ScriptedKeys([(0.0, "a")] + ScriptedKeys.held(" ", 0.0, end))
     elif scenario.station.operator_input == "terminal" and not sys.stdin.isatty():
-        scenario.station.operator_input = "scripted"  # nobody at a keyboard: disarmed, no dead-man
+        # Nobody at a keyboard: disarmed, no dead-man.
+        scenario = scenario.with_overrides({"station.operator_input": "scripted"})
         print("lapdrake hardware: stdin is not a terminal: no console keys (disarmed, dead-man released)",
               file=sys.stderr)
     meshcat = None

@@ -72,6 +72,64 @@ class BuiltDiagram:
     hardware: object = None       # HardwareHandles on the HardwareStation, else None
     simulated_drivers: dict | None = None  # arm -> SimulatedFrankaDriver, when asked for
 
+    def output(self, context, name: str):
+        """The value of the diagram's exported output `name` (EXPORTED_OUTPUTS) in the root `context`:
+        what callers read of a run, without reaching into its systems."""
+        return self.diagram.GetOutputPort(name).Eval(context)
+
+    def has_output(self, name: str) -> bool:
+        return self.diagram.HasOutputPort(name)
+
+    # The systems a caller acts on during a run (not just reads), or None where this diagram has none.
+    @property
+    def recorder(self):
+        """The McapRecorder (closed by the caller with how the run ended)."""
+        return self.systems.get("mcap_recorder")
+
+    @property
+    def scripted_surgeon(self):
+        return self.systems.get("scripted_surgeon")
+
+    @property
+    def phase_source(self):
+        """The PhaseSource (the console's `n` key advances a manual phase)."""
+        return self.systems.get("phase_source")
+
+    @property
+    def policy(self):
+        return self.systems.get("policy")
+
+    @property
+    def compensator(self):
+        return self.systems["latency_compensator"]
+
+    @property
+    def station_system(self):
+        return self.systems["station"]
+
+
+# What a built diagram exports for its callers to read: diagram output name -> (system, its output
+# port). Present where the diagram has the system (a StageMonitor only in simulation, the hardware
+# reports only on a HardwareStation).
+EXPORTED_OUTPUTS = {
+    "stages": ("stage_monitor", "stages"),
+    "stage_times": ("stage_monitor", "stage_times"),
+    "max_rcm_error": ("stage_monitor", "max_rcm_error"),
+    "grasp_depth": ("stage_monitor", "grasp_depth"),
+    "energy_log": ("energy_interlock", "log"),
+    **{f"{arm}_governor_status": (f"{arm}_safety_governor", "status") for arm in contract.ARMS},
+    "hardware_report": ("station", "hardware_report"),
+    "logger_report": ("station", "logger_report"),
+    **{f"{arm}_status_report": ("station", f"{arm}_status_report") for arm in contract.ARMS},
+}
+
+
+def _export_outputs(builder: DiagramBuilder, systems: dict):
+    for name, (system_name, port_name) in EXPORTED_OUTPUTS.items():
+        system = systems.get(system_name)
+        if system is not None and system.HasOutputPort(port_name):
+            builder.ExportOutput(system.GetOutputPort(port_name), name)
+
 
 def endoscope_pixels_needed(scenario: Scenario, record_path: str | None = None, external_driver: bool = False) -> bool:
     """Whether anything in the diagram of `scenario` looks at the endoscope's pixels: a policy (its image
@@ -183,6 +241,7 @@ def build_diagram(scenario: Scenario, meshcat: Meshcat | None = None, seed: int 
         drivers = add_simulated_drivers(builder, scenario.station, station.hardware.io,
                                         simulated_driver_start(scenario), simulated_drivers)
 
+    _export_outputs(builder, systems)
     diagram = builder.Build()
     diagram.set_name(f"lapdrake_{type(scenario.station).__name__}")
     return BuiltDiagram(diagram=diagram, station=station.sim, systems=systems,

@@ -48,7 +48,6 @@ Episodes that end in a trocar violation are not demonstrations: they are reporte
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import sys
 import time
@@ -186,11 +185,11 @@ def shared_log_rows(channels: dict, row_channel: str = "imu") -> dict:
 def _station_scenario(scenario: Scenario, layout: str, duration_s: float | None) -> Scenario:
     if layout not in LAYOUTS:
         raise ValueError(f"unknown layout {layout!r}; expected one of {LAYOUTS}")
-    s = copy.deepcopy(scenario)
-    s.rig.logger_generation = layout
-    s.station.camera.render = "always"  # the corpus keeps the endoscope video (record_demo reads it)
+    # The corpus keeps the endoscope video (record_demo reads it): render always.
+    overrides = {"rig.logger_generation": layout, "station.camera.render": "always"}
     if duration_s is not None:
-        s.duration_s = float(duration_s)
+        overrides["duration_s"] = float(duration_s)
+    s = scenario.with_overrides(overrides)
     if layout == "exvivo" and not s.station.camera.enabled:
         raise ValueError("the ex-vivo layout cuts episodes by their endoscope clip: "
                          "station.camera.enabled must be true")

@@ -206,14 +206,16 @@ def run_hardware(scenario: Scenario, *, simulated_driver: bool = False, real_har
     from lapdrake.stations.rig import resolve_rig
 
     check_may_command(scenario, simulated_driver, real_hardware)
-    station = scenario.station
+    overrides = {}
     if simulated_driver:
-        station = dataclasses.replace(station, lcm_url="memq://")
+        overrides["station.lcm_url"] = "memq://"
+        station = scenario.station
         if not (station.left.logger_address or station.left.logger_name) or station.logger_transport == "bleak":
-            station = dataclasses.replace(station, logger_transport="simulated")
-        scenario = dataclasses.replace(scenario, station=station)
+            overrides["station.logger_transport"] = "simulated"
     if dry_run:
-        scenario.control.driver = "none"
+        overrides["control.driver"] = "none"
+    scenario = scenario.with_overrides(overrides)  # a copy: the caller's scenario is never changed
+    station = scenario.station
     duration_s = scenario.duration_s if duration_s is None else duration_s
     io = make_hardware_io(station, resolve_rig(scenario.rig), duration_s=duration_s + connect_timeout_s,
                           operator=operator)

@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from lapdrake.episode_runner import DURATION, run_chunks
 from lapdrake.logger.protocol import TRUTH_RATE_HZ, SweepProtocol, commanded_motion, protocol_duration_s
 
 ARM = "left"
@@ -97,12 +98,13 @@ def fr3_swept_sine_ground_truth(generation: str, seed: int, protocol: SweepProto
     context = simulator.get_mutable_context()
     simulator.Initialize()
     with tqdm(total=round(duration, 1), desc="FR3 swept sine", unit="sim s", disable=not progress) as bar:
-        t = 0.0
-        while t < duration - 1e-9:
-            t = min(duration, t + 1.0)
-            simulator.AdvanceTo(t)
+        def report(t, _wall_s):
             bar.n = round(t, 1)
             bar.refresh()
+
+        outcome = run_chunks(simulator, duration, chunk_s=1.0, on_chunk=report, catch_interrupt=False)
+    if outcome.ended_by != DURATION:  # a sweep cut short cannot be fitted
+        raise RuntimeError(f"the FR3 sweep ended at t = {outcome.time_s:.2f} s: {outcome.ended_by}")
     data = logs["truth"].FindLog(context)
     t_truth = data.sample_times()
     x = np.array(data.data().T)

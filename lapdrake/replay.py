@@ -14,7 +14,6 @@ same diagram; `replay_batch` is the whole `lapdrake replay PATH` run over a corp
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 from pathlib import Path
 from typing import Callable
@@ -24,6 +23,7 @@ import numpy as np
 from lapdrake.contract import ARMS, CHUNK_LENGTH
 from lapdrake.chunks import NUM_ACTIONS
 from lapdrake.corpus.episode import Episode
+from lapdrake.episode_runner import DURATION, run_chunks
 from lapdrake.scenario import Scenario, load_scenario
 from lapdrake.resources import diagram_file
 from lapdrake.stations.config import ReplayStation
@@ -62,16 +62,15 @@ def replay_scenario(base: Scenario | None = None, *, episode_path: str = "", epi
                     video: bool = True, policy: str | None = None, latency_table: str | None = None,
                     invert_lag: bool = False) -> Scenario:
     """The replay scenario of one run: `base` (default diagrams/replay.yaml) with the given overrides."""
-    scenario = copy.deepcopy(base) if base is not None else load_scenario(diagram_file("replay.yaml"))
-    if not isinstance(scenario.station, ReplayStation):
-        scenario = dataclasses.replace(scenario, station=ReplayStation())
-    scenario.station.episode_path, scenario.station.episode, scenario.station.video = episode_path, episode, video
+    scenario = base if base is not None else load_scenario(diagram_file("replay.yaml"))
+    overrides = {} if isinstance(scenario.station, ReplayStation) else {"station": ReplayStation()}
+    overrides.update({"station.episode_path": episode_path, "station.episode": episode, "station.video": video,
+                      "control.invert_lag": invert_lag})
     if policy:
-        scenario.control.driver, scenario.control.policy_checkpoint = "policy", str(policy)
+        overrides.update({"control.driver": "policy", "control.policy_checkpoint": str(policy)})
     if latency_table:
-        scenario.control.latency_table = str(latency_table)
-    scenario.control.invert_lag = invert_lag
-    return scenario
+        overrides["control.latency_table"] = str(latency_table)
+    return scenario.with_overrides(overrides)
 
 
 def replay_episode(scenario: Scenario, episode: Episode, *, latency_table=None, realtime_rate: float = 0.0,
@@ -97,11 +96,9 @@ def replay_episode(scenario: Scenario, episode: Episode, *, latency_table=None, 
     params = compensator.params
     # Past the last frame by the longest wait, so that every frame the compensator holds is emitted.
     end_s = station.duration_s + params.max_wait_s + 2 * params.update_period_s
-    step_s = 1.0 / 60.0
-    t = 0.0
-    while t < end_s:
-        t = min(end_s, t + step_s)
-        simulator.AdvanceTo(t)
+
+    def collect(_t, _wall_s):  # every 1/60 s: each new compensated frame and each new chunk
+        nonlocal last_frame, last_anchor
         obs = compensator.GetOutputPort("observation").Eval(compensator_context)
         if obs.frame_index != last_frame and np.isfinite(obs.time_s):
             last_frame = obs.frame_index
@@ -113,6 +110,10 @@ def replay_episode(scenario: Scenario, episode: Episode, *, latency_table=None, 
             if chunk.valid and chunk.anchor_time_s > last_anchor:
                 last_anchor = chunk.anchor_time_s
                 chunks.append(chunk)
+
+    outcome = run_chunks(simulator, end_s, chunk_s=1.0 / 60.0, on_chunk=collect, catch_interrupt=False)
+    if outcome.ended_by != DURATION:
+        raise RuntimeError(f"the replay ended at t = {outcome.time_s:.2f} s: {outcome.ended_by}")
     n_obs = len(rows)
     return ReplayTrace(
         time_s=np.array([r.time_s for r in rows], float),

@@ -10,6 +10,7 @@ overrides, so "the control half is identical on every station" is visible in one
 such mistake (e.g. `station.appendix.youngs_modulus_pa`), and `validate_scenario` checks physical ranges.
 """
 
+import copy
 import dataclasses
 import math
 import re
@@ -77,6 +78,28 @@ class Scenario:
     control: ControlConfig = dataclasses.field(default_factory=ControlConfig)
     duration_s: float = 15.0
     seed: int = 0
+
+    def with_overrides(self, overrides: typing.Mapping[str, typing.Any]) -> "Scenario":
+        """A validated copy with each dotted key of `overrides` set (`{"control.driver": "policy"}`).
+
+        The one way to edit a loaded scenario: this scenario is never changed, every key must already
+        exist in the schema (a typo is a ScenarioError naming it, as in a file), and the copy is checked
+        by `validate_scenario` before it is returned. A value may be a whole section
+        (`{"station": ReplayStation(...)}`).
+        """
+        s = copy.deepcopy(self)
+        for key, value in overrides.items():
+            *parents, leaf = key.split(".")
+            obj = s
+            for part in parents:
+                obj = getattr(obj, part, _MISSING)
+                if obj is _MISSING or not dataclasses.is_dataclass(obj):
+                    raise ScenarioError(f"scenario key `{key}` does not exist")
+            if not dataclasses.is_dataclass(obj) or leaf not in {f.name for f in dataclasses.fields(obj)}:
+                raise ScenarioError(f"scenario key `{key}` does not exist for a !{type(obj).__name__}"
+                                    if parents else f"scenario key `{key}` does not exist")
+            setattr(obj, leaf, value)
+        return validate_scenario(s)
 
 
 # key path -> (min, max) for physical values; a `station.` key applies to the station types that have it.
@@ -173,6 +196,8 @@ def _check_vector(key: str, value, n: int):
 
 
 def validate_scenario(s: Scenario) -> Scenario:
+    """Checks `s` against the ranges and rules below and returns it unchanged (a ScenarioError names the
+    first key that fails). Pure: it reads the scenario and never rewrites it."""
     for key, (lo, hi) in _RANGES.items():
         value = _get(s, key)
         if value is _MISSING:
@@ -213,8 +238,8 @@ def validate_scenario(s: Scenario) -> Scenario:
             raise ScenarioError(
                 f"scenario key `station.randomization.youngs_modulus_range_pa` = {[lo, hi]!r} is out of range")
     if isinstance(s.station, HardwareStation):
-        try:  # the bus stays on this host unless opened deliberately
-            s.station.lcm_url = checked_lcm_url(s.station.lcm_url, s.station.lcm_open)
+        try:  # the bus stays on this host unless opened deliberately (make_lcm adds ttl=0 where it opens it)
+            checked_lcm_url(s.station.lcm_url, s.station.lcm_open)
         except ValueError as e:
             raise ScenarioError(f"scenario key `station.lcm_url`: {e}") from None
         if not s.station.command_period_s <= 0.5 * s.station.expire_sec:

@@ -183,7 +183,8 @@ def episode_of(handles: SimDriverHandles, root_context, seed: int, wall_s: float
     tally = handles.tally.GetOutputPort("tally").Eval(handles.tally.GetMyContextFromRoot(root_context))
     energy = {"granted_s": float(tally[0]), "granted_with_jaw_open_s": float(tally[1]),
               "denials": {}}  # the interlock decides on the hardware diagram's side (its summary has them)
-    return episode_summary(handles.monitor, handles.monitor.GetMyContextFromRoot(root_context), seed,
+    monitor_context = handles.monitor.GetMyContextFromRoot(root_context)
+    return episode_summary(lambda name: handles.monitor.GetOutputPort(name).Eval(monitor_context), seed,
                            root_context.get_time(), wall_s, ended_by, energy)
 
 

@@ -3,13 +3,11 @@
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import gc
 import json
 import time
 from pathlib import Path
 
-import numpy as np
 from pydrake.systems.analysis import Simulator
 
 from lapdrake.builder import build_diagram
@@ -17,17 +15,9 @@ from lapdrake.contract import ARMS
 from lapdrake.scenario import Scenario
 from lapdrake.systems.stage_monitor import STAGES
 from lapdrake.atomic_files import write_text_atomically
+from lapdrake.episode_runner import SIMULATOR_ERROR, run_chunks, simulator_error  # noqa: F401 (the names callers import from here)
 
 SCORED_STAGES = STAGES[:5]
-# `ended_by` of an episode that Drake stopped with an error (e.g. an inverted appendix FEM element: "A mesh
-# field element was degenerate"): the episode is scored as far as it got, and a study keeps its row.
-SIMULATOR_ERROR = "simulator error"
-
-
-def simulator_error(error: RuntimeError) -> str:
-    """The `ended_by` of an episode stopped by `error`: its kind and the error's first line."""
-    lines = str(error).strip().splitlines()
-    return f"{SIMULATOR_ERROR}: {lines[0] if lines else type(error).__name__}"
 
 
 def run_episode(scenario: Scenario, seed: int, duration_s: float | None = None, meshcat=None,
@@ -58,27 +48,20 @@ def quiet_garbage_collector():
         gc.unfreeze()
 
 
-def _advance(simulator, context, duration_s: float, progress, on_chunk=None):
-    """AdvanceTo(duration_s), reporting progress between chunks; the status of the last chunk.
-
-    The StageMonitor ends the episode on a trocar violation (its update returns ReachedTermination).
-    Progress is reported between chunks of simulated time: a per-step monitor callback is Python at the
-    plant's rate. Chunk boundaries change nothing (events at a boundary run at the next step either way).
-    `on_chunk(t, wall_s)`, if given, hears each chunk's end time and wall seconds (the profile's timeline).
-    """
-    status = None
-    chunked = progress is not None or on_chunk is not None
-    for t_end in (np.append(np.arange(_PROGRESS_CHUNK_S, duration_s, _PROGRESS_CHUNK_S), duration_s)
-                  if chunked else (duration_s,)):
-        wall0 = time.perf_counter()
-        status = simulator.AdvanceTo(float(t_end))
+def _advance(simulator, duration_s: float, progress, on_chunk=None):
+    """The episode's run to `duration_s` (lapdrake.episode_runner), in chunks of 0.1 s of simulated
+    time when someone listens: `progress(t)` or the profile's `on_chunk(t, wall_s)`. The StageMonitor ends
+    the episode on a trocar violation (its update returns ReachedTermination); a per-step monitor callback
+    would be Python at the plant's rate."""
+    def report(t, wall_s):
         if on_chunk is not None:
-            on_chunk(context.get_time(), time.perf_counter() - wall0)
+            on_chunk(t, wall_s)
         if progress is not None:
-            progress(context.get_time())
-        if status.reason() != status.reason().kReachedBoundaryTime:
-            break
-    return status
+            progress(t)
+
+    chunked = progress is not None or on_chunk is not None
+    return run_chunks(simulator, duration_s, chunk_s=_PROGRESS_CHUNK_S if chunked else None,
+                      on_chunk=report if chunked else None, catch_interrupt=False)
 
 
 def _profile_timeline(built, seed: int, context):
@@ -101,49 +84,44 @@ def simulate_built(built, seed: int, duration_s: float, context=None, progress=N
     simulator = Simulator(diagram, context) if context is not None else Simulator(diagram)
     context = simulator.get_mutable_context()
     simulator.set_target_realtime_rate(realtime_rate)
-    monitor = built.systems["stage_monitor"]
-    monitor_context = monitor.GetMyContextFromRoot(context)
     simulator.Initialize()
     wall0 = time.perf_counter()
     with quiet_garbage_collector():
-        try:
-            status = _advance(simulator, context, duration_s, progress, _profile_timeline(built, seed, context))
-            ended_by = status.message() if status.reason() != status.reason().kReachedBoundaryTime else "duration"
-        except RuntimeError as e:  # Drake's errors; a Python system's own exceptions keep their types
-            ended_by = simulator_error(e)
+        # Drake's errors end the episode as "simulator error: …"; a Python system's own exceptions keep
+        # their types; Ctrl-C propagates to the CLI (exit 130) as before.
+        ended_by = _advance(simulator, duration_s, progress, _profile_timeline(built, seed, context)).ended_by
     wall = time.perf_counter() - wall0
     sim_s = context.get_time()
-    if "mcap_recorder" in built.systems:
-        built.systems["mcap_recorder"].close(ended_by=ended_by, sim_s=sim_s)
-    log = built.systems["energy_interlock"].GetOutputPort("log").Eval(
-        built.systems["energy_interlock"].GetMyContextFromRoot(context))
+    if built.recorder is not None:
+        built.recorder.close(ended_by=ended_by, sim_s=sim_s)
+    log = built.output(context, "energy_log")
     energy = {"granted_s": float(log.granted_s), "granted_with_jaw_open_s": float(log.granted_with_jaw_open_s),
               "denials": {reason: int(n) for reason, n in log.denial_counts}}
-    return episode_summary(monitor, monitor_context, seed, sim_s, wall, ended_by, energy,
-                           governor_status(built.systems, context))
+    return episode_summary(lambda name: built.output(context, name), seed, sim_s, wall, ended_by, energy,
+                           governor_status(built, context))
 
 
-def governor_status(systems: dict, root_context) -> dict:
+def governor_status(built, root_context) -> dict:
     """Per arm, each SafetyGovernor's status at the end: {mode, reason, since_s}. An ABORT is latched, so
     a governor that aborted at any time during the episode still says so here."""
     out = {}
     for arm in ARMS:
-        governor = systems.get(f"{arm}_safety_governor")
-        if governor is not None:
-            status = governor.GetOutputPort("status").Eval(governor.GetMyContextFromRoot(root_context))
+        if built.has_output(f"{arm}_governor_status"):
+            status = built.output(root_context, f"{arm}_governor_status")
             out[arm] = {"mode": str(status.mode), "reason": str(status.reason), "since_s": float(status.since_s)}
     return out
 
 
-def episode_summary(monitor, monitor_context, seed: int, sim_s: float, wall_s: float, ended_by: str,
+def episode_summary(read_monitor, seed: int, sim_s: float, wall_s: float, ended_by: str,
                     energy: dict, governor: dict | None = None) -> dict:
-    """One episode of the summary schema (`episodes[i]`), from its StageMonitor now, the energy record
+    """One episode of the summary schema (`episodes[i]`), from the StageMonitor's outputs now
+    (`read_monitor(port_name)`: stages, stage_times, max_rcm_error, grasp_depth), the energy record
     ({granted_s, granted_with_jaw_open_s, denials}) and the governors' final status (governor_status);
     `lapdrake simulate` and `lapdrake sim-driver` write it."""
-    flags = monitor.GetOutputPort("stages").Eval(monitor_context)
-    times = monitor.GetOutputPort("stage_times").Eval(monitor_context)
-    rcm = monitor.GetOutputPort("max_rcm_error").Eval(monitor_context)
-    depth = monitor.GetOutputPort("grasp_depth").Eval(monitor_context)
+    flags = read_monitor("stages")
+    times = read_monitor("stage_times")
+    rcm = read_monitor("max_rcm_error")
+    depth = read_monitor("grasp_depth")
     return {
         "seed": int(seed),
         "stages": {name: bool(flags[i] > 0.5) for i, name in enumerate(SCORED_STAGES)},

@@ -130,10 +130,12 @@ def test_the_governor_refuses_parameters_that_defeat_a_gate(bad):
     ("udpm://239.255.76.67:7667?ttl=1", True, "udpm://239.255.76.67:7667?ttl=1"),
 ])
 def test_lcm_multicast_stays_on_this_host_unless_opened(tmp_path, url, open_, expected):
+    from lapdrake.hardware.lcm_url import checked_lcm_url
     from lapdrake.scenario import load_scenario
     s = load_scenario(_scenario(tmp_path, f"  station: !HardwareStation\n    lcm_url: '{url}'\n"
                                           f"    lcm_open: {str(open_).lower()}\n  control: {{driver: none}}\n"))
-    assert s.station.lcm_url == expected
+    assert s.station.lcm_url == url  # validation is pure: the scenario says what its file says
+    assert checked_lcm_url(s.station.lcm_url, s.station.lcm_open) == expected  # what make_lcm opens
 
 
 @pytest.mark.parametrize("url, needle", [("udpm://239.255.76.67:7667?ttl=1", "ttl 1 sends"),

@@ -1,4 +1,4 @@
-"""Episode quality filters (DESIGN §9): one test per reason."""
+"""Episode quality filters (docs/design.md §9): one test per reason."""
 
 import dataclasses
 

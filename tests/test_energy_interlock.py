@@ -1,4 +1,4 @@
-"""EnergyInterlock: the five gates of DESIGN §6, exercised through Drake contexts."""
+"""EnergyInterlock: the five gates of docs/design.md §6, exercised through Drake contexts."""
 
 import itertools
 

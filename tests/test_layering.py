@@ -14,7 +14,7 @@ LAYERS = (
     ("values and contract", ("lapdrake", "lapdrake.atomic_files", "lapdrake.contract", "lapdrake.resources", "lapdrake.yaml_io",
                              "lapdrake.latency", "lapdrake.phases", "lapdrake.chunks", "lapdrake.diagrams",
                              "lapdrake.models")),
-    ("models and math", ("lapdrake.geometry", "lapdrake.surgeon_plan",
+    ("models and math", ("lapdrake.geometry", "lapdrake.surgeon_plan", "lapdrake.episode_runner",
                          "lapdrake.modeling", "lapdrake.control", "lapdrake.logger", "lapdrake.hardware", "lapdrake.corpus",
                          "lapdrake.recording", "lapdrake.learning", "lapdrake.diagram_render",
                          "lapdrake.meshcat_screenshot", "lapdrake.meshcat_server")),

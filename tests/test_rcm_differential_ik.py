@@ -28,7 +28,7 @@ P_WT_LEFT = np.array([0.13, -0.035, 0.12])
 START = TrocarCoordinates(roll=0.0, depression=0.75,
                           heading=float(np.arctan2(-P_WT_LEFT[1], -P_WT_LEFT[0])), depth=0.10)
 PERIOD_S = 0.005
-# Requirement on the kinematic RCM error under fast motion (the hardware abort is 5 mm, DESIGN §6).
+# Requirement on the kinematic RCM error under fast motion (the hardware abort is 5 mm, docs/design.md §6).
 RCM_BOUND_M = 1e-4
 
 
@@ -303,7 +303,7 @@ def test_lagging_arm_slows_the_command_which_stays_on_the_rcm():
     q_cmd = command.FindLog(context).data()
     assert max(kin.rcm_error(q) for q in q_cmd.T) <= RCM_BOUND_M
     # The arm's joint-space lag cuts corners off the RCM; slowing the command keeps that well under the
-    # 5 mm hardware abort (DESIGN §6).
+    # 5 mm hardware abort (docs/design.md §6).
     assert measured_rcm.FindLog(context).data().max() <= 2.5e-3
     assert ik.resync_count(ik_context) == 0
     final = geometry.tip_pose_from_trocar(P_WT_LEFT, waypoints[-1]).translation()

@@ -1,8 +1,11 @@
+import copy
+import re
 import textwrap
 
 import numpy as np
 import pytest
 
+from lapdrake.resources import diagram_file
 from lapdrake.scenario import DEFAULT_SCENARIO, ScenarioError, load_scenario
 
 
@@ -83,3 +86,37 @@ def test_every_scenario_field_has_a_real_type_so_yaml_can_override_it(tmp_path):
         "      cut_jaw_aperture: 0.05\n  station: !SimStation\n", 1))
     surgeon = load_scenario(path).control.surgeon
     assert (surgeon.release_retract_m, surgeon.cut_jaw_aperture) == (0.008, 0.05)
+
+
+def test_with_overrides_returns_a_validated_copy_and_leaves_the_original():
+    from lapdrake.scenario import load_scenario
+    base = load_scenario()
+    before = copy.deepcopy(base)
+    edited = base.with_overrides({"control.driver": "none", "duration_s": 3.0,
+                                  "station.randomization.youngs_modulus_range_pa": [2e4, 2e4]})
+    assert (edited.control.driver, edited.duration_s) == ("none", 3.0)
+    assert edited.station.randomization.youngs_modulus_range_pa == [2e4, 2e4]
+    assert base == before  # the caller's scenario is never changed
+
+
+@pytest.mark.parametrize("overrides, needle", [
+    ({"control.drvier": "none"}, "`control.drvier` does not exist"),
+    ({"station.nonsense.x": 1}, "`station.nonsense.x` does not exist"),
+    ({"control.trocar_violation_m": -1.0}, "`control.trocar_violation_m` = -1.0 is out of range"),
+    ({"control.driver": "policy"}, "`control.policy_checkpoint` is required"),
+])
+def test_with_overrides_refuses_unknown_keys_and_invalid_values(overrides, needle):
+    from lapdrake.scenario import load_scenario
+    base = load_scenario()
+    with pytest.raises(ScenarioError, match=re.escape(needle)):
+        base.with_overrides(overrides)
+    assert base.control.driver == "scripted"
+
+
+def test_validation_is_pure():
+    from lapdrake.scenario import load_scenario, validate_scenario
+    s = load_scenario(diagram_file("hardware.yaml"))
+    s.station.lcm_url = "udpm://239.255.76.67:7667"
+    before = copy.deepcopy(s)
+    assert validate_scenario(s) is s
+    assert s == before

@@ -19,7 +19,6 @@ so two configurations never mix in one summary.
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import hashlib
 import json
@@ -45,28 +44,28 @@ def configure(scenario: Scenario, policy: str | None = None, phase: str | None =
               phase_checkpoint: str | None = None, latency_faithful: bool | None = None) -> Scenario:
     """A copy of `scenario` driven by `policy` (a checkpoint; None: the scripted surgeon) and `phase`;
     `latency_faithful` (unless None) turns the SimStation's station.latency_faithful on or off."""
-    s = copy.deepcopy(scenario)
+    overrides = {}
     if latency_faithful is not None:
-        if getattr(s.station, "latency_faithful", None) is None:
+        if getattr(scenario.station, "latency_faithful", None) is None:
             raise EvaluationError("--latency-faithful: the scenario's station is not a SimStation")
-        s.station.latency_faithful.enabled = bool(latency_faithful)
+        overrides["station.latency_faithful.enabled"] = bool(latency_faithful)
     if policy:
         if not Path(policy).is_file():
             raise EvaluationError(f"--policy {policy}: no such checkpoint file")
         from lapdrake.learning.policy import load_checkpoint
         load_checkpoint(policy)  # read once here: a bad file is refused before any episode runs
-        s.control.driver = "policy"
-        s.control.policy_checkpoint = str(Path(policy).resolve())
+        overrides.update({"control.driver": "policy", "control.policy_checkpoint": str(Path(policy).resolve())})
     if phase:
         if phase not in PHASES:
             raise EvaluationError(f"--phase {phase!r}: expected one of {', '.join(PHASES)}")
-        s.control.phase_source = phase
+        overrides["control.phase_source"] = phase
     if phase_checkpoint:
         if not Path(phase_checkpoint).is_file():
             raise EvaluationError(f"--phase-ckpt {phase_checkpoint}: no such checkpoint file")
         from lapdrake.learning.phase_tcn import load_phase_predictor
         load_phase_predictor(phase_checkpoint)  # a bad file is refused before any episode runs
-        s.control.phase_checkpoint = str(Path(phase_checkpoint).resolve())
+        overrides["control.phase_checkpoint"] = str(Path(phase_checkpoint).resolve())
+    s = scenario.with_overrides(overrides)
     if s.control.driver == "policy" and s.control.phase_source == "tcn" and not s.control.phase_checkpoint:
         raise EvaluationError("--phase tcn needs --phase-ckpt (a TCN phase predictor, lapdrake train-phase)")
     return s

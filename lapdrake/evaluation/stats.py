@@ -10,7 +10,7 @@ from __future__ import annotations
 from scipy import stats as _scipy_stats
 
 from lapdrake.contract import ARMS
-from lapdrake.simulation import SIMULATOR_ERROR
+from lapdrake.episode_runner import SIMULATOR_ERROR
 from lapdrake.systems.stage_monitor import STAGES
 
 SCORED_STAGES = STAGES[:5]
