@@ -105,6 +105,7 @@ class Scenario:
 # key path -> (min, max) for physical values; a `station.` key applies to the station types that have it.
 _RANGES = {
     "station.time_step_s": (1e-4, 5e-3),
+    "station.fem_threads": (0, 64),  # 0: auto (Drake's Parallelism.Max(), DRAKE_NUM_THREADS caps it)
     "station.command_period_s": (1e-4, 0.05),
     "station.logger_update_period_s": (1e-3, 0.05),
     "station.appendix.youngs_modulus_pa": (1e3, 1e6),

@@ -158,3 +158,39 @@ def test_station_logger_streams_arrive_with_host_and_board_stamps(scenario):
     ell = built.station.arms["left"].geometry.board_to_tip_m
     true_depth = station.GetOutputPort("left_instrument_state").Eval(station.GetMyContextFromRoot(sim.get_context()))[3]
     assert abs(ell - buffer.channels["tof"].values[-1, 0] - true_depth) < 0.010
+
+
+@pytest.mark.parametrize("requested", [1, 2])
+def test_fem_threads_reach_the_deformable_model(requested):
+    from pydrake.systems.framework import DiagramBuilder
+    from lapdrake.scenario import load_scenario
+    from lapdrake.stations.rig import resolve_rig
+    from lapdrake.stations.sim_station import add_sim_station
+    s = load_scenario().with_overrides({"station.fem_threads": requested})
+    _, handles = add_sim_station(DiagramBuilder(), s.station, resolve_rig(s.rig), 0, plant_only=True)
+    assert handles.plant.deformable_model()._parallelism().num_threads() == requested
+
+
+def test_plant_only_station_has_no_python_system():
+    from pydrake.systems.framework import DiagramBuilder
+    from lapdrake.scenario import load_scenario
+    from lapdrake.stations.rig import resolve_rig
+    from lapdrake.stations.sim_station import add_sim_station
+    s = load_scenario()
+    builder = DiagramBuilder()
+    ports, _ = add_sim_station(builder, s.station, resolve_rig(s.rig), 0, plant_only=True)
+    # A leaf system whose class is defined outside pydrake computes in Python (a Diagram subclass of C++
+    # systems, like the CommandInterpolator, does not: its leaves are walked).
+    def leaves(systems):
+        for system in systems:
+            if hasattr(system, "GetSystems"):
+                yield from leaves(system.GetSystems())
+            else:
+                yield system
+    python_systems = [s.get_name() for s in leaves(builder.GetSystems())
+                      if not type(s).__module__.startswith("pydrake")]
+    assert python_systems == []
+    assert {"left_position_command", "right_jaw_command"} <= set(ports)
+    full = DiagramBuilder()
+    add_sim_station(full, s.station, resolve_rig(s.rig), 0)
+    assert any(not type(x).__module__.startswith("pydrake") for x in leaves(full.GetSystems()))

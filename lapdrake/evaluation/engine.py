@@ -97,7 +97,8 @@ class TaskFailed:
 
 # Ray copies the driver's environment to nothing by default; these keep a task at one thread per CPU it
 # asked for (BLAS, torch), as the tests and the 2-core machines need.
-_TASK_ENV = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+# DRAKE_NUM_THREADS caps the SimStation's FEM threads (station.fem_threads: 0 = auto) at one per task.
+_TASK_ENV = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "DRAKE_NUM_THREADS": "1"}
 
 
 @functools.cache

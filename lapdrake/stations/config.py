@@ -144,6 +144,13 @@ class SimStation:
 
     time_step_s: float = 0.002     # SAP; larger steps lose grasps and cuts (sim.yaml)
     contact_approximation: str = "sap"
+    # Threads for the deformable appendix's FEM (element work and assembly; SAP itself is serial).
+    # 0: Drake's Parallelism.Max() — every core of this process, capped by DRAKE_NUM_THREADS, which the
+    # Ray tasks of evaluate/demos/sweep set to 1 so that parallel episodes do not oversubscribe the cores.
+    # Default 1: on the shared 2-core machine under load 7-8, 2 threads ran a 4 s episode at 0.12 and
+    # 0.06x real time against 0.36 and 0.19x for 1 thread (interleaved; outcomes identical to the last
+    # digit), OpenMP's threads then waiting on each other; measure on a quiet machine before raising it.
+    fem_threads: int = 1
     command_period_s: float = 0.01    # the driver interpolates position commands over this period
     left: SimArm = dataclasses.field(default_factory=SimArm)
     right: SimArm = dataclasses.field(default_factory=SimArm)

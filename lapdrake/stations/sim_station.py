@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import logging
+import os
 import tempfile
 from pathlib import Path
 
@@ -28,7 +30,7 @@ from pydrake.multibody.plant import (AddMultibodyPlant, CoulombFriction, Multibo
 from pydrake.multibody.tree import PdControllerGains, SpatialInertia
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.common.value import AbstractValue
-from pydrake.common import RandomDistribution
+from pydrake.common import Parallelism, RandomDistribution
 from pydrake.systems.primitives import (ConstantValueSource, ConstantVectorSource, LinearSystem, PassThrough,
                                         RandomSource)
 from pydrake.systems.sensors import CameraInfo, ImageRgba8U, RgbdSensor
@@ -48,6 +50,8 @@ from lapdrake.systems.instrument_logger_model import InstrumentLoggerModel
 from lapdrake.systems.pedal_mirror import PedalMirror
 from lapdrake.systems.instrument_state_sensor import InstrumentStateSensor
 from lapdrake.atomic_files import write_text_atomically
+
+_log = logging.getLogger(__name__)
 
 SUPPORT_TOP_Z = 0.0
 # Drake reads the appendix mesh from a file. One file per distinct mesh, named by its content, shared by
@@ -95,6 +99,22 @@ class SimStationHandles:
     camera_pose: RigidTransform | None
     q0: dict = dataclasses.field(default_factory=dict)               # arm -> initial joint positions
     interpolators: dict = dataclasses.field(default_factory=dict)   # arm -> CommandInterpolator
+
+
+def fem_threads(requested: int = 0) -> int:
+    """The FEM thread count a station uses: `requested`, or (0) Drake's Parallelism.Max(), which is the
+    process's cores capped by DRAKE_NUM_THREADS (1 inside lapdrake's Ray tasks)."""
+    return int(requested) if requested > 0 else Parallelism.Max().num_threads()
+
+
+def set_fem_threads(plant: MultibodyPlant, requested: int = 0) -> int:
+    """Runs the deformable model's FEM on `fem_threads(requested)` threads (off by default in Drake; only
+    reachable through DeformableModel's internal `_set_parallelism` in pydrake 1.51) and logs the choice."""
+    n = fem_threads(requested)
+    plant.mutable_deformable_model()._set_parallelism(Parallelism(n))
+    _log.info("SimStation: deformable FEM on %d thread(s)%s", n,
+              "" if requested > 0 else f" (auto; DRAKE_NUM_THREADS={os.environ.get('DRAKE_NUM_THREADS', 'unset')})")
+    return n
 
 
 def sample_appendix(config: SimStation, rng: np.random.Generator) -> AppendixInstance:
@@ -183,7 +203,8 @@ def initial_trocar_coordinates(config: SimStation, rig: Rig, arm: str, target_W)
 
 
 def add_sim_station(builder: DiagramBuilder, config: SimStation, rig: Rig, seed: int,
-                    mesh_dir: Path | None = None, random_episodes: bool = False, render_endoscope: bool = True):
+                    mesh_dir: Path | None = None, random_episodes: bool = False, render_endoscope: bool = True,
+                    plant_only: bool = False):
     """Adds the plant, scene graph, command interfaces, sensors; returns (ports dict, handles).
 
     The returned dict maps each station port name (contract names plus sim-only ones) to the
@@ -200,6 +221,11 @@ def add_sim_station(builder: DiagramBuilder, config: SimStation, rig: Rig, seed:
     render_endoscope: False delivers the endoscope's frame stream (same rate, stamps and frame indices)
     with black pixels and no renderer, for diagrams in which nothing looks at them
     (builder.endoscope_pixels_needed).
+
+    plant_only: only the plant, the scene graph and the C++ command path into it (the command ramp, the
+    FR3 response when latency-faithful, the jaw sampling): no sensor, logger, pedal or camera, so no
+    Python system. The returned ports are the position and jaw command inputs and the sim-only outputs;
+    `benchmarks/bench_plant_floor.py` measures the plant's own speed with it.
     """
     rng = np.random.default_rng(seed)
     mesh_dir = Path(mesh_dir) if mesh_dir else MESH_CACHE_DIR
@@ -216,6 +242,8 @@ def add_sim_station(builder: DiagramBuilder, config: SimStation, rig: Rig, seed:
     appendix = sample_appendix(config, rng)
     if config.appendix.enabled:
         _add_appendix(plant, config, appendix, mesh_dir)
+    if config.appendix.enabled:
+        set_fem_threads(plant, config.fem_threads)  # before Finalize: Drake allows it only then
     plant.Finalize()
     site = appendix.point_on_axis(0.5)
     q0 = {arm: solve_initial_configuration(rig.kinematics[arm], initial_trocar_coordinates(config, rig, arm, site),
@@ -260,6 +288,8 @@ def add_sim_station(builder: DiagramBuilder, config: SimStation, rig: Rig, seed:
         builder.Connect(jaw.get_output_port(), plant.get_desired_state_input_port(h.instrument))
         ports[contract.jaw_command_port(arm)] = jaw.get_input_port()
         ports[contract.robot_state_port(arm)] = plant.get_state_output_port(h.arm)
+        if plant_only:
+            continue
         X_BE = h.tip_frame.GetFixedPoseInBodyFrame()
         sensor = builder.AddNamedSystem(
             f"{arm}_instrument_state_sensor",
@@ -279,6 +309,11 @@ def add_sim_station(builder: DiagramBuilder, config: SimStation, rig: Rig, seed:
         ports[f"{arm}_interpolator"] = interpolator
         ports[f"{arm}_instrument_sensor"] = sensor
 
+    if plant_only:
+        ports["body_poses"] = plant.get_body_poses_output_port()
+        ports["deformable_configuration"] = plant.get_deformable_body_configuration_output_port()
+        return ports, SimStationHandles(plant=plant, scene_graph=scene_graph, arms=arms, trocars=trocars,
+                                        appendix=appendix, camera_pose=None, q0=q0)
     energy = builder.AddNamedSystem("energy_passthrough", PassThrough(1))
     ports[contract.ENERGY_COMMAND] = energy.get_input_port()
     ports["energy_state"] = energy.get_output_port()
