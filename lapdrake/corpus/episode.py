@@ -18,6 +18,21 @@ class CorpusError(Exception):
     """An episode that cannot be read; the message is the reason a batch reports before skipping it."""
 
 
+@dataclasses.dataclass(frozen=True)
+class ReadOptions:
+    """How a corpus is read (one set per command run, so per corpus).
+
+    follow_links: read files and folders that link outside the corpus folder (else the episode is
+        refused, naming the link; `lapdrake corpus check` lists them either way).
+    imu_shaft_axis: which board axis runs down the shaft: "auto" recovers it per board from
+        `rcm_position` (corpus.quirks.check_shaft_axis) and corrects a consistent episode; "+x" … "-z"
+        is the corpus's mount as the user knows it (the per-corpus override).
+    """
+
+    follow_links: bool = False
+    imu_shaft_axis: str = "auto"
+
+
 @dataclasses.dataclass
 class Episode:
     """One recorded attempt at the procedure.
@@ -168,13 +183,13 @@ def steps_from_boundaries(boundaries, frame_times_s, generation: str) -> list[di
     return steps
 
 
-def file_inside(root: Path, path: Path, issues: list) -> Path | None:
+def file_inside(root: Path, path: Path, issues: list, follow_links: bool = False) -> Path | None:
     """`path` if it exists and resolves inside `root` (a corpus's files stay in the corpus); else None,
     with the reason appended to `issues` when it exists but resolves elsewhere (a link out of the
-    corpus is not followed)."""
+    corpus is not followed unless `follow_links`)."""
     if not path.exists():
         return None
-    if not path.resolve().is_relative_to(Path(root).resolve()):
+    if not follow_links and not path.resolve().is_relative_to(Path(root).resolve()):
         issues.append(f"{path.name} resolves outside the corpus folder ({path.resolve()}); not used")
         return None
     return path

@@ -46,8 +46,12 @@ import h5py
 import numpy as np
 
 from lapdrake.contract import ARMS, LoggerChannelSamples
-from lapdrake.corpus.episode import (DEFAULT_SHAFT_LENGTH_M, CorpusError, Episode, boundaries_from_steps,
-                                     equal_length_prefix, file_inside, steps_from_boundaries)
+from lapdrake.corpus import checks
+from lapdrake.corpus.episode import (DEFAULT_SHAFT_LENGTH_M, CorpusError, Episode, ReadOptions,
+                                     boundaries_from_steps, equal_length_prefix, file_inside,
+                                     steps_from_boundaries)
+from lapdrake.corpus.invivo import row_problems
+from lapdrake.corpus.quirks import apply_shaft_axis, axis_label, check_shaft_axis
 from lapdrake.atomic_files import write_text_atomically
 from lapdrake.corpus.video import container_facts, write_mp4
 
@@ -60,6 +64,7 @@ DEFAULT_FPS = 60.0
 # The release lists the day's last three episodes as truncated in every stream (CORPORA.md).
 RELEASE_TRUNCATED = ("164329", "164338", "164347")
 STAMP = re.compile(r"(\d{8}_\d{6})")
+MAX_CLIP_FRAMES = 216_000
 
 
 def episode_stamp(host_time_s: float) -> str:
@@ -76,43 +81,67 @@ def _instrument_folder(root: Path, arm: str) -> Path | None:
     return found[0] if found else None
 
 
-def _read_labels(root: Path) -> dict:
-    """stamp -> labels record from every labels/*.jsonl (a *final* file wins); lines that do not parse
-    (a file cut mid-line) are skipped."""
-    records = {}
+def _read_labels(root: Path) -> tuple[dict, dict]:
+    """stamp -> labels record from every labels/*.jsonl (a *final* file wins), and stamp -> problem for
+    the episodes whose labels cannot be trusted: two different lines for one episode in files of the
+    same rank (which one the annotators meant is unknown, so neither is used). Lines that do not parse
+    (a file cut mid-line) are skipped; each file is bounded and read only when it is a regular file
+    (a file that is not is reported for every episode, under the key "*")."""
+    records, conflicts, rank = {}, {}, {}
     files = sorted((root / "labels").glob("*.jsonl"), key=lambda p: ("final" in p.name, p.name))
     for path in files:
-        for line in path.read_text().splitlines():
-            try:
-                record = json.loads(line)
-                stamp = STAMP.search(str(record["episode"])).group(1)
-            except (ValueError, KeyError, TypeError, AttributeError):
+        try:
+            text = checks.read_text_bounded(path, checks.MAX_JSONL_BYTES, f"labels/{path.name}")
+        except CorpusError as e:
+            conflicts.setdefault("*", str(e))
+            continue
+        file_rank = "final" in path.name
+        for number, line in enumerate(text.splitlines(), 1):
+            if not line.strip():
                 continue
-            records[stamp] = record
-    return records
+            try:
+                record = checks.loads_bounded(line, f"labels/{path.name} line {number}")
+                stamp = STAMP.search(str(record["episode"])).group(1)
+            except (CorpusError, KeyError, TypeError, AttributeError):
+                continue
+            if not isinstance(record, dict):
+                continue
+            if stamp in records and rank[stamp] == file_rank and records[stamp] != record:
+                conflicts[stamp] = (f"labels/{path.name} line {number} conflicts with an earlier line for "
+                                    f"episode {stamp}; neither is used")
+            records[stamp], rank[stamp] = record, file_rank
+    return records, conflicts
+
+
+_LOGGER_SHAPES = {"timestamp": (1, None), "device_ms": (1, None), "dist": (1, None), "grip": (1, None),
+                  "raw_quat": (2, 4), "rcm_quat_rel": (2, 4), "rcm_position": (2, 3)}
 
 
 def _read_logger(path: Path) -> tuple[dict, dict, list[str]]:
     what = f"{path.parent.name}/{path.name}"
     try:
-        with h5py.File(path, "r") as f:
+        with checks.open_h5(path, what) as f:
             missing = [n for n in REQUIRED if n not in f]
             if missing:
                 raise CorpusError(f"{what} lacks datasets {missing} (truncated recording?)")
-            rows = {n: f[n][()] for n in DATASETS if n in f}
+            rows = {n: checks.read_dataset(f, n, f"{what}:", ndim=_LOGGER_SHAPES[n][0], columns=_LOGGER_SHAPES[n][1])
+                    for n in DATASETS if n in f}
             attrs = dict(f.attrs)
     except CorpusError:
         raise
-    except (OSError, KeyError, ValueError) as e:
+    except (OSError, KeyError, ValueError, TypeError) as e:
         raise CorpusError(f"unreadable {what} (truncated file?): {e}") from e
     rows, issues = equal_length_prefix(rows, what)
+    issues += row_problems(rows, what)
     return rows, attrs, issues
 
 
-def _channels(rows: dict, shaft_length_m: float) -> dict:
+def _channels(rows: dict, shaft_length_m: float, axis: dict | None = None) -> dict:
     host, board = rows["timestamp"].astype(float), rows["device_ms"].astype(float) / 1000.0
     n = len(host)
     quat = rows["raw_quat"].reshape(n, -1)[:, :4].astype(float)[:, [3, 0, 1, 2]]
+    if axis is not None:
+        quat = apply_shaft_axis(quat, axis)
     nan = np.full((n, 1), np.nan)
     return {
         "imu": LoggerChannelSamples(host, board, np.column_stack([quat, np.full((n, 6), np.nan)])),
@@ -141,29 +170,46 @@ def _as_time(value) -> float | None:
 def _clip_facts(path: Path) -> dict:
     """start_s, stop_s, fps from the recorder's clip file, wherever its names put them."""
     facts = {}
+    what = f"Blackmagic/{path.name}"
     try:
-        with h5py.File(path, "r") as f:
+        with checks.open_h5(path, what) as f:
             items = dict(f.attrs)
-            items.update({k: f[k][()] for k in f if isinstance(f[k], h5py.Dataset)})
-    except (OSError, KeyError, ValueError) as e:
-        raise CorpusError(f"unreadable Blackmagic/{path.name} (truncated file?): {e}") from e
+            for k in f:
+                if isinstance(f[k], h5py.Dataset):
+                    problem = checks.claimed_size_problem(f[k], f"{what}:{k}")
+                    if problem:
+                        raise CorpusError(problem)
+                    items[k] = f[k][()]
+    except CorpusError:
+        raise
+    except (OSError, KeyError, ValueError, TypeError) as e:
+        raise CorpusError(f"unreadable {what} (truncated file?): {e}") from e
     for key, value in items.items():
         k = key.lower()
-        if "start" in k and "start_s" not in facts:
-            facts["start_s"] = _as_time(value)
-        elif ("stop" in k or "end" in k) and "stop_s" not in facts:
-            facts["stop_s"] = _as_time(value)
-        elif ("fps" in k or "frame_rate" in k) and "fps" not in facts:
-            facts["fps"] = float(np.asarray(value).reshape(-1)[0])
+        try:
+            if "start" in k and "start_s" not in facts:
+                facts["start_s"] = _as_time(value)
+            elif ("stop" in k or "end" in k) and "stop_s" not in facts:
+                facts["stop_s"] = _as_time(value)
+            elif ("fps" in k or "frame_rate" in k) and "fps" not in facts:
+                facts["fps"] = float(np.asarray(value).reshape(-1)[0])
+        except (TypeError, ValueError, IndexError) as e:
+            raise CorpusError(f"{what}: {key} = {value!r} is not a time or rate ({e})"[:200]) from None
+    for key in ("start_s", "stop_s", "fps"):
+        if facts.get(key) is not None and not np.isfinite(facts[key]):
+            raise CorpusError(f"{what}: {key} is not finite")
+    if facts.get("fps") is not None and not 1.0 <= facts["fps"] <= 1000.0:
+        raise CorpusError(f"{what}: fps {facts['fps']} outside 1…1000")
     return facts
 
 
 class ExvivoCorpus:
     """A released ex-vivo corpus folder; episodes are read on demand, the labels once."""
 
-    def __init__(self, folder: str | Path):
+    def __init__(self, folder: str | Path, options: ReadOptions = ReadOptions()):
         self.folder = Path(folder)
-        self.labels = _read_labels(self.folder)
+        self.options = options
+        self.labels, self.label_conflicts = _read_labels(self.folder)
 
     @property
     def episode_names(self) -> list[str]:
@@ -180,8 +226,8 @@ class ExvivoCorpus:
         return self.folder / "Blackmagic" / f"episode_hyperdeck_{name}{suffix}"
 
     def episode(self, name: str) -> Episode:
-        issues = []
-        loggers, extras, lengths, attrs_out = {}, {}, {}, {}
+        issues, repairs = [], []
+        loggers, extras, lengths, attrs_out, axes = {}, {}, {}, {}, {}
         for arm in ARMS:
             instrument = _instrument_folder(self.folder, arm)
             if instrument is None:
@@ -191,48 +237,99 @@ class ExvivoCorpus:
                 raise CorpusError(f"no {arm} logger file {instrument.name}/{path.name}")
             rows, attrs, cut = _read_logger(path)
             issues += cut
-            lengths[arm] = float(attrs.get("shaft_length_m", DEFAULT_SHAFT_LENGTH_M))
-            loggers[arm] = _channels(rows, lengths[arm])
+            try:
+                lengths[arm] = checks.number(_scalar(attrs.get("shaft_length_m", DEFAULT_SHAFT_LENGTH_M)),
+                                             f"{instrument.name}/{path.name} attribute shaft_length_m")
+            except CorpusError as e:
+                issues.append(str(e))
+                lengths[arm] = DEFAULT_SHAFT_LENGTH_M
+            q_wxyz = rows["raw_quat"].reshape(len(rows["raw_quat"]), -1)[:, :4].astype(float)[:, [3, 0, 1, 2]]
+            axes[arm] = axis = check_shaft_axis(q_wxyz, rows.get("rcm_position", np.zeros((0, 3))),
+                                                self.options.imu_shaft_axis)
+            if axis["correction_wxyz"] is not None:
+                repairs.append(f"{arm}: IMU shaft axis {axis_label(axis)} ({axis['status']}; "
+                               f"{axis['angle_deg']:.0f}° from the assumed +z)")
+            elif axis["status"].startswith("inconsistent"):
+                issues.append(f"{arm}: IMU shaft axis from rcm_position inconsistent (rows spread "
+                              f"{axis['spread_deg']:.0f}° about their mean); attitude read as +z, unverified")
+            loggers[arm] = _channels(rows, lengths[arm], axis)
             extras[arm] = {k: rows[k] for k in ("rcm_quat_rel", "rcm_position") if k in rows}
             attrs_out[arm] = {k: (v.item() if hasattr(v, "item") else v) for k, v in attrs.items()
                               if isinstance(v, (str, int, float, np.generic))}
 
-        video = file_inside(self.folder, self.clip_path(name, ".mp4"), issues)
+        video = file_inside(self.folder, self.clip_path(name, ".mp4"), issues, self.options.follow_links)
         clip_h5 = self.clip_path(name, ".h5")
         record = self.labels.get(name)
-        clip = _clip_facts(clip_h5) if clip_h5.exists() else {}
-        vid = {}
-        if video is not None:
+        conflict = self.label_conflicts.get(name) or self.label_conflicts.get("*")
+        if conflict:
+            issues.append(f"labels: {conflict}")
+            record = None if name in self.label_conflicts else record
+        record = record if isinstance(record, dict) else None
+        clip = _clip_facts(clip_h5) if (clip_h5.exists() or clip_h5.is_symlink()) else {}
+        vid, video_problem = {}, None
+        if video is None:
+            video_problem = f"no clip Blackmagic/{self.clip_path(name, '.mp4').name} (the policy's image)"
+        elif not checks.is_regular_file(video):
+            issues.append(f"Blackmagic/{video.name} is {checks.describe_kind(video)}, not a regular file; not read")
+            video, video_problem = None, f"Blackmagic/{self.clip_path(name, '.mp4').name} is not a regular file"
+        else:
             info, problem = container_facts(video)
             if info is None:
                 issues.append(f"unreadable video: {problem}")
             else:
                 vid = {"fps": info.fps or None, "frames": info.frame_count}
-        fps = clip.get("fps") or (record or {}).get("fps") or vid.get("fps") or DEFAULT_FPS
+        labelled = {}
+        for key in ("fps", "frames"):
+            if record and record.get(key) is not None:
+                try:
+                    labelled[key] = checks.number(record[key], f"labels line of {name}: {key}")
+                except CorpusError as e:
+                    issues.append(f"labels: {e}")
+        if labelled.get("frames") is not None and (labelled["frames"] < 0 or labelled["frames"] != int(labelled["frames"])):
+            issues.append(f"labels: labels line of {name}: frames {labelled['frames']} is not a frame count")
+            labelled.pop("frames")
+        if labelled.get("fps") is not None and not 1.0 <= labelled["fps"] <= 1000.0:
+            issues.append(f"labels: labels line of {name}: fps {labelled['fps']} outside 1…1000")
+            labelled.pop("fps")
+        fps = clip.get("fps") or labelled.get("fps") or vid.get("fps") or DEFAULT_FPS
         start = clip.get("start_s")
-        if start is None and record and record.get("steps"):
-            first = min(record["steps"], key=lambda s: s.get("f0", 0))  # t0 of a labelled frame f0
-            start = float(first["t0"]) - float(first["f0"]) / fps
+        steps = record.get("steps") if record else None
+        if start is None and steps and isinstance(steps, list):
+            try:
+                first = min(steps, key=lambda s: checks.number(s.get("f0", 0), "f0"))  # t0 of a labelled frame f0
+                start = checks.number(first["t0"], "t0") - checks.number(first["f0"], "f0") / fps
+            except (CorpusError, KeyError, TypeError, AttributeError):
+                start = None
         if start is None:
             raise CorpusError(f"no clip start time (Blackmagic/{clip_h5.name} missing or without a start)")
-        n_frames = (record or {}).get("frames") or vid.get("frames")
+        n_frames = labelled.get("frames") or vid.get("frames")
         if n_frames is None and clip.get("stop_s") is not None:
             n_frames = int(np.floor((clip["stop_s"] - start) * fps)) + 1
         if n_frames is None:
             raise CorpusError(f"cannot tell the number of frames of clip {name}")
-        if vid.get("frames") and (record or {}).get("frames") and vid["frames"] < record["frames"]:
+        if n_frames > MAX_CLIP_FRAMES:
+            raise CorpusError(f"clip {name}: {n_frames:g} frames claimed (more than {MAX_CLIP_FRAMES}, an hour at "
+                              "60 fps); not read")
+        if vid.get("frames") and labelled.get("frames") and vid["frames"] < labelled["frames"]:
             issues.append(f"truncated: Blackmagic/{video.name} has {vid['frames']} of the labelled "
-                          f"{record['frames']} frames")
+                          f"{labelled['frames']:g} frames")
             n_frames = vid["frames"]
         frame_times = start + np.arange(int(n_frames)) / float(fps)
 
         boundaries = None
         if record is None:
-            issues.append("no labels line")
+            if not conflict:
+                issues.append("no labels line")
         else:
-            boundaries, problems = boundaries_from_steps(record.get("steps"), GENERATION)
-            if boundaries is None:
+            # Times against the streams are the quality filter's (labels outside the recording, ends early).
+            problems = checks.segment_problems(steps if steps is not None else [], f"labels line of {name}",
+                                               int(n_frames))
+            if problems:
                 issues.append("labels: " + "; ".join(problems))
+            else:
+                boundaries, problems = boundaries_from_steps(steps, GENERATION)
+                if boundaries is None:
+                    issues.append("labels: " + "; ".join(problems))
         if name[-6:] in RELEASE_TRUNCATED:
             issues.append(f"truncated: episode {name} is listed as truncated in every stream by the release")
         return Episode(
@@ -242,13 +339,18 @@ class ExvivoCorpus:
                       "board_ids": {arm: str(attrs_out[arm].get("board_name", INSTRUMENT_FOLDERS[arm]))
                                     for arm in ARMS},
                       "side_source": "instrument folder", "sides_session": None, "sides_jaw": None,
-                      "repairs": [], "fps": float(fps), "board_facts": attrs_out,
+                      "repairs": repairs, "imu_shaft_axis": axes, "video_problem": video_problem,
+                      "fps": float(fps), "board_facts": attrs_out,
                       "source": f"{self.folder}:{name}"},
             extras=extras, issues=tuple(issues))
 
 
-def read_exvivo_episode(folder: str | Path, name: str) -> Episode:
-    return ExvivoCorpus(folder).episode(name)
+def _scalar(value):
+    return value.item() if hasattr(value, "item") and np.size(value) == 1 else value
+
+
+def read_exvivo_episode(folder: str | Path, name: str, options: ReadOptions = ReadOptions()) -> Episode:
+    return ExvivoCorpus(folder, options).episode(name)
 
 
 # ----------------------------------------------------------------------------------------------------

@@ -49,9 +49,11 @@ import h5py
 import numpy as np
 
 from lapdrake.contract import ARMS, LoggerChannelSamples
-from lapdrake.corpus.episode import (DEFAULT_SHAFT_LENGTH_M, CorpusError, Episode, boundaries_from_steps,
-                                     equal_length_prefix, file_inside, steps_from_boundaries)
-from lapdrake.corpus.quirks import grasper_score, recover_hall_saturation
+from lapdrake.corpus import checks
+from lapdrake.corpus.episode import (DEFAULT_SHAFT_LENGTH_M, CorpusError, Episode, ReadOptions,
+                                     boundaries_from_steps, equal_length_prefix, file_inside,
+                                     steps_from_boundaries)
+from lapdrake.corpus.quirks import apply_shaft_axis, axis_label, check_shaft_axis, grasper_score, recover_hall_saturation
 from lapdrake.corpus.video import container_facts, write_mp4
 
 GENERATION = "invivo"
@@ -64,6 +66,11 @@ TOF_VALID_STATUS = 0
 # more than this (an aperture drop of 0.15 is well above Hall noise, well below a real closing).
 SIDE_MARGIN = 0.15
 EPISODE_NAME = re.compile(r"\d{8}_\d{6}")
+# Plausible ranges (checks.unit_problem): insertion depth `dist` in mm (a shaft of at most ~450 mm,
+# negative when the tip is withdrawn into the trocar), the VL53L1X's range in mm (its 4 m reach).
+DIST_MM_RANGE = (-150.0, 600.0)
+RANGE_MM_MAX = 4000.0
+PEDAL_STATES = (0, 1)
 
 
 def is_invivo_episode(path: Path) -> bool:
@@ -75,12 +82,14 @@ def board_files(folder: Path) -> list[Path]:
 
 
 def _read_json(path: Path, issues: list) -> dict | None:
-    if not path.exists():
+    """A small JSON object of the episode (labels.json, session.json), bounded in size and depth and
+    read from a regular file only; anything else is an issue (the file is ignored), never a crash."""
+    if not (path.exists() or path.is_symlink()):
         return None
     try:
-        value = json.loads(path.read_text())
-    except (OSError, ValueError) as e:
-        issues.append(f"unreadable {path.name} ({e}); ignored")
+        value = checks.read_json(path, path.name)
+    except CorpusError as e:
+        issues.append(f"unreadable {e}; ignored")
         return None
     if not isinstance(value, dict):
         issues.append(f"{path.name} is not a JSON object; ignored")
@@ -88,57 +97,99 @@ def _read_json(path: Path, issues: list) -> dict | None:
     return value
 
 
-def _dataset(f, name: str, what: str):
-    if name not in f:
-        raise CorpusError(f"{what} has no {name} dataset (truncated recording?)")
-    return f[name][()]
+def _dataset(f, name: str, what: str, **kwargs):
+    return checks.read_dataset(f, name, what, **kwargs)
 
 
-def _read_board(path: Path) -> tuple[dict, dict, dict, list[str]]:
+# What each logger dataset must look like (CORPORA.md): ndim (1 = (N,), 2 = (N, k)) and columns.
+_ROW_SHAPES = {"timestamp": (1, None), "device_ms": (1, None), "dist": (1, None), "grip": (1, None),
+               "raw_quat": (2, 4), "rcm_quat_rel": (2, 4), "rcm_position": (2, 3), "pc_recv": (1, None)}
+
+
+def row_problems(rows: dict, what: str) -> list[str]:
+    """The per-packet rows against their description: host times increasing and unique, depth in mm,
+    aperture 0…100, unit quaternions (shared with the ex-vivo reader)."""
+    problems = checks.time_problems(rows["timestamp"], f"{what}:timestamp")
+    if "dist" in rows:
+        problem = checks.unit_problem(rows["dist"], f"{what}:dist", "mm", DIST_MM_RANGE[0], DIST_MM_RANGE[1],
+                                      "metres", 1000.0)
+        problems += [problem] if problem else []
+    problem = checks.unit_problem(rows["grip"], f"{what}:grip", "(0 closed … 100 open)", -5.0, 105.0,
+                                  "a 0…1 fraction", 100.0)
+    problems += [problem] if problem else []
+    problem = checks.quaternion_problem(rows["raw_quat"][:, :4], f"{what}:raw_quat")
+    problems += [problem] if problem else []
+    return problems
+
+
+def _read_board(path: Path, options: ReadOptions = ReadOptions()) -> tuple[dict, dict, dict, list[str]]:
     """channels, extras (per-packet arrays kept unchanged), facts and issues of one logger file."""
     issues, facts = [], {}
     what = path.name
     try:
-        with h5py.File(path, "r") as f:
+        with checks.open_h5(path, what) as f:
             attrs = dict(f.attrs)
-            present = [n for n in ROW_DATASETS if n in f]
             for name in ("timestamp", "device_ms", "raw_quat", "grip"):
                 if name not in f:
                     raise CorpusError(f"{what} has no {name} dataset (truncated recording?)")
-            rows, cut = equal_length_prefix({n: f[n][()] for n in present}, what)
+            present = [n for n in ROW_DATASETS if n in f]
+            raw = {n: _dataset(f, n, f"{what}:", ndim=_ROW_SHAPES[n][0], columns=_ROW_SHAPES[n][1]) for n in present}
+            rows, cut = equal_length_prefix(raw, what)
             issues += cut
+            issues += row_problems(rows, what)
             n = len(rows["timestamp"])
             host = rows["timestamp"].astype(float)
             board = rows["device_ms"].astype(float) / 1000.0
             quat_xyzw = rows["raw_quat"].reshape(n, -1)[:, :4].astype(float)
             gyro = accel = np.full((n, 3), np.nan)
             if "imu" in f and "t" in f["imu"]:
-                imu, cut = equal_length_prefix({k: f["imu"][k][()] for k in f["imu"] if k in ("t", "rv", "gyro", "accel")},
-                                               f"{what}:imu/")
+                shapes = {"t": (1, None), "rv": (2, 4), "gyro": (2, 3), "accel": (2, 3)}
+                imu, cut = equal_length_prefix({k: _dataset(f["imu"], k, f"{what}:imu/", ndim=shapes[k][0],
+                                                            columns=shapes[k][1])
+                                                for k in f["imu"] if k in shapes}, f"{what}:imu/")
                 issues += cut
+                if "rv" not in imu:
+                    raise CorpusError(f"{what}:imu/rv: missing beside imu/t")
+                issues += checks.time_problems(imu["t"], f"{what}:imu/t")
                 host = board = imu["t"].astype(float)
                 quat_xyzw = imu["rv"].reshape(len(host), -1)[:, :4].astype(float)
                 n = len(host)
-                gyro = imu["gyro"].reshape(n, 3) if "gyro" in imu else np.full((n, 3), np.nan)
-                accel = imu["accel"].reshape(n, 3) if "accel" in imu else np.full((n, 3), np.nan)
+                gyro = imu["gyro"].reshape(n, -1)[:, :3] if "gyro" in imu else np.full((n, 3), np.nan)
+                accel = imu["accel"].reshape(n, -1)[:, :3] if "accel" in imu else np.full((n, 3), np.nan)
             elif "imu" in f:
                 for name in ("gyro", "accel"):
                     if name in f["imu"] and len(f["imu"][name]) == n:
-                        value = f["imu"][name][()].reshape(n, 3).astype(float)
+                        value = _dataset(f["imu"], name, f"{what}:imu/", ndim=2, columns=3)[:, :3].astype(float)
                         gyro, accel = (value, accel) if name == "gyro" else (gyro, value)
-            imu_values = np.column_stack([quat_xyzw[:, [3, 0, 1, 2]], gyro, accel])
+            quat_wxyz = quat_xyzw[:, [3, 0, 1, 2]]
+            facts["imu_shaft_axis"] = axis = check_shaft_axis(
+                rows["raw_quat"].reshape(len(rows["raw_quat"]), -1)[:, :4][:, [3, 0, 1, 2]],
+                rows.get("rcm_position", np.zeros((0, 3))), options.imu_shaft_axis)
+            quat_wxyz = apply_shaft_axis(quat_wxyz, axis)
+            imu_values = np.column_stack([quat_wxyz, gyro, accel])
 
             shaft = attrs.get("shaft_length_m")
+            if shaft is not None:
+                try:
+                    shaft = checks.number(shaft.item() if hasattr(shaft, "item") else shaft,
+                                          f"{what} attribute shaft_length_m")
+                except CorpusError as e:
+                    issues.append(f"{e}; recovered from the rows instead")
+                    shaft = None
             if "tof" in f:
                 g = f["tof"]
                 tof = {k: _dataset(g, k, f"{what}:tof/") for k in ("t", "range_mm")}
-                tof.update({k: g[k][()] for k in ("mcu_us", "range_status") if k in g})
+                tof.update({k: _dataset(g, k, f"{what}:tof/") for k in ("mcu_us", "range_status") if k in g})
                 tof, cut = equal_length_prefix(tof, f"{what}:tof/")
                 issues += cut
+                issues += checks.time_problems(tof["t"], f"{what}:tof/t")
                 keep = np.ones(len(tof["t"]), bool)
                 if "range_status" in tof:
                     keep = tof["range_status"] == TOF_VALID_STATUS
                     facts["tof_invalid_samples"] = int((~keep).sum())
+                problem = checks.unit_problem(tof["range_mm"][keep], f"{what}:tof/range_mm", "mm", 0.0,
+                                              RANGE_MM_MAX, "metres", 1000.0)
+                issues += [problem] if problem else []
                 tof_host = tof["t"].astype(float)[keep]
                 tof_board = (tof["mcu_us"].astype(float) / 1e6)[keep] if "mcu_us" in tof else tof_host
                 tof_range = tof["range_mm"].astype(float)[keep] / 1000.0
@@ -161,8 +212,9 @@ def _read_board(path: Path) -> tuple[dict, dict, dict, list[str]]:
             hall, cut = equal_length_prefix({k: _dataset(f["hall"], k, f"{what}:hall/") for k in ("t", "adc")},
                                             f"{what}:hall/")
             issues += cut
+            issues += checks.time_problems(hall["t"], f"{what}:hall/t")
             hall_host = hall["t"].astype(float)
-            hall_board = (f["hall"]["mcu_us"][: len(hall_host)].astype(float) / 1e6
+            hall_board = (_dataset(f["hall"], "mcu_us", f"{what}:hall/")[: len(hall_host)].astype(float) / 1e6
                           if "mcu_us" in f["hall"] else hall_host)
             # The first packet at or after each Hall sample carries it (1 µs: float rounding of mapped times).
             i = np.searchsorted(rows["timestamp"], hall_host - 1e-6, side="left")
@@ -173,8 +225,9 @@ def _read_board(path: Path) -> tuple[dict, dict, dict, list[str]]:
             facts["hall_samples_without_packet"] = int((~first).sum())
     except CorpusError:
         raise
-    except (OSError, KeyError, ValueError, IndexError, TypeError) as e:
-        raise CorpusError(f"unreadable {what} (truncated file?): {type(e).__name__}: {e}") from e
+    except (OSError, KeyError, ValueError, IndexError, TypeError, AttributeError) as e:
+        raise CorpusError(f"unreadable {what} (truncated or corrupt file?): {type(e).__name__}: "
+                          f"{str(e).splitlines()[0][:160] if str(e) else ''}") from e
     channels = {
         "imu": LoggerChannelSamples(host, board, imu_values),
         "tof": LoggerChannelSamples(tof_host, tof_board, tof_range[:, None]),
@@ -232,44 +285,63 @@ def assign_sides(boards: dict, claimed: dict | None, phase_boundaries_s) -> tupl
                       f"(grasper scores {scores})")
 
 
-def _read_labels(labels: dict | None, frame_times_s: np.ndarray, issues: list):
+def _read_labels(labels: dict | None, frame_times_s: np.ndarray, issues: list, span_s=None):
     if labels is None:
         return None
     if labels.get("excluded"):
         issues.append(f"excluded by the manual review: {labels.get('note') or 'no note'}")
     steps = labels.get("steps")
     if not steps and labels.get("marks"):
-        steps = _steps_from_marks(labels["marks"], frame_times_s)
+        steps, problems = _steps_from_marks(labels["marks"], frame_times_s)
+        if problems:
+            issues.append("labels: " + "; ".join(problems))
+            return None
+    problems = checks.segment_problems(steps or [], "labels.json", len(frame_times_s), span_s)
+    if problems:
+        issues.append("labels: " + "; ".join(problems))
+        return None
     boundaries, problems = boundaries_from_steps(steps, GENERATION)
     if problems and boundaries is None:
         issues.append("labels: " + "; ".join(problems))
     return boundaries
 
 
-def _steps_from_marks(marks, frame_times_s: np.ndarray) -> list[dict]:
+def _steps_from_marks(marks, frame_times_s: np.ndarray) -> tuple[list[dict], list[str]]:
     """Segments from phase marks (frame where each phase starts); the last runs to the last frame."""
-    parsed = []
-    for mark in marks:
-        frame, phase = (mark.get("frame"), mark.get("phase")) if isinstance(mark, dict) else mark
-        if 0 <= int(frame) < len(frame_times_s):
-            parsed.append((int(frame), phase))
-    parsed.sort()
+    parsed, problems = [], []
+    if not isinstance(marks, list):
+        return [], [f"labels.json marks is {type(marks).__name__}, expected a list"]
+    for k, mark in enumerate(marks):
+        try:
+            frame, phase = (mark.get("frame"), mark.get("phase")) if isinstance(mark, dict) else mark
+            frame = checks.number(frame, f"labels.json mark {k} frame")
+        except (CorpusError, TypeError, ValueError) as e:
+            problems.append(str(e) if isinstance(e, CorpusError) else f"labels.json mark {k} unreadable: {mark!r}"[:120])
+            continue
+        if frame != int(frame) or not 0 <= frame < len(frame_times_s):
+            problems.append(f"labels.json mark {k} frame {frame:g} is not a frame of the {len(frame_times_s)}-frame clip")
+            continue
+        parsed.append((int(frame), phase))
+    parsed.sort(key=lambda p: p[0])
     steps = []
     for k, (frame, phase) in enumerate(parsed):
         end = parsed[k + 1][0] if k + 1 < len(parsed) else len(frame_times_s) - 1
         steps.append({"step": phase, "f0": frame, "f1": end,
                       "t0": float(frame_times_s[frame]), "t1": float(frame_times_s[end])})
-    return steps
+    return steps, problems
 
 
 def _read_datasets(path: Path, names: tuple, issues: list, group: str = "") -> dict:
-    """Equal-length datasets `names` of `group` in one small file (camera.h5, energy.h5); a shorter one
-    cuts the rest and is reported, a missing or unreadable file raises CorpusError naming it."""
+    """Equal-length 1-D numeric datasets `names` of `group` in one small file (camera.h5, energy.h5); a
+    shorter one cuts the rest and is reported, a missing or unreadable file raises CorpusError naming it."""
     what = f"{path.name}:{group}/" if group else path.name
     try:
-        with h5py.File(path, "r") as f:
+        with checks.open_h5(path, path.name) as f:
+            if group and group not in f:
+                raise CorpusError(f"{what}: missing")
             g = f[group] if group else f
-            arrays, cut = equal_length_prefix({n: _dataset(g, n, what) for n in names}, what)
+            prefix = what if group else f"{path.name}:"
+            arrays, cut = equal_length_prefix({n: _dataset(g, n, prefix) for n in names}, what)
     except CorpusError:
         raise
     except (OSError, KeyError, ValueError) as e:
@@ -279,25 +351,51 @@ def _read_datasets(path: Path, names: tuple, issues: list, group: str = "") -> d
 
 
 def _read_energy(path: Path, issues: list) -> tuple[np.ndarray, np.ndarray]:
-    """Pedal changes: the exact `event/` transitions, else the changes of the 100 Hz `state`."""
-    if not path.exists():
+    """Pedal changes: the exact `event/` transitions, else the changes of the 100 Hz `state`. Both must
+    be states 0/1 on increasing times (an issue otherwise, the pedal then unused)."""
+    if not (path.exists() or path.is_symlink()):
         issues.append("no energy.h5: pedal taken as never pressed")
         return np.zeros(0), np.zeros(0, bool)
     try:
-        with h5py.File(path, "r") as f:
+        with checks.open_h5(path, path.name) as f:
             has_events = "event" in f and {"timestamp", "state"} <= set(f["event"])
-    except OSError as e:
+    except (OSError, TypeError) as e:
         raise CorpusError(f"unreadable energy.h5 (truncated file?): {e}") from e
-    if has_events:
-        e = _read_datasets(path, ("timestamp", "state"), issues, group="event")
-        return e["timestamp"].astype(float), e["state"].astype(bool)
     e = _read_datasets(path, ("timestamp", "state"), issues)
+    problems = checks.time_problems(e["timestamp"], "energy.h5:timestamp")
+    problem = checks.enum_problem(e["state"], PEDAL_STATES, "energy.h5:state")
+    problems += [problem] if problem else []
+    if has_events:
+        ev = _read_datasets(path, ("timestamp", "state"), issues, group="event")
+        problems += checks.time_problems(ev["timestamp"], "energy.h5:event/timestamp")
+        problem = checks.enum_problem(ev["state"], PEDAL_STATES, "energy.h5:event/state")
+        problems += [problem] if problem else []
+    if problems:
+        issues += problems
+        return np.zeros(0), np.zeros(0, bool)
+    if has_events:
+        return ev["timestamp"].astype(float), ev["state"].astype(bool)
     state = e["state"].astype(bool)
     change = np.flatnonzero(np.diff(np.concatenate([[False], state])) != 0)
     return e["timestamp"].astype(float)[change], state[change]
 
 
-def read_invivo_episode(folder: str | Path) -> Episode:
+def _read_camera(folder: Path, issues: list) -> np.ndarray:
+    """Frame i's capture time from camera.h5; its frame_index must number the frames 0 … F−1 once each."""
+    cam = _read_datasets(folder / "camera.h5", ("timestamp", "frame_index"), issues)
+    index = cam["frame_index"]
+    order = np.argsort(index, kind="stable")
+    frame_times = cam["timestamp"][order].astype(float)
+    if not np.array_equal(index[order], np.arange(len(index))):
+        unique = len(np.unique(index))
+        issues.append(f"camera.h5: frame_index does not number the frames 0…{len(index) - 1} once each "
+                      f"({len(index) - unique} duplicated, {len(index)} stamps): frames cannot be matched to "
+                      "their times")
+    issues += checks.time_problems(frame_times, "camera.h5:timestamp")
+    return frame_times
+
+
+def read_invivo_episode(folder: str | Path, options: ReadOptions = ReadOptions()) -> Episode:
     """Reads one released in-vivo episode folder; raises CorpusError naming the file when it cannot."""
     folder = Path(folder)
     if not folder.is_dir():
@@ -311,33 +409,46 @@ def read_invivo_episode(folder: str | Path) -> Episode:
     boards, extras, facts = {}, {}, {}
     for path in files:
         name = path.stem
-        boards[name], extras[name], facts[name], cut = _read_board(path)
+        boards[name], extras[name], facts[name], cut = _read_board(path, options)
         issues += cut
         boards[name]["hall"], repair = recover_hall_saturation(boards[name]["hall"])
         if repair:
             repairs.append(f"board {name}: {repair}")
+        axis = facts[name]["imu_shaft_axis"]
+        if axis["status"] in ("corrected", "override") and axis["correction_wxyz"] is not None:
+            repairs.append(f"board {name}: IMU shaft axis {axis_label(axis)} ({axis['status']}; "
+                           f"{axis['angle_deg']:.0f}° from the assumed +z)")
+        elif axis["status"].startswith("inconsistent"):
+            issues.append(f"board {name}: IMU shaft axis from rcm_position inconsistent (rows spread "
+                          f"{axis['spread_deg']:.0f}° about their mean); attitude read as +z, unverified")
 
     if not (folder / "camera.h5").exists():
         raise CorpusError("no camera.h5 (the endoscope frame times)")
-    cam = _read_datasets(folder / "camera.h5", ("timestamp", "frame_index"), issues)
-    order = np.argsort(cam["frame_index"], kind="stable")
-    frame_times = cam["timestamp"][order].astype(float)
-    if len(np.unique(cam["frame_index"])) != len(cam["frame_index"]):
-        issues.append("camera.h5: duplicated frame indices")
+    frame_times = _read_camera(folder, issues)
 
     pedal_t, pedal_p = _read_energy(folder / "energy.h5", issues)
     labels = _read_json(folder / "labels.json", issues)
+    # Label times against the streams are the quality filter's (labels outside the recording, ends early).
     boundaries = _read_labels(labels, frame_times, issues)
     claimed = session_sides(session, sorted(boards))
     sides, side_source, derived = assign_sides(boards, claimed, boundaries)
-    video = file_inside(folder, folder / "camera.mp4", issues)
-    if video is not None:
+    video = file_inside(folder, folder / "camera.mp4", issues, options.follow_links)
+    video_problem = None
+    if video is None:
+        video_problem = "no camera.mp4 (the policy's image)"
+    elif not checks.is_regular_file(video):
+        issues.append(f"camera.mp4 is {checks.describe_kind(video)}, not a regular file; not read")
+        video = None
+    else:
         info, problem = container_facts(video)
         if info is None:
             issues.append(f"unreadable video: {problem}")
         elif info.frame_count < len(frame_times):
             issues.append(f"truncated: camera.mp4 has {info.frame_count} of the {len(frame_times)} frames "
                           "camera.h5 stamps")
+        elif info.frame_count > len(frame_times):
+            issues.append(f"misaligned: camera.h5 stamps {len(frame_times)} of the {info.frame_count} frames of "
+                          "camera.mp4 (which frames the stamps belong to is unknown)")
     return Episode(
         name=folder.name,
         generation=GENERATION,
@@ -354,6 +465,8 @@ def read_invivo_episode(folder: str | Path) -> Episode:
             "sides_session": claimed,
             "sides_jaw": derived,
             "repairs": repairs,
+            "imu_shaft_axis": {arm: facts[sides[arm]]["imu_shaft_axis"] for arm in ARMS},
+            "video_problem": video_problem,
             "board_facts": {sides[arm]: facts[sides[arm]] for arm in ARMS},
             "labels_reviewed": None if labels is None else labels.get("reviewed"),
             "source": str(folder),

@@ -59,9 +59,15 @@ def packet_loss(board_time_s: np.ndarray) -> float:
     return max(0.0, 1.0 - len(board_time_s) / expected)
 
 
-def check_episode(episode: Episode, thresholds: QualityThresholds | None = None) -> QualityReport:
+def check_episode(episode: Episode, thresholds: QualityThresholds | None = None,
+                  require_video: bool = False) -> QualityReport:
+    """Every reason to drop the episode. require_video: drop an episode without its clip (the policy's
+    image). Off by default: pairs exported without a video are refused per episode by training (no
+    frames), and `lapdrake corpus check` shows the missing clip in its own column."""
     th = thresholds or THRESHOLDS.get(episode.generation, QualityThresholds())
     reasons = list(episode.issues)
+    if require_video and episode.metadata.get("video_problem"):
+        reasons.append(f"no video: {episode.metadata['video_problem']}")
     frames = np.asarray(episode.frame_times_s, float)
     if len(frames) == 0:
         reasons.append("truncated: no camera frames")

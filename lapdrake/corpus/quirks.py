@@ -100,3 +100,135 @@ def grasper_score(hall: LoggerChannelSamples, phase_boundaries_s) -> float:
     b = phase_boundaries_s
     g, c = PHASES.index("grasp_approach"), PHASES.index("cut_approach")
     return closing_in_phase(hall, b[g], b[g + 1]) - closing_in_phase(hall, b[c], b[c + 1])
+
+
+# -- The IMU's shaft axis -------------------------------------------------------------------------------
+#
+# The release says roll and depression come "from the IMU attitude" but not which board axis runs down
+# the shaft; lapdrake assumes +z (corpus.align). The logger files also carry `rcm_position`, the tip on
+# the shaft line through the trocar (m, in the IMU's gravity-referenced world frame, origin at the
+# trocar), computed by the firmware in its own convention. Its direction p̂ is the shaft in W, so with the
+# row's attitude R_WB the board's shaft axis is a_B = R_WBᵀ p̂ (p̂ = R_WB · a_B). `rcm_quat_rel` (attitude
+# relative to a reference set at the trocar) carries no axis without that reference, so it is not used.
+
+ASSUMED_SHAFT_AXIS_B = np.array([0.0, 0.0, 1.0])
+SHAFT_AXES = {"+x": (1, 0, 0), "-x": (-1, 0, 0), "+y": (0, 1, 0), "-y": (0, -1, 0), "+z": (0, 0, 1), "-z": (0, 0, -1)}
+# rcm_position rows shorter than this carry no direction (the firmware writes zeros before the trocar
+# reference is set).
+_MIN_RCM_NORM_M = 1e-3
+_MIN_AXIS_ROWS = 10
+# The recovered axis agrees with +z within this angle (IMU attitude noise and the firmware's rounding);
+# an episode is consistent when 95 % of its rows lie within this angle of their mean axis.
+AXIS_AGREES_DEG = 5.0
+AXIS_SPREAD_DEG = 5.0
+
+
+def quaternions_to_matrices(q_wxyz: np.ndarray) -> np.ndarray:
+    w, x, y, z = np.asarray(q_wxyz, float).T
+    return np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], axis=-1),
+        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], axis=-1),
+        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], axis=-1)], axis=-2)
+
+
+def shaft_axis_from_rcm(q_WB_wxyz: np.ndarray, rcm_position_m: np.ndarray) -> tuple[np.ndarray | None, float, int]:
+    """The board's shaft axis a_B (unit), the 95th-percentile angle (deg) of the rows' axes about it,
+    and the number of rows used; (None, nan, n) when fewer than 10 rows carry a direction."""
+    q = np.asarray(q_WB_wxyz, float).reshape(-1, 4)
+    p = np.asarray(rcm_position_m, float).reshape(-1, 3)[: len(q)]
+    q = q[: len(p)]
+    norm = np.linalg.norm(p, axis=1)
+    ok = np.isfinite(norm) & (norm > _MIN_RCM_NORM_M) & np.all(np.isfinite(q), axis=1)
+    q_norm = np.linalg.norm(q, axis=1)
+    ok &= np.abs(q_norm - 1.0) < 0.1
+    n = int(ok.sum())
+    if n < _MIN_AXIS_ROWS:
+        return None, float("nan"), n
+    R_WB = quaternions_to_matrices(q[ok] / q_norm[ok, None])
+    p_hat_W = p[ok] / norm[ok, None]
+    a_B = np.einsum("nji,nj->ni", R_WB, p_hat_W)  # R_WBᵀ p̂
+    mean = a_B.mean(axis=0)
+    mean /= np.linalg.norm(mean)
+    spread = np.degrees(np.arccos(np.clip(a_B @ mean, -1.0, 1.0)))
+    return mean, float(np.percentile(spread, 95)), n
+
+
+def rotation_taking_z_to(axis_B: np.ndarray) -> np.ndarray:
+    """q_BS (w, x, y, z): the smallest rotation taking S's +z onto `axis_B` (its roll about the shaft is
+    not observable from the shaft line; the smallest rotation keeps the board's own roll reference)."""
+    a = np.asarray(axis_B, float) / np.linalg.norm(axis_B)
+    z = ASSUMED_SHAFT_AXIS_B
+    c = float(z @ a)
+    if c < -1.0 + 1e-9:  # opposite: half a turn about x
+        return np.array([0.0, 1.0, 0.0, 0.0])
+    v = np.cross(z, a)
+    q = np.array([1.0 + c, *v])
+    return q / np.linalg.norm(q)
+
+
+def quaternion_product(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product a ⊗ b of (..., 4) w x y z quaternions."""
+    aw, ax, ay, az = np.moveaxis(np.asarray(a, float), -1, 0)
+    bw, bx, by, bz = np.moveaxis(np.asarray(b, float), -1, 0)
+    return np.stack([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+                     aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw], axis=-1)
+
+
+def check_shaft_axis(q_WB_wxyz, rcm_position_m, override: str = "auto") -> dict:
+    """The IMU shaft-axis verdict of one board: what was recovered, whether it agrees with the assumed +z,
+    and the correction q_BS to apply to the board's quaternions (None when none is applied).
+
+    override: "auto" (recover from rcm_position, correct when consistent), or one of SHAFT_AXES (the
+    corpus's own mount, given by the user: applied whatever the rcm rows say, which are still compared).
+    Returns {axis_B, spread_deg, rows, angle_deg, status, correction_wxyz}; status is one of "assumed
+    (no rcm_position)", "agrees", "corrected", "inconsistent (not corrected)", "override".
+    """
+    axis, spread, rows = shaft_axis_from_rcm(q_WB_wxyz, rcm_position_m)
+    out = {"axis_B": None if axis is None else [round(float(x), 4) for x in axis], "spread_deg": spread,
+           "rows": rows, "angle_deg": float("nan"), "correction_wxyz": None}
+    if axis is not None:
+        out["angle_deg"] = float(np.degrees(np.arccos(np.clip(axis @ ASSUMED_SHAFT_AXIS_B, -1.0, 1.0))))
+    if override != "auto":
+        if override not in SHAFT_AXES:
+            raise ValueError(f"IMU shaft axis {override!r}: expected auto or one of {', '.join(SHAFT_AXES)}")
+        given = np.array(SHAFT_AXES[override], float)
+        out["status"] = "override"
+        out["override"] = override
+        if axis is not None:
+            out["override_vs_rcm_deg"] = float(np.degrees(np.arccos(np.clip(axis @ given, -1.0, 1.0))))
+        out["correction_wxyz"] = None if override == "+z" else rotation_taking_z_to(given).tolist()
+        return out
+    if axis is None:
+        out["status"] = "assumed (no rcm_position)"
+    elif spread > AXIS_SPREAD_DEG:
+        out["status"] = "inconsistent (not corrected)"
+    elif out["angle_deg"] <= AXIS_AGREES_DEG:
+        out["status"] = "agrees"
+    else:
+        out["status"] = "corrected"
+        out["correction_wxyz"] = rotation_taking_z_to(axis).tolist()
+    return out
+
+
+def axis_label(verdict: dict | None) -> str:
+    """A short column text: the recovered axis rounded to a board axis, and what was done."""
+    if not verdict:
+        return ""
+    status = verdict["status"]
+    axis = verdict.get("axis_B")
+    name = "?"
+    if verdict.get("override"):
+        name = verdict["override"]
+    elif axis is not None:
+        k = int(np.argmax(np.abs(axis)))
+        name = ("+" if axis[k] > 0 else "-") + "xyz"[k]
+    short = {"assumed (no rcm_position)": "+z assumed", "agrees": f"{name} ok", "corrected": f"{name} fixed",
+             "inconsistent (not corrected)": f"{name}? spread", "override": f"{name} given"}
+    return short.get(status, status)
+
+
+def apply_shaft_axis(q_WB_wxyz: np.ndarray, verdict: dict) -> np.ndarray:
+    """The board quaternions turned so that +z runs down the shaft (q_WS = q_WB ⊗ q_BS)."""
+    if verdict.get("correction_wxyz") is None:
+        return q_WB_wxyz
+    return quaternion_product(q_WB_wxyz, np.asarray(verdict["correction_wxyz"], float))
