@@ -38,6 +38,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="undo first-order channel lags before shifting (beyond the paper)")
     parser.add_argument("--realtime", type=arguments.positive, default=1.0, help="Meshcat playback rate")
     parser.add_argument("--no-video", action="store_true", help="do not decode the endoscope video")
+    arguments.add_read_options(parser)
 
 
 def run(args) -> int:
@@ -50,8 +51,10 @@ def run(args) -> int:
             return 2
         from lapdrake.learning.policy import load_checkpoint
         load_checkpoint(args.policy)  # a bad file exits 2 now (lapdrake.cli), not once per episode
+    from lapdrake.corpus.checks import refuse_overlap
+    refuse_overlap("--export", args.export, [args.path])  # the pairs never go into (or over) the corpus
     table = load_latency_table(args.latency) if args.latency else None  # a LatencyTableError exits 2
-    sources = episode_sources(args.path)  # a CorpusError (not a corpus) exits 2 (lapdrake.cli)
+    sources = episode_sources(args.path, arguments.read_options(args))  # a CorpusError (not a corpus) exits 2
     if not sources:
         print(f"lapdrake replay: no episodes under {args.path}", file=sys.stderr)
         return 1
@@ -63,6 +66,8 @@ def run(args) -> int:
                           invert_lag=args.invert_lag, realtime_rate=args.realtime, video=not args.no_video)
     for name, reason in report.skipped:
         print(f"skipped {name}: {reason}")
+    for name, repairs in report.repaired:
+        print(f"repaired {name}: {'; '.join(repairs)}")
     for path in report.removed:
         print(f"removed stale {path} (its episode was not exported this time)")
     print(f"replayed {report.done} of {report.total} episodes in {report.seconds:.2f} s"

@@ -122,11 +122,20 @@ def _features(fps: int, height: int, width: int) -> dict:
 def _stats(values: np.ndarray) -> dict:
     """LeRobot's per-feature statistics of (n, d) values (or (n, 3) pixels in [0, 1], shaped (3, 1, 1))."""
     values = np.asarray(values, np.float64)
-    stats = {"min": values.min(0), "max": values.max(0), "mean": values.mean(0), "std": values.std(0),
-             "count": np.array([len(values)])}
-    for q in QUANTILES:
-        stats[f"q{int(round(q * 100)):02d}"] = np.quantile(values, q, axis=0)
-    return stats
+    # Over the finite values of each dimension: the NaN rows of an invalid frame (no samples around it)
+    # would make every statistic NaN. `count` stays the number of frames, as LeRobot counts. A dimension
+    # with no finite value at all stays NaN, and export_lerobot refuses to write it.
+    finite = np.isfinite(values)
+    safe = np.where(finite, values, np.nan)
+    if np.all(finite.any(0)):
+        stats = {"min": np.nanmin(safe, 0), "max": np.nanmax(safe, 0), "mean": np.nanmean(safe, 0),
+                 "std": np.nanstd(safe, 0)}
+        quantiles = {f"q{int(round(q * 100)):02d}": np.nanquantile(safe, q, axis=0) for q in QUANTILES}
+    else:
+        nan = np.full(values.shape[1:], np.nan)
+        stats = {k: nan for k in ("min", "max", "mean", "std")}
+        quantiles = {f"q{int(round(q * 100)):02d}": nan for q in QUANTILES}
+    return stats | {"count": np.array([len(values)])} | quantiles
 
 
 def _image_stats(frames: np.ndarray) -> dict:
@@ -178,6 +187,17 @@ def _compensation(data, name: str, fallback) -> dict:
     return fallback
 
 
+def _reading(data) -> dict:
+    """The npz's `reading` record (what the corpus reader repaired), {} for an older export."""
+    if "reading" not in data.files:
+        return {}
+    try:
+        value = json.loads(str(data["reading"]))
+    except ValueError:
+        return {}
+    return value if isinstance(value, dict) else {}
+
+
 def _fixed_list(pa, values: np.ndarray, dtype):
     values = np.ascontiguousarray(values)
     flat = pa.array(values.reshape(-1), type=dtype)
@@ -217,8 +237,12 @@ def export_lerobot(pairs_dir: str | os.PathLike, out: str | os.PathLike, *, task
     from lapdrake.corpus.export import compensation_record
     from lapdrake.learning.dataset import episode_paths, load_episode
 
+    from lapdrake.corpus.checks import refuse_overlap
+    from lapdrake.corpus.episode import CorpusError
+
     pa, pq = _pyarrow()
     pairs_dir, out = Path(pairs_dir), Path(out)
+    refuse_overlap("--out", out, [pairs_dir])  # replacing the dataset must never replace the pairs
     paths = episode_paths(pairs_dir)
     if out.exists() and any(out.iterdir()) and not overwrite:
         raise FileExistsError(f"{out} is not empty (pass --overwrite to replace it)")
@@ -236,20 +260,31 @@ def export_lerobot(pairs_dir: str | os.PathLike, out: str | os.PathLike, *, task
         skipped, total, jitter_ms = [], 0, 0.0
         for path in tqdm(paths, desc="export", unit="episode", file=sys.stderr, disable=not progress):
             name = path.relative_to(pairs_dir).with_suffix("").as_posix() if pairs_dir.is_dir() else path.stem
-            with np.load(path, allow_pickle=False) as data:
-                compensation = _compensation(data, name, fallback)
-                tip_state = np.asarray(data["tip_state"], np.float32) if "tip_state" in data.files else None
-            episode = load_episode(path, height, width)
+            try:  # one bad file is a verdict (skipped, named, in info.json), never the end of the export
+                episode = load_episode(path, height, width)  # checks the file first (lapdrake.corpus.checks)
+                with np.load(path, allow_pickle=False) as data:
+                    compensation = _compensation(data, name, fallback)
+                    tip_state = np.asarray(data["tip_state"], np.float32) if "tip_state" in data.files else None
+                    reading = _reading(data)
+            except (ValueError, OSError, KeyError, CorpusError) as e:
+                if "latency compensation made it" in str(e):
+                    raise
+                skipped.append((name, str(e).removeprefix(f"{path}: ")))
+                continue
             n = len(episode)
             if n == 0:
                 skipped.append((name, "no frames"))
+                continue
+            if not np.any(episode.valid):
+                skipped.append((name, f"no valid row among its {n} (observations or actions not finite)"))
                 continue
             rate = _frame_rate(episode.t, name)
             if fps is None:
                 fps = rate
             elif rate is not None and rate != fps:
-                raise ValueError(f"{name}: camera at {rate} fps, earlier episodes at {fps} fps (a LeRobot "
-                                 "dataset has one frame rate: export them separately)")
+                skipped.append((name, f"camera at {rate} fps, earlier episodes at {fps} fps (a LeRobot dataset "
+                                      "has one frame rate: export them separately)"))
+                continue
             if writer is None:
                 if fps is None:
                     raise ValueError(f"{name}: one frame cannot give the camera's frame rate")
@@ -288,18 +323,25 @@ def export_lerobot(pairs_dir: str | os.PathLike, out: str | os.PathLike, *, task
                              f"videos/{VIDEO_KEY}/to_timestamp": from_s + n / fps,
                              "meta/episodes/chunk_index": 0, "meta/episodes/file_index": 0,
                              "lapdrake/episode": name, "lapdrake/compensation_index": index,
+                             "lapdrake/repairs": "; ".join(reading.get("repairs", [])),
                              **{f"lapdrake/shift_ms/{c}": float(v) for c, v in compensation["shift_ms"].items()}})
             total += n
         if writer is not None:
             writer.release()
         if not episodes:
-            raise ValueError(f"no episode under {pairs_dir} has frames")
+            first = f" (first: {skipped[0][0]}: {skipped[0][1]})" if skipped else ""
+            raise ValueError(f"no episode under {pairs_dir} has frames and a valid row{first}")
 
         features = _features(fps, height, width)
         _write_data(pa, pq, tmp / DATA_PATH.format(chunk_index=0, file_index=0), columns, features)
         _write_episodes(pa, pq, tmp / EPISODES_PATH, episodes, ep_stats)
         _write_tasks(pa, pq, tmp / TASKS_PATH, [task])
         stats = {key: _merge_stats([s[key] for s in ep_stats]) for key in ep_stats[0]}
+        not_finite = [key for key, st in stats.items() if key != VIDEO_KEY and not all(
+            np.all(np.isfinite(np.asarray(v, np.float64))) for v in st.values())]
+        if not_finite:  # a statistic is never written as NaN
+            raise ValueError(f"{pairs_dir}: the statistics of {', '.join(not_finite)} are not finite on the valid "
+                             "rows (NaN in the exported pairs)")
         (tmp / "meta/stats.json").write_text(json.dumps(
             {key: {s: np.asarray(v).tolist() for s, v in st.items()} for key, st in stats.items()}, indent=2))
         info = {"codebase_version": CODEBASE_VERSION, "robot_type": ROBOT_TYPE, "fps": fps,
@@ -307,7 +349,9 @@ def export_lerobot(pairs_dir: str | os.PathLike, out: str | os.PathLike, *, task
                 "total_tasks": 1, "chunks_size": CHUNKS_SIZE, "data_files_size_in_mb": DATA_FILES_MB,
                 "video_files_size_in_mb": VIDEO_FILES_MB, "data_path": DATA_PATH, "video_path": VIDEO_PATH,
                 "splits": {"train": f"0:{len(episodes)}"},
-                "lapdrake": _lapdrake_info(compensations, jitter_ms)}
+                "lapdrake": _lapdrake_info(compensations, jitter_ms) | {
+                    "skipped": [{"episode": name, "reason": reason} for name, reason in skipped],
+                    "valid_frames": int(sum(int(np.sum(c["valid"])) for c in columns))}}
         (tmp / "meta/info.json").write_text(json.dumps(info, indent=4))
 
         if out.exists():

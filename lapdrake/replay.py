@@ -184,6 +184,7 @@ class BatchReport:
     skipped: list          # (episode name, reason)
     removed: list          # stale exports removed (lapdrake.replay.remove_stale_exports)
     seconds: float
+    repaired: list = dataclasses.field(default_factory=list)  # (episode name, repairs on reading)
 
 
 def replay_batch(sources, *, table=None, export=None, policy=None, meshcat=None, invert_lag: bool = False,
@@ -207,7 +208,7 @@ def replay_batch(sources, *, table=None, export=None, policy=None, meshcat=None,
     from lapdrake.latency import default_latency_table
 
     align = AlignParams(invert_lag=invert_lag)
-    done, skipped, written = 0, [], set()
+    done, skipped, written, repaired = 0, [], set(), []
     start = time.perf_counter()
     for source in tqdm(sources, desc="replay", unit="episode", file=sys.stderr, disable=not progress):
         try:
@@ -216,6 +217,8 @@ def replay_batch(sources, *, table=None, export=None, policy=None, meshcat=None,
             if not report.ok:
                 skipped.append((source.name, str(report)))
                 continue
+            if episode.metadata.get("repairs"):
+                repaired.append((source.name, list(episode.metadata["repairs"])))
             episode_table = table or default_latency_table(episode.generation)
             if table_of is not None:
                 episode_table = table_of(episode_table)
@@ -232,9 +235,11 @@ def replay_batch(sources, *, table=None, export=None, policy=None, meshcat=None,
                 replay_in_meshcat(episode, episode_table, meshcat, align, realtime_rate, video=video, policy=policy)
             done += 1
         except Exception as e:  # A bad episode must never end the batch: report it and go on.
-            skipped.append((source.name, str(e) if isinstance(e, CorpusError) else f"{type(e).__name__}: {e}"))
+            first = str(e).splitlines()[0][:200] if str(e) else ""
+            skipped.append((source.name, first if isinstance(e, CorpusError) else
+                            f"{source.path}: {type(e).__name__}: {first}"))
     removed = remove_stale_exports(export, [s.name for s in sources], written) if export is not None else []
-    return BatchReport(done, len(sources), skipped, removed, time.perf_counter() - start)
+    return BatchReport(done, len(sources), skipped, removed, time.perf_counter() - start, repaired)
 
 
 def remove_stale_exports(out_dir, names, written) -> list:

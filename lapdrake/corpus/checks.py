@@ -348,3 +348,30 @@ def refuse_overlap(argument: str, out, inputs) -> None:
     if problem:
         raise CorpusError(f"refusing {argument} {out}: {problem} (an output must never replace its input; "
                           "choose another folder)")
+
+
+# -- NumPy archives (exported pairs) --------------------------------------------------------------------
+
+def npz_claims_problem(path) -> str | None:
+    """Why an .npz cannot be loaded as it claims (None when it can): a member whose .npy header
+    declares more bytes than the member holds (numpy would allocate the claimed array first)."""
+    import zipfile
+    try:
+        with zipfile.ZipFile(path) as archive:
+            for info in archive.infolist():
+                if not info.filename.endswith(".npy"):
+                    continue
+                with archive.open(info) as member:
+                    version = np.lib.format.read_magic(member)
+                    read_header = (np.lib.format.read_array_header_1_0 if version == (1, 0)
+                                   else np.lib.format.read_array_header_2_0)
+                    shape, _, dtype = read_header(member)
+                    claimed = int(np.prod(shape, dtype=np.int64)) * int(dtype.itemsize)
+                    if dtype.hasobject:
+                        return f"{path}: {info.filename} holds Python objects, not arrays"
+                    if claimed > info.file_size:
+                        return (f"{path}: {info.filename} claims shape {shape} ({claimed} bytes) but holds "
+                                f"{info.file_size} bytes; not read")
+    except (zipfile.BadZipFile, ValueError, OSError, EOFError) as e:
+        return f"{path}: not a readable .npz archive ({str(e).splitlines()[0][:120] if str(e) else type(e).__name__})"
+    return None

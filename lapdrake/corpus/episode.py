@@ -108,7 +108,10 @@ def check_phase_boundaries(boundaries) -> np.ndarray | None:
     """The boundaries as an array if they are a complete, increasing labelling, else None."""
     if boundaries is None:
         return None
-    b = np.asarray(boundaries, float).reshape(-1)
+    try:
+        b = np.asarray(boundaries, float).reshape(-1)
+    except (TypeError, ValueError):
+        return None
     if len(b) != len(PHASES) + 1 or not np.all(np.isfinite(b)) or np.any(np.diff(b) < 0):
         return None
     return b

@@ -51,6 +51,17 @@ def compensation_record(table: LatencyTable, invert_lag: bool = False) -> dict:
             "clock": "endoscope image capture time"}
 
 
+def reading_record(episode: Episode) -> dict:
+    """What the reader did to the episode's files, as plain JSON values (the export's `reading` entry):
+    the repairs (Hall saturation, IMU shaft axis), the IMU axis verdict per arm, where the sides came
+    from, and the issues it noted that did not drop the episode."""
+    axes = {arm: {k: (v if not isinstance(v, float) or np.isfinite(v) else None) for k, v in verdict.items()}
+            for arm, verdict in (episode.metadata.get("imu_shaft_axis") or {}).items()}
+    return {"source": str(episode.metadata.get("source", "")), "repairs": list(episode.metadata.get("repairs", ())),
+            "imu_shaft_axis": axes, "side_source": str(episode.metadata.get("side_source", "")),
+            "issues": list(episode.issues), "video_problem": episode.metadata.get("video_problem")}
+
+
 def chunk_deltas(tip_state: np.ndarray) -> np.ndarray:
     """(N, 16, 4) anchor-frame (Δx, Δy, Δz, Δρ) of one arm's chunk tip states (N, 16, 4), anchor = step 0.
 
@@ -92,6 +103,7 @@ def export_arrays(episode: Episode, table: LatencyTable, params: LatencyCompensa
         "valid": valid.reshape(n, CHUNK_LENGTH)[:, 0] & np.all(np.isfinite(actions), axis=(1, 2)),
         "tip_state": tip_state[:, 0],
         "compensation": np.array(json.dumps(compensation_record(table, params.align.invert_lag))),
+        "reading": np.array(json.dumps(reading_record(episode))),
     }
     if episode.video_path is not None:
         video = Path(episode.video_path)

@@ -26,7 +26,9 @@ import numpy as np
 
 from lapdrake.contract import ARMS, LOGGER_CHANNELS
 from lapdrake.corpus.discover import episode_sources
-from lapdrake.corpus.episode import CorpusError, Episode
+from lapdrake.corpus.episode import CorpusError, Episode, ReadOptions
+from lapdrake.corpus.quirks import axis_label
+from lapdrake.escaping import csv_cell
 from lapdrake.corpus.quality import QualityThresholds, check_episode, packet_loss
 from lapdrake.atomic_files import write_text_atomically
 
@@ -50,6 +52,9 @@ class EpisodeRow:
     repairs: tuple = ()
     labelled: bool = False
     clock_check_ms: dict = dataclasses.field(default_factory=dict)  # board -> {median, p5, p95}
+    imu_shaft_axis: dict = dataclasses.field(default_factory=dict)  # arm -> quirks.check_shaft_axis verdict
+    video: str = ""                                                 # "" when the clip is there, else why not
+    links_outside: tuple = ()                                       # "path -> target" of links out of the corpus
 
     def flat(self) -> dict:
         """One CSV row: nested fields spread into columns."""
@@ -57,7 +62,8 @@ class EpisodeRow:
                "reasons": "; ".join(self.reasons), "duration_s": _round(self.duration_s), "frames": self.frames,
                "camera_fps": _round(self.camera_fps), "side_source": self.side_source,
                "sides_session": _sides(self.sides_session), "sides_jaw": _sides(self.sides_jaw),
-               "boards": _sides(self.boards), "repairs": "; ".join(self.repairs), "labelled": self.labelled}
+               "boards": _sides(self.boards), "repairs": "; ".join(self.repairs), "labelled": self.labelled,
+               "video": self.video or "ok", "links_outside": "; ".join(self.links_outside)}
         for arm in ARMS:
             for channel in LOGGER_CHANNELS:
                 key = f"{arm}.{channel}"
@@ -66,7 +72,10 @@ class EpisodeRow:
             board = self.boards.get(arm)
             check = self.clock_check_ms.get(board, {}) if board else {}
             row[f"clock_check_ms.{arm}"] = _round(check.get("median", float("nan")), 2)
-        return row
+            axis = self.imu_shaft_axis.get(arm) or {}
+            row[f"imu_shaft_axis.{arm}"] = axis_label(axis)
+            row[f"imu_shaft_axis_deg.{arm}"] = _round(axis.get("angle_deg", float("nan")), 1)
+        return {key: csv_cell(value) for key, value in row.items()}
 
 
 def _round(x, digits: int = 3):
@@ -109,7 +118,9 @@ def inspect_episode(name: str, episode: Episode, thresholds: QualityThresholds |
                      sides_session=episode.metadata.get("sides_session"),
                      sides_jaw=episode.metadata.get("sides_jaw"),
                      side_source=str(episode.metadata.get("side_source", "")),
-                     repairs=tuple(episode.metadata.get("repairs", ())))
+                     repairs=tuple(episode.metadata.get("repairs", ())),
+                     imu_shaft_axis=dict(episode.metadata.get("imu_shaft_axis") or {}),
+                     video=str(episode.metadata.get("video_problem") or ""))
     frames = np.asarray(episode.frame_times_s, float)
     if len(frames) > 1 and frames[-1] > frames[0]:
         row.camera_fps = (len(frames) - 1) / (frames[-1] - frames[0])
@@ -124,18 +135,28 @@ def inspect_episode(name: str, episode: Episode, thresholds: QualityThresholds |
     return row
 
 
-def inventory(path, thresholds: QualityThresholds | None = None, progress: bool = False) -> list[EpisodeRow]:
-    """Every episode under `path`, read and checked; never raises for one bad episode."""
+def inventory(path, thresholds: QualityThresholds | None = None, progress: bool = False,
+              options: ReadOptions = ReadOptions()) -> list[EpisodeRow]:
+    """Every episode under `path`, read and checked; never raises for one bad episode (an exception that
+    is not a CorpusError is a lapdrake bug, still reported as the episode's verdict)."""
     from tqdm import tqdm
     rows = []
-    sources = episode_sources(path)
+    sources = episode_sources(path, options)
     for source in tqdm(sources, disable=not progress, unit="episode", desc="checking"):
+        links = tuple(f"{p} -> {t}" for p, t in source.links_outside)
         try:
             episode = source.load()
+            row = inspect_episode(source.name, episode, thresholds)
         except CorpusError as e:
-            rows.append(EpisodeRow(name=source.name, readable=False, reasons=(str(e),)))
+            rows.append(EpisodeRow(name=source.name, readable=False, reasons=(str(e),), links_outside=links))
             continue
-        rows.append(inspect_episode(source.name, episode, thresholds))
+        except Exception as e:  # noqa: BLE001 — one episode's verdict, never the end of the inventory
+            rows.append(EpisodeRow(name=source.name, readable=False, links_outside=links,
+                                   reasons=(f"unreadable: {source.path}: internal error {type(e).__name__}: "
+                                            f"{str(e).splitlines()[0][:160] if str(e) else ''}",)))
+            continue
+        row.links_outside = links
+        rows.append(row)
     return rows
 
 
@@ -159,7 +180,10 @@ def totals(rows: list[EpisodeRow]) -> dict:
             "kept_minutes": round(sum(r.duration_s for r in kept) / 60.0, 2),
             "dropped_by_reason": dropped,
             "side_overrides": sum(r.side_source.startswith("jaw statistics") for r in rows),
-            "hall_repairs": sum(any("hall saturation" in x for x in r.repairs) for r in rows)}
+            "hall_repairs": sum(any("hall saturation" in x for x in r.repairs) for r in rows),
+            "imu_axis_corrections": sum(any("IMU shaft axis" in x for x in r.repairs) for r in rows),
+            "without_video": sum(bool(r.video) for r in rows if r.readable),
+            "links_outside": sum(len(r.links_outside) for r in rows)}
 
 
 def to_csv(rows: list[EpisodeRow]) -> str:
@@ -173,18 +197,30 @@ def to_csv(rows: list[EpisodeRow]) -> str:
     return buffer.getvalue()
 
 
+def _finite(value):
+    """JSON has no NaN: non-finite floats become null, recursively."""
+    if isinstance(value, float):
+        return value if np.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite(v) for v in value]
+    return value
+
+
 def to_json(rows: list[EpisodeRow]) -> str:
-    return json.dumps({"totals": totals(rows), "episodes": [dataclasses.asdict(r) for r in rows]},
-                      indent=1, default=lambda x: None if isinstance(x, float) and not np.isfinite(x) else x)
+    return json.dumps(_finite({"totals": totals(rows), "episodes": [dataclasses.asdict(r) for r in rows]}),
+                      indent=1, default=lambda x: x.item() if hasattr(x, "item") else str(x))
 
 
 def table(rows: list[EpisodeRow]) -> str:
     """A plain-text table, one line per episode, then the totals."""
     lines = [f"{'episode':34s} {'dur s':>6s} {'imu Hz L/R':>11s} {'loss % L/R':>11s} {'sides':>12s} "
-             f"{'clock ms L/R':>13s}  verdict"]
+             f"{'clock ms L/R':>13s} {'imu axis L/R':>24s}  verdict"]
     for r in rows:
         if not r.readable:
-            lines.append(f"{r.name:34s} {'':>6s} {'':>11s} {'':>11s} {'':>12s} {'':>13s}  unreadable: {r.reasons[0]}")
+            lines.append(f"{r.name:34s} {'':>6s} {'':>11s} {'':>11s} {'':>12s} {'':>13s} {'':>24s}  "
+                         f"unreadable: {r.reasons[0]}")
             continue
         rate = "/".join(f"{r.rate_hz.get(f'{a}.imu', float('nan')):.0f}" for a in ARMS)
         loss = "/".join(f"{100 * max(v for k, v in r.packet_loss.items() if k.startswith(a)):.1f}" for a in ARMS)
@@ -192,16 +228,24 @@ def table(rows: list[EpisodeRow]) -> str:
             r.side_source, "jaw" if "jaw" in r.side_source else r.side_source[:12])
         clock = "/".join(f"{r.clock_check_ms[r.boards[a]]['median']:.1f}" if r.boards.get(a) in r.clock_check_ms
                          else "-" for a in ARMS)
+        axes = "/".join(axis_label(r.imu_shaft_axis.get(a)) or "-" for a in ARMS)
         verdict = "keep" if r.kept else "drop: " + "; ".join(r.reasons)
         if r.repairs:
             verdict += "  [repaired: " + "; ".join(r.repairs) + "]"
-        lines.append(f"{r.name:34s} {r.duration_s:6.1f} {rate:>11s} {loss:>11s} {sides:>12s} {clock:>13s}  {verdict}")
+        if r.video:
+            verdict += f"  [no video: {r.video}]"
+        lines.append(f"{r.name:34s} {r.duration_s:6.1f} {rate:>11s} {loss:>11s} {sides:>12s} {clock:>13s} {axes:>24s}  "
+                     f"{verdict}")
     t = totals(rows)
     lines.append(f"\n{t['episodes']} episodes, {t['readable']} readable, {t['kept']} kept "
                  f"({t['kept_minutes']} min); sides from jaw statistics in {t['side_overrides']}, "
                  f"Hall saturation repaired in {t['hall_repairs']}")
     for kind, n in sorted(t["dropped_by_reason"].items(), key=lambda kv: -kv[1]):
         lines.append(f"  dropped for {kind}: {n}")
+    links = [(r.name, link) for r in rows for link in r.links_outside]
+    if links:
+        lines.append(f"links outside the corpus ({len(links)}; read only with --follow-links):")
+        lines += [f"  {name}: {link}" for name, link in links]
     return "\n".join(lines)
 
 

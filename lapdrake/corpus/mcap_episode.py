@@ -63,9 +63,10 @@ def read_mcap_episode(path: str | Path) -> Episode:
     from lapdrake.recording.mcap_reader import (is_finished, iter_messages, logger_channel_samples,
                                                 read_metadata, time_s)
 
+    from lapdrake.corpus.checks import loads_bounded, regular_file
+
     path = Path(path)
-    if not path.is_file():
-        raise CorpusError(f"{path} is not a file")
+    regular_file(path)
     issues = []
     try:
         finished = is_finished(path)
@@ -74,10 +75,10 @@ def read_mcap_episode(path: str | Path) -> Episode:
         ended = records.get(schemas.EPISODE_END_METADATA)
         if meta_raw is None:
             raise CorpusError(f"no '{schemas.EPISODE_METADATA}' metadata record (not an episode recording)")
-        meta = {key: json.loads(value) for key, value in meta_raw.items()}
+        meta = {key: loads_bounded(value, f"{path.name} metadata {key}") for key, value in meta_raw.items()}
         labels = records.get(schemas.PHASE_LABELS_METADATA)
         if labels is not None and "phase_boundaries_s" in labels:  # known at the end (keypresses)
-            meta["phase_boundaries_s"] = json.loads(labels["phase_boundaries_s"])
+            meta["phase_boundaries_s"] = loads_bounded(labels["phase_boundaries_s"], f"{path.name} phase labels")
         topics = {logger_topic(arm, ch): (arm, ch) for arm in ARMS for ch in LOGGER_CHANNELS}
         rows = {key: [] for key in topics.values()}
         frame_times, pedal_t, pedal_p = [], [], []
@@ -91,8 +92,14 @@ def read_mcap_episode(path: str | Path) -> Episode:
                 rows[topics[m.topic]].append(m.message)
         loggers = {arm: {ch: logger_channel_samples(rows[(arm, ch)], ch) for ch in LOGGER_CHANNELS}
                    for arm in ARMS}
-    except (McapError, OSError, ValueError, KeyError) as e:
-        raise CorpusError(f"unreadable MCAP recording: {type(e).__name__}: {e}") from e
+    except CorpusError:
+        raise
+    except (McapError, OSError) as e:
+        raise CorpusError(f"{path.name}: unreadable MCAP recording: {type(e).__name__}: "
+                          f"{str(e).splitlines()[0][:160] if str(e) else ''}") from None
+    except Exception as e:  # a flipped byte reaches zstd, lz4, json or a missing key: a damaged file
+        raise CorpusError(f"{path.name}: damaged MCAP recording ({type(e).__name__}: "
+                          f"{str(e).splitlines()[0][:160] if str(e) else ''})") from None
     if not finished:
         issues.append("truncated: the recording was not finished (writer killed?); read up to its last "
                       "complete chunk")
@@ -110,6 +117,12 @@ def read_mcap_episode(path: str | Path) -> Episode:
     if missing:
         raise CorpusError(f"missing logger channels: {', '.join(missing)}")
     shaft = meta.get("shaft_length_m") or {}
+    try:
+        shaft = {arm: float(v) for arm, v in dict(shaft).items()}
+        mount = float(meta.get("imu_mount_roll_rad", 0.0))
+        board_ids = dict(meta.get("board_ids") or {})
+    except (TypeError, ValueError) as e:
+        raise CorpusError(f"{path.name}: metadata '{schemas.EPISODE_METADATA}' has a value of the wrong type ({e})") from None
     return Episode(
         name=str(meta.get("name") or path.stem),
         generation=str(meta.get("generation", "invivo")),
@@ -118,9 +131,9 @@ def read_mcap_episode(path: str | Path) -> Episode:
         video_path=path if frame_times else None,
         pedal_times_s=np.asarray(pedal_t, float), pedal_pressed=np.asarray(pedal_p, bool),
         phase_boundaries_s=check_phase_boundaries(meta.get("phase_boundaries_s")),
-        metadata={"shaft_length_m": {arm: float(v) for arm, v in shaft.items()},
-                  "imu_mount_roll_rad": float(meta.get("imu_mount_roll_rad", 0.0)),
-                  "board_ids": dict(meta.get("board_ids") or {}),
+        metadata={"shaft_length_m": shaft,
+                  "imu_mount_roll_rad": mount,
+                  "board_ids": board_ids,
                   "side_source": "recording topics",
                   "repairs": repairs,
                   "source": str(path)},

@@ -125,10 +125,19 @@ def load_episode(path: str | os.PathLike, height: int, width: int) -> Episode:
     (a cut or foreign .npz, a missing key, arrays of the wrong shape)."""
     import zipfile
 
+    from lapdrake.corpus.checks import npz_claims_problem, regular_file
+    from lapdrake.corpus.episode import CorpusError
+
     path = pathlib.Path(path)
     try:
+        regular_file(path)
+        problem = npz_claims_problem(path)
+        if problem:
+            raise ValueError(problem)
         return _load_episode(path, height, width)
-    except (OSError, EOFError, KeyError, zipfile.BadZipFile, ValueError) as e:
+    except CorpusError as e:
+        raise ValueError(str(e)) from None
+    except (OSError, EOFError, KeyError, zipfile.BadZipFile, ValueError, MemoryError) as e:
         if str(path) in str(e):
             raise
         reason = f"{type(e).__name__}: {e}".splitlines()[0][:160]
@@ -157,6 +166,10 @@ def _load_episode(path: pathlib.Path, height: int, width: int) -> Episode:
         else:
             frame_index = np.asarray(data["frame_index"], dtype=np.int64).reshape(n)
             frames = decode_video_frames(_find_video(path, data), frame_index, height, width)
+    if not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0):
+        steps = np.diff(t)
+        raise ValueError(f"{path}: camera times t are not finite and increasing ({int(np.sum(~np.isfinite(t)))} "
+                         f"not finite, {int(np.sum(steps < 0))} steps back, {int(np.sum(steps == 0))} repeats)")
     finite = (np.isfinite(obs).all(1) & np.isfinite(actions).all((1, 2)) & np.isfinite(timing).all(1)
               & (phase >= 0) & (phase < NUM_PHASES))
     return Episode(name=path.parent.name if path.name == "episode.npz" else path.stem, t=t,
@@ -166,6 +179,24 @@ def _load_episode(path: pathlib.Path, height: int, width: int) -> Episode:
 
 def load_episodes(paths: typing.Iterable[str | os.PathLike], config: DataConfig) -> list[Episode]:
     return [load_episode(p, config.image_height, config.image_width) for p in paths]
+
+
+def load_episodes_reporting(paths: typing.Iterable[str | os.PathLike], config: DataConfig
+                            ) -> tuple[list[Episode], list[tuple[str, str]]]:
+    """The readable episodes with at least one valid row, and (file, reason) for each one left out: one
+    bad file is a verdict, never the end of the batch."""
+    episodes, skipped = [], []
+    for path in paths:
+        try:
+            episode = load_episode(path, config.image_height, config.image_width)
+        except (ValueError, FileNotFoundError, OSError) as e:
+            skipped.append((str(path), str(e).removeprefix(f"{path}: ")))
+            continue
+        if not np.any(episode.valid):
+            skipped.append((str(path), f"no valid row among its {len(episode)} (observations or actions not finite)"))
+            continue
+        episodes.append(episode)
+    return episodes, skipped
 
 
 def history_indices(t: np.ndarray, n_obs: int, obs_dt_s: float) -> np.ndarray:

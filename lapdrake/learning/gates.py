@@ -75,6 +75,7 @@ class GateReport:
     gates: list[GateResult]
     episodes: list[str]
     anchors: int
+    skipped: list = dataclasses.field(default_factory=list)  # (file, reason) of held-out episodes left out
 
     @property
     def passed(self) -> bool:
@@ -85,6 +86,7 @@ class GateReport:
             return None if isinstance(v, float) and not math.isfinite(v) else v
 
         return {"passed": self.passed, "episodes": self.episodes, "anchors": self.anchors,
+                "skipped": [list(s) for s in self.skipped],
                 "gates": [{k: clean(v) for k, v in dataclasses.asdict(g).items()} for g in self.gates]}
 
     def to_json(self) -> str:
@@ -99,6 +101,7 @@ class GateReport:
         lines.insert(1, "  ".join("-" * w for w in widths))
         lines.append(f"{'ACCEPTED' if self.passed else 'REJECTED'}: {len(self.episodes)} held-out episodes, "
                      f"{self.anchors} anchors")
+        lines += [f"skipped {path}: {reason}" for path, reason in self.skipped]
         return "\n".join(lines)
 
 
@@ -200,6 +203,10 @@ def evaluate_gates(episodes: typing.Sequence[Episode], dataset: WindowDataset, p
             gain_num[arm] += float((p * d).sum())
             gain_den[arm] += float((d * d).sum())
 
+    if n_anchors == 0:  # a gate on nothing is an error, never a PASS
+        raise ValueError(f"no valid anchor in the {len(episodes)} held-out episodes "
+                         f"({', '.join(e.name for e in episodes[:3])}{', …' if len(episodes) > 3 else ''}): "
+                         "every observation window is invalid, nothing to gate")
     gates = []
     detected = n_demo_events - len(missed_events)
     gates.append(GateResult("jaw closing events detected", detected / n_demo_events if n_demo_events else math.nan,
@@ -240,13 +247,15 @@ def evaluate_checkpoint(checkpoint: str, data_dir: str, params: GateParams = Gat
     `data_dir`, or on the given episode files (`execute_energy`: see evaluate_gates)."""
     import torch
 
-    from lapdrake.learning.dataset import episode_paths, load_episodes, split_train_val
+    from lapdrake.learning.dataset import episode_paths, load_episodes_reporting, split_train_val
     from lapdrake.learning.policy import load_policy
 
     policy = load_policy(checkpoint, device=device)
     data = policy.config.data
     paths = episodes or split_train_val(episode_paths(data_dir), data.val_fraction)[1]
-    held_out = load_episodes(paths, data)
+    held_out, skipped = load_episodes_reporting(paths, data)  # a bad file is a verdict, not the end
+    if not held_out:
+        raise ValueError(f"no held-out episode can be gated: " + "; ".join(f"{p}: {r}" for p, r in skipped[:3]))
     dataset = WindowDataset(held_out, data)
     generator = torch.Generator().manual_seed(seed)
 
@@ -255,4 +264,6 @@ def evaluate_checkpoint(checkpoint: str, data_dir: str, params: GateParams = Gat
                                       torch.as_tensor(batch["phase"]), torch.as_tensor(batch["timing"]),
                                       generator).cpu().numpy()
 
-    return evaluate_gates(held_out, dataset, predict, params, execute_energy=execute_energy)
+    report = evaluate_gates(held_out, dataset, predict, params, execute_energy=execute_energy)
+    report.skipped = skipped
+    return report

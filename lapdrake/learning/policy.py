@@ -147,8 +147,19 @@ def policy_from_checkpoint(checkpoint: dict, weights: str = "ema", device="cpu")
 
 
 def load_policy(path: str | os.PathLike, device="cpu", weights: str = "ema") -> DiffusionPolicy:
-    """The policy of a checkpoint (EMA weights by default), in eval mode, from the file alone."""
-    return policy_from_checkpoint(load_checkpoint(path), weights, device)
+    """The policy of a checkpoint (EMA weights by default), in eval mode, from the file alone. A
+    checkpoint whose config does not load or whose tensors do not fit its config is a ValueError naming
+    the file in one line (not torch's dump of every mismatched key)."""
+    checkpoint = load_checkpoint(path)
+    try:
+        return policy_from_checkpoint(checkpoint, weights, device)
+    except (RuntimeError, KeyError, TypeError, ValueError) as e:
+        lines = [line.strip() for line in str(e).splitlines() if line.strip()]
+        mismatched = [line for line in lines if "size mismatch" in line or "Missing key" in line
+                      or "Unexpected key" in line]
+        reason = (mismatched[0] if mismatched else lines[0] if lines else type(e).__name__)[:200]
+        more = f" (and {len(mismatched) - 1} more)" if len(mismatched) > 1 else ""
+        raise ValueError(f"{path}: the checkpoint's weights do not fit its config: {reason}{more}") from None
 
 
 class PolicyRunner:

@@ -25,7 +25,7 @@ import numpy as np
 import torch
 
 from lapdrake.learning.config import PolicyConfig, config_from_yaml, config_to_yaml
-from lapdrake.learning.dataset import (Normalizer, WindowDataset, episode_paths, load_episodes,
+from lapdrake.learning.dataset import (Normalizer, WindowDataset, episode_paths, load_episodes, load_episodes_reporting,
                                        split_train_val)
 from lapdrake.learning.diffusion import Ema
 from lapdrake.learning.policy import CHECKPOINT_FORMAT, DiffusionPolicy, load_checkpoint
@@ -151,8 +151,20 @@ def train_policy(data_dir: str | os.PathLike, config: typing.Optional[PolicyConf
 
     paths = episode_paths(data_dir)
     train_paths, val_paths = split_train_val(paths, config.data.val_fraction)
-    train_episodes = load_episodes(train_paths, config.data)
-    val_episodes = load_episodes(val_paths, config.data)
+    # One bad episode is a verdict (skipped, named, kept in the checkpoint's data report), not the end.
+    train_episodes, skipped = load_episodes_reporting(train_paths, config.data)
+    val_episodes, val_skipped = load_episodes_reporting(val_paths, config.data)
+    skipped += [s for s in val_skipped if s not in skipped]
+    for path, reason in skipped:
+        log(f"skipped {path}: {reason}")
+    if not train_episodes:
+        first = f" (first: {skipped[0][0]}: {skipped[0][1]})" if skipped else ""
+        raise ValueError(f"{data_dir}: no readable training episode with a valid row{first}")
+    if not val_episodes:
+        log("no readable validation episode: validating on the training episodes")
+        val_episodes = train_episodes
+    data_report = {"episodes": len(paths), "train": [e.name for e in train_episodes],
+                   "validation": [e.name for e in val_episodes], "skipped": [list(s) for s in skipped]}
     train_set, val_set = WindowDataset(train_episodes, config.data), WindowDataset(val_episodes, config.data)
     if len(train_set) == 0:
         raise ValueError(f"{data_dir}: no valid training windows")
@@ -198,6 +210,7 @@ def train_policy(data_dir: str | os.PathLike, config: typing.Optional[PolicyConf
             "format": CHECKPOINT_FORMAT, "config_yaml": config_to_yaml(config),
             "model": policy.state_dict(), "ema": ema.model.state_dict(), "ema_step": ema.step,
             "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(), "step": step,
+            "data_report": data_report,
             "rng": {"numpy_batches": batch_rng.bit_generator.state, "torch": torch.get_rng_state(),
                     "cuda": torch.cuda.get_rng_state() if device.type == "cuda" else None},
             "history": history,

@@ -80,45 +80,82 @@ def identify_recording(path):
     from lapdrake.recording.mcap_reader import (decode_image, is_finished, iter_messages, logger_channel_samples,
                                                 read_metadata, time_s)
 
+    from lapdrake.corpus.checks import regular_file
+    from lapdrake.corpus.episode import CorpusError
+
     path = Path(path)
     try:
+        regular_file(path)
+    except CorpusError as e:
+        raise SweepRecordingError(str(e)) from None
+    if not is_finished(path):
+        # The recovery read would identify from the part before the cut, a different answer with no word.
+        raise SweepRecordingError(f"{path}: truncated: the file was not finished (cut, or its writer was "
+                                  "killed); identification needs the whole session")
+    try:
         raw_meta = read_metadata(path).get(schemas.SWEEP_METADATA)
+        if raw_meta is None:
+            raise SweepRecordingError(f"{path}: no '{schemas.SWEEP_METADATA}' metadata record (not a swept-sine "
+                                      "session recording)")
+        meta = {k: json.loads(v) for k, v in raw_meta.items()}
+        arm = meta["arm"]
+        logger_topics = {schemas.logger_topic(arm, ch): ch for ch in LOGGER_CHANNELS}
+        truth, rows, stamps, images = [], {ch: [] for ch in LOGGER_CHANNELS}, [], []
+        for m in iter_messages(path, [state_topic(arm), *logger_topics, IMAGE_TOPIC], log_time_order=False):
+            if m.topic == state_topic(arm):
+                truth.append([time_s(m.message)] + [float(m.message[name]) for name in _STATE_FIELDS])
+            elif m.topic == IMAGE_TOPIC:
+                stamps.append(time_s(m.message))
+                images.append(decode_image(m.message)[:, :, 0].astype(np.float32) / 255.0)
+            else:
+                rows[logger_topics[m.topic]].append(m.message)
+        if len(truth) < 2:
+            raise SweepRecordingError(f"{path}: no ground truth on {state_topic(arm)}")
+        missing = [topic for topic, ch in logger_topics.items() if not rows[ch]]
+        if missing:
+            raise SweepRecordingError(f"{path}: missing logger channels {', '.join(missing)}")
+        truth = np.asarray(truth, float)
+        raw = {ch: logger_channel_samples(messages, ch) for ch, messages in rows.items()}
+        segments = [Segment(float(f), float(t0), float(t1)) for f, t0, t1 in meta["segments"]]
+        generation, shaft, mount = str(meta["generation"]), float(meta["shaft_length_m"]), float(meta["imu_mount_roll_rad"])
+        calibration_max_hz, (free0, free1) = float(meta["calibration_max_hz"]), meta["free_motion_s"]
+    except SweepRecordingError:
+        raise
     except (McapError, OSError) as e:
-        raise SweepRecordingError(f"{path}: not a readable MCAP file ({e})") from e
-    if raw_meta is None:
-        raise SweepRecordingError(f"{path}: no '{schemas.SWEEP_METADATA}' metadata record (not a swept-sine "
-                                  "session recording)")
-    meta = {k: json.loads(v) for k, v in raw_meta.items()}
-    arm = meta["arm"]
-    logger_topics = {schemas.logger_topic(arm, ch): ch for ch in LOGGER_CHANNELS}
-    truth, rows, stamps, images = [], {ch: [] for ch in LOGGER_CHANNELS}, [], []
-    for m in iter_messages(path, [state_topic(arm), *logger_topics, IMAGE_TOPIC], log_time_order=False):
-        if m.topic == state_topic(arm):
-            truth.append([time_s(m.message)] + [m.message[name] for name in _STATE_FIELDS])
-        elif m.topic == IMAGE_TOPIC:
-            stamps.append(time_s(m.message))
-            images.append(decode_image(m.message)[:, :, 0].astype(np.float32) / 255.0)
-        else:
-            rows[logger_topics[m.topic]].append(m.message)
-    if len(truth) < 2:
-        raise SweepRecordingError(f"{path}: no ground truth on {state_topic(arm)}")
-    missing = [topic for topic, ch in logger_topics.items() if not rows[ch]]
-    if missing:
-        raise SweepRecordingError(f"{path}: missing logger channels {', '.join(missing)}")
-    truth = np.asarray(truth, float)
-    raw = {ch: logger_channel_samples(messages, ch) for ch, messages in rows.items()}
-    segments = [Segment(float(f), float(t0), float(t1)) for f, t0, t1 in meta["segments"]]
+        raise SweepRecordingError(f"{path}: not a readable MCAP file ({_first_line(e)})") from None
+    except Exception as e:  # a flipped byte reaches zstd, lz4, json or a missing key: all mean a damaged file
+        raise SweepRecordingError(f"{path}: damaged recording ({type(e).__name__}: {_first_line(e)})") from None
+    if not segments:
+        raise SweepRecordingError(f"{path}: the sweep metadata lists no segments")
+    problems = [f"{name} {what}" for name, what in (
+        ("ground truth", _time_problem(truth[:, 0])),
+        *((f"logger {ch}", _time_problem(samples.host_time_s)) for ch, samples in raw.items())) if what]
+    if problems:
+        raise SweepRecordingError(f"{path}: " + "; ".join(problems))
     if truth[-1, 0] < segments[-1].t_end_s:
         raise SweepRecordingError(f"{path}: truncated: ground truth ends at {truth[-1, 0]:.1f} s, before the "
-                                  f"last segment ({segments[-1].t_end_s:.1f} s)"
-                                  + ("" if is_finished(path) else "; the file was not finished"))
+                                  f"last segment ({segments[-1].t_end_s:.1f} s)")
     endoscope = None
     if len(images) > 2:
-        free0, free1 = meta["free_motion_s"]
         motion_t, energy = frame_difference_energy(np.stack(images), np.asarray(stamps))
         free = (motion_t > free0) & (motion_t < free1)
         endoscope = (motion_t[free], energy[free], None)
     return identify_samples(
-        meta["generation"], meta["shaft_length_m"], meta["imu_mount_roll_rad"], truth[:, 0], truth[:, 1:5],
-        truth[:, 5], raw, segments, [s for s in segments if s.frequency_hz <= meta["calibration_max_hz"]],
+        generation, shaft, mount, truth[:, 0], truth[:, 1:5],
+        truth[:, 5], raw, segments, [s for s in segments if s.frequency_hz <= calibration_max_hz],
         f"recording ({meta.get('truth_source', 'unknown')})", endoscope)
+
+
+def _first_line(error: Exception) -> str:
+    lines = [line.strip() for line in str(error).splitlines() if line.strip()]
+    return (lines[0] if lines else type(error).__name__)[:160]
+
+
+def _time_problem(t) -> str | None:
+    """Times of a sweep must be finite and never step back (a recording's stamps in arrival order)."""
+    t = np.asarray(t, float)
+    if not np.all(np.isfinite(t)):
+        return "has times that are not finite"
+    if np.any(np.diff(t) < 0):
+        return f"time steps back {int(np.sum(np.diff(t) < 0))} times"
+    return None
