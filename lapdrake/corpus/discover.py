@@ -88,7 +88,8 @@ def episode_sources(path: str | Path, options: ReadOptions = ReadOptions(), _pre
                               links)]
     sources = []
     real_root, visited = (_walk[1], _walk[2]) if _walk is not None else (path.resolve(), set())
-    for child in sorted(p for p in path.iterdir() if p.is_dir() or is_mcap_recording(p)):
+    # Hidden entries are not episodes: a writer's `.<name>.<pid>.partial` folder or file is one being written.
+    for child in sorted(p for p in path.iterdir() if not p.name.startswith(".") and (p.is_dir() or is_mcap_recording(p))):
         if child.is_dir():
             real = child.resolve()
             # A link into the tree is listed where its target lies; a loop or a second link is not followed.

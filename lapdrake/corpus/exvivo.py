@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import datetime
 import json
+import os
 import re
 import shutil
 from pathlib import Path
@@ -52,7 +53,7 @@ from lapdrake.corpus.episode import (DEFAULT_SHAFT_LENGTH_M, CorpusError, Episod
                                      steps_from_boundaries)
 from lapdrake.corpus.invivo import row_problems
 from lapdrake.corpus.quirks import apply_shaft_axis, axis_label, check_shaft_axis
-from lapdrake.atomic_files import write_text_atomically
+from lapdrake.atomic_files import replacing, write_text_atomically
 from lapdrake.corpus.video import container_facts, write_mp4
 
 GENERATION = "exvivo"
@@ -390,7 +391,9 @@ def write_exvivo_episode_files(root: str | Path, episode: Episode, video_frames=
         extra = episode.extras.get(arm, {})
         folder = root / "MCU" / INSTRUMENT_FOLDERS[arm]
         folder.mkdir(parents=True, exist_ok=True)
-        with h5py.File(folder / f"episode_{name}.h5", "w") as f:
+        # Each file under a temporary name, renamed when whole (atomic_files.replacing): an interrupted
+        # writer leaves no half file; the episode counts as written once its labels line is in.
+        with replacing(folder / f"episode_{name}.h5") as tmp, h5py.File(tmp, "w") as f:
             f["timestamp"] = host
             f["device_ms"] = np.asarray(ch["imu"].board_time_s, float) * 1000.0
             f["dist"] = (episode.shaft_length_m(arm) - ch["tof"].values[:, 0]) * 1000.0
@@ -406,16 +409,22 @@ def write_exvivo_episode_files(root: str | Path, episode: Episode, video_frames=
                 f.attrs["start_time"], f.attrs["end_time"] = float(host[0]), float(host[-1])
     clips = root / "Blackmagic"
     clips.mkdir(parents=True, exist_ok=True)
-    with h5py.File(clips / f"episode_hyperdeck_{name}.h5", "w") as f:
+    with replacing(clips / f"episode_hyperdeck_{name}.h5") as tmp, h5py.File(tmp, "w") as f:
         f.attrs["start_time"] = float(times[0]) if len(times) else 0.0
         f.attrs["stop_time"] = float(times[-1]) if len(times) else 0.0
         f.attrs["fps"] = fps
     video = clips / f"episode_hyperdeck_{name}.mp4"
     if video_frames is not None:
-        write_mp4(video, video_frames, fps)
+        tmp = video.with_name(f".{video.stem}.{os.getpid()}.partial{video.suffix}")
+        try:
+            if write_mp4(tmp, video_frames, fps):  # no frames: no clip
+                os.replace(tmp, video)
+        finally:
+            tmp.unlink(missing_ok=True)
     elif episode.video_path is not None and Path(episode.video_path).exists() and \
             Path(episode.video_path).resolve() != video.resolve():
-        shutil.copyfile(episode.video_path, video)
+        with replacing(video) as tmp:
+            shutil.copyfile(episode.video_path, tmp)
     record = {"episode": f"episode_{name}", "frames": len(times), "fps": fps, "steps": []}
     if episode.phase_boundaries_s is not None:
         record["steps"] = steps_from_boundaries(episode.phase_boundaries_s, times, GENERATION)

@@ -500,8 +500,30 @@ def write_invivo_episode(folder: str | Path, episode: Episode, video_frames=None
     is copied). session_sides: arm -> board to claim in session.json (default the true assignment); a
     wrong one, or {} for none, reproduces the side quirk.
     """
+    import os
     folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    # Written whole or not at all: into a hidden sibling (never listed as an episode), renamed into place
+    # when every file is done, so an interrupted writer never leaves a half episode that --append keeps.
+    partial = folder.with_name(f".{folder.name}.{os.getpid()}.partial")
+    shutil.rmtree(partial, ignore_errors=True)
+    partial.mkdir()
+    try:
+        _write_invivo_files(partial, episode, video_frames, fps, session_sides, link_delay_s)
+        if folder.exists():
+            old = folder.with_name(f".{folder.name}.{os.getpid()}.old")
+            os.replace(folder, old)
+            os.replace(partial, folder)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.replace(partial, folder)
+    finally:
+        shutil.rmtree(partial, ignore_errors=True)
+    return folder
+
+
+def _write_invivo_files(folder: Path, episode: Episode, video_frames, fps: float,
+                        session_sides: dict | None, link_delay_s: float) -> None:
     board_ids = episode.metadata.get("board_ids", {"left": "L", "right": "R"})
     clock_stats = {}
     for arm in ARMS:
@@ -568,10 +590,8 @@ def write_invivo_episode(folder: str | Path, episode: Episode, video_frames=None
         "clock_sync": clock_stats}, indent=1))
     if video_frames is not None:
         write_mp4(folder / "camera.mp4", video_frames, fps)
-    elif episode.video_path is not None and Path(episode.video_path).exists() and \
-            Path(episode.video_path).resolve() != (folder / "camera.mp4").resolve():
-        shutil.copyfile(episode.video_path, folder / "camera.mp4")
-    return folder
+    elif episode.video_path is not None and Path(episode.video_path).exists():
+        shutil.copyfile(episode.video_path, folder / "camera.mp4")  # from the old folder when rewritten in place
 
 
 def _write_energy(path: Path, episode: Episode, rate_hz: float = 100.0):
