@@ -257,7 +257,7 @@ def export_lerobot(pairs_dir: str | os.PathLike, out: str | os.PathLike, *, task
         (tmp / "meta/episodes/chunk-000").mkdir(parents=True)
         (tmp / "data/chunk-000").mkdir(parents=True)
         writer, fps, columns, episodes, ep_stats, compensations = None, None, [], [], [], []
-        skipped, total, jitter_ms = [], 0, 0.0
+        skipped, total, jitter_ms, any_tip_state = [], 0, 0.0, False
         for path in tqdm(paths, desc="export", unit="episode", file=sys.stderr, disable=not progress):
             name = path.relative_to(pairs_dir).with_suffix("").as_posix() if pairs_dir.is_dir() else path.stem
             try:  # one bad file is a verdict (skipped, named, in info.json), never the end of the export
@@ -275,6 +275,7 @@ def export_lerobot(pairs_dir: str | os.PathLike, out: str | os.PathLike, *, task
             if n == 0:
                 skipped.append((name, "no frames"))
                 continue
+            any_tip_state |= tip_state is not None
             if not np.any(episode.valid):
                 skipped.append((name, f"no valid row among its {n} (observations or actions not finite)"))
                 continue
@@ -337,7 +338,9 @@ def export_lerobot(pairs_dir: str | os.PathLike, out: str | os.PathLike, *, task
         _write_episodes(pa, pq, tmp / EPISODES_PATH, episodes, ep_stats)
         _write_tasks(pa, pq, tmp / TASKS_PATH, [task])
         stats = {key: _merge_stats([s[key] for s in ep_stats]) for key in ep_stats[0]}
-        not_finite = [key for key, st in stats.items() if key != VIDEO_KEY and not all(
+        # tip_state of pairs written before they kept it is NaN by design (absent, not invalid).
+        absent = {"tip_state"} if not any_tip_state else set()
+        not_finite = [key for key, st in stats.items() if key not in absent | {VIDEO_KEY} and not all(
             np.all(np.isfinite(np.asarray(v, np.float64))) for v in st.values())]
         if not_finite:  # a statistic is never written as NaN
             raise ValueError(f"{pairs_dir}: the statistics of {', '.join(not_finite)} are not finite on the valid "

@@ -376,3 +376,477 @@ def test_random_training_configs_raise_only_value_errors_naming_the_file(tmp_pat
         load_config(path)
     except ValueError as e:
         assert str(path) in str(e)
+
+
+# ====================================================================================================
+# Files as they come (issue 26): every reader checks its file against its description, one verdict per
+# episode, inputs never destroyed, links a decision, tables escaped, the IMU's shaft axis checked.
+
+import os  # noqa: E402
+import shutil  # noqa: E402
+
+import h5py  # noqa: E402
+
+
+def _invivo(tmp_path, episode, name="corpus", video=False):
+    """One in-vivo episode folder under tmp_path/name/batch_0000 (with a tiny clip when `video`)."""
+    frames = list(synthetic_frames(len(episode.frame_times_s), 24, 40)) if video else None
+    return write_invivo_episode(tmp_path / name / "batch_0000" / episode.name, episode, video_frames=frames)
+
+
+def _board(folder):
+    return sorted(p for p in folder.glob("*.h5") if p.name not in ("camera.h5", "energy.h5"))[0]
+
+
+def _rewrite(path, dataset, change):
+    """Replaces one dataset of an HDF5 file by change(old values)."""
+    with h5py.File(path, "a") as f:
+        value = change(f[dataset][()])
+        del f[dataset]
+        f[dataset] = value
+
+
+def _reasons(path, **kwargs):
+    from lapdrake.corpus.inventory import inventory
+    rows = inventory(path, **kwargs)
+    assert len(rows) == 1
+    return rows[0], " | ".join(rows[0].reasons)
+
+
+# -- Silent misreadings become reasons ---------------------------------------------------------------
+
+def _fewer_stamps(folder):
+    _rewrite(folder / "camera.h5", "timestamp", lambda t: t[:-20])
+    _rewrite(folder / "camera.h5", "frame_index", lambda i: i[:-20])
+
+
+def _duplicated_block(folder):
+    _rewrite(_board(folder), "timestamp", lambda t: np.concatenate([t[:50], t[30:50], t[70:]]))
+
+
+def _dist_in_metres(folder):
+    _rewrite(_board(folder), "dist", lambda d: d / 1000.0)
+
+
+def _grip_as_fraction(folder):
+    _rewrite(_board(folder), "grip", lambda g: g / 100.0)
+
+
+def _pedal_state_two(folder):
+    _rewrite(folder / "energy.h5", "event/state", lambda s: np.where(s == 1, 2, s))
+
+
+def _pedal_state_negative(folder):
+    _rewrite(folder / "energy.h5", "state", lambda s: np.where(s == 1, -1, s).astype(np.int8))
+
+
+def _events_unsorted(folder):
+    _rewrite(folder / "energy.h5", "event/timestamp", lambda t: t[::-1].copy())
+
+
+def _labels(folder, change):
+    labels = json.loads((folder / "labels.json").read_text())
+    change(labels)
+    (folder / "labels.json").write_text(json.dumps(labels))
+
+
+def _segment_backwards_t(folder):
+    _labels(folder, lambda d: d["steps"][1].update(t1=d["steps"][1]["t0"] - 0.5))
+
+
+def _segment_backwards_f(folder):
+    _labels(folder, lambda d: d["steps"][2].update(f1=d["steps"][2]["f0"] - 3))
+
+
+def _segments_unordered(folder):
+    _labels(folder, lambda d: d.update(steps=[d["steps"][1], d["steps"][0], *d["steps"][2:]]))
+
+
+@pytest.mark.parametrize("damage, needle", [
+    (_fewer_stamps, "misaligned: camera.h5 stamps"),
+    (_duplicated_block, "timestamp steps back"),
+    (_dist_in_metres, "looks written in metres"),
+    (_grip_as_fraction, "looks written in a 0…1 fraction"),
+    (_pedal_state_two, "energy.h5:event/state holds [2.0], outside [0, 1]"),
+    (_pedal_state_negative, "energy.h5:state holds [-1.0]"),
+    (_events_unsorted, "energy.h5:event/timestamp steps back"),
+    (_segment_backwards_t, "ends before it starts (t1"),
+    (_segment_backwards_f, "ends before it starts (f1"),
+    (_segments_unordered, "out of order"),
+])
+def test_a_file_that_contradicts_its_description_drops_the_episode_with_the_reason(tmp_path, episode, damage, needle):
+    folder = _invivo(tmp_path, episode, video=damage is _fewer_stamps)
+    row, reasons = _reasons(tmp_path / "corpus")
+    assert row.readable and row.kept, reasons      # the sound episode first
+    damage(folder)
+    row, reasons = _reasons(tmp_path / "corpus")
+    assert not row.kept and needle in reasons, reasons
+
+
+def test_two_conflicting_exvivo_label_lines_use_neither(tmp_path, capsys):
+    from lapdrake.corpus.exvivo import write_exvivo_session
+    ep = make_episode("exvivo", duration_s=3.0, seed=2, name="20260915_101500")[0]
+    write_exvivo_session(tmp_path / "ex", [ep])
+    labels = next((tmp_path / "ex" / "labels").glob("*.jsonl"))
+    record = json.loads(labels.read_text().splitlines()[0])
+    record["steps"][1]["t0"] += 0.25
+    with labels.open("a") as f:
+        f.write(json.dumps(record) + "\n")
+    row, reasons = _reasons(tmp_path / "ex")
+    assert not row.kept and "conflicts with an earlier line for episode 20260915_101500" in reasons
+
+
+def test_a_missing_clip_is_named_and_training_never_gets_the_episode(tmp_path, capsys, episode):
+    _invivo(tmp_path, episode)                       # no camera.mp4
+    row, _ = _reasons(tmp_path / "corpus")
+    assert row.video.startswith("no camera.mp4")
+    assert main(["corpus", "check", str(tmp_path / "corpus"), "--no-progress"]) == 0
+    assert "[no video: no camera.mp4" in capsys.readouterr().out
+    assert main(["replay", str(tmp_path / "corpus"), "--export", str(tmp_path / "pairs"), "--no-video"]) == 0
+    capsys.readouterr()
+    _refused(capsys, ["train", "--data", tmp_path / "pairs", "--out", tmp_path / "c.pt", "--steps", "1"], 2,
+             "no readable training episode", "no `frames` array and no video")
+
+
+# -- Nothing is computed on zero valid rows ----------------------------------------------------------
+
+def _nan_pairs(tmp_path, n=3, valid=False):
+    from lapdrake.learning.synthetic import write_corpus
+    paths = write_corpus(tmp_path / "pairs", num_episodes=n, num_frames=24)
+    for path in paths if not valid else []:
+        with np.load(path) as data:
+            arrays = dict(data)
+        arrays["obs"] = np.full_like(arrays["obs"], np.nan)
+        np.savez(path, **arrays)
+    return paths
+
+
+def _table():
+    from lapdrake.resources import diagram_file
+    return str(diagram_file("latency_invivo.yaml"))
+
+
+def test_a_lerobot_export_of_pairs_with_no_valid_row_is_refused(tmp_path, capsys):
+    pytest.importorskip("pyarrow")
+    _nan_pairs(tmp_path)
+    _refused(capsys, ["export", "--format", "lerobot", tmp_path / "pairs", "--out", tmp_path / "ds", "--no-progress",
+                      "--latency", _table()],
+             2, "has frames and a valid row", "no valid row")
+    assert not (tmp_path / "ds").exists()
+
+
+def test_gates_on_episodes_with_no_valid_row_are_an_error_not_a_pass(tmp_path, capsys, tiny_checkpoint):
+    _nan_pairs(tmp_path)
+    _refused(capsys, ["gates", "--ckpt", tiny_checkpoint, "--data", tmp_path / "pairs"], 2,
+             "no held-out episode can be gated", "no valid row")
+
+
+def test_the_gates_themselves_refuse_zero_anchors():
+    from lapdrake.learning.dataset import Episode as Pairs, WindowDataset
+    from lapdrake.learning.gates import evaluate_gates
+    from lapdrake.learning.synthetic import tiny_config
+    n = 20
+    ep = Pairs("e", np.arange(n) / 10.0, np.zeros((n, 8, 8, 3), np.uint8), np.zeros((n, 8), np.float32),
+               np.zeros((n, 16, 11), np.float32), np.zeros(n, np.int64), np.zeros((n, 2), np.float32), np.zeros(n, bool))
+    with pytest.raises(ValueError, match="no valid anchor"):
+        evaluate_gates([ep], WindowDataset([ep], tiny_config().data), lambda batch: np.zeros((len(batch["obs"]), 16, 11)))
+
+
+def test_training_skips_an_episode_whose_camera_times_run_backwards_and_says_so(tmp_path, capsys):
+    from lapdrake.learning.synthetic import tiny_config
+    from lapdrake.learning.train import train_policy
+    paths = _nan_pairs(tmp_path, n=3, valid=True)
+    with np.load(paths[0]) as data:
+        arrays = dict(data)
+    arrays["t"] = arrays["t"][::-1].copy()
+    np.savez(paths[0], **arrays)
+    said = []
+    train_policy(tmp_path / "pairs", tiny_config(), tmp_path / "c.pt", steps=1, progress=False, log=said.append)
+    assert any(str(paths[0]) in s and "camera times t are not finite and increasing" in s for s in said), said
+    import torch
+    report = torch.load(tmp_path / "c.pt", weights_only=True)["data_report"]
+    assert report["skipped"][0][0] == str(paths[0]) and report["train"] == ["episode_0001"]
+
+
+def test_one_unreadable_pair_is_a_verdict_in_export_and_the_rest_are_written(tmp_path, capsys):
+    pytest.importorskip("pyarrow")
+    paths = _nan_pairs(tmp_path, n=3, valid=True)
+    paths[1].write_bytes(b"PK\x03\x04 cut")
+    assert main(["export", "--format", "lerobot", str(tmp_path / "pairs"), "--out", str(tmp_path / "ds"),
+                 "--no-progress", "--latency", _table()]) == 0
+    out = capsys.readouterr().out
+    assert "skipped episode_0001/episode" in out and "2 episodes" in out
+    info = json.loads((tmp_path / "ds" / "meta" / "info.json").read_text())
+    assert [s["episode"] for s in info["lapdrake"]["skipped"]] == ["episode_0001/episode"]
+    stats = json.loads((tmp_path / "ds" / "meta" / "stats.json").read_text())
+    assert all(np.all(np.isfinite(v)) for key, st in stats.items() if key != "tip_state" for v in st.values())
+
+
+# -- A damaged recording is one line naming the file ----------------------------------------------------
+
+@pytest.fixture(scope="module")
+def sweep_recording(tmp_path_factory):
+    from lapdrake.contract import LoggerChannelSamples
+    from lapdrake.logger.protocol import Segment
+    from lapdrake.logger.sweep_recording import write_sweep_recording
+    t = np.arange(0.0, 4.0, 0.005)
+    raw = {"imu": LoggerChannelSamples(t, t, np.column_stack([np.ones_like(t), np.zeros((len(t), 9))])),
+           "tof": LoggerChannelSamples(t, t, np.full((len(t), 1), 0.2)),
+           "hall": LoggerChannelSamples(t, t, np.column_stack([np.ones_like(t), np.zeros_like(t)]))}
+    path = tmp_path_factory.mktemp("sweep") / "sweep.mcap"
+    write_sweep_recording(path, generation="invivo", arm="left", shaft_length_m=0.3, imu_mount_roll_rad=0.0,
+                          t=t, coords=np.zeros((len(t), 4)), jaw=np.ones(len(t)), raw=raw,
+                          segments=[Segment(1.0, 0.5, 3.5)], calibration_max_hz=1.0, free_motion_s=[0, 0],
+                          truth_source="test")
+    return path
+
+
+def _cut_in_last_chunk(path):
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) - 400])
+
+
+def _flipped_byte(path):
+    """One byte flipped in the middle of the first chunk's compressed records."""
+    from mcap.reader import make_reader
+    with open(path, "rb") as f:
+        chunk = make_reader(f).get_summary().chunk_indexes[0]
+    data = bytearray(path.read_bytes())
+    data[chunk.chunk_start_offset + chunk.chunk_length // 2] ^= 0xFF
+    path.write_bytes(bytes(data))
+
+
+@pytest.mark.parametrize("damage, needle", [(_cut_in_last_chunk, "truncated: the file was not finished"),
+                                            (_flipped_byte, "damaged recording"), (None, "cannot identify from it")])
+def test_identify_from_a_cut_or_flipped_recording_is_one_line_exit_2(tmp_path, capsys, sweep_recording, damage, needle):
+    path = tmp_path / "sweep.mcap"
+    shutil.copyfile(sweep_recording, path)
+    if damage is not None:   # None: the sound file, whose motionless channels are a fit on nothing
+        damage(path)
+    _refused(capsys, ["identify", "--from-log", path], 2, path, needle)
+
+
+@pytest.mark.parametrize("damage", [_cut_in_last_chunk, _flipped_byte])
+def test_a_damaged_mcap_episode_is_a_verdict_naming_the_file(tmp_path, capsys, damage):
+    from lapdrake.corpus.mcap_episode import write_mcap_episode
+    ep = make_episode("invivo", duration_s=2.0, seed=3, name="20260915_111500")[0]
+    path = write_mcap_episode(tmp_path / "rec" / "ep.mcap", ep, video_frames=list(synthetic_frames(len(ep.frame_times_s), 24, 40)))
+    damage(path)
+    assert main(["replay", str(tmp_path / "rec"), "--no-video"]) in (0, 1)
+    out = capsys.readouterr().out
+    if "skipped ep" in out:    # a flipped byte: refused; a cut file: read to its last whole chunk, reported
+        assert "ep.mcap" in out or "truncated" in out, out
+    else:
+        assert "replayed 1 of 1" in out
+
+
+# -- No traceback: a claimed size, a deep JSON, a non-numeric frame, a string quaternion, a checkpoint ---
+
+def test_a_dataset_that_claims_a_billion_rows_is_refused_before_allocating(tmp_path, episode):
+    folder = _invivo(tmp_path, episode)
+    with h5py.File(_board(folder), "a") as f:
+        del f["grip"]
+        f.create_dataset("grip", shape=(10**9,), dtype="f8", chunks=(1024,))
+    row, reasons = _reasons(tmp_path / "corpus")
+    assert not row.readable and ":grip claims (1000000000,)" in reasons and "not read" in reasons
+
+
+def test_a_deep_session_json_is_ignored_with_a_reason_not_a_recursion_error(tmp_path, episode):
+    folder = _invivo(tmp_path, episode)
+    (folder / "session.json").write_text("[" * 100_000 + "]" * 100_000)
+    row, reasons = _reasons(tmp_path / "corpus")
+    assert row.readable and "unreadable session.json: JSON nested deeper than 32 levels; not read; ignored" in reasons
+
+
+def test_a_non_numeric_label_frame_is_the_episodes_reason(tmp_path, episode):
+    folder = _invivo(tmp_path, episode)
+    _labels(folder, lambda d: (d.pop("steps"), d.update(marks=[["ten", "grasper_approach"], *d["marks"][1:]])))
+    row, reasons = _reasons(tmp_path / "corpus")
+    assert row.readable and not row.kept and "labels.json mark 0 frame = 'ten' is not a number" in reasons
+
+
+def test_a_string_quaternion_is_refused_naming_the_dataset(tmp_path, episode, capsys):
+    folder = _invivo(tmp_path, episode)
+    board = _board(folder)
+    _rewrite(board, "raw_quat", lambda q: np.array([",".join(map(str, r)) for r in q], dtype="S64"))
+    row, reasons = _reasons(tmp_path / "corpus")
+    assert not row.readable and f"{board.name}:raw_quat: dtype |S64 is not numeric" in reasons
+    assert main(["corpus", "check", str(tmp_path / "corpus"), "--no-progress"]) == 0   # a verdict, not a crash
+    assert "raw_quat" in capsys.readouterr().out
+
+
+def test_a_checkpoint_whose_tensors_do_not_fit_its_config_is_one_line(tmp_path, capsys, tiny_checkpoint):
+    import torch
+    payload = torch.load(tiny_checkpoint, weights_only=True)
+    payload["ema"] = {k: (v[..., :1] if v.ndim else v) for k, v in payload["ema"].items()}
+    torch.save(payload, tmp_path / "bad.pt")
+    _nan_pairs(tmp_path, valid=True)
+    _refused(capsys, ["gates", "--ckpt", tmp_path / "bad.pt", "--data", tmp_path / "pairs"], 2,
+             tmp_path / "bad.pt", "weights do not fit its config", "size mismatch")
+
+
+# -- Inputs are never destroyed ---------------------------------------------------------------------
+
+@pytest.mark.parametrize("where", ["same", "inside", "holds"])
+def test_an_export_onto_or_into_its_own_pairs_is_refused_and_the_pairs_stay(tmp_path, capsys, where):
+    pytest.importorskip("pyarrow")
+    paths = _nan_pairs(tmp_path, valid=True)
+    before = {p: p.read_bytes() for p in paths}
+    inputs, out = {"same": (tmp_path / "pairs", tmp_path / "pairs"),
+                   "inside": (tmp_path / "pairs", tmp_path / "pairs" / "ds"),
+                   "holds": (tmp_path / "pairs" / "episode_0000" / "episode.npz", tmp_path / "pairs")}[where]
+    _refused(capsys, ["export", "--format", "lerobot", inputs, "--out", out, "--overwrite", "--no-progress",
+                      "--latency", _table()], 2,
+             "refusing --out", "an output must never replace its input")
+    assert {p: p.read_bytes() for p in paths} == before
+
+
+def test_a_replay_export_into_the_corpus_is_refused(tmp_path, capsys, episode):
+    _invivo(tmp_path, episode)
+    _refused(capsys, ["replay", tmp_path / "corpus", "--export", tmp_path / "corpus" / "pairs", "--no-video"], 2,
+             "refusing --export", "lies inside the input")
+
+
+def test_an_interrupted_demo_write_leaves_no_half_episode_for_append(tmp_path, monkeypatch, episode):
+    from lapdrake import demos
+    from lapdrake.corpus import invivo
+    from lapdrake.corpus.discover import episode_sources
+
+    def killed(path, frames, fps):
+        Path_ = type(tmp_path)
+        Path_(path).write_bytes(b"\x00\x00\x00\x18ftypmp42 half a clip")
+        raise KeyboardInterrupt
+    monkeypatch.setattr(invivo, "write_mp4", killed)
+    with pytest.raises(KeyboardInterrupt):
+        _invivo(tmp_path, episode, video=True)
+    assert not demos.episode_written(tmp_path / "corpus", "invivo", episode.name)
+    assert episode_sources(tmp_path / "corpus") == []
+    assert [p.name for p in (tmp_path / "corpus" / "batch_0000").iterdir()] == []
+
+
+# -- Links are a decision; tables escape what they quote --------------------------------------------
+
+def test_a_board_file_linked_from_outside_needs_follow_links_and_is_listed(tmp_path, capsys, episode):
+    folder = _invivo(tmp_path, episode)
+    board = _board(folder)
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    shutil.move(board, elsewhere / board.name)
+    board.symlink_to(elsewhere / board.name)
+    row, reasons = _reasons(tmp_path / "corpus")
+    assert not row.readable and "links outside the corpus" in reasons and "--follow-links" in reasons
+    assert row.links_outside and str(elsewhere) in row.links_outside[0]
+    row, _ = _reasons(tmp_path / "corpus", options=__import__("lapdrake.corpus.episode", fromlist=["x"]).ReadOptions(follow_links=True))
+    assert row.readable and row.kept and row.links_outside
+    assert main(["corpus", "check", str(tmp_path / "corpus"), "--no-progress"]) == 0
+    assert "links outside the corpus (1; read only with --follow-links)" in capsys.readouterr().out
+    assert main(["replay", str(tmp_path / "corpus"), "--no-video", "--follow-links"]) == 0
+
+
+def test_an_episode_folder_linked_from_outside_is_refused_without_follow_links(tmp_path, capsys, episode):
+    folder = _invivo(tmp_path, episode, name="outside")
+    (tmp_path / "corpus" / "batch_0000").mkdir(parents=True)
+    (tmp_path / "corpus" / "batch_0000" / episode.name).symlink_to(folder)
+    assert main(["replay", str(tmp_path / "corpus"), "--no-video"]) == 1
+    assert "links outside the corpus" in capsys.readouterr().out
+
+
+def test_a_labels_fifo_never_hangs_the_reader(tmp_path, episode):
+    folder = _invivo(tmp_path, episode)
+    (folder / "labels.json").unlink()
+    os.mkfifo(folder / "labels.json")
+    row, reasons = _reasons(tmp_path / "corpus")
+    assert "labels.json is a FIFO, not a regular file" in reasons and not row.kept
+
+
+def test_sweep_tables_escape_what_they_quote():
+    from lapdrake.evaluation.sweep import csv_table, latex_table
+    wilson = {"trocar_violation": [0.0, 0.2], "full_approach": [0.1, 0.9]}
+    counts = {"trocar_violation": 1, "lift": 4, "at_site": 4, "jaw_on_tissue": 3, "cut": 3, "full_approach": 3}
+    rows = [{"factor": "", "label": r"\input{/etc/passwd}", "slug": "a", "reference": True, "n": 8, "counts": counts,
+             "wilson95": wilson, "val_mae": 0.1, "checkpoint": "c.pt", "wall_s": 1.0},
+            {"factor": "=cmd|' /C calc'!A0", "label": "@SUM(A1)", "slug": "b", "reference": False, "n": 8,
+             "counts": counts, "wilson95": wilson, "val_mae": 0.2, "checkpoint": "-c.pt", "wall_s": 1.0}]
+    tex = latex_table(rows, "study\n\\input{x}")
+    assert r"\input" not in tex.replace(r"\textbackslash{}input", "") and r"\textbackslash{}input\{/etc/passwd\}" in tex
+    cells = [line.split(",") for line in csv_table(rows).splitlines()]
+    assert all(not c.startswith(("=", "+", "@")) for line in cells for c in line)
+    assert any(c == "'@SUM(A1)" for c in cells[2]) and "'-c.pt" in cells[2]
+
+
+# -- The IMU's shaft axis is checked, corrected and reported ----------------------------------------
+
+def _remounted_exvivo(tmp_path, axis_quaternion_wxyz, write_rcm=True):
+    """An ex-vivo corpus whose boards carry the shaft on another axis: q_WB' = q_WB ⊗ q_BB', with
+    rcm_position = depth · (shaft direction) as the firmware computes it from its own attitude."""
+    from lapdrake.contract import LoggerChannelSamples
+    from lapdrake.corpus.exvivo import write_exvivo_session
+    from lapdrake.corpus.quirks import quaternion_product, quaternions_to_matrices
+    ep = make_episode("exvivo", duration_s=4.0, seed=4, name="20260915_121500")[0]
+    loggers, extras = {}, {}
+    for arm, channels in ep.loggers.items():
+        imu = channels["imu"]
+        q = imu.values[:, :4]
+        shaft_W = quaternions_to_matrices(q)[:, :, 2]
+        depth = ep.shaft_length_m(arm) - channels["tof"].values[:, 0]
+        values = imu.values.copy()
+        values[:, :4] = quaternion_product(q, np.asarray(axis_quaternion_wxyz, float))
+        loggers[arm] = {**channels, "imu": LoggerChannelSamples(imu.host_time_s, imu.board_time_s, values)}
+        extras[arm] = {"rcm_position": depth[:, None] * shaft_W if write_rcm else np.zeros((len(q), 3))}
+    remounted = dataclasses.replace(ep, loggers=loggers, extras=extras)
+    write_exvivo_session(tmp_path / "ex", [remounted], video_frames={ep.name: list(synthetic_frames(len(ep.frame_times_s), 24, 40))})
+    return ep
+
+
+def _roll_depression(episode):
+    from lapdrake.corpus.align import trocar_angles_from_quaternions
+    return {arm: trocar_angles_from_quaternions(episode.loggers[arm]["imu"].values[:, :4], episode.imu_mount_roll_rad)[:, :2]
+            for arm in episode.loggers}
+
+
+def _rms_deg(a, b):
+    from lapdrake.geometry import wrap_angle
+    return float(np.degrees(np.sqrt(np.mean(wrap_angle(a - b) ** 2))))
+
+
+SHAFT_ON_X = [np.cos(-np.pi / 4), 0.0, np.sin(-np.pi / 4), 0.0]   # q_BB' = RotY(−90°): board +x down the shaft
+
+
+def test_a_board_with_the_shaft_on_x_is_corrected_to_within_2_degrees(tmp_path, capsys):
+    from lapdrake.corpus.discover import load_episode
+    truth = _roll_depression(_remounted_exvivo(tmp_path, SHAFT_ON_X))
+    read = load_episode(tmp_path / "ex")
+    got = _roll_depression(read)
+    for arm in truth:
+        assert read.metadata["imu_shaft_axis"][arm]["status"] == "corrected"
+        assert _rms_deg(got[arm][:, 0], truth[arm][:, 0]) < 2.0 and _rms_deg(got[arm][:, 1], truth[arm][:, 1]) < 2.0
+    assert any("IMU shaft axis +x fixed" in r for r in read.metadata["repairs"])
+    assert main(["corpus", "check", str(tmp_path / "ex"), "--no-progress"]) == 0
+    assert "+x fixed/+x fixed" in capsys.readouterr().out
+    assert main(["replay", str(tmp_path / "ex"), "--no-video"]) == 0
+    assert "repaired ex/20260915_121500: left: IMU shaft axis +x fixed" in capsys.readouterr().out
+
+
+def test_without_rcm_rows_the_axis_is_assumed_and_the_override_corrects_it(tmp_path):
+    from lapdrake.corpus.discover import load_episode
+    from lapdrake.corpus.episode import ReadOptions
+    truth = _roll_depression(_remounted_exvivo(tmp_path, SHAFT_ON_X, write_rcm=False))
+    assumed = load_episode(tmp_path / "ex")
+    assert assumed.metadata["imu_shaft_axis"]["left"]["status"] == "assumed (no rcm_position)"
+    wrong = _roll_depression(assumed)
+    assert _rms_deg(wrong["left"][:, 1], truth["left"][:, 1]) > 10.0   # what reading it as +z costs
+    given = _roll_depression(load_episode(tmp_path / "ex", options=ReadOptions(imu_shaft_axis="+x")))
+    for arm in truth:
+        assert _rms_deg(given[arm][:, 0], truth[arm][:, 0]) < 2.0 and _rms_deg(given[arm][:, 1], truth[arm][:, 1]) < 2.0
+
+
+def test_a_board_on_the_assumed_axis_agrees():
+    from lapdrake.corpus.quirks import check_shaft_axis, quaternions_to_matrices
+    ep = make_episode("exvivo", duration_s=2.0, seed=5, name="x")[0]
+    q = ep.loggers["left"]["imu"].values[:, :4]
+    verdict = check_shaft_axis(q, 0.1 * quaternions_to_matrices(q)[:, :, 2])
+    assert verdict["status"] == "agrees" and verdict["angle_deg"] < 1.0 and verdict["correction_wxyz"] is None
+
+# Local services: Ray 2.60 binds its services on every interface whatever `_node_ip_address` says (checked
+# with `ss -ltnp` beside a local Ray; docs/files-as-they-come.md says which ports and how to close them);
+# the dashboard is off (test_a_local_ray_starts_no_dashboard above).

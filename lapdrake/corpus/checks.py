@@ -372,6 +372,6 @@ def npz_claims_problem(path) -> str | None:
                     if claimed > info.file_size:
                         return (f"{path}: {info.filename} claims shape {shape} ({claimed} bytes) but holds "
                                 f"{info.file_size} bytes; not read")
-    except (zipfile.BadZipFile, ValueError, OSError, EOFError) as e:
-        return f"{path}: not a readable .npz archive ({str(e).splitlines()[0][:120] if str(e) else type(e).__name__})"
+    except (zipfile.BadZipFile, ValueError, OSError, EOFError):
+        return None  # not an archive at all: the loader says what it is
     return None

@@ -140,10 +140,14 @@ def identify_recording(path):
         motion_t, energy = frame_difference_energy(np.stack(images), np.asarray(stamps))
         free = (motion_t > free0) & (motion_t < free1)
         endoscope = (motion_t[free], energy[free], None)
-    return identify_samples(
-        generation, shaft, mount, truth[:, 0], truth[:, 1:5],
-        truth[:, 5], raw, segments, [s for s in segments if s.frequency_hz <= calibration_max_hz],
-        f"recording ({meta.get('truth_source', 'unknown')})", endoscope)
+    try:
+        return identify_samples(
+            generation, shaft, mount, truth[:, 0], truth[:, 1:5],
+            truth[:, 5], raw, segments, [s for s in segments if s.frequency_hz <= calibration_max_hz],
+            f"recording ({meta.get('truth_source', 'unknown')})", endoscope)
+    except (ZeroDivisionError, FloatingPointError, np.linalg.LinAlgError) as e:  # a fit on nothing
+        raise SweepRecordingError(f"{path}: cannot identify from it: the recorded channels do not follow the "
+                                  f"sweep (no motion in a segment?): {type(e).__name__}: {_first_line(e)}") from None
 
 
 def _first_line(error: Exception) -> str:
