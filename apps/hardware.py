@@ -41,7 +41,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from lapdrake.hardware.operator_input import ScriptedKeys
-    from lapdrake.hardware_run import check_may_command, run_hardware, serve_simulated_drivers
+    from lapdrake.hardware_run import RIG_LOST_EXIT_STATUS, check_may_command, run_hardware, serve_simulated_drivers
     from lapdrake.resources import diagram_file
 
     scenario = load_scenario(args.scenario or diagram_file("hardware.yaml"))
@@ -94,4 +94,8 @@ def run(args: argparse.Namespace) -> int:
                            operator=operator, meshcat=meshcat, placement=placement)
     if args.summary:
         write_text_atomically(args.summary, json.dumps(summary, indent=2))
+    if summary.get("rig_lost"):  # one line, after the summary is written (lapdrake.hardware_run.rig_lost)
+        print(f"lapdrake hardware: {summary['rig_lost']['line']}"
+              + (f"; summary in {args.summary}" if args.summary else ""), file=sys.stderr, flush=True)
+        return RIG_LOST_EXIT_STATUS
     return 0

@@ -26,8 +26,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--free-run", action="store_true",
                         help="let the rig's time run however far the hardware diagram lags (default: at most "
                              "10 ms and a plant step ahead of the hardware diagram's reported progress)")
-    parser.add_argument("--endoscope-port", type=int, default=0,
-                        help="the MJPEG stream's port on 127.0.0.1 (default: a free one, printed)")
+    parser.add_argument("--endoscope-port", type=int, default=None,
+                        help="the MJPEG stream's port on 127.0.0.1 (default: the port of the hardware scenario's "
+                             "capture_device when it names http://127.0.0.1:PORT/..., else a free one, printed)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -42,6 +43,10 @@ def run(args: argparse.Namespace) -> int:
         raise ScenarioError("--hardware-scenario must name a !HardwareStation scenario")
     if args.duration is not None and not args.duration > 0:
         raise ScenarioError(f"--duration must be positive, got {args.duration}")
+    port = args.endoscope_port
+    if port is None:
+        from lapdrake.hardware.mjpeg_server import loopback_port
+        port = loopback_port(hardware.capture_device) or 0
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())  # stop at the next step and write the summary
@@ -51,7 +56,7 @@ def run(args: argparse.Namespace) -> int:
         seed = scenario.seed if args.seed is None else args.seed
         write_text_atomically(args.placement, placement_for_seed(scenario.station, resolve_rig(scenario.rig), seed).to_json())
     summary = run_sim_driver(scenario, hardware, duration_s=args.duration, seed=args.seed,
-                             stream_endoscope=not args.no_endoscope, stop=stop, endoscope_port=args.endoscope_port,
+                             stream_endoscope=not args.no_endoscope, stop=stop, endoscope_port=port,
                              pace_to_hardware=not args.free_run)
     if args.summary:
         write_text_atomically(args.summary, json.dumps(summary, indent=2))

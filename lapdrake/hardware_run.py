@@ -22,6 +22,12 @@
    summary. With `record_path` the
    run is recorded by the same MCAP recorder as a simulation (closed as ended when it ran its course),
    with the surgeon's phase keypresses as its phase labels (`keypress_phase_boundaries`).
+6. **A lost rig ends the run** (`rig_lost`): an arm's status silent for `station.rig_lost_after_s`
+   (default 1 s), or against the sim-driver its clock lost (`station.clock_lost_after_s` of host time).
+   The arms already hold and energy is disarmed (a stale status holds at `status_stale_after_s`); the
+   run stops there, makes sure the gate holds (`_hold_after_loss`), and returns its summary with a
+   `rig_lost` record whose `line` says what was lost and when; `lapdrake hardware` prints it and exits
+   `RIG_LOST_EXIT_STATUS` (3) after writing the summary.
 """
 
 from __future__ import annotations
@@ -185,6 +191,33 @@ def status_line(built, context) -> str:
     return " ".join(parts)
 
 
+RIG_LOST_EXIT_STATUS = 3  # `lapdrake hardware`'s exit status when the rig was lost (2: bad input, 1: a bug)
+
+
+def rig_lost(built, context, io, station: HardwareStation) -> dict | None:
+    """What of the rig is gone now, or None: against the sim-driver its clock (`FollowedClock.lost()`: no
+    message for `station.clock_lost_after_s` of host time), else an arm's status silent (or never heard)
+    for `station.rig_lost_after_s` of diagram time. Returns {"what", "last_heard_s", "silent_s", "line"}."""
+    t = context.get_time()
+    if getattr(io.clock, "followed", False) and io.clock.lost():
+        last = io.clock.last_heard_s()
+        return {"what": f"the sim-driver's clock on {io.clock.channel}", "last_heard_s": last, "silent_s": None,
+                "line": f"the sim-driver's clock on {io.clock.channel}: last heard at t={last:.2f} s, then nothing "
+                        f"for {station.clock_lost_after_s:.1f} s of host time (station.clock_lost_after_s)"}
+    for arm in ARMS:
+        report = _port(built, context, f"{arm}_status_report")
+        silent = t - report.last_seen_s
+        if silent > station.rig_lost_after_s:
+            channel = getattr(station, arm).status_channel
+            heard = (f"last heard at t={report.last_seen_s:.2f} s, silent {silent:.2f} s" if report.messages
+                     else "never heard")
+            return {"what": f"the {arm} arm's status on {channel}", "last_heard_s": report.last_seen_s,
+                    "silent_s": silent,
+                    "line": f"the {arm} arm's status on {channel}: {heard} (station.rig_lost_after_s = "
+                            f"{station.rig_lost_after_s:.2f} s)"}
+    return None
+
+
 def _jsonable(x):
     if isinstance(x, dict):
         return {str(k): _jsonable(v) for k, v in x.items()}
@@ -200,7 +233,7 @@ def _jsonable(x):
 def run_hardware(scenario: Scenario, *, simulated_driver: bool = False, real_hardware: bool = False,
                  duration_s: float | None = None, dry_run: bool = False, record_path: str | None = None,
                  operator=None, connect_timeout_s: float = 5.0, status_period_s: float = 0.5,
-                 meshcat=None, out="stdout", placement=None) -> dict:
+                 meshcat=None, out="stdout", placement=None, driver_faults: dict | None = None) -> dict:
     from lapdrake.builder import build_diagram
     from lapdrake.stations.hardware_station import advance_to, make_hardware_io, start_on_wall_clock
     from lapdrake.stations.rig import resolve_rig
@@ -219,7 +252,8 @@ def run_hardware(scenario: Scenario, *, simulated_driver: bool = False, real_har
                           operator=operator)
     io.dry_run = dry_run
     built = build_diagram(scenario, meshcat=meshcat, record_path=record_path, hardware_io=io,
-                          simulated_drivers={} if simulated_driver else None, placement=placement)
+                          simulated_drivers=dict(driver_faults or {}) if simulated_driver else None,
+                          placement=placement)
     if "phase_source" in built.systems and scenario.control.phase_source == "manual":
         phase = built.systems["phase_source"]
         io.operator.on_press = lambda key: phase.advance() if key == "n" else None
@@ -263,12 +297,18 @@ def run_hardware(scenario: Scenario, *, simulated_driver: bool = False, real_har
         else:
             t_end = context.get_time() + duration_s
             next_status = context.get_time()
+            lost = None
             while context.get_time() < t_end - 1e-9:
-                advance_to(simulator, io, min(t_end, context.get_time() + 0.1))
+                advance_to(simulator, io, min(t_end, context.get_time() + 0.1), stop_when_lost=True)
+                lost = rig_lost(built, context, io, station)
+                if lost is not None:
+                    break
                 if context.get_time() >= next_status:
                     say(status_line(built, context))
                     next_status += status_period_s
-        ended_by = "dry_run" if dry_run else "duration"
+            if lost is not None:
+                summary["rig_lost"] = _hold_after_loss(built, simulator, io, lost)
+        ended_by = "dry_run" if dry_run else ("rig lost" if "rig_lost" in summary else "duration")
         gate = _port(built, context, "hardware_report")
         summary["gate"] = {"published": gate.published, "late_skipped": gate.late_skipped,
                            "holds": [list(h) for h in gate.holds], "hold_reason": gate.hold_reason}
@@ -313,6 +353,31 @@ def run_hardware(scenario: Scenario, *, simulated_driver: bool = False, real_har
                           "source": "keypress"}
             built.systems["mcap_recorder"].close(ended_by=ended_by, sim_s=summary.get("ran_s"), phase_labels=labels)
     return _jsonable(summary)
+
+
+def _hold_after_loss(built, simulator, io, lost: dict, settle_host_s: float = 2.0) -> dict:
+    """The rig is gone: make sure the gate holds and energy is off before the run ends. On the wall clock
+    it already does (a stale status holds at status_stale_after_s, long before rig_lost_after_s); on a
+    lost followed clock the diagram's time runs on at the clock's last rate until every stream is stale
+    and the gate holds, for at most `settle_host_s` of host time. Returns the loss's record for the summary."""
+    import time
+    from lapdrake.stations.hardware_station import advance_to
+    context = simulator.get_context()
+    end = time.monotonic() + settle_host_s
+    gate = _port(built, context, "hardware_report")
+    while (not gate.hold_reason or gate.armed or gate.energised) and time.monotonic() < end:
+        advance_to(simulator, io, context.get_time() + 0.01)
+        gate = _port(built, context, "hardware_report")
+    held = bool(gate.hold_reason) and not gate.armed and not gate.energised
+    held_at = None
+    for t_change, reason in reversed(gate.holds):  # the start of the hold in force now
+        if not reason:
+            break
+        held_at = t_change
+    return dict(lost, at_s=context.get_time(), held=held, held_since_s=held_at, hold_reason=gate.hold_reason,
+                line=f"rig lost at t={context.get_time():.2f} s: {lost['line']}; "
+                     + (f"held and disarmed ({gate.hold_reason}) since t={held_at:.2f} s" if held
+                        else f"NOT held: {gate.hold_reason or 'no hold'}, armed={int(gate.armed)}"))
 
 
 def serve_simulated_drivers(scenario: Scenario, duration_s: float, out="stdout") -> dict:

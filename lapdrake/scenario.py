@@ -106,6 +106,7 @@ _RANGES = {
     "station.recover_after_s": (0.0, 10.0),
     "station.resume_rate_rad_s": (0.01, 1.0),
     "station.clock_lost_after_s": (0.1, 60.0),
+    "station.rig_lost_after_s": (0.1, 10.0),
     "control.rcm_ik.period_s": (1e-4, 0.01),
     "control.rcm_ik.max_tip_speed_m_s": (0.001, 0.5),
     "control.rcm_ik.max_tip_accel_m_s2": (0.0, 50.0),      # 0: no bound
@@ -221,6 +222,10 @@ def validate_scenario(s: Scenario) -> Scenario:
             raise ScenarioError(f"scenario key `station.command_period_s` = {s.station.command_period_s!r} must be at "
                                 f"most half of `station.expire_sec` ({s.station.expire_sec!r}), or the drivers "
                                 "drop commands between two sends")
+        if not s.station.rig_lost_after_s > s.station.status_stale_after_s:
+            raise ScenarioError(f"scenario key `station.rig_lost_after_s` = {s.station.rig_lost_after_s!r} must be "
+                                f"longer than `station.status_stale_after_s` ({s.station.status_stale_after_s!r}): "
+                                "the arms hold on a stale status before the run ends")
     if s.control.driver == "policy" and not s.control.policy_checkpoint:
         raise ScenarioError("scenario key `control.policy_checkpoint` is required when control.driver is 'policy'")
     if s.control.driver == "scripted" and not isinstance(s.station, SimStation) and not (

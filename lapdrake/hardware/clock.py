@@ -110,6 +110,11 @@ class FollowedClock:
         """Sim seconds per host second, as last measured (the real-time factor of the sim-driver)."""
         return self._rate
 
+    def last_heard_s(self) -> float:
+        """The newest time received, on the diagram's time base (-inf before the first)."""
+        with self._lock:
+            return self._history[-1][0] - self.epoch_s if self._history else float("-inf")
+
     def started(self) -> bool:
         return self.messages > 0
 

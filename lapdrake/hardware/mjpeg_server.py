@@ -19,6 +19,18 @@ LOOPBACK = "127.0.0.1"
 BOUNDARY = b"lapdrakeframe"
 
 
+def loopback_port(url: str) -> int | None:
+    """The port of a loopback MJPEG URL such as `MjpegServer.url` (http://127.0.0.1:PORT/...), else None:
+    how a hardware scenario's `capture_device` tells the sim-driver where to serve its stream."""
+    from urllib.parse import urlsplit
+    try:
+        parts = urlsplit(url)
+        port = parts.port
+    except ValueError:
+        return None
+    return port if parts.scheme == "http" and parts.hostname in (LOOPBACK, "localhost") and port else None
+
+
 class _Server(socketserver.ThreadingMixIn, http.server.HTTPServer):
     daemon_threads = True
     allow_reuse_address = True

@@ -236,6 +236,14 @@ class HardwareStation:
         lapdrake.hardware.clock.FollowedClock; every bound above is then in simulated seconds);
         clock_lost_after_s: host seconds without a clock message after which the sim-driver counts as
         gone (the followed clock runs on, so every stream goes stale and the arms hold).
+    rig_lost_after_s: how long an arm's status (or, against the sim-driver, its clock) may be gone before
+        `lapdrake hardware` ends the run: it holds and disarms at `status_stale_after_s` as for any
+        stale stream, and past this bound it says in one line what was lost and when, writes its
+        summary and exits 3 (lapdrake.hardware_run.rig_lost). 1 s by default: drake-franka-driver publishes
+        on every 1 kHz libfranka cycle, so 1 s is 1000 missed periods; a driver that silent has lost
+        libfranka's connection (the FR3 stops itself after a few missed cycles and then needs the
+        operator's error recovery), so the rig will not come back by itself, and waiting longer only
+        keeps up a console that commands nothing. Well inside the 5 s a surgeon should wait to be told.
     """
 
     lcm_url: str = ""
@@ -262,6 +270,7 @@ class HardwareStation:
     clock: str = "wall"
     sim_clock_channel: str = "LAPDRAKE_SIM_CLOCK"
     clock_lost_after_s: float = 2.0
+    rig_lost_after_s: float = 1.0
 
 
 StationConfig = typing.Union[SimStation, ReplayStation, HardwareStation]

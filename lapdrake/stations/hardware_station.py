@@ -278,7 +278,7 @@ def start_on_wall_clock(diagram, io: HardwareIo, clock_timeout_s: float = 30.0):
     return simulator
 
 
-def advance_to(simulator, io: HardwareIo, t: float, max_step_s: float = 0.01):
+def advance_to(simulator, io: HardwareIo, t: float, max_step_s: float = 0.01, stop_when_lost: bool = False):
     """Advances a hardware diagram to time t on its clock. On the wall clock the Simulator's real-time
     rate paces it. On a FollowedClock the diagram never runs ahead of the clock: it advances in steps of
     at most `max_step_s` to the clock's reading, and while the clock has not moved on it handles the bus
@@ -288,6 +288,8 @@ def advance_to(simulator, io: HardwareIo, t: float, max_step_s: float = 0.01):
         return simulator.AdvanceTo(t)
     context = simulator.get_context()
     while context.get_time() < t - 1e-9:
+        if stop_when_lost and io.clock.lost():
+            return
         target = min(t, io.clock.now(), context.get_time() + max_step_s)
         if target - context.get_time() >= 1e-4 or target >= t - 1e-9:
             simulator.AdvanceTo(max(target, context.get_time()))
