@@ -326,6 +326,9 @@ def run_hardware(scenario: Scenario, *, simulated_driver: bool = False, real_har
         summary["governor"] = {arm: dataclasses.asdict(_port(built, context, "status",
                                                              built.systems[f"{arm}_safety_governor"]))
                                for arm in ARMS}
+        if io.grabber is not None:
+            summary["endoscope"] = {"source": io.grabber.source, "frames": io.grabber.frames,
+                                    "reconnects": io.grabber.reconnects}
         summary["wall_lag_s"] = io.clock.now() - context.get_time()
         if getattr(io.clock, "followed", False):
             summary["clock"] = {"followed": station.sim_clock_channel, "messages": io.clock.messages,

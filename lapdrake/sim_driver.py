@@ -104,6 +104,11 @@ def add_sim_driver(builder, scenario: Scenario, hardware: HardwareStation, lcm, 
         builder.AddNamedSystem("sim_driver_lcm_interface", LcmInterfaceSystem(lcm))
     ports, sim = add_sim_station(builder, config, rig, seed)
     expire = hardware.expire_sec
+    from lapdrake.logger.firmware_description import load_firmware
+    try:  # the loggers send what the hardware scenario's firmware description says its firmware sends
+        layout = load_firmware(hardware.logger_firmware)
+    except (ValueError, FileNotFoundError) as e:
+        raise ScenarioError(f"hardware scenario key `station.logger_firmware`: {e}") from None
     latches, peripherals = {}, {}
     zeros = builder.AddNamedSystem("sim_driver_zero_torque", ConstantVectorSource(np.zeros(NUM_JOINTS)))
     for arm in ARMS:
@@ -140,7 +145,7 @@ def add_sim_driver(builder, scenario: Scenario, hardware: HardwareStation, lcm, 
 
         address, name = logger_address(hardware, arm)
         peripheral = builder.AddNamedSystem(f"{arm}_logger_peripheral", SimulatedLoggerPeripheral(
-            lcm, address, name, period_s=config.logger_update_period_s))
+            lcm, address, name, period_s=config.logger_update_period_s, layout=layout))
         model = builder.GetSubsystemByName(f"{arm}_instrument_logger")
         builder.Connect(model.GetOutputPort("arrived_packets"), peripheral.GetInputPort("arrived_packets"))
         peripherals[arm] = peripheral

@@ -25,9 +25,10 @@ from lapdrake.logger.params import load_logger_params
 
 
 def firmware_payloads(generation: str = "invivo", duration_s: float = 10.0, seed: int = 0,
-                      jaw=lambda t: 0.5 + 0.5 * np.sin(2 * np.pi * 0.5 * t), depth_m: float = 0.09):
+                      jaw=lambda t: 0.5 + 0.5 * np.sin(2 * np.pi * 0.5 * t), depth_m: float = 0.09, layout=None):
     """(send offsets (s, from the first packet), payloads) of a logger watching a slowly moving
-    instrument (`jaw(t)` 0..1; the other coordinates fixed): one BLE notification per delivered packet."""
+    instrument (`jaw(t)` 0..1; the other coordinates fixed): one BLE notification per delivered packet,
+    in `layout` (a firmware description's PacketLayout; None: lapdrake's own firmware)."""
     params = load_logger_params(generation=generation)
     t = np.arange(0.0, duration_s + 1.0, 0.005)
     truth = firmware.Truth(t, np.zeros_like(t), np.full_like(t, 0.8), np.zeros_like(t), np.full_like(t, depth_m),
@@ -36,7 +37,7 @@ def firmware_payloads(generation: str = "invivo", duration_s: float = 10.0, seed
     _, packets = firmware.advance(params, state, truth, duration_s)
     period = 1.0 / params.link.rate_hz
     seq = np.round((packets.board_s - state.tick0_board_s) / period).astype(np.int64)
-    payloads = [encode_packet(int(s), float(b), imu, float(tof[0]), hall)
+    payloads = [encode_packet(int(s), float(b), imu, float(tof[0]), hall, layout)
                 for s, b, imu, tof, hall in zip(seq, packets.board_s, packets.imu, packets.tof, packets.hall)]
     return packets.host_s - packets.host_s[0], payloads
 
@@ -48,10 +49,13 @@ class FakeDevice:
 
 
 class FakePeripheral:
-    """One simulated logger: its advertised address/name and the notifications it sends when subscribed."""
+    """One simulated logger: its advertised address/name and the notifications it sends when subscribed
+    to its notify characteristic (`characteristic_uuid`: a client asking for another one is refused, as
+    bleak refuses a characteristic the device does not have; "" accepts any)."""
 
-    def __init__(self, address: str, name: str, offsets_s, payloads):
+    def __init__(self, address: str, name: str, offsets_s, payloads, characteristic_uuid: str = ""):
         self.device = FakeDevice(address, name)
+        self.characteristic_uuid = characteristic_uuid.lower()
         self.available = True
         self.duplicate_after_reconnect = False
         self._offsets = np.asarray(offsets_s, float)
@@ -104,6 +108,8 @@ class FakeClient:
     async def start_notify(self, characteristic_uuid, callback):
         if self._peripheral._client is not self:
             raise ConnectionError("not connected")
+        if self._peripheral.characteristic_uuid and characteristic_uuid.lower() != self._peripheral.characteristic_uuid:
+            raise ValueError(f"characteristic {characteristic_uuid} was not found")  # as BleakCharacteristicNotFoundError
         self._peripheral.subscriptions += 1
         self._task = asyncio.ensure_future(self._peripheral._stream(self, callback, self._duplicate))
 

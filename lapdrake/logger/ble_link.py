@@ -14,7 +14,9 @@ disconnect event → back off (doubling, capped) → find again. After an unsoli
 forget the device, so every reconnect scans for it again and makes a fresh client; bleak calls
 `disconnected_callback` synchronously, so it only sets an `asyncio.Event`. The notification callback
 stamps host time first thing (the earliest receive point on the host), decodes the packet
-(lapdrake.logger.ble_packet: bad and duplicated packets are counted, never raised), maps the board clock
+(lapdrake.logger.ble_packet, in the layout of the logger's firmware description — LinkParams.layout,
+lapdrake.logger.firmware_description — whose notify characteristic it subscribes to; bad and duplicated
+packets are counted, never raised), maps the board clock
 to host time by the lower envelope of recent (board, receive) stamps (lapdrake.logger.clock, refit
 every `refit_every` packets; a mapped stamp is never later than its receive stamp) and appends the
 sample to a bounded queue that the station drains without blocking (`drain`). The gap of every
@@ -35,7 +37,7 @@ import numpy as np
 from lapdrake.logger.ble_packet import DROP_REASONS, LoggerPacket, PacketDecoder
 from lapdrake.logger.clock import lower_envelope_fit
 
-# The logger firmware's notify characteristic (a vendor UUID of the in-vivo logger's GATT service).
+# lapdrake's own firmware's notify characteristic (diagrams/logger_firmware_lapdrake_v1.yaml says so too).
 DEFAULT_CHARACTERISTIC_UUID = "6e400003-b5a3-f393-e0a9-e50e24dcca9e"
 
 
@@ -51,13 +53,23 @@ class BleTransport(Protocol):
 
 
 class BleakTransport:
-    """The real adapter through bleak (imported only when used: tests never touch it)."""
+    """The real adapter through bleak (imported only when used: tests never touch it). `service_uuid`:
+    the firmware's GATT service; scanning by name then takes only a device that advertises it (or
+    advertises no service list at all)."""
+
+    def __init__(self, service_uuid: str = ""):
+        self.service_uuid = service_uuid.lower()
 
     async def find_device(self, address: str, name: str, timeout_s: float):
         from bleak import BleakScanner
         if address:
             return await BleakScanner.find_device_by_address(address, timeout=timeout_s)
-        return await BleakScanner.find_device_by_name(name, timeout=timeout_s)
+        if not self.service_uuid:
+            return await BleakScanner.find_device_by_name(name, timeout=timeout_s)
+        return await BleakScanner.find_device_by_filter(
+            lambda device, adv: (adv.local_name or device.name) == name and
+            (not adv.service_uuids or self.service_uuid in [u.lower() for u in adv.service_uuids]),
+            timeout=timeout_s)
 
     def make_client(self, device, disconnected_callback):
         from bleak import BleakClient
@@ -77,7 +89,8 @@ class LinkSample:
 class LinkParams:
     address: str = ""
     name: str = ""
-    characteristic_uuid: str = DEFAULT_CHARACTERISTIC_UUID
+    characteristic_uuid: str = ""   # "": the firmware description's
+    layout: object = None           # firmware_description.PacketLayout; None: lapdrake's own firmware
     scan_timeout_s: float = 5.0
     backoff_initial_s: float = 0.1
     backoff_max_s: float = 2.0
@@ -96,7 +109,8 @@ class LoggerLink:
         self.params = params
         self._transport = transport
         self._clock = clock
-        self.decoder = PacketDecoder()
+        self.decoder = PacketDecoder(params.layout)
+        self.characteristic_uuid = params.characteristic_uuid or self.decoder.layout.firmware.characteristic_uuid
         self._queue: collections.deque = collections.deque(maxlen=params.queue_size)
         self._lock = threading.Lock()
         self.connected = False
@@ -177,7 +191,7 @@ class LoggerLink:
                     raise ConnectionError(f"logger {p.address or p.name} not found")
                 client = self._transport.make_client(device, lambda _client: lost.set())
                 await client.connect()
-                await client.start_notify(p.characteristic_uuid, self._on_notify)
+                await client.start_notify(self.characteristic_uuid, self._on_notify)
                 self.connected = True
                 self.connects += 1
                 backoff = p.backoff_initial_s

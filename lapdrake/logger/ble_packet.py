@@ -19,11 +19,14 @@ Every notification of the logger's notify characteristic carries exactly one pac
 | 36 | u16 | reserved | 0 |
 | 38 | u16 | crc | CRC-16/CCITT-FALSE over bytes 0 … 37 |
 
-`encode_packet` writes it (the simulated peripheral, lapdrake.logger.ble_fake, sends the firmware
+This table is lapdrake's own firmware; it is *data*, not code: diagrams/logger_firmware_lapdrake_v1.yaml
+describes it (lapdrake.logger.firmware_description), and a lab whose firmware sends another layout
+describes that instead (`station.logger_firmware`). `encode_packet` writes a packet of a described
+layout (the simulated peripherals, lapdrake.logger.ble_fake and the sim-driver's, send the firmware
 model's packets through it); `PacketDecoder` reads it on the host: it checks length, magic, version and
-CRC, drops a packet whose sequence number it has just seen (some bleak releases deliver a notification
-twice after a reconnect), unwraps the board clock, and counts every packet it drops by reason. It never
-raises on bad input.
+CRC (where the layout has them), drops a packet whose sequence number it has just seen (some bleak
+releases deliver a notification twice after a reconnect), unwraps the board clock at its described
+width and tick, and counts every packet it drops by reason. It never raises on bad input.
 """
 
 from __future__ import annotations
@@ -34,18 +37,19 @@ import struct
 
 import numpy as np
 
-MAGIC = 0xA5
+MAGIC = 0xA5          # lapdrake's own firmware (diagrams/logger_firmware_lapdrake_v1.yaml)
 VERSION = 1
-_LAYOUT = struct.Struct("<BBHI4h3h3hHHHHH")  # everything before the CRC
-_CRC = struct.Struct("<H")
-PACKET_SIZE = _LAYOUT.size + _CRC.size
-assert PACKET_SIZE == 40
+PACKET_SIZE = 40      # lapdrake's own layout; another description's is its PacketLayout.size
 NONE_U16 = 0xFFFF
-_Q14, _Q9, _Q8 = 2.0 ** 14, 2.0 ** 9, 2.0 ** 8
-_APERTURE_FULL = 65534.0
-_SEQ_MOD, _TIME_MOD = 1 << 16, 1 << 32
-# How many recent sequence numbers count as "just seen" (a duplicate arrives within a few packets).
+# How many recent sequence numbers count as "just seen" (a duplicate arrives within a few packets);
+# never more than a quarter of the counter's range (a short counter comes round again soon).
 DUPLICATE_WINDOW = 64
+
+
+def default_layout():
+    """The checked layout of lapdrake's own firmware (the default description)."""
+    from lapdrake.logger.firmware_description import load_firmware
+    return load_firmware("")
 
 
 def crc16_ccitt(data: bytes) -> int:
@@ -71,31 +75,63 @@ class LoggerPacket:
     hall: np.ndarray
 
 
-def _i16(x: float) -> int:
-    return int(np.clip(np.round(x), -32768, 32767))
+def _type_range(type_name: str):
+    from lapdrake.logger.firmware_description import TYPES
+    code = TYPES[type_name]
+    bits = 8 * struct.calcsize(code)
+    return (-(1 << (bits - 1)), (1 << (bits - 1)) - 1) if code.islower() else (0, (1 << bits) - 1)
 
 
-def _u16(x: float, scale: float) -> int:
+def _raw(field, x: float):
+    """The raw value a field sends for the physical value x (NaN: its `none`, else 0)."""
+    if field.type == "f32":
+        return float(x / field.scale) if np.isfinite(x) else (float("nan") if field.none is None else float(field.none))
+    lo, hi = _type_range(field.type)
     if not np.isfinite(x):
-        return NONE_U16
-    return int(np.clip(np.round(x * scale), 0, NONE_U16 - 1))
+        return int(field.none) if field.none is not None else 0
+    if field.none == hi:
+        hi -= 1
+    elif field.none == lo:
+        lo += 1
+    return int(np.clip(np.round(x / field.scale), lo, hi))
 
 
-def encode_packet(seq: int, board_time_s: float, imu, range_m: float, hall) -> bytes:
-    """The notification payload of one firmware packet (imu: qw qx qy qz gx gy gz ax ay az)."""
+def encode_packet(seq: int, board_time_s: float, imu, range_m: float, hall, layout=None) -> bytes:
+    """The notification payload of one firmware packet (imu: qw qx qy qz gx gy gz ax ay az; hall:
+    aperture 0…1, raw ADC) in `layout` (a firmware_description.PacketLayout; None: lapdrake's own)."""
+    layout = layout or default_layout()
+    fw = layout.firmware
     imu = np.asarray(imu, float)
     hall = np.asarray(hall, float)
-    tof_ok, hall_ok = bool(np.isfinite(range_m)), bool(np.all(np.isfinite(hall)))
-    body = _LAYOUT.pack(
-        MAGIC, VERSION, int(seq) % _SEQ_MOD, int(round(board_time_s * 1e6)) % _TIME_MOD,
-        *(_i16(v * _Q14) for v in imu[0:4]), *(_i16(v * _Q9) for v in imu[4:7]),
-        *(_i16(v * _Q8) for v in imu[7:10]),
-        _u16(range_m, 1e4), _u16(hall[1], 1.0) if hall_ok else NONE_U16,
-        _u16(np.clip(hall[0], 0.0, 1.0), _APERTURE_FULL) if hall_ok else NONE_U16,
-        int(tof_ok) | (int(hall_ok) << 1), 0)
-    return body + _CRC.pack(crc16_ccitt(body))
+    if not np.all(np.isfinite(hall)):
+        hall = np.full(2, np.nan)  # the Hall channel's aperture and count come together or not at all
+    physical = dict(zip(("qw", "qx", "qy", "qz", "gx", "gy", "gz", "ax", "ay", "az"), imu))
+    physical.update(range=range_m, jaw_aperture=float(np.clip(hall[0], 0.0, 1.0)) if np.isfinite(hall[0])
+                    else np.nan, hall_adc=hall[1])
+    raw, flags = [], 0
+    for f in fw.fields:
+        if f.name in ("magic", "version"):
+            raw.append(int(f.value))
+        elif f.name == "seq":
+            raw.append(int(seq) % (1 << fw.sequence_bits))
+        elif f.name == "board_time":
+            raw.append(int(round(board_time_s / fw.clock_unit_s)) % (1 << fw.clock_bits))
+        elif f.name in ("flags", "reserved", "crc"):
+            raw.append(0)
+        else:
+            x = float(physical[f.name])
+            if np.isfinite(x) and f.valid_bit is not None:
+                flags |= 1 << f.valid_bit
+            raw.append(_raw(f, x))
+    if "flags" in layout.index:
+        raw[layout.index["flags"]] = flags
+    data = layout.struct.pack(*raw)
+    if fw.crc == "none":
+        return data
+    return data[:-2] + _CRC[fw.byte_order].pack(crc16_ccitt(data[:-2]))
 
 
+_CRC = {"little": struct.Struct("<H"), "big": struct.Struct(">H")}
 DROP_REASONS = ("length", "magic", "version", "crc", "duplicate")
 
 
@@ -105,55 +141,76 @@ class PacketDecoder:
     `decode(data)` returns a LoggerPacket or None; `dropped` counts the None results by reason
     (DROP_REASONS). A duplicate is a sequence number among the last DUPLICATE_WINDOW accepted ones.
     The board clock is unwrapped against the previous accepted packet (a step back of less than half
-    the wrap is a reordered packet, kept at its earlier time).
+    the wrap is a reordered packet, kept at its earlier time). `layout`: the firmware's
+    (firmware_description.PacketLayout; None: lapdrake's own).
     """
 
-    def __init__(self):
+    def __init__(self, layout=None):
+        self.layout = layout or default_layout()
+        fw = self.layout.firmware
         self.dropped = {reason: 0 for reason in DROP_REASONS}
         self.accepted = 0
-        self._recent = collections.deque(maxlen=DUPLICATE_WINDOW)
+        self._seq_mod, self._time_mod, self._tick_s = 1 << fw.sequence_bits, 1 << fw.clock_bits, fw.clock_unit_s
+        self._recent = collections.deque(maxlen=max(1, min(DUPLICATE_WINDOW, self._seq_mod // 4)))
         self._recent_set: set = set()
         self._wraps = 0
-        self._last_raw_us: int | None = None
+        self._last_raw: int | None = None
+        index = self.layout.index
+        self._checks = [(index[n], self.layout.firmware.fields[index[n]].value, n)
+                        for n in ("magic", "version") if n in index]
+        self._values = [(n, index[n], fw.fields[index[n]]) for n in
+                        ("qw", "qx", "qy", "qz", "gx", "gy", "gz", "ax", "ay", "az", "range", "jaw_aperture",
+                         "hall_adc") if n in index]
+        self._flags = index.get("flags")
 
     def _drop(self, reason: str):
         self.dropped[reason] += 1
         return None
+
+    def _value(self, field, raw, flags) -> float:
+        if field.none is not None and raw == field.none:
+            return np.nan
+        if field.valid_bit is not None and not (flags >> field.valid_bit) & 1:
+            return np.nan
+        x = float(raw) * field.scale
+        return x if np.isfinite(x) else np.nan
 
     def decode(self, data) -> LoggerPacket | None:
         try:
             data = bytes(data)
         except (TypeError, ValueError):
             return self._drop("length")
-        if len(data) != PACKET_SIZE:
+        layout, fw = self.layout, self.layout.firmware
+        if len(data) != layout.size:
             return self._drop("length")
-        if data[0] != MAGIC:
-            return self._drop("magic")
-        if data[1] != VERSION:
-            return self._drop("version")
-        if crc16_ccitt(data[:-2]) != _CRC.unpack_from(data, PACKET_SIZE - 2)[0]:
+        try:
+            f = layout.struct.unpack(data)
+        except struct.error:
+            return self._drop("length")
+        for i, value, name in self._checks:
+            if f[i] != value:
+                return self._drop(name)
+        if fw.crc != "none" and crc16_ccitt(data[:-2]) != f[-1]:
             return self._drop("crc")
-        f = _LAYOUT.unpack_from(data)
-        seq, raw_us = f[2], f[3]
+        seq = int(f[layout.index["seq"]]) % self._seq_mod
+        raw_t = int(f[layout.index["board_time"]]) % self._time_mod
         if seq in self._recent_set:
             return self._drop("duplicate")
         if len(self._recent) == self._recent.maxlen:
             self._recent_set.discard(self._recent[0])
         self._recent.append(seq)
         self._recent_set.add(seq)
-        if self._last_raw_us is None or (raw_us - self._last_raw_us) % _TIME_MOD < _TIME_MOD // 2:
-            if self._last_raw_us is not None and raw_us < self._last_raw_us:
+        mod = self._time_mod
+        if self._last_raw is None or (raw_t - self._last_raw) % mod < mod // 2:
+            if self._last_raw is not None and raw_t < self._last_raw:
                 self._wraps += 1          # forward across the wrap
-            self._last_raw_us = raw_us
-            board_us = raw_us + self._wraps * _TIME_MOD
+            self._last_raw = raw_t
+            ticks = raw_t + self._wraps * mod
         else:                             # reordered: older than the newest packet
-            board_us = raw_us + (self._wraps - (raw_us > self._last_raw_us)) * _TIME_MOD
-        imu = np.array([*(v / _Q14 for v in f[4:8]), *(v / _Q9 for v in f[8:11]),
-                        *(v / _Q8 for v in f[11:14])])
-        tof_raw, adc_raw, aperture_raw, flags = f[14], f[15], f[16], f[17]
-        range_m = tof_raw / 1e4 if (flags & 1 and tof_raw != NONE_U16) else np.nan
-        hall_ok = bool(flags & 2) and adc_raw != NONE_U16 and aperture_raw != NONE_U16
-        hall = (np.array([aperture_raw / _APERTURE_FULL, float(adc_raw)]) if hall_ok
-                else np.full(2, np.nan))
+            ticks = raw_t + (self._wraps - (raw_t > self._last_raw)) * mod
+        flags = int(f[self._flags]) if self._flags is not None else 0
+        values = {name: self._value(field, f[i], flags) for name, i, field in self._values}
+        imu = np.array([values.get(n, np.nan) for n in ("qw", "qx", "qy", "qz", "gx", "gy", "gz", "ax", "ay", "az")])
+        hall = np.array([values.get("jaw_aperture", np.nan), values.get("hall_adc", np.nan)])
         self.accepted += 1
-        return LoggerPacket(seq, board_us * 1e-6, imu, range_m, hall)
+        return LoggerPacket(seq, ticks * self._tick_s, imu, values.get("range", np.nan), hall)

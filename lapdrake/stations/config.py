@@ -226,7 +226,12 @@ class HardwareStation:
     logger_transport: "bleak" (a real adapter), "simulated" (the firmware model behind a transport at
         bleak's interface in this process: lapdrake.logger.ble_fake) or "sim_driver" (the loggers of
         `lapdrake sim-driver`, their notifications carried over the bus: lapdrake.logger.ble_lcm).
-        logger_characteristic_uuid: the notify characteristic.
+        logger_firmware: what the loggers' firmware sends (service and characteristic UUIDs, packet
+        fields and scales, counter and clock widths, clock units): a firmware description
+        (lapdrake.logger.firmware_description), a shipped name (`logger_firmware_*.yaml` under diagrams/)
+        or a path; "" = lapdrake's own (logger_firmware_lapdrake_v1.yaml). The simulated loggers (in this
+        process or the sim-driver's) send in the same layout. logger_characteristic_uuid: overrides the
+        description's notify characteristic ("" = the description's).
     capture_device: a device index ("0"), a video file or a stream URL; "" = no camera (black frames).
     operator_input: "terminal" (the console's keyboard or a foot switch presented as keys) or
         "scripted" (a test or a dry run: nobody at the console).
@@ -262,7 +267,8 @@ class HardwareStation:
     recover_after_s: float = 0.5
     resume_rate_rad_s: float = 0.25
     logger_transport: str = "bleak"
-    logger_characteristic_uuid: str = "6e400003-b5a3-f393-e0a9-e50e24dcca9e"
+    logger_firmware: str = ""
+    logger_characteristic_uuid: str = ""
     logger_buffer_s: float = 2.0
     capture_device: str = ""
     operator_input: str = "terminal"

@@ -88,7 +88,12 @@ def make_hardware_io(config: HardwareStation, rig: Rig, *, duration_s: float = 6
     from lapdrake.hardware.lcm_url import make_lcm
     from lapdrake.hardware.operator_input import ScriptedKeys, TerminalKeys
     from lapdrake.logger.ble_link import BleakTransport, LinkParams, LoggerLink
+    from lapdrake.logger.firmware_description import load_firmware
 
+    try:
+        layout = load_firmware(config.logger_firmware)
+    except (ValueError, FileNotFoundError) as e:
+        raise ScenarioError(f"scenario key `station.logger_firmware`: {e}") from None
     if lcm is None:
         lcm = make_lcm(config.lcm_url, config.lcm_open)
     if clock is None and config.clock == "sim_driver":
@@ -98,17 +103,19 @@ def make_hardware_io(config: HardwareStation, rig: Rig, *, duration_s: float = 6
     peripherals = {}
     if transport is None:
         if config.logger_transport == "bleak":
-            transport = BleakTransport()
+            transport = BleakTransport(layout.firmware.service_uuid)
         elif config.logger_transport == "sim_driver":
             from lapdrake.logger.ble_lcm import LcmBleTransport
             transport = LcmBleTransport(lcm, now=clock.wall_s)  # never steps back at the clock's restart
         elif config.logger_transport == "simulated":
             from lapdrake.logger.ble_fake import FakeBleTransport, FakePeripheral, firmware_payloads
             for i, arm in enumerate(ARMS):
-                offsets, payloads = firmware_payloads(rig.logger_generation, duration_s + 5.0, seed=11 + i)
+                offsets, payloads = firmware_payloads(rig.logger_generation, duration_s + 5.0, seed=11 + i,
+                                                      layout=layout)
                 a = getattr(config, arm)
                 peripherals[arm] = FakePeripheral(a.logger_address or f"SIM:{arm.upper()}",
-                                                  a.logger_name or f"lapdrake-{arm}", offsets, payloads)
+                                                  a.logger_name or f"lapdrake-{arm}", offsets, payloads,
+                                                  characteristic_uuid=layout.firmware.characteristic_uuid)
             transport = FakeBleTransport(peripherals.values())
         else:
             raise ScenarioError(f"scenario key `station.logger_transport` = {config.logger_transport!r} must be "
@@ -122,7 +129,8 @@ def make_hardware_io(config: HardwareStation, rig: Rig, *, duration_s: float = 6
             raise ScenarioError(f"scenario key `station.{arm}.logger_address`: give the {arm} logger's BLE "
                                 "address or name")
         links[arm] = LoggerLink(LinkParams(address=address, name=name,
-                                           characteristic_uuid=config.logger_characteristic_uuid),
+                                           characteristic_uuid=config.logger_characteristic_uuid,
+                                           layout=layout),
                                 transport, clock.now)
     grabber = None
     if config.capture_device:

@@ -22,11 +22,14 @@ class SimulatedLoggerPeripheral(LeafSystem):
     notification (lapdrake.logger.ble_packet's layout, the bytes a GATT notification carries) on
     `notify_channel(address)`, so the firmware model's loss, jitter and latencies are what the station
     receives; every `advertise_period_s` it advertises `address` and `name` (lapdrake.logger.ble_lcm).
-    `connected=False` (fault injection) stops both: a logger out of range.
+    `connected=False` (fault injection) stops both: a logger out of range. `layout`: the firmware
+    description's packet layout the packets are sent in (None: lapdrake's own firmware).
     """
 
-    def __init__(self, lcm, address: str, name: str, period_s: float = 0.01, advertise_period_s: float = 0.05):
+    def __init__(self, lcm, address: str, name: str, period_s: float = 0.01, advertise_period_s: float = 0.05,
+                 layout=None):
         super().__init__()
+        self._layout = layout
         self._lcm, self._address, self._name = lcm, address, name
         self._channel = notify_channel(address)
         self._period_s = float(period_s)
@@ -45,7 +48,7 @@ class SimulatedLoggerPeripheral(LeafSystem):
         if not self.connected or not t - self._period_s - 1e-9 < t_update <= t + 1e-9:
             return
         for s, b, imu, tof, hall in zip(seq, packets.board_s, packets.imu, packets.tof, packets.hall):
-            self._lcm.Publish(self._channel, encode_packet(int(s), float(b), imu, float(tof[0]), hall))
+            self._lcm.Publish(self._channel, encode_packet(int(s), float(b), imu, float(tof[0]), hall, self._layout))
             self.sent += 1
 
     def _advertise(self, context):
