@@ -155,7 +155,7 @@ _CHOICES = {
     "control.phase_source": ("oracle", "manual", "tcn"),
     "station.logger_transport": ("bleak", "simulated", "sim_driver"),
     "station.clock": ("wall", "sim_driver"),
-    "station.operator_input": ("terminal", "scripted"),
+    "station.operator_input": ("terminal", "scripted", "evdev"),
 }
 _MISSING = object()
 
@@ -222,6 +222,20 @@ def validate_scenario(s: Scenario) -> Scenario:
             raise ScenarioError(f"scenario key `station.command_period_s` = {s.station.command_period_s!r} must be at "
                                 f"most half of `station.expire_sec` ({s.station.expire_sec!r}), or the drivers "
                                 "drop commands between two sends")
+        if s.station.operator_input == "evdev":
+            ev = s.station.evdev
+            if not ev.device:
+                raise ScenarioError("scenario key `station.evdev.device`: name the foot switch's input device "
+                                    "(e.g. /dev/input/by-id/usb-...-event-kbd) for operator_input: evdev")
+            codes = {k: getattr(ev, k) for k in ("dead_man_code", "pedal_code", "arm_code", "next_phase_code",
+                                                 "take_over_code", "estop_code")}
+            for k, c in codes.items():
+                if not (isinstance(c, int) and -1 <= c <= 0x2FF) or (k == "dead_man_code" and c < 0):
+                    raise ScenarioError(f"scenario key `station.evdev.{k}` = {c!r} must be a key code 0 … 767"
+                                        + ("" if k == "dead_man_code" else " or -1 (none)"))
+            used = [c for c in codes.values() if c >= 0]
+            if len(used) != len(set(used)):
+                raise ScenarioError(f"scenario key `station.evdev`: one key code for two switches ({codes})")
         if not s.station.rig_lost_after_s > s.station.status_stale_after_s:
             raise ScenarioError(f"scenario key `station.rig_lost_after_s` = {s.station.rig_lost_after_s!r} must be "
                                 f"longer than `station.status_stale_after_s` ({s.station.status_stale_after_s!r}): "

@@ -205,6 +205,25 @@ class HardwareArm:
 
 
 @dataclasses.dataclass
+class EvdevInput:
+    """`station.evdev` (with `operator_input: evdev`): a foot switch as a Linux input device
+    (lapdrake.hardware.evdev_input). device: its event file (`/dev/input/by-id/...-event-kbd` is stable
+    across reboots); *_code: the key or button codes it sends (`evtest` shows them; -1 = none). The
+    dead-man and the pedal are held from key-down to key-up; the toggles act on key-down, and the
+    console's keyboard still gives them when stdin is a terminal. Defaults: BTN_0 (256) for the dead-man
+    and BTN_1 (257) for the pedal, what a two-pedal switch presented as buttons sends; many switches
+    present as keyboards instead (KEY_A 30, KEY_B 48, ...): say so here."""
+
+    device: str = ""
+    dead_man_code: int = 256
+    pedal_code: int = 257
+    arm_code: int = -1
+    next_phase_code: int = -1
+    take_over_code: int = -1
+    estop_code: int = -1
+
+
+@dataclasses.dataclass
 class HardwareStation:
     """`station: !HardwareStation`: the FR3s through drake-franka-driver over LCM, the loggers over BLE,
     the endoscope through OpenCV capture, the console's pedal and switches as keys (DESIGN §8;
@@ -233,8 +252,10 @@ class HardwareStation:
         process or the sim-driver's) send in the same layout. logger_characteristic_uuid: overrides the
         description's notify characteristic ("" = the description's).
     capture_device: a device index ("0"), a video file or a stream URL; "" = no camera (black frames).
-    operator_input: "terminal" (the console's keyboard or a foot switch presented as keys) or
-        "scripted" (a test or a dry run: nobody at the console).
+    operator_input: "terminal" (the console's keyboard or a foot switch presented as keys: a held key
+        is one pressed within the auto-repeat's timeout), "evdev" (a foot switch's real key-down and
+        key-up from its input device, `evdev`: EvdevInput; key-up releases at once) or "scripted" (a
+        test or a dry run: nobody at the console).
     real_hardware: must be true, and `lapdrake hardware` given --real-hardware, to command real robots.
     clock: "wall" (the rig: the diagram keeps the wall clock) or "sim_driver" (against `lapdrake
         sim-driver`: the diagram follows the simulated time it publishes on `sim_clock_channel`,
@@ -272,6 +293,7 @@ class HardwareStation:
     logger_buffer_s: float = 2.0
     capture_device: str = ""
     operator_input: str = "terminal"
+    evdev: EvdevInput = dataclasses.field(default_factory=EvdevInput)
     real_hardware: bool = False
     clock: str = "wall"
     sim_clock_channel: str = "LAPDRAKE_SIM_CLOCK"

@@ -136,6 +136,13 @@ def make_hardware_io(config: HardwareStation, rig: Rig, *, duration_s: float = 6
     if config.capture_device:
         from lapdrake.hardware.capture import EndoscopeGrabber
         grabber = EndoscopeGrabber(config.capture_device, clock.now)
+    if operator is None and config.operator_input == "evdev":
+        import sys
+        from lapdrake.hardware.evdev_input import EvdevKeys
+        ev = config.evdev
+        keyboard = TerminalKeys(clock.now) if sys.stdin.isatty() else None  # the toggles; never the dead-man
+        operator = EvdevKeys(ev.device, clock.now, ev.dead_man_code, ev.pedal_code, ev.arm_code,
+                             ev.next_phase_code, ev.take_over_code, ev.estop_code, keyboard=keyboard)
     if operator is None:
         operator = TerminalKeys(clock.now) if config.operator_input == "terminal" else ScriptedKeys()
     return HardwareIo(lcm=lcm, clock=clock, links=links, grabber=grabber, operator=operator,
