@@ -212,6 +212,25 @@ class HardwareArm:
 
 
 @dataclasses.dataclass
+class EvdevInput:
+    """`station.evdev` (with `operator_input: evdev`): a foot switch as a Linux input device
+    (lapdrake.hardware.evdev_input). device: its event file (`/dev/input/by-id/...-event-kbd` is stable
+    across reboots); *_code: the key or button codes it sends (`evtest` shows them; -1 = none). The
+    dead-man and the pedal are held from key-down to key-up; the toggles act on key-down, and the
+    console's keyboard still gives them when stdin is a terminal. Defaults: BTN_0 (256) for the dead-man
+    and BTN_1 (257) for the pedal, what a two-pedal switch presented as buttons sends; many switches
+    present as keyboards instead (KEY_A 30, KEY_B 48, ...): say so here."""
+
+    device: str = ""
+    dead_man_code: int = 256
+    pedal_code: int = 257
+    arm_code: int = -1
+    next_phase_code: int = -1
+    take_over_code: int = -1
+    estop_code: int = -1
+
+
+@dataclasses.dataclass
 class HardwareStation:
     """`station: !HardwareStation`: the FR3s through drake-franka-driver over LCM, the loggers over BLE,
     the endoscope through OpenCV capture, the console's pedal and switches as keys (docs/design.md §8;
@@ -233,16 +252,31 @@ class HardwareStation:
     logger_transport: "bleak" (a real adapter), "simulated" (the firmware model behind a transport at
         bleak's interface in this process: lapdrake.logger.ble_fake) or "sim_driver" (the loggers of
         `lapdrake sim-driver`, their notifications carried over the bus: lapdrake.logger.ble_lcm).
-        logger_characteristic_uuid: the notify characteristic.
+        logger_firmware: what the loggers' firmware sends (service and characteristic UUIDs, packet
+        fields and scales, counter and clock widths, clock units): a firmware description
+        (lapdrake.logger.firmware_description), a shipped name (`logger_firmware_*.yaml` under diagrams/)
+        or a path; "" = lapdrake's own (logger_firmware_lapdrake_v1.yaml). The simulated loggers (in this
+        process or the sim-driver's) send in the same layout. logger_characteristic_uuid: overrides the
+        description's notify characteristic ("" = the description's).
     capture_device: a device index ("0"), a video file or a stream URL; "" = no camera (black frames).
-    operator_input: "terminal" (the console's keyboard or a foot switch presented as keys) or
-        "scripted" (a test or a dry run: nobody at the console).
+    operator_input: "terminal" (the console's keyboard or a foot switch presented as keys: a held key
+        is one pressed within the auto-repeat's timeout), "evdev" (a foot switch's real key-down and
+        key-up from its input device, `evdev`: EvdevInput; key-up releases at once) or "scripted" (a
+        test or a dry run: nobody at the console).
     real_hardware: must be true, and `lapdrake hardware` given --real-hardware, to command real robots.
     clock: "wall" (the rig: the diagram keeps the wall clock) or "sim_driver" (against `lapdrake
         sim-driver`: the diagram follows the simulated time it publishes on `sim_clock_channel`,
         lapdrake.hardware.clock.FollowedClock; every bound above is then in simulated seconds);
         clock_lost_after_s: host seconds without a clock message after which the sim-driver counts as
         gone (the followed clock runs on, so every stream goes stale and the arms hold).
+    rig_lost_after_s: how long an arm's status (or, against the sim-driver, its clock) may be gone before
+        `lapdrake hardware` ends the run: it holds and disarms at `status_stale_after_s` as for any
+        stale stream, and past this bound it says in one line what was lost and when, writes its
+        summary and exits 3 (lapdrake.hardware_run.rig_lost). 1 s by default: drake-franka-driver publishes
+        on every 1 kHz libfranka cycle, so 1 s is 1000 missed periods; a driver that silent has lost
+        libfranka's connection (the FR3 stops itself after a few missed cycles and then needs the
+        operator's error recovery), so the rig will not come back by itself, and waiting longer only
+        keeps up a console that commands nothing. Well inside the 5 s a surgeon should wait to be told.
     """
 
     lcm_url: str = ""
@@ -261,14 +295,17 @@ class HardwareStation:
     recover_after_s: float = 0.5
     resume_rate_rad_s: float = 0.25
     logger_transport: str = "bleak"
-    logger_characteristic_uuid: str = "6e400003-b5a3-f393-e0a9-e50e24dcca9e"
+    logger_firmware: str = ""
+    logger_characteristic_uuid: str = ""
     logger_buffer_s: float = 2.0
     capture_device: str = ""
     operator_input: str = "terminal"
+    evdev: EvdevInput = dataclasses.field(default_factory=EvdevInput)
     real_hardware: bool = False
     clock: str = "wall"
     sim_clock_channel: str = "LAPDRAKE_SIM_CLOCK"
     clock_lost_after_s: float = 2.0
+    rig_lost_after_s: float = 1.0
 
 
 StationConfig = typing.Union[SimStation, ReplayStation, HardwareStation]

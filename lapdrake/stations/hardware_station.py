@@ -88,7 +88,12 @@ def make_hardware_io(config: HardwareStation, rig: Rig, *, duration_s: float = 6
     from lapdrake.hardware.lcm_url import make_lcm
     from lapdrake.hardware.operator_input import ScriptedKeys, TerminalKeys
     from lapdrake.logger.ble_link import BleakTransport, LinkParams, LoggerLink
+    from lapdrake.logger.firmware_description import load_firmware
 
+    try:
+        layout = load_firmware(config.logger_firmware)
+    except (ValueError, FileNotFoundError) as e:
+        raise ScenarioError(f"scenario key `station.logger_firmware`: {e}") from None
     if lcm is None:
         lcm = make_lcm(config.lcm_url, config.lcm_open)
     if clock is None and config.clock == "sim_driver":
@@ -98,17 +103,19 @@ def make_hardware_io(config: HardwareStation, rig: Rig, *, duration_s: float = 6
     peripherals = {}
     if transport is None:
         if config.logger_transport == "bleak":
-            transport = BleakTransport()
+            transport = BleakTransport(layout.firmware.service_uuid)
         elif config.logger_transport == "sim_driver":
             from lapdrake.logger.ble_lcm import LcmBleTransport
             transport = LcmBleTransport(lcm, now=clock.wall_s)  # never steps back at the clock's restart
         elif config.logger_transport == "simulated":
             from lapdrake.logger.ble_fake import FakeBleTransport, FakePeripheral, firmware_payloads
             for i, arm in enumerate(ARMS):
-                offsets, payloads = firmware_payloads(rig.logger_generation, duration_s + 5.0, seed=11 + i)
+                offsets, payloads = firmware_payloads(rig.logger_generation, duration_s + 5.0, seed=11 + i,
+                                                      layout=layout)
                 a = getattr(config, arm)
                 peripherals[arm] = FakePeripheral(a.logger_address or f"SIM:{arm.upper()}",
-                                                  a.logger_name or f"lapdrake-{arm}", offsets, payloads)
+                                                  a.logger_name or f"lapdrake-{arm}", offsets, payloads,
+                                                  characteristic_uuid=layout.firmware.characteristic_uuid)
             transport = FakeBleTransport(peripherals.values())
         else:
             raise ScenarioError(f"scenario key `station.logger_transport` = {config.logger_transport!r} must be "
@@ -122,12 +129,20 @@ def make_hardware_io(config: HardwareStation, rig: Rig, *, duration_s: float = 6
             raise ScenarioError(f"scenario key `station.{arm}.logger_address`: give the {arm} logger's BLE "
                                 "address or name")
         links[arm] = LoggerLink(LinkParams(address=address, name=name,
-                                           characteristic_uuid=config.logger_characteristic_uuid),
+                                           characteristic_uuid=config.logger_characteristic_uuid,
+                                           layout=layout),
                                 transport, clock.now)
     grabber = None
     if config.capture_device:
         from lapdrake.hardware.capture import EndoscopeGrabber
         grabber = EndoscopeGrabber(config.capture_device, clock.now)
+    if operator is None and config.operator_input == "evdev":
+        import sys
+        from lapdrake.hardware.evdev_input import EvdevKeys
+        ev = config.evdev
+        keyboard = TerminalKeys(clock.now) if sys.stdin.isatty() else None  # the toggles; never the dead-man
+        operator = EvdevKeys(ev.device, clock.now, ev.dead_man_code, ev.pedal_code, ev.arm_code,
+                             ev.next_phase_code, ev.take_over_code, ev.estop_code, keyboard=keyboard)
     if operator is None:
         operator = TerminalKeys(clock.now) if config.operator_input == "terminal" else ScriptedKeys()
     return HardwareIo(lcm=lcm, clock=clock, links=links, grabber=grabber, operator=operator,
@@ -278,7 +293,7 @@ def start_on_wall_clock(diagram, io: HardwareIo, clock_timeout_s: float = 30.0):
     return simulator
 
 
-def advance_to(simulator, io: HardwareIo, t: float, max_step_s: float = 0.01):
+def advance_to(simulator, io: HardwareIo, t: float, max_step_s: float = 0.01, stop_when_lost: bool = False):
     """Advances a hardware diagram to time t on its clock. On the wall clock the Simulator's real-time
     rate paces it. On a FollowedClock the diagram never runs ahead of the clock: it advances in steps of
     at most `max_step_s` to the clock's reading, and while the clock has not moved on it handles the bus
@@ -288,6 +303,8 @@ def advance_to(simulator, io: HardwareIo, t: float, max_step_s: float = 0.01):
         return simulator.AdvanceTo(t)
     context = simulator.get_context()
     while context.get_time() < t - 1e-9:
+        if stop_when_lost and io.clock.lost():
+            return
         target = min(t, io.clock.now(), context.get_time() + max_step_s)
         if target - context.get_time() >= 1e-4 or target >= t - 1e-9:
             simulator.AdvanceTo(max(target, context.get_time()))
