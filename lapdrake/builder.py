@@ -149,7 +149,7 @@ def build_diagram(scenario: Scenario, meshcat: Meshcat | None = None, seed: int 
     if missing:
         raise RuntimeError(f"{type(scenario.station).__name__} does not provide the contract ports {missing}")
     systems = {"station": station.system}
-    control = add_control_stack(builder, scenario, station.rig, ports, systems, latency_table)
+    control = add_control_stack(builder, scenario, station.rig, ports, systems, latency_table, seed=seed)
     plan = None
     if isinstance(scenario.station, SimStation):
         plan = add_simulation_only(builder, scenario, station, ports, systems, control, seed)
@@ -198,8 +198,10 @@ def _add(builder, systems, names, name, system):
 
 
 def add_control_stack(builder: DiagramBuilder, scenario: Scenario, rig: Rig, ports: dict, systems: dict,
-                      latency_table=None) -> dict:
-    """The control half of DESIGN §1, wired to the station through contract ports only.
+                      latency_table=None, seed: int | None = None) -> dict:
+    """The control half of DESIGN §1, wired to the station through contract ports only. `seed` (default
+    scenario.seed) is the episode's: the policy's DDIM noise is drawn from it, or from the station's
+    `episode_seed` when it exports one (one diagram, SetRandomContext per episode).
 
     Returns the driver-facing ports: `names` (the control systems), `phase`, `energy_request`,
     `jaw_commands` (arm -> output port), and, for a driver the stack does not contain (the scripted
@@ -252,7 +254,8 @@ def add_control_stack(builder: DiagramBuilder, scenario: Scenario, rig: Rig, por
 
     out = {"names": names}
     if control.driver == "policy":
-        out.update(_add_policy_driver(builder, scenario, rig, ports, systems, names))
+        out.update(_add_policy_driver(builder, scenario, rig, ports, systems, names,
+                                      scenario.seed if seed is None else seed))
         for arm in ARMS:
             builder.Connect(compensator.GetOutputPort("newest_sample_age_s"),
                             systems[f"{arm}_safety_governor"].GetInputPort("input_age_s"))
@@ -303,7 +306,7 @@ def _policy_with_step_latency(control, faithful):
         raise ScenarioError(f"station.latency_faithful: {e}") from e
 
 
-def _add_policy_driver(builder, scenario, rig: Rig, ports, systems, names) -> dict:
+def _add_policy_driver(builder, scenario, rig: Rig, ports, systems, names, seed: int) -> dict:
     """PhaseSource → PolicySystem (on the compensated observation) → ChunkExecutor → IK targets."""
     from lapdrake.systems.chunk_executor import ChunkExecutor, tip_pose_port
     from lapdrake.systems.phase_source import PhaseSource
@@ -324,7 +327,9 @@ def _add_policy_driver(builder, scenario, rig: Rig, ports, systems, names) -> di
                  and control.policy_synchronous and delay_ms is None)
     policy = _add(builder, systems, names, "policy", PolicySystem(
         checkpoint, period_s=control.policy_period_s, synchronous=control.policy_synchronous,
-        seed=scenario.seed, inference_delay_ms=delay_ms, on_demand=on_demand))
+        seed=seed, inference_delay_ms=delay_ms, on_demand=on_demand))
+    if "episode_seed" in ports:  # one diagram, many episodes: the noise is the Context's episode's
+        builder.Connect(ports["episode_seed"], policy.GetInputPort("episode_seed"))
     if delay_ms is not None:  # a standard normal per policy period, from the Context's generator
         noise = _add(builder, systems, names, "policy_inference_delay_noise",
                      RandomSource(RandomDistribution.kGaussian, 1, control.policy_period_s))

@@ -47,7 +47,7 @@ def test_docstring_opens_with_the_pydrake_system_block(policy):
     assert doc[0] == ".. pydrake_system::"
     system = PolicySystem(policy, synchronous=True)
     assert [system.get_input_port(i).get_name() for i in range(system.num_input_ports())] == \
-        ["observation", "endoscope_image", "phase", "next_adoption_s"]
+        ["observation", "endoscope_image", "phase", "next_adoption_s", "episode_seed"]
     assert system.get_output_port(0).get_name() == "action_chunk"
 
 
@@ -130,7 +130,7 @@ def test_asynchronous_mode_publishes_the_worker_result_at_a_later_tick(policy):
 def test_frames_are_picked_at_the_observation_history_times(policy):
     system = PolicySystem(policy, synchronous=True)
     frames = tuple((t, np.full((4, 4, 3), i, np.uint8)) for i, t in enumerate(np.arange(0.0, 0.5, 1 / 30)))
-    request = system._request(observation(0.4), frames, np.array([0.0, 0.0, 0.0]), session=1)
+    request = system._request(observation(0.4), frames, np.array([0.0, 0.0, 0.0]), session=1, noise_seed=0)
     assert [round(t, 4) for t, _ in request.frames] == [0.3, 0.4]  # frames 9 and 12 of a 30 Hz camera
 
 

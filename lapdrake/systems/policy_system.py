@@ -47,6 +47,9 @@ class _Published(_Immutable):
     # A random id drawn at initialization: results of the worker from an earlier session (episode, or
     # another Context of the same system) are ignored. No counter is shared between Contexts.
     session: int = 0
+    # The DDIM noise seed of this episode, drawn at initialization (the `seed` argument, or the
+    # `episode_seed` input when connected); each step's noise is seeded from it and the anchor time.
+    noise_seed: int = 0
     error: str = ""  # the last failed inference, for inspection (the step held)
     # Simulated inference delay: the chunk being inferred, published from `release_s` on.
     pending: typing.Optional[ActionChunk] = None
@@ -129,6 +132,7 @@ class PolicySystem(LeafSystem):
         - phase
         - inference_delay_noise (only with inference_delay_ms)
         - next_adoption_s (optional; read only with on_demand)
+        - episode_seed (optional)
         output_ports:
         - action_chunk
 
@@ -145,8 +149,15 @@ class PolicySystem(LeafSystem):
     With `synchronous=False` (hardware) the periodic event only submits the newest request to a worker
     thread and publishes the newest finished chunk, so the simulation/hardware loop never waits for
     inference; a chunk older than `max_chunk_age_s` is replaced by a hold. With `synchronous=True`
-    (deterministic simulation) the step runs inside the event and its chunk is published at once. The
-    DDIM noise is seeded from `seed` and the anchor time, so a replay gives the same chunks.
+    (deterministic simulation) the step runs inside the event and its chunk is published at once.
+
+    The DDIM noise is the episode's: each step's noise is seeded from the episode's noise seed and the
+    anchor time, so a replay gives the same chunks and two episodes draw different ones. The noise seed
+    is set at initialization: `seed` (the builder passes the episode's build seed), or, when
+    `episode_seed` (a uniform draw in [0, 1): the SimStation's RandomSource that
+    `Diagram.SetRandomContext` reseeds) is connected, `int(episode_seed · 2³¹)`, the seed of the build
+    that episode equals (the logger's and the scripted surgeon's rule): one diagram with
+    SetRandomContext per episode and a build per episode give the same chunks.
 
     `inference_delay_ms` = (p50, p95) (synchronous only; a simulation that must see the hardware's
     timing, SimStation `latency_faithful`): each step's chunk is computed at the step but published
@@ -210,8 +221,9 @@ class PolicySystem(LeafSystem):
             self._delay_noise = self.DeclareVectorInputPort("inference_delay_noise", 1)
         # Declared and wired on every station (one control stack); only on_demand reads it.
         self._next_adoption = self.DeclareVectorInputPort("next_adoption_s", 1)
+        self._episode_seed = self.DeclareVectorInputPort("episode_seed", 1)
         self._frames_index = self.DeclareAbstractState(AbstractValue.Make(_Frames()))
-        self._published_index = self.DeclareAbstractState(AbstractValue.Make(_Published()))
+        self._published_index = self.DeclareAbstractState(AbstractValue.Make(_Published(noise_seed=self._seed)))
         self.DeclareAbstractOutputPort(
             "action_chunk", lambda: AbstractValue.Make(ActionChunk()), self._calc_chunk,
             prerequisites_of_calc={self.abstract_state_ticket(self._published_index)}
@@ -242,7 +254,17 @@ class PolicySystem(LeafSystem):
 
     def _initialize(self, context, state):
         state.get_mutable_abstract_state(self._frames_index).set_value(_Frames())
-        state.get_mutable_abstract_state(self._published_index).set_value(_Published(session=secrets.randbits(62)))
+        state.get_mutable_abstract_state(self._published_index).set_value(
+            _Published(session=secrets.randbits(62), noise_seed=self._draw_noise_seed(context)))
+
+    def _draw_noise_seed(self, context) -> int:
+        if self._episode_seed.HasValue(context):
+            return int(self._episode_seed.Eval(context)[0] * 2**31)
+        return self._seed
+
+    def noise_seed(self, context) -> int:
+        """The DDIM noise seed of the episode in `context` (this system's), set at initialization."""
+        return context.get_abstract_state(self._published_index).get_value().noise_seed
 
     def _with_newest_image(self, context, frames: tuple) -> tuple:
         image = self._image.Eval(context)
@@ -261,7 +283,7 @@ class PolicySystem(LeafSystem):
         published = context.get_abstract_state(self._published_index).get_value()
         frames = self._with_newest_image(context, context.get_abstract_state(self._frames_index).get_value().frames)
         request = self._request(self._observation.Eval(context), frames, self._phase.Eval(context),
-                                published.session)
+                                published.session, published.noise_seed)
         error = published.error
         if self._delay is not None:
             state.get_mutable_abstract_state(self._published_index).set_value(
@@ -320,7 +342,7 @@ class PolicySystem(LeafSystem):
 
     # -- one policy step ---------------------------------------------------------------------------
 
-    def _request(self, observation, frames: tuple, phase: np.ndarray, session: int):
+    def _request(self, observation, frames: tuple, phase: np.ndarray, session: int, noise_seed: int):
         """A request for the worker, or a hold chunk when the inputs do not allow inference."""
         t = float(getattr(observation, "time_s", -np.inf))
         history = np.asarray(getattr(observation, "history", np.full((self._n_obs, 8), np.nan)), dtype=float)
@@ -332,7 +354,7 @@ class PolicySystem(LeafSystem):
         times = np.array([f[0] for f in frames])
         targets = t - self._obs_dt_s * np.arange(self._n_obs - 1, -1, -1)
         picks = np.clip(np.searchsorted(times, targets + 1e-3, side="right") - 1, 0, len(frames) - 1)
-        seed = (self._seed * 1_000_003 + int(round(t * 1e6))) % (2**63)
+        seed = (noise_seed * 1_000_003 + int(round(t * 1e6))) % (2**63)
         return _Request(session, t, tuple(frames[i] for i in picks), history, phase, seed)
 
     def _infer(self, request: _Request) -> tuple[ActionChunk, str]:
