@@ -320,7 +320,7 @@ def _add_policy_driver(builder, scenario, rig: Rig, ports, systems, names, seed:
     phase = _add(builder, systems, names, "phase_source", PhaseSource(control.phase_source))
     checkpoint, delay_ms = control.policy_checkpoint, None
     faithful = getattr(scenario.station, "latency_faithful", None)
-    if faithful is not None and faithful.enabled:  # SimStation: inference takes its measured time
+    if faithful is not None and faithful.enabled and faithful.inference_delay:  # inference takes its measured time
         checkpoint, delay_ms = _policy_with_step_latency(control, faithful)
     # Only a simulation whose sole reader of the chunks is the executor may skip the unadopted ones.
     on_demand = (control.policy_on_demand and isinstance(scenario.station, SimStation)

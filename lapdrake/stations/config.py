@@ -128,9 +128,14 @@ class LatencyFaithfulConfig:
       measured for the checkpoint's encoder on this device (diagrams/policy_latency.yaml: "cpu",
       "cuda"); the chunk reaches the executor only then, and no new step starts while one runs.
     - inference_ms: [p50, p95] to use instead of the measured table (e.g. another GPU); [] = the table.
+    - arm_response, inference_delay: which of the two the simulation sees (both by default), so the
+      diagnosis can run with one alone (benchmarks/bench_latency_execution.py): only the inference time
+      (arm_response: false), only the FR3's response (inference_delay: false).
     """
 
     enabled: bool = False
+    arm_response: bool = True
+    inference_delay: bool = True
     arm_delay_ms: float = 85.0
     arm_lag_ms: float = 205.0
     inference_device: str = "cpu"

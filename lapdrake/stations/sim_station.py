@@ -243,7 +243,8 @@ def add_sim_station(builder: DiagramBuilder, config: SimStation, rig: Rig, seed:
                                 plant_step_s=config.time_step_s))
         builder.Connect(interpolator.get_output_port(), plant.get_desired_state_input_port(h.arm))
         ports[contract.position_command_port(arm)] = interpolator.get_input_port()
-        if config.latency_faithful.enabled:  # the FR3's measured command response in front (85 + 205 ms)
+        if config.latency_faithful.enabled and config.latency_faithful.arm_response:
+            # The FR3's measured command response in front (85 + 205 ms).
             lf = config.latency_faithful
             command, response = add_fr3_command_response(builder, f"{arm}_fr3_response", q0[arm],
                                                           lf.arm_delay_ms / 1e3, lf.arm_lag_ms / 1e3)
