@@ -3,8 +3,10 @@
     lapdrake gates --ckpt ckpt.pt --data DIR [--json out.json] [--anchor-period-s 0.1]
 
 Held out = the last 5 % of episodes in recording order (sorted file names), as in training. Prints a
-table (and writes JSON with --json); the exit code is 0 when every gate passes, 1 when one fails. The
-gates and their definitions are in lapdrake.learning.gates.
+table (and writes JSON with --json): every jaw and energy gate on the stream the ChunkExecutor executes,
+the raw step-0 reading beside it, jaw timing in ms; a gate that clears its threshold by less than its
+resolution is AT LIMIT, not passed. The exit code is 0 when every gate passes (ACCEPTED), 1 otherwise.
+The gates and their definitions are in lapdrake.learning.gates.
 """
 
 from __future__ import annotations
@@ -28,14 +30,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=arguments.non_negative_int, default=0, help="DDIM noise seed")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--scenario", default=None,
-                        help="scenario YAML whose control.executor executes the energy channel "
+                        help="scenario YAML whose control.executor executes the jaw and energy channels "
                              "(default: diagrams/sim.yaml, what the closed loop runs)")
 
 
 def run(args: argparse.Namespace) -> int:
     import functools
 
-    from lapdrake.evaluation.executed_energy import executed_energy
+    from lapdrake.evaluation.executed_stream import executed_stream
     from lapdrake.learning.gates import GateParams, evaluate_checkpoint
     from lapdrake.scenario import ScenarioError, load_scenario
 
@@ -46,7 +48,7 @@ def run(args: argparse.Namespace) -> int:
         return 2
     report = evaluate_checkpoint(args.ckpt, args.data, GateParams(anchor_period_s=args.anchor_period_s),
                                  seed=args.seed, device=args.device,
-                                 execute_energy=functools.partial(executed_energy, executor_params=executor))
+                                 execute=functools.partial(executed_stream, executor_params=executor))
     print(report.table())
     if args.json:
         write_text_atomically(args.json, report.to_json() + "\n")

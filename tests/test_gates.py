@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from lapdrake.cli import main
-from lapdrake.evaluation.executed_energy import executed_energy
+from lapdrake.evaluation.executed_stream import executed_stream
 from lapdrake.learning.config import DataConfig
 from lapdrake.learning.dataset import WindowDataset, episode_paths, load_episodes
 from lapdrake.learning.gates import GateParams, closing_events, evaluate_gates, match_events
@@ -31,8 +31,8 @@ def held_out(corpus):
     return episodes, WindowDataset(episodes, DATA)
 
 
-def gates_of(held_out, predict, execute_energy=executed_energy):
-    report = evaluate_gates(*held_out, predict, GateParams(anchor_period_s=0.1), execute_energy=execute_energy)
+def gates_of(held_out, predict, execute=executed_stream):
+    report = evaluate_gates(*held_out, predict, GateParams(anchor_period_s=0.1), execute=execute)
     return report, {g.name: g for g in report.gates}
 
 
@@ -76,8 +76,9 @@ def test_early_jaw_fails_timing_but_is_detected(held_out):
 
     report, gates = gates_of(held_out, early)
     assert gates["jaw closing events detected"].passed
-    assert not gates["jaw timing |error| (s)"].passed
-    assert gates["jaw timing |error| (s)"].value == pytest.approx(0.3, abs=1e-6)
+    timing = gates["jaw timing |error| (ms)"]
+    assert not timing.passed and timing.status == "fail"
+    assert timing.value == pytest.approx(300.0, abs=1e-3) and timing.raw_value == pytest.approx(300.0, abs=1e-3)
 
 
 def test_missing_jaw_closure_and_stuck_energy_fail(held_out):
@@ -105,7 +106,7 @@ def test_energy_gates_read_what_the_executor_executes(held_out):
     raw_missed = float(gates["energy missed-fire"].detail.split("raw step 0: ")[1][:5])
     assert raw_missed > 0.3 and gates["energy missed-fire"].passed  # committed steps 1-3 are executed
     assert gates["energy false-fire"].passed
-    _, raw = gates_of(held_out, flickering_step_0, execute_energy=None)  # gating the raw channel instead
+    _, raw = gates_of(held_out, flickering_step_0, execute=None)  # gating the raw channel instead
     assert raw["energy missed-fire"].value > 0.3 and not raw["energy missed-fire"].passed
 
     def energy_with_the_cutting_jaw_open(batch):
@@ -131,3 +132,45 @@ def test_cli_prints_table_writes_json_and_fails_an_untrained_policy(corpus, tmp_
     report = json.loads(out.read_text())
     assert report["passed"] is False and report["episodes"] == ["episode_0002"]
     assert {g["name"] for g in report["gates"]} >= {"energy false-fire", "energy missed-fire"}
+
+
+def test_a_gate_cleared_by_less_than_its_resolution_is_at_the_limit_not_passed():
+    from lapdrake.learning.gates import AT_LIMIT, FAIL, PASS, gate_status
+    # The jaw timing once "passed" at 0.10000014 s against 0.1 s: at 100 ms resolution it is at the limit.
+    assert gate_status(100.00014, 100.0, 100.0) == AT_LIMIT
+    assert gate_status(100.0, 100.0, 100.0) == AT_LIMIT
+    assert gate_status(0.0, 100.0, 100.0) == PASS
+    assert gate_status(200.0, 100.0, 100.0) == FAIL
+    assert gate_status(0.05, 0.05, 0.01) == AT_LIMIT and gate_status(0.04, 0.05, 0.01) == PASS  # rates
+    assert gate_status(0.79, 0.8, 0.0, upper=False) == FAIL and gate_status(0.8, 0.8, 0.0, upper=False) == PASS
+
+
+def test_jaw_one_step_late_is_at_the_limit_and_not_accepted(held_out):
+    def late(batch):
+        actions = batch["actions"].copy()
+        actions[:, 1:, [4, 9]] = actions[:, :-1, [4, 9]].copy()
+        return actions  # every chunk's jaw one 100 ms step behind the surgeon
+
+    report, gates = gates_of(held_out, late)
+    timing = gates["jaw timing |error| (ms)"]
+    assert timing.value == pytest.approx(100.0, abs=1e-3) and timing.status == "at the limit"
+    assert not timing.passed and not report.passed and report.verdict == "AT LIMIT"
+    assert "at the limit (not passed): jaw timing |error| (ms)" in report.table()
+
+
+def test_jaw_gates_read_the_executed_stream_with_the_raw_reading_beside(held_out):
+    def wrong_step_0(batch):  # step 0 of both jaws is held open; the committed steps are the surgeon's
+        actions = batch["actions"].copy()
+        actions[:, 0, [4, 9]] = 1.0
+        return actions
+
+    report, gates = gates_of(held_out, wrong_step_0)
+    detected, timing = gates["jaw closing events detected"], gates["jaw timing |error| (ms)"]
+    assert detected.passed and detected.value == 1.0 and detected.raw_value < 1.0
+    assert timing.passed and timing.value == pytest.approx(0.0, abs=1e-3)
+    assert "raw step 0" in detected.detail and detected.reading == "executed"
+    record = report.to_dict()["gates"]
+    assert {"value", "raw_value", "status", "unit", "resolution", "reading"} <= set(record[0])
+    assert next(g for g in record if g["name"] == "jaw timing |error| (ms)")["unit"] == "ms"
+    _, raw = gates_of(held_out, wrong_step_0, execute=None)
+    assert not raw["jaw closing events detected"].passed and raw["jaw closing events detected"].reading == "raw step 0"

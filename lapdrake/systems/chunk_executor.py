@@ -239,6 +239,14 @@ class ChunkExecutor(LeafSystem):
             return -np.inf
         return s.received_s + (p.n_exec - 1e-6) * p.action_period_s
 
+    def executed_steps(self, context) -> tuple[float, dict[str, int]] | None:
+        """(anchor time of the chunk being executed, the step each channel group uses now), or None
+        while it holds (no usable chunk): what the acceptance gates read as the executed stream."""
+        s = self._state(context)
+        if not s.usable:
+            return None
+        return s.chunk.anchor_time_s, self.step_indices(float(context.get_time()) - s.received_s)
+
     def _measured_poses(self, context) -> list[RigidTransform]:
         return [port.Eval(context) for port in self._tip_ports]
 
