@@ -143,6 +143,9 @@ _RANGES = {
     "control.executor.energy_on": (0.05, 1.0),
     "control.executor.energy_off": (0.05, 1.0),
     "control.executor.energy_jaw_closed_max": (0.0, 0.5),
+    "control.executor.arm_delay_s": (0.0, 1.0),
+    "control.executor.arm_lag_s": (0.0, 2.0),
+    "control.executor.jaw_lead_s": (0.0, 1.0),
 }
 _CHOICES = {
     "station.contact_approximation": ("sap", "lagged", "similar"),
@@ -152,6 +155,7 @@ _CHOICES = {
     "rig.right.instrument": ("grasper", "dissector"),
     "control.driver": DRIVERS,
     "control.phase_source": ("oracle", "manual", "tcn"),
+    "control.executor.timing": ("adoption", "anchor"),
     "station.logger_transport": ("bleak", "simulated", "sim_driver"),
     "station.clock": ("wall", "sim_driver"),
     "station.operator_input": ("terminal", "scripted"),

@@ -65,6 +65,22 @@ class ChunkExecutorParams:
         and every action period the arm was sent j0 steps ahead of where it was: the policy ran its
         demonstrations ~1.9× too fast (grasp→lift 0.96 s against 1.76 s, lift→cutting jaw on tissue
         1.94 s against 3.74 s: 16 episodes each, the 6k checkpoint) and missed the cut site (at site 5/16).
+    timing: which chunk step is executed when. "adoption" (the default, the paper's): step j0_g + k, k
+        action periods after the chunk was adopted — j0 absorbs the delays as a fixed count. "anchor"
+        (UMI's timing rules, real-stanford/universal_manipulation_interface eval_real.py): step j of a
+        chunk is *for* its anchor time + j action periods (the observation it saw), so at time t the
+        executor sends the step for t + lead_g: the steps already in the past when the chunk arrives
+        (anchor + inference) are dropped, whatever the inference took, and the tip and roll waypoints
+        are sent early by the arm's own delay `arm_delay_s` (lead = arm_delay_s, + arm_lag_s with
+        `lead_lag`); jaw and energy by `jaw_lead_s`. A chunk whose steps are all past holds its last
+        step (as UMI does). j0_* are unused; n_exec still sets how long a chunk is committed to and
+        which energy steps the latch reads (the n_exec steps from the first executed one).
+        Off until measured in closed loop (benchmarks/bench_latency_execution.py).
+    arm_delay_s, arm_lag_s: the FR3's measured response to a position command (paper: 85 ms pure delay +
+        205 ms first-order lag), for the "anchor" timing's lead.
+    lead_lag: "anchor" timing: lead the tip and roll waypoints by the lag too (its low-frequency delay).
+    jaw_lead_s: "anchor" timing: how early the jaw and energy steps are sent (the jaw is the
+        instrument's own actuator, not the FR3: 0 by default).
     """
 
     period_s: float = 0.01
@@ -81,6 +97,15 @@ class ChunkExecutorParams:
     energy_jaw_closed_max: float = 0.3
     interpolate: bool = False
     preempt: bool = False
+    timing: str = "adoption"
+    arm_delay_s: float = 0.085
+    arm_lag_s: float = 0.205
+    lead_lag: bool = False
+    jaw_lead_s: float = 0.0
+
+
+TIMINGS = ("adoption", "anchor")
+GROUPS = ("tip", "roll", "jaw", "energy")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -126,7 +151,10 @@ class ChunkExecutor(LeafSystem):
     end of each commitment. On adoption it latches the measured tip poses X_WE (`{arm}_tip_pose`) as
     the chunk's anchor frames, so the chunk is unwound in the robot's own measured tip frame and the
     demonstration trocar needs no registration. At time t it uses, per channel group g (tip, roll, jaw, energy),
-    step `j0_g + min(floor((t − t_received) / action_period_s), n_exec − 1)`.
+    step `j0_g + min(floor((t − t_received) / action_period_s), n_exec − 1)`; with `timing: anchor`
+    (UMI's rules, ChunkExecutorParams.timing) step `floor((t + lead_g − t_anchor) / action_period_s)`,
+    clipped to the chunk: the steps already past on arrival are dropped and the arm's waypoints are sent
+    early by its own delay.
 
     Tip deltas (Δx, Δy, Δz) are expressed in the anchor tip frame: p_WE = X_WE_anchor · Δp; with
     roll = anchor roll + Δρ this gives `{arm}_trocar_target` = (roll, depression, heading, depth) about
@@ -162,6 +190,11 @@ class ChunkExecutor(LeafSystem):
             raise ValueError(f"energy_on={p.energy_on}, energy_off={p.energy_off}, energy_jaw_closed_max="
                              f"{p.energy_jaw_closed_max}: need 0 < energy_off ≤ energy_on ≤ 1 and a "
                              "closed-jaw bound in [0, 1)")
+        if p.timing not in TIMINGS:
+            raise ValueError(f"timing {p.timing!r} is not one of {TIMINGS}")
+        if not (0.0 <= p.arm_delay_s <= 1.0 and 0.0 <= p.arm_lag_s <= 2.0 and 0.0 <= p.jaw_lead_s <= 1.0):
+            raise ValueError(f"arm_delay_s={p.arm_delay_s}, arm_lag_s={p.arm_lag_s}, jaw_lead_s={p.jaw_lead_s}: "
+                             "need delays in [0, 1] s (lag [0, 2] s)")
         self._p_WT = {arm: np.asarray(trocar_points[arm], float).reshape(3) for arm in ARMS}
 
         self._chunk_port = self.DeclareAbstractInputPort("action_chunk", AbstractValue.Make(ActionChunk()))
@@ -194,7 +227,8 @@ class ChunkExecutor(LeafSystem):
         self.DeclareForcedUnrestrictedUpdateEvent(self._update)
 
     def step_indices(self, elapsed_s: float) -> dict[str, int]:
-        """The chunk step each channel group uses `elapsed_s` after the chunk was received."""
+        """The chunk step each channel group uses `elapsed_s` after the chunk was received ("adoption"
+        timing)."""
         p = self._params
         # The 1e-6 keeps a tick that lands exactly on a step boundary on the new step despite rounding.
         step = int(min(max(np.floor(elapsed_s / p.action_period_s + 1e-6), 0), p.n_exec - 1))
@@ -203,7 +237,7 @@ class ChunkExecutor(LeafSystem):
 
     def step_fraction(self, elapsed_s: float) -> float:
         """How far (0..1) the tip and roll targets have moved toward the next committed step; 0 on the
-        last committed step (held until the next chunk) and without `interpolate`."""
+        last committed step (held until the next chunk) and without `interpolate` ("adoption" timing)."""
         p = self._params
         position = max(elapsed_s / p.action_period_s, 0.0)
         step = np.floor(position + 1e-6)  # as step_indices rounds
@@ -211,13 +245,44 @@ class ChunkExecutor(LeafSystem):
             return 0.0
         return float(max(position - step, 0.0))
 
-    def energy_asks(self, chunk: ActionChunk, on: bool) -> bool:
+    def leads_s(self) -> dict[str, float]:
+        """"anchor" timing: how early each group's steps are sent (the arm's delay, + its lag with
+        lead_lag, for tip and roll; jaw_lead_s for jaw and energy)."""
+        p = self._params
+        arm = p.arm_delay_s + (p.arm_lag_s if p.lead_lag else 0.0)
+        return {"tip": arm, "roll": arm, "jaw": p.jaw_lead_s, "energy": p.jaw_lead_s}
+
+    def anchor_indices(self, anchor_time_s: float, t: float) -> tuple[dict[str, int], float]:
+        """"anchor" timing: (the step each group sends at time t for a chunk anchored at
+        `anchor_time_s`, the tip/roll interpolation fraction toward the next step)."""
+        p = self._params
+        k, fraction = {}, 0.0
+        for group, lead in self.leads_s().items():
+            position = (t + lead - anchor_time_s) / p.action_period_s
+            step = int(np.floor(position + 1e-6))
+            k[group] = int(min(max(step, 0), CHUNK_LENGTH - 1))
+            if group == "tip" and p.interpolate and 0 <= step < CHUNK_LENGTH - 1:
+                fraction = float(max(position - step, 0.0))
+        return k, fraction
+
+    def _indices(self, s: "_ExecutorState", t: float) -> tuple[dict[str, int], float]:
+        """(step per group, tip/roll interpolation fraction) of the adopted chunk at time t."""
+        if self._params.timing == "anchor":
+            return self.anchor_indices(s.chunk.anchor_time_s, t)
+        return self.step_indices(t - s.received_s), self.step_fraction(t - s.received_s)
+
+    def energy_asks(self, chunk: ActionChunk, on: bool, t: float | None = None) -> bool:
         """Whether `chunk` (usable) asks for energy, given whether the request is on: hysteresis on the
         mean of its committed energy steps, with its committed cutting-jaw steps closed on average (see
-        ChunkExecutorParams.energy_latch)."""
+        ChunkExecutorParams.energy_latch). The committed steps start at j0 ("adoption" timing), or at
+        the steps sent at its adoption time `t` ("anchor" timing)."""
         p = self._params
-        energy = chunk.column("right.energy")[p.j0_energy:p.j0_energy + p.n_exec]
-        jaw = np.clip(chunk.column("right.jaw")[p.j0_jaw:p.j0_jaw + p.n_exec], 0.0, 1.0)
+        j_energy, j_jaw = p.j0_energy, p.j0_jaw
+        if p.timing == "anchor":
+            k, _ = self.anchor_indices(chunk.anchor_time_s, t)
+            j_energy, j_jaw = (min(k[g], CHUNK_LENGTH - p.n_exec) for g in ("energy", "jaw"))
+        energy = chunk.column("right.energy")[j_energy:j_energy + p.n_exec]
+        jaw = np.clip(chunk.column("right.jaw")[j_jaw:j_jaw + p.n_exec], 0.0, 1.0)
         if float(np.mean(jaw)) > p.energy_jaw_closed_max:
             return False
         return bool(np.mean(energy) >= (p.energy_off if on else p.energy_on))
@@ -245,7 +310,7 @@ class ChunkExecutor(LeafSystem):
         s = self._state(context)
         if not s.usable:
             return None
-        return s.chunk.anchor_time_s, self.step_indices(float(context.get_time()) - s.received_s)
+        return s.chunk.anchor_time_s, self._indices(s, float(context.get_time()))[0]
 
     def _measured_poses(self, context) -> list[RigidTransform]:
         return [port.Eval(context) for port in self._tip_ports]
@@ -285,7 +350,7 @@ class ChunkExecutor(LeafSystem):
             until = old.energy_until_s
             # "On" is the request as it stands (not t < until: a committing executor adopts exactly when
             # the commitment ends, which would lose the hysteresis).
-            if usable and self._params.energy_latch and self.energy_asks(chunk, on=old.energy > 0.0):
+            if usable and self._params.energy_latch and self.energy_asks(chunk, on=old.energy > 0.0, t=t):
                 until = max(until, t + self._params.n_exec * self._params.action_period_s)
             s = dataclasses.replace(s, chunk=chunk, received_s=t, usable=usable, X_WE_anchor=poses,
                                     energy_until_s=until)
@@ -295,8 +360,7 @@ class ChunkExecutor(LeafSystem):
         if not s.usable:
             s = dataclasses.replace(s, energy=0.0, energy_until_s=-np.inf)
         else:
-            k = self.step_indices(t - s.received_s)
-            f = self.step_fraction(t - s.received_s)
+            k, f = self._indices(s, t)
             a = s.chunk.actions
             last = len(a) - 1
 
