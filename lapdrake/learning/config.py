@@ -99,6 +99,10 @@ class TrainConfig:
     num_threads: torch CPU threads; 0 leaves torch's default (one per core). On a CPU shared with
       other jobs use 1: libgomp's spinning barriers slow 2 threads on 2 busy cores by an order of magnitude.
     amp: bf16 autocast of the forward pass on CUDA (ignored on CPU).
+    rtc_max_delay: training-time real-time chunking (arXiv 2512.05964; issue 21): each window draws a
+      delay d uniform in 0 … rtc_max_delay steps, its first d actions enter the noisy chunk clean (the
+      actions already committed while the next chunk is computed) and the loss is taken on the rest
+      only. At inference the committed prefix is then inpainted clean. 0 (default) = off.
     """
 
     steps: int = 6000
@@ -116,6 +120,7 @@ class TrainConfig:
     checkpoint_every: int = 500
     num_threads: int = 0
     amp: bool = True
+    rtc_max_delay: int = 0
 
 
 @dataclasses.dataclass
@@ -192,7 +197,8 @@ _RANGES = {
                    "train.warmup_steps": (0, 10**8), "train.grad_clip_norm": (1e-6, 1e6),
                    "train.ema_power": (1e-3, 1.0), "train.ema_max_decay": (0.0, 0.999999),
                    "train.val_every": (0, 10**8), "train.val_windows": (1, 10**6),
-                   "train.checkpoint_every": (0, 10**8), "train.num_threads": (0, 1024), "train.seed": (0, 2**32 - 1)},
+                   "train.checkpoint_every": (0, 10**8), "train.num_threads": (0, 1024), "train.seed": (0, 2**32 - 1),
+                   "train.rtc_max_delay": (0, 15)},
     PhaseConfig: {"steps": (1, 10**8), "batch_size": (1, 65536), "lr": (1e-9, 1.0), "weight_decay": (0.0, 1.0),
                   "window": (1, 4096), "frame_dt_s": (1e-3, 10.0), "channels": (1, 4096), "kernel_size": (1, 64),
                   "image_height": (8, 4096), "image_width": (8, 4096), "timing_weight": (0.0, 1e3),

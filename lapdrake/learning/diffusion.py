@@ -8,6 +8,14 @@ Sampling (Song et al. 2021): DDIM with eta = 0 over `num_inference_steps` "leadi
 (k * T // n for k = n-1 .. 0, diffusers' default spacing); the predicted x_0 is clipped to [-1, 1] (the
 normalised action range) when `clip_sample`, and the step into t = -1 uses abar = 1. Given the initial
 noise, sampling is deterministic; the noise comes from a caller's `torch.Generator`.
+
+Inpainting a known prefix (chunk continuation, issue 21): `sample(..., known=x0_known, known_mask=m)`
+overwrites the masked entries of x_t before every denoising step — with the known values noised to the
+step's level, sqrt(abar_t) x0_known + sqrt(1 - abar_t) eps_known, eps_known drawn once after the initial
+noise (RePaint's rule, in distribution for a network trained on fully noised chunks), or with the clean
+values (`known_clean`, diffusion_policy's `condition_mask` rule, in distribution for a network trained
+with a clean prefix: training-time real-time chunking) — and returns them exactly. With no mask set
+the result is bit-identical to unconditioned sampling (the initial noise is drawn first).
 """
 
 from __future__ import annotations
@@ -46,21 +54,36 @@ class NoiseSchedule(nn.Module):
     @torch.no_grad()
     def sample(self, predict_eps: typing.Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
                shape: tuple, generator: typing.Optional[torch.Generator] = None,
-               device=None) -> torch.Tensor:
-        """DDIM (eta = 0). `predict_eps(x_t, t)` with t a long tensor (B,)."""
+               device=None, known: typing.Optional[torch.Tensor] = None,
+               known_mask: typing.Optional[torch.Tensor] = None, known_clean: bool = False) -> torch.Tensor:
+        """DDIM (eta = 0). `predict_eps(x_t, t)` with t a long tensor (B,). `known` (shape) and
+        `known_mask` (bool, shape or shape[:2]: whole steps) inpaint a known part (module docstring)."""
         device = device or self.alphas_cumprod.device
         x = torch.randn(shape, generator=generator, device=generator.device if generator else device)
         x = x.to(device)
+        mask = None
+        if known is not None and known_mask is not None and bool(torch.as_tensor(known_mask).any()):
+            mask = torch.as_tensor(known_mask, dtype=torch.bool, device=device)
+            if mask.ndim == len(shape) - 1:
+                mask = mask[..., None].expand(shape)
+            known = torch.as_tensor(known, dtype=x.dtype, device=device)
+            eps_known = torch.randn(shape, generator=generator,
+                                    device=generator.device if generator else device).to(device)
         ratio = self.num_train_timesteps // self.num_inference_steps
         for t in self.inference_timesteps.tolist():
-            eps = predict_eps(x, torch.full((shape[0],), t, dtype=torch.long, device=device)).float()
             abar_t = self.alphas_cumprod[t]
+            if mask is not None:
+                value = known if known_clean else abar_t.sqrt() * known + (1 - abar_t).sqrt() * eps_known
+                x = torch.where(mask, value, x)
+            eps = predict_eps(x, torch.full((shape[0],), t, dtype=torch.long, device=device)).float()
             abar_prev = self.alphas_cumprod[t - ratio] if t - ratio >= 0 else torch.ones_like(abar_t)
             x0 = (x - (1 - abar_t).sqrt() * eps) / abar_t.sqrt()
             if self.clip_sample:
                 x0 = x0.clamp(-1.0, 1.0)
                 eps = (x - abar_t.sqrt() * x0) / (1 - abar_t).sqrt()
             x = abar_prev.sqrt() * x0 + (1 - abar_prev).sqrt() * eps
+        if mask is not None:
+            x = torch.where(mask, known, x)
         return x
 
 

@@ -7,6 +7,11 @@
 
 Trained with the DDPM epsilon loss; sampled with 8 DDIM steps (see `diffusion.py`). The normaliser is a
 submodule, so `state_dict()` carries it; `load_policy` rebuilds a policy from a checkpoint alone.
+
+Chunk continuation (issue 21): a prefix of already committed actions can be inpainted at every DDIM
+step (`prefix`, `prefix_mask`); with `train.rtc_max_delay` > 0 the network was trained with a clean
+prefix of random length and the loss on the rest (training-time real-time chunking), and the prefix is
+inpainted clean, else noised to each step's level.
 """
 
 from __future__ import annotations
@@ -96,26 +101,49 @@ class DiffusionPolicy(nn.Module):
         x0 = self.normalizer.normalize("actions", batch["actions"].to(device).float())
         noise = torch.randn(x0.shape).to(device)
         t = torch.randint(0, self.noise.num_train_timesteps, (x0.shape[0],)).to(device)
-        eps = self.unet(self.noise.add_noise(x0, noise, t), t, cond)
-        return F.mse_loss(eps.float(), noise)
+        x_t = self.noise.add_noise(x0, noise, t)
+        max_delay = self.config.train.rtc_max_delay
+        if max_delay <= 0:
+            return F.mse_loss(self.unet(x_t, t, cond).float(), noise)
+        prefix = self.rtc_prefix_mask(x0.shape[0], x0.shape[1], max_delay).to(device)
+        x_t = torch.where(prefix[..., None], x0, x_t)  # the committed actions enter clean
+        error = (self.unet(x_t, t, cond).float() - noise) ** 2
+        rest = (~prefix)[..., None].expand_as(error)
+        return error[rest].mean()
+
+    @staticmethod
+    def rtc_prefix_mask(batch: int, length: int, max_delay: int) -> torch.Tensor:
+        """(batch, length) bool: the first d steps of each window, d uniform in 0 … max_delay (torch's
+        global RNG), at most length - 1 so the loss always has a step."""
+        d = torch.randint(0, min(max_delay, length - 1) + 1, (batch,))
+        return torch.arange(length)[None, :] < d[:, None]
 
     # -- inference ---------------------------------------------------------------------------------
 
     @torch.no_grad()
-    def sample_from_condition(self, cond: torch.Tensor, generator: typing.Optional[torch.Generator] = None
-                              ) -> torch.Tensor:
-        """Normalised chunks (B, 16, 11) from conditions (B, C)."""
+    def sample_from_condition(self, cond: torch.Tensor, generator: typing.Optional[torch.Generator] = None,
+                              prefix: typing.Optional[torch.Tensor] = None,
+                              prefix_mask: typing.Optional[torch.Tensor] = None) -> torch.Tensor:
+        """Normalised chunks (B, 16, 11) from conditions (B, C); `prefix` (B, 16, 11) normalised and
+        `prefix_mask` (B, 16) or (B, 16, 11) bool: the committed actions, inpainted."""
         shape = (cond.shape[0], contract.CHUNK_LENGTH, ACTION_DIM)
-        return self.noise.sample(lambda x, t: self.unet(x, t, cond), shape, generator, device=cond.device)
+        return self.noise.sample(lambda x, t: self.unet(x, t, cond), shape, generator, device=cond.device,
+                                 known=prefix, known_mask=prefix_mask,
+                                 known_clean=self.config.train.rtc_max_delay > 0)
 
     @torch.no_grad()
-    def predict_actions(self, images, obs, phase, timing, generator=None) -> torch.Tensor:
-        """Raw (unnormalised) chunks (B, 16, 11) for a batch of observation windows."""
+    def predict_actions(self, images, obs, phase, timing, generator=None, prefix=None, prefix_mask=None
+                        ) -> torch.Tensor:
+        """Raw (unnormalised) chunks (B, 16, 11) for a batch of observation windows; `prefix` (raw, B x
+        16 x 11) where `prefix_mask` (B, 16) is set: committed actions the chunk continues."""
         device = self.normalizer.actions_offset.device
         features = self.encode_images(torch.as_tensor(images).to(device))
         cond = self.condition(features, torch.as_tensor(obs).to(device), torch.as_tensor(phase).to(device),
                               torch.as_tensor(timing).to(device))
-        return self.normalizer.unnormalize("actions", self.sample_from_condition(cond, generator))
+        if prefix is not None:
+            prefix = self.normalizer.normalize("actions", torch.as_tensor(prefix, dtype=torch.float32).to(device))
+            prefix_mask = torch.as_tensor(prefix_mask, dtype=torch.bool).to(device)
+        return self.normalizer.unnormalize("actions", self.sample_from_condition(cond, generator, prefix, prefix_mask))
 
 
 def load_checkpoint(path: str | os.PathLike, map_location="cpu") -> dict:
@@ -196,12 +224,21 @@ class PolicyRunner:
 
     @torch.no_grad()
     def __call__(self, frames: typing.Sequence[tuple[float, np.ndarray]], obs_history: np.ndarray,
-                 phase: float, timing: typing.Sequence[float], seed: int = 0) -> np.ndarray:
-        """frames: n_obs (capture_time_s, rgb) oldest first; obs_history (n_obs, 8); -> (16, 11)."""
+                 phase: float, timing: typing.Sequence[float], seed: int = 0,
+                 prefix: typing.Optional[np.ndarray] = None, prefix_mask: typing.Optional[np.ndarray] = None
+                 ) -> np.ndarray:
+        """frames: n_obs (capture_time_s, rgb) oldest first; obs_history (n_obs, 8); -> (16, 11).
+        `prefix` (16, 11) raw actions where `prefix_mask` (16,) is set: the committed steps, inpainted
+        (the returned chunk holds them exactly, up to float32)."""
         features = self._features(frames)[None]
         obs = torch.as_tensor(np.asarray(obs_history, np.float32)[None], device=self.device)
         cond = self.policy.condition(features, obs, torch.tensor([float(phase)], device=self.device),
                                      torch.as_tensor(np.asarray(timing, np.float32)[None], device=self.device))
         generator = torch.Generator(device="cpu").manual_seed(int(seed))
-        normalized = self.policy.sample_from_condition(cond, generator)
+        known = mask = None
+        if prefix is not None and prefix_mask is not None and np.any(prefix_mask):
+            raw = torch.as_tensor(np.nan_to_num(np.asarray(prefix, np.float32))[None], device=self.device)
+            known = self.policy.normalizer.normalize("actions", raw)
+            mask = torch.as_tensor(np.asarray(prefix_mask, bool)[None], device=self.device)
+        normalized = self.policy.sample_from_condition(cond, generator, known, mask)
         return self.policy.normalizer.unnormalize("actions", normalized)[0].cpu().numpy()
