@@ -327,7 +327,7 @@ def _add_policy_driver(builder, scenario, rig: Rig, ports, systems, names, seed:
                  and control.policy_synchronous and delay_ms is None)
     policy = _add(builder, systems, names, "policy", PolicySystem(
         checkpoint, period_s=control.policy_period_s, synchronous=control.policy_synchronous,
-        seed=seed, inference_delay_ms=delay_ms, on_demand=on_demand))
+        seed=seed, inference_delay_ms=delay_ms, on_demand=on_demand, inpaint=control.policy_inpaint))
     if "episode_seed" in ports:  # one diagram, many episodes: the noise is the Context's episode's
         builder.Connect(ports["episode_seed"], policy.GetInputPort("episode_seed"))
     if delay_ms is not None:  # a standard normal per policy period, from the Context's generator
@@ -350,6 +350,7 @@ def _add_policy_driver(builder, scenario, rig: Rig, ports, systems, names, seed:
     executor = _add(builder, systems, names, "chunk_executor", ChunkExecutor(control.executor, rig.trocars))
     builder.Connect(policy.GetOutputPort("action_chunk"), executor.GetInputPort("action_chunk"))
     builder.Connect(executor.GetOutputPort("next_adoption_s"), policy.GetInputPort("next_adoption_s"))
+    builder.Connect(executor.GetOutputPort("planned_actions"), policy.GetInputPort("planned_actions"))
     jaw_commands = {}
     for arm in ARMS:
         ik = systems[f"{arm}_rcm_ik"]

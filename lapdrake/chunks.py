@@ -46,3 +46,46 @@ class ActionChunk:
     def is_usable(self) -> bool:
         """Valid and every value finite."""
         return self.valid and bool(np.all(np.isfinite(self.actions)))
+
+
+@dataclasses.dataclass(frozen=True)
+class PlannedActions:
+    """What the ChunkExecutor will send from now on if it adopts no new chunk (its `planned_actions`
+    output), laid out as a chunk anchored now, for the policy to continue (inpainting, issue 21).
+
+    time_s: now, the first step's time; steps `action_period_s` apart (the chunk's).
+    actions: (K, len(ACTION_NAMES)), K ≤ CHUNK_LENGTH: per arm the commanded tip position and roll as
+        deltas in the tip frame measured now (the frame a chunk computed now is anchored in), the jaw
+        aperture and the right arm's energy channel of the steps the executor will send. Empty while it
+        holds (no usable chunk).
+    committed_until_s: the end of the current commitment (before it no new chunk is adopted).
+    """
+
+    time_s: float = -np.inf
+    action_period_s: float = 0.1
+    actions: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, NUM_ACTIONS)))
+    committed_until_s: float = -np.inf
+
+    def __post_init__(self):
+        actions = np.array(self.actions, dtype=float).reshape(-1, NUM_ACTIONS)
+        actions.flags.writeable = False
+        object.__setattr__(self, "actions", actions)
+
+    def __deepcopy__(self, memo):
+        return self
+
+    def prefix_for(self, anchor_time_s: float, until_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """(prefix (CHUNK_LENGTH, n) raw, mask (CHUNK_LENGTH,) bool) of a chunk anchored at
+        `anchor_time_s`: its steps whose times (anchor + j periods) fall before `until_s` and within
+        these planned steps (to half a period), each the planned step nearest in time."""
+        prefix = np.zeros((CHUNK_LENGTH, NUM_ACTIONS))
+        mask = np.zeros(CHUNK_LENGTH, bool)
+        if len(self.actions) == 0 or not np.isfinite(self.time_s):
+            return prefix, mask
+        dt = self.action_period_s
+        for j in range(CHUNK_LENGTH):
+            t_j = anchor_time_s + j * dt
+            i = int(np.floor((t_j - self.time_s) / dt + 0.5))
+            if t_j < until_s - 1e-9 and 0 <= i < len(self.actions):
+                prefix[j], mask[j] = self.actions[i], True
+        return prefix, mask

@@ -59,6 +59,9 @@ class ControlConfig:
     # SimStation, synchronous, no simulated inference delay: infer only the chunks the executor adopts
     # (PolicySystem on_demand: the same chunks, a third of the inferences with n_exec 3).
     policy_on_demand: bool = True
+    # Chunk continuation (issue 21): each policy step inpaints the actions the executor has already
+    # committed to (ChunkExecutor planned_actions) as the new chunk's prefix. Off until measured.
+    policy_inpaint: bool = False
     # Torch intra-op threads for inference. The simulation already keeps one core busy; on two cores
     # a second torch thread oversubscribes and a policy step gets ~10× slower.
     policy_num_threads: int = 1

@@ -130,3 +130,98 @@ def test_training_with_rtc_runs_and_its_checkpoint_inpaints_clean(tmp_path):
     assert result.step == 3 and np.isfinite(result.final_loss)
     policy = load_policy(tmp_path / "ckpt.pt")
     assert policy.config.train.rtc_max_delay == 4  # the checkpoint carries it: inference inpaints clean
+
+
+# -- the closed loop's wiring: the executor's planned steps become the policy's prefix ----------------
+
+def _executor_with_chunk():
+    from lapdrake.chunks import ACTION_INDEX, ActionChunk, NUM_ACTIONS
+    from lapdrake.contract import ARMS, CHUNK_LENGTH
+    from lapdrake.geometry import TrocarCoordinates, tip_pose_from_trocar
+    from lapdrake.systems.chunk_executor import ChunkExecutor, ChunkExecutorParams
+
+    p_WT = {"left": np.array([0.45, 0.12, 0.30]), "right": np.array([0.45, -0.12, 0.30])}
+    tips = {"left": TrocarCoordinates(0.3, 0.9, 2.8, 0.08), "right": TrocarCoordinates(-0.5, 1.0, -2.6, 0.1)}
+    executor = ChunkExecutor(ChunkExecutorParams(), p_WT)
+    context = executor.CreateDefaultContext()
+    for arm in ARMS:
+        executor.GetInputPort(f"{arm}_tip_pose").FixValue(context, tip_pose_from_trocar(p_WT[arm], tips[arm]))
+    actions = np.zeros((CHUNK_LENGTH, NUM_ACTIONS))
+    steps = np.arange(CHUNK_LENGTH)
+    for arm in ARMS:
+        actions[:, ACTION_INDEX[f"{arm}.dx"]] = 0.001 * steps
+        actions[:, ACTION_INDEX[f"{arm}.droll"]] = 0.01 * steps
+        actions[:, ACTION_INDEX[f"{arm}.jaw"]] = steps / 15
+    executor.GetInputPort("action_chunk").FixValue(context, ActionChunk(1.0, actions, True))
+    context.SetTime(1.0)
+    executor.ExecuteForcedEvents(context)
+    return executor, context, actions
+
+
+def test_the_executor_plans_the_steps_it_will_send_in_the_tip_frame_measured_now():
+    from lapdrake.chunks import ACTION_INDEX
+    executor, context, actions = _executor_with_chunk()
+    planned = executor.GetOutputPort("planned_actions").Eval(context)
+    assert planned.time_s == 1.0 and planned.actions.shape == (16, 11)
+    assert planned.committed_until_s == pytest.approx(1.3, abs=1e-5)  # n_exec 3 periods from adoption
+    # Adoption timing, j0 = tip 2 / jaw 1, n_exec 3: steps 2, 3, 4 then held at 4 (jaw 1, 2, 3 then 3).
+    for arm in ("left", "right"):
+        np.testing.assert_allclose(planned.actions[:, ACTION_INDEX[f"{arm}.jaw"]], np.minimum(np.arange(16) + 1, 3) / 15)
+        # The measured pose is still the anchor: the tip deltas are the chunk's own.
+        np.testing.assert_allclose(planned.actions[:, ACTION_INDEX[f"{arm}.dx"]], 0.001 * np.minimum(np.arange(16) + 2, 4),
+                                   atol=1e-12)
+        np.testing.assert_allclose(planned.actions[:, ACTION_INDEX[f"{arm}.droll"]], 0.01 * np.minimum(np.arange(16) + 2, 4),
+                                   atol=1e-12)
+
+
+def test_an_inpainting_policy_step_continues_the_committed_steps():
+    import types
+    from pydrake.common.value import AbstractValue
+    from pydrake.systems.analysis import Simulator
+
+    from lapdrake.chunks import PlannedActions
+    from lapdrake.contract import TimestampedImage
+    from lapdrake.systems.policy_system import PolicySystem
+
+    torch.manual_seed(0)
+    policy = DiffusionPolicy(tiny_config()).eval()
+    committed = np.random.default_rng(1).uniform(-0.9, 0.9, (16, 11))
+
+    def chunk(inpaint, committed_until_s):
+        system = PolicySystem(policy, period_s=0.1, synchronous=True, seed=3, inpaint=inpaint)
+        context = system.CreateDefaultContext()
+        history = np.zeros((2, 8))
+        system.GetInputPort("observation").FixValue(context, AbstractValue.Make(
+            types.SimpleNamespace(time_s=0.0, obs=history[-1], history=history, valid=True)))
+        system.GetInputPort("endoscope_image").FixValue(context, AbstractValue.Make(
+            TimestampedImage(capture_time_s=0.0, rgb=np.full((192, 320, 3), 90, np.uint8), frame_index=0)))
+        system.GetInputPort("phase").FixValue(context, np.array([1.0, 0.5, 0.2]))
+        system.GetInputPort("planned_actions").FixValue(context, AbstractValue.Make(PlannedActions(
+            time_s=0.0, action_period_s=0.1, actions=committed, committed_until_s=committed_until_s)))
+        Simulator(system, context).AdvanceTo(0.05)
+        return system.GetOutputPort("action_chunk").Eval(context).actions
+
+    free = chunk(False, 0.25)
+    continued = chunk(True, 0.25)
+    # Steps for 0.0, 0.1, 0.2 s come before the commitment ends at 0.25 s: they are the committed ones.
+    np.testing.assert_allclose(continued[:3], committed[:3], rtol=0, atol=1e-6)
+    assert not np.allclose(continued[3:], free[3:])
+    np.testing.assert_array_equal(chunk(True, -np.inf), free)  # nothing committed: unconditioned
+
+
+def test_a_scenario_with_inpainting_builds_and_runs(tiny_checkpoint):
+    from pydrake.systems.analysis import Simulator
+
+    from lapdrake.builder import build_diagram
+    from lapdrake.scenario import load_scenario
+
+    scenario = load_scenario()
+    scenario.station.camera.enabled = False
+    scenario.control.driver, scenario.control.policy_checkpoint = "policy", str(tiny_checkpoint)
+    scenario.control.policy_inpaint = True
+    built = build_diagram(scenario, seed=0)
+    simulator = Simulator(built.diagram)
+    simulator.AdvanceTo(0.5)
+    policy = built.systems["policy"]
+    chunk = policy.GetOutputPort("action_chunk").Eval(policy.GetMyContextFromRoot(simulator.get_context()))
+    assert chunk.valid and policy.last_error(policy.GetMyContextFromRoot(simulator.get_context())) == ""

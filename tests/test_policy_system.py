@@ -47,7 +47,7 @@ def test_docstring_opens_with_the_pydrake_system_block(policy):
     assert doc[0] == ".. pydrake_system::"
     system = PolicySystem(policy, synchronous=True)
     assert [system.get_input_port(i).get_name() for i in range(system.num_input_ports())] == \
-        ["observation", "endoscope_image", "phase", "next_adoption_s", "episode_seed"]
+        ["observation", "endoscope_image", "phase", "next_adoption_s", "episode_seed", "planned_actions"]
     assert system.get_output_port(0).get_name() == "action_chunk"
 
 

@@ -9,7 +9,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from lapdrake.chunks import ACTION_INDEX, ActionChunk
+from lapdrake.chunks import ACTION_INDEX, ActionChunk, PlannedActions
 from lapdrake.contract import ARMS, CHUNK_LENGTH, jaw_command_port
 from lapdrake.geometry import trocar_from_rotation, trocar_from_tip_pose, trocar_from_tip_position
 
@@ -26,6 +26,7 @@ def trocar_target_port(arm: str) -> str:
 
 ENERGY_REQUEST = "energy_request"
 NEXT_ADOPTION = "next_adoption_s"
+PLANNED_ACTIONS = "planned_actions"
 
 
 @dataclasses.dataclass
@@ -143,6 +144,7 @@ class ChunkExecutor(LeafSystem):
         - right_jaw_command
         - energy_request
         - next_adoption_s
+        - planned_actions
 
     Every `period_s` (default 10 ms) it executes the adopted ActionChunk. A chunk on `action_chunk` with
     a new anchor time is adopted when the current one's committed steps are over (n_exec action periods
@@ -174,6 +176,10 @@ class ChunkExecutor(LeafSystem):
     the end of the current commitment; −∞ while any new chunk is adopted at once (no usable chunk, or
     `preempt`). A synchronous simulated policy reads it to infer only the chunks that will be adopted
     (PolicySystem `on_demand`).
+    `planned_actions` (lapdrake.chunks.PlannedActions): the steps it will send from now on, one per
+    action period for a chunk's length, if it adopts no new chunk, as a chunk anchored at the tip poses
+    measured now: the committed prefix a policy step continues (PolicySystem `inpaint`). It is the one
+    output that reads the inputs directly (the tip poses now); nothing reads it unless inpainting.
     The update is also a forced event (for `ExecuteForcedEvents`).
     """
 
@@ -221,6 +227,11 @@ class ChunkExecutor(LeafSystem):
         self.DeclareVectorOutputPort(
             NEXT_ADOPTION, 1, lambda context, output: output.SetAtIndex(0, self.next_adoption_s(self._state(context))),
             prerequisites_of_calc=ticket)
+
+        self.DeclareAbstractOutputPort(
+            PLANNED_ACTIONS, lambda: AbstractValue.Make(PlannedActions()), self._calc_planned,
+            prerequisites_of_calc=ticket | {self.time_ticket()}
+            | {self.input_port_ticket(port.get_index()) for port in self._tip_ports})
 
         self.DeclareInitializationUnrestrictedUpdateEvent(self._initialize)
         self.DeclarePeriodicUnrestrictedUpdateEvent(p.period_s, 0.0, self._update)
@@ -311,6 +322,34 @@ class ChunkExecutor(LeafSystem):
         if not s.usable:
             return None
         return s.chunk.anchor_time_s, self._indices(s, float(context.get_time()))[0]
+
+    def _calc_planned(self, context, output):
+        s = self._state(context)
+        measured = self._measured_poses(context)
+        if not s.usable or not all(_is_finite_pose(X) for X in measured):
+            output.set_value(PlannedActions())
+            return
+        p = self._params
+        t = float(context.get_time())
+        a = s.chunk.actions
+        rows = []
+        for i in range(CHUNK_LENGTH):
+            k, f = self._indices(s, t + i * p.action_period_s)
+            row = np.zeros(a.shape[1])
+            for arm, X_WE_anchor, X_WE_now in zip(ARMS, s.X_WE_anchor, measured):
+                tip = [ACTION_INDEX[f"{arm}.{c}"] for c in ("dx", "dy", "dz")]
+                j1 = min(k["tip"] + 1, CHUNK_LENGTH - 1)
+                p_WE = X_WE_anchor.multiply((1.0 - f) * a[k["tip"], tip] + f * a[j1, tip])
+                row[tip] = X_WE_now.inverse().multiply(p_WE)
+                droll = ACTION_INDEX[f"{arm}.droll"]
+                roll = trocar_from_rotation(X_WE_anchor.rotation())[0] + (1.0 - f) * a[k["roll"], droll] \
+                    + f * a[min(k["roll"] + 1, CHUNK_LENGTH - 1), droll]
+                row[droll] = roll - trocar_from_rotation(X_WE_now.rotation())[0]
+                row[ACTION_INDEX[f"{arm}.jaw"]] = a[k["jaw"], ACTION_INDEX[f"{arm}.jaw"]]
+            row[ACTION_INDEX["right.energy"]] = a[k["energy"], ACTION_INDEX["right.energy"]]
+            rows.append(row)
+        output.set_value(PlannedActions(time_s=t, action_period_s=p.action_period_s, actions=np.array(rows),
+                                        committed_until_s=self.next_adoption_s(s)))
 
     def _measured_poses(self, context) -> list[RigidTransform]:
         return [port.Eval(context) for port in self._tip_ports]

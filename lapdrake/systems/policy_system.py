@@ -13,7 +13,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
-from lapdrake.chunks import ActionChunk
+from lapdrake.chunks import ActionChunk, PlannedActions
 from lapdrake.contract import ENDOSCOPE_IMAGE, N_OBS, OBS_NAMES, TimestampedImage
 
 _log = logging.getLogger(__name__)
@@ -64,6 +64,8 @@ class _Request:
     history: np.ndarray
     phase: np.ndarray
     seed: int
+    prefix: typing.Optional[np.ndarray] = None  # (16, 11) raw committed actions, inpainted where
+    prefix_mask: typing.Optional[np.ndarray] = None  # (16,) is set (inpaint)
 
 
 def _hold(anchor_time_s: float) -> ActionChunk:
@@ -133,6 +135,7 @@ class PolicySystem(LeafSystem):
         - inference_delay_noise (only with inference_delay_ms)
         - next_adoption_s (optional; read only with on_demand)
         - episode_seed (optional)
+        - planned_actions (optional; read only with inpaint)
         output_ports:
         - action_chunk
 
@@ -175,6 +178,14 @@ class PolicySystem(LeafSystem):
     sees each frame alone, so the adopted chunks are the ones every-step inference gives, at a third of
     the inferences with n_exec = 3. Not for a consumer that reads every chunk (replay, gates).
 
+    `inpaint` (chunk continuation by the committed prefix, issue 21): each step reads the ChunkExecutor's
+    `planned_actions` (what it will send from now on if it adopts nothing new, in the tip frame measured
+    now) and inpaints, at every DDIM step, the steps of the new chunk whose times (anchor + j action
+    periods) come before it can take over — the end of the current commitment or, with a simulated
+    inference delay, the end of this inference, whichever is later. The new chunk then continues what
+    the arm is already doing instead of starting afresh. The prefix is taken in the tip frame measured
+    at the step, not at the observation's anchor time (the endoscope's latency apart: tens of ms).
+
     An invalid or non-finite observation, phase or image, a failed inference or a non-finite chunk
     emits a hold: ActionChunk(valid=False). All time-varying values live in the Context's abstract state;
     the worker thread is a resource, not state (in asynchronous mode one system serves one Context).
@@ -183,7 +194,8 @@ class PolicySystem(LeafSystem):
     def __init__(self, policy, period_s: float = 0.1, synchronous: bool = False, seed: int = 0,
                  image_period_s: float = 1.0 / 30.0, image_history_s: float = 1.0,
                  max_chunk_age_s: float = 1.6, device: typing.Optional[str] = None,
-                 inference_delay_ms: typing.Optional[tuple[float, float]] = None, on_demand: bool = False):
+                 inference_delay_ms: typing.Optional[tuple[float, float]] = None, on_demand: bool = False,
+                 inpaint: bool = False):
         LeafSystem.__init__(self)
         from lapdrake.learning.policy import DiffusionPolicy, PolicyRunner, load_policy
 
@@ -213,6 +225,7 @@ class PolicySystem(LeafSystem):
             raise ValueError("on_demand skips inference steps in a synchronous simulation without an "
                              "inference delay (the delayed step and the hardware decide when to infer)")
         self._on_demand = bool(on_demand)
+        self._inpaint = bool(inpaint)
 
         self._observation = self.DeclareAbstractInputPort("observation", AbstractValue.Make(NoObservation()))
         self._image = self.DeclareAbstractInputPort(ENDOSCOPE_IMAGE, AbstractValue.Make(TimestampedImage()))
@@ -222,6 +235,7 @@ class PolicySystem(LeafSystem):
         # Declared and wired on every station (one control stack); only on_demand reads it.
         self._next_adoption = self.DeclareVectorInputPort("next_adoption_s", 1)
         self._episode_seed = self.DeclareVectorInputPort("episode_seed", 1)
+        self._planned = self.DeclareAbstractInputPort("planned_actions", AbstractValue.Make(PlannedActions()))
         self._frames_index = self.DeclareAbstractState(AbstractValue.Make(_Frames()))
         self._published_index = self.DeclareAbstractState(AbstractValue.Make(_Published(noise_seed=self._seed)))
         self.DeclareAbstractOutputPort(
@@ -284,6 +298,8 @@ class PolicySystem(LeafSystem):
         frames = self._with_newest_image(context, context.get_abstract_state(self._frames_index).get_value().frames)
         request = self._request(self._observation.Eval(context), frames, self._phase.Eval(context),
                                 published.session, published.noise_seed)
+        if self._inpaint and isinstance(request, _Request) and self._planned.HasValue(context):
+            request = self._with_prefix(context, request)
         error = published.error
         if self._delay is not None:
             state.get_mutable_abstract_state(self._published_index).set_value(
@@ -309,6 +325,16 @@ class PolicySystem(LeafSystem):
         if chunk is not published.chunk or error != published.error:
             state.get_mutable_abstract_state(self._published_index).set_value(
                 dataclasses.replace(published, chunk=chunk, error=error))
+
+    def _with_prefix(self, context, request: _Request) -> _Request:
+        planned = self._planned.Eval(context)
+        t = context.get_time()
+        # This step's chunk takes over no earlier than its inference ends (the same draw _step_delayed uses).
+        ends = t + (self.inference_delay_s(context) if self._delay is not None else 0.0)
+        prefix, mask = planned.prefix_for(request.anchor_time_s, max(planned.committed_until_s, ends))
+        if not mask.any():
+            return request
+        return dataclasses.replace(request, prefix=prefix, prefix_mask=mask)
 
     def inference_delay_s(self, context) -> float:
         """The simulated inference time a step starting now would take (inference_delay_ms)."""
@@ -363,7 +389,7 @@ class PolicySystem(LeafSystem):
         try:
             with self._runner_lock:
                 actions = self._runner(request.frames, request.history, request.phase[0], request.phase[1:],
-                                       seed=request.seed)
+                                       seed=request.seed, prefix=request.prefix, prefix_mask=request.prefix_mask)
         except Exception as e:  # a failed inference holds; the error is kept in the Context
             _log.exception("PolicySystem inference failed; holding")
             return _hold(request.anchor_time_s), f"{type(e).__name__}: {e}"
