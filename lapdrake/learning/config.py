@@ -81,6 +81,12 @@ class DataConfig:
     val_fraction: the last fraction of episodes in recording order (sorted file names) is held out,
       at least one episode.
     random_shift_px: training-time image augmentation, a random translation of up to this many pixels.
+    relabel_arm_response: demonstrations that match the arm (issue 21): each arm's tip actions are
+      relabelled to the command whose FR3 response (`arm_delay_s` pure delay + `arm_lag_s` first-order
+      lag, the paper's 85 + 205 ms) reaches the demonstrated motion (lapdrake.learning.arm_relabel),
+      from the episodes' `tip_state`; the jaw and energy keep theirs. The gates and every reader of a
+      checkpoint's data config see the same labels. Off by default.
+    relabel_derivative_span_s: the central difference of the inverse lag's derivative.
     """
 
     image_height: int = 96
@@ -90,6 +96,10 @@ class DataConfig:
     normalizer: str = "minmax"
     val_fraction: float = 0.05
     random_shift_px: int = 4
+    relabel_arm_response: bool = False
+    arm_delay_s: float = 0.085
+    arm_lag_s: float = 0.205
+    relabel_derivative_span_s: float = 0.05
 
 
 @dataclasses.dataclass
@@ -198,7 +208,8 @@ _RANGES = {
                    "train.ema_power": (1e-3, 1.0), "train.ema_max_decay": (0.0, 0.999999),
                    "train.val_every": (0, 10**8), "train.val_windows": (1, 10**6),
                    "train.checkpoint_every": (0, 10**8), "train.num_threads": (0, 1024), "train.seed": (0, 2**32 - 1),
-                   "train.rtc_max_delay": (0, 15)},
+                   "train.rtc_max_delay": (0, 15), "data.arm_delay_s": (0.0, 1.0), "data.arm_lag_s": (0.0, 2.0),
+                   "data.relabel_derivative_span_s": (1e-3, 0.5)},
     PhaseConfig: {"steps": (1, 10**8), "batch_size": (1, 65536), "lr": (1e-9, 1.0), "weight_decay": (0.0, 1.0),
                   "window": (1, 4096), "frame_dt_s": (1e-3, 10.0), "channels": (1, 4096), "kernel_size": (1, 64),
                   "image_height": (8, 4096), "image_width": (8, 4096), "timing_weight": (0.0, 1e3),

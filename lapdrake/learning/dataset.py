@@ -165,7 +165,27 @@ def _load_episode(path: pathlib.Path, height: int, width: int) -> Episode:
 
 
 def load_episodes(paths: typing.Iterable[str | os.PathLike], config: DataConfig) -> list[Episode]:
-    return [load_episode(p, config.image_height, config.image_width) for p in paths]
+    """The episodes of `paths`, resized as `config` says; with `config.relabel_arm_response` their tip
+    actions relabelled through the inverse of the FR3's response (lapdrake.learning.arm_relabel)."""
+    episodes = [load_episode(p, config.image_height, config.image_width) for p in paths]
+    if config.relabel_arm_response:
+        episodes = [relabel_episode(e, p, config) for e, p in zip(episodes, paths)]
+    return episodes
+
+
+def relabel_episode(episode: Episode, path: str | os.PathLike, config: DataConfig) -> Episode:
+    """`episode` (loaded from `path`) with its tip actions relabelled from the npz's `tip_state`."""
+    from lapdrake.learning.arm_relabel import relabel_actions
+
+    with np.load(path, allow_pickle=False) as data:
+        if "tip_state" not in data.files:
+            raise ValueError(f"{path}: data.relabel_arm_response needs the episode's `tip_state` "
+                             "(export it again with lapdrake replay --export)")
+        tip_state = np.asarray(data["tip_state"], float).reshape(len(episode), len(contract.ARMS), 4)
+    actions = relabel_actions(episode.t, tip_state, episode.actions, config.arm_delay_s, config.arm_lag_s,
+                              config.relabel_derivative_span_s).astype(np.float32)
+    valid = episode.valid & np.isfinite(actions).all((1, 2))
+    return dataclasses.replace(episode, actions=actions, valid=valid)
 
 
 def history_indices(t: np.ndarray, n_obs: int, obs_dt_s: float) -> np.ndarray:
