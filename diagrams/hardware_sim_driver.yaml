@@ -1,4 +1,4 @@
-# The hardware diagram against the simulated rig: `lapdrake sim-driver` in a second process (DESIGN §8,
+# The hardware diagram against the simulated rig: `lapdrake sim-driver` in a second process (docs/design.md §8,
 # lapdrake/sim_driver.py). Only the station differs from hardware.yaml; both sides read this file:
 #   unshare -n sh -c 'ip link set lo up && ip route add 224.0.0.0/4 dev lo &&
 #     (lapdrake sim-driver --hardware-scenario diagrams/hardware_sim_driver.yaml --seed 0 --summary rig.json &

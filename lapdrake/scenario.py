@@ -60,6 +60,9 @@ class ControlConfig:
     # SimStation, synchronous, no simulated inference delay: infer only the chunks the executor adopts
     # (PolicySystem on_demand: the same chunks, a third of the inferences with n_exec 3).
     policy_on_demand: bool = True
+    # Chunk continuation (issue 21): each policy step inpaints the actions the executor has already
+    # committed to (ChunkExecutor planned_actions) as the new chunk's prefix. Off until measured.
+    policy_inpaint: bool = False
     # Torch intra-op threads for inference. The simulation already keeps one core busy; on two cores
     # a second torch thread oversubscribes and a policy step gets ~10× slower.
     policy_num_threads: int = 1
@@ -168,6 +171,9 @@ _RANGES = {
     "control.executor.energy_on": (0.05, 1.0),
     "control.executor.energy_off": (0.05, 1.0),
     "control.executor.energy_jaw_closed_max": (0.0, 0.5),
+    "control.executor.arm_delay_s": (0.0, 1.0),
+    "control.executor.arm_lag_s": (0.0, 2.0),
+    "control.executor.jaw_lead_s": (0.0, 1.0),
 }
 _CHOICES = {
     "station.contact_approximation": ("sap", "lagged", "similar"),
@@ -177,6 +183,7 @@ _CHOICES = {
     "rig.right.instrument": ("grasper", "dissector"),
     "control.driver": DRIVERS,
     "control.phase_source": ("oracle", "manual", "tcn"),
+    "control.executor.timing": ("adoption", "anchor"),
     "station.logger_transport": ("bleak", "simulated", "sim_driver"),
     "station.clock": ("wall", "sim_driver"),
     "station.operator_input": ("terminal", "scripted", "evdev"),

@@ -1,4 +1,4 @@
-"""A foot switch through Linux evdev: real key-down and key-up, read from the device file (DESIGN §6, §8).
+"""A foot switch through Linux evdev: real key-down and key-up, read from the device file (docs/design.md §6, §8).
 
 A terminal only ever sees key *presses*, so lapdrake.hardware.operator_input reads a held key as one
 pressed within its hold timeout (the auto-repeat), and letting go releases it only after that timeout.

@@ -13,7 +13,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
-from lapdrake.chunks import ActionChunk
+from lapdrake.chunks import ActionChunk, PlannedActions
 from lapdrake.contract import ENDOSCOPE_IMAGE, N_OBS, OBS_NAMES, TimestampedImage
 
 _log = logging.getLogger(__name__)
@@ -47,6 +47,9 @@ class _Published(_Immutable):
     # A random id drawn at initialization: results of the worker from an earlier session (episode, or
     # another Context of the same system) are ignored. No counter is shared between Contexts.
     session: int = 0
+    # The DDIM noise seed of this episode, drawn at initialization (the `seed` argument, or the
+    # `episode_seed` input when connected); each step's noise is seeded from it and the anchor time.
+    noise_seed: int = 0
     error: str = ""  # the last failed inference, for inspection (the step held)
     # Simulated inference delay: the chunk being inferred, published from `release_s` on.
     pending: typing.Optional[ActionChunk] = None
@@ -61,6 +64,8 @@ class _Request:
     history: np.ndarray
     phase: np.ndarray
     seed: int
+    prefix: typing.Optional[np.ndarray] = None  # (16, 11) raw committed actions, inpainted where
+    prefix_mask: typing.Optional[np.ndarray] = None  # (16,) is set (inpaint)
 
 
 def _hold(anchor_time_s: float) -> ActionChunk:
@@ -129,6 +134,8 @@ class PolicySystem(LeafSystem):
         - phase
         - inference_delay_noise (only with inference_delay_ms)
         - next_adoption_s (optional; read only with on_demand)
+        - episode_seed (optional)
+        - planned_actions (optional; read only with inpaint)
         output_ports:
         - action_chunk
 
@@ -145,8 +152,15 @@ class PolicySystem(LeafSystem):
     With `synchronous=False` (hardware) the periodic event only submits the newest request to a worker
     thread and publishes the newest finished chunk, so the simulation/hardware loop never waits for
     inference; a chunk older than `max_chunk_age_s` is replaced by a hold. With `synchronous=True`
-    (deterministic simulation) the step runs inside the event and its chunk is published at once. The
-    DDIM noise is seeded from `seed` and the anchor time, so a replay gives the same chunks.
+    (deterministic simulation) the step runs inside the event and its chunk is published at once.
+
+    The DDIM noise is the episode's: each step's noise is seeded from the episode's noise seed and the
+    anchor time, so a replay gives the same chunks and two episodes draw different ones. The noise seed
+    is set at initialization: `seed` (the builder passes the episode's build seed), or, when
+    `episode_seed` (a uniform draw in [0, 1): the SimStation's RandomSource that
+    `Diagram.SetRandomContext` reseeds) is connected, `int(episode_seed · 2³¹)`, the seed of the build
+    that episode equals (the logger's and the scripted surgeon's rule): one diagram with
+    SetRandomContext per episode and a build per episode give the same chunks.
 
     `inference_delay_ms` = (p50, p95) (synchronous only; a simulation that must see the hardware's
     timing, SimStation `latency_faithful`): each step's chunk is computed at the step but published
@@ -164,6 +178,14 @@ class PolicySystem(LeafSystem):
     sees each frame alone, so the adopted chunks are the ones every-step inference gives, at a third of
     the inferences with n_exec = 3. Not for a consumer that reads every chunk (replay, gates).
 
+    `inpaint` (chunk continuation by the committed prefix, issue 21): each step reads the ChunkExecutor's
+    `planned_actions` (what it will send from now on if it adopts nothing new, in the tip frame measured
+    now) and inpaints, at every DDIM step, the steps of the new chunk whose times (anchor + j action
+    periods) come before it can take over — the end of the current commitment or, with a simulated
+    inference delay, the end of this inference, whichever is later. The new chunk then continues what
+    the arm is already doing instead of starting afresh. The prefix is taken in the tip frame measured
+    at the step, not at the observation's anchor time (the endoscope's latency apart: tens of ms).
+
     An invalid or non-finite observation, phase or image, a failed inference or a non-finite chunk
     emits a hold: ActionChunk(valid=False). All time-varying values live in the Context's abstract state;
     the worker thread is a resource, not state (in asynchronous mode one system serves one Context).
@@ -172,7 +194,8 @@ class PolicySystem(LeafSystem):
     def __init__(self, policy, period_s: float = 0.1, synchronous: bool = False, seed: int = 0,
                  image_period_s: float = 1.0 / 30.0, image_history_s: float = 1.0,
                  max_chunk_age_s: float = 1.6, device: typing.Optional[str] = None,
-                 inference_delay_ms: typing.Optional[tuple[float, float]] = None, on_demand: bool = False):
+                 inference_delay_ms: typing.Optional[tuple[float, float]] = None, on_demand: bool = False,
+                 inpaint: bool = False):
         LeafSystem.__init__(self)
         from lapdrake.learning.policy import DiffusionPolicy, PolicyRunner, load_policy
 
@@ -202,6 +225,7 @@ class PolicySystem(LeafSystem):
             raise ValueError("on_demand skips inference steps in a synchronous simulation without an "
                              "inference delay (the delayed step and the hardware decide when to infer)")
         self._on_demand = bool(on_demand)
+        self._inpaint = bool(inpaint)
 
         self._observation = self.DeclareAbstractInputPort("observation", AbstractValue.Make(NoObservation()))
         self._image = self.DeclareAbstractInputPort(ENDOSCOPE_IMAGE, AbstractValue.Make(TimestampedImage()))
@@ -210,8 +234,10 @@ class PolicySystem(LeafSystem):
             self._delay_noise = self.DeclareVectorInputPort("inference_delay_noise", 1)
         # Declared and wired on every station (one control stack); only on_demand reads it.
         self._next_adoption = self.DeclareVectorInputPort("next_adoption_s", 1)
+        self._episode_seed = self.DeclareVectorInputPort("episode_seed", 1)
+        self._planned = self.DeclareAbstractInputPort("planned_actions", AbstractValue.Make(PlannedActions()))
         self._frames_index = self.DeclareAbstractState(AbstractValue.Make(_Frames()))
-        self._published_index = self.DeclareAbstractState(AbstractValue.Make(_Published()))
+        self._published_index = self.DeclareAbstractState(AbstractValue.Make(_Published(noise_seed=self._seed)))
         self.DeclareAbstractOutputPort(
             "action_chunk", lambda: AbstractValue.Make(ActionChunk()), self._calc_chunk,
             prerequisites_of_calc={self.abstract_state_ticket(self._published_index)}
@@ -242,7 +268,17 @@ class PolicySystem(LeafSystem):
 
     def _initialize(self, context, state):
         state.get_mutable_abstract_state(self._frames_index).set_value(_Frames())
-        state.get_mutable_abstract_state(self._published_index).set_value(_Published(session=secrets.randbits(62)))
+        state.get_mutable_abstract_state(self._published_index).set_value(
+            _Published(session=secrets.randbits(62), noise_seed=self._draw_noise_seed(context)))
+
+    def _draw_noise_seed(self, context) -> int:
+        if self._episode_seed.HasValue(context):
+            return int(self._episode_seed.Eval(context)[0] * 2**31)
+        return self._seed
+
+    def noise_seed(self, context) -> int:
+        """The DDIM noise seed of the episode in `context` (this system's), set at initialization."""
+        return context.get_abstract_state(self._published_index).get_value().noise_seed
 
     def _with_newest_image(self, context, frames: tuple) -> tuple:
         image = self._image.Eval(context)
@@ -261,7 +297,9 @@ class PolicySystem(LeafSystem):
         published = context.get_abstract_state(self._published_index).get_value()
         frames = self._with_newest_image(context, context.get_abstract_state(self._frames_index).get_value().frames)
         request = self._request(self._observation.Eval(context), frames, self._phase.Eval(context),
-                                published.session)
+                                published.session, published.noise_seed)
+        if self._inpaint and isinstance(request, _Request) and self._planned.HasValue(context):
+            request = self._with_prefix(context, request)
         error = published.error
         if self._delay is not None:
             state.get_mutable_abstract_state(self._published_index).set_value(
@@ -287,6 +325,16 @@ class PolicySystem(LeafSystem):
         if chunk is not published.chunk or error != published.error:
             state.get_mutable_abstract_state(self._published_index).set_value(
                 dataclasses.replace(published, chunk=chunk, error=error))
+
+    def _with_prefix(self, context, request: _Request) -> _Request:
+        planned = self._planned.Eval(context)
+        t = context.get_time()
+        # This step's chunk takes over no earlier than its inference ends (the same draw _step_delayed uses).
+        ends = t + (self.inference_delay_s(context) if self._delay is not None else 0.0)
+        prefix, mask = planned.prefix_for(request.anchor_time_s, max(planned.committed_until_s, ends))
+        if not mask.any():
+            return request
+        return dataclasses.replace(request, prefix=prefix, prefix_mask=mask)
 
     def inference_delay_s(self, context) -> float:
         """The simulated inference time a step starting now would take (inference_delay_ms)."""
@@ -320,7 +368,7 @@ class PolicySystem(LeafSystem):
 
     # -- one policy step ---------------------------------------------------------------------------
 
-    def _request(self, observation, frames: tuple, phase: np.ndarray, session: int):
+    def _request(self, observation, frames: tuple, phase: np.ndarray, session: int, noise_seed: int):
         """A request for the worker, or a hold chunk when the inputs do not allow inference."""
         t = float(getattr(observation, "time_s", -np.inf))
         history = np.asarray(getattr(observation, "history", np.full((self._n_obs, 8), np.nan)), dtype=float)
@@ -332,7 +380,7 @@ class PolicySystem(LeafSystem):
         times = np.array([f[0] for f in frames])
         targets = t - self._obs_dt_s * np.arange(self._n_obs - 1, -1, -1)
         picks = np.clip(np.searchsorted(times, targets + 1e-3, side="right") - 1, 0, len(frames) - 1)
-        seed = (self._seed * 1_000_003 + int(round(t * 1e6))) % (2**63)
+        seed = (noise_seed * 1_000_003 + int(round(t * 1e6))) % (2**63)
         return _Request(session, t, tuple(frames[i] for i in picks), history, phase, seed)
 
     def _infer(self, request: _Request) -> tuple[ActionChunk, str]:
@@ -341,7 +389,7 @@ class PolicySystem(LeafSystem):
         try:
             with self._runner_lock:
                 actions = self._runner(request.frames, request.history, request.phase[0], request.phase[1:],
-                                       seed=request.seed)
+                                       seed=request.seed, prefix=request.prefix, prefix_mask=request.prefix_mask)
         except Exception as e:  # a failed inference holds; the error is kept in the Context
             _log.exception("PolicySystem inference failed; holding")
             return _hold(request.anchor_time_s), f"{type(e).__name__}: {e}"
