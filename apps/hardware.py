@@ -70,6 +70,7 @@ def run(args: argparse.Namespace) -> int:
         sim = load_scenario(args.sim_scenario or diagram_file("sim.yaml"))
         placement = placement_for_seed(sim.station, resolve_rig(scenario.rig),
                                        sim.seed if args.seed is None else args.seed)
+        scenario.rig = placement.rig_config(scenario.rig)  # the trocars where the sim-driver's scene put them
     elif args.seed is not None:
         raise ScenarioError("--seed is the sim-driver's, for --driver scripted")
     follows = scenario.station.clock == "sim_driver"

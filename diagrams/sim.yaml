@@ -24,6 +24,15 @@ scenario:
       layers: 8
       youngs_modulus_pa: 20000.0
       poissons_ratio: 0.45
+    randomization:              # what a seed draws (± half-ranges; docs/scene_randomisation.md); sim_wide.yaml widens it
+      appendix_xy_m: 0.003
+      appendix_yaw_rad: 0.12
+      youngs_modulus_range_pa: [12000.0, 30000.0]
+      trocar_xy_m: 0.0
+      trocar_z_m: 0.0
+      start_roll_rad: 0.0
+      start_depression_rad: 0.0
+      start_depth_m: 0.0
     camera:
       enabled: true
       rate_hz: 30.0

@@ -98,7 +98,7 @@ def make_station(builder: DiagramBuilder, scenario: Scenario, seed: int, episode
         system, handles = make_sim_station(config, rig, seed, random_episodes=random_episodes,
                                            render_endoscope=render_endoscope)
         builder.AddSystem(system)
-        return Station(system=system, rig=rig, sim=handles, q0=handles.q0)
+        return Station(system=system, rig=handles.rig, sim=handles, q0=handles.q0)  # the scene's trocars
     if isinstance(config, ReplayStation):
         from lapdrake.stations.replay_station import make_replay_station
         system, rig = make_replay_station(config, scenario.rig, episode)
@@ -429,7 +429,7 @@ def add_simulation_only(builder: DiagramBuilder, scenario: Scenario, station: St
     start = {}
     for arm in ARMS:
         X = rig.kinematics[arm].tip_pose(station.q0[arm])
-        start[arm] = (X.translation(), _initial_roll(scenario, arm))
+        start[arm] = (X.translation(), sim.scene.start[arm].roll_rad)
     jaw_half_lengths = {arm: sim.arms[arm].geometry.jaw_length_m / 2 for arm in ARMS}
 
     def plan_for_seed(episode_seed: int):
@@ -471,10 +471,6 @@ def _add_scripted_surgeon(builder, plan, systems, control, plan_for_seed=None, s
     systems["driver"] = systems["scripted_surgeon"] = driver
     control.update(energy_request=driver.GetOutputPort("energy_request"), phase=driver.GetOutputPort("phase"),
                    jaw_commands={arm: driver.GetOutputPort(f"{arm}_jaw_command") for arm in ARMS})
-
-
-def _initial_roll(scenario: Scenario, arm: str) -> float:
-    return float(getattr(scenario.station, arm).initial_roll_rad)
 
 
 def _add_visualization(builder, meshcat, sim, ports, systems, phase_port, interlock):

@@ -212,6 +212,13 @@ def validate_scenario(s: Scenario) -> Scenario:
         if not 1e3 <= lo <= hi <= 1e6:
             raise ScenarioError(
                 f"scenario key `station.randomization.youngs_modulus_range_pa` = {[lo, hi]!r} is out of range")
+        # Half-ranges: non-negative, and short of moving the scene off its bed or out of the arms' reach.
+        for key, most in (("appendix_xy_m", 0.03), ("appendix_yaw_rad", 1.0), ("trocar_xy_m", 0.03),
+                          ("trocar_z_m", 0.02), ("start_roll_rad", 1.0), ("start_depression_rad", 0.3),
+                          ("start_depth_m", 0.03)):
+            value = getattr(s.station.randomization, key)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and 0.0 <= value <= most):
+                raise ScenarioError(f"scenario key `station.randomization.{key}` = {value!r} is out of range [0, {most}]")
     if isinstance(s.station, HardwareStation):
         try:  # the bus stays on this host unless opened deliberately
             s.station.lcm_url = checked_lcm_url(s.station.lcm_url, s.station.lcm_open)

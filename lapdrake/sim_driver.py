@@ -158,7 +158,7 @@ def add_sim_driver(builder, scenario: Scenario, hardware: HardwareStation, lcm, 
     if stream is not None:
         builder.AddNamedSystem("endoscope_stream", EndoscopeStreamPublisher(stream, 0.5 / config.camera.rate_hz))
         builder.Connect(ports[contract.ENDOSCOPE_IMAGE], builder.GetSubsystemByName("endoscope_stream").get_input_port())
-    return SimDriverHandles(sim=sim, q0=sim.q0, placement=placement_of(config, rig, seed, sim.appendix, sim.q0),
+    return SimDriverHandles(sim=sim, q0=sim.q0, placement=placement_of(config, sim.scene, sim.appendix, sim.q0),
                             monitor=monitor, tally=tally, latches=latches, peripherals=peripherals, stream=stream)
 
 

@@ -107,10 +107,25 @@ class CameraConfig:
 
 @dataclasses.dataclass
 class RandomizationConfig:
+    """`station.randomization`: what a seed draws of the scene, each uniform in ± its half-range
+    (lapdrake.stations.scene_draw; the ranges and why: docs/scene_randomisation.md).
+
+    appendix_xy_m, appendix_yaw_rad: the appendix base centre in x and y, its yaw about world z.
+    youngs_modulus_range_pa: the appendix's stiffness, [low, high].
+    trocar_xy_m, trocar_z_m: each arm's trocar (the remote centre of motion) in x, y and in z.
+    start_roll_rad, start_depression_rad, start_depth_m: each instrument's start about its trocar.
+    The defaults are diagrams/sim.yaml's scene; diagrams/sim_wide.yaml widens them.
+    """
+
     enabled: bool = True
     appendix_xy_m: float = 0.003
     appendix_yaw_rad: float = 0.12
     youngs_modulus_range_pa: list[float] = dataclasses.field(default_factory=lambda: [12e3, 30e3])
+    trocar_xy_m: float = 0.0
+    trocar_z_m: float = 0.0
+    start_roll_rad: float = 0.0
+    start_depression_rad: float = 0.0
+    start_depth_m: float = 0.0
 
 
 @dataclasses.dataclass

@@ -95,20 +95,15 @@ class SimStationHandles:
     camera_pose: RigidTransform | None
     q0: dict = dataclasses.field(default_factory=dict)               # arm -> initial joint positions
     interpolators: dict = dataclasses.field(default_factory=dict)   # arm -> CommandInterpolator
+    rig: Rig | None = None        # the rig as built: the scenario's, with this scene's trocars
+    scene: object = None          # the scene_draw.SceneDraw it was built from
 
 
-def sample_appendix(config: SimStation, rng: np.random.Generator) -> AppendixInstance:
+def appendix_of(config: SimStation, scene) -> AppendixInstance:
+    """The appendix a scene draw (lapdrake.stations.scene_draw.SceneDraw) places."""
     a = config.appendix
-    r = config.randomization
-    xyz = np.array(a.base_xyz, float)
-    yaw = a.yaw_rad
-    E = a.youngs_modulus_pa
-    if r.enabled:
-        xyz[:2] += rng.uniform(-r.appendix_xy_m, r.appendix_xy_m, 2)
-        yaw += rng.uniform(-r.appendix_yaw_rad, r.appendix_yaw_rad)
-        E = rng.uniform(*r.youngs_modulus_range_pa)
-    return AppendixInstance(X_WA=RigidTransform(RollPitchYaw(0, 0, yaw), xyz), radius_m=a.radius_m,
-                            length_m=a.length_m, youngs_modulus_pa=float(E))
+    return AppendixInstance(X_WA=RigidTransform(RollPitchYaw(0, 0, scene.appendix_yaw_rad), np.asarray(scene.appendix_xyz, float)),
+                            radius_m=a.radius_m, length_m=a.length_m, youngs_modulus_pa=float(scene.youngs_modulus_pa))
 
 
 def _add_scene(plant: MultibodyPlant, trocars: dict):
@@ -174,12 +169,25 @@ def _camera_pose(cfg) -> RigidTransform:
     return RigidTransform(RotationMatrix(np.column_stack([x, y, z])), p)
 
 
-def initial_trocar_coordinates(config: SimStation, rig: Rig, arm: str, target_W) -> TrocarCoordinates:
-    """An arm's start about its trocar: the configured roll, depression, depth, heading at `target_W`."""
+def initial_trocar_coordinates(config: SimStation, rig: Rig, arm: str, target_W, start=None) -> TrocarCoordinates:
+    """An arm's start about its trocar: roll, depression, depth (`start`, a scene_draw.ArmStart: the
+    scene's draw; None: the configured ones), the heading at `target_W`."""
     cfg = getattr(config, arm)
     p_WT = rig.arms[arm].p_WT
     heading = float(np.arctan2(target_W[1] - p_WT[1], target_W[0] - p_WT[0]))
-    return TrocarCoordinates(cfg.initial_roll_rad, cfg.initial_depression_rad, heading, cfg.initial_depth_m)
+    if start is None:
+        return TrocarCoordinates(cfg.initial_roll_rad, cfg.initial_depression_rad, heading, cfg.initial_depth_m)
+    return TrocarCoordinates(start.roll_rad, start.depression_rad, heading, start.depth_m)
+
+
+def initial_configuration(config: SimStation, rig: Rig, scene, appendix: AppendixInstance) -> dict:
+    """arm -> the start joint positions of a scene (`rig` carrying its trocars): each instrument through
+    its trocar at the scene's start, pointing at the middle of the appendix (build-time IK)."""
+    site = appendix.point_on_axis(0.5)
+    return {arm: solve_initial_configuration(rig.kinematics[arm],
+                                             initial_trocar_coordinates(config, rig, arm, site, scene.start[arm]),
+                                             np.array(getattr(config, arm).q_nominal), arm)
+            for arm in rig.arms}
 
 
 def add_sim_station(builder: DiagramBuilder, config: SimStation, rig: Rig, seed: int,
@@ -201,7 +209,10 @@ def add_sim_station(builder: DiagramBuilder, config: SimStation, rig: Rig, seed:
     with black pixels and no renderer, for diagrams in which nothing looks at them
     (builder.endoscope_pixels_needed).
     """
-    rng = np.random.default_rng(seed)
+    from lapdrake.stations.scene_draw import draw_scene
+
+    scene = draw_scene(config, rig, seed)
+    rig = scene.rig(rig)  # the scene's trocars: the ports drawn, the IK's centres, the control stack's rig
     mesh_dir = Path(mesh_dir) if mesh_dir else MESH_CACHE_DIR
     plant, scene_graph = AddMultibodyPlant(
         MultibodyPlantConfig(time_step=config.time_step_s,
@@ -213,14 +224,11 @@ def add_sim_station(builder: DiagramBuilder, config: SimStation, rig: Rig, seed:
         plant.set_gravity_enabled(arms[arm].arm, False)
         plant.set_gravity_enabled(arms[arm].instrument, False)
     _add_scene(plant, trocars)
-    appendix = sample_appendix(config, rng)
+    appendix = appendix_of(config, scene)
     if config.appendix.enabled:
         _add_appendix(plant, config, appendix, mesh_dir)
     plant.Finalize()
-    site = appendix.point_on_axis(0.5)
-    q0 = {arm: solve_initial_configuration(rig.kinematics[arm], initial_trocar_coordinates(config, rig, arm, site),
-                                           np.array(getattr(config, arm).q_nominal), arm)
-          for arm in arms}
+    q0 = initial_configuration(config, rig, scene, appendix)
     set_initial_arm_positions(plant, arms, q0)
 
     ports = {}
@@ -319,7 +327,7 @@ def add_sim_station(builder: DiagramBuilder, config: SimStation, rig: Rig, seed:
     ports[contract.ENDOSCOPE_IMAGE] = capture.get_output_port()
 
     handles = SimStationHandles(plant=plant, scene_graph=scene_graph, arms=arms, trocars=trocars,
-                                appendix=appendix, camera_pose=camera_pose, q0=q0)
+                                appendix=appendix, camera_pose=camera_pose, q0=q0, rig=rig, scene=scene)
     return ports, handles
 
 
