@@ -1,6 +1,7 @@
 """`lapdrake evaluate`: the paper's closed-loop protocol (16 seeded 15 s episodes), one Ray task per episode.
 
     lapdrake evaluate [--policy CKPT] [--episodes 16] [--duration 15] [--seed FIRST] [--phase oracle|manual|tcn]
+                      [--cell instant|latency_faithful|blind_image|open_loop_replay [--replay-pairs DIR]]
                       [--workers N] [--ray-address ADDR] --out DIR
 
 Without --policy it evaluates the scripted surgeon. Writes DIR/episodes/seed_<n>.json as each episode
@@ -35,6 +36,12 @@ def add_arguments(parser):
     parser.add_argument("--latency-faithful", action="store_true",
                         help="the SimStation's station.latency_faithful on: the FR3's measured command response "
                              "and the policy's measured inference time, in simulated time")
+    parser.add_argument("--cell", default=None, choices=("instant", "latency_faithful", "blind_image", "open_loop_replay"),
+                        help="a protocol cell of --policy (lapdrake.evaluation.baselines): the instant or the "
+                             "latency-faithful loop, or a blind row: the image held at the episode's first frame, "
+                             "or the mean demonstration of --replay-pairs replayed on the oracle phase clock")
+    parser.add_argument("--replay-pairs", default=None, metavar="DIR",
+                        help="training pairs (lapdrake replay --export) whose mean --cell open_loop_replay replays")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--profile", action="store_true",
                         help="profile each episode run (in its task); print the merged profile and write "
@@ -46,6 +53,29 @@ def _fail(message: str) -> int:
     return 2
 
 
+def _cell_scenario(scenario, args):
+    """The scenario of `--cell` (lapdrake.evaluation.baselines); open_loop_replay writes the mean
+    demonstration of --replay-pairs to OUT/mean_demonstration.npz first."""
+    from pathlib import Path
+
+    from lapdrake.evaluation.baselines import configure_cell, write_mean_demonstration
+    from lapdrake.evaluation.evaluate import EvaluationError
+
+    if args.phase_ckpt:
+        raise EvaluationError("--cell runs on the oracle phase clock: no --phase-ckpt")
+    replay = None
+    if args.cell == "open_loop_replay":
+        if not args.replay_pairs:
+            raise EvaluationError("--cell open_loop_replay needs --replay-pairs DIR")
+        if not Path(args.replay_pairs).exists():
+            raise EvaluationError(f"--replay-pairs {args.replay_pairs}: no such folder")
+        try:
+            replay = write_mean_demonstration(args.replay_pairs, Path(args.out) / "mean_demonstration.npz")
+        except (OSError, KeyError, ValueError) as e:
+            raise EvaluationError(f"--replay-pairs {args.replay_pairs}: {e}".splitlines()[0]) from None
+    return configure_cell(scenario, args.cell, args.policy, replay, args.phase)
+
+
 def run(args) -> int:
     from lapdrake.evaluation.engine import Cluster
     from lapdrake.evaluation.evaluate import EvaluationError, configure, evaluate, format_summary
@@ -54,9 +84,16 @@ def run(args) -> int:
     if args.phase is not None and not args.policy:
         return _fail("--phase applies to a policy: give --policy CKPT")
     scenario = load_scenario(args.scenario)  # a ScenarioError exits 2 naming the key (lapdrake.cli)
+    if args.replay_pairs and args.cell != "open_loop_replay":
+        return _fail("--replay-pairs is for --cell open_loop_replay")
+    if args.cell and args.latency_faithful:
+        return _fail("--cell names the loop: --cell latency_faithful, not --latency-faithful with --cell")
     try:
-        scenario = configure(scenario, args.policy, args.phase, args.phase_ckpt,
-                             latency_faithful=args.latency_faithful or None)
+        if args.cell:
+            scenario = _cell_scenario(scenario, args)
+        else:
+            scenario = configure(scenario, args.policy, args.phase, args.phase_ckpt,
+                                 latency_faithful=args.latency_faithful or None)
         result = evaluate(scenario, args.out, episodes=args.episodes, first_seed=args.seed,
                           duration_s=args.duration, cluster=cluster, progress=not args.no_progress,
                           profile=args.profile)

@@ -81,8 +81,9 @@ def endoscope_pixels_needed(scenario: Scenario, record_path: str | None = None, 
     config = scenario.station
     if not isinstance(config, SimStation) or not config.camera.enabled:
         return False
+    looks = scenario.control.driver == "policy" and scenario.control.baseline != "open_loop_replay"
     return (config.camera.render == "always" or bool(record_path) or external_driver
-            or scenario.control.driver == "policy" or scenario.control.phase_source == "tcn")
+            or looks or scenario.control.phase_source == "tcn")
 
 
 def make_station(builder: DiagramBuilder, scenario: Scenario, seed: int, episode=None,
@@ -315,6 +316,8 @@ def _add_policy_driver(builder, scenario, rig: Rig, ports, systems, names) -> di
         torch.set_num_threads(control.policy_num_threads)
     compensator = systems["latency_compensator"]
     phase = _add(builder, systems, names, "phase_source", PhaseSource(control.phase_source))
+    if control.baseline == "open_loop_replay":  # the mean demonstration in the policy's place
+        return _add_replay_driver(builder, control, rig, ports, systems, names, phase)
     checkpoint, delay_ms = control.policy_checkpoint, None
     faithful = getattr(scenario.station, "latency_faithful", None)
     if faithful is not None and faithful.enabled:  # SimStation: inference takes its measured time
@@ -330,7 +333,7 @@ def _add_policy_driver(builder, scenario, rig: Rig, ports, systems, names) -> di
                      RandomSource(RandomDistribution.kGaussian, 1, control.policy_period_s))
         builder.Connect(noise.get_output_port(), policy.GetInputPort("inference_delay_noise"))
     builder.Connect(compensator.GetOutputPort("observation"), policy.GetInputPort("observation"))
-    builder.Connect(ports[contract.ENDOSCOPE_IMAGE], policy.GetInputPort(contract.ENDOSCOPE_IMAGE))
+    builder.Connect(_policy_image(builder, control, ports, systems, names), policy.GetInputPort(contract.ENDOSCOPE_IMAGE))
     builder.Connect(phase.GetOutputPort("phase"), policy.GetInputPort("phase"))
     # The TCN predicts the phase ("tcn"), or under manual phase only the timing channels (shared autonomy:
     # the surgeon's keypress replaces the ordinal, the timing stays predicted) when a predictor is given.
@@ -353,6 +356,40 @@ def _add_policy_driver(builder, scenario, rig: Rig, ports, systems, names) -> di
         builder.Connect(executor.GetOutputPort(f"{arm}_jaw_command"), ports[contract.jaw_command_port(arm)])
         jaw_commands[arm] = executor.GetOutputPort(f"{arm}_jaw_command")
     systems["driver"] = policy
+    return {"energy_request": executor.GetOutputPort("energy_request"), "jaw_commands": jaw_commands,
+            "phase": phase.GetOutputPort("phase")}
+
+
+def _policy_image(builder, control, ports, systems, names):
+    """The endoscope stream the policy sees: the station's, or (the blind_image baseline) the same stream
+    with its pixels held at the episode's first frame."""
+    if control.baseline != "blind_image":
+        return ports[contract.ENDOSCOPE_IMAGE]
+    from lapdrake.systems.held_endoscope_frame import HeldEndoscopeFrame
+    held = _add(builder, systems, names, "blind_endoscope", HeldEndoscopeFrame())
+    builder.Connect(ports[contract.ENDOSCOPE_IMAGE], held.get_input_port())
+    return held.get_output_port()
+
+
+def _add_replay_driver(builder, control, rig: Rig, ports, systems, names, phase) -> dict:
+    """The open_loop_replay baseline: MeanDemonstrationReplay (on the phase alone) → the same ChunkExecutor
+    and IK targets as the policy's."""
+    from lapdrake.systems.chunk_executor import ChunkExecutor, tip_pose_port
+    from lapdrake.systems.mean_demonstration_replay import MeanDemonstrationReplay
+
+    replay = _add(builder, systems, names, "policy", MeanDemonstrationReplay(
+        control.replay_trajectory, period_s=control.policy_period_s))
+    builder.Connect(phase.GetOutputPort("phase"), replay.GetInputPort("phase"))
+    executor = _add(builder, systems, names, "chunk_executor", ChunkExecutor(control.executor, rig.trocars))
+    builder.Connect(replay.GetOutputPort("action_chunk"), executor.GetInputPort("action_chunk"))
+    jaw_commands = {}
+    for arm in ARMS:
+        ik = systems[f"{arm}_rcm_ik"]
+        builder.Connect(ik.GetOutputPort("tip_pose"), executor.GetInputPort(tip_pose_port(arm)))
+        builder.Connect(executor.GetOutputPort(f"{arm}_trocar_target"), ik.GetInputPort("trocar_target"))
+        builder.Connect(executor.GetOutputPort(f"{arm}_jaw_command"), ports[contract.jaw_command_port(arm)])
+        jaw_commands[arm] = executor.GetOutputPort(f"{arm}_jaw_command")
+    systems["driver"] = replay
     return {"energy_request": executor.GetOutputPort("energy_request"), "jaw_commands": jaw_commands,
             "phase": phase.GetOutputPort("phase")}
 

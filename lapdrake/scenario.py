@@ -67,6 +67,12 @@ class ControlConfig:
     # StageMonitor's events: grasp, lift, cutting jaw on tissue). Empty: the policy checkpoint's (its
     # training corpus's median, the clock it was shown), else phases.NOMINAL_PHASE_DURATIONS_S.
     oracle_phase_durations_s: typing.List[float] = dataclasses.field(default_factory=list)
+    # A blind baseline row of the protocol (lapdrake.evaluation.baselines), with driver "policy": ""
+    # (none), "blind_image" (the policy's frames held at the episode's first) or "open_loop_replay" (the
+    # mean demonstration `replay_trajectory`, a .npz of baselines.write_mean_demonstration, in the
+    # policy's place on its oracle phase clock).
+    baseline: str = ""
+    replay_trajectory: str = ""
     executor: ChunkExecutorParams = dataclasses.field(default_factory=ChunkExecutorParams)
 
 
@@ -228,6 +234,14 @@ def validate_scenario(s: Scenario) -> Scenario:
             raise ScenarioError(f"scenario key `station.command_period_s` = {s.station.command_period_s!r} must be at "
                                 f"most half of `station.expire_sec` ({s.station.expire_sec!r}), or the drivers "
                                 "drop commands between two sends")
+    if s.control.baseline not in ("", "blind_image", "open_loop_replay"):
+        raise ScenarioError(f"scenario key `control.baseline` = {s.control.baseline!r} must be '', 'blind_image' "
+                            "or 'open_loop_replay'")
+    if s.control.baseline and s.control.driver != "policy":
+        raise ScenarioError("scenario key `control.baseline` is a policy's baseline row: it needs control.driver 'policy'")
+    if s.control.baseline == "open_loop_replay" and not s.control.replay_trajectory:
+        raise ScenarioError("scenario key `control.replay_trajectory` is required with control.baseline "
+                            "'open_loop_replay' (lapdrake evaluate --replay-pairs DIR writes one)")
     if s.control.driver == "policy" and not s.control.policy_checkpoint:
         raise ScenarioError("scenario key `control.policy_checkpoint` is required when control.driver is 'policy'")
     if s.control.driver == "scripted" and not isinstance(s.station, SimStation) and not (

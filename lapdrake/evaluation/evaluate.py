@@ -85,14 +85,17 @@ def describe(scenario: Scenario, duration_s: float) -> dict:
     c = scenario.control
     policy = c.policy_checkpoint if c.driver == "policy" else None
     phase_ckpt = c.phase_checkpoint if policy and c.phase_source == "tcn" else None
+    replay = c.replay_trajectory if policy and c.baseline == "open_loop_replay" else None
     h = hashlib.sha256(repr(scenario).encode())
     h.update(repr(float(duration_s)).encode())
-    for path in (policy, phase_ckpt):
+    for path in (policy, phase_ckpt, replay):
         if path:
             h.update(_file_digest(path).encode())
     return {
         "driver": c.driver,
         "policy_checkpoint": policy,
+        "baseline": (c.baseline or None) if policy else None,
+        "replay_trajectory": replay,
         "phase_source": c.phase_source if policy else None,
         "phase_checkpoint": phase_ckpt,
         "duration_s": float(duration_s),
