@@ -42,6 +42,12 @@ def add_arguments(parser):
                              "or the mean demonstration of --replay-pairs replayed on the oracle phase clock")
     parser.add_argument("--replay-pairs", default=None, metavar="DIR",
                         help="training pairs (lapdrake replay --export) whose mean --cell open_loop_replay replays")
+    parser.add_argument("--selection", action="store_true",
+                        help="the selection of --policy in the deployed loop: the four cells (instant, "
+                             "latency_faithful, blind_image, open_loop_replay with --replay-pairs) on the same "
+                             "seeds, into OUT/<cell>/, and OUT/selection_deployed.json with each blind row's "
+                             "Fisher p on full approach against the policy (lapdrake.evaluation.selection)")
+    parser.add_argument("--note", default="", help="with --selection: the `note` of selection_deployed.json")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--profile", action="store_true",
                         help="profile each episode run (in its task); print the merged profile and write "
@@ -51,6 +57,35 @@ def add_arguments(parser):
 def _fail(message: str) -> int:
     print(f"lapdrake evaluate: {message}", file=sys.stderr)
     return 2
+
+
+def _selection(scenario, args, cluster) -> int:
+    from lapdrake.evaluation.evaluate import EvaluationError
+    from lapdrake.evaluation.selection import format_selection, run_selection
+
+    for flag, given in (("--cell", args.cell), ("--latency-faithful", args.latency_faithful),
+                        ("--phase-ckpt", args.phase_ckpt), ("--profile", args.profile)):
+        if given:
+            return _fail(f"--selection runs its own cells on the oracle phase: no {flag}")
+    if not args.policy:
+        return _fail("--selection needs --policy CKPT")
+    if not args.replay_pairs:
+        return _fail("--selection needs --replay-pairs DIR (the pairs whose mean open_loop_replay replays)")
+    try:
+        run = run_selection(scenario, args.policy, args.replay_pairs, args.out, episodes=args.episodes,
+                            first_seed=args.seed, duration_s=args.duration, cluster=cluster, note=args.note,
+                            progress=not args.no_progress)
+    except EvaluationError as e:
+        return _fail(str(e))
+    except ConnectionError as e:
+        return _fail(f"--ray-address {args.ray_address}: {e}".splitlines()[0])
+    print(f"selection of {args.policy}: {args.episodes} seeds from {args.seed}, {run.wall_s:.1f} s wall")
+    print("\n".join(format_selection(run.result)))
+    print(f"result: {run.path}")
+    for cell, seeds in sorted(run.failed.items()):
+        for seed, message in sorted(seeds.items()):
+            print(f"{cell} seed {seed} failed: {message}", file=sys.stderr)
+    return 1 if run.failed else 0
 
 
 def _cell_scenario(scenario, args):
@@ -84,6 +119,8 @@ def run(args) -> int:
     if args.phase is not None and not args.policy:
         return _fail("--phase applies to a policy: give --policy CKPT")
     scenario = load_scenario(args.scenario)  # a ScenarioError exits 2 naming the key (lapdrake.cli)
+    if args.selection:
+        return _selection(scenario, args, cluster)
     if args.replay_pairs and args.cell != "open_loop_replay":
         return _fail("--replay-pairs is for --cell open_loop_replay")
     if args.cell and args.latency_faithful:

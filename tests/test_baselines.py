@@ -6,6 +6,8 @@ driver publishes at each policy step, on the oracle phase clock, into the same C
 """
 
 
+import json
+
 import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
@@ -108,3 +110,26 @@ def test_cells_refuse_what_they_cannot_run(tiny_checkpoint):
         configure_cell(load_scenario(), "deaf", str(tiny_checkpoint))
     lf = configure_cell(load_scenario(), "latency_faithful", str(tiny_checkpoint))
     assert lf.station.latency_faithful.enabled and not lf.control.baseline
+
+
+def test_selection_writes_the_four_cells_on_the_same_seeds(tiny_checkpoint, tmp_path):
+    from lapdrake.evaluation.selection import RESULT_NAME, run_selection
+
+    write_corpus(tmp_path / "pairs", num_episodes=2, num_frames=24)
+    run = run_selection(load_scenario(), str(tiny_checkpoint), str(tmp_path / "pairs"), tmp_path / "sel",
+                        episodes=2, first_seed=3, duration_s=0.3, progress=False)
+    result = json.loads((tmp_path / "sel" / RESULT_NAME).read_text())
+    assert list(result["cells"]) == ["instant", "latency_faithful", "blind_image", "open_loop_replay"]
+    for cell in result["cells"].values():
+        assert [e["seed"] for e in cell["episodes"]] == [3, 4]  # the same seeds in every cell
+        assert cell["n"] == 2 and set(cell["counts"]) >= {"full_approach", "trocar_violation", "cut"}
+    fingerprints = {c["fingerprint"] for c in result["cells"].values()}
+    assert len(fingerprints) == 4  # four configurations, not one run four times
+    for blind in ("blind_image", "open_loop_replay"):
+        for against in ("vs_instant", "vs_latency_faithful"):
+            assert 0.0 <= result["fisher_full_approach"][blind][against]["p"] <= 1.0
+    assert result["checkpoint"]["steps"] == 1 and result["protocol"]["replay_pairs"]
+    # Resumed: nothing runs again.
+    again = run_selection(load_scenario(), str(tiny_checkpoint), str(tmp_path / "pairs"), tmp_path / "sel",
+                          episodes=2, first_seed=3, duration_s=0.3, progress=False)
+    assert again.result["cells"]["instant"]["episodes"] == result["cells"]["instant"]["episodes"]
