@@ -247,3 +247,29 @@ def test_mae_against_violations_is_a_rank_correlation_across_rows():
     assert corr["rows"] == 4 and corr["rho"] == pytest.approx(-1.0)
     assert "Spearman ρ = -1.00" in markdown_table(rows)
     assert mae_violation_correlation(rows[:2]) is None
+
+
+def test_a_study_reports_both_loops_and_the_blind_rows_on_the_same_seeds(study_dir, tmp_path, tiny_checkpoint):
+    text = (f"study:\n  name: loops\n  loops: [instant, latency_faithful]\n"
+            f"  protocol: {{episodes: 1, duration_s: 0.3, first_seed: 2}}\n"
+            f"  reference: {{label: policy, checkpoint: {tiny_checkpoint}}}\n"
+            f"  factors:\n  - name: Blind rows\n    cells:\n    - {{label: image held, baseline: blind_image}}\n"
+            f"    - {{label: mean replay, baseline: open_loop_replay, replay_pairs: data}}\n")
+    (study_dir / "loops.yaml").write_text(text)
+    study = load_study(study_dir / "loops.yaml")
+    result = sweep(study, tmp_path / "out", progress=False, log=lambda *_: None)
+    assert not result.failed and [r["label"] for r in result.rows] == ["policy", "image held", "mean replay"]
+    for row in result.rows:
+        assert list(row["loops"]) == ["instant", "latency_faithful"]
+        assert row["loops"]["instant"]["fingerprint"] != row["loops"]["latency_faithful"]["fingerprint"]
+        for loop in ("instant", "latency_faithful"):
+            folder = tmp_path / "out" / "cells" / row["slug"] / ("" if loop == "instant" else "loop_latency_faithful")
+            assert json.loads((folder / "episodes" / "seed_0002.json").read_text())["seed"] == 2
+    replay = json.loads((tmp_path / "out" / "cells" / result.rows[2]["slug"] / "evaluation.json").read_text())
+    assert replay["baseline"] == "open_loop_replay" and replay["replay_trajectory"].endswith("mean_demonstration.npz")
+    md = (tmp_path / "out" / "table.md").read_text()
+    assert "Full approach, latency_faithful" in md and "p (latency_faithful vs instant)" in md
+    assert "latency_faithful_full_approach" in csv_table(result.rows).splitlines()[0]
+    (study_dir / "both.yaml").write_text(text.replace("baseline: blind_image", "baseline: blind_image, latency_faithful: true"))
+    with pytest.raises(SweepError, match="loops"):
+        resolve_cells(load_study(study_dir / "both.yaml"))

@@ -95,6 +95,11 @@ class CellConfig:
     max_roll_accel_rad_s2: typing.Optional[float] = None
     instrument_clearance_m: typing.Optional[float] = None   # control.rcm_ik's, 0 = off
     latency_faithful: typing.Optional[bool] = None   # the SimStation's station.latency_faithful.enabled
+    # A blind row (lapdrake.evaluation.baselines): "blind_image" (the policy shown the episode's first
+    # frame) or "open_loop_replay" (the mean demonstration of `replay_pairs` on the oracle phase clock);
+    # "" the policy itself.
+    baseline: typing.Optional[str] = None
+    replay_pairs: typing.Optional[str] = None
 
 
 @dataclasses.dataclass
@@ -128,6 +133,10 @@ class StudyConfig:
     resources: ResourcesConfig = dataclasses.field(default_factory=ResourcesConfig)
     reference: CellConfig = dataclasses.field(default_factory=CellConfig)
     factors: typing.List[FactorConfig] = dataclasses.field(default_factory=list)
+    # The loops every cell is evaluated in, on the same seeds: "instant" and/or "latency_faithful" (the
+    # rig's latencies in simulated time). Empty: each cell's own `latency_faithful` (one column). With
+    # both, the tables have both columns; the first is the row's own (its Table 2 columns and p values).
+    loops: typing.List[str] = dataclasses.field(default_factory=list)
 
 
 def load_study(path) -> StudyConfig:
@@ -157,7 +166,7 @@ def load_study(path) -> StudyConfig:
         return str((base / value).resolve()) if value else value
 
     for cell in [study.reference, *(c for f in study.factors for c in f.cells)]:
-        for name in ("checkpoint", "corpus", "demos", "policy_config", "phase_checkpoint"):
+        for name in ("checkpoint", "corpus", "demos", "policy_config", "phase_checkpoint", "replay_pairs"):
             setattr(cell, name, rel(getattr(cell, name)))
     study.scenario = rel(study.scenario)
     problem = study_problem(study)
@@ -183,7 +192,18 @@ def study_problem(study: StudyConfig) -> str | None:
     for key, value, ok, expected in checks:
         if not ok:
             return f"study key `{key}` = {value!r} must be {expected}"
+    if any(loop not in LOOPS for loop in study.loops) or len(set(study.loops)) != len(study.loops):
+        return f"study key `loops` = {study.loops!r} must name each of {', '.join(LOOPS)} at most once"
     return None
+
+
+LOOPS = ("instant", "latency_faithful")
+
+
+def loop_dir(cell_dir: Path, loop: str, loops: list) -> Path:
+    """Where a cell's evaluation in `loop` lives: the cell's folder for its first loop, a subfolder for
+    the others."""
+    return cell_dir if not loops or loop == loops[0] else cell_dir / f"loop_{loop}"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -228,12 +248,18 @@ def resolve_cells(study: StudyConfig) -> list[Cell]:
         c = cell.config
         if not c.checkpoint and not (c.corpus or c.demos):
             raise SweepError(f"cell {cell.label!r}: give a checkpoint, or a corpus (pairs) or demos to train on")
-        for name in ("checkpoint", "corpus", "demos", "policy_config", "phase_checkpoint"):
+        for name in ("checkpoint", "corpus", "demos", "policy_config", "phase_checkpoint", "replay_pairs"):
             value = getattr(c, name)
             if value and not Path(value).exists():
                 raise SweepError(f"cell {cell.label!r}: {name} {value}: not found")
         if c.phase and c.phase not in ("oracle", "manual", "tcn"):
             raise SweepError(f"cell {cell.label!r}: phase {c.phase!r}: expected oracle, manual or tcn")
+        if c.baseline and c.baseline not in ("blind_image", "open_loop_replay"):
+            raise SweepError(f"cell {cell.label!r}: baseline {c.baseline!r}: expected blind_image or open_loop_replay")
+        if c.baseline == "open_loop_replay" and not c.replay_pairs:
+            raise SweepError(f"cell {cell.label!r}: baseline open_loop_replay needs replay_pairs (a pairs folder)")
+        if study.loops and c.latency_faithful is not None:
+            raise SweepError(f"cell {cell.label!r}: latency_faithful is set by the study's `loops`; not both")
     return cells
 
 
@@ -358,9 +384,20 @@ def with_run_settings(s: Scenario, c: CellConfig) -> Scenario:
     return validate_scenario(s)
 
 
-def cell_scenario(base: Scenario, cell: Cell, checkpoint: str, out_dir: Path) -> Scenario:
+def cell_scenario(base: Scenario, cell: Cell, checkpoint: str, out_dir: Path, loop: str | None = None) -> Scenario:
+    """The scenario of `cell` with `checkpoint`, in `loop` (LOOPS; None: the cell's own latency_faithful)."""
     c = cell.config
-    s = with_run_settings(configure(base, checkpoint, c.phase, c.phase_checkpoint, c.latency_faithful), c)
+    faithful = c.latency_faithful if loop is None else loop == "latency_faithful"
+    s = configure(base, checkpoint, c.phase, c.phase_checkpoint, faithful)
+    if c.baseline:
+        from lapdrake.evaluation.baselines import write_mean_demonstration
+        s.control.baseline = c.baseline
+        if c.baseline == "open_loop_replay":
+            path = out_dir / "cells" / cell.slug / "mean_demonstration.npz"
+            if not path.exists():
+                write_mean_demonstration(c.replay_pairs, path)
+            s.control.replay_trajectory = str(path)
+    s = with_run_settings(s, c)
     if c.latency_matching is False:
         s.control.latency_table = _latency_table_file(out_dir, s)
     return s
@@ -370,6 +407,12 @@ def grasp_depth_mm(episodes: list) -> float:
     """Mean cutting-jaw grasp depth over episodes (mm); NaN when no episode reports one."""
     depths = [e["grasp_depth_mm"]["right"] for e in episodes if "grasp_depth_mm" in e]
     return float(np.mean(depths)) if depths else float("nan")
+
+
+def loop_record(summary: dict) -> dict:
+    """One loop's column of a cell: its counts, intervals and closed-loop extras."""
+    return {"n": summary["n"], "counts": summary["counts"], "wilson95": summary["wilson95"],
+            **stats.closed_loop_extras(summary["episodes"]), "fingerprint": summary["protocol"]["fingerprint"]}
 
 
 def cell_row(cell: Cell, summary: dict, val_mae: float, checkpoint: str, wall_s: float) -> dict:
@@ -411,9 +454,11 @@ def sweep(study: StudyConfig, out_dir, cluster: Cluster = Cluster(), progress: b
         if study.logger_generation not in ("exvivo", "invivo"):
             raise SweepError(f"study.logger_generation {study.logger_generation!r}: expected exvivo or invivo")
         base.rig = dataclasses.replace(base.rig, logger_generation=study.logger_generation)
+    loops = list(study.loops)
     for cell in cells:  # before any training: a bad run-time setting would otherwise surface an hour later
         try:
-            with_run_settings(configure(base, latency_faithful=cell.config.latency_faithful), cell.config)
+            for faithful in ([loop == "latency_faithful" for loop in loops] or [cell.config.latency_faithful]):
+                with_run_settings(configure(base, latency_faithful=faithful), cell.config)
         except (ScenarioError, EvaluationError) as e:
             raise SweepError(f"cell {cell.label!r}: {e}") from None
     r = study.resources
@@ -448,37 +493,46 @@ def sweep(study: StudyConfig, out_dir, cluster: Cluster = Cluster(), progress: b
     t0 = time.perf_counter()
     evaluations: dict = {}           # slug -> (cell, Evaluation, checkpoint, val_mae, started)
     in_flight: dict = {}             # slug -> episode tasks in flight
-    total = len(specs) + sum(p.episodes for c in cells if c.slug not in rows)
+    total = len(specs) + sum(p.episodes for c in cells if c.slug not in rows) * len(loops or [None])
     with TaskPool(cluster) as pool, tqdm(total=total, unit="task", disable=not progress, mininterval=0.5,
                                          desc=f"sweep {study.name}") as bar:
         def finish_cell(slug):
-            cell, ev, checkpoint, val_mae, started = evaluations.pop(slug)
-            summary = ev.finish(cluster, time.perf_counter() - started)
-            if ev.failed:
-                failed[cell.label] = "; ".join(f"seed {s}: {m}" for s, m in sorted(ev.failed.items()))
+            cell, evs, checkpoint, val_mae, started = evaluations.pop(slug)
+            summaries = {loop: ev.finish(cluster, time.perf_counter() - started) for loop, ev in evs.items()}
+            problems = [f"{loop + ' ' if loops else ''}seed {s}: {m}" for loop, ev in evs.items()
+                        for s, m in sorted(ev.failed.items())]
+            if problems:
+                failed[cell.label] = "; ".join(problems)
                 return
-            row = cell_row(cell, summary, val_mae, checkpoint, time.perf_counter() - started)
+            row = cell_row(cell, next(iter(summaries.values())), val_mae, checkpoint, time.perf_counter() - started)
+            if loops:
+                row["loops"] = {loop: loop_record(summary) for loop, summary in summaries.items()}
             write_json_atomic(out_dir / "cells" / cell.slug / "cell.json", row)
             rows[slug] = row
             ran.append(cell.label)
             bar.write(f"cell {cell.label!r}: {stats_line(row)}")
 
         def start_cell(cell, checkpoint, val_mae):
+            evs = {}
             try:
-                scenario = cell_scenario(base, cell, checkpoint, out_dir)
-                ev = Evaluation.open(scenario, out_dir / "cells" / cell.slug, p.episodes, p.first_seed, p.duration_s)
+                for loop in loops or [None]:
+                    scenario = cell_scenario(base, cell, checkpoint, out_dir, loop)
+                    evs[loop] = Evaluation.open(scenario, loop_dir(out_dir / "cells" / cell.slug, loop, loops),
+                                                p.episodes, p.first_seed, p.duration_s)
             except (EvaluationError, ValueError) as e:
                 failed[cell.label] = str(e)
-                bar.update(p.episodes)
+                bar.update(p.episodes * len(loops or [None]))
                 return
-            evaluations[cell.slug] = (cell, ev, checkpoint, val_mae, time.perf_counter())
-            bar.update(len(ev.kept))
-            todo = ev.todo()
-            in_flight[cell.slug] = len(todo)
-            for seed in todo:
-                fn, args = ev.task(seed)
-                pool.submit(("episode", cell.slug, seed), fn, args, eval_res)
-            if not todo:
+            evaluations[cell.slug] = (cell, evs, checkpoint, val_mae, time.perf_counter())
+            in_flight[cell.slug] = 0
+            for loop, ev in evs.items():
+                bar.update(len(ev.kept))
+                todo = ev.todo()
+                in_flight[cell.slug] += len(todo)
+                for seed in todo:
+                    fn, args = ev.task(seed)
+                    pool.submit(("episode", cell.slug, (loop, seed)), fn, args, eval_res)
+            if not in_flight[cell.slug]:
                 finish_cell(cell.slug)
 
         for key, spec in specs.items():
@@ -498,10 +552,11 @@ def sweep(study: StudyConfig, out_dir, cluster: Cluster = Cluster(), progress: b
                 for cell in waiting.pop(key):
                     start_cell(cell, result["checkpoint"], result["val_mae"])
             else:
-                cell, ev = evaluations[key][:2]
-                ev.record(seed, result)
+                cell, evs = evaluations[key][:2]
+                loop, seed = seed
+                evs[loop].record(seed, result)
                 if isinstance(result, TaskFailed):
-                    bar.write(f"cell {cell.label!r} seed {seed}: failed: {result.message}")
+                    bar.write(f"cell {cell.label!r}{' ' + loop if loop else ''} seed {seed}: failed: {result.message}")
                 in_flight[key] -= 1
                 if in_flight[key] == 0:
                     finish_cell(key)
@@ -599,6 +654,7 @@ def markdown_table(rows: list, study_name: str = "") -> str:
             lines.append(f"| {r['label']} | {_pct(c['cut'], n)} | {r['rcm_within_target']}/{n} "
                          f"| {r['max_rcm_error_mm']['left']:.2f} / {r['max_rcm_error_mm']['right']:.2f} "
                          f"| {c.get('governor_abort', 0)}/{n} | {r['energy_with_jaw_open_s']:.2f} |")
+    lines += loops_table(rows)
     note = (f"\n{title}{n_eps} episodes per configuration. Lift and full approach count violation-free "
             "episodes; Wilson 95 % intervals; Fisher's exact p (two-sided) against the reference.\n")
     stopped = [f"{r['label']} {r['counts']['simulator_error']}" for r in rows
@@ -613,6 +669,35 @@ def markdown_table(rows: list, study_name: str = "") -> str:
     return head + "\n".join(lines) + "\n" + note
 
 
+def loops_table(rows: list) -> list:
+    """Markdown lines of each row in every loop of the study (`loops`), side by side on the same seeds,
+    with Fisher's p of the full approach in the second loop against the first; [] without loops."""
+    looped = [r for r in rows if r.get("loops")]
+    if not looped:
+        return []
+    names = list(looped[0]["loops"])
+    head = "| Configs | " + " | ".join(f"Full approach, {n} ↑ [95% CI] | Cut, {n} ↑ | Violations, {n} ↓ | "
+                                     f"Peak RCM, {n} (mm) ↓" for n in names)
+    cols = 1 + 4 * len(names)
+    if len(names) == 2:
+        head += f" | p ({names[1]} vs {names[0]})"
+        cols += 1
+    out = ["", head + " |", "|" + "---|" * cols]
+    for r in looped:
+        cells = []
+        for name in names:
+            loop = r["loops"][name]
+            n, c = loop["n"], loop["counts"]
+            cells.append(f"{_pct(c['full_approach'], n)} {_ci(loop, 'full_approach')} | {_pct(c['cut'], n)} "
+                         f"| {c['trocar_violation']}/{n} | {max(loop['max_rcm_error_mm'].values()):.2f}")
+        line = f"| {r['label']} | " + " | ".join(cells)
+        if len(names) == 2:
+            a, b = (r["loops"][name] for name in names)
+            line += " | " + _fmt_p(stats.fisher_p(b["counts"]["full_approach"], b["n"], a["counts"]["full_approach"], a["n"]))
+        out.append(line + " |")
+    return out
+
+
 CSV_FIELDS = ("factor", "label", "reference", "n", "trocar_violation", "violation_rate", "violation_ci_low",
               "violation_ci_high", "lift", "lift_rate", "at_site", "jaw_on_tissue", "cut", "full_approach",
               "simulator_error", "full_approach_rate", "full_approach_ci_low", "full_approach_ci_high",
@@ -621,7 +706,9 @@ CSV_FIELDS = ("factor", "label", "reference", "n", "trocar_violation", "violatio
 
 def csv_table(rows: list) -> str:
     buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=CSV_FIELDS, lineterminator="\n")
+    names = next((list(r["loops"]) for r in rows if r.get("loops")), [])
+    loop_fields = tuple(f"{n}_{k}" for n in names for k in ("full_approach", "cut", "trocar_violation", "n"))
+    w = csv.DictWriter(buf, fieldnames=CSV_FIELDS + loop_fields, lineterminator="\n")
     w.writeheader()
     for entry in table_rows(rows):
         if "header" in entry:
@@ -641,7 +728,9 @@ def csv_table(rows: list) -> str:
             "p_violation": "" if entry["p_violation"] is None else entry["p_violation"],
             "p_full_approach": "" if entry["p_full_approach"] is None else entry["p_full_approach"],
             "p_lift": "" if entry["p_lift"] is None else entry["p_lift"],
-            "checkpoint": r["checkpoint"], "wall_s": f"{r['wall_s']:.1f}"})
+            "checkpoint": r["checkpoint"], "wall_s": f"{r['wall_s']:.1f}",
+            **{f"{name}_{k}": (loop["n"] if k == "n" else loop["counts"][k])
+               for name, loop in (r.get("loops") or {}).items() for k in ("full_approach", "cut", "trocar_violation", "n")}})
     return buf.getvalue()
 
 
