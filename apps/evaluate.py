@@ -74,7 +74,7 @@ def _selection(scenario, args, cluster) -> int:
     try:
         run = run_selection(scenario, args.policy, args.replay_pairs, args.out, episodes=args.episodes,
                             first_seed=args.seed, duration_s=args.duration, cluster=cluster, note=args.note,
-                            progress=not args.no_progress)
+                            progress=not args.no_progress, scenario_name=args.scenario or "diagrams/sim.yaml")
     except EvaluationError as e:
         return _fail(str(e))
     except ConnectionError as e:

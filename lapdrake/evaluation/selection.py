@@ -84,8 +84,10 @@ def cell_record(summary: dict) -> dict:
 
 def run_selection(scenario, policy: str, replay_pairs: str, out_dir, episodes: int = 16, first_seed: int = 0,
                   duration_s: float = 15.0, cluster: Cluster = Cluster(), cells=CELLS, note: str = "",
-                  progress: bool = True, log=print) -> SelectionResult:
-    """Runs (or resumes) the selection's cells of `policy` into `out_dir` and writes selection_deployed.json."""
+                  progress: bool = True, scenario_name: str = "the scenario") -> SelectionResult:
+    """Runs (or resumes) the selection's cells of `policy` into `out_dir` and writes selection_deployed.json
+    (`note`: what produced it, the checkpoint's training figures are added; `scenario_name`: the scene's
+    file, for the note)."""
     from tqdm import tqdm
 
     out_dir = Path(out_dir).resolve()
@@ -126,8 +128,10 @@ def run_selection(scenario, policy: str, replay_pairs: str, out_dir, episodes: i
     records = {cell: cell_record(ev.finish(cluster, wall)) for cell, ev in evaluations.items()}
     facts = checkpoint_facts(evaluations[cells[0]].scenario.control.policy_checkpoint)
     result = {
-        "note": note or (f"lapdrake evaluate --selection: {facts['path']} ({facts['steps']} training steps, val MAE "
-                         f"{facts['val_mae']}), {episodes} seeds from {first_seed}, {duration_s:g} s episodes"),
+        "note": (f"{note + '. ' if note else ''}lapdrake evaluate --selection of {facts['path']} ({facts['steps']} "
+                 f"training steps, val MAE {facts['val_mae']}, its corpus's phase clock {facts['phase_durations_s']} s) "
+                 f"on {scenario_name}: {episodes} seeds from {first_seed}, {duration_s:g} s episodes, "
+                 f"{cluster.workers or 'the cluster'} worker(s), {wall:.0f} s wall"),
         "checkpoint": facts,
         "protocol": {"episodes": episodes, "first_seed": first_seed, "duration_s": duration_s,
                      "replay_pairs": str(Path(replay_pairs).resolve()) if replay else None,

@@ -22,6 +22,7 @@ paper's Table 2 does. Every cell is the reference with the fields the cell sets:
       - name: Replanning
         cells:
         - {label: "n_exec = 1", n_exec: 1}
+      loops: [instant, latency_faithful]   # optional: every cell in both loops
 
 What a cell may set: how the checkpoint is made — `checkpoint` (reuse a file: nothing is trained),
 `corpus` or `demos`, `policy_config`, `encoder` (encoder kind), `trainable_blocks`, `train_steps`,
@@ -29,7 +30,15 @@ What a cell may set: how the checkpoint is made — `checkpoint` (reuse a file: 
 every channel's latency zeroed; at run time the compensator uses the same table) — and how it is run:
 `phase` (oracle, manual, tcn with `phase_checkpoint`), `n_exec`, `max_tip_speed_m_s` (the RCM controller's
 tip-speed limit, `control.rcm_ik.max_tip_speed_m_s`; the paper's FR3 controller: 50 mm/s), and the same
-controller's `max_tip_accel_m_s2`, `max_roll_accel_rad_s2` and `instrument_clearance_m` (0 = off).
+controller's `max_tip_accel_m_s2`, `max_roll_accel_rad_s2` and `instrument_clearance_m` (0 = off); and
+whether it is a blind row of its checkpoint: `baseline: blind_image` (the policy shown the episode's
+first frame throughout) or `baseline: open_loop_replay` with `replay_pairs` (the mean demonstration of
+that pairs folder on the oracle phase clock; lapdrake.evaluation.baselines).
+
+`loops: [instant, latency_faithful]` (study level) evaluates every cell in both loops on the same seeds:
+the instant one and the one with the rig's latencies in simulated time (the FR3's 85 + 205 ms, the
+measured inference time). The tables then carry both columns side by side, with Fisher's p of the full
+approach between them; the row's Table 2 columns are its first loop's.
 
 How it runs (one TaskPool, so a training cell and the episodes of another cell run side by side):
 
