@@ -23,9 +23,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="scripted: the scripted surgeon drives (only against `lapdrake sim-driver`, "
                              "station.clock: sim_driver), planning from the rig the sim-driver was seeded with")
     parser.add_argument("--seed", type=arguments.non_negative_int, default=None,
-                        help="with --driver scripted: the sim-driver's seed (the appendix pose it placed)")
+                        help="with --driver scripted: the sim-driver's seed (the appendix pose it placed); with "
+                             "--policy: the sim-driver's seed, for the trocars its scene placed (a widened scene "
+                             "moves them: diagrams/sim_wide.yaml)")
     parser.add_argument("--sim-scenario", default=None,
-                        help="with --driver scripted: the sim-driver's scenario (default: the shipped diagrams/sim.yaml)")
+                        help="with --driver scripted or --seed: the sim-driver's scenario (default: the shipped diagrams/sim.yaml)")
     parser.add_argument("--duration", type=arguments.duration_s, default=None, help="seconds of control (default: the scenario's)")
     parser.add_argument("--dry-run", action="store_true",
                         help="connect, run the hand-over check, print the latency budget and j0; command nothing")
@@ -71,8 +73,13 @@ def run(args: argparse.Namespace) -> int:
         placement = placement_for_seed(sim.station, resolve_rig(scenario.rig),
                                        sim.seed if args.seed is None else args.seed)
         scenario.rig = placement.rig_config(scenario.rig)  # the trocars where the sim-driver's scene put them
+    elif args.seed is not None and args.policy:  # the control stack's trocars where the sim-driver's scene put them
+        from lapdrake.stations.placement import placement_for_seed
+        from lapdrake.stations.rig import resolve_rig
+        sim = load_scenario(args.sim_scenario or diagram_file("sim.yaml"))
+        scenario.rig = placement_for_seed(sim.station, resolve_rig(scenario.rig), args.seed).rig_config(scenario.rig)
     elif args.seed is not None:
-        raise ScenarioError("--seed is the sim-driver's, for --driver scripted")
+        raise ScenarioError("--seed is the sim-driver's, for --driver scripted or --policy")
     follows = scenario.station.clock == "sim_driver"
     if args.auto_operator and not (args.simulated_driver or follows):
         raise ScenarioError("--auto-operator holds the dead-man for you: only with --simulated-driver or "
