@@ -71,6 +71,12 @@ class ControlConfig:
     # StageMonitor's events: grasp, lift, cutting jaw on tissue). Empty: the policy checkpoint's (its
     # training corpus's median, the clock it was shown), else phases.NOMINAL_PHASE_DURATIONS_S.
     oracle_phase_durations_s: typing.List[float] = dataclasses.field(default_factory=list)
+    # A blind baseline row of the protocol (lapdrake.evaluation.baselines), with driver "policy": ""
+    # (none), "blind_image" (the policy's frames held at the episode's first) or "open_loop_replay" (the
+    # mean demonstration `replay_trajectory`, a .npz of baselines.write_mean_demonstration, in the
+    # policy's place on its oracle phase clock).
+    baseline: str = ""
+    replay_trajectory: str = ""
     executor: ChunkExecutorParams = dataclasses.field(default_factory=ChunkExecutorParams)
 
 
@@ -246,6 +252,13 @@ def validate_scenario(s: Scenario) -> Scenario:
         if not 1e3 <= lo <= hi <= 1e6:
             raise ScenarioError(
                 f"scenario key `station.randomization.youngs_modulus_range_pa` = {[lo, hi]!r} is out of range")
+        # Half-ranges: non-negative, and short of moving the scene off its bed or out of the arms' reach.
+        for key, most in (("appendix_xy_m", 0.03), ("appendix_yaw_rad", 1.0), ("trocar_xy_m", 0.03),
+                          ("trocar_z_m", 0.02), ("start_roll_rad", 1.0), ("start_depression_rad", 0.3),
+                          ("start_depth_m", 0.03)):
+            value = getattr(s.station.randomization, key)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and 0.0 <= value <= most):
+                raise ScenarioError(f"scenario key `station.randomization.{key}` = {value!r} is out of range [0, {most}]")
     if isinstance(s.station, HardwareStation):
         try:  # the bus stays on this host unless opened deliberately (make_lcm adds ttl=0 where it opens it)
             checked_lcm_url(s.station.lcm_url, s.station.lcm_open)
@@ -273,6 +286,14 @@ def validate_scenario(s: Scenario) -> Scenario:
             raise ScenarioError(f"scenario key `station.rig_lost_after_s` = {s.station.rig_lost_after_s!r} must be "
                                 f"longer than `station.status_stale_after_s` ({s.station.status_stale_after_s!r}): "
                                 "the arms hold on a stale status before the run ends")
+    if s.control.baseline not in ("", "blind_image", "open_loop_replay"):
+        raise ScenarioError(f"scenario key `control.baseline` = {s.control.baseline!r} must be '', 'blind_image' "
+                            "or 'open_loop_replay'")
+    if s.control.baseline and s.control.driver != "policy":
+        raise ScenarioError("scenario key `control.baseline` is a policy's baseline row: it needs control.driver 'policy'")
+    if s.control.baseline == "open_loop_replay" and not s.control.replay_trajectory:
+        raise ScenarioError("scenario key `control.replay_trajectory` is required with control.baseline "
+                            "'open_loop_replay' (lapdrake evaluate --replay-pairs DIR writes one)")
     if s.control.driver == "policy" and not s.control.policy_checkpoint:
         raise ScenarioError("scenario key `control.policy_checkpoint` is required when control.driver is 'policy'")
     if s.control.driver == "scripted" and not isinstance(s.station, SimStation) and not (
