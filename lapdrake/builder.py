@@ -80,32 +80,15 @@ class BuiltDiagram:
     def has_output(self, name: str) -> bool:
         return self.diagram.HasOutputPort(name)
 
-    # The systems a caller acts on during a run (not just reads), or None where this diagram has none.
-    @property
-    def recorder(self):
-        """The McapRecorder (closed by the caller with how the run ended)."""
-        return self.systems.get("mcap_recorder")
-
-    @property
-    def scripted_surgeon(self):
-        return self.systems.get("scripted_surgeon")
-
-    @property
-    def phase_source(self):
-        """The PhaseSource (the console's `n` key advances a manual phase)."""
-        return self.systems.get("phase_source")
-
-    @property
-    def policy(self):
-        return self.systems.get("policy")
-
-    @property
-    def compensator(self):
-        return self.systems["latency_compensator"]
-
-    @property
-    def station_system(self):
-        return self.systems["station"]
+    # The systems a caller acts on during a run (not just reads), or None where this diagram has none:
+    # the McapRecorder (closed with how the run ended), the scripted surgeon (its plan starts at the
+    # hand-over), the PhaseSource (the console's `n` advances a manual phase), the policy, the compensator.
+    recorder = property(lambda self: self.systems.get("mcap_recorder"))
+    scripted_surgeon = property(lambda self: self.systems.get("scripted_surgeon"))
+    phase_source = property(lambda self: self.systems.get("phase_source"))
+    policy = property(lambda self: self.systems.get("policy"))
+    compensator = property(lambda self: self.systems.get("latency_compensator"))
+    station_system = property(lambda self: self.systems["station"])
 
 
 # What a built diagram exports for its callers to read: diagram output name -> (system, its output
