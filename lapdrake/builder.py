@@ -39,6 +39,10 @@ from lapdrake.systems.stage_monitor import STAGES
 # The one control-stack input that truth may feed (the oracle phase: the StageMonitor in simulation, a
 # recording's labels in replay); phase_source "manual" or "tcn" is what runs where there is no truth.
 ORACLE_PHASE_INPUT = ("phase_source", "oracle_phase")
+# The one control-stack input a simulation's episode randomness may feed (not truth: the draw that names
+# the episode): with random_episodes the policy's DDIM noise seed comes from the SimStation's
+# `episode_seed`, so one diagram's episode k equals the build with that seed. Elsewhere unconnected.
+EPISODE_SEED_INPUT = ("policy", "episode_seed")
 
 
 @dataclasses.dataclass
@@ -200,8 +204,8 @@ def _add(builder, systems, names, name, system):
 def add_control_stack(builder: DiagramBuilder, scenario: Scenario, rig: Rig, ports: dict, systems: dict,
                       latency_table=None, seed: int | None = None) -> dict:
     """The control half of DESIGN §1, wired to the station through contract ports only. `seed` (default
-    scenario.seed) is the episode's: the policy's DDIM noise is drawn from it, or from the station's
-    `episode_seed` when it exports one (one diagram, SetRandomContext per episode).
+    scenario.seed) is the episode's: the policy's DDIM noise is drawn from it (or, one diagram running
+    many episodes, from the station's `episode_seed`: add_simulation_only, EPISODE_SEED_INPUT).
 
     Returns the driver-facing ports: `names` (the control systems), `phase`, `energy_request`,
     `jaw_commands` (arm -> output port), and, for a driver the stack does not contain (the scripted
@@ -328,8 +332,6 @@ def _add_policy_driver(builder, scenario, rig: Rig, ports, systems, names, seed:
     policy = _add(builder, systems, names, "policy", PolicySystem(
         checkpoint, period_s=control.policy_period_s, synchronous=control.policy_synchronous,
         seed=seed, inference_delay_ms=delay_ms, on_demand=on_demand, inpaint=control.policy_inpaint))
-    if "episode_seed" in ports:  # one diagram, many episodes: the noise is the Context's episode's
-        builder.Connect(ports["episode_seed"], policy.GetInputPort("episode_seed"))
     if delay_ms is not None:  # a standard normal per policy period, from the Context's generator
         noise = _add(builder, systems, names, "policy_inference_delay_noise",
                      RandomSource(RandomDistribution.kGaussian, 1, control.policy_period_s))
@@ -429,6 +431,8 @@ def add_simulation_only(builder: DiagramBuilder, scenario: Scenario, station: St
     systems["stage_monitor"] = monitor
     if "phase_source" in systems:
         builder.Connect(monitor.GetOutputPort("oracle_phase"), systems["phase_source"].GetInputPort(ORACLE_PHASE_INPUT[1]))
+    if "episode_seed" in ports and EPISODE_SEED_INPUT[0] in systems:  # one diagram, many episodes
+        builder.Connect(ports["episode_seed"], systems[EPISODE_SEED_INPUT[0]].GetInputPort(EPISODE_SEED_INPUT[1]))
 
     if cfg.driver != "scripted":
         return None

@@ -8,7 +8,7 @@ between a station and a control-stack system, is what keeps "identical everywher
 import pytest
 
 from lapdrake import contract
-from lapdrake.builder import ORACLE_PHASE_INPUT, build_diagram
+from lapdrake.builder import EPISODE_SEED_INPUT, ORACLE_PHASE_INPUT, build_diagram
 from lapdrake.corpus.synthetic import make_episode
 from lapdrake.resources import diagram_file
 from lapdrake.scenario import ScenarioError, load_scenario
@@ -61,6 +61,8 @@ def control_wiring(built) -> dict:
         src = end(out_system, out_system.get_output_port(out_index))
         if dst == ORACLE_PHASE_INPUT:
             continue  # truth by definition (builder.ORACLE_PHASE_INPUT): the simulator's or the labels'
+        if dst == EPISODE_SEED_INPUT:
+            continue  # the episode's own randomness, not truth (builder.EPISODE_SEED_INPUT)
         if dst[0] in control or src[0] in control:
             wires.add((src, dst))
     return {"systems": ports, "wires": wires}
@@ -109,8 +111,8 @@ def test_a_control_system_on_a_sim_only_port_is_caught(monkeypatch):
         def __init__(self):
             super().__init__(np.array([[0, 0, 0, 0, 1.0]]))
 
-    def add_control_stack(builder, scenario, rig, ports, systems, *args):
-        out = original_add(builder, scenario, rig, ports, systems, *args)
+    def add_control_stack(builder, scenario, rig, ports, systems, *args, **kwargs):
+        out = original_add(builder, scenario, rig, ports, systems, *args, **kwargs)
         truth = builder.AddNamedSystem("truth_jaw", TruthJaw())
         builder.Connect(ports["right_instrument_state"], truth.get_input_port())
         out["names"].append("truth_jaw")
