@@ -13,6 +13,7 @@ diagrams/sim.yaml:
   inference_delay false), `both` (the rig's loop, `lapdrake evaluate --latency-faithful`);
 - execution variants on the rig's loop (item 3): `both_umi` (control.executor.timing: anchor, UMI's
   rules: past steps dropped, waypoints sent 85 ms early), `both_umi_lag` (also led by the 205 ms lag),
+  `both_umi_preempt` (UMI's rules with every new chunk adopted on arrival, as UMI does),
   `both_inpaint` (control.policy_inpaint: the committed prefix inpainted), `both_umi_inpaint`;
   `both_rtc` (a checkpoint trained with train.rtc_max_delay, inpainted clean: --rtc-checkpoint) and
   `both_relabelled` (a checkpoint trained with data.relabel_arm_response: --relabel-checkpoint) run
@@ -50,6 +51,7 @@ CELLS = {
     "both": ((True, True), {}, False, "main"),
     "both_umi": ((True, True), {"timing": "anchor"}, False, "main"),
     "both_umi_lag": ((True, True), {"timing": "anchor", "lead_lag": True}, False, "main"),
+    "both_umi_preempt": ((True, True), {"timing": "anchor", "preempt": True}, False, "main"),
     "both_inpaint": ((True, True), {}, True, "main"),
     "both_umi_inpaint": ((True, True), {"timing": "anchor"}, True, "main"),
     "both_rtc": ((True, True), {}, True, "rtc"),
