@@ -1,7 +1,6 @@
 """Chunk continuation by the committed prefix (issue 21 item 3b): inpainting at every DDIM step, and
 training-time real-time chunking (a clean prefix of random length, the loss on the rest only)."""
 
-import dataclasses
 
 import numpy as np
 import pytest
