@@ -22,8 +22,7 @@ import dataclasses
 import numpy as np
 from pydrake.geometry import Meshcat, MeshcatVisualizer, MeshcatVisualizerParams, Rgba, Role
 from pydrake.systems.framework import DiagramBuilder
-from pydrake.common import RandomDistribution
-from pydrake.systems.primitives import Adder, ConstantVectorSource, RandomSource
+from pydrake.systems.primitives import Adder, ConstantVectorSource
 
 from lapdrake import contract
 from lapdrake.contract import ARMS
@@ -332,10 +331,6 @@ def _add_policy_driver(builder, scenario, rig: Rig, ports, systems, names, seed:
     policy = _add(builder, systems, names, "policy", PolicySystem(
         checkpoint, period_s=control.policy_period_s, synchronous=control.policy_synchronous,
         seed=seed, inference_delay_ms=delay_ms, on_demand=on_demand, inpaint=control.policy_inpaint))
-    if delay_ms is not None:  # a standard normal per policy period, from the Context's generator
-        noise = _add(builder, systems, names, "policy_inference_delay_noise",
-                     RandomSource(RandomDistribution.kGaussian, 1, control.policy_period_s))
-        builder.Connect(noise.get_output_port(), policy.GetInputPort("inference_delay_noise"))
     builder.Connect(compensator.GetOutputPort("observation"), policy.GetInputPort("observation"))
     builder.Connect(ports[contract.ENDOSCOPE_IMAGE], policy.GetInputPort(contract.ENDOSCOPE_IMAGE))
     builder.Connect(phase.GetOutputPort("phase"), policy.GetInputPort("phase"))

@@ -199,7 +199,7 @@ def test_scenario_builds_the_faithful_chain_with_a_policy(tiny_checkpoint):
     scenario.control.driver, scenario.control.policy_checkpoint = "policy", str(tiny_checkpoint)
     scenario.station.latency_faithful = LatencyFaithfulConfig(enabled=True, inference_ms=[40.0, 60.0])
     built = build_diagram(scenario, seed=0)
-    assert "policy_inference_delay_noise" in built.systems
+    assert built.systems["policy"].has_inference_delay
     station_systems = {s.get_name() for s in built.systems["station"].GetSystems()}
     assert {"left_fr3_response_lag", "left_fr3_response_delay", "right_fr3_response_offset"} <= station_systems
     scenario.station.latency_faithful = LatencyFaithfulConfig(enabled=True, inference_device="tpu")

@@ -18,7 +18,7 @@ def test_arm_response_and_inference_delay_are_built_only_when_asked(tiny_checkpo
     station_systems = {s.get_name() for s in built.systems["station"].GetSystems()}
     assert ("left_fr3_response_lag" in station_systems) == arm_response
     assert ("right_fr3_response_delay" in station_systems) == arm_response
-    assert ("policy_inference_delay_noise" in built.systems) == inference_delay
+    assert built.systems["policy"].has_inference_delay == inference_delay
 
 
 def test_the_diagnosis_benchmark_builds_each_cells_scenario(tiny_checkpoint):

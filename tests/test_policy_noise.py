@@ -101,3 +101,30 @@ def test_one_diagram_and_a_build_per_episode_publish_the_same_chunks(tiny_checkp
     assert len(a) >= 2 and [t for t, _ in a] == [t for t, _ in b]
     for (_, x), (_, y) in zip(a, b):
         np.testing.assert_array_equal(x, y)
+
+
+def test_the_simulated_inference_delay_is_the_episodes_too(policy):
+    """Without a noise input the delay's standard normal is drawn from the episode's noise seed and the
+    step time: reproducible per seed whatever was built before (a RandomSource's default seed is a
+    per-process counter), and the same in one diagram reseeded per episode."""
+
+    def delay(seed=0, generator_seed=None):
+        builder = DiagramBuilder()
+        system = builder.AddSystem(PolicySystem(policy, period_s=0.1, synchronous=True, seed=seed,
+                                                inference_delay_ms=(90.0, 120.0)))
+        if generator_seed is not None:
+            source = builder.AddSystem(RandomSource(RandomDistribution.kUniform, 1, 1e9))
+            builder.Connect(source.get_output_port(), system.GetInputPort("episode_seed"))
+        diagram = builder.Build()
+        context = diagram.CreateDefaultContext()
+        if generator_seed is not None:
+            diagram.SetRandomContext(context, RandomGenerator(generator_seed))
+        simulator = Simulator(diagram, context)
+        simulator.Initialize()
+        system_context = system.GetMyContextFromRoot(context)
+        return system.inference_delay_s(system_context), system.noise_seed(system_context)
+
+    a, b = delay(seed=1)[0], delay(seed=2)[0]
+    assert a != b and delay(seed=1)[0] == a and 0.03 < a < 0.5
+    drawn_delay, drawn = delay(generator_seed=3)
+    assert delay(seed=drawn)[0] == drawn_delay

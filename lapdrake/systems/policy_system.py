@@ -132,7 +132,7 @@ class PolicySystem(LeafSystem):
         - observation
         - endoscope_image
         - phase
-        - inference_delay_noise (only with inference_delay_ms)
+        - inference_delay_noise (optional; only with inference_delay_ms)
         - next_adoption_s (optional; read only with on_demand)
         - episode_seed (optional)
         - planned_actions (optional; read only with inpaint)
@@ -164,9 +164,10 @@ class PolicySystem(LeafSystem):
 
     `inference_delay_ms` = (p50, p95) (synchronous only; a simulation that must see the hardware's
     timing, SimStation `latency_faithful`): each step's chunk is computed at the step but published
-    only after a delay in simulated time, log-normal through p50 and p95, drawn from the standard normal
-    `inference_delay_noise` input (a Drake RandomSource, so the Context's random generator decides:
-    `SetRandomContext` reseeds it). While a chunk is in flight no new step starts (one inference worker,
+    only after a delay in simulated time, log-normal through p50 and p95, from a standard normal drawn
+    per step from the episode's noise seed and the step time (so the episode decides, as for the DDIM
+    noise: a build per episode and one diagram reseeded per episode agree), or read from the
+    `inference_delay_noise` input when it is connected (e.g. a Drake RandomSource). While a chunk is in flight no new step starts (one inference worker,
     as on hardware); the step after it is published starts the next. `action_chunk` then depends on time.
 
     `on_demand` (synchronous, without inference_delay_ms: a simulation) infers only the chunks the
@@ -246,6 +247,11 @@ class PolicySystem(LeafSystem):
         self.DeclarePeriodicUnrestrictedUpdateEvent(image_period_s, 0.0, self._sample_image)
         self.DeclarePeriodicUnrestrictedUpdateEvent(self._period_s, 0.0, self._step)
         self.DeclareForcedUnrestrictedUpdateEvent(self._step)
+
+    @property
+    def has_inference_delay(self) -> bool:
+        """Whether each step's chunk is published after a simulated inference time."""
+        return self._delay is not None
 
     @property
     def period_s(self) -> float:
@@ -339,7 +345,13 @@ class PolicySystem(LeafSystem):
     def inference_delay_s(self, context) -> float:
         """The simulated inference time a step starting now would take (inference_delay_ms)."""
         median_s, sigma = self._delay
-        return float(median_s * np.exp(sigma * self._delay_noise.Eval(context)[0]))
+        if self._delay_noise.HasValue(context):
+            z = float(self._delay_noise.Eval(context)[0])
+        else:
+            seed = context.get_abstract_state(self._published_index).get_value().noise_seed
+            z = float(np.random.default_rng([int(seed) % 2**63, int(round(context.get_time() * 1e6)), 1])
+                      .standard_normal())
+        return float(median_s * np.exp(sigma * z))
 
     def _step_delayed(self, context, published: _Published, request) -> _Published:
         t = context.get_time()
