@@ -68,11 +68,15 @@ def test_the_contexts_generator_draws_the_noise_of_the_build_with_that_seed(poli
     np.testing.assert_array_equal(one.actions, per_episode.actions)  # bit-identical
 
 
-def test_one_diagram_and_a_build_per_episode_publish_the_same_chunks(tiny_checkpoint):
+@pytest.mark.parametrize("latency_faithful", [False, True])
+def test_one_diagram_and_a_build_per_episode_publish_the_same_chunks(tiny_checkpoint, latency_faithful):
     from lapdrake.builder import build_diagram
     from lapdrake.scenario import load_scenario
+    from lapdrake.stations.config import LatencyFaithfulConfig
 
     scenario = load_scenario()
+    if latency_faithful:  # the simulated inference time is drawn from the episode as well
+        scenario.station.latency_faithful = LatencyFaithfulConfig(enabled=True, inference_ms=[40.0, 60.0])
     scenario.station.camera.enabled = False
     scenario.station.randomization.enabled = False  # the appendix is build-time; keep it out of it
     scenario.control.driver, scenario.control.policy_checkpoint = "policy", str(tiny_checkpoint)
