@@ -22,8 +22,7 @@ import dataclasses
 import numpy as np
 from pydrake.geometry import Meshcat, MeshcatVisualizer, MeshcatVisualizerParams, Rgba, Role
 from pydrake.systems.framework import DiagramBuilder
-from pydrake.common import RandomDistribution
-from pydrake.systems.primitives import Adder, ConstantVectorSource, RandomSource
+from pydrake.systems.primitives import Adder, ConstantVectorSource
 
 from lapdrake import contract
 from lapdrake.contract import ARMS
@@ -39,6 +38,10 @@ from lapdrake.systems.stage_monitor import STAGES
 # The one control-stack input that truth may feed (the oracle phase: the StageMonitor in simulation, a
 # recording's labels in replay); phase_source "manual" or "tcn" is what runs where there is no truth.
 ORACLE_PHASE_INPUT = ("phase_source", "oracle_phase")
+# The one control-stack input a simulation's episode randomness may feed (not truth: the draw that names
+# the episode): with random_episodes the policy's DDIM noise seed comes from the SimStation's
+# `episode_seed`, so one diagram's episode k equals the build with that seed. Elsewhere unconnected.
+EPISODE_SEED_INPUT = ("policy", "episode_seed")
 
 
 @dataclasses.dataclass
@@ -243,8 +246,8 @@ def _add(builder, systems, names, name, system):
 def add_control_stack(builder: DiagramBuilder, scenario: Scenario, rig: Rig, ports: dict, systems: dict,
                       latency_table=None, seed: int | None = None) -> dict:
     """The control half of docs/design.md §1, wired to the station through contract ports only. `seed` (default
-    scenario.seed) is the episode's: the policy's DDIM noise is drawn from it, or from the station's
-    `episode_seed` when it exports one (one diagram, SetRandomContext per episode).
+    scenario.seed) is the episode's: the policy's DDIM noise is drawn from it (or, one diagram running
+    many episodes, from the station's `episode_seed`: add_simulation_only, EPISODE_SEED_INPUT).
 
     Returns the driver-facing ports: `names` (the control systems), `phase`, `energy_request`,
     `jaw_commands` (arm -> output port), and, for a driver the stack does not contain (the scripted
@@ -373,12 +376,6 @@ def _add_policy_driver(builder, scenario, rig: Rig, ports, systems, names, seed:
     policy = _add(builder, systems, names, "policy", PolicySystem(
         checkpoint, period_s=control.policy_period_s, synchronous=control.policy_synchronous,
         seed=seed, inference_delay_ms=delay_ms, on_demand=on_demand, inpaint=control.policy_inpaint))
-    if "episode_seed" in ports:  # one diagram, many episodes: the noise is the Context's episode's
-        builder.Connect(ports["episode_seed"], policy.GetInputPort("episode_seed"))
-    if delay_ms is not None:  # a standard normal per policy period, from the Context's generator
-        noise = _add(builder, systems, names, "policy_inference_delay_noise",
-                     RandomSource(RandomDistribution.kGaussian, 1, control.policy_period_s))
-        builder.Connect(noise.get_output_port(), policy.GetInputPort("inference_delay_noise"))
     builder.Connect(compensator.GetOutputPort("observation"), policy.GetInputPort("observation"))
     builder.Connect(_policy_image(builder, control, ports, systems, names), policy.GetInputPort(contract.ENDOSCOPE_IMAGE))
     builder.Connect(phase.GetOutputPort("phase"), policy.GetInputPort("phase"))
@@ -508,6 +505,8 @@ def add_simulation_only(builder: DiagramBuilder, scenario: Scenario, station: St
     systems["stage_monitor"] = monitor
     if "phase_source" in systems:
         builder.Connect(monitor.GetOutputPort("oracle_phase"), systems["phase_source"].GetInputPort(ORACLE_PHASE_INPUT[1]))
+    if "episode_seed" in ports and EPISODE_SEED_INPUT[0] in systems:  # one diagram, many episodes
+        builder.Connect(ports["episode_seed"], systems[EPISODE_SEED_INPUT[0]].GetInputPort(EPISODE_SEED_INPUT[1]))
 
     if cfg.driver != "scripted":
         return None
