@@ -77,7 +77,7 @@ def test_recording_exports_the_same_training_pairs_as_the_episode_folder(both_la
     b = export_arrays(from_recording, table, params_for_episode(from_recording))
     assert set(a) == set(b)
     for key in a:
-        if key == "video":
+        if key in ("video", "reading"):  # where each was read from, and how (lapdrake.corpus.export.reading_record)
             continue
         if a[key].dtype.kind in "fc":
             np.testing.assert_allclose(b[key], a[key], rtol=0, atol=1e-6, err_msg=key)
