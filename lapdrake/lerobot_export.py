@@ -179,7 +179,11 @@ def _frame_rate(t: np.ndarray, name: str) -> int | None:
 
 def _compensation(data, name: str, fallback) -> dict:
     if "compensation" in data.files:
-        return json.loads(str(data["compensation"]))
+        from lapdrake.corpus.checks import loads_bounded
+        record = loads_bounded(str(data["compensation"]), f"{name}: compensation")
+        if not isinstance(record, dict) or not isinstance(record.get("shift_ms"), dict):
+            raise ValueError(f"{name}: the compensation record is not a lapdrake compensation record")
+        return record
     if fallback is None:
         raise ValueError(f"{name}: the npz does not say which latency compensation made it (written before "
                          "lapdrake recorded it): export it again with `lapdrake replay --export`, or pass "
@@ -191,9 +195,11 @@ def _reading(data) -> dict:
     """The npz's `reading` record (what the corpus reader repaired), {} for an older export."""
     if "reading" not in data.files:
         return {}
+    from lapdrake.corpus.checks import loads_bounded
+    from lapdrake.corpus.episode import CorpusError
     try:
-        value = json.loads(str(data["reading"]))
-    except ValueError:
+        value = loads_bounded(str(data["reading"]), "reading")
+    except CorpusError:
         return {}
     return value if isinstance(value, dict) else {}
 
