@@ -15,8 +15,14 @@ traceback. Cases already tested elsewhere are not repeated here; the list of whe
   numbers (youngs_modulus_pa: 2e4), duplicate keys, random loader input (hypothesis): test_cli_errors;
 - an unreachable trocar: test_scenario.
 
-Property tests of the study and training-config loaders are at the end (the scenario's and the latency
-table's are in test_cli_errors).
+Property tests of the study and training-config loaders follow (the scenario's and the latency table's
+are in test_cli_errors). The last part is issue 26's, files as they come (docs/files-as-they-come.md),
+one block per class: files that contradict their description (clip vs stamps, duplicated stamps, metres
+for millimetres, a fraction for percent, pedal states 2 and −1, unsorted events, backwards or unordered
+label segments, conflicting ex-vivo label lines, a missing clip); gates, exports and training on zero
+valid rows; cut and flipped recordings; sizes claimed past the file, deep JSON, non-numeric frames,
+string quaternions, mismatched checkpoints; outputs over their inputs and interrupted demo writes;
+links from outside the corpus, FIFOs, escaped tables; the IMU's shaft axis.
 """
 
 import dataclasses
@@ -382,6 +388,8 @@ def test_random_training_configs_raise_only_value_errors_naming_the_file(tmp_pat
 # Files as they come (issue 26): every reader checks its file against its description, one verdict per
 # episode, inputs never destroyed, links a decision, tables escaped, the IMU's shaft axis checked.
 
+import csv  # noqa: E402
+import io  # noqa: E402
 import os  # noqa: E402
 import shutil  # noqa: E402
 
@@ -757,6 +765,13 @@ def test_a_labels_fifo_never_hangs_the_reader(tmp_path, episode):
     os.mkfifo(folder / "labels.json")
     row, reasons = _reasons(tmp_path / "corpus")
     assert "labels.json is a FIFO, not a regular file" in reasons and not row.kept
+
+
+def test_corpus_check_csv_never_hands_a_spreadsheet_a_formula(tmp_path, episode):
+    from lapdrake.corpus.inventory import inventory, to_csv
+    write_invivo_episode(tmp_path / "corpus" / "=HYPERLINK(1)", dataclasses.replace(episode, name="=HYPERLINK(1)"))
+    rows = list(csv.reader(io.StringIO(to_csv(inventory(tmp_path / "corpus")))))
+    assert rows[1][0] == "'=HYPERLINK(1)" and not any(c.startswith(("=", "+", "@")) for row in rows for c in row)
 
 
 def test_sweep_tables_escape_what_they_quote():

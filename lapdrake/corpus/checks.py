@@ -201,8 +201,10 @@ def _shape_text(allowed, columns) -> str:
 
 # -- Problems (strings for Episode.issues) --------------------------------------------------------------
 
-def time_problems(t, what: str) -> list[str]:
-    """Times must be finite, increasing and unique: a repeated block or a step back misaligns streams."""
+def time_problems(t, what: str, max_repeated: float = 0.0) -> list[str]:
+    """Times must be finite, increasing and unique: a repeated block or a step back misaligns streams.
+    max_repeated: the fraction of stamps that may equal the previous one (a logger's rows tolerate the
+    quality filter's stuck-clock bound; frame stamps none)."""
     t = np.asarray(t, float).reshape(-1)
     if len(t) == 0:
         return []
@@ -212,7 +214,7 @@ def time_problems(t, what: str) -> list[str]:
     problems = []
     if np.any(steps < 0):
         problems.append(f"non-monotonic time: {what} steps back {int(np.sum(steps < 0))} times")
-    if np.any(steps == 0):
+    if len(steps) and np.mean(steps == 0) > max_repeated:
         problems.append(f"non-monotonic time: {what} repeats {int(np.sum(steps == 0))} stamps")
     return problems
 

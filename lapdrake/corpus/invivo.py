@@ -71,6 +71,8 @@ EPISODE_NAME = re.compile(r"\d{8}_\d{6}")
 DIST_MM_RANGE = (-150.0, 600.0)
 RANGE_MM_MAX = 4000.0
 PEDAL_STATES = (0, 1)
+# A logger's rows may repeat a stamp as often as the quality filter's stuck-clock bound allows.
+LOGGER_REPEATS = 0.01
 
 
 def is_invivo_episode(path: Path) -> bool:
@@ -109,7 +111,7 @@ _ROW_SHAPES = {"timestamp": (1, None), "device_ms": (1, None), "dist": (1, None)
 def row_problems(rows: dict, what: str) -> list[str]:
     """The per-packet rows against their description: host times increasing and unique, depth in mm,
     aperture 0…100, unit quaternions (shared with the ex-vivo reader)."""
-    problems = checks.time_problems(rows["timestamp"], f"{what}:timestamp")
+    problems = checks.time_problems(rows["timestamp"], f"{what}:timestamp", LOGGER_REPEATS)
     if "dist" in rows:
         problem = checks.unit_problem(rows["dist"], f"{what}:dist", "mm", DIST_MM_RANGE[0], DIST_MM_RANGE[1],
                                       "metres", 1000.0)
@@ -150,7 +152,7 @@ def _read_board(path: Path, options: ReadOptions = ReadOptions()) -> tuple[dict,
                 issues += cut
                 if "rv" not in imu:
                     raise CorpusError(f"{what}:imu/rv: missing beside imu/t")
-                issues += checks.time_problems(imu["t"], f"{what}:imu/t")
+                issues += checks.time_problems(imu["t"], f"{what}:imu/t", LOGGER_REPEATS)
                 host = board = imu["t"].astype(float)
                 quat_xyzw = imu["rv"].reshape(len(host), -1)[:, :4].astype(float)
                 n = len(host)
@@ -182,7 +184,7 @@ def _read_board(path: Path, options: ReadOptions = ReadOptions()) -> tuple[dict,
                 tof.update({k: _dataset(g, k, f"{what}:tof/") for k in ("mcu_us", "range_status") if k in g})
                 tof, cut = equal_length_prefix(tof, f"{what}:tof/")
                 issues += cut
-                issues += checks.time_problems(tof["t"], f"{what}:tof/t")
+                issues += checks.time_problems(tof["t"], f"{what}:tof/t", LOGGER_REPEATS)
                 keep = np.ones(len(tof["t"]), bool)
                 if "range_status" in tof:
                     keep = tof["range_status"] == TOF_VALID_STATUS
@@ -212,7 +214,7 @@ def _read_board(path: Path, options: ReadOptions = ReadOptions()) -> tuple[dict,
             hall, cut = equal_length_prefix({k: _dataset(f["hall"], k, f"{what}:hall/") for k in ("t", "adc")},
                                             f"{what}:hall/")
             issues += cut
-            issues += checks.time_problems(hall["t"], f"{what}:hall/t")
+            issues += checks.time_problems(hall["t"], f"{what}:hall/t", LOGGER_REPEATS)
             hall_host = hall["t"].astype(float)
             hall_board = (_dataset(f["hall"], "mcu_us", f"{what}:hall/")[: len(hall_host)].astype(float) / 1e6
                           if "mcu_us" in f["hall"] else hall_host)
