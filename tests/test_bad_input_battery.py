@@ -634,18 +634,24 @@ def test_identify_from_a_cut_or_flipped_recording_is_one_line_exit_2(tmp_path, c
     _refused(capsys, ["identify", "--from-log", path], 2, path, needle)
 
 
-@pytest.mark.parametrize("damage", [_cut_in_last_chunk, _flipped_byte])
-def test_a_damaged_mcap_episode_is_a_verdict_naming_the_file(tmp_path, capsys, damage):
+def _cut_inside_the_only_chunk(path):
+    from mcap.reader import make_reader
+    with open(path, "rb") as f:
+        chunk = make_reader(f).get_summary().chunk_indexes[-1]
+    path.write_bytes(path.read_bytes()[: chunk.chunk_start_offset + chunk.chunk_length // 2])
+
+
+@pytest.mark.parametrize("damage, needle", [(_cut_inside_the_only_chunk, "ep.mcap: missing logger channels"),
+                                            (_cut_inside_the_only_chunk, "truncated: the file was not finished"),
+                                            (_flipped_byte, "ep.mcap: damaged MCAP recording (CRCValidationError")])
+def test_a_damaged_mcap_episode_is_a_verdict_naming_the_file(tmp_path, capsys, damage, needle):
     from lapdrake.corpus.mcap_episode import write_mcap_episode
     ep = make_episode("invivo", duration_s=2.0, seed=3, name="20260915_111500")[0]
     path = write_mcap_episode(tmp_path / "rec" / "ep.mcap", ep, video_frames=list(synthetic_frames(len(ep.frame_times_s), 24, 40)))
     damage(path)
-    assert main(["replay", str(tmp_path / "rec"), "--no-video"]) in (0, 1)
+    assert main(["replay", str(tmp_path / "rec"), "--no-video"]) == 1
     out = capsys.readouterr().out
-    if "skipped ep" in out:    # a flipped byte: refused; a cut file: read to its last whole chunk, reported
-        assert "ep.mcap" in out or "truncated" in out, out
-    else:
-        assert "replayed 1 of 1" in out
+    assert "skipped ep: " in out and needle in out, out
 
 
 # -- No traceback: a claimed size, a deep JSON, a non-numeric frame, a string quaternion, a checkpoint ---

@@ -115,7 +115,8 @@ def read_mcap_episode(path: str | Path) -> Episode:
     missing = [logger_topic(arm, ch) for arm in ARMS for ch in LOGGER_CHANNELS
                if len(loggers[arm][ch].host_time_s) == 0]
     if missing:
-        raise CorpusError(f"missing logger channels: {', '.join(missing)}")
+        cut = "" if finished else " (truncated: the file was not finished, cut or its writer killed)"
+        raise CorpusError(f"{path.name}: missing logger channels: {', '.join(missing)}{cut}")
     shaft = meta.get("shaft_length_m") or {}
     try:
         shaft = {arm: float(v) for arm, v in dict(shaft).items()}
