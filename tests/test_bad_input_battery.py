@@ -797,25 +797,30 @@ def test_sweep_tables_escape_what_they_quote():
 
 # -- The IMU's shaft axis is checked, corrected and reported ----------------------------------------
 
-def _remounted_exvivo(tmp_path, axis_quaternion_wxyz, write_rcm=True):
-    """An ex-vivo corpus whose boards carry the shaft on another axis: q_WB' = q_WB ⊗ q_BB', with
+def _remounted_exvivo(tmp_path, axis_quaternion_wxyz, write_rcm=True, generation="exvivo"):
+    """A corpus whose boards carry the shaft on another axis: q_WB' = q_WB ⊗ q_BB', with
     rcm_position = depth · (shaft direction) as the firmware computes it from its own attitude."""
     from lapdrake.contract import LoggerChannelSamples
     from lapdrake.corpus.exvivo import write_exvivo_session
     from lapdrake.corpus.quirks import quaternion_product, quaternions_to_matrices
-    ep = make_episode("exvivo", duration_s=4.0, seed=4, name="20260915_121500")[0]
+    ep = make_episode(generation, duration_s=4.0, seed=4, name="20260915_121500")[0]
     loggers, extras = {}, {}
     for arm, channels in ep.loggers.items():
         imu = channels["imu"]
         q = imu.values[:, :4]
         shaft_W = quaternions_to_matrices(q)[:, :, 2]
-        depth = ep.shaft_length_m(arm) - channels["tof"].values[:, 0]
+        tof = channels["tof"]
+        depth = ep.shaft_length_m(arm) - np.interp(imu.host_time_s, tof.host_time_s, tof.values[:, 0])
         values = imu.values.copy()
         values[:, :4] = quaternion_product(q, np.asarray(axis_quaternion_wxyz, float))
         loggers[arm] = {**channels, "imu": LoggerChannelSamples(imu.host_time_s, imu.board_time_s, values)}
         extras[arm] = {"rcm_position": depth[:, None] * shaft_W if write_rcm else np.zeros((len(q), 3))}
     remounted = dataclasses.replace(ep, loggers=loggers, extras=extras)
-    write_exvivo_session(tmp_path / "ex", [remounted], video_frames={ep.name: list(synthetic_frames(len(ep.frame_times_s), 24, 40))})
+    frames = list(synthetic_frames(len(ep.frame_times_s), 24, 40))
+    if generation == "exvivo":
+        write_exvivo_session(tmp_path / "ex", [remounted], video_frames={ep.name: frames})
+    else:
+        write_invivo_episode(tmp_path / "in" / ep.name, remounted, video_frames=frames)
     return ep
 
 
@@ -846,6 +851,17 @@ def test_a_board_with_the_shaft_on_x_is_corrected_to_within_2_degrees(tmp_path, 
     assert "+x fixed/+x fixed" in capsys.readouterr().out
     assert main(["replay", str(tmp_path / "ex"), "--no-video"]) == 0
     assert "repaired ex/20260915_121500: left: IMU shaft axis +x fixed" in capsys.readouterr().out
+
+
+def test_an_invivo_board_with_the_shaft_on_minus_y_is_corrected_too(tmp_path):
+    from lapdrake.corpus.discover import load_episode
+    shaft_on_minus_y = [np.cos(-np.pi / 4), np.sin(-np.pi / 4), 0.0, 0.0]   # RotX(−90°) takes −y onto z
+    truth = _roll_depression(_remounted_exvivo(tmp_path, shaft_on_minus_y, generation="invivo"))
+    read = load_episode(tmp_path / "in" / "20260915_121500")
+    got = _roll_depression(read)
+    for arm in truth:
+        assert read.metadata["imu_shaft_axis"][arm]["status"] == "corrected", read.metadata["imu_shaft_axis"][arm]
+        assert _rms_deg(got[arm][:, 0], truth[arm][:, 0]) < 2.0 and _rms_deg(got[arm][:, 1], truth[arm][:, 1]) < 2.0
 
 
 def test_without_rcm_rows_the_axis_is_assumed_and_the_override_corrects_it(tmp_path):
