@@ -814,7 +814,9 @@ def _remounted_exvivo(tmp_path, axis_quaternion_wxyz, write_rcm=True, generation
         values = imu.values.copy()
         values[:, :4] = quaternion_product(q, np.asarray(axis_quaternion_wxyz, float))
         loggers[arm] = {**channels, "imu": LoggerChannelSamples(imu.host_time_s, imu.board_time_s, values)}
-        extras[arm] = {"rcm_position": depth[:, None] * shaft_W if write_rcm else np.zeros((len(q), 3))}
+        # The firmware's tip position carries its own error: 1 mm per axis (the ToF's noise and rounding).
+        noise = np.random.default_rng(7).normal(0.0, 1e-3, (len(q), 3))
+        extras[arm] = {"rcm_position": depth[:, None] * shaft_W + noise if write_rcm else np.zeros((len(q), 3))}
     remounted = dataclasses.replace(ep, loggers=loggers, extras=extras)
     frames = list(synthetic_frames(len(ep.frame_times_s), 24, 40))
     if generation == "exvivo":

@@ -255,7 +255,7 @@ def evaluate_checkpoint(checkpoint: str, data_dir: str, params: GateParams = Gat
     paths = episodes or split_train_val(episode_paths(data_dir), data.val_fraction)[1]
     held_out, skipped = load_episodes_reporting(paths, data)  # a bad file is a verdict, not the end
     if not held_out:
-        raise ValueError(f"no held-out episode can be gated: " + "; ".join(f"{p}: {r}" for p, r in skipped[:3]))
+        raise ValueError("no held-out episode can be gated: " + "; ".join(f"{p}: {r}" for p, r in skipped[:3]))
     dataset = WindowDataset(held_out, data)
     generator = torch.Generator().manual_seed(seed)
 

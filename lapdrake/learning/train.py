@@ -25,7 +25,7 @@ import numpy as np
 import torch
 
 from lapdrake.learning.config import PolicyConfig, config_from_yaml, config_to_yaml
-from lapdrake.learning.dataset import (Normalizer, WindowDataset, episode_paths, load_episodes, load_episodes_reporting,
+from lapdrake.learning.dataset import (Normalizer, WindowDataset, episode_paths, load_episodes_reporting,
                                        split_train_val)
 from lapdrake.learning.diffusion import Ema
 from lapdrake.learning.policy import CHECKPOINT_FORMAT, DiffusionPolicy, load_checkpoint
