@@ -35,6 +35,11 @@ def run(args: argparse.Namespace) -> int:
         print(f"lapdrake corpus check: --plot {args.plot}: expected a .png, .svg or .pdf file", file=sys.stderr)
         return 2
     from lapdrake.arguments import read_options
+    from lapdrake.corpus.checks import refuse_overlap
+    for argument in ("csv", "json", "plot"):  # a report written over one of the corpus's own files would destroy it
+        out = getattr(args, argument)
+        if out and (Path(out).exists() or Path(out).resolve() == Path(args.path).resolve()):
+            refuse_overlap(f"--{argument}", out, [args.path])
     rows = inventory(args.path, progress=not args.no_progress, options=read_options(args))  # a CorpusError (not a corpus) exits 2
     if not rows:
         print(f"lapdrake corpus check: no episode found under {args.path}", file=sys.stderr)

@@ -721,6 +721,14 @@ def test_a_replay_export_into_the_corpus_is_refused(tmp_path, capsys, episode):
              "refusing --export", "lies inside the input")
 
 
+def test_a_corpus_check_report_over_a_corpus_file_is_refused(tmp_path, capsys, episode):
+    folder = _invivo(tmp_path, episode)
+    before = (folder / "camera.h5").read_bytes()
+    _refused(capsys, ["corpus", "check", tmp_path / "corpus", "--csv", folder / "camera.h5", "--no-progress"], 2,
+             "refusing --csv", "lies inside the input")
+    assert (folder / "camera.h5").read_bytes() == before
+
+
 def test_an_interrupted_demo_write_leaves_no_half_episode_for_append(tmp_path, monkeypatch, episode):
     from lapdrake import demos
     from lapdrake.corpus import invivo
@@ -889,3 +897,29 @@ def test_a_board_on_the_assumed_axis_agrees():
 # Local services: Ray 2.60 binds its services on every interface whatever `_node_ip_address` says (checked
 # with `ss -ltnp` beside a local Ray; docs/files-as-they-come.md says which ports and how to close them);
 # the dashboard is off (test_a_local_ray_starts_no_dashboard above).
+
+
+# -- Random JSON where the layout has labels.json and session.json: a verdict, never an internal error --
+
+_JSON = st.recursive(st.one_of(st.none(), st.booleans(), st.integers(-5, 400), st.floats(allow_nan=True),
+                               st.text(max_size=5), st.sampled_from(["grasper_approach", "appendix_cut", "left"])),
+                     lambda inner: st.one_of(st.lists(inner, max_size=4),
+                                             st.dictionaries(st.sampled_from(["step", "f0", "f1", "t0", "t1", "frame",
+                                                                              "phase", "side", "name"]), inner, max_size=5)),
+                     max_leaves=12)
+
+
+@pytest.fixture(scope="module")
+def fuzz_folder(tmp_path_factory, episode):
+    return _invivo(tmp_path_factory.mktemp("fuzz"), episode)
+
+
+@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(labels=st.dictionaries(st.sampled_from(["marks", "steps", "reviewed", "excluded", "note"]), _JSON, max_size=4),
+       session=st.dictionaries(st.sampled_from(["sides", "devices", "left_board", "right_board"]), _JSON, max_size=3))
+def test_random_labels_and_session_files_give_a_verdict_never_an_internal_error(fuzz_folder, labels, session):
+    from lapdrake.corpus.inventory import inventory
+    (fuzz_folder / "labels.json").write_text(json.dumps(labels))
+    (fuzz_folder / "session.json").write_text(json.dumps(session))
+    rows = inventory(fuzz_folder.parent)
+    assert len(rows) == 1 and not any("internal error" in r for r in rows[0].reasons), rows[0].reasons

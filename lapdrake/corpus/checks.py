@@ -282,6 +282,9 @@ def segment_problems(steps, what: str, n_frames: int | None = None, span_s: tupl
         if not isinstance(segment, dict):
             problems.append(f"{where} is not an object")
             continue
+        if not isinstance(segment.get("step"), str):
+            problems.append(f"{where} step {segment.get('step')!r} is not a phase name")
+            continue
         try:
             t0, t1 = number(segment.get("t0"), f"{where} t0"), number(segment.get("t1"), f"{where} t1")
             f0 = number(segment["f0"], f"{where} f0") if "f0" in segment else None

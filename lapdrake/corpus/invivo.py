@@ -258,12 +258,12 @@ def session_sides(session: dict | None, boards: list[str]) -> dict | None:
         claimed = {arm: sides.get(arm) for arm in ARMS}
     devices = session.get("devices")
     if not any(claimed.values()) and isinstance(devices, list):
-        claimed = {d.get("side"): d.get("name") for d in devices if isinstance(d, dict)}
+        claimed = {d.get("side"): d.get("name") for d in devices if isinstance(d, dict) and isinstance(d.get("side"), str)}
     elif not any(claimed.values()) and isinstance(devices, dict):
-        claimed = {v.get("side"): k for k, v in devices.items() if isinstance(v, dict)}
+        claimed = {v.get("side"): k for k, v in devices.items() if isinstance(v, dict) and isinstance(v.get("side"), str)}
     if not any(claimed.get(arm) for arm in ARMS):
         claimed = {arm: session.get(f"{arm}_board") for arm in ARMS}
-    claimed = {arm: claimed.get(arm) for arm in ARMS}
+    claimed = {arm: claimed.get(arm) if isinstance(claimed.get(arm), str) else None for arm in ARMS}
     if set(claimed.values()) == set(boards) and len(set(claimed.values())) == len(ARMS):
         return claimed
     return None
