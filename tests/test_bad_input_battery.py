@@ -923,3 +923,72 @@ def test_random_labels_and_session_files_give_a_verdict_never_an_internal_error(
     (fuzz_folder / "session.json").write_text(json.dumps(session))
     rows = inventory(fuzz_folder.parent)
     assert len(rows) == 1 and not any("internal error" in r for r in rows[0].reasons), rows[0].reasons
+
+
+_H5_DATASETS = ["timestamp", "device_ms", "dist", "grip", "raw_quat", "rcm_position", "pc_recv", "tof/t", "tof/range_mm",
+                "tof/range_status", "hall/t", "hall/adc", "imu/gyro"]
+_REPLACEMENTS = st.sampled_from(["empty", "scalar", "strings", "2d", "short", "nan", "huge", "group", "bool"])
+
+
+def _replacement(kind, old):
+    old = np.atleast_1d(old)
+    n = len(old)
+    return {"empty": np.zeros(0), "scalar": np.float64(3.0), "strings": np.array([b"x"] * n),
+            "2d": np.zeros((n, 7)), "short": old[: max(0, n // 3)], "nan": np.full(old.shape, np.nan),
+            "huge": np.full(old.shape, 1e300), "bool": np.ones(old.shape, bool)}.get(kind)
+
+
+@pytest.fixture(scope="module")
+def fuzz_board_folder(tmp_path_factory, episode):
+    root = tmp_path_factory.mktemp("fuzz_h5")
+    folder = _invivo(root, episode)
+    shutil.copyfile(_board(folder), root / "original.h5")
+    return folder, root / "original.h5"
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(changes=st.lists(st.tuples(st.sampled_from(_H5_DATASETS), _REPLACEMENTS), min_size=1, max_size=3))
+def test_random_logger_datasets_give_a_verdict_never_an_internal_error(fuzz_board_folder, changes):
+    from lapdrake.corpus.inventory import inventory
+    folder, original = fuzz_board_folder
+    board = _board(folder)
+    shutil.copyfile(original, board)
+    with h5py.File(board, "a") as f:
+        for name, kind in changes:
+            old = f[name][()] if name in f and isinstance(f[name], h5py.Dataset) else np.zeros(5)
+            if name in f:
+                del f[name]
+            if kind == "group":
+                f.create_group(name)
+            else:
+                f[name] = _replacement(kind, np.asarray(old))
+    rows = inventory(folder.parent)
+    assert len(rows) == 1 and not any("internal error" in r for r in rows[0].reasons), (changes, rows[0].reasons)
+
+
+@pytest.fixture(scope="module")
+def fuzz_pair(tmp_path_factory):
+    from lapdrake.learning.synthetic import write_corpus
+    path = write_corpus(tmp_path_factory.mktemp("fuzz_npz"), num_episodes=1, num_frames=12)[0]
+    with np.load(path) as data:
+        return path, dict(data)
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(changes=st.lists(st.tuples(st.sampled_from(["t", "obs", "actions", "phase", "phase_fraction", "time_to_boundary",
+                                                   "valid", "frames", "frame_index", "obs_names"]),
+                                  st.sampled_from(["drop", "empty", "scalar", "strings", "2d", "short", "nan"])),
+                        min_size=1, max_size=3))
+def test_random_pairs_are_a_verdict_for_training_never_an_exception_of_their_own(fuzz_pair, changes):
+    from lapdrake.learning.dataset import load_episodes_reporting
+    from lapdrake.learning.synthetic import tiny_config
+    path, original = fuzz_pair
+    arrays = dict(original)
+    for name, kind in changes:
+        if kind == "drop":
+            arrays.pop(name, None)
+        else:
+            arrays[name] = _replacement(kind, np.asarray(arrays.get(name, np.zeros(5))))
+    np.savez(path, **arrays)
+    episodes, skipped = load_episodes_reporting([path], tiny_config().data)   # raises nothing else
+    assert len(episodes) + len(skipped) == 1 and all(str(path) not in reason for _, reason in skipped)

@@ -39,6 +39,9 @@ MAX_JSONL_BYTES = 64 * 2**20
 MAX_CLAIM_RATIO = 200.0
 SMALL_DATASET_BYTES = 64 * 2**20
 MAX_DATASET_BYTES = 8 * 2**30
+# A time in seconds (host epoch time, a board clock, a simulation's time) beyond this (the year 5138 in
+# Unix time) is not a time: the lower-envelope fit and the interpolation would run on garbage.
+MAX_TIME_S = 1e11
 
 
 def describe_kind(path: Path) -> str:
@@ -210,6 +213,8 @@ def time_problems(t, what: str, max_repeated: float = 0.0) -> list[str]:
         return []
     if not np.all(np.isfinite(t)):
         return [f"NaN in {what} ({int(np.sum(~np.isfinite(t)))} of {len(t)} stamps not finite)"]
+    if np.max(np.abs(t)) > MAX_TIME_S:
+        return [f"{what} holds {float(np.max(np.abs(t))):.3g}: not a time in seconds (beyond ±{MAX_TIME_S:.0e} s)"]
     steps = np.diff(t)
     problems = []
     if np.any(steps < 0):

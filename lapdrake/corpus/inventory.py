@@ -101,7 +101,10 @@ def clock_check(episode: Episode) -> dict:
         ok = np.isfinite(board) & np.isfinite(receive) & np.isfinite(released)
         if ok.sum() < 10:
             continue
-        mapped = lower_envelope_fit(board[ok], receive[ok]).to_host(board[ok])
+        try:
+            mapped = lower_envelope_fit(board[ok], receive[ok]).to_host(board[ok])
+        except (RuntimeError, ValueError):  # no envelope through these stamps: no clock check to report
+            continue
         diff_ms = (mapped - released[ok]) * 1e3
         name = episode.metadata.get("board_ids", {}).get(arm, arm)
         out[name] = {"median": float(np.median(diff_ms)), "p5": float(np.percentile(diff_ms, 5)),

@@ -112,6 +112,12 @@ def row_problems(rows: dict, what: str) -> list[str]:
     """The per-packet rows against their description: host times increasing and unique, depth in mm,
     aperture 0…100, unit quaternions (shared with the ex-vivo reader)."""
     problems = checks.time_problems(rows["timestamp"], f"{what}:timestamp", LOGGER_REPEATS)
+    # The board clock may repeat and step (the quality filter judges it), but it must be a clock.
+    problems += [p for p in checks.time_problems(rows["device_ms"] / 1000.0, f"{what}:device_ms / 1000", 1.0)
+                 if not p.startswith("non-monotonic")]
+    if "pc_recv" in rows:
+        problems += [p for p in checks.time_problems(rows["pc_recv"], f"{what}:pc_recv", 1.0)
+                     if not p.startswith("non-monotonic")]
     if "dist" in rows:
         problem = checks.unit_problem(rows["dist"], f"{what}:dist", "mm", DIST_MM_RANGE[0], DIST_MM_RANGE[1],
                                       "metres", 1000.0)

@@ -137,7 +137,8 @@ def load_episode(path: str | os.PathLike, height: int, width: int) -> Episode:
         return _load_episode(path, height, width)
     except CorpusError as e:
         raise ValueError(str(e)) from None
-    except (OSError, EOFError, KeyError, zipfile.BadZipFile, ValueError, MemoryError) as e:
+    except (OSError, EOFError, KeyError, zipfile.BadZipFile, ValueError, MemoryError, TypeError, IndexError,
+            cv2.error) as e:  # arrays of the wrong kind reach numpy and OpenCV as these
         if str(path) in str(e):
             raise
         reason = f"{type(e).__name__}: {e}".splitlines()[0][:160]
