@@ -992,3 +992,27 @@ def test_random_pairs_are_a_verdict_for_training_never_an_exception_of_their_own
     np.savez(path, **arrays)
     episodes, skipped = load_episodes_reporting([path], tiny_config().data)   # raises nothing else
     assert len(episodes) + len(skipped) == 1 and all(str(path) not in reason for _, reason in skipped)
+
+
+@pytest.fixture(scope="module")
+def fuzz_exvivo(tmp_path_factory):
+    from lapdrake.corpus.exvivo import write_exvivo_session
+    ep = make_episode("exvivo", duration_s=2.0, seed=6, name="20260915_131500")[0]
+    root = write_exvivo_session(tmp_path_factory.mktemp("fuzz_ex") / "ex", [ep])
+    return root, next((root / "labels").glob("*.jsonl"))
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(record=st.dictionaries(st.sampled_from(["frames", "fps", "steps"]), _JSON, max_size=3),
+       clip=st.dictionaries(st.sampled_from(["start_time", "stop_time", "fps", "frame_rate"]),
+                            st.one_of(st.floats(allow_nan=True), st.integers(-10, 10**12), st.text(max_size=8),
+                                      st.sampled_from(["2026-09-15T13:15:00", "x"])), max_size=3))
+def test_random_exvivo_labels_lines_and_clip_files_give_a_verdict(fuzz_exvivo, record, clip):
+    from lapdrake.corpus.inventory import inventory
+    root, labels = fuzz_exvivo
+    labels.write_text(json.dumps({"episode": "episode_20260915_131500", **record}) + "\n")
+    with h5py.File(root / "Blackmagic" / "episode_hyperdeck_20260915_131500.h5", "w") as f:
+        for key, value in clip.items():
+            f.attrs[key] = value
+    rows = inventory(root)
+    assert len(rows) == 1 and not any("internal error" in r for r in rows[0].reasons), (record, clip, rows[0].reasons)
