@@ -24,8 +24,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     check.add_argument("--json", default=None, help="also write episodes and totals as JSON")
     check.add_argument("--plot", default=None, help="also draw duration, IMU rate and packet loss per episode (PNG)")
     check.add_argument("--no-progress", action="store_true", help="no progress bar")
-    from lapdrake.arguments import add_read_options
-    add_read_options(check)
+    from lapdrake.corpus.episode import ReadOptions
+    ReadOptions.add_arguments(check)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -34,13 +34,13 @@ def run(args: argparse.Namespace) -> int:
     if args.plot and Path(args.plot).suffix.lower() not in (".png", ".svg", ".pdf"):
         print(f"lapdrake corpus check: --plot {args.plot}: expected a .png, .svg or .pdf file", file=sys.stderr)
         return 2
-    from lapdrake.arguments import read_options
+    from lapdrake.corpus.episode import ReadOptions
     from lapdrake.corpus.checks import refuse_overlap
     for argument in ("csv", "json", "plot"):  # a report written over one of the corpus's own files would destroy it
         out = getattr(args, argument)
         if out and (Path(out).exists() or Path(out).resolve() == Path(args.path).resolve()):
             refuse_overlap(f"--{argument}", out, [args.path])
-    rows = inventory(args.path, progress=not args.no_progress, options=read_options(args))  # a CorpusError (not a corpus) exits 2
+    rows = inventory(args.path, progress=not args.no_progress, options=ReadOptions.from_arguments(args))  # a CorpusError (not a corpus) exits 2
     if not rows:
         print(f"lapdrake corpus check: no episode found under {args.path}", file=sys.stderr)
         return 1

@@ -19,6 +19,7 @@ from pathlib import Path
 
 from lapdrake import arguments
 from lapdrake.corpus.discover import episode_sources
+from lapdrake.corpus.episode import ReadOptions
 from lapdrake.latency import load_latency_table
 from lapdrake.replay import replay_batch, replay_in_meshcat  # noqa: F401 (replay_in_meshcat: the app's API)
 
@@ -38,7 +39,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="undo first-order channel lags before shifting (beyond the paper)")
     parser.add_argument("--realtime", type=arguments.positive, default=1.0, help="Meshcat playback rate")
     parser.add_argument("--no-video", action="store_true", help="do not decode the endoscope video")
-    arguments.add_read_options(parser)
+    ReadOptions.add_arguments(parser)
 
 
 def run(args) -> int:
@@ -54,7 +55,7 @@ def run(args) -> int:
     from lapdrake.corpus.checks import refuse_overlap
     refuse_overlap("--export", args.export, [args.path])  # the pairs never go into (or over) the corpus
     table = load_latency_table(args.latency) if args.latency else None  # a LatencyTableError exits 2
-    sources = episode_sources(args.path, arguments.read_options(args))  # a CorpusError (not a corpus) exits 2
+    sources = episode_sources(args.path, ReadOptions.from_arguments(args))  # a CorpusError (not a corpus) exits 2
     if not sources:
         print(f"lapdrake replay: no episodes under {args.path}", file=sys.stderr)
         return 1

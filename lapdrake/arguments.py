@@ -62,19 +62,3 @@ def non_negative_int(text: str) -> int:
         raise argparse.ArgumentTypeError(f"{text} must be >= 0")
     return value
 
-
-def add_read_options(parser: argparse.ArgumentParser) -> None:
-    """--follow-links and --imu-shaft-axis: how a corpus is read (lapdrake.corpus.episode.ReadOptions)."""
-    from lapdrake.corpus.quirks import SHAFT_AXES
-    parser.add_argument("--follow-links", action="store_true",
-                        help="read files and folders that link outside the corpus folder (else such episodes "
-                             "are refused, naming the link)")
-    parser.add_argument("--imu-shaft-axis", choices=("auto", *SHAFT_AXES), default="auto",
-                        help="the logger board axis that runs down the shaft, for this corpus (default auto: "
-                             "recovered per board from rcm_position and corrected when consistent; else +z)")
-
-
-def read_options(args):
-    from lapdrake.corpus.episode import ReadOptions
-    return ReadOptions(follow_links=bool(getattr(args, "follow_links", False)),
-                       imu_shaft_axis=getattr(args, "imu_shaft_axis", "auto") or "auto")

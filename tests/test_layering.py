@@ -12,6 +12,7 @@ REPO = pathlib.Path(__file__).resolve().parents[1]
 
 LAYERS = (
     ("values and contract", ("lapdrake", "lapdrake.atomic_files", "lapdrake.contract", "lapdrake.resources", "lapdrake.yaml_io",
+                             "lapdrake.escaping",
                              "lapdrake.latency", "lapdrake.phases", "lapdrake.chunks", "lapdrake.diagrams",
                              "lapdrake.models")),
     ("models and math", ("lapdrake.geometry", "lapdrake.surgeon_plan",

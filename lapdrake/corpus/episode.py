@@ -32,6 +32,22 @@ class ReadOptions:
     follow_links: bool = False
     imu_shaft_axis: str = "auto"
 
+    @staticmethod
+    def add_arguments(parser) -> None:
+        """--follow-links and --imu-shaft-axis, for a command that reads a corpus."""
+        from lapdrake.corpus.quirks import SHAFT_AXES
+        parser.add_argument("--follow-links", action="store_true",
+                            help="read files and folders that link outside the corpus folder (else such "
+                                 "episodes are refused, naming the link)")
+        parser.add_argument("--imu-shaft-axis", choices=("auto", *SHAFT_AXES), default="auto",
+                            help="the logger board axis that runs down the shaft, for this corpus (default auto: "
+                                 "recovered per board from rcm_position and corrected when consistent; else +z)")
+
+    @staticmethod
+    def from_arguments(args) -> "ReadOptions":
+        return ReadOptions(follow_links=bool(getattr(args, "follow_links", False)),
+                           imu_shaft_axis=getattr(args, "imu_shaft_axis", "auto") or "auto")
+
 
 @dataclasses.dataclass
 class Episode:

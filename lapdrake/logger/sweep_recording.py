@@ -80,14 +80,15 @@ def identify_recording(path):
     from lapdrake.recording.mcap_reader import (decode_image, is_finished, iter_messages, logger_channel_samples,
                                                 read_metadata, time_s)
 
-    from lapdrake.corpus.checks import regular_file
-    from lapdrake.corpus.episode import CorpusError
+    import os
+    import stat
 
     path = Path(path)
-    try:
-        regular_file(path)
-    except CorpusError as e:
-        raise SweepRecordingError(str(e)) from None
+    try:  # only a regular file is opened (a FIFO would block); the check corpus.checks.regular_file makes
+        if not stat.S_ISREG(os.stat(path).st_mode):
+            raise SweepRecordingError(f"{path} is not a regular file; not read")
+    except OSError as e:
+        raise SweepRecordingError(f"{path}: cannot be read ({e.strerror or e})") from None
     if not is_finished(path):
         # The recovery read would identify from the part before the cut, a different answer with no word.
         raise SweepRecordingError(f"{path}: truncated: the file was not finished (cut, or its writer was "
