@@ -15,8 +15,14 @@ traceback. Cases already tested elsewhere are not repeated here; the list of whe
   numbers (youngs_modulus_pa: 2e4), duplicate keys, random loader input (hypothesis): test_cli_errors;
 - an unreachable trocar: test_scenario.
 
-Property tests of the study and training-config loaders are at the end (the scenario's and the latency
-table's are in test_cli_errors).
+Property tests of the study and training-config loaders follow (the scenario's and the latency table's
+are in test_cli_errors). The last part is issue 26's, files as they come (docs/files-as-they-come.md),
+one block per class: files that contradict their description (clip vs stamps, duplicated stamps, metres
+for millimetres, a fraction for percent, pedal states 2 and −1, unsorted events, backwards or unordered
+label segments, conflicting ex-vivo label lines, a missing clip); gates, exports and training on zero
+valid rows; cut and flipped recordings; sizes claimed past the file, deep JSON, non-numeric frames,
+string quaternions, mismatched checkpoints; outputs over their inputs and interrupted demo writes;
+links from outside the corpus, FIFOs, escaped tables; the IMU's shaft axis.
 """
 
 import dataclasses
@@ -384,6 +390,8 @@ def test_random_training_configs_raise_only_value_errors_naming_the_file(tmp_pat
 # Files as they come (issue 26): every reader checks its file against its description, one verdict per
 # episode, inputs never destroyed, links a decision, tables escaped, the IMU's shaft axis checked.
 
+import csv  # noqa: E402
+import io  # noqa: E402
 import os  # noqa: E402
 import shutil  # noqa: E402
 
@@ -628,18 +636,24 @@ def test_identify_from_a_cut_or_flipped_recording_is_one_line_exit_2(tmp_path, c
     _refused(capsys, ["identify", "--from-log", path], 2, path, needle)
 
 
-@pytest.mark.parametrize("damage", [_cut_in_last_chunk, _flipped_byte])
-def test_a_damaged_mcap_episode_is_a_verdict_naming_the_file(tmp_path, capsys, damage):
+def _cut_inside_the_only_chunk(path):
+    from mcap.reader import make_reader
+    with open(path, "rb") as f:
+        chunk = make_reader(f).get_summary().chunk_indexes[-1]
+    path.write_bytes(path.read_bytes()[: chunk.chunk_start_offset + chunk.chunk_length // 2])
+
+
+@pytest.mark.parametrize("damage, needle", [(_cut_inside_the_only_chunk, "ep.mcap: missing logger channels"),
+                                            (_cut_inside_the_only_chunk, "truncated: the file was not finished"),
+                                            (_flipped_byte, "ep.mcap: damaged MCAP recording (CRCValidationError")])
+def test_a_damaged_mcap_episode_is_a_verdict_naming_the_file(tmp_path, capsys, damage, needle):
     from lapdrake.corpus.mcap_episode import write_mcap_episode
     ep = make_episode("invivo", duration_s=2.0, seed=3, name="20260915_111500")[0]
     path = write_mcap_episode(tmp_path / "rec" / "ep.mcap", ep, video_frames=list(synthetic_frames(len(ep.frame_times_s), 24, 40)))
     damage(path)
-    assert main(["replay", str(tmp_path / "rec"), "--no-video"]) in (0, 1)
+    assert main(["replay", str(tmp_path / "rec"), "--no-video"]) == 1
     out = capsys.readouterr().out
-    if "skipped ep" in out:    # a flipped byte: refused; a cut file: read to its last whole chunk, reported
-        assert "ep.mcap" in out or "truncated" in out, out
-    else:
-        assert "replayed 1 of 1" in out
+    assert "skipped ep: " in out and needle in out, out
 
 
 # -- No traceback: a claimed size, a deep JSON, a non-numeric frame, a string quaternion, a checkpoint ---
@@ -709,6 +723,14 @@ def test_a_replay_export_into_the_corpus_is_refused(tmp_path, capsys, episode):
              "refusing --export", "lies inside the input")
 
 
+def test_a_corpus_check_report_over_a_corpus_file_is_refused(tmp_path, capsys, episode):
+    folder = _invivo(tmp_path, episode)
+    before = (folder / "camera.h5").read_bytes()
+    _refused(capsys, ["corpus", "check", tmp_path / "corpus", "--csv", folder / "camera.h5", "--no-progress"], 2,
+             "refusing --csv", "lies inside the input")
+    assert (folder / "camera.h5").read_bytes() == before
+
+
 def test_an_interrupted_demo_write_leaves_no_half_episode_for_append(tmp_path, monkeypatch, episode):
     from lapdrake import demos
     from lapdrake.corpus import invivo
@@ -761,6 +783,13 @@ def test_a_labels_fifo_never_hangs_the_reader(tmp_path, episode):
     assert "labels.json is a FIFO, not a regular file" in reasons and not row.kept
 
 
+def test_corpus_check_csv_never_hands_a_spreadsheet_a_formula(tmp_path, episode):
+    from lapdrake.corpus.inventory import inventory, to_csv
+    write_invivo_episode(tmp_path / "corpus" / "=HYPERLINK(1)", dataclasses.replace(episode, name="=HYPERLINK(1)"))
+    rows = list(csv.reader(io.StringIO(to_csv(inventory(tmp_path / "corpus")))))
+    assert rows[1][0] == "'=HYPERLINK(1)" and not any(c.startswith(("=", "+", "@")) for row in rows for c in row)
+
+
 def test_sweep_tables_escape_what_they_quote():
     from lapdrake.evaluation.sweep import csv_table, latex_table
     wilson = {"trocar_violation": [0.0, 0.2], "full_approach": [0.1, 0.9]}
@@ -778,25 +807,32 @@ def test_sweep_tables_escape_what_they_quote():
 
 # -- The IMU's shaft axis is checked, corrected and reported ----------------------------------------
 
-def _remounted_exvivo(tmp_path, axis_quaternion_wxyz, write_rcm=True):
-    """An ex-vivo corpus whose boards carry the shaft on another axis: q_WB' = q_WB ⊗ q_BB', with
+def _remounted_exvivo(tmp_path, axis_quaternion_wxyz, write_rcm=True, generation="exvivo"):
+    """A corpus whose boards carry the shaft on another axis: q_WB' = q_WB ⊗ q_BB', with
     rcm_position = depth · (shaft direction) as the firmware computes it from its own attitude."""
     from lapdrake.contract import LoggerChannelSamples
     from lapdrake.corpus.exvivo import write_exvivo_session
     from lapdrake.corpus.quirks import quaternion_product, quaternions_to_matrices
-    ep = make_episode("exvivo", duration_s=4.0, seed=4, name="20260915_121500")[0]
+    ep = make_episode(generation, duration_s=4.0, seed=4, name="20260915_121500")[0]
     loggers, extras = {}, {}
     for arm, channels in ep.loggers.items():
         imu = channels["imu"]
         q = imu.values[:, :4]
         shaft_W = quaternions_to_matrices(q)[:, :, 2]
-        depth = ep.shaft_length_m(arm) - channels["tof"].values[:, 0]
+        tof = channels["tof"]
+        depth = ep.shaft_length_m(arm) - np.interp(imu.host_time_s, tof.host_time_s, tof.values[:, 0])
         values = imu.values.copy()
         values[:, :4] = quaternion_product(q, np.asarray(axis_quaternion_wxyz, float))
         loggers[arm] = {**channels, "imu": LoggerChannelSamples(imu.host_time_s, imu.board_time_s, values)}
-        extras[arm] = {"rcm_position": depth[:, None] * shaft_W if write_rcm else np.zeros((len(q), 3))}
+        # The firmware's tip position carries its own error: 1 mm per axis (the ToF's noise and rounding).
+        noise = np.random.default_rng(7).normal(0.0, 1e-3, (len(q), 3))
+        extras[arm] = {"rcm_position": depth[:, None] * shaft_W + noise if write_rcm else np.zeros((len(q), 3))}
     remounted = dataclasses.replace(ep, loggers=loggers, extras=extras)
-    write_exvivo_session(tmp_path / "ex", [remounted], video_frames={ep.name: list(synthetic_frames(len(ep.frame_times_s), 24, 40))})
+    frames = list(synthetic_frames(len(ep.frame_times_s), 24, 40))
+    if generation == "exvivo":
+        write_exvivo_session(tmp_path / "ex", [remounted], video_frames={ep.name: frames})
+    else:
+        write_invivo_episode(tmp_path / "in" / ep.name, remounted, video_frames=frames)
     return ep
 
 
@@ -829,6 +865,17 @@ def test_a_board_with_the_shaft_on_x_is_corrected_to_within_2_degrees(tmp_path, 
     assert "repaired ex/20260915_121500: left: IMU shaft axis +x fixed" in capsys.readouterr().out
 
 
+def test_an_invivo_board_with_the_shaft_on_minus_y_is_corrected_too(tmp_path):
+    from lapdrake.corpus.discover import load_episode
+    shaft_on_minus_y = [np.cos(-np.pi / 4), np.sin(-np.pi / 4), 0.0, 0.0]   # RotX(−90°) takes −y onto z
+    truth = _roll_depression(_remounted_exvivo(tmp_path, shaft_on_minus_y, generation="invivo"))
+    read = load_episode(tmp_path / "in" / "20260915_121500")
+    got = _roll_depression(read)
+    for arm in truth:
+        assert read.metadata["imu_shaft_axis"][arm]["status"] == "corrected", read.metadata["imu_shaft_axis"][arm]
+        assert _rms_deg(got[arm][:, 0], truth[arm][:, 0]) < 2.0 and _rms_deg(got[arm][:, 1], truth[arm][:, 1]) < 2.0
+
+
 def test_without_rcm_rows_the_axis_is_assumed_and_the_override_corrects_it(tmp_path):
     from lapdrake.corpus.discover import load_episode
     from lapdrake.corpus.episode import ReadOptions
@@ -852,3 +899,122 @@ def test_a_board_on_the_assumed_axis_agrees():
 # Local services: Ray 2.60 binds its services on every interface whatever `_node_ip_address` says (checked
 # with `ss -ltnp` beside a local Ray; docs/files-as-they-come.md says which ports and how to close them);
 # the dashboard is off (test_a_local_ray_starts_no_dashboard above).
+
+
+# -- Random JSON where the layout has labels.json and session.json: a verdict, never an internal error --
+
+_JSON = st.recursive(st.one_of(st.none(), st.booleans(), st.integers(-5, 400), st.floats(allow_nan=True),
+                               st.text(max_size=5), st.sampled_from(["grasper_approach", "appendix_cut", "left"])),
+                     lambda inner: st.one_of(st.lists(inner, max_size=4),
+                                             st.dictionaries(st.sampled_from(["step", "f0", "f1", "t0", "t1", "frame",
+                                                                              "phase", "side", "name"]), inner, max_size=5)),
+                     max_leaves=12)
+
+
+@pytest.fixture(scope="module")
+def fuzz_folder(tmp_path_factory, episode):
+    return _invivo(tmp_path_factory.mktemp("fuzz"), episode)
+
+
+@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(labels=st.dictionaries(st.sampled_from(["marks", "steps", "reviewed", "excluded", "note"]), _JSON, max_size=4),
+       session=st.dictionaries(st.sampled_from(["sides", "devices", "left_board", "right_board"]), _JSON, max_size=3))
+def test_random_labels_and_session_files_give_a_verdict_never_an_internal_error(fuzz_folder, labels, session):
+    from lapdrake.corpus.inventory import inventory
+    (fuzz_folder / "labels.json").write_text(json.dumps(labels))
+    (fuzz_folder / "session.json").write_text(json.dumps(session))
+    rows = inventory(fuzz_folder.parent)
+    assert len(rows) == 1 and not any("internal error" in r for r in rows[0].reasons), rows[0].reasons
+
+
+_H5_DATASETS = ["timestamp", "device_ms", "dist", "grip", "raw_quat", "rcm_position", "pc_recv", "tof/t", "tof/range_mm",
+                "tof/range_status", "hall/t", "hall/adc", "imu/gyro"]
+_REPLACEMENTS = st.sampled_from(["empty", "scalar", "strings", "2d", "short", "nan", "huge", "group", "bool"])
+
+
+def _replacement(kind, old):
+    old = np.atleast_1d(old)
+    n = len(old)
+    return {"empty": np.zeros(0), "scalar": np.float64(3.0), "strings": np.array([b"x"] * n),
+            "2d": np.zeros((n, 7)), "short": old[: max(0, n // 3)], "nan": np.full(old.shape, np.nan),
+            "huge": np.full(old.shape, 1e300), "bool": np.ones(old.shape, bool)}.get(kind)
+
+
+@pytest.fixture(scope="module")
+def fuzz_board_folder(tmp_path_factory, episode):
+    root = tmp_path_factory.mktemp("fuzz_h5")
+    folder = _invivo(root, episode)
+    shutil.copyfile(_board(folder), root / "original.h5")
+    return folder, root / "original.h5"
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(changes=st.lists(st.tuples(st.sampled_from(_H5_DATASETS), _REPLACEMENTS), min_size=1, max_size=3))
+def test_random_logger_datasets_give_a_verdict_never_an_internal_error(fuzz_board_folder, changes):
+    from lapdrake.corpus.inventory import inventory
+    folder, original = fuzz_board_folder
+    board = _board(folder)
+    shutil.copyfile(original, board)
+    with h5py.File(board, "a") as f:
+        for name, kind in changes:
+            old = f[name][()] if name in f and isinstance(f[name], h5py.Dataset) else np.zeros(5)
+            if name in f:
+                del f[name]
+            if kind == "group":
+                f.create_group(name)
+            else:
+                f[name] = _replacement(kind, np.asarray(old))
+    rows = inventory(folder.parent)
+    assert len(rows) == 1 and not any("internal error" in r for r in rows[0].reasons), (changes, rows[0].reasons)
+
+
+@pytest.fixture(scope="module")
+def fuzz_pair(tmp_path_factory):
+    from lapdrake.learning.synthetic import write_corpus
+    path = write_corpus(tmp_path_factory.mktemp("fuzz_npz"), num_episodes=1, num_frames=12)[0]
+    with np.load(path) as data:
+        return path, dict(data)
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(changes=st.lists(st.tuples(st.sampled_from(["t", "obs", "actions", "phase", "phase_fraction", "time_to_boundary",
+                                                   "valid", "frames", "frame_index", "obs_names"]),
+                                  st.sampled_from(["drop", "empty", "scalar", "strings", "2d", "short", "nan"])),
+                        min_size=1, max_size=3))
+def test_random_pairs_are_a_verdict_for_training_never_an_exception_of_their_own(fuzz_pair, changes):
+    from lapdrake.learning.dataset import load_episodes_reporting
+    from lapdrake.learning.synthetic import tiny_config
+    path, original = fuzz_pair
+    arrays = dict(original)
+    for name, kind in changes:
+        if kind == "drop":
+            arrays.pop(name, None)
+        else:
+            arrays[name] = _replacement(kind, np.asarray(arrays.get(name, np.zeros(5))))
+    np.savez(path, **arrays)
+    episodes, skipped = load_episodes_reporting([path], tiny_config().data)   # raises nothing else
+    assert len(episodes) + len(skipped) == 1 and all(str(path) not in reason for _, reason in skipped)
+
+
+@pytest.fixture(scope="module")
+def fuzz_exvivo(tmp_path_factory):
+    from lapdrake.corpus.exvivo import write_exvivo_session
+    ep = make_episode("exvivo", duration_s=2.0, seed=6, name="20260915_131500")[0]
+    root = write_exvivo_session(tmp_path_factory.mktemp("fuzz_ex") / "ex", [ep])
+    return root, next((root / "labels").glob("*.jsonl"))
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(record=st.dictionaries(st.sampled_from(["frames", "fps", "steps"]), _JSON, max_size=3),
+       clip=st.dictionaries(st.sampled_from(["start_time", "stop_time", "fps", "frame_rate"]),
+                            st.one_of(st.floats(allow_nan=True), st.integers(-10, 10**12), st.text(max_size=8),
+                                      st.sampled_from(["2026-09-15T13:15:00", "x"])), max_size=3))
+def test_random_exvivo_labels_lines_and_clip_files_give_a_verdict(fuzz_exvivo, record, clip):
+    from lapdrake.corpus.inventory import inventory
+    root, labels = fuzz_exvivo
+    labels.write_text(json.dumps({"episode": "episode_20260915_131500", **record}) + "\n")
+    with h5py.File(root / "Blackmagic" / "episode_hyperdeck_20260915_131500.h5", "w") as f:
+        for key, value in clip.items():
+            f.attrs[key] = value
+    rows = inventory(root)
+    assert len(rows) == 1 and not any("internal error" in r for r in rows[0].reasons), (record, clip, rows[0].reasons)

@@ -39,6 +39,9 @@ MAX_JSONL_BYTES = 64 * 2**20
 MAX_CLAIM_RATIO = 200.0
 SMALL_DATASET_BYTES = 64 * 2**20
 MAX_DATASET_BYTES = 8 * 2**30
+# A time in seconds (host epoch time, a board clock, a simulation's time) beyond this (the year 5138 in
+# Unix time) is not a time: the lower-envelope fit and the interpolation would run on garbage.
+MAX_TIME_S = 1e11
 
 
 def describe_kind(path: Path) -> str:
@@ -201,18 +204,22 @@ def _shape_text(allowed, columns) -> str:
 
 # -- Problems (strings for Episode.issues) --------------------------------------------------------------
 
-def time_problems(t, what: str) -> list[str]:
-    """Times must be finite, increasing and unique: a repeated block or a step back misaligns streams."""
+def time_problems(t, what: str, max_repeated: float = 0.0) -> list[str]:
+    """Times must be finite, increasing and unique: a repeated block or a step back misaligns streams.
+    max_repeated: the fraction of stamps that may equal the previous one (a logger's rows tolerate the
+    quality filter's stuck-clock bound; frame stamps none)."""
     t = np.asarray(t, float).reshape(-1)
     if len(t) == 0:
         return []
     if not np.all(np.isfinite(t)):
         return [f"NaN in {what} ({int(np.sum(~np.isfinite(t)))} of {len(t)} stamps not finite)"]
+    if np.max(np.abs(t)) > MAX_TIME_S:
+        return [f"{what} holds {float(np.max(np.abs(t))):.3g}: not a time in seconds (beyond ±{MAX_TIME_S:.0e} s)"]
     steps = np.diff(t)
     problems = []
     if np.any(steps < 0):
         problems.append(f"non-monotonic time: {what} steps back {int(np.sum(steps < 0))} times")
-    if np.any(steps == 0):
+    if len(steps) and np.mean(steps == 0) > max_repeated:
         problems.append(f"non-monotonic time: {what} repeats {int(np.sum(steps == 0))} stamps")
     return problems
 
@@ -279,6 +286,9 @@ def segment_problems(steps, what: str, n_frames: int | None = None, span_s: tupl
         where = f"{what} segment {k}"
         if not isinstance(segment, dict):
             problems.append(f"{where} is not an object")
+            continue
+        if not isinstance(segment.get("step"), str):
+            problems.append(f"{where} step {segment.get('step')!r} is not a phase name")
             continue
         try:
             t0, t1 = number(segment.get("t0"), f"{where} t0"), number(segment.get("t1"), f"{where} t1")
