@@ -112,7 +112,7 @@ class DemoRecording:
     fps: the endoscope frame rate.
     truth_time_s, truth_state: the simulator's true instrument state at each step, per arm (N, 5)
         [roll, depression, heading, depth_m, jaw] (InstrumentStateSensor), for checks against the logger.
-    ended_by: "duration", "trocar violation" or "simulator error: …" (lapdrake.simulation.simulator_error).
+    ended_by: "duration", "trocar violation" or "simulator error: …" (lapdrake.episode_runner.simulator_error).
     sim_s: simulated seconds (the episode's length in simulation time).
     wall_s: wall-clock seconds the simulation took.
     """
@@ -202,7 +202,8 @@ def record_demo(scenario: Scenario, seed: int, layout: str, duration_s: float | 
     from pydrake.systems.analysis import Simulator
 
     from lapdrake.builder import build_diagram
-    from lapdrake.simulation import quiet_garbage_collector, simulator_error
+    from lapdrake.episode_runner import run_chunks
+    from lapdrake.simulation import quiet_garbage_collector
     from lapdrake.systems.stage_monitor import STAGES
 
     scenario = _station_scenario(scenario, layout, duration_s)
@@ -229,44 +230,41 @@ def record_demo(scenario: Scenario, seed: int, layout: str, duration_s: float | 
     frames, frame_times, last_frame = [], [], -1
     pedal_t, pedal_p, pressed = [], [], False
     truth_t, truth = [], {arm: [] for arm in ARMS}
-    ended_by = "duration"
-
     simulator.Initialize()
     wall0 = time.perf_counter()
-    n_steps = int(np.ceil(duration_s / step_s - 1e-9))
+
+    def collect(t, _wall_s):  # every half camera period: what the released layouts keep
+        nonlocal pressed, last_frame
+        for arm in ARMS:
+            buffer = logger_ports[arm].Eval(station_context)
+            for ch, collector in collectors[arm].items():
+                collector.add(buffer.channels[ch])
+            truth[arm].append(np.array(state_ports[arm].Eval(station_context), float))
+        truth_t.append(t)
+        pedal = pedal_port.Eval(station_context)
+        if bool(pedal.pressed) != pressed:
+            pressed = bool(pedal.pressed)
+            pedal_t.append(float(pedal.host_time_s))
+            pedal_p.append(pressed)
+        if image_port is not None:
+            image = image_port.Eval(station_context)
+            if image.frame_index > last_frame:
+                if image.frame_index != last_frame + 1:
+                    raise RuntimeError(f"endoscope frames {last_frame + 1}..{image.frame_index - 1} were "
+                                       "delivered between two steps and missed")
+                frames.append(np.array(image.rgb, np.uint8, copy=True))
+                frame_times.append(float(image.capture_time_s))
+                last_frame = image.frame_index
+        if progress is not None:
+            progress(t)
+        if monitor.GetOutputPort("stages").Eval(monitor_context)[violation] > 0.5:
+            return "trocar violation"
+        return None
+
     with quiet_garbage_collector():
-        for k in range(1, n_steps + 1):
-            try:
-                simulator.AdvanceTo(min(k * step_s, duration_s))
-            except RuntimeError as e:  # Drake stopped the plant: the demonstration is not kept
-                ended_by = simulator_error(e)
-                break
-            t = context.get_time()
-            for arm in ARMS:
-                buffer = logger_ports[arm].Eval(station_context)
-                for ch, collector in collectors[arm].items():
-                    collector.add(buffer.channels[ch])
-                truth[arm].append(np.array(state_ports[arm].Eval(station_context), float))
-            truth_t.append(t)
-            pedal = pedal_port.Eval(station_context)
-            if bool(pedal.pressed) != pressed:
-                pressed = bool(pedal.pressed)
-                pedal_t.append(float(pedal.host_time_s))
-                pedal_p.append(pressed)
-            if image_port is not None:
-                image = image_port.Eval(station_context)
-                if image.frame_index > last_frame:
-                    if image.frame_index != last_frame + 1:
-                        raise RuntimeError(f"endoscope frames {last_frame + 1}..{image.frame_index - 1} were "
-                                           "delivered between two steps and missed")
-                    frames.append(np.array(image.rgb, np.uint8, copy=True))
-                    frame_times.append(float(image.capture_time_s))
-                    last_frame = image.frame_index
-            if progress is not None:
-                progress(t)
-            if monitor.GetOutputPort("stages").Eval(monitor_context)[violation] > 0.5:
-                ended_by = "trocar violation"
-                break
+        # Drake stopping the plant ends the run as "simulator error: …": the demonstration is not kept.
+        ended_by = run_chunks(simulator, duration_s, chunk_s=step_s, on_chunk=collect,
+                              catch_interrupt=False).ended_by
     wall = time.perf_counter() - wall0
 
     loggers = {arm: {ch: c.samples() for ch, c in collectors[arm].items()} for arm in ARMS}

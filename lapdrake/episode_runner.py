@@ -42,18 +42,20 @@ class RunOutcome:
 
 def chunk_ends(start_s: float, end_s: float, chunk_s: float) -> np.ndarray:
     """The chunk end times after `start_s` up to and including `end_s`."""
-    ends = np.arange(start_s + chunk_s, end_s - 1e-9, chunk_s)
-    return np.append(ends, end_s)
+    n = int(np.ceil((end_s - start_s) / chunk_s - 1e-9))
+    ends = start_s + chunk_s * np.arange(1, n + 1)
+    return np.append(ends[ends < end_s - 1e-9], end_s)
 
 
 def run_chunks(simulator, end_s: float, *, chunk_s: float | None = None,
-               on_chunk: Callable[[float, float], bool | None] | None = None,
+               on_chunk: Callable[[float, float], bool | str | None] | None = None,
                advance: Callable[[float], object] | None = None, wall_limit_s: float | None = None,
                catch_interrupt: bool = True) -> RunOutcome:
     """Advances `simulator` to `end_s` in chunks of `chunk_s` (None: in one call).
 
     `on_chunk(t, wall_s)` hears each chunk's end time and its wall seconds; returning True stops the run
-    (`ended_by = "stopped"`). `advance(t)` replaces `simulator.AdvanceTo` (the hardware diagram's
+    (`ended_by = "stopped"`), returning a string stops it with that ending (e.g. "trocar violation"); its
+    own exceptions propagate (only `advance` is Drake's). `advance(t)` replaces `simulator.AdvanceTo` (the hardware diagram's
     clock-paced advance). A Simulator termination (the StageMonitor's trocar violation) ends the run with
     its own message. Drake's RuntimeErrors end it as "simulator error: …"; a Python system's own
     exceptions keep their types and propagate.
@@ -68,9 +70,14 @@ def run_chunks(simulator, end_s: float, *, chunk_s: float | None = None,
     try:
         for t_end in ends:
             wall0 = time.perf_counter()
-            status = advance(float(t_end))
-            if on_chunk is not None and on_chunk(context.get_time(), time.perf_counter() - wall0):
-                ended_by = STOPPED
+            try:
+                status = advance(float(t_end))
+            except RuntimeError as e:  # Drake stopped the plant; a Python system's own types pass through
+                ended_by = simulator_error(e)
+                break
+            stop = on_chunk(context.get_time(), time.perf_counter() - wall0) if on_chunk is not None else None
+            if stop:
+                ended_by = stop if isinstance(stop, str) else STOPPED
                 break
             if status is not None and hasattr(status, "reason") and (
                     status.reason() != status.reason().kReachedBoundaryTime):
@@ -79,8 +86,6 @@ def run_chunks(simulator, end_s: float, *, chunk_s: float | None = None,
             if wall_limit_s is not None and time.perf_counter() - wall_start > wall_limit_s:
                 ended_by = WALL_LIMIT
                 break
-    except RuntimeError as e:  # Drake stopped the plant
-        ended_by = simulator_error(e)
     except KeyboardInterrupt:
         if not catch_interrupt:
             raise

@@ -98,3 +98,13 @@ def test_the_built_diagram_exports_what_callers_read():
     stages = built.output(simulator.get_context(), "stages")
     assert len(stages) >= 6 and not any(stages)
     assert built.recorder is None and built.scripted_surgeon is not None
+
+
+def test_on_chunk_may_name_the_ending_and_its_own_errors_propagate():
+    outcome = run_chunks(_simulator(), 1.0, chunk_s=0.1, on_chunk=lambda t, wall: "trocar violation" if t > 0.25 else None)
+    assert outcome.ended_by == "trocar violation" and outcome.time_s == pytest.approx(0.3)
+
+    def broken(t, wall):
+        raise RuntimeError("frames were missed")
+    with pytest.raises(RuntimeError, match="frames were missed"):  # not Drake's: never a "simulator error"
+        run_chunks(_simulator(), 1.0, chunk_s=0.1, on_chunk=broken)
