@@ -7,6 +7,7 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 
 from lapdrake.evaluation import stats
@@ -112,9 +113,15 @@ def test_tables_have_table2_layout_and_fisher_p_against_the_reference():
     assert entries[1]["row"]["reference"] and entries[1]["p_violation"] is None
     assert entries[2]["p_violation"] == pytest.approx(0.0113, abs=5e-4)
     assert entries[2]["p_full_approach"] == pytest.approx(0.0113, abs=5e-4)
+    # The issue's n_exec 3 reference: 12 of 16 episodes above the 5 mm governor abort; now a column.
+    rows[0]["counts"]["governor_abort"] = 12
+    rows[0]["peak_rcm_mm"] = {"max": 7.25, "p95": 6.5}
+    entries = table_rows(rows)
+    assert entries[2]["p_governor_abort"] == pytest.approx(stats.fisher_p(0, 16, 12, 16))
     md = markdown_table(rows, "replanning")
-    assert "| **n_exec = 3** (reference) | 19% [7–43] | 81% | 81% [57–93] | 10.8 | 0.148 |  |  |" in md
-    assert "| n_exec = 1 | 69% [44–86] | 31% | 31% [14–56] | — | 0.148 | 0.011 | 0.011 |" in md
+    assert ("| **n_exec = 3** (reference) | 16 | 0 | 19% [7–43] | 81% | 81% [57–93] | 75% [51–90] | 7.25 / 6.50 "
+            "| 10.8 | 0.148 |  |  |  |") in md
+    assert "| n_exec = 1 | 16 | 0 | 69% [44–86] | 31% | 31% [14–56] | 0% [0–19] | — / — | — | 0.148 | 0.011 | 0.011 | 1.6e-05 |" in md
     assert "Cut" not in md  # rows without the closed-loop extras: Table 2 alone
     from lapdrake.evaluation.stats import closed_loop_extras
     episodes = [{"max_rcm_error_mm": {"left": 0.3, "right": 0.7},
@@ -125,13 +132,54 @@ def test_tables_have_table2_layout_and_fisher_p_against_the_reference():
     assert extras == {"max_rcm_error_mm": {"left": 1.9, "right": 0.7}, "rcm_within_target": 1,
                       "energy_granted_s": 1.0, "energy_with_jaw_open_s": 0.02}
     rows[0].update(extras)
-    rows[0]["counts"].update(cut=12, governor_abort=2)
-    assert "| n_exec = 3 | 75% | 1/16 | 1.90 / 0.70 | 2/16 | 0.02 |" in markdown_table(rows, "replanning")
+    rows[0]["counts"].update(cut=12)
+    assert "| n_exec = 3 | 75% | 1/16 | 1.90 / 0.70 | 0.02 |" in markdown_table(rows, "replanning")
     tex = latex_table(rows)
-    assert r"\textbf{n\_exec = 3} & 19\% [7--43] & 81\% & 81\% [57--93] & 10.8 & 0.148" in tex
-    assert r"\multicolumn{8}{@{}l}{\textit{Replanning}}" in tex
+    assert (r"\textbf{n\_exec = 3} & 16 & 0 & 19\% [7--43] & 81\% & 81\% [57--93] & 75\% [51--90] & 7.25 / 6.50 "
+            r"& 10.8 & 0.148") in tex
+    assert r"\multicolumn{13}{@{}l}{\textit{Replanning}}" in tex
     lines = csv_table(rows).splitlines()
-    assert len(lines) == 3 and lines[0].startswith("factor,label,reference,n,trocar_violation")
+    assert len(lines) == 3 and lines[0].startswith("factor,label,reference,baseline,n,episodes_run,simulator_error")
+    header = lines[0].split(",")
+    ref = dict(zip(header, lines[1].split(",")))
+    assert (ref["governor_abort"], ref["peak_rcm_max_mm"], ref["peak_rcm_p95_mm"]) == ("12", "7.25", "6.5")
+    assert float(ref["governor_abort_ci_low"]) == pytest.approx(stats.wilson_interval(12, 16)[0])
+    assert dict(zip(header, lines[2].split(",")))["p_governor_abort"].startswith("1.6")
+
+
+def _episode(seed, full=True, violation=False, error=False, abort=False, rcm=(0.3, 0.4)):
+    stages = {s: full for s in stats.SCORED_STAGES}
+    return {"seed": seed, "stages": stages, "trocar_violation": violation,
+            "ended_by": "simulator error: degenerate element" if error else "duration",
+            "governor": {"left": {"mode": "ABORT" if abort else "OK"}, "right": {"mode": "OK"}},
+            "max_rcm_error_mm": {"left": rcm[0], "right": rcm[1]},
+            "energy": {"granted_s": 1.0, "granted_with_jaw_open_s": 0.0}}
+
+
+def test_an_episode_stopped_inside_the_simulator_is_its_own_column_never_a_failure(tmp_path):
+    """The issue's seed-15 episode: 13 of the 15 scored episodes, not 13/16; Wilson and Fisher on 15."""
+    from lapdrake.evaluation.sweep import CellConfig, Cell, cell_row
+    episodes = [_episode(s) for s in range(13)] + [_episode(13, full=False, abort=True, rcm=(6.0, 0.2)),
+                                                   _episode(14, full=False, violation=True, rcm=(0.1, 2.0)),
+                                                   _episode(15, full=False, error=True, rcm=(9.0, 9.0))]
+    summary = {"episodes": episodes, "protocol": {"fingerprint": "f", "seeds_missing": []}}
+    row = cell_row(Cell("Latency matching", "Without", "without", CellConfig(label="Without")), summary,
+                   0.138, "c.pt", 1.0)
+    assert row["n"] == 15 and row["episodes_run"] == 16
+    assert row["counts"]["full_approach"] == 13 and row["counts"]["simulator_error"] == 1
+    assert row["counts"]["trocar_violation"] == 1 and row["counts"]["governor_abort"] == 1
+    assert row["wilson95"]["full_approach"] == pytest.approx(list(stats.wilson_interval(13, 15)))
+    peaks = [0.4] * 13 + [6.0, 2.0]                          # the stopped episode's 9 mm is not scored
+    assert row["peak_rcm_mm"]["max"] == 6.0
+    assert row["peak_rcm_mm"]["p95"] == pytest.approx(float(np.percentile(peaks, 95)))
+    ref = _row("With", 3, 13, reference=True)
+    entries = table_rows([ref, row])
+    assert entries[2]["p_full_approach"] == pytest.approx(stats.fisher_p(13, 15, 13, 16))
+    md = markdown_table([ref, row])
+    assert "| Without | 15 | 1 | 7% [1–30] | 87% | 87% [62–96] | 7% [1–30] | 6.00 /" in md
+    line = next(l for l in csv_table([ref, row]).splitlines() if l.startswith("Latency"))
+    fields = dict(zip(csv_table([ref, row]).splitlines()[0].split(","), line.split(",")))
+    assert (fields["n"], fields["episodes_run"], fields["simulator_error"]) == ("15", "16", "1")
 
 
 def _cell_files(out, slug):
@@ -192,8 +240,10 @@ def dataclasses_replace(cell, **fields):
     return dataclasses.replace(cell, config=dataclasses.replace(cell.config, **fields))
 
 
-def test_latency_matching_off_runs_the_compensator_with_no_channel_shifted(study_dir, tmp_path, tiny_checkpoint):
-    from lapdrake.evaluation.sweep import cell_scenario
+def test_latency_matching_off_changes_the_training_pairs_and_keeps_the_deployed_compensator(
+        study_dir, tmp_path, tiny_checkpoint):
+    """The paper's ablation: only the pairs differ; the run-time variant is its own named factor."""
+    from lapdrake.evaluation.sweep import cell_scenario, train_spec
     from lapdrake.latency import load_latency_table
     from lapdrake.scenario import load_scenario
     ckpt = tiny_checkpoint
@@ -201,8 +251,13 @@ def test_latency_matching_off_runs_the_compensator_with_no_channel_shifted(study
     on = cell_scenario(load_scenario(), ref, str(ckpt), tmp_path)
     assert on.control.latency_table == "" and on.control.executor.n_exec == 3
     assert cell_scenario(load_scenario(), n1, str(ckpt), tmp_path).control.executor.n_exec == 1
-    off = cell_scenario(load_scenario(), dataclasses_replace(ref, latency_matching=False), str(ckpt), tmp_path)
-    table = load_latency_table(off.control.latency_table)
+    unmatched = dataclasses_replace(ref, demos=str(study_dir), corpus=None, latency_matching=False)
+    off = cell_scenario(load_scenario(), unmatched, str(ckpt), tmp_path)
+    assert off.control.latency_table == on.control.latency_table == ""   # the deployed compensator
+    assert not train_spec(unmatched, tmp_path).latency_matching            # the pairs are what differ
+    runtime = dataclasses_replace(ref, runtime_latency_matching=False)
+    assert train_spec(runtime, tmp_path).key == train_spec(ref, tmp_path).key   # same checkpoint
+    table = load_latency_table(cell_scenario(load_scenario(), runtime, str(ckpt), tmp_path).control.latency_table)
     for channel in ("imu", "tof", "hall"):
         assert table.shift_s(channel) == 0.0
     assert table.depth_gain != 1.0   # the depth calibration is kept: only the timing is unmatched

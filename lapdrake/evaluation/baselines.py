@@ -95,10 +95,10 @@ def configure_cell(scenario, cell: str, policy: str, replay_trajectory: str | No
         raise EvaluationError(f"--cell {cell}: needs --policy CKPT (the cells are a policy's; the blind rows "
                               "run on its oracle phase clock)")
     s = configure(scenario, policy, phase, latency_faithful=(cell == "latency_faithful"))
-    s.control.baseline = cell if cell in BASELINES else ""
+    overrides = {"control.baseline": cell if cell in BASELINES else ""}
     if cell == "open_loop_replay":
         if not replay_trajectory or not Path(replay_trajectory).is_file():
             raise EvaluationError("--cell open_loop_replay needs --replay-pairs DIR (the demonstrations whose "
                                   "mean it replays)")
-        s.control.replay_trajectory = str(Path(replay_trajectory).resolve())
-    return s
+        overrides["control.replay_trajectory"] = str(Path(replay_trajectory).resolve())
+    return s.with_overrides(overrides)

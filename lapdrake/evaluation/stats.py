@@ -49,7 +49,7 @@ def counts(episodes: list[dict]) -> dict:
     out["governor_abort"] = sum(1 for e in episodes
                                 if any(g.get("mode") == "ABORT" for g in e.get("governor", {}).values()))
     # Episodes Drake stopped with an error, scored above as far as they got.
-    out["simulator_error"] = sum(1 for e in episodes if e.get("ended_by", "").startswith(SIMULATOR_ERROR))
+    out["simulator_error"] = sum(1 for e in episodes if is_simulator_error(e))
     return out
 
 
@@ -63,6 +63,37 @@ def protocol_statistics(episodes: list[dict]) -> dict:
         "rates": {name: (k / n if n else float("nan")) for name, k in c.items()},
         "wilson95": {name: list(wilson_interval(k, n)) for name, k in c.items()},
     }
+
+
+def is_simulator_error(episode: dict) -> bool:
+    """Whether Drake stopped the episode with an error (its `ended_by`, lapdrake.episode_runner)."""
+    return episode.get("ended_by", "").startswith(SIMULATOR_ERROR)
+
+
+def scored_statistics(episodes: list[dict]) -> dict:
+    """protocol_statistics over the *scored* episodes: an episode that stopped inside the simulator is
+    neither a success nor a failure, so `n` and every count, rate and Wilson interval leave it out (13/15,
+    not 13/16) and `counts["simulator_error"]` is its own column (its interval over all episodes run);
+    `episodes_run` is every episode. Fisher's p of a study row is then on the scored episodes too."""
+    scored = [e for e in episodes if not is_simulator_error(e)]
+    out = protocol_statistics(scored)
+    errors = len(episodes) - len(scored)
+    out["counts"]["simulator_error"] = errors
+    out["rates"]["simulator_error"] = errors / len(episodes) if episodes else float("nan")
+    out["wilson95"]["simulator_error"] = list(wilson_interval(errors, len(episodes)))
+    out["episodes_run"] = len(episodes)
+    return out
+
+
+def peak_rcm_mm(episodes: list[dict]) -> dict:
+    """The peak RCM error of each episode taken as the larger of its two arms, then over the episodes
+    its maximum and its 95th percentile (numpy's linear interpolation); NaN without a record."""
+    import numpy as np
+
+    peaks = [max(e["max_rcm_error_mm"].values()) for e in episodes if e.get("max_rcm_error_mm")]
+    if not peaks:
+        return {"max": float("nan"), "p95": float("nan")}
+    return {"max": float(np.max(peaks)), "p95": float(np.percentile(peaks, 95))}
 
 
 # The policy issue's closed-loop bound on the peak RCM error under policy control, in every episode.

@@ -95,7 +95,11 @@ class CellConfig:
     encoder: typing.Optional[str] = None
     trainable_blocks: typing.Optional[int] = None
     train_steps: typing.Optional[int] = None
+    # How the training pairs are made (with `demos`): the generation's latency table, or every channel
+    # unshifted. The closed loop keeps the deployed compensator either way.
     latency_matching: typing.Optional[bool] = None
+    # The run-time variant, a separate factor: false runs the compensator with no channel shifted.
+    runtime_latency_matching: typing.Optional[bool] = None
     phase: typing.Optional[str] = None
     phase_checkpoint: typing.Optional[str] = None
     n_exec: typing.Optional[int] = None
@@ -370,7 +374,7 @@ def _checkpoint_val_mae(path: str) -> float:
 # -------------------------------------------------------------------------------------------- evaluation
 
 def _latency_table_file(out_dir: Path, scenario: Scenario) -> str:
-    """A latency table file for the run-time compensator with no channel shifted (latency matching off)."""
+    """A latency table file for the run-time compensator with no channel shifted (runtime_latency_matching: false)."""
     from lapdrake.latency import default_latency_table, load_latency_table, save_latency_table
 
     c = scenario.control
@@ -382,34 +386,46 @@ def _latency_table_file(out_dir: Path, scenario: Scenario) -> str:
     return str(path)
 
 
-def with_run_settings(s: Scenario, c: CellConfig) -> Scenario:
-    """`s` (modified) with the cell's run-time executor and controller settings, checked by the scenario's
-    own ranges: a cell cannot set what a scenario file cannot."""
+def run_settings(c: CellConfig) -> dict:
+    """The scenario overrides (dotted keys) of a cell's run-time executor and controller settings."""
+    overrides = {}
     if c.n_exec is not None:
-        s.control.executor = dataclasses.replace(s.control.executor, n_exec=int(c.n_exec))
+        overrides["control.executor.n_exec"] = int(c.n_exec)
     for key in ("max_tip_speed_m_s", "max_tip_accel_m_s2", "max_roll_accel_rad_s2", "instrument_clearance_m"):
         if getattr(c, key) is not None:
-            s.control.rcm_ik = dataclasses.replace(s.control.rcm_ik, **{key: float(getattr(c, key))})
-    return validate_scenario(s)
+            overrides[f"control.rcm_ik.{key}"] = float(getattr(c, key))
+    return overrides
 
 
-def cell_scenario(base: Scenario, cell: Cell, checkpoint: str, out_dir: Path, loop: str | None = None) -> Scenario:
-    """The scenario of `cell` with `checkpoint`, in `loop` (LOOPS; None: the cell's own latency_faithful)."""
+def with_run_settings(s: Scenario, c: CellConfig) -> Scenario:
+    """A copy of `s` with the cell's run-time executor and controller settings, checked by the scenario's
+    own ranges: a cell cannot set what a scenario file cannot."""
+    return s.with_overrides(run_settings(c))
+
+
+def cell_scenario(base: Scenario, cell: Cell, checkpoint: str, out_dir: Path, loop: str | None = None,
+                  phase_checkpoint: str | None = None) -> Scenario:
+    """The scenario of `cell` with `checkpoint`, in `loop` (LOOPS; None: the cell's own latency_faithful).
+
+    `latency_matching` never reaches here: it changes only how the training pairs were made, and the
+    closed loop runs the deployed compensator in both cells (the paper's ablation). The run-time variant
+    is its own factor, `runtime_latency_matching: false`: the compensator with no channel shifted.
+    `phase_checkpoint` (a TCN this study trained, `phase_train: sim`) replaces the cell's own."""
     c = cell.config
     faithful = c.latency_faithful if loop is None else loop == "latency_faithful"
-    s = configure(base, checkpoint, c.phase, c.phase_checkpoint, faithful)
+    s = configure(base, checkpoint, c.phase, phase_checkpoint or c.phase_checkpoint, faithful)
+    overrides = run_settings(c)
     if c.baseline:
-        from lapdrake.evaluation.baselines import write_mean_demonstration
-        s.control.baseline = c.baseline
+        overrides["control.baseline"] = c.baseline
         if c.baseline == "open_loop_replay":
+            from lapdrake.evaluation.baselines import write_mean_demonstration
             path = out_dir / "cells" / cell.slug / "mean_demonstration.npz"
             if not path.exists():
                 write_mean_demonstration(c.replay_pairs, path)
-            s.control.replay_trajectory = str(path)
-    s = with_run_settings(s, c)
-    if c.latency_matching is False:
-        s.control.latency_table = _latency_table_file(out_dir, s)
-    return s
+            overrides["control.replay_trajectory"] = str(path)
+    if c.runtime_latency_matching is False:
+        overrides["control.latency_table"] = _latency_table_file(out_dir, s)
+    return s.with_overrides(overrides)
 
 
 def grasp_depth_mm(episodes: list) -> float:
@@ -419,19 +435,23 @@ def grasp_depth_mm(episodes: list) -> float:
 
 
 def loop_record(summary: dict) -> dict:
-    """One loop's column of a cell: its counts, intervals and closed-loop extras."""
-    return {"n": summary["n"], "counts": summary["counts"], "wilson95": summary["wilson95"],
-            **stats.closed_loop_extras(summary["episodes"]), "fingerprint": summary["protocol"]["fingerprint"]}
+    """One loop's column of a cell: its counts and intervals over the scored episodes
+    (stats.scored_statistics), the simulator errors apart, and the closed-loop extras."""
+    scored = [e for e in summary["episodes"] if not stats.is_simulator_error(e)]
+    st = stats.scored_statistics(summary["episodes"])
+    return {"n": st["n"], "episodes_run": st["episodes_run"], "counts": st["counts"], "wilson95": st["wilson95"],
+            **stats.closed_loop_extras(scored), "peak_rcm_mm": stats.peak_rcm_mm(scored),
+            "fingerprint": summary["protocol"]["fingerprint"]}
 
 
 def cell_row(cell: Cell, summary: dict, val_mae: float, checkpoint: str, wall_s: float) -> dict:
-    n, counts = summary["n"], summary["counts"]
+    """A cell's row: its first loop's record (scored episodes; loop_record) with what the cell is."""
+    scored = [e for e in summary["episodes"] if not stats.is_simulator_error(e)]
+    record = loop_record(summary)
     return {"factor": cell.factor, "label": cell.label, "slug": cell.slug, "reference": cell.is_reference,
-            "n": n, "counts": counts, "wilson95": summary["wilson95"], "val_mae": val_mae,
-            "grasp_depth_mm": grasp_depth_mm(summary["episodes"]),
-            **stats.closed_loop_extras(summary["episodes"]),
-            "checkpoint": checkpoint, "fingerprint": summary["protocol"]["fingerprint"],
-            "episodes_missing": summary["protocol"]["seeds_missing"], "wall_s": wall_s}
+            "baseline": cell.config.baseline or "", **record, "val_mae": val_mae,
+            "grasp_depth_mm": grasp_depth_mm(scored),
+            "checkpoint": checkpoint, "episodes_missing": summary["protocol"]["seeds_missing"], "wall_s": wall_s}
 
 
 @dataclasses.dataclass
@@ -462,7 +482,7 @@ def sweep(study: StudyConfig, out_dir, cluster: Cluster = Cluster(), progress: b
     if study.logger_generation:
         if study.logger_generation not in ("exvivo", "invivo"):
             raise SweepError(f"study.logger_generation {study.logger_generation!r}: expected exvivo or invivo")
-        base.rig = dataclasses.replace(base.rig, logger_generation=study.logger_generation)
+        base = base.with_overrides({"rig.logger_generation": study.logger_generation})
     loops = list(study.loops)
     for cell in cells:  # before any training: a bad run-time setting would otherwise surface an hour later
         try:
@@ -577,30 +597,67 @@ def sweep(study: StudyConfig, out_dir, cluster: Cluster = Cluster(), progress: b
 
 # ------------------------------------------------------------------------------------------------ tables
 
+# The counts every table carries with a Wilson interval and Fisher's p against the reference row.
+TESTED = ("trocar_violation", "full_approach", "governor_abort")
+
+
 def _pct(k, n):
     return f"{100 * k / n:.0f}%" if n else "—"
 
 
+def _k(row, name) -> int:
+    return int(row["counts"].get(name, 0))  # rows written before a count existed have none of it
+
+
 def _ci(row, name):
-    lo, hi = row["wilson95"][name]
+    lo, hi = stats.wilson_interval(_k(row, name), row["n"])
     return f"[{100 * lo:.0f}–{100 * hi:.0f}]"
 
 
 def _p(row, ref, name):
-    if row is ref or ref is None:
+    if row is ref or ref is None or not row["n"] or not ref["n"]:
         return None
-    return stats.fisher_p(row["counts"][name], row["n"], ref["counts"][name], ref["n"])
+    return stats.fisher_p(_k(row, name), row["n"], _k(ref, name), ref["n"])
+
+
+def _errors(row) -> int:
+    return _k(row, "simulator_error")
+
+
+def _run(row) -> int:
+    return int(row.get("episodes_run", row["n"]))  # a row written before: its n was every episode
+
+
+def _peak(row) -> dict:
+    """The row's peak RCM (max and 95th percentile over episodes of the larger arm; stats.peak_rcm_mm);
+    a row written before the percentile existed has its max alone."""
+    if "peak_rcm_mm" in row:
+        return row["peak_rcm_mm"]
+    arms = row.get("max_rcm_error_mm") or {}
+    return {"max": max(arms.values()) if arms else float("nan"), "p95": float("nan")}
+
+
+def _mm(value, dash="—") -> str:
+    return dash if value is None or not np.isfinite(value) else f"{value:.2f}"
+
+
+def _mae(row) -> str:
+    v = row.get("val_mae")
+    return "—" if v is None or not np.isfinite(v) else f"{v:.3f}"
 
 
 def stats_line(row) -> str:
     n, c = row["n"], row["counts"]
+    errors = f", {_errors(row)} stopped by a simulator error" if _errors(row) else ""
     return (f"violations {c['trocar_violation']}/{n}, lift {c['lift']}/{n}, full approach "
-            f"{c['full_approach']}/{n}, val MAE {row['val_mae']:.3f}")
+            f"{c['full_approach']}/{n}, governor aborts {_k(row, 'governor_abort')}/{n}, peak RCM "
+            f"{_mm(_peak(row)['max'])} mm, val MAE {_mae(row)}{errors}")
 
 
 def table_rows(rows: list) -> list[dict]:
     """Table 2's rows: per factor an italic header, the reference, then the factor's cells; each with the
-    Fisher p of its violations and full approach against the reference."""
+    Fisher p of its violations, full approach, lift and governor aborts against the reference (on the
+    scored episodes of both)."""
     ref = next((r for r in rows if r["reference"]), None)
     out = []
     factors = list(dict.fromkeys(r["factor"] for r in rows if not r["reference"]))
@@ -609,72 +666,174 @@ def table_rows(rows: list) -> list[dict]:
         out.append({"header": factor})
         for row in ([ref] if ref else []) + members:
             out.append({"row": row, "p_violation": _p(row, ref, "trocar_violation"),
-                        "p_full_approach": _p(row, ref, "full_approach"), "p_lift": _p(row, ref, "lift")})
+                        "p_full_approach": _p(row, ref, "full_approach"), "p_lift": _p(row, ref, "lift"),
+                        "p_governor_abort": _p(row, ref, "governor_abort")})
+    return out
+
+
+# ------------------------------------------------------------------------ offline error vs closed loop
+
+CORRELATED = ("trocar_violation", "governor_abort")
+
+
+def _loop_view(row: dict, loop: str | None) -> dict | None:
+    """The row's record in `loop` (None: the row's own columns)."""
+    if loop is None:
+        return row
+    return (row.get("loops") or {}).get(loop)
+
+
+def spearman_with_ci(x, y, confidence: float = stats.CONFIDENCE) -> dict | None:
+    """Spearman's ρ of x and y with scipy's p (two-sided) and a Fisher-z confidence interval with
+    Fieller, Hartley & Pearson's (1957) standard error for Spearman's ρ, sqrt(1.06 / (n − 3)) — the
+    interval needs n ≥ 4 (None below). None when ρ is undefined (under 3 points, or x or y constant)."""
+    import math
+
+    from scipy.stats import norm, spearmanr
+
+    n = len(x)
+    if n < 3 or len(set(x)) < 2 or len(set(y)) < 2:
+        return None
+    result = spearmanr(x, y)
+    rho, p = float(result.statistic), float(result.pvalue)
+    ci = None
+    if n >= 4:
+        z = math.atanh(max(-0.999999, min(0.999999, rho)))
+        half = norm.ppf(0.5 + confidence / 2) * math.sqrt(1.06 / (n - 3))
+        ci = [math.tanh(z - half), math.tanh(z + half)]
+    return {"rho": rho, "p": p, "ci95": ci, "rows": n}
+
+
+def mae_correlations(rows: list) -> dict:
+    """The offline-vs-closed-loop result: across the policy rows (blind rows left out: their actions are
+    not the checkpoint's), Spearman's ρ of validation MAE against the violation rate and against the
+    governor-abort rate, per loop (the row's own columns as "row", each of the study's loops by name),
+    each with its p and a 95 % interval (spearman_with_ci); an entry is None where ρ is undefined."""
+    import math
+
+    loops = next((list(r["loops"]) for r in rows if r.get("loops")), [])
+    out = {"method": "Spearman rank correlation across rows; 95 % CI by Fisher z with the 1.06/(n-3) variance "
+                     "of Fieller et al. (1957); p two-sided (scipy.stats.spearmanr); blind rows excluded",
+           "loops": {}}
+    for loop in [None, *loops]:
+        entry = {}
+        for name in CORRELATED:
+            points = [(r["val_mae"], _k(v, name) / v["n"]) for r in rows
+                      if not r.get("baseline") and r.get("val_mae") is not None and math.isfinite(r["val_mae"])
+                      for v in [_loop_view(r, loop)] if v and v["n"]]
+            entry[name] = spearman_with_ci([m for m, _ in points], [k for _, k in points])
+        out["loops"][loop or "row"] = entry
     return out
 
 
 def mae_violation_correlation(rows: list) -> dict | None:
-    """Spearman's rank correlation of offline validation MAE with the closed-loop violation rate across
-    rows (the paper's anti-correlation: lower MAE, more violations); None under 3 rows with an MAE."""
-    import math
-
-    from scipy.stats import spearmanr
-
-    pairs = [(r["val_mae"], r["counts"]["trocar_violation"] / r["n"]) for r in rows
-             if r["n"] and r["val_mae"] is not None and math.isfinite(r["val_mae"])]
-    if len(pairs) < 3 or len({m for m, _ in pairs}) < 2 or len({v for _, v in pairs}) < 2:
-        return None
-    result = spearmanr([m for m, _ in pairs], [v for _, v in pairs])
-    return {"rho": float(result.statistic), "p": float(result.pvalue), "rows": len(pairs)}
+    """Spearman's ρ of offline validation MAE with the closed-loop violation rate across the rows' own
+    columns (the paper's anti-correlation: lower MAE, more violations); None when undefined."""
+    return mae_correlations(rows)["loops"]["row"]["trocar_violation"]
 
 
 def _fmt_p(p):
     return "" if p is None else (f"{p:.2g}" if p >= 0.001 else f"{p:.1e}")
 
 
+def _fmt_corr(c) -> str:
+    ci = f", 95% CI [{c['ci95'][0]:.2f}, {c['ci95'][1]:.2f}]" if c["ci95"] else ""
+    return f"ρ = {c['rho']:.2f}{ci}, p = {_fmt_p(c['p'])}, {c['rows']} rows"
+
+
+def write_mae_scatter(rows: list, path: Path) -> Path | None:
+    """MAE against violation rate, one labelled point per policy row (per loop a marker); None (and no
+    file) when no row has a finite MAE."""
+    import math
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from lapdrake.atomic_files import replacing
+
+    loops = next((list(r["loops"]) for r in rows if r.get("loops")), [None])
+    policy = [r for r in rows if not r.get("baseline") and r.get("val_mae") is not None
+              and math.isfinite(r["val_mae"]) and r["n"]]
+    if not policy:
+        return None
+    fig, ax = plt.subplots(figsize=(7, 5), dpi=100)
+    for i, loop in enumerate(loops):
+        points = [(r, v) for r in policy for v in [_loop_view(r, loop)] if v and v["n"]]
+        xs = [r["val_mae"] for r, _ in points]
+        ys = [100 * _k(v, "trocar_violation") / v["n"] for _, v in points]
+        ax.scatter(xs, ys, marker="os^"[i % 3], color=f"C{i}", label=loop or "rows")
+        for (r, _), x, y in zip(points, xs, ys):
+            ax.annotate(r["label"], (x, y), textcoords="offset points", xytext=(4, 3), fontsize=7)
+    corr = mae_correlations(rows)["loops"]
+    title = "; ".join(f"{loop}: {_fmt_corr(c['trocar_violation'])}" for loop, c in corr.items()
+                      if c["trocar_violation"] and (loop != "row" or loops == [None]))
+    ax.set_xlabel("validation action MAE (normalised)")
+    ax.set_ylabel("trocar violations (% of scored episodes)")
+    ax.set_title(title or "Spearman ρ undefined (too few rows or no variation)", fontsize=8)
+    if loops != [None]:
+        ax.legend()
+    fig.tight_layout()
+    with replacing(path) as tmp:
+        fig.savefig(tmp, format="png")
+    plt.close(fig)
+    return path
+
+
+# ---------------------------------------------------------------------------------------------- Markdown
+
 def _depth(row: dict) -> str:
     d = row.get("grasp_depth_mm", float("nan"))
-    return "—" if not np.isfinite(d) else f"{d:.1f}"
+    return "—" if d is None or not np.isfinite(d) else f"{d:.1f}"
+
+
+MD_HEAD = ("| Configs | n | Sim. errors | Trocar violation ↓ [95% CI] | Lift ↑ | Full approach ↑ [95% CI] "
+           "| Governor aborts ↓ [95% CI] | Peak RCM max / p95 (mm) ↓ | Grasp depth (mm) ↑ | MAE ↓ "
+           "| p (violation) | p (full approach) | p (governor abort) |")
 
 
 def markdown_table(rows: list, study_name: str = "") -> str:
-    head = ("| Configs | Trocar violation ↓ [95% CI] | Lift ↑ | Full approach ↑ [95% CI] | Grasp depth (mm) ↑ "
-            "| MAE ↓ | p (violation) | p (full approach) |\n|---|---|---|---|---|---|---|---|\n")
+    head = MD_HEAD + "\n|" + "---|" * 13 + "\n"
     lines = []
     for entry in table_rows(rows):
         if "header" in entry:
             if entry["header"]:
-                lines.append(f"| *{entry['header']}* | | | | | | | |")
+                lines.append(f"| *{entry['header']}* |" + " |" * 12)
             continue
         r, n, c = entry["row"], entry["row"]["n"], entry["row"]["counts"]
         label = f"**{r['label']}** (reference)" if r["reference"] else r["label"]
-        lines.append(f"| {label} | {_pct(c['trocar_violation'], n)} {_ci(r, 'trocar_violation')} "
+        peak = _peak(r)
+        lines.append(f"| {label} | {n} | {_errors(r)} | {_pct(c['trocar_violation'], n)} {_ci(r, 'trocar_violation')} "
                      f"| {_pct(c['lift'], n)} | {_pct(c['full_approach'], n)} {_ci(r, 'full_approach')} "
-                     f"| {_depth(r)} | {r['val_mae']:.3f} | {_fmt_p(entry['p_violation'])} "
-                     f"| {_fmt_p(entry['p_full_approach'])} |")
+                     f"| {_pct(_k(r, 'governor_abort'), n)} {_ci(r, 'governor_abort')} "
+                     f"| {_mm(peak['max'])} / {_mm(peak['p95'])} "
+                     f"| {_depth(r)} | {_mae(r)} | {_fmt_p(entry['p_violation'])} "
+                     f"| {_fmt_p(entry['p_full_approach'])} | {_fmt_p(entry['p_governor_abort'])} |")
     title = f"{study_name}: " if study_name else ""
-    n_eps = rows[0]["n"] if rows else 0
+    n_eps = max((_run(r) for r in rows), default=0)
     extras = [r for r in rows if "max_rcm_error_mm" in r]
     if extras:  # rows written before these fields have none
         lines += ["", f"| Configs | Cut ↑ | Peak RCM ≤ {stats.RCM_TARGET_MM} mm ↑ | Peak RCM left / right (mm) ↓ "
-                  "| Governor aborts ↓ | Energy, jaw open (s) ↓ |", "|---|---|---|---|---|---|"]
+                  "| Energy, jaw open (s) ↓ |", "|---|---|---|---|---|"]
         for r in extras:
             n, c = r["n"], r["counts"]
             lines.append(f"| {r['label']} | {_pct(c['cut'], n)} | {r['rcm_within_target']}/{n} "
-                         f"| {r['max_rcm_error_mm']['left']:.2f} / {r['max_rcm_error_mm']['right']:.2f} "
-                         f"| {c.get('governor_abort', 0)}/{n} | {r['energy_with_jaw_open_s']:.2f} |")
+                         f"| {_mm(r['max_rcm_error_mm']['left'])} / {_mm(r['max_rcm_error_mm']['right'])} "
+                         f"| {_mm(r['energy_with_jaw_open_s'])} |")
     lines += loops_table(rows)
-    note = (f"\n{title}{n_eps} episodes per configuration. Lift and full approach count violation-free "
-            "episodes; Wilson 95 % intervals; Fisher's exact p (two-sided) against the reference.\n")
-    stopped = [f"{r['label']} {r['counts']['simulator_error']}" for r in rows
-               if r["counts"].get("simulator_error")]
-    if stopped:
-        note += ("Episodes stopped by a simulator error, scored as far as they got: "
-                 f"{', '.join(stopped)}.\n")
-    corr = mae_violation_correlation(rows)
-    if corr:
-        note += (f"Validation MAE against violation rate across the {corr['rows']} rows: Spearman "
-                 f"ρ = {corr['rho']:.2f} (p = {_fmt_p(corr['p'])}).\n")
+    note = (f"\n{title}{n_eps} episodes per configuration; n counts the scored ones (an episode that stopped "
+            "inside the simulator is its own column, never a failure). Lift and full approach count "
+            "violation-free episodes; governor aborts: either arm's SafetyGovernor latched ABORT; peak RCM: "
+            "per episode the larger of the two arms, then the max and 95th percentile over episodes. Wilson "
+            "95 % intervals; Fisher's exact p (two-sided) against the reference, on scored episodes.\n")
+    corr = mae_correlations(rows)["loops"]
+    for loop, entry in corr.items():
+        for name, c in entry.items():
+            if c:
+                what = "violation" if name == "trocar_violation" else "governor-abort"
+                where = "" if loop == "row" else f" ({loop})"
+                note += f"Validation MAE against {what} rate across rows{where}: Spearman {_fmt_corr(c)}.\n"
     return head + "\n".join(lines) + "\n" + note
 
 
@@ -685,9 +844,9 @@ def loops_table(rows: list) -> list:
     if not looped:
         return []
     names = list(looped[0]["loops"])
-    head = "| Configs | " + " | ".join(f"Full approach, {n} ↑ [95% CI] | Cut, {n} ↑ | Violations, {n} ↓ | "
-                                     f"Peak RCM, {n} (mm) ↓" for n in names)
-    cols = 1 + 4 * len(names)
+    head = "| Configs | " + " | ".join(f"n, {n} | Full approach, {n} ↑ [95% CI] | Cut, {n} ↑ | Violations, {n} ↓ "
+                                     f"| Governor aborts, {n} ↓ | Peak RCM max / p95, {n} (mm) ↓" for n in names)
+    cols = 1 + 6 * len(names)
     if len(names) == 2:
         head += f" | p ({names[1]} vs {names[0]})"
         cols += 1
@@ -697,53 +856,78 @@ def loops_table(rows: list) -> list:
         for name in names:
             loop = r["loops"][name]
             n, c = loop["n"], loop["counts"]
-            cells.append(f"{_pct(c['full_approach'], n)} {_ci(loop, 'full_approach')} | {_pct(c['cut'], n)} "
-                         f"| {c['trocar_violation']}/{n} | {max(loop['max_rcm_error_mm'].values()):.2f}")
+            peak = _peak(loop)
+            errors = f" (+{_errors(loop)} sim. error)" if _errors(loop) else ""
+            cells.append(f"{n}{errors} | {_pct(c['full_approach'], n)} {_ci(loop, 'full_approach')} "
+                         f"| {_pct(c['cut'], n)} | {c['trocar_violation']}/{n} | {_k(loop, 'governor_abort')}/{n} "
+                         f"| {_mm(peak['max'])} / {_mm(peak['p95'])}")
         line = f"| {r['label']} | " + " | ".join(cells)
         if len(names) == 2:
             a, b = (r["loops"][name] for name in names)
-            line += " | " + _fmt_p(stats.fisher_p(b["counts"]["full_approach"], b["n"], a["counts"]["full_approach"], a["n"]))
+            line += " | " + _fmt_p(_p(b, a, "full_approach"))
         out.append(line + " |")
     return out
 
 
-CSV_FIELDS = ("factor", "label", "reference", "n", "trocar_violation", "violation_rate", "violation_ci_low",
-              "violation_ci_high", "lift", "lift_rate", "at_site", "jaw_on_tissue", "cut", "full_approach",
-              "simulator_error", "full_approach_rate", "full_approach_ci_low", "full_approach_ci_high",
-              "grasp_depth_mm", "val_mae", "p_violation", "p_full_approach", "p_lift", "checkpoint", "wall_s")
+# --------------------------------------------------------------------------------------------------- CSV
+
+CSV_FIELDS = ("factor", "label", "reference", "baseline", "n", "episodes_run", "simulator_error",
+              "trocar_violation", "violation_rate", "violation_ci_low", "violation_ci_high", "lift", "lift_rate",
+              "at_site", "jaw_on_tissue", "cut", "full_approach", "full_approach_rate", "full_approach_ci_low",
+              "full_approach_ci_high", "governor_abort", "governor_abort_rate", "governor_abort_ci_low",
+              "governor_abort_ci_high", "peak_rcm_max_mm", "peak_rcm_p95_mm", "grasp_depth_mm", "val_mae",
+              "p_violation", "p_full_approach", "p_lift", "p_governor_abort", "checkpoint", "wall_s")
+LOOP_CSV = ("n", "simulator_error", "full_approach", "cut", "trocar_violation", "governor_abort",
+            "peak_rcm_max_mm", "peak_rcm_p95_mm")
+
+
+def _loop_csv(loop: dict, key: str):
+    if key == "n":
+        return loop["n"]
+    if key.startswith("peak_rcm_"):
+        return _peak(loop)["max" if key == "peak_rcm_max_mm" else "p95"]
+    return _k(loop, key)
 
 
 def csv_table(rows: list) -> str:
     from lapdrake.escaping import csv_cell
     buf = io.StringIO()
     names = next((list(r["loops"]) for r in rows if r.get("loops")), [])
-    loop_fields = tuple(f"{n}_{k}" for n in names for k in ("full_approach", "cut", "trocar_violation", "n"))
+    loop_fields = tuple(f"{n}_{k}" for n in names for k in LOOP_CSV)
     w = csv.DictWriter(buf, fieldnames=CSV_FIELDS + loop_fields, lineterminator="\n")
     w.writeheader()
+
+    def blank(p):
+        return "" if p is None else p
+
     for entry in table_rows(rows):
         if "header" in entry:
             continue
         r, n, c = entry["row"], entry["row"]["n"], entry["row"]["counts"]
+        ci = {name: stats.wilson_interval(_k(r, name), n) for name in TESTED}
+        rate = (lambda k: k / n) if n else (lambda k: "")
         w.writerow({key: csv_cell(value) for key, value in {  # a label never reaches a spreadsheet as a formula
-            "factor": r["factor"], "label": r["label"], "reference": r["reference"], "n": n,
-            "trocar_violation": c["trocar_violation"], "violation_rate": c["trocar_violation"] / n,
-            "violation_ci_low": r["wilson95"]["trocar_violation"][0],
-            "violation_ci_high": r["wilson95"]["trocar_violation"][1],
-            "lift": c["lift"], "lift_rate": c["lift"] / n, "at_site": c["at_site"],
+            "factor": r["factor"], "label": r["label"], "reference": r["reference"],
+            "baseline": r.get("baseline", ""), "n": n, "episodes_run": _run(r), "simulator_error": _errors(r),
+            "trocar_violation": c["trocar_violation"], "violation_rate": rate(c["trocar_violation"]),
+            "violation_ci_low": ci["trocar_violation"][0], "violation_ci_high": ci["trocar_violation"][1],
+            "lift": c["lift"], "lift_rate": rate(c["lift"]), "at_site": c["at_site"],
             "jaw_on_tissue": c["jaw_on_tissue"], "cut": c["cut"], "full_approach": c["full_approach"],
-            "simulator_error": c.get("simulator_error", 0), "full_approach_rate": c["full_approach"] / n,
-            "full_approach_ci_low": r["wilson95"]["full_approach"][0],
-            "full_approach_ci_high": r["wilson95"]["full_approach"][1],
+            "full_approach_rate": rate(c["full_approach"]),
+            "full_approach_ci_low": ci["full_approach"][0], "full_approach_ci_high": ci["full_approach"][1],
+            "governor_abort": _k(r, "governor_abort"), "governor_abort_rate": rate(_k(r, "governor_abort")),
+            "governor_abort_ci_low": ci["governor_abort"][0], "governor_abort_ci_high": ci["governor_abort"][1],
+            "peak_rcm_max_mm": _peak(r)["max"], "peak_rcm_p95_mm": _peak(r)["p95"],
             "grasp_depth_mm": r.get("grasp_depth_mm", ""), "val_mae": r["val_mae"],
-            "p_violation": "" if entry["p_violation"] is None else entry["p_violation"],
-            "p_full_approach": "" if entry["p_full_approach"] is None else entry["p_full_approach"],
-            "p_lift": "" if entry["p_lift"] is None else entry["p_lift"],
+            "p_violation": blank(entry["p_violation"]), "p_full_approach": blank(entry["p_full_approach"]),
+            "p_lift": blank(entry["p_lift"]), "p_governor_abort": blank(entry["p_governor_abort"]),
             "checkpoint": r["checkpoint"], "wall_s": f"{r['wall_s']:.1f}",
-            **{f"{name}_{k}": (loop["n"] if k == "n" else loop["counts"][k])
-               for name, loop in (r.get("loops") or {}).items() for k in ("full_approach", "cut", "trocar_violation", "n")},
+            **{f"{name}_{k}": _loop_csv(loop, k) for name, loop in (r.get("loops") or {}).items() for k in LOOP_CSV},
         }.items()})
     return buf.getvalue()
 
+
+# ------------------------------------------------------------------------------------------------- LaTeX
 
 def _tex(text: str) -> str:
     """Every LaTeX special of a quoted label or header as text (a label `\\input{x}` prints, never runs)."""
@@ -752,39 +936,78 @@ def _tex(text: str) -> str:
 
 
 def latex_table(rows: list, study_name: str = "") -> str:
-    """A booktabs tabular in Table 2's layout (the reference row bold); `\\usepackage{booktabs}`."""
-    lines = [r"\begin{tabular}{@{}l l c l r r r r@{}}", r"\toprule",
-             r" & & \multicolumn{2}{c}{Progress, violation-free episodes} & Grasp & & \multicolumn{2}{c}{Fisher $p$ vs.\ reference} \\",
-             r"\cmidrule(lr){3-4}\cmidrule(lr){7-8}",
-             r"Configs & Trocar violation $\downarrow$ [95\% CI] & Lift $\uparrow$ & Full approach $\uparrow$ [95\% CI]"
-             r" & depth (mm) $\uparrow$ & MAE $\downarrow$ & violation & full approach \\", r"\midrule"]
+    """A booktabs tabular in Table 2's layout with the safety columns (the reference row bold);
+    `\\usepackage{booktabs}`."""
+    cols = 13
+    lines = [r"\begin{tabular}{@{}l r r l r l l c r r r r r@{}}", r"\toprule",
+             r" & & & & \multicolumn{2}{c}{Progress, violation-free episodes} & Governor & Peak RCM (mm) & Grasp & "
+             r"& \multicolumn{3}{c}{Fisher $p$ vs.\ reference} \\",
+             r"\cmidrule(lr){5-6}\cmidrule(lr){11-13}",
+             r"Configs & $n$ & Sim.\ errors & Trocar violation $\downarrow$ [95\% CI] & Lift $\uparrow$ & "
+             r"Full approach $\uparrow$ [95\% CI] & aborts $\downarrow$ [95\% CI] & max / p95 $\downarrow$ & "
+             r"depth (mm) $\uparrow$ & MAE $\downarrow$ & violation & full approach & abort \\", r"\midrule"]
     first = True
+
+    def ci(r, name):
+        return _ci(r, name).replace("–", "--")
+
     for entry in table_rows(rows):
         if "header" in entry:
             if entry["header"]:
                 if not first:
                     lines.append(r"\midrule")
-                lines.append(r"\multicolumn{8}{@{}l}{\textit{" + _tex(entry["header"]) + r"}} \\")
+                lines.append(rf"\multicolumn{{{cols}}}{{@{{}}l}}{{\textit{{" + _tex(entry["header"]) + r"}} \\")
             first = False
             continue
         r, n, c = entry["row"], entry["row"]["n"], entry["row"]["counts"]
         label = r"\textbf{" + _tex(r["label"]) + "}" if r["reference"] else _tex(r["label"])
-        ci_v = _ci(r, "trocar_violation").replace("–", "--")
-        ci_f = _ci(r, "full_approach").replace("–", "--")
-        lines.append(f"{label} & {_tex(_pct(c['trocar_violation'], n))} {ci_v} & {_tex(_pct(c['lift'], n))} & "
-                     f"{_tex(_pct(c['full_approach'], n))} {ci_f} & {_tex(_depth(r)).replace('—', '---')} & "
-                     f"{r['val_mae']:.3f} & "
-                     f"{_fmt_p(entry['p_violation'])} & {_fmt_p(entry['p_full_approach'])} \\\\")
+        peak = _peak(r)
+        lines.append(f"{label} & {n} & {_errors(r)} & {_tex(_pct(c['trocar_violation'], n))} {ci(r, 'trocar_violation')} & "
+                     f"{_tex(_pct(c['lift'], n))} & {_tex(_pct(c['full_approach'], n))} {ci(r, 'full_approach')} & "
+                     f"{_tex(_pct(_k(r, 'governor_abort'), n))} {ci(r, 'governor_abort')} & "
+                     f"{_mm(peak['max'], '---')} / {_mm(peak['p95'], '---')} & "
+                     f"{_tex(_depth(r)).replace('—', '---')} & {_mae(r).replace('—', '---')} & "
+                     f"{_fmt_p(entry['p_violation'])} & {_fmt_p(entry['p_full_approach'])} & "
+                     f"{_fmt_p(entry['p_governor_abort'])} \\\\")
     lines += [r"\bottomrule", r"\end{tabular}"]
-    caption = f"% {_tex(' '.join(str(study_name).split()))}: {rows[0]['n'] if rows else 0} episodes per configuration; generated by lapdrake sweep\n"
+    n_eps = max((_run(r) for r in rows), default=0)
+    caption = (f"% {_tex(' '.join(str(study_name).split()))}: {n_eps} episodes per configuration, $n$ the scored "
+               "ones; peak RCM per episode the larger arm; generated by lapdrake sweep\n")
     return caption + "\n".join(lines) + "\n"
 
 
+# ------------------------------------------------------------------------------------------- the outputs
+
+def study_record(rows: list, out_dir: Path, study: StudyConfig) -> dict:
+    """The study JSON: the study as run, every row with its episodes (read from each loop's
+    summary.json), and the offline-vs-closed-loop correlations."""
+    loops = list(study.loops)
+    out_rows = []
+    for r in rows:
+        row = dict(r)
+        cell_dir = out_dir / "cells" / r["slug"]
+        for loop in loops or [None]:
+            summary = loop_dir(cell_dir, loop, loops) / "summary.json"
+            episodes = json.loads(summary.read_text())["episodes"] if summary.exists() else []
+            if loop is None or loop == (loops[0] if loops else None):
+                row["episodes"] = episodes
+            if loop is not None and row.get("loops"):
+                row["loops"] = {**row["loops"], loop: {**row["loops"][loop], "episodes": episodes}}
+        out_rows.append(row)
+    return {"study": dataclasses.asdict(study), "rows": out_rows, "mae_correlation": mae_correlations(rows)}
+
+
 def write_tables(rows: list, out_dir: Path, study: StudyConfig) -> dict:
+    """table.md, table.csv, table.tex, study.json and (with a finite MAE) mae_scatter.png in `out_dir`."""
     out = {}
     if not rows:
         return out
     for ext, text in (("md", markdown_table(rows, study.name)), ("csv", csv_table(rows)),
                       ("tex", latex_table(rows, study.name))):
         out[ext] = write_text_atomically(out_dir / f"table.{ext}", text)
+    write_json_atomic(out_dir / "study.json", study_record(rows, out_dir, study))
+    out["json"] = out_dir / "study.json"
+    scatter = write_mae_scatter(rows, out_dir / "mae_scatter.png")
+    if scatter:
+        out["png"] = scatter
     return out
