@@ -328,3 +328,62 @@ def test_a_study_reports_both_loops_and_the_blind_rows_on_the_same_seeds(study_d
     (study_dir / "both.yaml").write_text(text.replace("baseline: blind_image", "baseline: blind_image, latency_faithful: true"))
     with pytest.raises(SweepError, match="loops"):
         resolve_cells(load_study(study_dir / "both.yaml"))
+
+
+def test_intermediate_checkpoints_of_one_training_are_rows_without_retraining(study_dir, tmp_path):
+    """`checkpoint_steps`: one run of the reference's 4 steps keeps its step-2 checkpoint; both are rows,
+    with their own validation MAE; the study JSON holds every episode and the MAE scatter is drawn."""
+    import torch
+    (study_dir / "steps.yaml").write_text(
+        "study:\n  name: steps\n  protocol: {episodes: 1, duration_s: 0.3, first_seed: 0}\n"
+        "  reference: {label: final, corpus: data, policy_config: policy.yaml, train_steps: 4}\n"
+        "  factors:\n  - name: Training steps\n    checkpoint_steps: [2]\n")
+    study = load_study(study_dir / "steps.yaml")
+    ref, two = resolve_cells(study)
+    assert two.label == "2 steps" and two.config.checkpoint_step == 2 and two.config.train_steps == 4
+    out = tmp_path / "out"
+    result = sweep(study, out, progress=False, log=lambda *_: None)
+    assert not result.failed
+    trainings = list((out / "checkpoints").glob("*/train.json"))
+    assert len(trainings) == 1                                   # one run for both rows
+    facts = json.loads(trainings[0].read_text())
+    final, early = result.rows
+    assert early["checkpoint"] == facts["snapshots"]["2"]["checkpoint"] != final["checkpoint"]
+    assert torch.load(early["checkpoint"], weights_only=False)["step"] == 2
+    assert torch.load(final["checkpoint"], weights_only=False)["step"] == 4
+    assert early["val_mae"] == facts["snapshots"]["2"]["val_mae"] and np.isfinite(early["val_mae"])
+    record = json.loads((out / "study.json").read_text())
+    assert [len(r["episodes"]) for r in record["rows"]] == [1, 1]
+    assert record["rows"][1]["episodes"][0]["seed"] == 0 and "mae_correlation" in record
+    assert (out / "mae_scatter.png").stat().st_size > 0
+    (study_dir / "late.yaml").write_text((study_dir / "steps.yaml").read_text().replace("[2]", "[3]"))
+    with pytest.raises(SweepError, match="kept no checkpoint at step 3"):   # not silently the final one
+        sweep(load_study(study_dir / "late.yaml"), out, progress=False, log=lambda *_: None)
+    (study_dir / "past.yaml").write_text((study_dir / "steps.yaml").read_text().replace("[2]", "[9]"))
+    with pytest.raises(SweepError, match="checkpoint_step 9"):
+        resolve_cells(load_study(study_dir / "past.yaml"))
+
+
+def test_mae_correlations_have_an_interval_and_cover_governor_aborts():
+    from lapdrake.evaluation.sweep import mae_correlations, spearman_with_ci
+    from scipy.stats import spearmanr
+    rows = [_row("a", 3, 13, reference=True), _row("b", 9, 6), _row("c", 11, 5), _row("d", 14, 2),
+            _row("e", 5, 9), _row("blind", 16, 0)]
+    for row, mae, aborts in zip(rows, (0.148, 0.143, 0.142, 0.138, 0.146, 0.2), (12, 3, 4, 0, 2, 16)):
+        row["val_mae"] = mae
+        row["counts"]["governor_abort"] = aborts
+    rows[-1]["baseline"] = "blind_image"             # not the checkpoint's actions: left out
+    corr = mae_correlations(rows)["loops"]["row"]
+    v, g = corr["trocar_violation"], corr["governor_abort"]
+    assert v["rows"] == 5 and v["rho"] == pytest.approx(-1.0)
+    expected = spearmanr([0.148, 0.143, 0.142, 0.138, 0.146], [12, 3, 4, 0, 2])
+    assert g["rho"] == pytest.approx(expected.statistic) and g["p"] == pytest.approx(expected.pvalue)
+    lo, hi = g["ci95"]
+    assert -1 <= lo < g["rho"] < hi <= 1
+    # Fisher z with the 1.06/(n-3) variance: wider with fewer rows.
+    wide = spearman_with_ci([1, 2, 3, 4], [1, 3, 2, 4])
+    narrow = spearman_with_ci(list(range(40)), [i + (3 if i % 2 else -3) for i in range(40)])
+    assert wide["ci95"][1] - wide["ci95"][0] > narrow["ci95"][1] - narrow["ci95"][0]
+    assert spearman_with_ci([1, 2, 3], [1, 2, 3])["ci95"] is None     # ρ defined, its interval is not
+    md = markdown_table(rows)
+    assert "against governor-abort rate across rows: Spearman ρ = " in md and "95% CI [" in md

@@ -95,6 +95,9 @@ class CellConfig:
     encoder: typing.Optional[str] = None
     trainable_blocks: typing.Optional[int] = None
     train_steps: typing.Optional[int] = None
+    # An intermediate checkpoint of this cell's training (the one run of `train_steps` also keeps it):
+    # the row is that step's policy and validation MAE, at no training cost of its own.
+    checkpoint_step: typing.Optional[int] = None
     # How the training pairs are made (with `demos`): the generation's latency table, or every channel
     # unshifted. The closed loop keeps the deployed compensator either way.
     latency_matching: typing.Optional[bool] = None
@@ -117,8 +120,12 @@ class CellConfig:
 
 @dataclasses.dataclass
 class FactorConfig:
+    """A factor: its cells, and `checkpoint_steps` — one more cell per step, "<step> steps", the
+    reference's training at that step (intermediate checkpoints of the one run: no retraining)."""
+
     name: str = ""
     cells: typing.List[CellConfig] = dataclasses.field(default_factory=list)
+    checkpoint_steps: typing.List[int] = dataclasses.field(default_factory=list)
 
 
 @dataclasses.dataclass
@@ -247,7 +254,8 @@ def resolve_cells(study: StudyConfig) -> list[Cell]:
     for factor in study.factors:
         if not factor.name:
             raise SweepError("study.factors: every factor needs a name")
-        for c in factor.cells:
+        steps = [CellConfig(label=f"{int(k)} steps", checkpoint_step=int(k)) for k in factor.checkpoint_steps]
+        for c in [*factor.cells, *steps]:
             if not c.label:
                 raise SweepError(f"factor {factor.name!r}: every cell needs a label")
             merged = dataclasses.replace(ref, **{f.name: getattr(c, f.name) for f in dataclasses.fields(c)
@@ -271,6 +279,14 @@ def resolve_cells(study: StudyConfig) -> list[Cell]:
             raise SweepError(f"cell {cell.label!r}: baseline {c.baseline!r}: expected blind_image or open_loop_replay")
         if c.baseline == "open_loop_replay" and not c.replay_pairs:
             raise SweepError(f"cell {cell.label!r}: baseline open_loop_replay needs replay_pairs (a pairs folder)")
+        if c.checkpoint_step is not None:
+            total = _policy_config(c).train.steps if not c.checkpoint else None
+            if c.checkpoint:
+                raise SweepError(f"cell {cell.label!r}: checkpoint_step is a step of a training; this cell "
+                                 "reuses a checkpoint")
+            if not 0 < c.checkpoint_step <= total:
+                raise SweepError(f"cell {cell.label!r}: checkpoint_step {c.checkpoint_step} must be in "
+                                 f"(0, {total}] (the training's steps)")
         if study.loops and c.latency_faithful is not None:
             raise SweepError(f"cell {cell.label!r}: latency_faithful is set by the study's `loops`; not both")
     return cells
@@ -311,6 +327,7 @@ class TrainSpec:
     corpus: str = ""
     demos: str = ""
     latency_matching: bool = True
+    snapshot_steps: tuple = ()   # intermediate checkpoints kept (train.snapshot_path), for checkpoint_step cells
 
 
 def train_spec(cell: Cell, checkpoints_dir: Path) -> TrainSpec:
@@ -321,8 +338,29 @@ def train_spec(cell: Cell, checkpoints_dir: Path) -> TrainSpec:
     matching = True if c.latency_matching is None else bool(c.latency_matching)
     source = f"demos={c.demos};matching={matching}" if c.demos else f"corpus={c.corpus}"
     key = hashlib.sha256((source + "\n" + config_yaml).encode()).hexdigest()[:12]
+    total = _policy_config(c).train.steps
+    snapshots = (int(c.checkpoint_step),) if c.checkpoint_step is not None and c.checkpoint_step < total else ()
     return TrainSpec(key=key, out_dir=str(checkpoints_dir / key), config_yaml=config_yaml,
-                     corpus=c.corpus or "", demos=c.demos or "", latency_matching=matching)
+                     corpus=c.corpus or "", demos=c.demos or "", latency_matching=matching,
+                     snapshot_steps=snapshots)
+
+
+def merge_specs(a: TrainSpec, b: TrainSpec) -> TrainSpec:
+    """One training for two cells of the same key: the union of their intermediate checkpoints."""
+    return dataclasses.replace(a, snapshot_steps=tuple(sorted(set(a.snapshot_steps) | set(b.snapshot_steps))))
+
+
+def trained_checkpoint(cell: Cell, facts: dict) -> tuple[str, float]:
+    """The (checkpoint, validation MAE) a cell uses of a finished training's facts (train.json): the
+    final checkpoint, or its `checkpoint_step`'s intermediate one."""
+    step = cell.config.checkpoint_step
+    if step is None or step == facts.get("step"):
+        return facts["checkpoint"], facts["val_mae"]
+    snapshot = (facts.get("snapshots") or {}).get(str(step))
+    if snapshot is None:
+        raise SweepError(f"cell {cell.label!r}: the finished training {Path(facts['checkpoint']).parent} kept no "
+                         f"checkpoint at step {step} (remove its train.json to train again with it)")
+    return snapshot["checkpoint"], snapshot["val_mae"]
 
 
 def export_pairs(demos: str, out_dir: Path, latency_matching: bool) -> tuple[int, list]:
@@ -340,7 +378,7 @@ def export_pairs(demos: str, out_dir: Path, latency_matching: bool) -> tuple[int
 def train_task(spec: TrainSpec, num_threads: int = 1) -> dict:
     """Exports the pairs if needed and trains (resuming a stopped training); returns its facts."""
     from lapdrake.learning.config import PolicyConfig, config_from_yaml
-    from lapdrake.learning.train import train_policy
+    from lapdrake.learning.train import snapshot_path, train_policy
 
     t0 = time.perf_counter()
     out_dir = Path(spec.out_dir)
@@ -354,9 +392,13 @@ def train_task(spec: TrainSpec, num_threads: int = 1) -> dict:
     config = config_from_yaml(spec.config_yaml, PolicyConfig)
     if config.train.num_threads == 0:
         config = dataclasses.replace(config, train=dataclasses.replace(config.train, num_threads=num_threads))
-    result = train_policy(pairs, config, out_dir / "ckpt.pt", resume=True, progress=False, log=lambda _: None)
+    result = train_policy(pairs, config, out_dir / "ckpt.pt", resume=True, progress=False, log=lambda _: None,
+                          snapshot_steps=spec.snapshot_steps)
+    snapshots = {str(k): {"checkpoint": str(snapshot_path(out_dir / "ckpt.pt", k)),
+                          "val_mae": _checkpoint_val_mae(str(snapshot_path(out_dir / "ckpt.pt", k)))}
+                 for k in spec.snapshot_steps}
     return {"checkpoint": str(out_dir / "ckpt.pt"), "val_mae": float(result.val_mae), "step": int(result.step),
-            "wall_s": time.perf_counter() - t0}
+            "snapshots": snapshots, "wall_s": time.perf_counter() - t0}
 
 
 def _checkpoint_val_mae(path: str) -> float:
@@ -511,10 +553,9 @@ def sweep(study: StudyConfig, out_dir, cluster: Cluster = Cluster(), progress: b
         spec = train_spec(cell, checkpoints_dir)
         done = Path(spec.out_dir) / "train.json"
         if done.exists():
-            facts = json.loads(done.read_text())
-            ready.append((cell, facts["checkpoint"], facts["val_mae"]))
+            ready.append((cell, *trained_checkpoint(cell, json.loads(done.read_text()))))
         else:
-            specs[spec.key] = spec
+            specs[spec.key] = merge_specs(specs[spec.key], spec) if spec.key in specs else spec
             waiting.setdefault(spec.key, []).append(cell)
     for label in kept:
         log(f"cell {label!r}: finished earlier; kept")
@@ -579,7 +620,7 @@ def sweep(study: StudyConfig, out_dir, cluster: Cluster = Cluster(), progress: b
                     continue
                 write_json_atomic(Path(specs[key].out_dir) / "train.json", result)
                 for cell in waiting.pop(key):
-                    start_cell(cell, result["checkpoint"], result["val_mae"])
+                    start_cell(cell, *trained_checkpoint(cell, result))
             else:
                 cell, evs = evaluations[key][:2]
                 loop, seed = seed

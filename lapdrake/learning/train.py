@@ -50,6 +50,12 @@ def loss_curve_path(checkpoint: str | os.PathLike) -> pathlib.Path:
     return checkpoint.with_name(checkpoint.stem + ".loss.png")
 
 
+def snapshot_path(checkpoint: str | os.PathLike, step: int) -> pathlib.Path:
+    """Where `train_policy(..., snapshot_steps=[step])` keeps the checkpoint of that step of the run."""
+    checkpoint = pathlib.Path(checkpoint)
+    return checkpoint.with_name(f"{checkpoint.stem}_step{int(step):06d}{checkpoint.suffix}")
+
+
 def lr_factor(step: int, warmup_steps: int, total_steps: int) -> float:
     if step < warmup_steps:
         return (step + 1) / warmup_steps
@@ -124,11 +130,15 @@ def _save(path: pathlib.Path, payload: dict) -> None:
 def train_policy(data_dir: str | os.PathLike, config: typing.Optional[PolicyConfig], out_path: str | os.PathLike,
                  steps: typing.Optional[int] = None, resume: bool = False, progress: bool = True,
                  device: typing.Optional[str] = None, stop_at_step: typing.Optional[int] = None,
+                 snapshot_steps: typing.Sequence[int] = (),
                  log: typing.Callable[[str], None] = print) -> TrainResult:
     """Trains (or, with `resume`, continues) a policy on the episodes under `data_dir`.
 
     steps: total optimiser steps (overrides `config.train.steps`); the LR schedule spans them.
     stop_at_step: stop (and checkpoint) early at this step, as an interruption would; for tests.
+    snapshot_steps: steps (below the total) at which a complete checkpoint of this run is also kept, at
+      `snapshot_path(out_path, step)`, validated at that step (its history's last `val_mae` is that
+      step's): the intermediate checkpoints of one run, usable as policies, without retraining.
     """
     out_path = pathlib.Path(out_path)
     out_path.parent.mkdir(parents=True, exist_ok=True)
@@ -205,8 +215,10 @@ def train_policy(data_dir: str | os.PathLike, config: typing.Optional[PolicyConf
     use_amp = device.type == "cuda" and tc.amp
     last_mae = history["val_mae"][-1] if history["val_mae"] else float("nan")
 
-    def save():
-        _save(out_path, {
+    snapshots = {int(k) for k in snapshot_steps}
+
+    def save(path=out_path):
+        _save(path, {
             "format": CHECKPOINT_FORMAT, "config_yaml": config_to_yaml(config),
             "model": policy.state_dict(), "ema": ema.model.state_dict(), "ema_step": ema.step,
             "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(), "step": step,
@@ -217,7 +229,8 @@ def train_policy(data_dir: str | os.PathLike, config: typing.Optional[PolicyConf
             "phase_durations_s": None if phase_durations is None else [float(d) for d in phase_durations],
             "data": {"train": [str(p) for p in train_paths], "val": [str(p) for p in val_paths]},
         })
-        write_loss_curve(curve, history)
+        if path == out_path:
+            write_loss_curve(curve, history)
 
     def validate():
         nonlocal last_mae
@@ -251,6 +264,10 @@ def train_policy(data_dir: str | os.PathLike, config: typing.Optional[PolicyConf
             history["loss"].append(float(loss.detach()))
             if tc.val_every > 0 and step % tc.val_every == 0 and step < total:
                 validate()
+            if step in snapshots and step < total:
+                if not (history["val_step"] and history["val_step"][-1] == step):
+                    validate()
+                save(snapshot_path(out_path, step))
             if tc.checkpoint_every > 0 and step % tc.checkpoint_every == 0 and step < stop:
                 save()
             bar.update(1)
