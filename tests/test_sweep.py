@@ -387,3 +387,30 @@ def test_mae_correlations_have_an_interval_and_cover_governor_aborts():
     assert spearman_with_ci([1, 2, 3], [1, 2, 3])["ci95"] is None     # ρ defined, its interval is not
     md = markdown_table(rows)
     assert "against governor-abort rate across rows: Spearman ρ = " in md and "95% CI [" in md
+
+
+@pytest.mark.slow
+def test_a_tcn_trained_in_the_simulators_own_domain_is_a_phase_row(study_dir, tmp_path, tiny_checkpoint):
+    """`phase_train: sim`: scripted episodes of the study's scenario → pairs → train-phase with the
+    cell's policy encoder frozen → the cell runs that TCN; a second sweep reuses it."""
+    from lapdrake.learning.phase_tcn import load_phase_predictor
+    (study_dir / "phase_sim.yaml").write_text(
+        f"study:\n  name: phase_sim\n  protocol: {{episodes: 1, duration_s: 0.3, first_seed: 0}}\n"
+        f"  phase_sim: {{episodes: 2, first_seed: 1000, duration_s: 3.0, steps: 2}}\n"
+        f"  reference: {{label: Oracle phase, checkpoint: {tiny_checkpoint}, phase: oracle}}\n"
+        f"  factors:\n  - name: Phase input\n    cells:\n    - {{label: TCN (simulator), phase_train: sim}}\n")
+    study = load_study(study_dir / "phase_sim.yaml")
+    out = tmp_path / "out"
+    result = sweep(study, out, progress=False, log=lambda *_: None)
+    assert not result.failed, result.failed
+    facts = json.loads(next((out / "phase_sim").glob("*/phase.json")).read_text())
+    assert facts["demos"] == 2 and facts["encoder_checkpoint"] == str(tiny_checkpoint)
+    load_phase_predictor(facts["phase_checkpoint"])                 # a real TCN checkpoint
+    evaluation = json.loads((out / "cells" / result.rows[1]["slug"] / "evaluation.json").read_text())
+    assert evaluation["phase_source"] == "tcn" and evaluation["phase_checkpoint"] == facts["phase_checkpoint"]
+    oracle = json.loads((out / "cells" / result.rows[0]["slug"] / "evaluation.json").read_text())
+    assert oracle["phase_source"] == "oracle"
+    (study_dir / "phase_bad.yaml").write_text((study_dir / "phase_sim.yaml").read_text().replace(
+        "phase_train: sim", "phase_train: sim, phase: manual"))
+    with pytest.raises(SweepError, match="contradicts"):
+        resolve_cells(load_study(study_dir / "phase_bad.yaml"))

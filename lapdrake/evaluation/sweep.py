@@ -105,6 +105,11 @@ class CellConfig:
     runtime_latency_matching: typing.Optional[bool] = None
     phase: typing.Optional[str] = None
     phase_checkpoint: typing.Optional[str] = None
+    # "sim": the run-time TCN (phase tcn) trained in the simulator's own domain (the paper's third phase
+    # row): scripted episodes of the study's scenario, rendered by its SimStation camera, exported as pairs,
+    # then `train-phase` with this cell's policy encoder frozen (study.phase_sim; phase_sim_task).
+    # "" / unset: `phase_checkpoint` as given (e.g. a TCN trained on demonstration video).
+    phase_train: typing.Optional[str] = None
     n_exec: typing.Optional[int] = None
     max_tip_speed_m_s: typing.Optional[float] = None
     max_tip_accel_m_s2: typing.Optional[float] = None       # control.rcm_ik's, 0 = off
@@ -145,12 +150,25 @@ class ResourcesConfig:
 
 
 @dataclasses.dataclass
+class PhaseSimConfig:
+    """The simulator-domain TCN of `phase_train: sim` cells: `episodes` scripted demonstrations of the
+    study's scenario (seeds from `first_seed`, apart from the evaluation's; `duration_s` 0: the
+    scenario's), and the TCN's optimiser `steps` (0: PhaseConfig's) on their pairs."""
+
+    episodes: int = 16
+    first_seed: int = 1000
+    duration_s: float = 0.0
+    steps: int = 0
+
+
+@dataclasses.dataclass
 class StudyConfig:
     name: str = "study"
     scenario: str = ""
     logger_generation: str = ""      # "exvivo" | "invivo": the simulated logger (default: the scenario's)
     protocol: ProtocolConfig = dataclasses.field(default_factory=ProtocolConfig)
     resources: ResourcesConfig = dataclasses.field(default_factory=ResourcesConfig)
+    phase_sim: PhaseSimConfig = dataclasses.field(default_factory=PhaseSimConfig)
     reference: CellConfig = dataclasses.field(default_factory=CellConfig)
     factors: typing.List[FactorConfig] = dataclasses.field(default_factory=list)
     # The loops every cell is evaluated in, on the same seeds: "instant" and/or "latency_faithful" (the
@@ -208,7 +226,13 @@ def study_problem(study: StudyConfig) -> str | None:
               ("protocol.first_seed", p.first_seed, p.first_seed >= 0, "≥ 0"),
               ("resources.train_cpus", r.train_cpus, math.isfinite(r.train_cpus) and r.train_cpus > 0, "> 0"),
               ("resources.eval_cpus", r.eval_cpus, math.isfinite(r.eval_cpus) and r.eval_cpus > 0, "> 0"),
-              ("resources.train_gpus", r.train_gpus, math.isfinite(r.train_gpus) and r.train_gpus >= 0, "≥ 0"))
+              ("resources.train_gpus", r.train_gpus, math.isfinite(r.train_gpus) and r.train_gpus >= 0, "≥ 0"),
+              ("phase_sim.episodes", study.phase_sim.episodes, study.phase_sim.episodes >= 2, "≥ 2 (one held out)"),
+              ("phase_sim.first_seed", study.phase_sim.first_seed, study.phase_sim.first_seed >= 0, "≥ 0"),
+              ("phase_sim.duration_s", study.phase_sim.duration_s,
+               math.isfinite(study.phase_sim.duration_s) and 0 <= study.phase_sim.duration_s <= MAX_DURATION_S,
+               f"in [0, {MAX_DURATION_S:g}] (0: the scenario's)"),
+              ("phase_sim.steps", study.phase_sim.steps, study.phase_sim.steps >= 0, "≥ 0 (0: PhaseConfig's)"))
     for key, value, ok, expected in checks:
         if not ok:
             return f"study key `{key}` = {value!r} must be {expected}"
@@ -273,6 +297,12 @@ def resolve_cells(study: StudyConfig) -> list[Cell]:
             value = getattr(c, name)
             if value and not Path(value).exists():
                 raise SweepError(f"cell {cell.label!r}: {name} {value}: not found")
+        if c.phase_train and c.phase_train != "sim":
+            raise SweepError(f"cell {cell.label!r}: phase_train {c.phase_train!r}: expected sim (or unset)")
+        if c.phase_train and c.phase not in (None, "tcn", "oracle"):
+            raise SweepError(f"cell {cell.label!r}: phase_train sim runs the TCN; phase {c.phase!r} contradicts it")
+        if c.phase_train and c.phase_checkpoint:
+            raise SweepError(f"cell {cell.label!r}: phase_train sim trains the TCN; not with phase_checkpoint")
         if c.phase and c.phase not in ("oracle", "manual", "tcn"):
             raise SweepError(f"cell {cell.label!r}: phase {c.phase!r}: expected oracle, manual or tcn")
         if c.baseline and c.baseline not in ("blind_image", "open_loop_replay"):
@@ -413,6 +443,61 @@ def _checkpoint_val_mae(path: str) -> float:
     return float(values[-1]) if values else float("nan")
 
 
+@dataclasses.dataclass(frozen=True)
+class PhaseSimSpec:
+    """What a simulator-domain TCN task needs (phase_sim_task): the scenario its demonstrations are
+    rendered in, the policy checkpoint whose encoder is frozen, the study's phase_sim, where to write."""
+
+    key: str
+    out_dir: str
+    scenario: typing.Any
+    encoder_checkpoint: str
+    episodes: int
+    first_seed: int
+    duration_s: float
+    steps: int
+
+
+def phase_sim_spec(base: Scenario, checkpoint: str, study: StudyConfig, out_dir: Path) -> PhaseSimSpec:
+    """One TCN per (policy checkpoint, scenario, phase_sim): cells that share them share it."""
+    from lapdrake.evaluation.evaluate import describe
+
+    ps = study.phase_sim
+    duration = ps.duration_s or base.duration_s
+    source = json.dumps({"scenario": describe(base, duration)["fingerprint"], "checkpoint": str(checkpoint),
+                         **dataclasses.asdict(ps)}, sort_keys=True)
+    key = hashlib.sha256(source.encode()).hexdigest()[:12]
+    return PhaseSimSpec(key=key, out_dir=str(out_dir / "phase_sim" / key), scenario=base,
+                        encoder_checkpoint=str(checkpoint), episodes=ps.episodes, first_seed=ps.first_seed,
+                        duration_s=duration, steps=ps.steps)
+
+
+def phase_sim_task(spec: PhaseSimSpec) -> dict:
+    """The simulator-domain TCN: `lapdrake demos` of the study's own scenario (its SimStation camera;
+    resumed: an episode on disk is kept), `lapdrake replay --export` of them, then `lapdrake train-phase`
+    on those pairs with the policy's encoder frozen. Returns its facts (phase.json)."""
+    import shutil
+
+    from lapdrake.demos import generate_demos
+    from lapdrake.learning.phase_tcn import train_phase
+
+    t0 = time.perf_counter()
+    out = Path(spec.out_dir)
+    layout = "exvivo" if spec.scenario.rig.logger_generation == "exvivo" else "invivo"
+    generate_demos(spec.scenario, out / "demos", spec.episodes, layout, spec.first_seed,
+                   duration_s=spec.duration_s, progress=False, append=True)
+    shutil.rmtree(out / "pairs", ignore_errors=True)   # a stopped export is redone whole
+    written, skipped = export_pairs(str(out / "demos"), out / "pairs", latency_matching=True)
+    if written < 2:
+        raise SweepError(f"{out / 'demos'}: {written} episode(s) exported ({len(skipped)} skipped); the TCN "
+                         "needs two (one held out)")
+    result = train_phase(out / "pairs", None, out / "phase.pt", encoder_checkpoint=spec.encoder_checkpoint,
+                         steps=spec.steps or None, progress=False, log=lambda _: None)
+    return {"phase_checkpoint": str(out / "phase.pt"), "demos": written, "val_accuracy": result.val_accuracy,
+            "val_timing_mae": result.val_timing_mae, "encoder_checkpoint": spec.encoder_checkpoint,
+            "wall_s": time.perf_counter() - t0}
+
+
 # -------------------------------------------------------------------------------------------- evaluation
 
 def _latency_table_file(out_dir: Path, scenario: Scenario) -> str:
@@ -455,7 +540,8 @@ def cell_scenario(base: Scenario, cell: Cell, checkpoint: str, out_dir: Path, lo
     `phase_checkpoint` (a TCN this study trained, `phase_train: sim`) replaces the cell's own."""
     c = cell.config
     faithful = c.latency_faithful if loop is None else loop == "latency_faithful"
-    s = configure(base, checkpoint, c.phase, phase_checkpoint or c.phase_checkpoint, faithful)
+    phase = "tcn" if c.phase_train == "sim" else c.phase
+    s = configure(base, checkpoint, phase, phase_checkpoint or c.phase_checkpoint, faithful)
     overrides = run_settings(c)
     if c.baseline:
         overrides["control.baseline"] = c.baseline
@@ -562,6 +648,8 @@ def sweep(study: StudyConfig, out_dir, cluster: Cluster = Cluster(), progress: b
 
     t0 = time.perf_counter()
     evaluations: dict = {}           # slug -> (cell, Evaluation, checkpoint, val_mae, started)
+    phase_specs: dict = {}           # simulator-domain TCN key -> PhaseSimSpec
+    phase_waiting: dict = {}         # its key -> (cell, checkpoint, val_mae) waiting for it
     in_flight: dict = {}             # slug -> episode tasks in flight
     total = len(specs) + sum(p.episodes for c in cells if c.slug not in rows) * len(loops or [None])
     with TaskPool(cluster) as pool, tqdm(total=total, unit="task", disable=not progress, mininterval=0.5,
@@ -583,10 +671,24 @@ def sweep(study: StudyConfig, out_dir, cluster: Cluster = Cluster(), progress: b
             bar.write(f"cell {cell.label!r}: {stats_line(row)}")
 
         def start_cell(cell, checkpoint, val_mae):
+            """Evaluates the cell, or first trains its simulator-domain TCN (phase_train: sim)."""
+            if cell.config.phase_train != "sim":
+                return start_evaluation(cell, checkpoint, val_mae, None)
+            spec = phase_sim_spec(base, checkpoint, study, out_dir)
+            done = Path(spec.out_dir) / "phase.json"
+            if done.exists():
+                return start_evaluation(cell, checkpoint, val_mae, json.loads(done.read_text())["phase_checkpoint"])
+            if spec.key not in phase_waiting:
+                phase_specs[spec.key] = spec
+                bar.total += 1
+                pool.submit(("phase", spec.key, None), phase_sim_task, (spec,), eval_res)
+            phase_waiting.setdefault(spec.key, []).append((cell, checkpoint, val_mae))
+
+        def start_evaluation(cell, checkpoint, val_mae, phase_checkpoint):
             evs = {}
             try:
                 for loop in loops or [None]:
-                    scenario = cell_scenario(base, cell, checkpoint, out_dir, loop)
+                    scenario = cell_scenario(base, cell, checkpoint, out_dir, loop, phase_checkpoint)
                     evs[loop] = Evaluation.open(scenario, loop_dir(out_dir / "cells" / cell.slug, loop, loops),
                                                 p.episodes, p.first_seed, p.duration_s)
             except (EvaluationError, ValueError) as e:
@@ -612,7 +714,16 @@ def sweep(study: StudyConfig, out_dir, cluster: Cluster = Cluster(), progress: b
         while pool.pending():
             (kind, key, seed), result = pool.next()
             bar.update(1)
-            if kind == "train":
+            if kind == "phase":
+                if isinstance(result, TaskFailed):
+                    for cell, *_ in phase_waiting.pop(key):
+                        failed[cell.label] = f"simulator-domain TCN failed: {result.message}"
+                        bar.update(p.episodes * len(loops or [None]))
+                    continue
+                write_json_atomic(Path(phase_specs[key].out_dir) / "phase.json", result)
+                for cell, checkpoint, val_mae in phase_waiting.pop(key):
+                    start_evaluation(cell, checkpoint, val_mae, result["phase_checkpoint"])
+            elif kind == "train":
                 if isinstance(result, TaskFailed):
                     for cell in waiting.pop(key):
                         failed[cell.label] = f"training failed: {result.message}"
