@@ -356,6 +356,10 @@ def test_intermediate_checkpoints_of_one_training_are_rows_without_retraining(st
     assert [len(r["episodes"]) for r in record["rows"]] == [1, 1]
     assert record["rows"][1]["episodes"][0]["seed"] == 0 and "mae_correlation" in record
     assert (out / "mae_scatter.png").stat().st_size > 0
+    from lapdrake.evaluation.study_plan import plan_study
+    plan = plan_study(study, out)                     # what is done is not planned again; its costs are measured
+    assert plan["episodes_to_run"] == 0 and plan["trainings_to_run"] == 0 and plan["wall_s"]["unlimited"] == 0
+    assert plan["costs"]["source"].startswith("measured") and plan["trainings"][0]["snapshots"] == [2]
     (study_dir / "late.yaml").write_text((study_dir / "steps.yaml").read_text().replace("[2]", "[3]"))
     with pytest.raises(SweepError, match="kept no checkpoint at step 3"):   # not silently the final one
         sweep(load_study(study_dir / "late.yaml"), out, progress=False, log=lambda *_: None)
@@ -403,8 +407,8 @@ def test_a_tcn_trained_in_the_simulators_own_domain_is_a_phase_row(study_dir, tm
     out = tmp_path / "out"
     result = sweep(study, out, progress=False, log=lambda *_: None)
     assert not result.failed, result.failed
-    facts = json.loads(next((out / "phase_sim").glob("*/phase.json")).read_text())
-    assert facts["demos"] == 2 and facts["encoder_checkpoint"] == str(tiny_checkpoint)
+    facts = json.loads(next((out / "phase_tcn").glob("*/phase.json")).read_text())
+    assert facts["demos"] == 2 and facts["source"] == "sim" and facts["encoder_checkpoint"] == str(tiny_checkpoint)
     load_phase_predictor(facts["phase_checkpoint"])                 # a real TCN checkpoint
     evaluation = json.loads((out / "cells" / result.rows[1]["slug"] / "evaluation.json").read_text())
     assert evaluation["phase_source"] == "tcn" and evaluation["phase_checkpoint"] == facts["phase_checkpoint"]
@@ -414,3 +418,67 @@ def test_a_tcn_trained_in_the_simulators_own_domain_is_a_phase_row(study_dir, tm
         "phase_train: sim", "phase_train: sim, phase: manual"))
     with pytest.raises(SweepError, match="contradicts"):
         resolve_cells(load_study(study_dir / "phase_bad.yaml"))
+
+
+def test_a_tcn_trained_on_the_cells_own_demonstration_video_is_a_phase_row(study_dir, tmp_path):
+    """`phase_train: demos`: the TCN on the pairs the policy trained on, its encoder frozen."""
+    (study_dir / "phase_demos.yaml").write_text(
+        "study:\n  name: phase_demos\n  protocol: {episodes: 1, duration_s: 0.3, first_seed: 0}\n"
+        "  phase_sim: {steps: 2}\n"
+        "  reference: {label: Oracle, corpus: data, policy_config: policy.yaml, train_steps: 2, phase: oracle}\n"
+        "  factors:\n  - name: Phase input\n    cells:\n    - {label: TCN (demo video), phase_train: demos}\n")
+    result = sweep(load_study(study_dir / "phase_demos.yaml"), tmp_path / "out", progress=False, log=lambda *_: None)
+    assert not result.failed, result.failed
+    facts = json.loads(next((tmp_path / "out" / "phase_tcn").glob("*/phase.json")).read_text())
+    assert facts["source"] == "demos" and facts["pairs"] == str(study_dir / "data") and facts["demos"] == 3
+    assert facts["encoder_checkpoint"] == result.rows[1]["checkpoint"] == result.rows[0]["checkpoint"]
+    evaluation = json.loads((tmp_path / "out" / "cells" / result.rows[1]["slug"] / "evaluation.json").read_text())
+    assert evaluation["phase_source"] == "tcn" and evaluation["phase_checkpoint"] == facts["phase_checkpoint"]
+    (study_dir / "phase_reuse.yaml").write_text(
+        "study:\n  reference: {label: a, checkpoint: policy.yaml, phase_train: demos}\n")
+    with pytest.raises(SweepError, match="reuses a checkpoint"):
+        resolve_cells(load_study(study_dir / "phase_reuse.yaml"))
+
+
+def test_a_plan_lists_the_work_and_projects_its_wall_time_without_running(study_dir, tmp_path):
+    from lapdrake.evaluation.study_plan import Task, TaskCosts, plan_study, schedule_wall_s
+    costs = TaskCosts(episode_s_per_sim_s=10.0, train_step_s=2.0, phase_step_s=1.0)
+    plan = plan_study(load_study(study_dir / "study.yaml"), tmp_path / "none", costs)
+    assert [c["label"] for c in plan["cells"]] == ["n_exec = 3", "n_exec = 1"]
+    assert len(plan["trainings"]) == 1 and plan["trainings"][0]["cells"] == ["n_exec = 3", "n_exec = 1"]
+    assert plan["episodes"] == plan["episodes_to_run"] == 4 and not any((tmp_path / "none").glob("*"))
+    # One 3-step training (6 s), then four 0.5 s episodes (5 s each).
+    assert plan["wall_s"]["1"] == pytest.approx(26.0) and plan["wall_s"]["2"] == pytest.approx(16.0)
+    assert plan["wall_s"]["unlimited"] == pytest.approx(11.0)
+    # A task holding two workers holds back the next on two, not on three.
+    tasks = [Task("a", 10.0, cpus=2), Task("b", 5.0)]
+    assert schedule_wall_s(tasks, 2) == 15.0 and schedule_wall_s(tasks, 3) == 10.0
+    assert schedule_wall_s([Task("a", 3.0), Task("b", 4.0, after=("a",))], None) == 7.0
+
+
+def test_the_table2_study_loads_and_plans_every_row_in_both_loops():
+    from pathlib import Path
+    from lapdrake.evaluation.study_plan import format_plan, plan_study
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "studies" / "table2.yaml"
+    study = load_study(path)
+    plan = plan_study(study)
+    labels = {(c["factor"], c["label"]) for c in plan["cells"]}
+    for row in [("", "DP, DINOv3, last block unfrozen"), ("Model", "DP, ResNet-18"), ("Model", "DP, DINOv3 frozen"),
+                ("Phase input", "TCN (demo video)"), ("Phase input", "TCN (simulator)"),
+                ("Unfrozen DINOv3 blocks", "Last 4 blocks"), ("Latency matching", "Without"),
+                ("Replanning", "n_exec = 1"), ("Training steps", "3000 steps"), ("Blind rows", "First frame held")]:
+        assert row in labels
+    assert study.loops == ["instant", "latency_faithful"] and study.protocol.episodes == 16
+    assert plan["episodes"] == 16 * 2 * len(plan["cells"])
+    # 0 and 1..4 unfrozen blocks, ResNet-18 and the unmatched pairs: 7 trainings, the shared ones once.
+    assert len(plan["trainings"]) == 7 and len(plan["phase_sims"]) == 2
+    reference = next(t for t in plan["trainings"] if "Replanning" not in t and "n_exec = 1" in t["cells"])
+    assert reference["snapshots"] == [1000, 2000, 3000, 4000, 5000]
+    assert plan["wall_s"]["unlimited"] < plan["wall_s"]["16"] < plan["wall_s"]["2"]
+    assert "projected wall time" in format_plan(plan)
+
+
+def test_plan_on_the_command_line_runs_nothing(study_dir, tmp_path):
+    from lapdrake.cli import main
+    assert main(["sweep", str(study_dir / "study.yaml"), "--plan"]) == 0
+    assert main(["sweep", str(study_dir / "study.yaml")]) == 2          # a run needs --out

@@ -108,7 +108,9 @@ class CellConfig:
     # "sim": the run-time TCN (phase tcn) trained in the simulator's own domain (the paper's third phase
     # row): scripted episodes of the study's scenario, rendered by its SimStation camera, exported as pairs,
     # then `train-phase` with this cell's policy encoder frozen (study.phase_sim; phase_sim_task).
-    # "" / unset: `phase_checkpoint` as given (e.g. a TCN trained on demonstration video).
+    # "demos": the TCN trained on the demonstration video this cell's policy was trained on (its training
+    # pairs), the encoder frozen likewise (the paper's second phase row).
+    # "" / unset: `phase_checkpoint` as given (a TCN trained elsewhere), or no TCN.
     phase_train: typing.Optional[str] = None
     n_exec: typing.Optional[int] = None
     max_tip_speed_m_s: typing.Optional[float] = None
@@ -242,6 +244,7 @@ def study_problem(study: StudyConfig) -> str | None:
 
 
 LOOPS = ("instant", "latency_faithful")
+PHASE_TRAIN = ("demos", "sim")   # where a study-trained TCN's episodes come from (CellConfig.phase_train)
 
 
 def loop_dir(cell_dir: Path, loop: str, loops: list) -> Path:
@@ -269,8 +272,9 @@ def _slug(label: str) -> str:
     return s or "cell"
 
 
-def resolve_cells(study: StudyConfig) -> list[Cell]:
-    """The reference first, then every factor's cells, each the reference with what it sets."""
+def resolve_cells(study: StudyConfig, check_paths: bool = True) -> list[Cell]:
+    """The reference first, then every factor's cells, each the reference with what it sets.
+    `check_paths` false (a plan): a named file or folder missing here is not an error."""
     ref = study.reference
     if not ref.label:
         raise SweepError("study.reference.label: the reference needs a label")
@@ -295,14 +299,18 @@ def resolve_cells(study: StudyConfig) -> list[Cell]:
             raise SweepError(f"cell {cell.label!r}: give a checkpoint, or a corpus (pairs) or demos to train on")
         for name in ("checkpoint", "corpus", "demos", "policy_config", "phase_checkpoint", "replay_pairs"):
             value = getattr(c, name)
-            if value and not Path(value).exists():
+            if value and check_paths and not Path(value).exists():
                 raise SweepError(f"cell {cell.label!r}: {name} {value}: not found")
-        if c.phase_train and c.phase_train != "sim":
-            raise SweepError(f"cell {cell.label!r}: phase_train {c.phase_train!r}: expected sim (or unset)")
+        if c.phase_train and c.phase_train not in PHASE_TRAIN:
+            raise SweepError(f"cell {cell.label!r}: phase_train {c.phase_train!r}: expected "
+                             f"{' or '.join(PHASE_TRAIN)} (or unset)")
         if c.phase_train and c.phase not in (None, "tcn", "oracle"):
-            raise SweepError(f"cell {cell.label!r}: phase_train sim runs the TCN; phase {c.phase!r} contradicts it")
+            raise SweepError(f"cell {cell.label!r}: phase_train runs the TCN; phase {c.phase!r} contradicts it")
         if c.phase_train and c.phase_checkpoint:
-            raise SweepError(f"cell {cell.label!r}: phase_train sim trains the TCN; not with phase_checkpoint")
+            raise SweepError(f"cell {cell.label!r}: phase_train trains the TCN; not with phase_checkpoint")
+        if c.phase_train == "demos" and c.checkpoint:
+            raise SweepError(f"cell {cell.label!r}: phase_train demos trains on the cell's training pairs; this "
+                             "cell reuses a checkpoint (give phase_checkpoint, or corpus/demos to train on)")
         if c.phase and c.phase not in ("oracle", "manual", "tcn"):
             raise SweepError(f"cell {cell.label!r}: phase {c.phase!r}: expected oracle, manual or tcn")
         if c.baseline and c.baseline not in ("blind_image", "open_loop_replay"):
@@ -310,10 +318,11 @@ def resolve_cells(study: StudyConfig) -> list[Cell]:
         if c.baseline == "open_loop_replay" and not c.replay_pairs:
             raise SweepError(f"cell {cell.label!r}: baseline open_loop_replay needs replay_pairs (a pairs folder)")
         if c.checkpoint_step is not None:
-            total = _policy_config(c).train.steps if not c.checkpoint else None
             if c.checkpoint:
                 raise SweepError(f"cell {cell.label!r}: checkpoint_step is a step of a training; this cell "
                                  "reuses a checkpoint")
+            total = _policy_config(c).train.steps if not c.policy_config or Path(c.policy_config).exists() \
+                else c.train_steps or c.checkpoint_step
             if not 0 < c.checkpoint_step <= total:
                 raise SweepError(f"cell {cell.label!r}: checkpoint_step {c.checkpoint_step} must be in "
                                  f"(0, {total}] (the training's steps)")
@@ -456,20 +465,27 @@ class PhaseSimSpec:
     first_seed: int
     duration_s: float
     steps: int
+    pairs: str = ""   # phase_train demos: these training pairs, no demonstrations simulated
 
 
-def phase_sim_spec(base: Scenario, checkpoint: str, study: StudyConfig, out_dir: Path) -> PhaseSimSpec:
-    """One TCN per (policy checkpoint, scenario, phase_sim): cells that share them share it."""
+def phase_sim_spec(base: Scenario, cell: Cell, checkpoint: str, study: StudyConfig, out_dir: Path) -> PhaseSimSpec:
+    """One TCN per (policy checkpoint, its episodes: the scenario and phase_sim, or the training pairs):
+    cells that share them share it."""
     from lapdrake.evaluation.evaluate import describe
 
     ps = study.phase_sim
     duration = ps.duration_s or base.duration_s
-    source = json.dumps({"scenario": describe(base, duration)["fingerprint"], "checkpoint": str(checkpoint),
-                         **dataclasses.asdict(ps)}, sort_keys=True)
+    pairs = ""
+    if cell.config.phase_train == "demos":   # the pairs the policy was trained on (train_task)
+        pairs = cell.config.corpus if cell.config.corpus and not cell.config.demos else str(Path(checkpoint).parent / "pairs")
+        source = json.dumps({"pairs": pairs, "checkpoint": str(checkpoint), "steps": ps.steps}, sort_keys=True)
+    else:
+        source = json.dumps({"scenario": describe(base, duration)["fingerprint"], "checkpoint": str(checkpoint),
+                             **dataclasses.asdict(ps)}, sort_keys=True)
     key = hashlib.sha256(source.encode()).hexdigest()[:12]
-    return PhaseSimSpec(key=key, out_dir=str(out_dir / "phase_sim" / key), scenario=base,
+    return PhaseSimSpec(key=key, out_dir=str(out_dir / "phase_tcn" / key), scenario=base,
                         encoder_checkpoint=str(checkpoint), episodes=ps.episodes, first_seed=ps.first_seed,
-                        duration_s=duration, steps=ps.steps)
+                        duration_s=duration, steps=ps.steps, pairs=pairs)
 
 
 def phase_sim_task(spec: PhaseSimSpec) -> dict:
@@ -481,19 +497,25 @@ def phase_sim_task(spec: PhaseSimSpec) -> dict:
     from lapdrake.demos import generate_demos
     from lapdrake.learning.phase_tcn import train_phase
 
+    from lapdrake.learning.dataset import episode_paths
+
     t0 = time.perf_counter()
     out = Path(spec.out_dir)
-    layout = "exvivo" if spec.scenario.rig.logger_generation == "exvivo" else "invivo"
-    generate_demos(spec.scenario, out / "demos", spec.episodes, layout, spec.first_seed,
-                   duration_s=spec.duration_s, progress=False, append=True)
-    shutil.rmtree(out / "pairs", ignore_errors=True)   # a stopped export is redone whole
-    written, skipped = export_pairs(str(out / "demos"), out / "pairs", latency_matching=True)
-    if written < 2:
-        raise SweepError(f"{out / 'demos'}: {written} episode(s) exported ({len(skipped)} skipped); the TCN "
-                         "needs two (one held out)")
-    result = train_phase(out / "pairs", None, out / "phase.pt", encoder_checkpoint=spec.encoder_checkpoint,
+    pairs = Path(spec.pairs) if spec.pairs else out / "pairs"
+    if not spec.pairs:
+        layout = "exvivo" if spec.scenario.rig.logger_generation == "exvivo" else "invivo"
+        generate_demos(spec.scenario, out / "demos", spec.episodes, layout, spec.first_seed,
+                       duration_s=spec.duration_s, progress=False, append=True)
+        shutil.rmtree(pairs, ignore_errors=True)   # a stopped export is redone whole
+        written, skipped = export_pairs(str(out / "demos"), pairs, latency_matching=True)
+        if written < 2:
+            raise SweepError(f"{out / 'demos'}: {written} episode(s) exported ({len(skipped)} skipped); the TCN "
+                             "needs two (one held out)")
+    written = len(episode_paths(pairs))
+    result = train_phase(pairs, None, out / "phase.pt", encoder_checkpoint=spec.encoder_checkpoint,
                          steps=spec.steps or None, progress=False, log=lambda _: None)
-    return {"phase_checkpoint": str(out / "phase.pt"), "demos": written, "val_accuracy": result.val_accuracy,
+    return {"phase_checkpoint": str(out / "phase.pt"), "source": "demos" if spec.pairs else "sim",
+            "pairs": str(pairs), "demos": written, "val_accuracy": result.val_accuracy,
             "val_timing_mae": result.val_timing_mae, "encoder_checkpoint": spec.encoder_checkpoint,
             "wall_s": time.perf_counter() - t0}
 
@@ -540,7 +562,7 @@ def cell_scenario(base: Scenario, cell: Cell, checkpoint: str, out_dir: Path, lo
     `phase_checkpoint` (a TCN this study trained, `phase_train: sim`) replaces the cell's own."""
     c = cell.config
     faithful = c.latency_faithful if loop is None else loop == "latency_faithful"
-    phase = "tcn" if c.phase_train == "sim" else c.phase
+    phase = "tcn" if c.phase_train else c.phase
     s = configure(base, checkpoint, phase, phase_checkpoint or c.phase_checkpoint, faithful)
     overrides = run_settings(c)
     if c.baseline:
@@ -648,7 +670,7 @@ def sweep(study: StudyConfig, out_dir, cluster: Cluster = Cluster(), progress: b
 
     t0 = time.perf_counter()
     evaluations: dict = {}           # slug -> (cell, Evaluation, checkpoint, val_mae, started)
-    phase_specs: dict = {}           # simulator-domain TCN key -> PhaseSimSpec
+    phase_specs: dict = {}           # study-trained TCN key -> PhaseSimSpec (phase_train)
     phase_waiting: dict = {}         # its key -> (cell, checkpoint, val_mae) waiting for it
     in_flight: dict = {}             # slug -> episode tasks in flight
     total = len(specs) + sum(p.episodes for c in cells if c.slug not in rows) * len(loops or [None])
@@ -672,9 +694,9 @@ def sweep(study: StudyConfig, out_dir, cluster: Cluster = Cluster(), progress: b
 
         def start_cell(cell, checkpoint, val_mae):
             """Evaluates the cell, or first trains its simulator-domain TCN (phase_train: sim)."""
-            if cell.config.phase_train != "sim":
+            if cell.config.phase_train not in PHASE_TRAIN:
                 return start_evaluation(cell, checkpoint, val_mae, None)
-            spec = phase_sim_spec(base, checkpoint, study, out_dir)
+            spec = phase_sim_spec(base, cell, checkpoint, study, out_dir)
             done = Path(spec.out_dir) / "phase.json"
             if done.exists():
                 return start_evaluation(cell, checkpoint, val_mae, json.loads(done.read_text())["phase_checkpoint"])
@@ -717,7 +739,7 @@ def sweep(study: StudyConfig, out_dir, cluster: Cluster = Cluster(), progress: b
             if kind == "phase":
                 if isinstance(result, TaskFailed):
                     for cell, *_ in phase_waiting.pop(key):
-                        failed[cell.label] = f"simulator-domain TCN failed: {result.message}"
+                        failed[cell.label] = f"phase TCN training failed: {result.message}"
                         bar.update(p.episodes * len(loops or [None]))
                     continue
                 write_json_atomic(Path(phase_specs[key].out_dir) / "phase.json", result)
