@@ -1,6 +1,9 @@
 # Latency matching on vs off, trained on an ex-vivo-logger corpus (depth lag ~349 ms) and run with the
 # ex-vivo logger in the simulator: the condition where the paper found lift 81 % vs 19 % (p = 0.001).
-# "Off" exports the training pairs and runs the compensator with every channel's latency zeroed.
+# "Without" exports the training pairs with every channel's latency zeroed; the closed loop keeps the
+# deployed compensator (the paper's ablation: only the training data change). The run-time variant is
+# the factor `runtime_latency_matching: false` (benchmarks/studies/table2.yaml). Results written before
+# this change (benchmarks/results/study_latency_matching*) zeroed the run-time table too.
 study:
   name: latency_matching
   logger_generation: exvivo

@@ -26,14 +26,21 @@ paper's Table 2 does. Every cell is the reference with the fields the cell sets:
 
 What a cell may set: how the checkpoint is made — `checkpoint` (reuse a file: nothing is trained),
 `corpus` or `demos`, `policy_config`, `encoder` (encoder kind), `trainable_blocks`, `train_steps`,
-`latency_matching` (with `demos`, the pairs are exported with the generation's latency table, or with
-every channel's latency zeroed; at run time the compensator uses the same table) — and how it is run:
-`phase` (oracle, manual, tcn with `phase_checkpoint`), `n_exec`, `max_tip_speed_m_s` (the RCM controller's
-tip-speed limit, `control.rcm_ik.max_tip_speed_m_s`; the paper's FR3 controller: 50 mm/s), and the same
-controller's `max_tip_accel_m_s2`, `max_roll_accel_rad_s2` and `instrument_clearance_m` (0 = off); and
-whether it is a blind row of its checkpoint: `baseline: blind_image` (the policy shown the episode's
-first frame throughout) or `baseline: open_loop_replay` with `replay_pairs` (the mean demonstration of
-that pairs folder on the oracle phase clock; lapdrake.evaluation.baselines).
+`checkpoint_step` (an intermediate checkpoint of that training, kept by the same run: no retraining;
+a factor's `checkpoint_steps: [2000, 4000]` adds one such cell per step), `latency_matching` (with
+`demos`, the pairs are exported with the generation's latency table, or with every channel's latency
+zeroed; only the training data change, the closed loop runs the deployed compensator in both cells, as
+the paper's ablation did) — and how it is run: `runtime_latency_matching: false` (the run-time variant,
+its own factor: the compensator with no channel shifted), `phase` (oracle, manual, tcn with
+`phase_checkpoint`), `phase_train` (a TCN this study trains, the cell then runs phase tcn: `demos` on
+the pairs the cell's policy was trained on, `sim` on scripted episodes of the study's scenario rendered
+by its SimStation camera, `study.phase_sim`; both with the policy's encoder frozen), `n_exec`,
+`max_tip_speed_m_s` (the RCM controller's tip-speed limit, `control.rcm_ik.max_tip_speed_m_s`; the
+paper's FR3 controller: 50 mm/s), and the same controller's `max_tip_accel_m_s2`,
+`max_roll_accel_rad_s2` and `instrument_clearance_m` (0 = off); and whether it is a blind row of its
+checkpoint: `baseline: blind_image` (the policy shown the episode's first frame throughout) or
+`baseline: open_loop_replay` with `replay_pairs` (the mean demonstration of that pairs folder on the
+oracle phase clock; lapdrake.evaluation.baselines).
 
 `loops: [instant, latency_faithful]` (study level) evaluates every cell in both loops on the same seeds:
 the instant one and the one with the rig's latencies in simulated time (the FR3's 85 + 205 ms, the
@@ -42,21 +49,35 @@ approach between them; the row's Table 2 columns are its first loop's.
 
 How it runs (one TaskPool, so a training cell and the episodes of another cell run side by side):
 
-- cells that train the same checkpoint (same pairs, config and steps: e.g. `n_exec` or `phase` cells)
-  share one training task, `DIR/checkpoints/<key>/ckpt.pt`, asking for `train_cpus` / `train_gpus`
-  (a GPU where the cluster has one). Training resumes from its checkpoint when it was stopped.
+- cells that train the same checkpoint (same pairs, config and steps: e.g. `n_exec`, `phase` or
+  `checkpoint_step` cells) share one training task, `DIR/checkpoints/<key>/ckpt.pt` (and
+  `ckpt_step<N>.pt` for each step a cell names), asking for `train_cpus` / `train_gpus` (a GPU where
+  the cluster has one). Training resumes from its checkpoint when it was stopped.
+- a `phase_train` cell's TCN is one task after its policy's training (`DIR/phase_tcn/<key>/phase.pt`,
+  `phase.json` beside it once done).
 - as a checkpoint is ready, each of its cells' episodes is a task (`evaluate.Evaluation` in
   `DIR/cells/<cell>/`, one JSON per episode, resumable as `lapdrake evaluate` is).
 - a finished cell writes `DIR/cells/<cell>/cell.json` (its row); a cell with that file is never
   recomputed, nor is a trained checkpoint (`train.json` beside it).
+- `lapdrake sweep STUDY --plan` lists all this and projects the wall time without running anything
+  (lapdrake.evaluation.study_plan).
 
-Output: `DIR/table.md`, `DIR/table.csv`, `DIR/table.tex` in Table 2's layout — trocar violations and
-full approach with Wilson 95 % intervals, lift, validation MAE, and Fisher's exact p of the violations
-and of the full approach of each row against the reference (scipy). Progress counts violation-free
-episodes, as in the paper. Under the Markdown table, Spearman's rank correlation of validation MAE with
-the violation rate across the rows (the paper's MAE-against-violations question). Grasp depth is the
-mean over a row's episodes of the StageMonitor's `grasp_depth_mm` of the cutting (right) jaw: how deep
-tissue reached between its jaws, 0 in an episode where it never closed on tissue.
+A row is scored on the episodes that did not stop inside the simulator (`ended_by` "simulator error…"):
+`n` counts those (13/15, not 13/16), the stopped ones are their own column, never a failure, and every
+Wilson interval and Fisher p is on the scored episodes.
+
+Output: `DIR/table.md`, `DIR/table.csv`, `DIR/table.tex` in Table 2's layout — n and the simulator
+errors, trocar violations and full approach with Wilson 95 % intervals, lift, governor aborts (either
+arm's SafetyGovernor latched ABORT) with its interval, peak RCM (per episode the larger of the two arms;
+over the episodes the max and the 95th percentile), grasp depth, validation MAE, and Fisher's exact p of
+the violations, the full approach and the governor aborts of each row against the reference (scipy).
+Progress counts violation-free episodes, as in the paper. `DIR/study.json` holds the study, every row
+with its episodes, and `mae_correlation`: Spearman's ρ of validation MAE against the violation rate and
+against the governor-abort rate across the policy rows (blind rows left out), per loop, with its p and
+a 95 % interval by Fisher's z (variance 1.06/(n − 3), Fieller et al. 1957); the Markdown table states
+them and `DIR/mae_scatter.png` plots MAE against violation rate, one labelled point per row. Grasp depth
+is the mean over a row's episodes of the StageMonitor's `grasp_depth_mm` of the cutting (right) jaw: how
+deep tissue reached between its jaws, 0 in an episode where it never closed on tissue.
 """
 
 # No `from __future__ import annotations`: yaml_load_typed reads the dataclasses' field types.
@@ -941,7 +962,7 @@ def write_mae_scatter(rows: list, path: Path) -> Path | None:
         for (r, _), x, y in zip(points, xs, ys):
             ax.annotate(r["label"], (x, y), textcoords="offset points", xytext=(4, 3), fontsize=7)
     corr = mae_correlations(rows)["loops"]
-    title = "; ".join(f"{loop}: {_fmt_corr(c['trocar_violation'])}" for loop, c in corr.items()
+    title = "\n".join(f"{loop}: Spearman {_fmt_corr(c['trocar_violation'])}" for loop, c in corr.items()
                       if c["trocar_violation"] and (loop != "row" or loops == [None]))
     ax.set_xlabel("validation action MAE (normalised)")
     ax.set_ylabel("trocar violations (% of scored episodes)")
@@ -1003,6 +1024,8 @@ def markdown_table(rows: list, study_name: str = "") -> str:
             "95 % intervals; Fisher's exact p (two-sided) against the reference, on scored episodes.\n")
     corr = mae_correlations(rows)["loops"]
     for loop, entry in corr.items():
+        if loop == "row" and len(corr) > 1:
+            continue  # the first loop's, said under its name
         for name, c in entry.items():
             if c:
                 what = "violation" if name == "trocar_violation" else "governor-abort"
