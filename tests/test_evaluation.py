@@ -241,5 +241,8 @@ def test_a_simulator_error_ends_the_episode_scored_as_far_as_it_got(monkeypatch,
     summary = stats.protocol_statistics([episode, _episode(1, ("grasp",))])
     assert summary["counts"]["simulator_error"] == 1
     assert any(line.split()[0] == "simulator_error" and "1/2" in line for line in format_summary(summary))
-    row = {"factor": "", "label": "ref", "reference": True, "val_mae": 0.05, **summary}
-    assert "stopped by a simulator error, scored as far as they got: ref 1." in markdown_table([row])
+    # A study row scores only the episodes that did not stop inside the simulator: 1 of 1, one error.
+    row = {"factor": "", "label": "ref", "reference": True, "val_mae": 0.05,
+           **stats.scored_statistics([episode, _episode(1, ("grasp",))])}
+    assert row["n"] == 1 and row["episodes_run"] == 2 and row["counts"]["simulator_error"] == 1
+    assert "| **ref** (reference) | 1 | 1 |" in markdown_table([row])

@@ -96,7 +96,7 @@ import numpy as np
 from lapdrake.evaluation import stats
 from lapdrake.evaluation.engine import Cluster, Resources, TaskFailed, TaskPool
 from lapdrake.evaluation.evaluate import Evaluation, EvaluationError, configure, write_json_atomic
-from lapdrake.scenario import Scenario, ScenarioError, validate_scenario
+from lapdrake.scenario import Scenario, ScenarioError
 from lapdrake.atomic_files import write_text_atomically
 
 
@@ -516,9 +516,8 @@ def phase_sim_task(spec: PhaseSimSpec) -> dict:
     import shutil
 
     from lapdrake.demos import generate_demos
-    from lapdrake.learning.phase_tcn import train_phase
-
     from lapdrake.learning.dataset import episode_paths
+    from lapdrake.learning.phase_tcn import train_phase
 
     t0 = time.perf_counter()
     out = Path(spec.out_dir)
