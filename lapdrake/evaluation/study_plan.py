@@ -172,6 +172,8 @@ def plan_study(study: StudyConfig, out_dir=None, costs: TaskCosts | None = None,
                                                "source": c.demos or c.corpus,
                                                "latency_matching": c.latency_matching is not False})
             entry["cells"].append(cell.label)
+            if c.demos:
+                unmeasured.add("the export of demonstrations to pairs before a training (not costed)")
             if c.checkpoint_step is not None and c.checkpoint_step < config.train.steps:
                 entry["snapshots"].add(int(c.checkpoint_step))
             weights = config.encoder.weights_path
