@@ -482,3 +482,18 @@ def test_plan_on_the_command_line_runs_nothing(study_dir, tmp_path):
     from lapdrake.cli import main
     assert main(["sweep", str(study_dir / "study.yaml"), "--plan"]) == 0
     assert main(["sweep", str(study_dir / "study.yaml")]) == 2          # a run needs --out
+
+
+def test_a_training_resumed_past_a_step_it_did_not_keep_is_refused_not_silently_final(study_dir, tmp_path):
+    import dataclasses
+    from lapdrake.evaluation.sweep import TrainSpec, train_task
+    from lapdrake.learning.config import config_to_yaml
+    from lapdrake.learning.synthetic import tiny_config
+    from lapdrake.learning.train import train_policy
+    config = tiny_config()
+    config = dataclasses.replace(config, train=dataclasses.replace(config.train, steps=4))
+    train_policy(study_dir / "data", config, tmp_path / "ckpt.pt", stop_at_step=3, progress=False, log=lambda *_: None)
+    spec = TrainSpec(key="k", out_dir=str(tmp_path), config_yaml=config_to_yaml(config),
+                     corpus=str(study_dir / "data"), snapshot_steps=(2,))
+    with pytest.raises(SweepError, match=r"resumed past step\(s\) 2"):
+        train_task(spec)

@@ -454,6 +454,10 @@ def train_task(spec: TrainSpec, num_threads: int = 1) -> dict:
         config = dataclasses.replace(config, train=dataclasses.replace(config.train, num_threads=num_threads))
     result = train_policy(pairs, config, out_dir / "ckpt.pt", resume=True, progress=False, log=lambda _: None,
                           snapshot_steps=spec.snapshot_steps)
+    lost = [k for k in spec.snapshot_steps if not snapshot_path(out_dir / "ckpt.pt", k).exists()]
+    if lost:  # a training stopped before a cell asked for these steps resumed past them
+        raise SweepError(f"{out_dir}: the training resumed past step(s) {', '.join(map(str, lost))} without "
+                         "keeping them; remove its ckpt.pt to train again from step 0")
     snapshots = {str(k): {"checkpoint": str(snapshot_path(out_dir / "ckpt.pt", k)),
                           "val_mae": _checkpoint_val_mae(str(snapshot_path(out_dir / "ckpt.pt", k)))}
                  for k in spec.snapshot_steps}
