@@ -7,6 +7,7 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 
 from lapdrake.evaluation import stats
@@ -112,9 +113,15 @@ def test_tables_have_table2_layout_and_fisher_p_against_the_reference():
     assert entries[1]["row"]["reference"] and entries[1]["p_violation"] is None
     assert entries[2]["p_violation"] == pytest.approx(0.0113, abs=5e-4)
     assert entries[2]["p_full_approach"] == pytest.approx(0.0113, abs=5e-4)
+    # The issue's n_exec 3 reference: 12 of 16 episodes above the 5 mm governor abort; now a column.
+    rows[0]["counts"]["governor_abort"] = 12
+    rows[0]["peak_rcm_mm"] = {"max": 7.25, "p95": 6.5}
+    entries = table_rows(rows)
+    assert entries[2]["p_governor_abort"] == pytest.approx(stats.fisher_p(0, 16, 12, 16))
     md = markdown_table(rows, "replanning")
-    assert "| **n_exec = 3** (reference) | 19% [7–43] | 81% | 81% [57–93] | 10.8 | 0.148 |  |  |" in md
-    assert "| n_exec = 1 | 69% [44–86] | 31% | 31% [14–56] | — | 0.148 | 0.011 | 0.011 |" in md
+    assert ("| **n_exec = 3** (reference) | 16 | 0 | 19% [7–43] | 81% | 81% [57–93] | 75% [51–90] | 7.25 / 6.50 "
+            "| 10.8 | 0.148 |  |  |  |") in md
+    assert "| n_exec = 1 | 16 | 0 | 69% [44–86] | 31% | 31% [14–56] | 0% [0–19] | — / — | — | 0.148 | 0.011 | 0.011 | 1.6e-05 |" in md
     assert "Cut" not in md  # rows without the closed-loop extras: Table 2 alone
     from lapdrake.evaluation.stats import closed_loop_extras
     episodes = [{"max_rcm_error_mm": {"left": 0.3, "right": 0.7},
@@ -125,13 +132,54 @@ def test_tables_have_table2_layout_and_fisher_p_against_the_reference():
     assert extras == {"max_rcm_error_mm": {"left": 1.9, "right": 0.7}, "rcm_within_target": 1,
                       "energy_granted_s": 1.0, "energy_with_jaw_open_s": 0.02}
     rows[0].update(extras)
-    rows[0]["counts"].update(cut=12, governor_abort=2)
-    assert "| n_exec = 3 | 75% | 1/16 | 1.90 / 0.70 | 2/16 | 0.02 |" in markdown_table(rows, "replanning")
+    rows[0]["counts"].update(cut=12)
+    assert "| n_exec = 3 | 75% | 1/16 | 1.90 / 0.70 | 0.02 |" in markdown_table(rows, "replanning")
     tex = latex_table(rows)
-    assert r"\textbf{n\_exec = 3} & 19\% [7--43] & 81\% & 81\% [57--93] & 10.8 & 0.148" in tex
-    assert r"\multicolumn{8}{@{}l}{\textit{Replanning}}" in tex
+    assert (r"\textbf{n\_exec = 3} & 16 & 0 & 19\% [7--43] & 81\% & 81\% [57--93] & 75\% [51--90] & 7.25 / 6.50 "
+            r"& 10.8 & 0.148") in tex
+    assert r"\multicolumn{13}{@{}l}{\textit{Replanning}}" in tex
     lines = csv_table(rows).splitlines()
-    assert len(lines) == 3 and lines[0].startswith("factor,label,reference,n,trocar_violation")
+    assert len(lines) == 3 and lines[0].startswith("factor,label,reference,baseline,n,episodes_run,simulator_error")
+    header = lines[0].split(",")
+    ref = dict(zip(header, lines[1].split(",")))
+    assert (ref["governor_abort"], ref["peak_rcm_max_mm"], ref["peak_rcm_p95_mm"]) == ("12", "7.25", "6.5")
+    assert float(ref["governor_abort_ci_low"]) == pytest.approx(stats.wilson_interval(12, 16)[0])
+    assert dict(zip(header, lines[2].split(",")))["p_governor_abort"].startswith("1.6")
+
+
+def _episode(seed, full=True, violation=False, error=False, abort=False, rcm=(0.3, 0.4)):
+    stages = {s: full for s in stats.SCORED_STAGES}
+    return {"seed": seed, "stages": stages, "trocar_violation": violation,
+            "ended_by": "simulator error: degenerate element" if error else "duration",
+            "governor": {"left": {"mode": "ABORT" if abort else "OK"}, "right": {"mode": "OK"}},
+            "max_rcm_error_mm": {"left": rcm[0], "right": rcm[1]},
+            "energy": {"granted_s": 1.0, "granted_with_jaw_open_s": 0.0}}
+
+
+def test_an_episode_stopped_inside_the_simulator_is_its_own_column_never_a_failure(tmp_path):
+    """The issue's seed-15 episode: 13 of the 15 scored episodes, not 13/16; Wilson and Fisher on 15."""
+    from lapdrake.evaluation.sweep import CellConfig, Cell, cell_row
+    episodes = [_episode(s) for s in range(13)] + [_episode(13, full=False, abort=True, rcm=(6.0, 0.2)),
+                                                   _episode(14, full=False, violation=True, rcm=(0.1, 2.0)),
+                                                   _episode(15, full=False, error=True, rcm=(9.0, 9.0))]
+    summary = {"episodes": episodes, "protocol": {"fingerprint": "f", "seeds_missing": []}}
+    row = cell_row(Cell("Latency matching", "Without", "without", CellConfig(label="Without")), summary,
+                   0.138, "c.pt", 1.0)
+    assert row["n"] == 15 and row["episodes_run"] == 16
+    assert row["counts"]["full_approach"] == 13 and row["counts"]["simulator_error"] == 1
+    assert row["counts"]["trocar_violation"] == 1 and row["counts"]["governor_abort"] == 1
+    assert row["wilson95"]["full_approach"] == pytest.approx(list(stats.wilson_interval(13, 15)))
+    peaks = [0.4] * 13 + [6.0, 2.0]                          # the stopped episode's 9 mm is not scored
+    assert row["peak_rcm_mm"]["max"] == 6.0
+    assert row["peak_rcm_mm"]["p95"] == pytest.approx(float(np.percentile(peaks, 95)))
+    ref = _row("With", 3, 13, reference=True)
+    entries = table_rows([ref, row])
+    assert entries[2]["p_full_approach"] == pytest.approx(stats.fisher_p(13, 15, 13, 16))
+    md = markdown_table([ref, row])
+    assert "| Without | 15 | 1 | 7% [1–30] | 87% | 87% [62–96] | 7% [1–30] | 6.00 /" in md
+    line = next(l for l in csv_table([ref, row]).splitlines() if l.startswith("Latency"))
+    fields = dict(zip(csv_table([ref, row]).splitlines()[0].split(","), line.split(",")))
+    assert (fields["n"], fields["episodes_run"], fields["simulator_error"]) == ("15", "16", "1")
 
 
 def _cell_files(out, slug):
@@ -192,8 +240,10 @@ def dataclasses_replace(cell, **fields):
     return dataclasses.replace(cell, config=dataclasses.replace(cell.config, **fields))
 
 
-def test_latency_matching_off_runs_the_compensator_with_no_channel_shifted(study_dir, tmp_path, tiny_checkpoint):
-    from lapdrake.evaluation.sweep import cell_scenario
+def test_latency_matching_off_changes_the_training_pairs_and_keeps_the_deployed_compensator(
+        study_dir, tmp_path, tiny_checkpoint):
+    """The paper's ablation: only the pairs differ; the run-time variant is its own named factor."""
+    from lapdrake.evaluation.sweep import cell_scenario, train_spec
     from lapdrake.latency import load_latency_table
     from lapdrake.scenario import load_scenario
     ckpt = tiny_checkpoint
@@ -201,8 +251,13 @@ def test_latency_matching_off_runs_the_compensator_with_no_channel_shifted(study
     on = cell_scenario(load_scenario(), ref, str(ckpt), tmp_path)
     assert on.control.latency_table == "" and on.control.executor.n_exec == 3
     assert cell_scenario(load_scenario(), n1, str(ckpt), tmp_path).control.executor.n_exec == 1
-    off = cell_scenario(load_scenario(), dataclasses_replace(ref, latency_matching=False), str(ckpt), tmp_path)
-    table = load_latency_table(off.control.latency_table)
+    unmatched = dataclasses_replace(ref, demos=str(study_dir), corpus=None, latency_matching=False)
+    off = cell_scenario(load_scenario(), unmatched, str(ckpt), tmp_path)
+    assert off.control.latency_table == on.control.latency_table == ""   # the deployed compensator
+    assert not train_spec(unmatched, tmp_path).latency_matching            # the pairs are what differ
+    runtime = dataclasses_replace(ref, runtime_latency_matching=False)
+    assert train_spec(runtime, tmp_path).key == train_spec(ref, tmp_path).key   # same checkpoint
+    table = load_latency_table(cell_scenario(load_scenario(), runtime, str(ckpt), tmp_path).control.latency_table)
     for channel in ("imu", "tof", "hall"):
         assert table.shift_s(channel) == 0.0
     assert table.depth_gain != 1.0   # the depth calibration is kept: only the timing is unmatched
@@ -273,3 +328,172 @@ def test_a_study_reports_both_loops_and_the_blind_rows_on_the_same_seeds(study_d
     (study_dir / "both.yaml").write_text(text.replace("baseline: blind_image", "baseline: blind_image, latency_faithful: true"))
     with pytest.raises(SweepError, match="loops"):
         resolve_cells(load_study(study_dir / "both.yaml"))
+
+
+def test_intermediate_checkpoints_of_one_training_are_rows_without_retraining(study_dir, tmp_path):
+    """`checkpoint_steps`: one run of the reference's 4 steps keeps its step-2 checkpoint; both are rows,
+    with their own validation MAE; the study JSON holds every episode and the MAE scatter is drawn."""
+    import torch
+    (study_dir / "steps.yaml").write_text(
+        "study:\n  name: steps\n  protocol: {episodes: 1, duration_s: 0.3, first_seed: 0}\n"
+        "  reference: {label: final, corpus: data, policy_config: policy.yaml, train_steps: 4}\n"
+        "  factors:\n  - name: Training steps\n    checkpoint_steps: [2]\n")
+    study = load_study(study_dir / "steps.yaml")
+    ref, two = resolve_cells(study)
+    assert two.label == "2 steps" and two.config.checkpoint_step == 2 and two.config.train_steps == 4
+    out = tmp_path / "out"
+    result = sweep(study, out, progress=False, log=lambda *_: None)
+    assert not result.failed
+    trainings = list((out / "checkpoints").glob("*/train.json"))
+    assert len(trainings) == 1                                   # one run for both rows
+    facts = json.loads(trainings[0].read_text())
+    final, early = result.rows
+    assert early["checkpoint"] == facts["snapshots"]["2"]["checkpoint"] != final["checkpoint"]
+    assert torch.load(early["checkpoint"], weights_only=False)["step"] == 2
+    assert torch.load(final["checkpoint"], weights_only=False)["step"] == 4
+    assert early["val_mae"] == facts["snapshots"]["2"]["val_mae"] and np.isfinite(early["val_mae"])
+    record = json.loads((out / "study.json").read_text())
+    assert [len(r["episodes"]) for r in record["rows"]] == [1, 1]
+    assert record["rows"][1]["episodes"][0]["seed"] == 0 and "mae_correlation" in record
+    assert (out / "mae_scatter.png").stat().st_size > 0
+    from lapdrake.evaluation.study_plan import plan_study
+    plan = plan_study(study, out)                     # what is done is not planned again; its costs are measured
+    assert plan["episodes_to_run"] == 0 and plan["trainings_to_run"] == 0 and plan["wall_s"]["unlimited"] == 0
+    assert plan["costs"]["source"].startswith("measured") and plan["trainings"][0]["snapshots"] == [2]
+    (study_dir / "late.yaml").write_text((study_dir / "steps.yaml").read_text().replace("[2]", "[3]"))
+    with pytest.raises(SweepError, match="kept no checkpoint at step 3"):   # not silently the final one
+        sweep(load_study(study_dir / "late.yaml"), out, progress=False, log=lambda *_: None)
+    (study_dir / "past.yaml").write_text((study_dir / "steps.yaml").read_text().replace("[2]", "[9]"))
+    with pytest.raises(SweepError, match="checkpoint_step 9"):
+        resolve_cells(load_study(study_dir / "past.yaml"))
+
+
+def test_mae_correlations_have_an_interval_and_cover_governor_aborts():
+    from lapdrake.evaluation.sweep import mae_correlations, spearman_with_ci
+    from scipy.stats import spearmanr
+    rows = [_row("a", 3, 13, reference=True), _row("b", 9, 6), _row("c", 11, 5), _row("d", 14, 2),
+            _row("e", 5, 9), _row("blind", 16, 0)]
+    for row, mae, aborts in zip(rows, (0.148, 0.143, 0.142, 0.138, 0.146, 0.2), (12, 3, 4, 0, 2, 16)):
+        row["val_mae"] = mae
+        row["counts"]["governor_abort"] = aborts
+    rows[-1]["baseline"] = "blind_image"             # not the checkpoint's actions: left out
+    corr = mae_correlations(rows)["loops"]["row"]
+    v, g = corr["trocar_violation"], corr["governor_abort"]
+    assert v["rows"] == 5 and v["rho"] == pytest.approx(-1.0)
+    expected = spearmanr([0.148, 0.143, 0.142, 0.138, 0.146], [12, 3, 4, 0, 2])
+    assert g["rho"] == pytest.approx(expected.statistic) and g["p"] == pytest.approx(expected.pvalue)
+    lo, hi = g["ci95"]
+    assert -1 <= lo < g["rho"] < hi <= 1
+    # Fisher z with the 1.06/(n-3) variance: wider with fewer rows.
+    wide = spearman_with_ci([1, 2, 3, 4], [1, 3, 2, 4])
+    narrow = spearman_with_ci(list(range(40)), [i + (3 if i % 2 else -3) for i in range(40)])
+    assert wide["ci95"][1] - wide["ci95"][0] > narrow["ci95"][1] - narrow["ci95"][0]
+    assert spearman_with_ci([1, 2, 3], [1, 2, 3])["ci95"] is None     # ρ defined, its interval is not
+    md = markdown_table(rows)
+    assert "against governor-abort rate across rows: Spearman ρ = " in md and "95% CI [" in md
+
+
+@pytest.mark.slow
+def test_a_tcn_trained_in_the_simulators_own_domain_is_a_phase_row(study_dir, tmp_path, tiny_checkpoint):
+    """`phase_train: sim`: scripted episodes of the study's scenario → pairs → train-phase with the
+    cell's policy encoder frozen → the cell runs that TCN; a second sweep reuses it."""
+    from lapdrake.learning.phase_tcn import load_phase_predictor
+    (study_dir / "phase_sim.yaml").write_text(
+        f"study:\n  name: phase_sim\n  protocol: {{episodes: 1, duration_s: 0.3, first_seed: 0}}\n"
+        f"  phase_sim: {{episodes: 2, first_seed: 1000, duration_s: 3.0, steps: 2}}\n"
+        f"  reference: {{label: Oracle phase, checkpoint: {tiny_checkpoint}, phase: oracle}}\n"
+        f"  factors:\n  - name: Phase input\n    cells:\n    - {{label: TCN (simulator), phase_train: sim}}\n")
+    study = load_study(study_dir / "phase_sim.yaml")
+    out = tmp_path / "out"
+    result = sweep(study, out, progress=False, log=lambda *_: None)
+    assert not result.failed, result.failed
+    facts = json.loads(next((out / "phase_tcn").glob("*/phase.json")).read_text())
+    assert facts["demos"] == 2 and facts["source"] == "sim" and facts["encoder_checkpoint"] == str(tiny_checkpoint)
+    load_phase_predictor(facts["phase_checkpoint"])                 # a real TCN checkpoint
+    evaluation = json.loads((out / "cells" / result.rows[1]["slug"] / "evaluation.json").read_text())
+    assert evaluation["phase_source"] == "tcn" and evaluation["phase_checkpoint"] == facts["phase_checkpoint"]
+    oracle = json.loads((out / "cells" / result.rows[0]["slug"] / "evaluation.json").read_text())
+    assert oracle["phase_source"] == "oracle"
+    (study_dir / "phase_bad.yaml").write_text((study_dir / "phase_sim.yaml").read_text().replace(
+        "phase_train: sim", "phase_train: sim, phase: manual"))
+    with pytest.raises(SweepError, match="contradicts"):
+        resolve_cells(load_study(study_dir / "phase_bad.yaml"))
+
+
+def test_a_tcn_trained_on_the_cells_own_demonstration_video_is_a_phase_row(study_dir, tmp_path):
+    """`phase_train: demos`: the TCN on the pairs the policy trained on, its encoder frozen."""
+    (study_dir / "phase_demos.yaml").write_text(
+        "study:\n  name: phase_demos\n  protocol: {episodes: 1, duration_s: 0.3, first_seed: 0}\n"
+        "  phase_sim: {steps: 2}\n"
+        "  reference: {label: Oracle, corpus: data, policy_config: policy.yaml, train_steps: 2, phase: oracle}\n"
+        "  factors:\n  - name: Phase input\n    cells:\n    - {label: TCN (demo video), phase_train: demos}\n")
+    result = sweep(load_study(study_dir / "phase_demos.yaml"), tmp_path / "out", progress=False, log=lambda *_: None)
+    assert not result.failed, result.failed
+    facts = json.loads(next((tmp_path / "out" / "phase_tcn").glob("*/phase.json")).read_text())
+    assert facts["source"] == "demos" and facts["pairs"] == str(study_dir / "data") and facts["demos"] == 3
+    assert facts["encoder_checkpoint"] == result.rows[1]["checkpoint"] == result.rows[0]["checkpoint"]
+    evaluation = json.loads((tmp_path / "out" / "cells" / result.rows[1]["slug"] / "evaluation.json").read_text())
+    assert evaluation["phase_source"] == "tcn" and evaluation["phase_checkpoint"] == facts["phase_checkpoint"]
+    (study_dir / "phase_reuse.yaml").write_text(
+        "study:\n  reference: {label: a, checkpoint: policy.yaml, phase_train: demos}\n")
+    with pytest.raises(SweepError, match="reuses a checkpoint"):
+        resolve_cells(load_study(study_dir / "phase_reuse.yaml"))
+
+
+def test_a_plan_lists_the_work_and_projects_its_wall_time_without_running(study_dir, tmp_path):
+    from lapdrake.evaluation.study_plan import Task, TaskCosts, plan_study, schedule_wall_s
+    costs = TaskCosts(episode_s_per_sim_s=10.0, train_step_s=2.0, phase_step_s=1.0)
+    plan = plan_study(load_study(study_dir / "study.yaml"), tmp_path / "none", costs)
+    assert [c["label"] for c in plan["cells"]] == ["n_exec = 3", "n_exec = 1"]
+    assert len(plan["trainings"]) == 1 and plan["trainings"][0]["cells"] == ["n_exec = 3", "n_exec = 1"]
+    assert plan["episodes"] == plan["episodes_to_run"] == 4 and not any((tmp_path / "none").glob("*"))
+    # One 3-step training (6 s), then four 0.5 s episodes (5 s each).
+    assert plan["wall_s"]["1"] == pytest.approx(26.0) and plan["wall_s"]["2"] == pytest.approx(16.0)
+    assert plan["wall_s"]["unlimited"] == pytest.approx(11.0)
+    # A task holding two workers holds back the next on two, not on three.
+    tasks = [Task("a", 10.0, cpus=2), Task("b", 5.0)]
+    assert schedule_wall_s(tasks, 2) == 15.0 and schedule_wall_s(tasks, 3) == 10.0
+    assert schedule_wall_s([Task("a", 3.0), Task("b", 4.0, after=("a",))], None) == 7.0
+
+
+def test_the_table2_study_loads_and_plans_every_row_in_both_loops():
+    from pathlib import Path
+    from lapdrake.evaluation.study_plan import format_plan, plan_study
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "studies" / "table2.yaml"
+    study = load_study(path)
+    plan = plan_study(study)
+    labels = {(c["factor"], c["label"]) for c in plan["cells"]}
+    for row in [("", "DP, DINOv3, last block unfrozen"), ("Model", "DP, ResNet-18"), ("Model", "DP, DINOv3 frozen"),
+                ("Phase input", "TCN (demo video)"), ("Phase input", "TCN (simulator)"),
+                ("Unfrozen DINOv3 blocks", "Last 4 blocks"), ("Latency matching", "Without"),
+                ("Replanning", "n_exec = 1"), ("Training steps", "3000 steps"), ("Blind rows", "First frame held")]:
+        assert row in labels
+    assert study.loops == ["instant", "latency_faithful"] and study.protocol.episodes == 16
+    assert plan["episodes"] == 16 * 2 * len(plan["cells"])
+    # 0 and 1..4 unfrozen blocks, ResNet-18 and the unmatched pairs: 7 trainings, the shared ones once.
+    assert len(plan["trainings"]) == 7 and len(plan["phase_sims"]) == 2
+    reference = next(t for t in plan["trainings"] if "Replanning" not in t and "n_exec = 1" in t["cells"])
+    assert reference["snapshots"] == [1000, 2000, 3000, 4000, 5000]
+    assert plan["wall_s"]["unlimited"] < plan["wall_s"]["16"] < plan["wall_s"]["2"]
+    assert "projected wall time" in format_plan(plan)
+
+
+def test_plan_on_the_command_line_runs_nothing(study_dir, tmp_path):
+    from lapdrake.cli import main
+    assert main(["sweep", str(study_dir / "study.yaml"), "--plan"]) == 0
+    assert main(["sweep", str(study_dir / "study.yaml")]) == 2          # a run needs --out
+
+
+def test_a_training_resumed_past_a_step_it_did_not_keep_is_refused_not_silently_final(study_dir, tmp_path):
+    import dataclasses
+    from lapdrake.evaluation.sweep import TrainSpec, train_task
+    from lapdrake.learning.config import config_to_yaml
+    from lapdrake.learning.synthetic import tiny_config
+    from lapdrake.learning.train import train_policy
+    config = tiny_config()
+    config = dataclasses.replace(config, train=dataclasses.replace(config.train, steps=4))
+    train_policy(study_dir / "data", config, tmp_path / "ckpt.pt", stop_at_step=3, progress=False, log=lambda *_: None)
+    spec = TrainSpec(key="k", out_dir=str(tmp_path), config_yaml=config_to_yaml(config),
+                     corpus=str(study_dir / "data"), snapshot_steps=(2,))
+    with pytest.raises(SweepError, match=r"resumed past step\(s\) 2"):
+        train_task(spec)
