@@ -222,7 +222,7 @@ class Evaluation:
             "episodes": done,
             "protocol": {**self.info, "episodes": len(self.seeds), "first_seed": self.seeds[0],
                          "seeds_missing": sorted(set(self.seeds) - set(self.records))},
-            **stats.protocol_statistics(done),
+            **stats.scored_statistics(done),
             "run": {"workers": cluster.workers, "ray_address": cluster.address,
                     "in_process": cluster.in_process, "ran": len(self.ran), "kept": len(self.kept),
                     "wall_s": wall_s, "task_wall_s": [self.records[s]["task"]["wall_s"] for s in self.ran]},

@@ -77,7 +77,7 @@ def fisher_rows(cells: dict) -> dict:
 def cell_record(summary: dict) -> dict:
     """A cell as the closed-loop results hold it: statistics, extras, per-episode records."""
     episodes = summary["episodes"]
-    return {**stats.protocol_statistics(episodes), **stats.closed_loop_extras(episodes),
+    return {**stats.scored_statistics(episodes), **stats.closed_loop_extras(episodes),
             "fingerprint": summary["protocol"]["fingerprint"], "seeds_missing": summary["protocol"]["seeds_missing"],
             "episodes": episodes}
 
