@@ -388,7 +388,7 @@ def serve_simulated_drivers(scenario: Scenario, duration_s: float, out="stdout")
     LCM URL (UDP multicast only inside a private network namespace), on the wall clock, for duration_s.
     Returns each driver's counts and the wall-clock age of the commands it accepted."""
     from pydrake.systems.framework import DiagramBuilder
-    from pydrake.systems.lcm import LcmInterfaceSystem
+    from lapdrake.systems.lcm_bus_handler import LcmBusHandler
     from pydrake.systems.analysis import Simulator
     from lapdrake.hardware.clock import HostClock
     from lapdrake.hardware.lcm_url import make_lcm
@@ -400,7 +400,7 @@ def serve_simulated_drivers(scenario: Scenario, duration_s: float, out="stdout")
     lcm = make_lcm(station.lcm_url, station.lcm_open)
     io = HardwareIo(lcm=lcm, clock=HostClock(), links={})
     builder = DiagramBuilder()
-    builder.AddNamedSystem("lcm_interface", LcmInterfaceSystem(lcm))
+    builder.AddNamedSystem("lcm_interface", LcmBusHandler(lcm))  # not LcmInterfaceSystem: see its docstring
     drivers = add_simulated_drivers(builder, station, io, simulated_driver_start(scenario))
     diagram = builder.Build()
     simulator = Simulator(diagram)

@@ -75,10 +75,10 @@ def add_sim_driver(builder, scenario: Scenario, hardware: HardwareStation, lcm, 
                    status_period_s: float | None = None, stream=None, interface: bool = True) -> SimDriverHandles:
     """Adds the sim-driver (see the module docstring) to `builder`: the SimStation of `scenario`, seeded
     with `seed`, on `hardware`'s channels of `lcm`. `stream`: an MjpegServer for the endoscope (None: no
-    stream). `interface`: add the LcmInterfaceSystem (False when the builder has one for this bus)."""
+    stream). `interface`: add the LcmBusHandler (False when the builder has one for this bus)."""
     from drake import lcmt_panda_command, lcmt_panda_status, lcmt_robot_state
     from pydrake.manipulation import PandaCommandReceiver, PandaControlMode, PandaStatusSender
-    from pydrake.systems.lcm import LcmInterfaceSystem, LcmPublisherSystem, LcmSubscriberSystem
+    from pydrake.systems.lcm import LcmPublisherSystem, LcmSubscriberSystem
     from pydrake.systems.primitives import ConstantVectorSource, Demultiplexer
 
     from lapdrake.builder import add_stage_monitor
@@ -89,6 +89,7 @@ def add_sim_driver(builder, scenario: Scenario, hardware: HardwareStation, lcm, 
     from lapdrake.systems.endoscope_stream_publisher import EndoscopeStreamPublisher
     from lapdrake.systems.energy_tally import EnergyTally
     from lapdrake.systems.expiring_command_latch import ExpiringCommandLatch
+    from lapdrake.systems.lcm_bus_handler import LcmBusHandler
     from lapdrake.systems.sim_clock_publisher import SimClockPublisher
     from lapdrake.systems.simulated_logger_peripheral import SimulatedLoggerPeripheral
 
@@ -101,7 +102,8 @@ def add_sim_driver(builder, scenario: Scenario, hardware: HardwareStation, lcm, 
     status_period_s = float(status_period_s or config.time_step_s)
     rig = resolve_rig(scenario.rig)
     if interface:
-        builder.AddNamedSystem("sim_driver_lcm_interface", LcmInterfaceSystem(lcm))
+        # Not Drake's LcmInterfaceSystem: its Python handlers would run without the GIL (LcmBusHandler).
+        builder.AddNamedSystem("sim_driver_lcm_interface", LcmBusHandler(lcm))
     ports, sim = add_sim_station(builder, config, rig, seed)
     expire = hardware.expire_sec
     from lapdrake.logger.firmware_description import load_firmware

@@ -64,7 +64,7 @@ class FollowedClock:
     disarms within its bounds (measured on this clock, plus the `lost_after_s` of host time it took to
     declare the loss).
 
-    Its handler runs wherever the bus is handled (the diagram's LcmInterfaceSystem, and the pacing loop
+    Its handler runs wherever the bus is handled (the diagram's LcmBusHandler, and the pacing loop
     of lapdrake.stations.hardware_station.advance_to while it waits), which also reports the diagram's
     progress back (`report_progress`), so that the sim-driver does not outrun a slower diagram. Same
     interface as HostClock.

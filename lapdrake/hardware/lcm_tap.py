@@ -4,7 +4,8 @@ Drake clones every abstract state value on each unrestricted update; a Python-se
 by an LcmSubscriberSystem (`use_cpp_serializer=False`) is deep-copied each time, which on these
 machines cost more than the rest of the hardware diagram's Python together. A tap subscribes on the
 DrakeLcm directly (its handler runs inside `HandleSubscriptions`, which the diagram's
-LcmInterfaceSystem calls in the diagram's own thread) and keeps only the newest raw message, its
+LcmBusHandler calls in the diagram's own thread, holding the GIL — never Drake's LcmInterfaceSystem,
+which would run this Python handler's allocation without it: lapdrake.systems.lcm_bus_handler) and keeps only the newest raw message, its
 receive time and a count; a system decodes the newest in its own periodic update, as the BLE loggers'
 queue is drained.
 """

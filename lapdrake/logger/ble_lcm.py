@@ -19,7 +19,7 @@ on the station's clock counts as disconnected: the client calls `disconnected_ca
 delivers nothing more, and the link finds the peripheral again from its advertisements.
 
 The transport subscribes on the station's own DrakeLcm and never handles it: its messages are handled
-where the bus is (the diagram's LcmInterfaceSystem, and the pacing loop while the diagram waits for
+where the bus is (the diagram's LcmBusHandler, and the pacing loop while the diagram waits for
 the sim-driver's clock), so the receive stamp is taken on the diagram's thread, within one handling of
 the bus of the packet's arrival (a diagram step: ≤ 10 ms). A second DrakeLcm handled on the BLE
 thread's loop crashed the process here (pydrake's DrakeLcm is handled from one thread only), and one

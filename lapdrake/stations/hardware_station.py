@@ -164,17 +164,19 @@ def make_hardware_station(config: HardwareStation, rig: Rig, io: HardwareIo):
     handles. Nothing is sent or received until the diagram runs and `io.start()` was called."""
     from drake import lcmt_panda_status
     from pydrake.manipulation import PandaStatusReceiver
-    from pydrake.systems.lcm import LcmInterfaceSystem, LcmSubscriberSystem
+    from pydrake.systems.lcm import LcmSubscriberSystem
 
     from lapdrake.hardware.lcm_tap import LcmTap
     from lapdrake.systems.endoscope_grabber_source import EndoscopeGrabberSource
     from lapdrake.systems.hardware_command_gate import STREAMS, HardwareCommandGate
+    from lapdrake.systems.lcm_bus_handler import LcmBusHandler
     from lapdrake.systems.logger_link_source import LoggerLinkSource
     from lapdrake.systems.operator_console import OperatorConsole
     from lapdrake.systems.panda_status_monitor import PandaStatusMonitor
 
     b = DiagramBuilder()
-    b.AddNamedSystem("lcm_interface", LcmInterfaceSystem(io.lcm))
+    # Not Drake's LcmInterfaceSystem: its Python handlers would run without the GIL (LcmBusHandler).
+    b.AddNamedSystem("lcm_interface", LcmBusHandler(io.lcm))
     monitors = {}
     for arm in ARMS:
         channel = getattr(config, arm).status_channel
