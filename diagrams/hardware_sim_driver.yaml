@@ -1,8 +1,8 @@
 # The hardware diagram against the simulated rig: `lapdrake sim-driver` in a second process (DESIGN §8,
 # lapdrake/sim_driver.py). Only the station differs from hardware.yaml; both sides read this file:
 #   unshare -n sh -c 'ip link set lo up && ip route add 224.0.0.0/4 dev lo &&
-#     (lapdrake sim-driver --hardware-scenario diagrams/hardware_sim_driver.yaml --seed 0 --summary rig.json &
-#      sleep 20; lapdrake hardware --scenario diagrams/hardware_sim_driver.yaml --driver scripted --seed 0 \
+#     (lapdrake sim-driver --hardware-scenario diagrams/hardware_sim_driver.yaml --seed 0 --summary rig.json > rig.log &
+#      until grep -q serving rig.log; do sleep 0.5; done; lapdrake hardware --scenario diagrams/hardware_sim_driver.yaml --driver scripted --seed 0 \
 #        --auto-operator --summary hw.json; kill %1; wait)'
 # UDP multicast with ttl 0 (never off this host; run it only inside a private network namespace, as
 # above), the sim-driver's published clock followed (every bound below is in simulated seconds), its
