@@ -62,7 +62,7 @@ def trace_simulate(seed: int, duration_s: float, period_s: float = 0.01) -> dict
     return {"t_s": [r[0] for r in rows], "rcm_mm": {arm: [r[1 + i] for r in rows] for i, arm in enumerate(ARMS)}}
 
 
-def trace_wire(seed: int, duration_s: float, tmp: str, period_s: float = 0.01) -> dict:
+def trace_wire(seed: int, duration_s: float, tmp: str, period_s: float = 0.01, in_order: bool = True) -> dict:
     import os
     from pydrake.lcm import DrakeLcm
     from pydrake.systems.analysis import Simulator
@@ -82,7 +82,7 @@ def trace_wire(seed: int, duration_s: float, tmp: str, period_s: float = 0.01) -
     sim.station.camera.enabled = False
     lcm = DrakeLcm("memq://")
     builder = DiagramBuilder()
-    rig_side = add_sim_driver(builder, sim, hardware.station, lcm, seed=seed)
+    rig_side = add_sim_driver(builder, sim, hardware.station, lcm, seed=seed, in_order=in_order)
     rig = Simulator(builder.Build())
     rig.Initialize()
     keys = ScriptedKeys([(0.0, "a")] + ScriptedKeys.held(" ", 0.0, 3 * duration_s + 10))
@@ -135,6 +135,8 @@ def main(argv=None):
     p.add_argument("--duration", type=float, default=8.0)
     p.add_argument("--out", default=None)
     p.add_argument("--side", choices=("both", "simulate", "wire"), default="both")
+    p.add_argument("--newest", action="store_true",
+                   help="the sim-driver's latches take the newest command each period (the old path, which skips)")
     args = p.parse_args(argv)
     result = {}
     if args.side in ("both", "simulate"):
@@ -142,8 +144,9 @@ def main(argv=None):
         print("simulate peaks:", json.dumps(_peaks(result["simulate"])), flush=True)
     if args.side in ("both", "wire"):
         with tempfile.TemporaryDirectory() as tmp:
-            result["wire"] = trace_wire(args.seed, args.duration, tmp)
-        print("wire peaks:", json.dumps(_peaks(result["wire"])), "windows with != 1 command:",
+            result["wire"] = trace_wire(args.seed, args.duration, tmp, in_order=not args.newest)
+        print("wire", "(newest)" if args.newest else "(in order)", "peaks:", json.dumps(_peaks(result["wire"])),
+              "windows with != 1 command:",
               result["wire"]["windows_not_one"], flush=True)
     if args.out:
         with open(args.out, "w") as f:

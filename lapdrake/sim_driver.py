@@ -4,11 +4,12 @@ A separate process serves what the HardwareStation talks to on the rig, from the
 simulation scenario (diagrams/sim.yaml), on the channels of a hardware scenario (diagrams/hardware.yaml):
 
 - **each FR3** as drake-franka-driver presents it in position mode: `lcmt_panda_command` on the arm's
-  command channel through an LcmSubscriberSystem (C++ serializer) into pydrake's PandaCommandReceiver,
-  whose `position` an ExpiringCommandLatch takes only from a command whose utime is within
-  `station.expire_sec` of the sim-driver's clock (the driver's `--expire_sec`; otherwise the arm holds
-  the last accepted one), into the SimStation's position command (the FR3's 1 kHz joint loop as implicit
-  PD). PandaStatusSender → LcmPublisherSystem sends `lcmt_panda_status` every `status_period_s`
+  command channel, taken by an ExpiringCommandLatch every command period *in order* (each command once,
+  none skipped when two arrive between two samples, as the driver's 1 kHz loop sees every message), only
+  from a command whose utime is within `station.expire_sec` of the sim-driver's clock (the driver's
+  `--expire_sec`; otherwise the arm holds the last accepted one), into the SimStation's position command
+  (the FR3's 1 kHz joint loop as implicit PD). PandaStatusSender → LcmPublisherSystem sends
+  `lcmt_panda_status` every `status_period_s`
   (default: the plant's time step, 2 ms; the real driver sends at 1 kHz) stamped with the simulated
   time, with the accepted command as `joint_position_desired`;
 - **the jaw actuators and the electrosurgical unit**: the HardwareCommandGate's `jaw_message`s
@@ -72,10 +73,13 @@ def logger_address(hardware: HardwareStation, arm: str) -> tuple[str, str]:
 
 
 def add_sim_driver(builder, scenario: Scenario, hardware: HardwareStation, lcm, seed: int,
-                   status_period_s: float | None = None, stream=None, interface: bool = True) -> SimDriverHandles:
+                   status_period_s: float | None = None, stream=None, interface: bool = True,
+                   in_order: bool = True) -> SimDriverHandles:
     """Adds the sim-driver (see the module docstring) to `builder`: the SimStation of `scenario`, seeded
     with `seed`, on `hardware`'s channels of `lcm`. `stream`: an MjpegServer for the endoscope (None: no
-    stream). `interface`: add the LcmBusHandler (False when the builder has one for this bus)."""
+    stream). `interface`: add the LcmBusHandler (False when the builder has one for this bus). `in_order`:
+    the latches take every command in order (default; False: the newest each period, which skips one
+    of two commands that arrive between two samples — kept to measure what that costs)."""
     from drake import lcmt_panda_command, lcmt_panda_status, lcmt_robot_state
     from pydrake.manipulation import PandaCommandReceiver, PandaControlMode, PandaStatusSender
     from pydrake.systems.lcm import LcmPublisherSystem, LcmSubscriberSystem
@@ -117,16 +121,22 @@ def add_sim_driver(builder, scenario: Scenario, hardware: HardwareStation, lcm, 
         a = getattr(hardware, arm)
         state = builder.AddNamedSystem(f"{arm}_measured_split", Demultiplexer([NUM_JOINTS, NUM_JOINTS]))
         builder.Connect(ports[contract.robot_state_port(arm)], state.get_input_port())
-        subscriber = builder.AddNamedSystem(f"{arm}_command_subscriber", LcmSubscriberSystem.Make(
-            a.command_channel, lcmt_panda_command, lcm, use_cpp_serializer=True))
-        receiver = builder.AddNamedSystem(f"{arm}_panda_command_receiver",
-                                          PandaCommandReceiver(NUM_JOINTS, PandaControlMode.kPosition))
-        builder.Connect(subscriber.get_output_port(), receiver.get_message_input_port())
-        builder.Connect(state.get_output_port(0), receiver.get_position_measured_input_port())
-        latch = builder.AddNamedSystem(f"{arm}_command_expiry", ExpiringCommandLatch(
-            LcmTap(lcm, a.command_channel, lcmt_panda_command), NUM_JOINTS, sim.q0[arm], expire_sec=expire,
-            period_s=config.command_period_s))
-        builder.Connect(receiver.get_commanded_position_output_port(), latch.GetInputPort("value"))
+        if in_order:  # every command, in order (ExpiringCommandLatch.in_order): none skipped between samples
+            latch = builder.AddNamedSystem(f"{arm}_command_expiry", ExpiringCommandLatch(
+                LcmTap(lcm, a.command_channel, lcmt_panda_command, keep=8), NUM_JOINTS, sim.q0[arm],
+                expire_sec=expire, period_s=config.command_period_s, in_order=True,
+                extract=lambda m: m.joint_position if m.num_joint_position == NUM_JOINTS else []))
+        else:  # the newest command each period, decoded by pydrake's PandaCommandReceiver
+            subscriber = builder.AddNamedSystem(f"{arm}_command_subscriber", LcmSubscriberSystem.Make(
+                a.command_channel, lcmt_panda_command, lcm, use_cpp_serializer=True))
+            receiver = builder.AddNamedSystem(f"{arm}_panda_command_receiver",
+                                              PandaCommandReceiver(NUM_JOINTS, PandaControlMode.kPosition))
+            builder.Connect(subscriber.get_output_port(), receiver.get_message_input_port())
+            builder.Connect(state.get_output_port(0), receiver.get_position_measured_input_port())
+            latch = builder.AddNamedSystem(f"{arm}_command_expiry", ExpiringCommandLatch(
+                LcmTap(lcm, a.command_channel, lcmt_panda_command), NUM_JOINTS, sim.q0[arm], expire_sec=expire,
+                period_s=config.command_period_s))
+            builder.Connect(receiver.get_commanded_position_output_port(), latch.GetInputPort("value"))
         builder.Connect(latch.GetOutputPort("command"), ports[contract.position_command_port(arm)])
         latches[f"{arm}_position"] = latch
 
@@ -140,8 +150,8 @@ def add_sim_driver(builder, scenario: Scenario, hardware: HardwareStation, lcm, 
         builder.Connect(sender.get_output_port(), publisher.get_input_port())
 
         jaw = builder.AddNamedSystem(f"{arm}_jaw_expiry", ExpiringCommandLatch(
-            LcmTap(lcm, a.jaw_channel, lcmt_robot_state), 1, [1.0], expire_sec=expire,
-            period_s=config.command_period_s, extract=lambda m: m.joint_position[:1]))
+            LcmTap(lcm, a.jaw_channel, lcmt_robot_state, keep=8), 1, [1.0], expire_sec=expire,
+            period_s=config.command_period_s, extract=lambda m: m.joint_position[:1], in_order=in_order))
         builder.Connect(jaw.GetOutputPort("command"), ports[contract.jaw_command_port(arm)])
         latches[f"{arm}_jaw"] = jaw
 
@@ -153,8 +163,9 @@ def add_sim_driver(builder, scenario: Scenario, hardware: HardwareStation, lcm, 
         peripherals[arm] = peripheral
 
     energy = builder.AddNamedSystem("energy_expiry", ExpiringCommandLatch(
-        LcmTap(lcm, hardware.energy_channel, lcmt_robot_state), 1, [0.0], expire_sec=expire,
-        period_s=config.command_period_s, extract=lambda m: m.joint_position[:1], fallback_after_s=expire))
+        LcmTap(lcm, hardware.energy_channel, lcmt_robot_state, keep=8), 1, [0.0], expire_sec=expire,
+        period_s=config.command_period_s, extract=lambda m: m.joint_position[:1], fallback_after_s=expire,
+        in_order=in_order))
     builder.Connect(energy.GetOutputPort("command"), ports[contract.ENERGY_COMMAND])
     latches["energy"] = energy
     builder.AddNamedSystem("sim_clock_publisher", SimClockPublisher(lcm, hardware.sim_clock_channel, status_period_s))
@@ -294,6 +305,7 @@ def run_sim_driver(scenario: Scenario, hardware: HardwareStation, duration_s: fl
         wall0 = time.perf_counter()
         next_status = wall0 + status_every_s
         ended_by = "duration"
+        rcm_peak = {arm: {"mm": 0.0, "at_s": None, "hardware_progress_s": None} for arm in ARMS}
         while context.get_time() < duration_s - 1e-9:
             if stop.is_set():
                 ended_by = "stopped"
@@ -307,6 +319,12 @@ def run_sim_driver(scenario: Scenario, hardware: HardwareStation, duration_s: fl
                 ended_by = simulator_error(e)
                 break
             stages = handles.monitor.GetOutputPort("stages").Eval(monitor_context)
+            rcm = handles.monitor.GetOutputPort("max_rcm_error").Eval(monitor_context)
+            for i, arm in enumerate(ARMS):  # when each arm's peak RCM error was reached, and where the hardware was
+                if rcm[i] > rcm_peak[arm]["mm"] * 1e-3 + 1e-7:
+                    newest = pacer._tap.newest() if pacer is not None else None
+                    rcm_peak[arm] = {"mm": float(rcm[i] * 1e3), "at_s": context.get_time(),
+                                     "hardware_progress_s": newest[2].utime * 1e-6 if newest is not None else None}
             if stages[STAGES.index("trocar_violation")] > 0.5:
                 ended_by = "trocar violation"
                 break
@@ -319,6 +337,10 @@ def run_sim_driver(scenario: Scenario, hardware: HardwareStation, duration_s: fl
         wall = time.perf_counter() - wall0
         report = sim_driver_report(handles, context)
         report["waited_for_hardware_s"] = pacer.waited_s if pacer is not None else 0.0
+        # Each arm's peak RCM error, when (sim time), and the hardware diagram's reported progress then
+        # (on the same clock; None: it had not reported yet, or the run is free): a peak after the
+        # hardware stopped reporting is the held rig's, not the wire's.
+        report["rcm_peak"] = rcm_peak
         return {"episodes": [episode_of(handles, context, seed, wall, ended_by)],
                 "sim_driver": report,
                 "placement": json.loads(handles.placement.to_json())}
