@@ -62,7 +62,8 @@ def trace_simulate(seed: int, duration_s: float, period_s: float = 0.01) -> dict
     return {"t_s": [r[0] for r in rows], "rcm_mm": {arm: [r[1 + i] for r in rows] for i, arm in enumerate(ARMS)}}
 
 
-def trace_wire(seed: int, duration_s: float, tmp: str, period_s: float = 0.01, in_order: bool = True) -> dict:
+def trace_wire(seed: int, duration_s: float, tmp: str, period_s: float = 0.01, in_order: bool = True,
+               hardware_stops_at_s: float | None = None) -> dict:
     import os
     from pydrake.lcm import DrakeLcm
     from pydrake.systems.analysis import Simulator
@@ -103,7 +104,8 @@ def trace_wire(seed: int, duration_s: float, tmp: str, period_s: float = 0.01, i
         last = {arm: 0 for arm in ARMS}
         while rig.get_context().get_time() < start_rig + duration_s - 1e-9:
             rig.AdvanceTo(rig.get_context().get_time() + period_s)
-            hw.AdvanceTo(max(hw.get_context().get_time(), io.clock.now()))
+            if hardware_stops_at_s is None or rig.get_context().get_time() - start_rig < hardware_stops_at_s:
+                hw.AdvanceTo(max(hw.get_context().get_time(), io.clock.now()))
             rows.append([rig.get_context().get_time() - start_rig, *_rcm_now(rig_side.monitor, rig.get_context())])
             counts = []
             for arm in ARMS:
@@ -135,6 +137,9 @@ def main(argv=None):
     p.add_argument("--duration", type=float, default=8.0)
     p.add_argument("--out", default=None)
     p.add_argument("--side", choices=("both", "simulate", "wire"), default="both")
+    p.add_argument("--hardware-stops-at", type=float, default=None,
+                   help="the hardware diagram stops (as `lapdrake hardware` at its --duration) this long after the "
+                        "plan's start; the rig runs on, holding the last commands")
     p.add_argument("--newest", action="store_true",
                    help="the sim-driver's latches take the newest command each period (the old path, which skips)")
     args = p.parse_args(argv)
@@ -144,7 +149,8 @@ def main(argv=None):
         print("simulate peaks:", json.dumps(_peaks(result["simulate"])), flush=True)
     if args.side in ("both", "wire"):
         with tempfile.TemporaryDirectory() as tmp:
-            result["wire"] = trace_wire(args.seed, args.duration, tmp, in_order=not args.newest)
+            result["wire"] = trace_wire(args.seed, args.duration, tmp, in_order=not args.newest,
+                                        hardware_stops_at_s=args.hardware_stops_at)
         print("wire", "(newest)" if args.newest else "(in order)", "peaks:", json.dumps(_peaks(result["wire"])),
               "windows with != 1 command:",
               result["wire"]["windows_not_one"], flush=True)
