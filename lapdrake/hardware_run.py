@@ -35,6 +35,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import sys
+import time
 
 import numpy as np
 
@@ -302,12 +303,14 @@ def run_hardware(scenario: Scenario, *, simulated_driver: bool = False, real_har
                 advance_to(simulator, io, min(t_end, context.get_time() + 0.1), stop_when_lost=True)
                 lost = rig_lost(built, context, io, station)
                 if lost is not None:
+                    lost["host_time_s"] = {"detected": time.time()}  # Unix time: comparable with a kill's
                     break
                 if context.get_time() >= next_status:
                     say(status_line(built, context))
                     next_status += status_period_s
             if lost is not None:
                 summary["rig_lost"] = _hold_after_loss(built, simulator, io, lost)
+                summary["rig_lost"]["host_time_s"]["held"] = time.time()
         ended_by = "dry_run" if dry_run else ("rig lost" if "rig_lost" in summary else "duration")
         gate = _port(built, context, "hardware_report")
         summary["gate"] = {"published": gate.published, "late_skipped": gate.late_skipped,
@@ -344,6 +347,8 @@ def run_hardware(scenario: Scenario, *, simulated_driver: bool = False, real_har
                                            "command_age_p99_s": float(np.percentile(ages, 99)) if ages.size else None}
     finally:
         io.close()
+        if "rig_lost" in summary:
+            summary["rig_lost"]["host_time_s"]["closed"] = time.time()
         if "mcap_recorder" in built.systems:
             # Ended as planned: replayable as a whole episode; interrupted: reads back as truncated.
             labels = None
@@ -363,7 +368,6 @@ def _hold_after_loss(built, simulator, io, lost: dict, settle_host_s: float = 2.
     it already does (a stale status holds at status_stale_after_s, long before rig_lost_after_s); on a
     lost followed clock the diagram's time runs on at the clock's last rate until every stream is stale
     and the gate holds, for at most `settle_host_s` of host time. Returns the loss's record for the summary."""
-    import time
     from lapdrake.stations.hardware_station import advance_to
     context = simulator.get_context()
     end = time.monotonic() + settle_host_s

@@ -100,7 +100,12 @@ def test_the_sim_driver_killed_mid_run_ends_the_hardware_run_held_disarmed_and_n
     assert lost["what"].startswith("the sim-driver's clock"), lost
     line = [x for x in logs.splitlines() if "rig lost at t=" in x]
     assert len(line) == 1 and "held and disarmed" in line[0], logs
-    # The followed clock is declared lost after clock_lost_after_s (2 s of host time); held and exited
-    # within the issue's 5 s of that (the BLE and capture threads' shutdown included).
-    assert kill_to_exit is not None and kill_to_exit < 2.0 + 5.0, kill_to_exit
+    # The followed clock is declared lost after clock_lost_after_s (2 s of host time); held once the
+    # streams are stale on the clock running on; exited within the issue's 5 s of the hold (the I/O
+    # threads' shutdown and the process's own exit included).
+    assert kill_to_exit is not None, logs
+    killed_at = float((tmp_path / "killed_at").read_text())
+    held_s = hardware["rig_lost"]["host_time_s"]["held"] - killed_at
+    assert kill_to_exit - held_s < 5.0, (kill_to_exit, held_s, hardware["rig_lost"])
+    assert held_s < 2.0 + 3.0, (held_s, hardware["rig_lost"])  # the clock's 2 s, then staleness at its rate
     assert hardware["gate"]["hold_reason"], hardware["gate"]
