@@ -270,12 +270,8 @@ def run_hardware(scenario: Scenario, *, simulated_driver: bool = False, real_har
         t_connect = context.get_time()
         while context.get_time() - t_connect < connect_timeout_s:
             advance_to(simulator, io, context.get_time() + 0.1)
-            report = _port(built, context, "hardware_report")
-            reason = report.hold_reason
-            # Connected: every stream healthy, and no held command still ramping back (the plan or policy
-            # must not start while the gate resumes: issue 24's 3 mm RCM transient at the hand-over).
-            if (not reason.endswith("_UNHEALTHY") and reason not in ("NO_STATE", "INITIALIZING")
-                    and not (reason == "" and any(report.resuming))):
+            reason = _port(built, context, "hardware_report").hold_reason
+            if not reason.endswith("_UNHEALTHY") and reason not in ("NO_STATE", "INITIALIZING"):
                 break
         summary["connected_after_s"] = context.get_time() - t_connect
         summary["connect_hold_reason"] = _port(built, context, "hardware_report").hold_reason
