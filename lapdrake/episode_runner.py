@@ -50,15 +50,16 @@ def chunk_ends(start_s: float, end_s: float, chunk_s: float) -> np.ndarray:
 def run_chunks(simulator, end_s: float, *, chunk_s: float | None = None,
                on_chunk: Callable[[float, float], bool | str | None] | None = None,
                advance: Callable[[float], object] | None = None, wall_limit_s: float | None = None,
-               catch_interrupt: bool = True) -> RunOutcome:
+               catch_interrupt: bool = True, catch_simulator_errors: bool = True) -> RunOutcome:
     """Advances `simulator` to `end_s` in chunks of `chunk_s` (None: in one call).
 
     `on_chunk(t, wall_s)` hears each chunk's end time and its wall seconds; returning True stops the run
     (`ended_by = "stopped"`), returning a string stops it with that ending (e.g. "trocar violation"); its
     own exceptions propagate (only `advance` is Drake's). `advance(t)` replaces `simulator.AdvanceTo` (the hardware diagram's
     clock-paced advance). A Simulator termination (the StageMonitor's trocar violation) ends the run with
-    its own message. Drake's RuntimeErrors end it as "simulator error: …"; a Python system's own
-    exceptions keep their types and propagate.
+    its own message. Drake's RuntimeErrors end it as "simulator error: …" (unless
+    `catch_simulator_errors` is False: the hardware diagram, where no plant can stop, lets them
+    propagate); a Python system's own exceptions keep their types and propagate.
     """
     context = simulator.get_context()
     advance = advance or simulator.AdvanceTo
@@ -73,6 +74,8 @@ def run_chunks(simulator, end_s: float, *, chunk_s: float | None = None,
             try:
                 status = advance(float(t_end))
             except RuntimeError as e:  # Drake stopped the plant; a Python system's own types pass through
+                if not catch_simulator_errors:
+                    raise
                 ended_by = simulator_error(e)
                 break
             stop = on_chunk(context.get_time(), time.perf_counter() - wall0) if on_chunk is not None else None

@@ -41,6 +41,7 @@ import numpy as np
 
 from lapdrake import contract
 from lapdrake.contract import ARMS
+from lapdrake.episode_runner import run_chunks
 from lapdrake.scenario import Scenario, ScenarioError
 from lapdrake.stations.config import HardwareStation
 
@@ -298,18 +299,23 @@ def run_hardware(scenario: Scenario, *, simulated_driver: bool = False, real_har
                     f"{1e3 * b['inference_s']:.1f} ms + arm {1e3 * b['arm_delay_s']:.0f} ms = "
                     f"{1e3 * b['total_s']:6.1f} ms → j0 {b['j0']} (paper in vivo {PAPER_J0[group]})")
         else:
-            t_end = context.get_time() + duration_s
             next_status = context.get_time()
             lost = None
-            while context.get_time() < t_end - 1e-9:
-                advance_to(simulator, io, min(t_end, context.get_time() + 0.1), stop_when_lost=True)
+
+            def after_chunk(_t, _wall_s):  # every 0.1 s of the diagram's clock: the rig, the status line
+                nonlocal lost, next_status
                 lost = rig_lost(built, context, io, station)
                 if lost is not None:
                     lost["host_time_s"] = {"detected": time.time()}  # Unix time: comparable with a kill's
-                    break
+                    return "rig lost"
                 if context.get_time() >= next_status:
                     say(status_line(built, context))
                     next_status += status_period_s
+                return None
+
+            run_chunks(simulator, context.get_time() + duration_s, chunk_s=0.1, on_chunk=after_chunk,
+                       advance=lambda t: advance_to(simulator, io, t, stop_when_lost=True), catch_interrupt=False,
+                       catch_simulator_errors=False)
             if lost is not None:
                 summary["rig_lost"] = _hold_after_loss(built, simulator, io, lost)
                 summary["rig_lost"]["host_time_s"]["held"] = time.time()

@@ -48,6 +48,7 @@ import numpy as np
 
 from lapdrake import contract
 from lapdrake.contract import ARMS, NUM_JOINTS
+from lapdrake.episode_runner import run_chunks
 from lapdrake.hardware.lcm_url import make_lcm
 from lapdrake.scenario import Scenario, ScenarioError
 from lapdrake.stations.config import HardwareStation, SimStation
@@ -305,20 +306,17 @@ def run_sim_driver(scenario: Scenario, hardware: HardwareStation, duration_s: fl
         step_s = scenario.station.time_step_s if pacer is not None else 0.02
         wall0 = time.perf_counter()
         next_status = wall0 + status_every_s
-        ended_by = "duration"
         rcm_peak = {arm: {"mm": 0.0, "at_s": None, "hardware_progress_s": None} for arm in ARMS}
-        while context.get_time() < duration_s - 1e-9:
-            if stop.is_set():
-                ended_by = "stopped"
-                break
+
+        def advance(t):  # paced: never more than a step ahead of the hardware diagram's progress
             if pacer is not None:
                 pacer.wait(context.get_time())
-            try:
-                simulator.AdvanceTo(min(duration_s, context.get_time() + step_s))
-            except RuntimeError as e:  # Drake stopped the plant: report the episode as far as it got
-                from lapdrake.simulation import simulator_error
-                ended_by = simulator_error(e)
-                break
+            return simulator.AdvanceTo(t)
+
+        def after_step(_t, _wall_s):
+            nonlocal next_status
+            if stop.is_set():
+                return "stopped"
             stages = handles.monitor.GetOutputPort("stages").Eval(monitor_context)
             rcm = handles.monitor.GetOutputPort("max_rcm_error").Eval(monitor_context)
             for i, arm in enumerate(ARMS):  # when each arm's peak RCM error was reached, and where the hardware was
@@ -327,14 +325,18 @@ def run_sim_driver(scenario: Scenario, hardware: HardwareStation, duration_s: fl
                     rcm_peak[arm] = {"mm": float(rcm[i] * 1e3), "at_s": context.get_time(),
                                      "hardware_progress_s": newest[2].utime * 1e-6 if newest is not None else None}
             if stages[STAGES.index("trocar_violation")] > 0.5:
-                ended_by = "trocar violation"
-                break
+                return "trocar violation"
             if time.perf_counter() >= next_status:
                 wall = time.perf_counter() - wall0
                 done = [s for s, v in zip(STAGES, stages) if v > 0.5]
                 say(f"sim t={context.get_time():6.2f} s rtf={context.get_time() / wall:.3f} "
                     f"stages={','.join(done) or '-'}")
                 next_status += status_every_s
+            return None
+
+        # Drake stopping the plant ends the run as "simulator error: …", reported as far as it got.
+        ended_by = run_chunks(simulator, duration_s, chunk_s=step_s, advance=advance, on_chunk=after_step,
+                              catch_interrupt=False).ended_by
         wall = time.perf_counter() - wall0
         report = sim_driver_report(handles, context)
         report["waited_for_hardware_s"] = pacer.waited_s if pacer is not None else 0.0
