@@ -196,14 +196,16 @@ def add_sim_station(builder: DiagramBuilder, config: SimStation, rig: Rig, seed:
 
     The returned dict maps each station port name (contract names plus sim-only ones) to the
     InputPort/OutputPort inside `builder`, so a caller can export them or wire the control stack.
-    The arms start at build-time IK solutions through their trocars, pointing at the appendix
-    (fails naming the arm if a trocar is unreachable).
+    `seed` draws the scene (scene_draw.draw_scene); the handles carry the draw (`scene`) and `rig` with
+    its trocars, the rig the control stack must read. The arms start at build-time IK solutions through
+    their trocars, pointing at the appendix (fails naming the arm if a trocar is unreachable).
 
     random_episodes: the loggers' noise comes from the Context: an `episode_seed` RandomSource (exported
     as a sim-only output, for the scripted surgeon) that `Diagram.SetRandomContext` reseeds, so one
     built diagram runs many seeded episodes. An episode whose seed output reads s makes the logger noise
-    of a station built with seed s. The appendix (pose, stiffness, mesh) stays the build's: Drake fixes
-    a deformable body's reference mesh and material when it is registered.
+    of a station built with seed s. The scene (lapdrake.stations.scene_draw: the appendix's pose,
+    stiffness and mesh, the trocars, the start) stays the build's: Drake fixes a deformable body's
+    reference mesh and material when it is registered, and the trocars are the plant's geometry.
 
     render_endoscope: False delivers the endoscope's frame stream (same rate, stamps and frame indices)
     with black pixels and no renderer, for diagrams in which nothing looks at them
