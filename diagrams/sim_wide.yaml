@@ -18,7 +18,6 @@ scenario:
       initial_depth_m: 0.09
     appendix:
       base_xyz: [-0.025, 0.0, 0.0042]
-      yaw_rad: -0.10            # the yaw range's centre: see randomization.appendix_yaw_rad
       radius_m: 0.004
       length_m: 0.05
       rings: 1
@@ -28,8 +27,7 @@ scenario:
       poissons_ratio: 0.45
     randomization:              # ± half-ranges, each uniform (docs/scene_randomisation.md)
       appendix_xy_m: 0.010      # the appendix base: ±10 mm in x and y (sim.yaml ±3 mm)
-      appendix_yaw_rad: 0.25    # its yaw: −0.10 ± 0.25 rad = −20° … +9° (sim.yaml ±7°); beyond about +11° the
-                                # dissector's shaft crosses the appendix at < 35° and the scripted cut fails
+      appendix_yaw_rad: 0.35    # its yaw: ±20° (sim.yaml ±7°)
       youngs_modulus_range_pa: [12000.0, 30000.0]
       trocar_xy_m: 0.010        # each trocar on the abdominal wall: ±10 mm in x, y
       trocar_z_m: 0.005         # ... and ±5 mm in height (insufflation, wall thickness)
