@@ -424,7 +424,7 @@ def serve_simulated_drivers(scenario: Scenario, duration_s: float, out="stdout")
     if out is not None:
         print(f"simulated FR3 drivers serving {[getattr(station, a).command_channel for a in ARMS]} for "
               f"{duration_s:.1f} s", file=out, flush=True)
-    simulator.AdvanceTo(duration_s)
+    run_chunks(simulator, duration_s, catch_interrupt=False, catch_simulator_errors=False)
     context = simulator.get_context()
     summary = {}
     for arm, d in drivers.items():
