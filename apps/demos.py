@@ -40,7 +40,7 @@ def add_arguments(parser):
 
 def run(args) -> int:
     from lapdrake.demos import DemoFailures, generate_demos
-    from lapdrake.evaluation.engine import Cluster
+    from lapdrake.tasks import Cluster
 
     cluster = Cluster.from_arguments(args.workers, args.ray_address)  # a ValueError exits 2 (lapdrake.cli)
     scenario = load_scenario(args.scenario)  # a ScenarioError exits 2 naming the key (lapdrake.cli)

@@ -114,7 +114,7 @@ def _cell_scenario(scenario, args):
 
 
 def run(args) -> int:
-    from lapdrake.evaluation.engine import Cluster
+    from lapdrake.tasks import Cluster
     from lapdrake.evaluation.evaluate import EvaluationError, configure, evaluate, format_summary
 
     cluster = Cluster.from_arguments(args.workers, args.ray_address)  # a ValueError exits 2 (lapdrake.cli)

@@ -35,7 +35,7 @@ def _fail(message: str) -> int:
 
 
 def run(args) -> int:
-    from lapdrake.evaluation.engine import Cluster
+    from lapdrake.tasks import Cluster
     from lapdrake.evaluation.evaluate import EvaluationError
     from lapdrake.evaluation.sweep import SweepError, load_study, stats_line, sweep
 

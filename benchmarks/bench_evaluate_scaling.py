@@ -33,7 +33,7 @@ import tempfile  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
-from lapdrake.evaluation.engine import Cluster  # noqa: E402
+from lapdrake.tasks import Cluster  # noqa: E402
 from lapdrake.evaluation.evaluate import configure, evaluate  # noqa: E402
 from lapdrake.scenario import load_scenario  # noqa: E402
 

@@ -24,7 +24,7 @@ def _drake_logger_second(generation="invivo"):
     from pydrake.systems.framework import DiagramBuilder
     from pydrake.systems.primitives import ConstantVectorSource
 
-    from lapdrake.systems.instrument_logger_model import InstrumentLoggerModel
+    from lapdrake.systems.sim.instrument_logger_model import InstrumentLoggerModel
     builder = DiagramBuilder()
     src = builder.AddSystem(ConstantVectorSource([0.1, 0.6, 0.0, 0.12, 0.5]))
     model = builder.AddSystem(InstrumentLoggerModel(generation))

@@ -197,7 +197,7 @@ def main(argv=None) -> int:
     records_dir.mkdir(parents=True, exist_ok=True)
 
     from lapdrake.atomic_files import write_text_atomically
-    from lapdrake.evaluation.engine import Cluster, TaskFailed, run_tasks
+    from lapdrake.tasks import Cluster, TaskFailed, run_tasks
 
     records = {c: [] for c in wanted}
     tasks = []

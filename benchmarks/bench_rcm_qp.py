@@ -24,9 +24,9 @@ import numpy as np
 from pydrake.math import RigidTransform, RollPitchYaw
 
 from lapdrake import geometry
-from lapdrake.control.rcm_kinematics import RcmKinematics, solve_initial_configuration
+from lapdrake.systems.control.rcm_kinematics import RcmKinematics, solve_initial_configuration
 from lapdrake.geometry import TrocarCoordinates
-from lapdrake.systems.rcm_differential_ik import RcmDifferentialIK, RcmIkParams
+from lapdrake.systems.control.rcm_differential_ik import RcmDifferentialIK, RcmIkParams
 
 X_WB = RigidTransform(RollPitchYaw(0.0, 0.0, 2.4), [0.62, -0.42, 0.0])
 P_WT = np.array([0.13, -0.035, 0.12])

@@ -29,11 +29,11 @@ from lapdrake.contract import ARMS
 from lapdrake.scenario import Scenario, ScenarioError
 from lapdrake.stations.config import HardwareStation, ReplayStation, SimStation
 from lapdrake.stations.rig import Rig, resolve_rig
-from lapdrake.systems.energy_interlock import EnergyInterlock
-from lapdrake.systems.logger_jaw import LoggerJawAperture
-from lapdrake.systems.rcm_differential_ik import RcmDifferentialIK
-from lapdrake.systems.safety_governor import SafetyGovernor
-from lapdrake.systems.stage_monitor import STAGES
+from lapdrake.systems.control.energy_interlock import EnergyInterlock
+from lapdrake.systems.control.logger_jaw import LoggerJawAperture
+from lapdrake.systems.control.rcm_differential_ik import RcmDifferentialIK
+from lapdrake.systems.control.safety_governor import SafetyGovernor
+from lapdrake.systems.sim.stage_monitor import STAGES
 
 # The one control-stack input that truth may feed (the oracle phase: the StageMonitor in simulation, a
 # recording's labels in replay); phase_source "manual" or "tcn" is what runs where there is no truth.
@@ -256,7 +256,7 @@ def add_control_stack(builder: DiagramBuilder, scenario: Scenario, rig: Rig, por
     """
     from lapdrake.corpus.align import AlignParams
     from lapdrake.latency import default_latency_table, load_latency_table
-    from lapdrake.systems.latency_compensator import LatencyCompensator, LatencyCompensatorParams
+    from lapdrake.systems.control.latency_compensator import LatencyCompensator, LatencyCompensatorParams
 
     control = scenario.control
     names: list[str] = []
@@ -354,9 +354,9 @@ def _policy_with_step_latency(control, faithful):
 
 def _add_policy_driver(builder, scenario, rig: Rig, ports, systems, names, seed: int) -> dict:
     """PhaseSource → PolicySystem (on the compensated observation) → ChunkExecutor → IK targets."""
-    from lapdrake.systems.chunk_executor import ChunkExecutor, tip_pose_port
-    from lapdrake.systems.phase_source import PhaseSource
-    from lapdrake.systems.policy_system import PolicySystem
+    from lapdrake.systems.control.chunk_executor import ChunkExecutor, tip_pose_port
+    from lapdrake.systems.control.phase_source import PhaseSource
+    from lapdrake.systems.control.policy_system import PolicySystem
 
     control = scenario.control
     if control.policy_num_threads > 0:
@@ -382,7 +382,7 @@ def _add_policy_driver(builder, scenario, rig: Rig, ports, systems, names, seed:
     # The TCN predicts the phase ("tcn"), or under manual phase only the timing channels (shared autonomy:
     # the surgeon's keypress replaces the ordinal, the timing stays predicted) when a predictor is given.
     if control.phase_source == "tcn" or (control.phase_source == "manual" and control.phase_checkpoint):
-        from lapdrake.systems.phase_predictor import PhasePredictorSystem
+        from lapdrake.systems.control.phase_predictor import PhasePredictorSystem
         if not control.phase_checkpoint:
             raise ScenarioError("control.phase_checkpoint: phase_source 'tcn' needs a phase predictor "
                                 "checkpoint (lapdrake train-phase)")
@@ -410,7 +410,7 @@ def _policy_image(builder, control, ports, systems, names):
     with its pixels held at the episode's first frame."""
     if control.baseline != "blind_image":
         return ports[contract.ENDOSCOPE_IMAGE]
-    from lapdrake.systems.held_endoscope_frame import HeldEndoscopeFrame
+    from lapdrake.systems.control.held_endoscope_frame import HeldEndoscopeFrame
     held = _add(builder, systems, names, "blind_endoscope", HeldEndoscopeFrame())
     builder.Connect(ports[contract.ENDOSCOPE_IMAGE], held.get_input_port())
     return held.get_output_port()
@@ -419,8 +419,8 @@ def _policy_image(builder, control, ports, systems, names):
 def _add_replay_driver(builder, control, rig: Rig, ports, systems, names, phase) -> dict:
     """The open_loop_replay baseline: MeanDemonstrationReplay (on the phase alone) → the same ChunkExecutor
     and IK targets as the policy's."""
-    from lapdrake.systems.chunk_executor import ChunkExecutor, tip_pose_port
-    from lapdrake.systems.mean_demonstration_replay import MeanDemonstrationReplay
+    from lapdrake.systems.control.chunk_executor import ChunkExecutor, tip_pose_port
+    from lapdrake.systems.control.mean_demonstration_replay import MeanDemonstrationReplay
 
     replay = _add(builder, systems, names, "policy", MeanDemonstrationReplay(
         control.replay_trajectory, period_s=control.policy_period_s))
@@ -460,7 +460,7 @@ def add_stage_monitor(builder: DiagramBuilder, scenario: Scenario, sim, ports: d
     """The StageMonitor on a SimStation's sim-only ports (`sim`: its SimStationHandles): the protocol's
     stages, the oracle phase. The simulation and the sim-driver (lapdrake.sim_driver) score with it."""
     from lapdrake.modeling.tet_mesh import barycentric_point
-    from lapdrake.systems.stage_monitor import ArmGeometry, StageMonitor, StageMonitorParams
+    from lapdrake.systems.sim.stage_monitor import ArmGeometry, StageMonitor, StageMonitorParams
 
     cfg = scenario.control
     arm_geometry = {}
@@ -544,7 +544,7 @@ def add_scripted_surgeon_on_hardware(builder: DiagramBuilder, scenario: Scenario
 
 
 def _add_scripted_surgeon(builder, plan, systems, control, plan_for_seed=None, seed_port=None):
-    from lapdrake.systems.scripted_surgeon import ScriptedSurgeon
+    from lapdrake.systems.sim.scripted_surgeon import ScriptedSurgeon
     driver = builder.AddNamedSystem("scripted_surgeon", ScriptedSurgeon(plan, plan_for_seed=plan_for_seed))
     if seed_port is not None:
         builder.Connect(seed_port, driver.GetInputPort("episode_seed"))
@@ -558,7 +558,7 @@ def _add_scripted_surgeon(builder, plan, systems, control, plan_for_seed=None, s
 
 
 def _add_visualization(builder, meshcat, sim, ports, systems, phase_port, interlock):
-    from lapdrake.systems.deformable_visualizer import DeformableVisualizer
+    from lapdrake.systems.sim.deformable_visualizer import DeformableVisualizer
     from lapdrake.systems.status_display import StatusDisplay
     # Look at the operative field from behind the arms, as the surgeon at the console would.
     meshcat.SetCameraPose([0.17, -0.16, 0.13], [0.0, 0.0, 0.01])

@@ -6,14 +6,14 @@ import dataclasses
 
 import numpy as np
 
-from lapdrake.contract import ACTION_NAMES, CHUNK_LENGTH
+from lapdrake.contract import ACTION_NAMES, CHUNK_LENGTH, ImmutableValue
 
 ACTION_INDEX = {name: i for i, name in enumerate(ACTION_NAMES)}
 NUM_ACTIONS = len(ACTION_NAMES)
 
 
 @dataclasses.dataclass(frozen=True)
-class ActionChunk:
+class ActionChunk(ImmutableValue):
     """One policy output: CHUNK_LENGTH steps at the action rate, columns laid out as ACTION_NAMES.
 
     anchor_time_s: the time the chunk refers to (its first step; host clock). A changed anchor time is
@@ -36,8 +36,6 @@ class ActionChunk:
         object.__setattr__(self, "anchor_time_s", float(self.anchor_time_s))
         object.__setattr__(self, "valid", bool(self.valid))
 
-    def __deepcopy__(self, memo):
-        return self  # Immutable (actions is read-only).
 
     def column(self, name: str) -> np.ndarray:
         """The CHUNK_LENGTH values of one ACTION_NAMES channel, e.g. "right.energy"."""
@@ -49,7 +47,7 @@ class ActionChunk:
 
 
 @dataclasses.dataclass(frozen=True)
-class PlannedActions:
+class PlannedActions(ImmutableValue):
     """What the ChunkExecutor will send from now on if it adopts no new chunk (its `planned_actions`
     output), laid out as a chunk anchored now, for the policy to continue (inpainting, issue 21).
 
@@ -71,8 +69,6 @@ class PlannedActions:
         actions.flags.writeable = False
         object.__setattr__(self, "actions", actions)
 
-    def __deepcopy__(self, memo):
-        return self
 
     def prefix_for(self, anchor_time_s: float, until_s: float) -> tuple[np.ndarray, np.ndarray]:
         """(prefix (CHUNK_LENGTH, n) raw, mask (CHUNK_LENGTH,) bool) of a chunk anchored at

@@ -46,6 +46,19 @@ ENERGY_COMMAND = "energy_command"  # BasicVector(1): 1 = energise, already throu
 NUM_JOINTS = 7
 
 
+class ScenarioError(ValueError):
+    """A scenario value is missing, of the wrong type, or physically out of range (names the key).
+    Beside the contract: every layer may refuse a scenario, from the stations to the applications."""
+
+
+class ImmutableValue:
+    """A port or state value that is never mutated after it is made (frozen dataclasses whose arrays are
+    never written in place): Contexts share it instead of deep-copying it on every clone and state copy."""
+
+    def __deepcopy__(self, memo):
+        return self
+
+
 def station_outputs() -> tuple[str, ...]:
     """Every output port a station must provide, on every configuration: the closed contract."""
     return ((ENDOSCOPE_IMAGE,) + tuple(logger_port(arm) for arm in ARMS)
@@ -94,7 +107,7 @@ LOGGER_CHANNELS = {
 
 
 @dataclasses.dataclass(frozen=True)
-class LoggerChannelSamples:
+class LoggerChannelSamples(ImmutableValue):
     """Samples of one logger channel, oldest first.
 
     host_time_s: host receive time (the earliest receive point), seconds.
@@ -124,12 +137,9 @@ class LoggerChannelSamples:
         vals = np.concatenate([self.values, values])[-capacity:]
         return LoggerChannelSamples(host, board, vals)
 
-    def __deepcopy__(self, memo):
-        return self  # Immutable (arrays are never written in place); Contexts clone state often.
-
 
 @dataclasses.dataclass(frozen=True)
-class LoggerBuffer:
+class LoggerBuffer(ImmutableValue):
     """The `{arm}_logger` port value: a bounded buffer of timestamped samples per channel.
 
     `generation` is "exvivo" or "invivo"; `channels` maps a LOGGER_CHANNELS key to its samples.
@@ -143,12 +153,9 @@ class LoggerBuffer:
         times = [c.host_time_s[-1] for c in self.channels.values() if len(c)]
         return max(times) if times else -np.inf
 
-    def __deepcopy__(self, memo):
-        return self  # Immutable (arrays are never written in place); Contexts clone state often.
-
 
 @dataclasses.dataclass(frozen=True)
-class TimestampedImage:
+class TimestampedImage(ImmutableValue):
     """The `endoscope_image` port value: an RGB uint8 image (H, W, 3) and its capture time (host clock).
 
     `frame_index` counts frames from the start of the episode (an index into a recorded video).
@@ -159,16 +166,11 @@ class TimestampedImage:
         default_factory=lambda: np.zeros((IMAGE_HEIGHT, IMAGE_WIDTH, 3), np.uint8))
     frame_index: int = -1
 
-    def __deepcopy__(self, memo):
-        return self  # Immutable (arrays are never written in place); Contexts clone state often.
-
 
 @dataclasses.dataclass(frozen=True)
-class TimestampedPedal:
+class TimestampedPedal(ImmutableValue):
     """The `pedal` port value: energy pedal pressed or not, and the host time of the last change."""
 
     host_time_s: float = -np.inf
     pressed: bool = False
 
-    def __deepcopy__(self, memo):
-        return self  # Immutable (arrays are never written in place); Contexts clone state often.

@@ -204,7 +204,7 @@ def record_demo(scenario: Scenario, seed: int, layout: str, duration_s: float | 
     from lapdrake.builder import build_diagram
     from lapdrake.episode_runner import run_chunks
     from lapdrake.simulation import quiet_garbage_collector
-    from lapdrake.systems.stage_monitor import STAGES
+    from lapdrake.systems.sim.stage_monitor import STAGES
 
     scenario = _station_scenario(scenario, layout, duration_s)
     duration_s = scenario.duration_s
@@ -403,7 +403,7 @@ def generate_demos(scenario: Scenario, out_dir, episodes: int, layout: str, firs
     called with each episode after it is written (on the absolute host clock), e.g. to compare with the
     truth.
 
-    cluster: a lapdrake.evaluation.engine.Cluster; one task per episode (`demo_task`) on Ray when it asks
+    cluster: a lapdrake.tasks.Cluster; one task per episode (`demo_task`) on Ray when it asks
     for more than one worker or names an address, else in this process (the default). The layout is the
     same either way; ex vivo this process alone writes the shared labels file, as each task finishes.
 
@@ -412,7 +412,7 @@ def generate_demos(scenario: Scenario, out_dir, episodes: int, layout: str, firs
     """
     from tqdm import tqdm
 
-    from lapdrake.evaluation.engine import Cluster, Resources, TaskFailed, run_tasks
+    from lapdrake.tasks import Cluster, Resources, TaskFailed, run_tasks
 
     if layout not in LAYOUTS:
         raise ValueError(f"unknown layout {layout!r}; expected one of {LAYOUTS}")

@@ -400,7 +400,7 @@ def serve_simulated_drivers(scenario: Scenario, duration_s: float, out="stdout")
     LCM URL (UDP multicast only inside a private network namespace), on the wall clock, for duration_s.
     Returns each driver's counts and the wall-clock age of the commands it accepted."""
     from pydrake.systems.framework import DiagramBuilder
-    from lapdrake.systems.lcm_bus_handler import LcmBusHandler
+    from lapdrake.systems.hardware.lcm_bus_handler import LcmBusHandler
     from pydrake.systems.analysis import Simulator
     from lapdrake.hardware.clock import HostClock
     from lapdrake.hardware.lcm_url import make_lcm

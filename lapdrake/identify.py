@@ -52,7 +52,7 @@ def fr3_swept_sine_ground_truth(generation: str, seed: int, protocol: SweepProto
 
     from lapdrake.builder import build_diagram
     from lapdrake.scenario import load_scenario
-    from lapdrake.systems.rcm_differential_ik import RcmIkParams
+    from lapdrake.systems.control.rcm_differential_ik import RcmIkParams
 
     scenario = load_scenario()
     station = scenario.station

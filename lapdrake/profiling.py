@@ -213,7 +213,7 @@ def plot_wall_timeline(report: dict, path, episodes: list[dict] | None = None) -
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from lapdrake.atomic_files import replacing
-    from lapdrake.systems.stage_monitor import STAGE_MARKERS as markers
+    from lapdrake.systems.sim.stage_monitor import STAGE_MARKERS as markers
 
     path = Path(path)
     seeds = sorted({row["seed"] for row in report["timeline"]})

@@ -27,12 +27,12 @@ from lapdrake.yaml_io import yaml_problem
 from lapdrake.stations.config import (AppendixConfig, ArmRig, CameraConfig, HardwareStation,  # noqa: F401
                                       OperatorConfig, RandomizationConfig, ReplayStation, RigConfig,
                                       SimArm, SimStation, StationConfig)
-from lapdrake.stations.rig import ScenarioError
+from lapdrake.contract import ScenarioError
 from lapdrake.surgeon_plan import SurgeonConfig
-from lapdrake.systems.chunk_executor import ChunkExecutorParams
-from lapdrake.systems.energy_interlock import EnergyInterlockParams
-from lapdrake.systems.rcm_differential_ik import RcmIkParams
-from lapdrake.systems.safety_governor import SafetyGovernorParams
+from lapdrake.systems.control.chunk_executor import ChunkExecutorParams
+from lapdrake.systems.control.energy_interlock import EnergyInterlockParams
+from lapdrake.systems.control.rcm_differential_ik import RcmIkParams
+from lapdrake.systems.control.safety_governor import SafetyGovernorParams
 
 DEFAULT_SCENARIO = diagram_file("sim.yaml")
 SHARED_SCENARIO = diagram_file("rig_and_control.yaml")

@@ -91,12 +91,12 @@ def add_sim_driver(builder, scenario: Scenario, hardware: HardwareStation, lcm, 
     from lapdrake.stations.placement import placement_of
     from lapdrake.stations.rig import resolve_rig
     from lapdrake.stations.sim_station import add_sim_station
-    from lapdrake.systems.endoscope_stream_publisher import EndoscopeStreamPublisher
-    from lapdrake.systems.energy_tally import EnergyTally
-    from lapdrake.systems.expiring_command_latch import ExpiringCommandLatch
-    from lapdrake.systems.lcm_bus_handler import LcmBusHandler
-    from lapdrake.systems.sim_clock_publisher import SimClockPublisher
-    from lapdrake.systems.simulated_logger_peripheral import SimulatedLoggerPeripheral
+    from lapdrake.systems.sim.endoscope_stream_publisher import EndoscopeStreamPublisher
+    from lapdrake.systems.sim.energy_tally import EnergyTally
+    from lapdrake.systems.sim.expiring_command_latch import ExpiringCommandLatch
+    from lapdrake.systems.hardware.lcm_bus_handler import LcmBusHandler
+    from lapdrake.systems.sim.sim_clock_publisher import SimClockPublisher
+    from lapdrake.systems.sim.simulated_logger_peripheral import SimulatedLoggerPeripheral
 
     config = scenario.station
     if not isinstance(config, SimStation):
@@ -268,7 +268,7 @@ def run_sim_driver(scenario: Scenario, hardware: HardwareStation, duration_s: fl
     from pydrake.lcm import DrakeLcm
     from pydrake.systems.analysis import Simulator
     from pydrake.systems.framework import DiagramBuilder
-    from lapdrake.systems.stage_monitor import STAGES
+    from lapdrake.systems.sim.stage_monitor import STAGES
 
     if hardware.lcm_url == "memq://":
         raise ScenarioError("the hardware scenario's `station.lcm_url` is memq://, which reaches no other "

@@ -13,7 +13,7 @@ from pydrake.systems.analysis import Simulator
 from lapdrake.builder import build_diagram
 from lapdrake.contract import ARMS
 from lapdrake.scenario import Scenario
-from lapdrake.systems.stage_monitor import STAGES
+from lapdrake.systems.sim.stage_monitor import STAGES
 from lapdrake.atomic_files import write_text_atomically
 from lapdrake.episode_runner import SIMULATOR_ERROR, run_chunks, simulator_error  # noqa: F401 (the names callers import from here)
 

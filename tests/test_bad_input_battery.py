@@ -120,7 +120,7 @@ def test_each_safety_range_bound_itself_is_accepted(group, key, tmp_path):
                                  dict(min_inverse_condition=0.0), dict(joint_limit_margin_rad=-0.1),
                                  dict(stale_after_s=float("nan")), dict(period_s=-1.0)])
 def test_the_governor_refuses_parameters_that_defeat_a_gate(bad):
-    from lapdrake.systems.safety_governor import SafetyGovernor, SafetyGovernorParams
+    from lapdrake.systems.control.safety_governor import SafetyGovernor, SafetyGovernorParams
     with pytest.raises(ValueError, match="would defeat a gate"):
         SafetyGovernor(SafetyGovernorParams(**bad), np.full(7, -2.0), np.full(7, 2.0))
 
@@ -165,7 +165,7 @@ def test_an_opened_lcm_bus_is_warned(monkeypatch, capsys):
 
 def test_a_local_ray_starts_no_dashboard(monkeypatch):
     ray = pytest.importorskip("ray")
-    from lapdrake.evaluation.engine import Cluster, _start_ray
+    from lapdrake.tasks import Cluster, _start_ray
     seen = {}
     monkeypatch.setattr(ray, "is_initialized", lambda: False)
     monkeypatch.setattr(ray, "init", lambda **kwargs: seen.update(kwargs))

@@ -19,7 +19,7 @@ from lapdrake.evaluation.evaluate import EvaluationError
 from lapdrake.learning.dataset import episode_paths
 from lapdrake.learning.synthetic import write_corpus
 from lapdrake.scenario import load_scenario
-from lapdrake.systems.mean_demonstration_replay import MeanDemonstrationTable
+from lapdrake.systems.control.mean_demonstration_replay import MeanDemonstrationTable
 
 
 def test_blind_image_shows_the_policy_one_frame(tiny_checkpoint):

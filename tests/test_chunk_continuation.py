@@ -137,7 +137,7 @@ def _executor_with_chunk():
     from lapdrake.chunks import ACTION_INDEX, ActionChunk, NUM_ACTIONS
     from lapdrake.contract import ARMS, CHUNK_LENGTH
     from lapdrake.geometry import TrocarCoordinates, tip_pose_from_trocar
-    from lapdrake.systems.chunk_executor import ChunkExecutor, ChunkExecutorParams
+    from lapdrake.systems.control.chunk_executor import ChunkExecutor, ChunkExecutorParams
 
     p_WT = {"left": np.array([0.45, 0.12, 0.30]), "right": np.array([0.45, -0.12, 0.30])}
     tips = {"left": TrocarCoordinates(0.3, 0.9, 2.8, 0.08), "right": TrocarCoordinates(-0.5, 1.0, -2.6, 0.1)}
@@ -180,7 +180,7 @@ def test_an_inpainting_policy_step_continues_the_committed_steps():
 
     from lapdrake.chunks import PlannedActions
     from lapdrake.contract import TimestampedImage
-    from lapdrake.systems.policy_system import PolicySystem
+    from lapdrake.systems.control.policy_system import PolicySystem
 
     torch.manual_seed(0)
     policy = DiffusionPolicy(tiny_config()).eval()

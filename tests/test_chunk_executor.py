@@ -8,7 +8,7 @@ from pydrake.systems.analysis import Simulator
 from lapdrake.chunks import ACTION_INDEX, ActionChunk, NUM_ACTIONS
 from lapdrake.contract import ARMS, CHUNK_LENGTH
 from lapdrake.geometry import TrocarCoordinates, tip_pose_from_trocar, trocar_from_tip_pose
-from lapdrake.systems.chunk_executor import ChunkExecutor, ChunkExecutorParams
+from lapdrake.systems.control.chunk_executor import ChunkExecutor, ChunkExecutorParams
 
 P_WT = {"left": np.array([0.45, 0.12, 0.30]), "right": np.array([0.45, -0.12, 0.30])}
 TIP = {"left": TrocarCoordinates(0.3, 0.9, 2.8, 0.08), "right": TrocarCoordinates(-0.5, 1.0, -2.6, 0.1)}

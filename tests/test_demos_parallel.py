@@ -5,7 +5,7 @@ import numpy as np
 
 from lapdrake.corpus.exvivo import ExvivoCorpus
 from lapdrake.demos import episode_name, generate_demos
-from lapdrake.evaluation.engine import Cluster
+from lapdrake.tasks import Cluster
 from lapdrake.scenario import load_scenario
 
 DURATION_S = 1.0

@@ -19,8 +19,8 @@ from pydrake.systems.primitives import ConstantValueSource, ConstantVectorSource
 from lapdrake.chunks import ACTION_INDEX, NUM_ACTIONS, ActionChunk
 from lapdrake.contract import ARMS, CHUNK_LENGTH
 from lapdrake.geometry import TrocarCoordinates, tip_pose_from_trocar
-from lapdrake.systems.chunk_executor import ENERGY_REQUEST, ChunkExecutor, ChunkExecutorParams
-from lapdrake.systems.energy_interlock import EnergyInterlock, EnergyInterlockParams, InterlockReason
+from lapdrake.systems.control.chunk_executor import ENERGY_REQUEST, ChunkExecutor, ChunkExecutorParams
+from lapdrake.systems.control.energy_interlock import EnergyInterlock, EnergyInterlockParams, InterlockReason
 
 P_WT = {"left": np.array([0.13, -0.035, 0.12]), "right": np.array([0.06, 0.075, 0.14])}
 POLICY_PERIOD_S = 0.1  # control.policy_period_s in simulation: a replan every action step

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 from pydrake.systems.analysis import Simulator
 
-from lapdrake.systems.energy_interlock import (
+from lapdrake.systems.control.energy_interlock import (
     DENIAL_ORDER, EnergyInterlock, EnergyInterlockParams, InterlockDecision, InterlockLog,
     InterlockReason)
 

@@ -7,7 +7,7 @@ from pydrake.systems.analysis import Simulator
 
 from lapdrake.cli import main as cli_main
 from lapdrake.evaluation import stats
-from lapdrake.evaluation.engine import Cluster, TaskFailed, run_tasks
+from lapdrake.tasks import Cluster, TaskFailed, run_tasks
 from lapdrake.evaluation.evaluate import configure, episode_path, evaluate
 from lapdrake.evaluation.timeline import plot_timeline
 from lapdrake.scenario import load_scenario
@@ -192,7 +192,7 @@ def test_evaluate_refuses_latency_faithful_off_a_sim_station(capsys):
 
 
 def test_a_task_no_node_can_place_fails_instead_of_waiting_forever(local_ray):
-    from lapdrake.evaluation.engine import Resources
+    from lapdrake.tasks import Resources
     gpus = local_ray.cluster_resources().get("GPU", 0)
     # A lapdrake function: Ray workers import a task's function by module, and tests/ is not a package.
     task = stats.wilson_interval
@@ -202,7 +202,7 @@ def test_a_task_no_node_can_place_fails_instead_of_waiting_forever(local_ray):
 
 
 def test_a_worker_whose_sources_differ_from_the_drivers_refuses_its_task(local_ray, monkeypatch):
-    from lapdrake.evaluation import engine
+    from lapdrake import tasks as engine
     worker_digest = engine.code_digest()
     assert len(worker_digest) == 16 and engine.code_digest() == worker_digest  # once per process
     # The driver as it was before a source file changed (the workers hash the files as they are now).

@@ -8,7 +8,7 @@ from pydrake.systems.analysis import Simulator
 from lapdrake.contract import ARMS
 from lapdrake.hardware.clock import HostClock
 from lapdrake.hardware.operator_input import OperatorState
-from lapdrake.systems.hardware_command_gate import STREAMS, HardwareCommandGate
+from lapdrake.systems.hardware.hardware_command_gate import STREAMS, HardwareCommandGate
 
 PERIOD_S = 0.01
 RATE = 0.25  # resume_rate_rad_s

@@ -130,7 +130,7 @@ def test_the_console_port_follows_the_switch(tmp_path):
     """Through the OperatorConsole system, the station's `operator_enable` port: released within one
     console period of the key-up being read."""
     from pydrake.systems.analysis import Simulator
-    from lapdrake.systems.operator_console import OperatorConsole
+    from lapdrake.systems.hardware.operator_console import OperatorConsole
     r, w = os.pipe()
     keys = EvdevKeys(r, time.monotonic, DEAD_MAN, PEDAL).start()
     console = OperatorConsole(keys, period_s=0.01)

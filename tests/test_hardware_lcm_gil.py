@@ -30,7 +30,7 @@ if handler_kind == "drake":
     from pydrake.systems.lcm import LcmInterfaceSystem
     builder.AddSystem(LcmInterfaceSystem(lcm))
 else:
-    from lapdrake.systems.lcm_bus_handler import LcmBusHandler
+    from lapdrake.systems.hardware.lcm_bus_handler import LcmBusHandler
     builder.AddSystem(LcmBusHandler(lcm))
 simulator = Simulator(builder.Build())
 stop = False

@@ -20,9 +20,9 @@ from lapdrake.resources import diagram_file
 from lapdrake.scenario import load_scenario
 from lapdrake.stations.hardware_station import make_hardware_io, start_on_wall_clock
 from lapdrake.stations.rig import resolve_rig
-from lapdrake.systems.energy_interlock import EnergyInterlock, EnergyInterlockParams, InterlockReason
-from lapdrake.systems.operator_console import OperatorConsole
-from lapdrake.systems.panda_status_monitor import PandaStatusMonitor, StreamFault
+from lapdrake.systems.control.energy_interlock import EnergyInterlock, EnergyInterlockParams, InterlockReason
+from lapdrake.systems.hardware.operator_console import OperatorConsole
+from lapdrake.systems.hardware.panda_status_monitor import PandaStatusMonitor, StreamFault
 from tests.test_station_contract import control_wiring, non_contract_wires
 
 

@@ -13,8 +13,8 @@ def _latch(in_order: bool):
     from pydrake.lcm import DrakeLcm
     from pydrake.systems.analysis import Simulator
     from lapdrake.hardware.lcm_tap import LcmTap
-    from lapdrake.systems.expiring_command_latch import ExpiringCommandLatch
-    from lapdrake.systems.lcm_bus_handler import LcmBusHandler
+    from lapdrake.systems.sim.expiring_command_latch import ExpiringCommandLatch
+    from lapdrake.systems.hardware.lcm_bus_handler import LcmBusHandler
     from pydrake.systems.framework import DiagramBuilder
 
     lcm = DrakeLcm("memq://")
@@ -85,6 +85,6 @@ def test_a_backlog_is_caught_up_not_carried():
 def test_in_order_needs_the_messages_own_values():
     from pydrake.lcm import DrakeLcm
     from lapdrake.hardware.lcm_tap import LcmTap
-    from lapdrake.systems.expiring_command_latch import ExpiringCommandLatch
+    from lapdrake.systems.sim.expiring_command_latch import ExpiringCommandLatch
     with pytest.raises(ValueError, match="in_order needs"):
         ExpiringCommandLatch(LcmTap(DrakeLcm("memq://"), "X", lcmt_robot_state, keep=4), 1, [0.0], in_order=True)

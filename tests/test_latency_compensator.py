@@ -15,7 +15,7 @@ from lapdrake.latency import (EXVIVO, INVIVO, ChannelLatency, LatencyTable, defa
                               load_latency_table, loads_latency_table, save_latency_table,
                               LatencyTableError)
 from lapdrake.stations.replay_station import ReplayStation
-from lapdrake.systems.latency_compensator import LatencyCompensator, compensate_frames
+from lapdrake.systems.control.latency_compensator import LatencyCompensator, compensate_frames
 
 DIAGRAMS = Path(__file__).resolve().parents[1] / "diagrams"
 

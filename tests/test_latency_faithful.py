@@ -27,7 +27,7 @@ from lapdrake.stations.config import LatencyFaithfulConfig
 from lapdrake.stations.fr3_response import response_period_s
 from lapdrake.stations.rig import resolve_rig
 from lapdrake.stations.sim_station import make_sim_station
-from lapdrake.systems.policy_system import PolicySystem
+from lapdrake.systems.control.policy_system import PolicySystem
 
 torch.set_num_threads(1)
 STEP_RAD = 0.02

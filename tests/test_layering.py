@@ -16,7 +16,7 @@ LAYERS = (
                              "lapdrake.latency", "lapdrake.phases", "lapdrake.chunks", "lapdrake.diagrams",
                              "lapdrake.models")),
     ("models and math", ("lapdrake.geometry", "lapdrake.surgeon_plan", "lapdrake.episode_runner",
-                         "lapdrake.modeling", "lapdrake.control", "lapdrake.logger", "lapdrake.hardware", "lapdrake.corpus",
+                         "lapdrake.modeling", "lapdrake.logger", "lapdrake.hardware", "lapdrake.corpus",
                          "lapdrake.recording", "lapdrake.learning", "lapdrake.diagram_render",
                          "lapdrake.meshcat_screenshot", "lapdrake.meshcat_server")),
     ("systems", ("lapdrake.systems",)),
@@ -24,7 +24,7 @@ LAYERS = (
     ("builder", ("lapdrake.scenario", "lapdrake.builder")),
     ("applications", ("lapdrake.profiling", "lapdrake.simulation", "lapdrake.demos", "lapdrake.identify",
                       "lapdrake.lerobot_export",
-                      "lapdrake.replay", "lapdrake.evaluation", "lapdrake.hardware_run", "lapdrake.sim_driver",
+                      "lapdrake.replay", "lapdrake.tasks", "lapdrake.evaluation", "lapdrake.hardware_run", "lapdrake.sim_driver",
                       "lapdrake.cli",
                       "lapdrake.apps")),
 )
@@ -126,3 +126,25 @@ def test_no_module_imports_from_a_higher_layer():
 def test_the_checker_sees_a_cycle():
     assert _find_cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]
     assert _find_cycle({"a": {"b"}, "b": set()}) is None
+
+
+def _control_imports_of_other_system_groups(graph: dict) -> list[str]:
+    control = "lapdrake.systems.control"
+    others = ("lapdrake.systems.sim", "lapdrake.systems.hardware", "lapdrake.stations")
+    return [f"{m} imports {d}" for m, deps in sorted(graph.items())
+            if m == control or m.startswith(control + ".")
+            for d in sorted(deps) if any(d == o or d.startswith(o + ".") for o in others)]
+
+
+def test_the_control_stack_imports_no_simulation_or_hardware_system():
+    # The control stack is the same on every station (docs/design.md §1): it cannot lean on a system
+    # that only a simulator or only the rig has.
+    graph = import_graph()
+    assert any(m.startswith("lapdrake.systems.control.") for m in graph)
+    assert _control_imports_of_other_system_groups(graph) == []
+
+
+def test_the_control_rule_sees_a_violation():
+    graph = {"lapdrake.systems.control.chunk_executor": {"lapdrake.systems.sim.stage_monitor"}}
+    assert _control_imports_of_other_system_groups(graph) == [
+        "lapdrake.systems.control.chunk_executor imports lapdrake.systems.sim.stage_monitor"]

@@ -102,7 +102,7 @@ def test_phase_predictor_system_feeds_each_new_frame_once_and_only_advances():
     from pydrake.systems.analysis import Simulator
 
     from lapdrake.contract import TimestampedImage
-    from lapdrake.systems.phase_predictor import PhasePredictorSystem
+    from lapdrake.systems.control.phase_predictor import PhasePredictorSystem
 
     predictor = ScriptedPredictor([1, 3, 0])
     system = PhasePredictorSystem(predictor)
@@ -154,7 +154,7 @@ def test_the_predictor_system_keeps_its_window_in_the_context():
     from pydrake.systems.analysis import Simulator
 
     from lapdrake.contract import TimestampedImage
-    from lapdrake.systems.phase_predictor import PhasePredictorSystem
+    from lapdrake.systems.control.phase_predictor import PhasePredictorSystem
 
     system = PhasePredictorSystem(ScriptedPredictor([2] * 50))
     frame_dt = system._tracker.predictor.config.frame_dt_s

@@ -8,7 +8,7 @@ from pydrake.trajectories import PiecewisePolynomial
 
 from lapdrake.contract import LOGGER_CHANNELS, LoggerBuffer
 from lapdrake.logger import firmware
-from lapdrake.systems.instrument_logger_model import InstrumentLoggerModel
+from lapdrake.systems.sim.instrument_logger_model import InstrumentLoggerModel
 
 T = np.arange(0.0, 4.0, 0.005)
 X = np.vstack([0.3 * np.sin(2 * T), 0.6 + 0.1 * np.sin(3 * T), 0.1 * np.sin(T),

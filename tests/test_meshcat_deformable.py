@@ -9,7 +9,7 @@ from pydrake.multibody.fem import DeformableBodyConfig
 from pydrake.systems.framework import DiagramBuilder
 
 from lapdrake.modeling.appendix import tube_tet_mesh, write_vtk
-from lapdrake.systems.deformable_visualizer import DeformableVisualizer, boundary_faces
+from lapdrake.systems.sim.deformable_visualizer import DeformableVisualizer, boundary_faces
 
 
 def _enclosed_volume(vertices, faces):

@@ -12,7 +12,7 @@ from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
 from pydrake.systems.framework import DiagramBuilder
 
 from lapdrake.meshcat_screenshot import is_blank, screenshot
-from lapdrake.systems.deformable_visualizer import DeformableVisualizer
+from lapdrake.systems.sim.deformable_visualizer import DeformableVisualizer
 
 CHROMIUM = "/usr/bin/chromium"
 

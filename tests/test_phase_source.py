@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 from pydrake.systems.analysis import Simulator
 
-from lapdrake.systems.phase_source import NEXT_PHASE_BUTTON, PhaseSource
+from lapdrake.systems.control.phase_source import NEXT_PHASE_BUTTON, PhaseSource
 
 
 def _tick(system, context, t, oracle=None, predicted=None):

@@ -15,7 +15,7 @@ from pydrake.systems.primitives import RandomSource
 from lapdrake.contract import TimestampedImage
 from lapdrake.learning.policy import DiffusionPolicy
 from lapdrake.learning.synthetic import tiny_config
-from lapdrake.systems.policy_system import PolicySystem
+from lapdrake.systems.control.policy_system import PolicySystem
 
 torch.set_num_threads(1)
 

@@ -12,7 +12,7 @@ from lapdrake.chunks import ActionChunk
 from lapdrake.contract import TimestampedImage
 from lapdrake.learning.policy import DiffusionPolicy
 from lapdrake.learning.synthetic import tiny_config
-from lapdrake.systems.policy_system import PolicySystem
+from lapdrake.systems.control.policy_system import PolicySystem
 
 torch.set_num_threads(1)
 
@@ -138,7 +138,7 @@ def test_wires_to_the_latency_compensators_observation_type_in_a_diagram(policy)
     from pydrake.systems.framework import DiagramBuilder
     from pydrake.systems.primitives import ConstantValueSource, ConstantVectorSource
 
-    from lapdrake.systems.latency_compensator import CompensatedObservation
+    from lapdrake.systems.control.latency_compensator import CompensatedObservation
 
     builder = DiagramBuilder()
     system = builder.AddSystem(PolicySystem(policy, period_s=0.2, synchronous=True))

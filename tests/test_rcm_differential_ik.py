@@ -17,10 +17,10 @@ from pydrake.systems.framework import BasicVector, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import ConstantValueSource, VectorLogSink
 
 from lapdrake import geometry
-from lapdrake.control.rcm_kinematics import (RcmKinematics, UnreachableTrocarError,
+from lapdrake.systems.control.rcm_kinematics import (RcmKinematics, UnreachableTrocarError,
                                              solve_initial_configuration)
 from lapdrake.geometry import TrocarCoordinates
-from lapdrake.systems.rcm_differential_ik import RcmDifferentialIK, RcmIkParams
+from lapdrake.systems.control.rcm_differential_ik import RcmDifferentialIK, RcmIkParams
 
 # The station's left arm: base facing the workspace, trocar near the world origin.
 X_WB_LEFT = RigidTransform(RollPitchYaw(0.0, 0.0, 2.4), [0.62, -0.42, 0.0])

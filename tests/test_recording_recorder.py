@@ -12,7 +12,7 @@ from pydrake.systems.primitives import ConstantValueSource, ConstantVectorSource
 
 from lapdrake import contract
 from lapdrake.recording import mcap_reader
-from lapdrake.systems.energy_interlock import InterlockDecision
+from lapdrake.systems.control.energy_interlock import InterlockDecision
 from lapdrake.systems.mcap_recorder import McapRecorder
 
 LOGGER_PERIOD_S = 0.005  # 200 Hz, the in-vivo Hall rate.

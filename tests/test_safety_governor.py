@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
 
-from lapdrake.systems.safety_governor import (
+from lapdrake.systems.control.safety_governor import (
     GovernorMode, GovernorReason, GovernorStatus, SafetyGovernor, SafetyGovernorParams)
 
 # FR3 position limits (FACTS.md, current tables).

@@ -54,7 +54,7 @@ def test_bad_scenarios_fail_naming_the_key(tmp_path, text, key):
 
 def test_unreachable_trocar_fails_at_build_time_naming_the_arm(tmp_path):
     from lapdrake.builder import build_diagram
-    from lapdrake.control.rcm_kinematics import UnreachableTrocarError
+    from lapdrake.systems.control.rcm_kinematics import UnreachableTrocarError
     s = load_scenario(DEFAULT_SCENARIO)
     s.rig.right.trocar_xyz = [3.0, 3.0, 0.5]
     s.station.camera.enabled = False

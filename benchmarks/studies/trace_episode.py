@@ -21,7 +21,7 @@ from pydrake.systems.framework import EventStatus
 
 from lapdrake.builder import build_diagram
 from lapdrake.scenario import load_scenario
-from lapdrake.systems.stage_monitor import STAGES
+from lapdrake.systems.sim.stage_monitor import STAGES
 
 
 def trace(scenario, seed: int, duration_s: float, period_s: float = 0.01) -> dict:

@@ -12,21 +12,14 @@ import dataclasses
 
 import numpy as np
 
-from lapdrake.contract import ACTION_RATE_HZ, ARMS, N_OBS, OBS_NAMES
+from lapdrake.contract import ACTION_RATE_HZ, ARMS, ImmutableValue, N_OBS, OBS_NAMES
 from lapdrake.corpus.align import AlignParams, align_arm, observation_from_tip_state
 from lapdrake.corpus.episode import DEFAULT_SHAFT_LENGTH_M
 from lapdrake.latency import LatencyTable
 
 
-class Immutable:
-    """Port and state values here are never mutated: share them instead of deep-copying on Clone."""
-
-    def __deepcopy__(self, memo):
-        return self
-
-
 @dataclasses.dataclass(frozen=True)
-class CompensatedObservation(Immutable):
+class CompensatedObservation(ImmutableValue):
     """The `observation` output: the latency-matched state of both arms at one endoscope frame.
 
     time_s: the frame's capture stamp (host clock) — the observation describes that moment.

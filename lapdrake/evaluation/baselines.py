@@ -5,10 +5,10 @@ the phase clock alone can carry the task. Two baseline rows, on the same seeds a
 the two apart (issue 21):
 
 - `blind_image`: the same policy, its endoscope frames frozen at the episode's first
-  (lapdrake.systems.held_endoscope_frame: why the first and not a constant frame);
+  (lapdrake.systems.control.held_endoscope_frame: why the first and not a constant frame);
 - `open_loop_replay`: no policy at all: the mean demonstration of a pairs folder, per phase and fraction
   of phase elapsed (`mean_demonstration`), replayed on the oracle phase clock through the same
-  ChunkExecutor, IK and governor (lapdrake.systems.mean_demonstration_replay).
+  ChunkExecutor, IK and governor (lapdrake.systems.control.mean_demonstration_replay).
 
     cell               loop                    driver
     instant            instant                 the policy
@@ -42,7 +42,7 @@ def mean_demonstration(pairs_dir, bins: int = DEFAULT_BINS):
     for each phase and fraction bin, the mean of the valid samples' action chunks there. A bin no sample
     fell in takes the nearest filled bin of its phase; a phase with no sample at all is a ValueError."""
     from lapdrake.learning.dataset import episode_paths
-    from lapdrake.systems.mean_demonstration_replay import MeanDemonstrationTable
+    from lapdrake.systems.control.mean_demonstration_replay import MeanDemonstrationTable
 
     if bins < 1:
         raise ValueError(f"bins {bins} must be at least 1")

@@ -30,7 +30,7 @@ import time
 from pathlib import Path
 
 from lapdrake.evaluation import stats
-from lapdrake.evaluation.engine import Cluster, Resources, TaskFailed, run_tasks
+from lapdrake.tasks import Cluster, Resources, TaskFailed, run_tasks
 from lapdrake.scenario import Scenario
 
 PHASES = ("oracle", "manual", "tcn")

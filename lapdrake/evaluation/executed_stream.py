@@ -11,7 +11,7 @@ from pydrake.systems.analysis import Simulator
 from lapdrake import contract
 from lapdrake.chunks import ActionChunk
 from lapdrake.learning.gates import ExecutedStream
-from lapdrake.systems.chunk_executor import ENERGY_REQUEST, ChunkExecutor, ChunkExecutorParams, tip_pose_port
+from lapdrake.systems.control.chunk_executor import ENERGY_REQUEST, ChunkExecutor, ChunkExecutorParams, tip_pose_port
 
 
 def executed_stream(anchor_times_s: np.ndarray, chunks: np.ndarray, executor_params=None) -> ExecutedStream:

@@ -24,7 +24,7 @@ from pathlib import Path
 
 from lapdrake.evaluation import stats
 from lapdrake.evaluation.baselines import BASELINES, CELLS, configure_cell, write_mean_demonstration
-from lapdrake.evaluation.engine import Cluster, Resources, TaskFailed, TaskPool
+from lapdrake.tasks import Cluster, Resources, TaskFailed, TaskPool
 from lapdrake.evaluation.evaluate import Evaluation, EvaluationError, write_json_atomic
 
 POLICY_CELLS = ("instant", "latency_faithful")

@@ -11,7 +11,7 @@ from scipy import stats as _scipy_stats
 
 from lapdrake.contract import ARMS
 from lapdrake.episode_runner import SIMULATOR_ERROR
-from lapdrake.systems.stage_monitor import STAGES
+from lapdrake.systems.sim.stage_monitor import STAGES
 
 SCORED_STAGES = STAGES[:5]
 # The selection criterion: the furthest the simulator scores reliably, without a violation.

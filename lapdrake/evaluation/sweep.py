@@ -94,7 +94,7 @@ from pathlib import Path
 import numpy as np
 
 from lapdrake.evaluation import stats
-from lapdrake.evaluation.engine import Cluster, Resources, TaskFailed, TaskPool
+from lapdrake.tasks import Cluster, Resources, TaskFailed, TaskPool
 from lapdrake.evaluation.evaluate import Evaluation, EvaluationError, configure, write_json_atomic
 from lapdrake.scenario import Scenario, ScenarioError
 from lapdrake.atomic_files import write_text_atomically

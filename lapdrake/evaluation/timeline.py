@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from lapdrake.evaluation.stats import SCORED_STAGES, full_approach
-from lapdrake.systems.stage_monitor import STAGE_MARKERS
+from lapdrake.systems.sim.stage_monitor import STAGE_MARKERS
 
 
 def plot_timeline(episodes: list[dict], path, duration_s: float | None = None, title: str = "") -> Path:

@@ -5,7 +5,7 @@ by an LcmSubscriberSystem (`use_cpp_serializer=False`) is deep-copied each time,
 machines cost more than the rest of the hardware diagram's Python together. A tap subscribes on the
 DrakeLcm directly (its handler runs inside `HandleSubscriptions`, which the diagram's
 LcmBusHandler calls in the diagram's own thread, holding the GIL — never Drake's LcmInterfaceSystem,
-which would run this Python handler's allocation without it: lapdrake.systems.lcm_bus_handler) and keeps only the newest raw message, its
+which would run this Python handler's allocation without it: lapdrake.systems.hardware.lcm_bus_handler) and keeps only the newest raw message, its
 receive time and a count; a system decodes the newest in its own periodic update, as the BLE loggers'
 queue is drained. With `keep` > 1 it also keeps the last `keep` messages, so a consumer that samples
 slower than a burst arrives can take them in order (`since(count)`: ExpiringCommandLatch, which must

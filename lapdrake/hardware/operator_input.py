@@ -21,13 +21,14 @@ from __future__ import annotations
 
 import dataclasses
 import threading
+from lapdrake.contract import ImmutableValue
 
 KEYS = {" ": "dead-man (hold)", "f": "energy pedal (hold)", "a": "arm/disarm", "n": "next phase",
         "t": "take over / hand back", "e": "e-stop", "\x1b": "e-stop"}
 
 
 @dataclasses.dataclass(frozen=True)
-class OperatorState:
+class OperatorState(ImmutableValue):
     operator_enable: bool = False
     pedal: bool = False
     pedal_changed_s: float = float("-inf")
@@ -35,9 +36,6 @@ class OperatorState:
     take_over: bool = False
     estop: bool = False
     phase_presses: int = 0
-
-    def __deepcopy__(self, memo):
-        return self  # Immutable.
 
 
 class OperatorInput:

@@ -30,6 +30,7 @@ from lapdrake.learning.dataset import (NUM_PHASES, TIMING_DIM, episode_paths, hi
 from lapdrake.learning.encoders import ImageEncoder, build_encoder
 from lapdrake.learning.files import load_weights_file
 from lapdrake.atomic_files import replacing
+from lapdrake.contract import ImmutableValue
 
 PHASE_CHECKPOINT_FORMAT = "lapdrake.phase/1"
 
@@ -114,7 +115,7 @@ class PhaseEstimate:
 
 
 @dataclasses.dataclass(frozen=True)
-class TrackerState:
+class TrackerState(ImmutableValue):
     """What PhaseTracker carries from frame to frame (immutable: a Drake Context may hold it).
 
     features: the window's frame features, oldest first; last_time: the last frame fed; phase: the
@@ -125,9 +126,6 @@ class TrackerState:
     last_time: float = -math.inf
     phase: int = 0
     estimate: typing.Optional[PhaseEstimate] = None
-
-    def __deepcopy__(self, memo):
-        return self  # never mutated (tensors included): share on Context clones
 
 
 class PhaseTracker:

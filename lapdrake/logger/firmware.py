@@ -26,7 +26,7 @@ Noise is derived deterministically from each event's index (counter-based), so r
 firmware offline in one call or online in 5 ms chunks gives the same samples.
 
 `simulate_logger` is the offline entry point; `advance` is the chunked core used by the Drake system
-`lapdrake.systems.instrument_logger_model.InstrumentLoggerModel`.
+`lapdrake.systems.sim.instrument_logger_model.InstrumentLoggerModel`.
 """
 
 import dataclasses
@@ -37,7 +37,7 @@ from scipy.signal import lfilter
 from scipy.spatial.transform import Rotation
 
 from lapdrake import geometry
-from lapdrake.contract import LOGGER_CHANNELS, LoggerChannelSamples
+from lapdrake.contract import ImmutableValue, LOGGER_CHANNELS, LoggerChannelSamples
 from lapdrake.logger.params import LoggerParams
 
 GRAVITY_M_S2 = 9.81
@@ -96,7 +96,7 @@ def counter_gamma(seed, stream, idx, shape):
 # ---- ground truth ----------------------------------------------------------------------------------
 
 @dataclasses.dataclass(frozen=True)
-class Truth:
+class Truth(ImmutableValue):
     """The true instrument state against host time: trocar coordinates (roll unwrapped) and jaw 0..1."""
 
     t: np.ndarray
@@ -126,9 +126,6 @@ class Truth:
     @staticmethod
     def empty() -> "Truth":
         return Truth(*[np.zeros(0)] * 6)
-
-    def __deepcopy__(self, memo):
-        return self  # Immutable (arrays are never written in place); Contexts clone state often.
 
 
 # geometry.rotations_from_trocar factors as R_WE = Rz(heading) · C · Rx(depression) · Rz(roll), with C the
@@ -255,7 +252,7 @@ def hall_aperture_from_counts(counts, hall) -> np.ndarray:
 # ---- firmware state and the chunked core ----------------------------------------------------------
 
 @dataclasses.dataclass(frozen=True)
-class FirmwareState:
+class FirmwareState(ImmutableValue):
     """Everything the firmware and link carry from one chunk to the next (board-clock phases fixed)."""
 
     seed: int
@@ -272,9 +269,6 @@ class FirmwareState:
     hall_memory: tuple = ()   # the last window−1 ADC counts
     hall_output: float = float("nan")
     last_host_s: float = -np.inf
-
-    def __deepcopy__(self, memo):
-        return self  # Immutable (arrays are never written in place); Contexts clone state often.
 
 
 def board_time(params: LoggerParams, t_host):
@@ -302,7 +296,7 @@ def initial_state(params: LoggerParams, seed: int, t_start_s: float) -> Firmware
 
 
 @dataclasses.dataclass(frozen=True)
-class Packets:
+class Packets(ImmutableValue):
     """What arrived at the host from one chunk: one row per delivered packet, in arrival order."""
 
     host_s: np.ndarray
@@ -328,9 +322,6 @@ class Packets:
             "tof": LoggerChannelSamples(self.host_s[tof_ok], self.board_s[tof_ok], self.tof[tof_ok]),
             "hall": LoggerChannelSamples(self.host_s[hall_ok], self.board_s[hall_ok], self.hall[hall_ok]),
         }
-
-    def __deepcopy__(self, memo):
-        return self  # Immutable (arrays are never written in place); Contexts clone state often.
 
 
 def _imu_values(params, state, truth, b_tick):

@@ -43,7 +43,8 @@ from lapdrake import contract
 from lapdrake.contract import ARMS, NUM_JOINTS
 from lapdrake.hardware.clock import HostClock
 from lapdrake.stations.config import HardwareStation
-from lapdrake.stations.rig import Rig, ScenarioError
+from lapdrake.contract import ScenarioError
+from lapdrake.stations.rig import Rig
 
 
 @dataclasses.dataclass
@@ -167,12 +168,12 @@ def make_hardware_station(config: HardwareStation, rig: Rig, io: HardwareIo):
     from pydrake.systems.lcm import LcmSubscriberSystem
 
     from lapdrake.hardware.lcm_tap import LcmTap
-    from lapdrake.systems.endoscope_grabber_source import EndoscopeGrabberSource
-    from lapdrake.systems.hardware_command_gate import STREAMS, HardwareCommandGate
-    from lapdrake.systems.lcm_bus_handler import LcmBusHandler
-    from lapdrake.systems.logger_link_source import LoggerLinkSource
-    from lapdrake.systems.operator_console import OperatorConsole
-    from lapdrake.systems.panda_status_monitor import PandaStatusMonitor
+    from lapdrake.systems.hardware.endoscope_grabber_source import EndoscopeGrabberSource
+    from lapdrake.systems.hardware.hardware_command_gate import STREAMS, HardwareCommandGate
+    from lapdrake.systems.hardware.lcm_bus_handler import LcmBusHandler
+    from lapdrake.systems.hardware.logger_link_source import LoggerLinkSource
+    from lapdrake.systems.hardware.operator_console import OperatorConsole
+    from lapdrake.systems.hardware.panda_status_monitor import PandaStatusMonitor
 
     b = DiagramBuilder()
     # Not Drake's LcmInterfaceSystem: its Python handlers would run without the GIL (LcmBusHandler).
@@ -241,7 +242,7 @@ def simulated_driver_start(scenario) -> dict:
     """arm → the joint positions a simulated driver starts from: the SimStation's start pose for this
     rig (the instruments through their trocars, pointing at the default appendix), a stand-in for the
     surgeon placing the instruments."""
-    from lapdrake.control.rcm_kinematics import solve_initial_configuration
+    from lapdrake.systems.control.rcm_kinematics import solve_initial_configuration
     from lapdrake.stations.config import SimStation
     from lapdrake.stations.rig import resolve_rig
     from lapdrake.stations.sim_station import initial_trocar_coordinates
@@ -259,7 +260,7 @@ def add_simulated_drivers(builder: DiagramBuilder, config: HardwareStation, io: 
     process: `memq://`). faults: arm → SimulatedFrankaDriver faults. Returns arm → driver."""
     from drake import lcmt_panda_command
     from lapdrake.hardware.lcm_tap import LcmTap
-    from lapdrake.systems.simulated_franka_driver import SimulatedFrankaDriver
+    from lapdrake.systems.sim.simulated_franka_driver import SimulatedFrankaDriver
 
     drivers = {}
     for arm in ARMS:

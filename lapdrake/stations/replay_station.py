@@ -144,7 +144,7 @@ def make_replay_station(config: ReplayStationConfig, rig_config: RigConfig | Non
     """The station a replay scenario names, and the rig it reports (the recording's generation, shaft
     lengths, IMU mount and board ids over the scenario's rig). The episode is loaded through
     lapdrake.corpus.discover unless given."""
-    from lapdrake.stations.rig import ScenarioError
+    from lapdrake.contract import ScenarioError
     if episode is None:
         from lapdrake.corpus.discover import load_episode
         if not config.episode_path:

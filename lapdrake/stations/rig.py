@@ -14,13 +14,9 @@ import functools
 import numpy as np
 from pydrake.math import RigidTransform, RollPitchYaw
 
-from lapdrake.contract import ARMS
+from lapdrake.contract import ARMS, ScenarioError  # noqa: F401 (ScenarioError: importable from here as before)
 from lapdrake.modeling.instruments import INSTRUMENTS
 from lapdrake.stations.config import ArmRig, RigConfig
-
-
-class ScenarioError(ValueError):
-    """A scenario value is missing, of the wrong type, or physically out of range (names the key)."""
 
 
 def base_pose(arm: ArmRig) -> RigidTransform:
@@ -60,7 +56,7 @@ class Rig:
     @functools.cached_property
     def kinematics(self) -> dict:
         """arm -> RcmKinematics (its own control plant: one arm and its instrument)."""
-        from lapdrake.control.rcm_kinematics import RcmKinematics
+        from lapdrake.systems.control.rcm_kinematics import RcmKinematics
         return {arm: RcmKinematics.build(arm, a.X_WB, a.instrument, a.p_WT) for arm, a in self.arms.items()}
 
 

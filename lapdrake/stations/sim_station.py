@@ -39,16 +39,16 @@ from lapdrake import contract
 from lapdrake.modeling.appendix import tube_tet_mesh, vtk_text
 from lapdrake.modeling.tet_mesh import boundary_faces
 from lapdrake.modeling.rig import ArmHandles, add_arm_with_instrument
-from lapdrake.control.rcm_kinematics import solve_initial_configuration
+from lapdrake.systems.control.rcm_kinematics import solve_initial_configuration
 from lapdrake.geometry import TrocarCoordinates
 from lapdrake.stations.config import SimStation
 from lapdrake.stations.rig import Rig
 from lapdrake.stations.fr3_response import add_fr3_command_response
-from lapdrake.systems.command_interpolator import CommandInterpolator
-from lapdrake.systems.endoscope_capture import EndoscopeCapture
-from lapdrake.systems.instrument_logger_model import InstrumentLoggerModel
-from lapdrake.systems.pedal_mirror import PedalMirror
-from lapdrake.systems.instrument_state_sensor import InstrumentStateSensor
+from lapdrake.systems.sim.command_interpolator import CommandInterpolator
+from lapdrake.systems.sim.endoscope_capture import EndoscopeCapture
+from lapdrake.systems.sim.instrument_logger_model import InstrumentLoggerModel
+from lapdrake.systems.sim.pedal_mirror import PedalMirror
+from lapdrake.systems.sim.instrument_state_sensor import InstrumentStateSensor
 from lapdrake.atomic_files import write_text_atomically
 
 _log = logging.getLogger(__name__)

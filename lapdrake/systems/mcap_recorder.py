@@ -15,6 +15,7 @@ from pydrake.systems.framework import LeafSystem
 from lapdrake import contract
 from lapdrake.recording import schemas
 from lapdrake.recording.mcap_writer import McapWriter
+from lapdrake.contract import ImmutableValue
 
 ENERGY_REQUEST = "energy_request"
 ENERGY_DECISION = "energy_decision"
@@ -27,7 +28,7 @@ def tip_pose_port(arm: str) -> str:
 
 
 @dataclasses.dataclass(frozen=True)
-class _Watermarks:
+class _Watermarks(ImmutableValue):
     """What the state-rate publish has recorded already: the newest recorded host time per (arm,
     logger channel) and the time of the last logged interlock decision."""
 
@@ -35,8 +36,6 @@ class _Watermarks:
     decision_time_s: float = -math.inf
     pedal_time_s: float = -math.inf
 
-    def __deepcopy__(self, memo):
-        return self  # Immutable: the Context clones state on every update.
 
     def logger_time(self, arm: str, channel: str) -> float:
         for a, c, t in self.logger:
@@ -272,6 +271,6 @@ class McapRecorder(LeafSystem):
 
 def _default_decision():
     """The model value of `energy_decision`: the interlock's InterlockDecision."""
-    from lapdrake.systems.energy_interlock import InterlockDecision
+    from lapdrake.systems.control.energy_interlock import InterlockDecision
 
     return InterlockDecision()

@@ -6,17 +6,14 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
-from lapdrake.contract import ARMS, LOGGER_CHANNELS, LoggerBuffer, logger_port
+from lapdrake.contract import ARMS, ImmutableValue, LOGGER_CHANNELS, LoggerBuffer, logger_port
 
 
 @dataclasses.dataclass(frozen=True)
-class _State:
+class _State(ImmutableValue):
     buffers: tuple                    # per arm LoggerBuffer
     last_receive_s: tuple = (-np.inf, -np.inf)
     stats: tuple = ({}, {})          # per arm LoggerLink.stats() at the last update
-
-    def __deepcopy__(self, memo):
-        return self
 
 
 class LoggerLinkSource(LeafSystem):

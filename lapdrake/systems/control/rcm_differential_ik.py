@@ -12,7 +12,7 @@ from pydrake.solvers import (ClarabelSolver, MathematicalProgram, MathematicalPr
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
 from lapdrake import geometry
-from lapdrake.control.rcm_kinematics import RcmKinematics, RcmSnapshot
+from lapdrake.systems.control.rcm_kinematics import RcmKinematics, RcmSnapshot
 
 NUM_ARM_JOINTS = 7
 MAX_PERIOD_S = 0.01  # The controller must run at 100 Hz or faster.

@@ -6,13 +6,13 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
-from lapdrake.contract import LOGGER_CHANNELS, LoggerBuffer
+from lapdrake.contract import ImmutableValue, LOGGER_CHANNELS, LoggerBuffer
 from lapdrake.logger import firmware
 from lapdrake.logger.params import LoggerParams, load_logger_params
 
 
 @dataclasses.dataclass(frozen=True)
-class _ModelState:
+class _ModelState(ImmutableValue):
     """The whole abstract state: firmware and link, recent truth, packets in flight, the host buffer."""
 
     firmware: firmware.FirmwareState
@@ -20,9 +20,6 @@ class _ModelState:
     in_flight: firmware.Packets
     buffer: LoggerBuffer
     arrived: tuple = ()   # (update time, sequence numbers, firmware.Packets) that reached the host then
-
-    def __deepcopy__(self, memo):
-        return self  # Immutable (every field is): the Context clones state on every update.
 
 
 def _concatenate(a: firmware.Packets, b: firmware.Packets) -> firmware.Packets:

@@ -10,7 +10,7 @@ from pydrake.math import RigidTransform
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from lapdrake.chunks import ACTION_INDEX, ActionChunk, PlannedActions
-from lapdrake.contract import ARMS, CHUNK_LENGTH, jaw_command_port
+from lapdrake.contract import ARMS, CHUNK_LENGTH, ImmutableValue, jaw_command_port
 from lapdrake.geometry import trocar_from_rotation, trocar_from_tip_pose, trocar_from_tip_position
 
 
@@ -110,7 +110,7 @@ GROUPS = ("tip", "roll", "jaw", "energy")
 
 
 @dataclasses.dataclass(frozen=True)
-class _ExecutorState:
+class _ExecutorState(ImmutableValue):
     chunk: ActionChunk = ActionChunk()  # The chunk being executed (default: none).
     received_s: float = -np.inf  # Executor time at which `chunk` was first seen.
     usable: bool = False  # Valid, finite, and its anchor tip poses were finite.
@@ -119,9 +119,6 @@ class _ExecutorState:
     jaw: tuple = ()  # Per arm jaw commands.
     energy: float = 0.0
     energy_until_s: float = -np.inf  # energy_latch: the request is committed until this time.
-
-    def __deepcopy__(self, memo):
-        return self  # Immutable: every update builds a new one.
 
 
 def _is_finite_pose(X: RigidTransform) -> bool:

@@ -7,6 +7,7 @@ import dataclasses
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem
+from lapdrake.contract import ImmutableValue
 
 
 class InterlockReason:
@@ -49,19 +50,16 @@ class EnergyInterlockParams:
 
 
 @dataclasses.dataclass(frozen=True)
-class InterlockDecision:
+class InterlockDecision(ImmutableValue):
     """One tick's decision: `granted` is True only with reason GRANTED."""
 
     time_s: float = 0.0
     granted: bool = False
     reason: str = InterlockReason.IDLE
 
-    def __deepcopy__(self, memo):
-        return self  # Immutable.
-
 
 @dataclasses.dataclass(frozen=True)
-class InterlockLog:
+class InterlockLog(ImmutableValue):
     """Every grant and denial (idle ticks are not logged), with running totals.
 
     entries: decisions with reason != IDLE, oldest first.
@@ -76,8 +74,6 @@ class InterlockLog:
     granted_with_jaw_open_s: float = 0.0
     denial_counts: tuple = tuple((reason, 0) for reason in DENIAL_ORDER)
 
-    def __deepcopy__(self, memo):
-        return self  # Immutable; the Context clones state on every update, keep that O(1).
 
     @property
     def denials_by_reason(self) -> dict[str, int]:
@@ -107,13 +103,10 @@ class InterlockLog:
 
 
 @dataclasses.dataclass(frozen=True)
-class _InterlockState:
+class _InterlockState(ImmutableValue):
     previous_request: bool = False
     decision: InterlockDecision = InterlockDecision()
     log: InterlockLog = InterlockLog()
-
-    def __deepcopy__(self, memo):
-        return self
 
 
 def _is_true(x: float) -> bool:

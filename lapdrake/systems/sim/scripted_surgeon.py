@@ -5,20 +5,17 @@ from typing import Callable
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem, NumericParameterIndex, ValueProducer
 
-from lapdrake.contract import ARMS
+from lapdrake.contract import ARMS, ImmutableValue
 from lapdrake.geometry import trocar_from_tip_position
 from lapdrake.phases import phase_channels
 from lapdrake.surgeon_plan import SurgeonPlan
 
 
-class _Plan:
+class _Plan(ImmutableValue):
     """The plan as a state value: never mutated, so Context clones share it."""
 
     def __init__(self, plan: SurgeonPlan):
         self.plan = plan
-
-    def __deepcopy__(self, memo):
-        return self
 
 
 class ScriptedSurgeon(LeafSystem):

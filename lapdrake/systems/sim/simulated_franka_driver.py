@@ -6,7 +6,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
-from lapdrake.contract import NUM_JOINTS
+from lapdrake.contract import ImmutableValue, NUM_JOINTS
 
 # The paper's measured FR3 response to a position command (docs/design.md §5): pure delay + first-order lag.
 FR3_DELAY_S = 0.085
@@ -14,16 +14,13 @@ FR3_LAG_S = 0.205
 
 
 @dataclasses.dataclass(frozen=True)
-class _DriverState:
+class _DriverState(ImmutableValue):
     pending: tuple = ()          # (receive time, q command) accepted, not yet past the pure delay
     target: tuple = ()           # the command the arm is tracking (empty: hold the start)
     last_utime: int = 0
     accepted: int = 0
     expired: int = 0
     ages_s: tuple = ()           # wall-clock age of the last accepted commands (last 2000)
-
-    def __deepcopy__(self, memo):
-        return self
 
 
 class SimulatedFrankaDriver(LeafSystem):

@@ -6,7 +6,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from lapdrake.contract import NUM_JOINTS
+from lapdrake.contract import ImmutableValue, NUM_JOINTS
 
 
 class StreamFault:
@@ -19,7 +19,7 @@ class StreamFault:
 
 
 @dataclasses.dataclass(frozen=True)
-class MonitorState:
+class MonitorState(ImmutableValue):
     last_utime: int = 0
     last_seen_s: float = -np.inf     # diagram time at which the newest message was first seen
     last_seen_wall_s: float = -np.inf  # the host's wall clock then
@@ -29,9 +29,6 @@ class MonitorState:
     messages: int = 0
     faults: tuple = ()               # (time, fault) of every transition into a fault, oldest first
     ages_s: tuple = ()               # host wall clock at sight − utime of the last 500 new messages
-
-    def __deepcopy__(self, memo):
-        return self
 
 
 class PandaStatusMonitor(LeafSystem):

@@ -8,15 +8,14 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from lapdrake.corpus.compensation import (CompensatedObservation, LatencyCompensatorParams, Immutable,
-                                          compensate_frames)
-from lapdrake.contract import ARMS, ENDOSCOPE_IMAGE, LoggerBuffer, TimestampedImage, logger_port
+from lapdrake.corpus.compensation import CompensatedObservation, LatencyCompensatorParams, compensate_frames
+from lapdrake.contract import ARMS, ENDOSCOPE_IMAGE, ImmutableValue, LoggerBuffer, TimestampedImage, logger_port
 from lapdrake.corpus.align import reached_mask
 from lapdrake.latency import LatencyTable
 
 
 @dataclasses.dataclass(frozen=True)
-class _State(Immutable):
+class _State(ImmutableValue):
     observation: CompensatedObservation = CompensatedObservation()
     pending: tuple = ()  # frames seen but not yet emitted: (capture time, frame index, rgb), oldest first
     recent: tuple = ()  # emitted (time, obs) kept for the history, oldest first

@@ -7,7 +7,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, DiagramBuilder, LeafSystem, TriggerType
 
-from lapdrake.contract import ARMS, ENERGY_COMMAND, NUM_JOINTS, jaw_command_port, position_command_port
+from lapdrake.contract import ARMS, ENERGY_COMMAND, ImmutableValue, NUM_JOINTS, jaw_command_port, position_command_port
 from lapdrake.hardware.operator_input import OperatorState
 
 # stream_healthy: which stream each entry is (the station's order).
@@ -15,7 +15,7 @@ STREAMS = ("left_status", "right_status", "left_logger", "right_logger", "endosc
 
 
 @dataclasses.dataclass(frozen=True)
-class GateReport:
+class GateReport(ImmutableValue):
     """hold_reason: "" when commands flow, else why the arms hold (the first of: ESTOP, TAKE_OVER,
     an unhealthy stream's name, NO_STATE); resuming: the held command is still ramping back to the
     control stack's; published / late_skipped: command messages sent / not sent because the diagram
@@ -30,9 +30,6 @@ class GateReport:
     late_skipped: int = 0
     send: bool = False
     holds: tuple = ()   # (time, reason) of every change of hold_reason, oldest first (last 64)
-
-    def __deepcopy__(self, memo):
-        return self
 
 
 def jaw_message(utime: int, name: str, value: float):

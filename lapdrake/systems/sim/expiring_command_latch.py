@@ -5,10 +5,11 @@ import dataclasses
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
+from lapdrake.contract import ImmutableValue
 
 
 @dataclasses.dataclass(frozen=True)
-class LatchReport:
+class LatchReport(ImmutableValue):
     last_utime: int = 0
     last_count: int = 0             # the tap's count of the newest message taken (accepted or expired)
     skipped: int = 0                # messages passed over to catch up with a backlog (in_order)
@@ -16,9 +17,6 @@ class LatchReport:
     expired: int = 0
     accepted_s: float = -np.inf     # diagram time of the newest accepted command
     ages_s: tuple = ()              # diagram time − utime of the last accepted commands (last 2000)
-
-    def __deepcopy__(self, memo):
-        return self
 
 
 class ExpiringCommandLatch(LeafSystem):

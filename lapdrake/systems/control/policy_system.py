@@ -14,20 +14,13 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
 from lapdrake.chunks import ActionChunk, PlannedActions
-from lapdrake.contract import ENDOSCOPE_IMAGE, N_OBS, OBS_NAMES, TimestampedImage
+from lapdrake.contract import ENDOSCOPE_IMAGE, ImmutableValue, N_OBS, OBS_NAMES, TimestampedImage
 
 _log = logging.getLogger(__name__)
 
 
-class _Immutable:
-    """State values are never mutated: share them instead of deep-copying on every state copy."""
-
-    def __deepcopy__(self, memo):
-        return self
-
-
 @dataclasses.dataclass(frozen=True)
-class NoObservation(_Immutable):
+class NoObservation(ImmutableValue):
     """The `observation` port's model value: anything with these attributes is accepted."""
 
     time_s: float = -np.inf
@@ -37,12 +30,12 @@ class NoObservation(_Immutable):
 
 
 @dataclasses.dataclass(frozen=True)
-class _Frames(_Immutable):
+class _Frames(ImmutableValue):
     frames: tuple = ()  # (capture_time_s, rgb), oldest first
 
 
 @dataclasses.dataclass(frozen=True)
-class _Published(_Immutable):
+class _Published(ImmutableValue):
     chunk: ActionChunk = ActionChunk()
     # A random id drawn at initialization: results of the worker from an earlier session (episode, or
     # another Context of the same system) are ignored. No counter is shared between Contexts.

@@ -10,7 +10,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from lapdrake.contract import NUM_JOINTS
+from lapdrake.contract import ImmutableValue, NUM_JOINTS
 
 
 class GovernorMode:
@@ -52,7 +52,7 @@ class SafetyGovernorParams:
 
 
 @dataclasses.dataclass(frozen=True)
-class GovernorStatus:
+class GovernorStatus(ImmutableValue):
     """mode: GovernorMode; reason: GovernorReason; time_s: the tick that decided it; since_s: when this
     mode and reason began."""
 
@@ -61,18 +61,12 @@ class GovernorStatus:
     time_s: float = 0.0
     since_s: float = 0.0
 
-    def __deepcopy__(self, memo):
-        return self  # Immutable.
-
 
 @dataclasses.dataclass(frozen=True)
-class _GovernorFlags:
+class _GovernorFlags(ImmutableValue):
     status: GovernorStatus = GovernorStatus()
     initialized: bool = False  # The held command has been set from a measured q.
     handed_over: bool = False  # Engaged and accepted at hand-over (reset when engage drops).
-
-    def __deepcopy__(self, memo):
-        return self
 
 
 class SafetyGovernor(LeafSystem):

@@ -1,1 +1,0 @@
-"""Controller-side models: kinematics of an arm and its instrument about a trocar (RCM)."""
