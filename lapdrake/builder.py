@@ -103,7 +103,13 @@ EXPORTED_OUTPUTS = {
     "max_rcm_error": ("stage_monitor", "max_rcm_error"),
     "grasp_depth": ("stage_monitor", "grasp_depth"),
     "energy_log": ("energy_interlock", "log"),
+    "observation": ("latency_compensator", "observation"),
+    "phase": ("phase_source", "phase"),
     **{f"{arm}_governor_status": (f"{arm}_safety_governor", "status") for arm in contract.ARMS},
+    **{f"{arm}_rcm_error": (f"{arm}_rcm_ik", "rcm_error") for arm in contract.ARMS},
+    # The station's contract outputs, as the control stack sees them (the hardware run's hand-over check
+    # and status line read them too).
+    **{name: ("station", name) for name in contract.station_outputs()},
     "hardware_report": ("station", "hardware_report"),
     "logger_report": ("station", "logger_report"),
     **{f"{arm}_status_report": ("station", f"{arm}_status_report") for arm in contract.ARMS},

@@ -211,12 +211,10 @@ def record_demo(scenario: Scenario, seed: int, layout: str, duration_s: float | 
     params = load_logger_params(generation=layout)
     built = build_diagram(scenario, seed=seed)
     _check_layout_facts(built, params, layout)
-    station, diagram = built.systems["station"], built.diagram
+    station, diagram = built.station_system, built.diagram
     simulator = Simulator(diagram)
     context = simulator.get_mutable_context()
     station_context = station.GetMyContextFromRoot(context)
-    monitor = built.systems["stage_monitor"]
-    monitor_context = monitor.GetMyContextFromRoot(context)
     violation = STAGES.index(_TROCAR_VIOLATION)
 
     camera = scenario.station.camera
@@ -257,7 +255,7 @@ def record_demo(scenario: Scenario, seed: int, layout: str, duration_s: float | 
                 last_frame = image.frame_index
         if progress is not None:
             progress(t)
-        if monitor.GetOutputPort("stages").Eval(monitor_context)[violation] > 0.5:
+        if built.output(context, "stages")[violation] > 0.5:
             return "trocar violation"
         return None
 

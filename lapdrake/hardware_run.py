@@ -69,7 +69,10 @@ def check_may_command(scenario: Scenario, simulated_driver: bool, real_hardware:
 
 
 def _port(built, context, name, system=None):
-    system = system or built.systems["station"]
+    """The built diagram's exported output `name` (builder.EXPORTED_OUTPUTS), or `system`'s own output
+    (a simulated driver's report: not part of the diagram under test)."""
+    if system is None:
+        return built.output(context, name)
     return system.GetOutputPort(name).Eval(system.GetMyContextFromRoot(context))
 
 
@@ -124,8 +127,8 @@ def handover_check(built, context, scenario: Scenario, band=None) -> list[Check]
         counts = {name: len(buffer.channels[name]) for name in contract.LOGGER_CHANNELS}
         checks.append(Check(f"{arm} logger streaming", all(counts.values()),
                             ", ".join(f"{k} {v}" for k, v in counts.items())))
-    if band is not None and "latency_compensator" in built.systems:
-        obs = _port(built, context, "observation", built.systems["latency_compensator"])
+    if band is not None and built.has_output("observation"):
+        obs = _port(built, context, "observation")
         values = np.asarray(obs.obs, float).reshape(-1)
         if values.size == len(contract.OBS_NAMES) and obs.valid:
             lo, hi = band
@@ -184,11 +187,11 @@ def status_line(built, context) -> str:
     parts = [f"t={context.get_time():6.2f}", f"hold={gate.hold_reason or '-'}", f"armed={int(gate.armed)}",
              f"energy={int(gate.energised)}", f"op={int(_port(built, context, contract.OPERATOR_ENABLE)[0])}"]
     for arm in ARMS:
-        g = _port(built, context, "status", built.systems[f"{arm}_safety_governor"])
-        e = float(_port(built, context, "rcm_error", built.systems[f"{arm}_rcm_ik"])[0])
+        g = _port(built, context, f"{arm}_governor_status")
+        e = float(_port(built, context, f"{arm}_rcm_error")[0])
         parts.append(f"{arm}={g.mode}/{g.reason} rcm={1e3 * e:.2f}mm")
-    if "phase_source" in built.systems:
-        parts.append(f"phase={int(_port(built, context, 'phase', built.systems['phase_source'])[0])}")
+    if built.has_output("phase"):
+        parts.append(f"phase={int(_port(built, context, 'phase')[0])}")
     parts.append(f"late={gate.late_skipped}")
     return " ".join(parts)
 
@@ -258,8 +261,8 @@ def run_hardware(scenario: Scenario, *, simulated_driver: bool = False, real_har
     built = build_diagram(scenario, meshcat=meshcat, record_path=record_path, hardware_io=io,
                           simulated_drivers=dict(driver_faults or {}) if simulated_driver else None,
                           placement=placement)
-    if "phase_source" in built.systems and scenario.control.phase_source == "manual":
-        phase = built.systems["phase_source"]
+    if built.phase_source is not None and scenario.control.phase_source == "manual":
+        phase = built.phase_source
         io.operator.on_press = lambda key: phase.advance() if key == "n" else None
     if out == "stdout":
         out = sys.stdout  # looked up now, not at import (a caller may have replaced it)
@@ -283,7 +286,7 @@ def run_hardware(scenario: Scenario, *, simulated_driver: bool = False, real_har
         for c in checks:
             say(c.line())
         summary["handover"] = [dataclasses.asdict(c) for c in checks]
-        surgeon = built.systems.get("scripted_surgeon")
+        surgeon = built.scripted_surgeon
         if surgeon is not None and not dry_run:  # the scripted surgeon starts at the hand-over, as a policy
             surgeon.set_plan_start(surgeon.GetMyMutableContextFromRoot(simulator.get_mutable_context()),
                                    context.get_time())
@@ -331,11 +334,10 @@ def run_hardware(scenario: Scenario, *, simulated_driver: bool = False, real_har
             summary["status_age_s"][arm] = ({"median": float(np.median(ages)), "p99": float(np.percentile(ages, 99)),
                                              "n": int(ages.size)} if ages.size else None)
         summary["loggers"] = dict(zip(ARMS, _port(built, context, "logger_report")))
-        log = _port(built, context, "log", built.systems["energy_interlock"])
+        log = _port(built, context, "energy_log")
         summary["interlock"] = {"grants": log.num_grants, "denials": log.denials_by_reason,
                                 "granted_with_jaw_open_s": log.granted_with_jaw_open_s}
-        summary["governor"] = {arm: dataclasses.asdict(_port(built, context, "status",
-                                                             built.systems[f"{arm}_safety_governor"]))
+        summary["governor"] = {arm: dataclasses.asdict(_port(built, context, f"{arm}_governor_status"))
                                for arm in ARMS}
         if io.grabber is not None:
             summary["endoscope"] = {"source": io.grabber.source, "frames": io.grabber.frames,
@@ -357,7 +359,7 @@ def run_hardware(scenario: Scenario, *, simulated_driver: bool = False, real_har
         io.close()
         if "rig_lost" in summary:
             summary["rig_lost"]["host_time_s"]["closed"] = time.time()
-        if "mcap_recorder" in built.systems:
+        if built.recorder is not None:
             # Ended as planned: replayable as a whole episode; interrupted: reads back as truncated.
             labels = None
             if built.surgeon_plan is not None:  # the scripted surgeon's plan, from the hand-over
@@ -367,7 +369,7 @@ def run_hardware(scenario: Scenario, *, simulated_driver: bool = False, real_har
             elif scenario.control.phase_source == "manual":
                 labels = {"phase_boundaries_s": keypress_phase_boundaries(io.operator.presses, summary.get("ran_s")),
                           "source": "keypress"}
-            built.systems["mcap_recorder"].close(ended_by=ended_by, sim_s=summary.get("ran_s"), phase_labels=labels)
+            built.recorder.close(ended_by=ended_by, sim_s=summary.get("ran_s"), phase_labels=labels)
     return _jsonable(summary)
 
 

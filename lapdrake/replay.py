@@ -82,9 +82,9 @@ def replay_episode(scenario: Scenario, episode: Episode, *, latency_table=None, 
     from lapdrake.builder import build_diagram
 
     built = build_diagram(scenario, episode=episode, latency_table=latency_table)
-    station = built.systems["station"]
-    compensator = built.systems["latency_compensator"]
-    policy = built.systems.get("policy")
+    station = built.station_system
+    compensator = built.compensator
+    policy = built.policy
     simulator = Simulator(built.diagram)
     simulator.set_target_realtime_rate(realtime_rate)
     context = simulator.get_mutable_context()
