@@ -39,8 +39,8 @@ def test_the_sim_driver_serves_its_stream_where_the_scenario_s_capture_device_lo
     assert loopback_port("/dev/video0") is None and loopback_port("0") is None
 
 
-def test_the_readme_s_two_process_example_and_the_slow_test_use_the_shipped_scenario():
+def test_the_documented_two_process_example_and_the_slow_test_use_the_shipped_scenario():
     root = Path(__file__).resolve().parents[1]
     assert "hardware_sim_driver.yaml" in (root / "docs" / "hardware_rig.md").read_text()
-    assert "hardware_sim_driver.yaml" in (root / "README.md").read_text()
+    assert "hardware_sim_driver.yaml" in (root / "docs" / "hardware.md").read_text()
     assert 'diagram_file("hardware_sim_driver.yaml")' in (root / "tests" / "test_sim_driver_two_processes.py").read_text()
