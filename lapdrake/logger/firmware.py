@@ -31,6 +31,7 @@ firmware offline in one call or online in 5 ms chunks gives the same samples.
 
 import dataclasses
 import functools
+import math
 
 import numpy as np
 from scipy.signal import lfilter
@@ -359,6 +360,89 @@ def _imu_values(params, state, truth, b_tick):
     return np.column_stack([q, w_B, f_B])
 
 
+# ---- the live case: one loop iteration in Python floats ----------------------------------------
+# The Drake system advances the firmware every 5 ms, one main-loop iteration at a time; there the
+# vectorised _imu_values costs ~100 numpy calls on one-element arrays. `_imu_row` is the same
+# arithmetic in the same order on floats (its results equal _imu_values' to rounding: numpy's
+# transcendentals on one-element arrays differ from its own on longer ones by an ulp too).
+
+def _q_product(a, b):
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return (aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+            aw * bw - ax * bx - ay * by - az * bz)
+
+
+def _v_cross(a, b):
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+def _q_rotate(q, v):
+    u, w = q[:3], q[3]
+    uv = _v_cross(u, v)
+    uuv = _v_cross(u, uv)
+    return tuple(v[i] + 2.0 * (w * uv[i] + uuv[i]) for i in range(3))
+
+
+_Q_C_TUPLE = tuple(float(x) for x in _Q_C)
+
+
+def _trocar_quaternion(roll, depression, heading):
+    q_d = (math.sin(depression / 2), 0.0, 0.0, math.cos(depression / 2))
+    q_h = (0.0, 0.0, math.sin(heading / 2), math.cos(heading / 2))
+    q_r = (0.0, 0.0, math.sin(roll / 2), math.cos(roll / 2))
+    return _q_product(_q_product(q_h, _Q_C_TUPLE), _q_product(q_d, q_r))
+
+
+def _noise_row(seed, stream, index, width):
+    i = int(index) + _INDEX_BIAS
+    block = i // _BLOCK
+    return _noise_block(int(seed), stream, block, "normal", float(width))[i - block * _BLOCK].tolist()
+
+
+def _imu_row(params, state, truth, b_tick: float) -> list:
+    """_imu_values for one loop iteration at board time b_tick, as a list of 10 floats."""
+    imu = params.imu
+    j = math.floor((b_tick - imu.read_time_s - state.imu0_board_s) / imu.report_period_s)
+    c = params.clock
+    t_att = (state.imu0_board_s + j * imu.report_period_s - c.offset_s) / (1.0 + c.drift_ppm * 1e-6) \
+        - imu.fusion_delay_s
+    h = _GYRO_DIFF_S
+    t = np.array([t_att, t_att + h, t_att - h])
+    roll = (np.interp(t, truth.t, truth.roll) + imu.mount_roll_rad).tolist()
+    depression = np.interp(t, truth.t, truth.depression).tolist()
+    heading = (np.interp(t, truth.t, truth.heading) + imu.heading_drift_rad_s * t).tolist()
+    q_WB, q_plus, q_minus = (_trocar_quaternion(roll[i], depression[i], heading[i]) for i in range(3))
+    v = [imu.attitude_noise_std_rad * x for x in _noise_row(state.seed, _S_ATT, j, 3)]
+    angle = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+    scale = math.sin(angle / 2) / max(angle, 1e-300) if angle > 1e-6 else 0.5 - angle ** 2 / 48.0
+    q_xyzw = _q_product(q_WB, (scale * v[0], scale * v[1], scale * v[2], math.cos(angle / 2)))
+    q = [q_xyzw[3], q_xyzw[0], q_xyzw[1], q_xyzw[2]]
+    norm = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    q = [x / norm for x in q]
+    if q[0] < 0:
+        q = [-x for x in q]
+    if imu.quaternion_quantum > 0:
+        quantum = imu.quaternion_quantum
+        q = [round(x / quantum) * quantum for x in q]
+    # Angular velocity from the central difference (_quaternion_rotvec of q_plus · q_minus*).
+    r = _q_product(q_plus, (-q_minus[0], -q_minus[1], -q_minus[2], q_minus[3]))
+    if r[3] < 0:
+        r = tuple(-x for x in r)
+    s = math.sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2])
+    angle = 2.0 * math.atan2(s, r[3])
+    scale = angle / max(s, 1e-300) if s > 1e-6 else 2.0 + angle ** 2 / 12.0
+    w_W = tuple(scale * x / (2 * h) for x in r[:3])
+    q_BW = (-q_WB[0], -q_WB[1], -q_WB[2], q_WB[3])
+    gyro = _noise_row(state.seed, _S_GYRO, j, 3)
+    w_B = [a + imu.gyro_noise_std_rad_s * n for a, n in zip(_q_rotate(q_BW, w_W), gyro)]
+    accel = _noise_row(state.seed, _S_ACC, j, 3)
+    f_B = [a + imu.accel_noise_std_m_s2 * n for a, n in zip(_q_rotate(q_BW, (0.0, 0.0, GRAVITY_M_S2)), accel)]
+    return q + w_B + f_B
+
+
 def _tof_filter(tof, memory, x):
     """Runs the firmware filter over new ranges x; returns (outputs, new memory)."""
     if len(x) == 0:
@@ -467,7 +551,10 @@ def advance(params: LoggerParams, state: FirmwareState, truth: Truth, t_until_s:
         return state, Packets(empty, empty, np.zeros((0, 10)), np.zeros((0, 1)), np.zeros((0, 2)))
     b_tick = state.tick0_board_s + ticks * P
     t_tick = host_time_of_board(params, b_tick)
-    imu = _imu_values(params, state, truth, b_tick)
+    if len(ticks) == 1:
+        imu = np.array([_imu_row(params, state, truth, float(b_tick[0]))])
+    else:
+        imu = _imu_values(params, state, truth, b_tick)
     tof, tof_updates = _tof_values(params, state, truth, b_tick)
     hall, hall_updates = _hall_values(params, state, truth, b_tick)
     arrive, delivered = _arrivals(params, state, ticks, b_tick, t_tick)
