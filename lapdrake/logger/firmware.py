@@ -120,9 +120,9 @@ class Truth:
             prev = self.roll[-1]
             roll = prev + (roll - prev + np.pi) % (2 * np.pi) - np.pi
         values = [roll, *state[1:5]]
-        keep = self.t >= t - keep_s
-        return Truth(np.append(self.t[keep], t),
-                     *[np.append(getattr(self, f)[keep], v) for f, v in zip(self.FIELDS, values)])
+        first = int(np.searchsorted(self.t, t - keep_s))  # t increases: the first sample at ≥ t − keep_s
+        return Truth(np.concatenate((self.t[first:], (t,))),
+                     *[np.concatenate((getattr(self, f)[first:], (v,))) for f, v in zip(self.FIELDS, values)])
 
     @staticmethod
     def empty() -> "Truth":

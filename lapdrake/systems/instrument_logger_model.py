@@ -39,6 +39,9 @@ def _empty_packets() -> firmware.Packets:
     return firmware.Packets(z, z, np.zeros((0, 10)), np.zeros((0, 1)), np.zeros((0, 2)))
 
 
+_EMPTY_PACKETS = _empty_packets()
+
+
 class InstrumentLoggerModel(LeafSystem):
     """The logger on one instrument: IMU, ToF and Hall sensors, their firmware, the link and host stamps.
 
@@ -123,7 +126,8 @@ class InstrumentLoggerModel(LeafSystem):
         x = self.get_input_port(0).Eval(context)
         truth = s.truth.appended(now, x, self._history_s)
         fw, packets = firmware.advance(self._params, s.firmware, truth, now)
-        in_flight = _concatenate(s.in_flight, packets)
+        # Most updates send one packet or none and deliver one or none: skip the empty array work.
+        in_flight = _concatenate(s.in_flight, packets) if len(packets) else s.in_flight
         arrived = in_flight.host_s <= now
         buffer = s.buffer
         delivered = ()
@@ -136,7 +140,7 @@ class InstrumentLoggerModel(LeafSystem):
                 name: buffer.channels[name].appended(new[name].host_time_s, new[name].board_time_s,
                                                      new[name].values, self._capacity)
                 for name in LOGGER_CHANNELS})
-            in_flight = _take(in_flight, ~arrived)
+            in_flight = _take(in_flight, ~arrived) if not arrived.all() else _EMPTY_PACKETS
         state.get_mutable_abstract_state(self._state_index).set_value(
             _ModelState(fw, truth, in_flight, buffer, delivered))
 
