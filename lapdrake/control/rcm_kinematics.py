@@ -128,6 +128,9 @@ class RcmKinematics:
         # The two most recent snapshots: a controller alternates between its command and the
         # measurement, so two entries keep both warm.
         self._cache: list[RcmSnapshot] = []
+        # Poses alone ([q, X_WE, coords or None]) for the last two q that only a pose was asked of: the
+        # controller's outputs at the measured q (RCM error, tip pose, trocar state) need no Jacobian.
+        self._pose_cache: list[list] = []
 
     @staticmethod
     def build(name: str, X_WB: RigidTransform, instrument: str, p_WT) -> "RcmKinematics":
@@ -181,18 +184,35 @@ class RcmKinematics:
         self._cache = [snap] + self._cache[:1]
         return snap
 
+    def _pose_entry(self, q7) -> list:
+        """[q, X_WE, coords or None] at q7: from a snapshot when one is cached, else one pose pass."""
+        q7 = np.asarray(q7, float).reshape(-1)
+        for cached in self._cache:
+            if np.array_equal(cached.q, q7):
+                return [cached.q, cached.X_WE, cached.coords]
+        for entry in self._pose_cache:
+            if np.array_equal(entry[0], q7):
+                return entry
+        self.plant.SetPositions(self._context, self.full_positions(q7))
+        entry = [q7.copy(), self._tip_frame.CalcPoseInWorld(self._context), None]
+        self._pose_cache = [entry] + self._pose_cache[:1]
+        return entry
+
     def tip_pose(self, q7) -> RigidTransform:
         """X_WE."""
-        return self.snapshot(q7).X_WE
+        return self._pose_entry(q7)[1]
 
     def rcm_error(self, q7) -> float:
         """Distance from p_WT to the shaft line, metres (geometry.rcm_error)."""
-        snap = self.snapshot(q7)
-        return geometry.rcm_error(self.p_WT, snap.X_WE.translation(), snap.s_W)
+        X_WE = self._pose_entry(q7)[1]
+        return geometry.rcm_error(self.p_WT, X_WE.translation(), X_WE.rotation().col(2))
 
     def trocar_coordinates(self, q7) -> TrocarCoordinates:
         """Roll, depression, heading, depth of the tip pose about p_WT."""
-        return self.snapshot(q7).coords
+        entry = self._pose_entry(q7)
+        if entry[2] is None:
+            entry[2] = geometry.trocar_from_tip_pose(self.p_WT, entry[1])
+        return entry[2]
 
     def tip_jacobian(self, q7) -> np.ndarray:
         """6×7 spatial velocity Jacobian of E in W: rows [ω_WE (3); v_WE (3)] (Drake's order)."""
