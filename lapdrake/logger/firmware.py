@@ -443,6 +443,43 @@ def _imu_row(params, state, truth, b_tick: float) -> list:
     return q + w_B + f_B
 
 
+def _tof_one(params, state, truth, b_tick: float):
+    """_tof_values for one loop iteration: (the ToF value, the state updates)."""
+    tof = params.tof
+    P = tof.ranging_period_s
+    m = math.floor((b_tick - tof.read_time_s - state.tof0_board_s - tof.timing_budget_s) / P)
+    if not m > state.last_tof_read:  # no new range: the filter output is held
+        return state.tof_output, dict(last_tof_read=max(state.last_tof_read, m))
+    frac = (np.arange(_TOF_INTEGRATION_POINTS) + 0.5) / _TOF_INTEGRATION_POINTS
+    b_int = state.tof0_board_s + m * P + frac * tof.timing_budget_s
+    depth = float(truth.at("depth", host_time_of_board(params, b_int)).mean())
+    r = tof.range_scale * (params.shaft_length_m - depth) + tof.range_offset_m
+    r = r + tof.noise_std_m * _noise_row(state.seed, _S_TOF, m, 1)[0]
+    if tof.quantum_m > 0:
+        r = round(r / tof.quantum_m) * tof.quantum_m
+    memory = state.tof_memory
+    if tof.filter == "ema":
+        a = tof.ema_alpha
+        y_prev = memory[0] if memory else r
+        y = (1.0 - a) * y_prev + a * r
+        memory = (y,)
+    elif tof.filter == "moving_average":
+        n = int(tof.moving_average_samples)
+        hist = memory + (r,)
+        c = [0.0]
+        for x in hist:
+            c.append(c[-1] + x)
+        end = len(hist)
+        start = max(end - n, 0)
+        y = (c[end] - c[start]) / (end - start)
+        memory = tuple(hist[-(n - 1):]) if n > 1 else ()
+    elif tof.filter == "none":
+        y, memory = r, ()
+    else:
+        raise ValueError(f"unknown ToF firmware filter {tof.filter!r}")
+    return y, dict(last_tof_read=m, tof_memory=memory, tof_output=y)
+
+
 def _tof_filter(tof, memory, x):
     """Runs the firmware filter over new ranges x; returns (outputs, new memory)."""
     if len(x) == 0:
@@ -553,9 +590,11 @@ def advance(params: LoggerParams, state: FirmwareState, truth: Truth, t_until_s:
     t_tick = host_time_of_board(params, b_tick)
     if len(ticks) == 1:
         imu = np.array([_imu_row(params, state, truth, float(b_tick[0]))])
+        tof_value, tof_updates = _tof_one(params, state, truth, float(b_tick[0]))
+        tof = np.array([[tof_value]])
     else:
         imu = _imu_values(params, state, truth, b_tick)
-    tof, tof_updates = _tof_values(params, state, truth, b_tick)
+        tof, tof_updates = _tof_values(params, state, truth, b_tick)
     hall, hall_updates = _hall_values(params, state, truth, b_tick)
     arrive, delivered = _arrivals(params, state, ticks, b_tick, t_tick)
     host = np.maximum.accumulate(np.concatenate([[state.last_host_s], arrive[delivered]]))[1:]

@@ -132,7 +132,8 @@ class InstrumentLoggerModel(LeafSystem):
         buffer = s.buffer
         delivered = ()
         if arrived.any():
-            packets = _take(in_flight, arrived)
+            everything = bool(arrived.all())
+            packets = in_flight if everything else _take(in_flight, arrived)
             seq = np.round((packets.board_s - fw.tick0_board_s) * self._params.link.rate_hz).astype(np.int64)
             delivered = (float(now), seq, packets)
             new = packets.samples()
@@ -140,7 +141,7 @@ class InstrumentLoggerModel(LeafSystem):
                 name: buffer.channels[name].appended(new[name].host_time_s, new[name].board_time_s,
                                                      new[name].values, self._capacity)
                 for name in LOGGER_CHANNELS})
-            in_flight = _take(in_flight, ~arrived) if not arrived.all() else _EMPTY_PACKETS
+            in_flight = _EMPTY_PACKETS if everything else _take(in_flight, ~arrived)
         state.get_mutable_abstract_state(self._state_index).set_value(
             _ModelState(fw, truth, in_flight, buffer, delivered))
 
