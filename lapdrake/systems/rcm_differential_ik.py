@@ -186,6 +186,8 @@ class RcmDifferentialIK(LeafSystem):
         self._max_depth = (params.max_depth_m if params.max_depth_m > 0
                            else kinematics.geometry.shaft_length_m - 0.03)
         self._W = np.diag([1.0, 1.0, 1.0, params.roll_weight_m ** 2])
+        self._w = np.diag(self._W).copy()   # J_task.T @ W as a column scaling (W is diagonal): the same numbers
+        self._damping = params.damping_weight * np.eye(NUM_ARM_JOINTS)
 
         self._robot_state = self.DeclareVectorInputPort("robot_state", 2 * NUM_ARM_JOINTS)
         self._trocar_target = self.DeclareVectorInputPort("trocar_target", 4)
@@ -290,8 +292,8 @@ class RcmDifferentialIK(LeafSystem):
         N = Vt[rank:].T
         P_null = N @ N.T
         v_post = p.posture_gain_per_s * (q_posture - q)
-        JtW = J_task.T @ self._W
-        H = JtW @ J_task + p.posture_weight * P_null + p.damping_weight * np.eye(n)
+        JtW = J_task.T * self._w
+        H = JtW @ J_task + p.posture_weight * P_null + self._damping
         g = -(JtW @ V_des + p.posture_weight * P_null @ v_post)
         self._cost.evaluator().UpdateCoefficients(2.0 * H, 2.0 * g, 0.0, True)
 
