@@ -480,6 +480,26 @@ def _tof_one(params, state, truth, b_tick: float):
     return y, dict(last_tof_read=m, tof_memory=memory, tof_output=y)
 
 
+def _hall_one(params, state, truth, b_tick: float):
+    """_hall_values for one loop iteration: ((1, 2) values, the state updates). The window mean is a sum
+    of integer counts, exact in floats, so summing the window equals the cumulative-sum difference."""
+    hall = params.hall
+    fs = hall.sample_rate_hz
+    n_last = math.floor((b_tick - state.adc0_board_s) * fs)
+    if n_last < state.next_adc:  # no ADC sample since the last iteration: the mean is held
+        return np.column_stack([hall_aperture_from_counts([state.hall_output], hall), [state.hall_output]]), {}
+    n = np.arange(state.next_adc, n_last + 1)
+    t_adc = host_time_of_board(params, state.adc0_board_s + n / fs)
+    volts = hall_volts(truth.at("jaw", t_adc), hall)
+    volts = volts + hall.noise_std_v * counter_normal(state.seed, _S_HALL, n)[:, 0]
+    N = int(hall.window_samples)
+    hist = tuple(state.hall_memory) + tuple(hall_counts(volts, hall).tolist())
+    window = hist[-N:]
+    mean = sum(window) / len(window)
+    values = np.column_stack([hall_aperture_from_counts([mean], hall), [mean]])
+    return values, dict(next_adc=n_last + 1, hall_memory=hist[-(N - 1):] if N > 1 else (), hall_output=mean)
+
+
 def _tof_filter(tof, memory, x):
     """Runs the firmware filter over new ranges x; returns (outputs, new memory)."""
     if len(x) == 0:
@@ -592,10 +612,11 @@ def advance(params: LoggerParams, state: FirmwareState, truth: Truth, t_until_s:
         imu = np.array([_imu_row(params, state, truth, float(b_tick[0]))])
         tof_value, tof_updates = _tof_one(params, state, truth, float(b_tick[0]))
         tof = np.array([[tof_value]])
+        hall, hall_updates = _hall_one(params, state, truth, float(b_tick[0]))
     else:
         imu = _imu_values(params, state, truth, b_tick)
         tof, tof_updates = _tof_values(params, state, truth, b_tick)
-    hall, hall_updates = _hall_values(params, state, truth, b_tick)
+        hall, hall_updates = _hall_values(params, state, truth, b_tick)
     arrive, delivered = _arrivals(params, state, ticks, b_tick, t_tick)
     host = np.maximum.accumulate(np.concatenate([[state.last_host_s], arrive[delivered]]))[1:]
     new_state = dataclasses.replace(
