@@ -334,6 +334,9 @@ class Packets:
         return self  # Immutable (arrays are never written in place); Contexts clone state often.
 
 
+_NO_PACKETS = Packets(np.zeros(0), np.zeros(0), np.zeros((0, 10)), np.zeros((0, 1)), np.zeros((0, 2)))
+
+
 def _imu_values(params, state, truth, b_tick):
     # Quaternion arrays rather than scipy Rotations: the live logger runs this for one or two reports
     # per update, where each Rotation call's overhead (~20 µs) was most of the logger's cost.
@@ -592,6 +595,45 @@ def _arrivals(params, state, ticks, b_tick, t_tick):
     return arrive, delivered
 
 
+def _uniform_one(seed, stream, index) -> float:
+    i = int(index) + _INDEX_BIAS
+    block = i // _BLOCK
+    return float(_noise_block(int(seed), stream, block, "uniform", 0.0)[i - block * _BLOCK])
+
+
+def _advance_one(params, state, truth, tick: int, b_tick: float) -> tuple[FirmwareState, Packets]:
+    """advance for exactly one loop iteration (the live case), in Python floats: the same numbers."""
+    imu = _imu_row(params, state, truth, b_tick)
+    tof, tof_updates = _tof_one(params, state, truth, b_tick)
+    hall, hall_updates = _hall_one(params, state, truth, b_tick)
+    link, c = params.link, params.clock
+    if link.kind == "usb":
+        t_tick = (b_tick - c.offset_s) / (1.0 + c.drift_ppm * 1e-6)
+        leave = math.ceil(t_tick / link.frame_s) * link.frame_s
+    elif link.kind == "ble":
+        n = math.ceil((b_tick - state.ce0_board_s) / link.frame_s)
+        if link.retransmit_probability > 0:
+            u = _uniform_one(state.seed, _S_RETX, tick)
+            # numpy's log on arrays, as _arrivals takes it (math.log can differ from it in the last bit).
+            logs = np.log([max(u, 1e-300), link.retransmit_probability]).tolist()
+            n = n + math.floor(logs[0] / logs[1])
+        leave = (state.ce0_board_s + n * link.frame_s - c.offset_s) / (1.0 + c.drift_ppm * 1e-6)
+    else:
+        raise ValueError(f"unknown link kind {link.kind!r}")
+    i = tick + _INDEX_BIAS
+    block = i // _BLOCK
+    gamma = float(_noise_block(int(state.seed), _S_JIT, block, "gamma", float(link.jitter_shape))[i - block * _BLOCK])
+    arrive = leave + link.min_delay_s + gamma * (link.jitter_mean_s / link.jitter_shape)
+    delivered = _uniform_one(state.seed, _S_LOSS, tick) >= link.loss_probability
+    last_host = max(state.last_host_s, arrive) if delivered else state.last_host_s
+    new_state = dataclasses.replace(state, next_tick=tick + 1, **tof_updates, **hall_updates,
+                                    last_host_s=last_host)
+    if not delivered:
+        return new_state, _NO_PACKETS
+    return new_state, Packets(np.array([last_host]), np.array([b_tick]), np.array([imu]),
+                              np.array([[tof]]), hall)
+
+
 def advance(params: LoggerParams, state: FirmwareState, truth: Truth, t_until_s: float
             ) -> tuple[FirmwareState, Packets]:
     """Runs every main-loop iteration with host time ≤ t_until_s not yet run.
@@ -604,19 +646,14 @@ def advance(params: LoggerParams, state: FirmwareState, truth: Truth, t_until_s:
     last = int(np.floor((float(board_time(params, t_until_s)) - state.tick0_board_s) / P))
     ticks = np.arange(state.next_tick, last + 1, dtype=np.int64)
     if len(ticks) == 0:
-        empty = np.zeros((0,))
-        return state, Packets(empty, empty, np.zeros((0, 10)), np.zeros((0, 1)), np.zeros((0, 2)))
+        return state, _NO_PACKETS
     b_tick = state.tick0_board_s + ticks * P
-    t_tick = host_time_of_board(params, b_tick)
     if len(ticks) == 1:
-        imu = np.array([_imu_row(params, state, truth, float(b_tick[0]))])
-        tof_value, tof_updates = _tof_one(params, state, truth, float(b_tick[0]))
-        tof = np.array([[tof_value]])
-        hall, hall_updates = _hall_one(params, state, truth, float(b_tick[0]))
-    else:
-        imu = _imu_values(params, state, truth, b_tick)
-        tof, tof_updates = _tof_values(params, state, truth, b_tick)
-        hall, hall_updates = _hall_values(params, state, truth, b_tick)
+        return _advance_one(params, state, truth, int(ticks[0]), float(b_tick[0]))
+    t_tick = host_time_of_board(params, b_tick)
+    imu = _imu_values(params, state, truth, b_tick)
+    tof, tof_updates = _tof_values(params, state, truth, b_tick)
+    hall, hall_updates = _hall_values(params, state, truth, b_tick)
     arrive, delivered = _arrivals(params, state, ticks, b_tick, t_tick)
     host = np.maximum.accumulate(np.concatenate([[state.last_host_s], arrive[delivered]]))[1:]
     new_state = dataclasses.replace(
