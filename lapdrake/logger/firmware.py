@@ -31,6 +31,7 @@ firmware offline in one call or online in 5 ms chunks gives the same samples.
 
 import dataclasses
 import functools
+import math
 
 import numpy as np
 from scipy.signal import lfilter
@@ -119,9 +120,9 @@ class Truth(ImmutableValue):
             prev = self.roll[-1]
             roll = prev + (roll - prev + np.pi) % (2 * np.pi) - np.pi
         values = [roll, *state[1:5]]
-        keep = self.t >= t - keep_s
-        return Truth(np.append(self.t[keep], t),
-                     *[np.append(getattr(self, f)[keep], v) for f, v in zip(self.FIELDS, values)])
+        first = int(np.searchsorted(self.t, t - keep_s))  # t increases: the first sample at ≥ t − keep_s
+        return Truth(np.concatenate((self.t[first:], (t,))),
+                     *[np.concatenate((getattr(self, f)[first:], (v,))) for f, v in zip(self.FIELDS, values)])
 
     @staticmethod
     def empty() -> "Truth":
@@ -324,6 +325,9 @@ class Packets(ImmutableValue):
         }
 
 
+_NO_PACKETS = Packets(np.zeros(0), np.zeros(0), np.zeros((0, 10)), np.zeros((0, 1)), np.zeros((0, 2)))
+
+
 def _imu_values(params, state, truth, b_tick):
     # Quaternion arrays rather than scipy Rotations: the live logger runs this for one or two reports
     # per update, where each Rotation call's overhead (~20 µs) was most of the logger's cost.
@@ -348,6 +352,146 @@ def _imu_values(params, state, truth, b_tick):
     f_B = _quaternion_rotate(q_BW, np.tile([0.0, 0.0, GRAVITY_M_S2], (n, 1)))
     f_B += imu.accel_noise_std_m_s2 * counter_normal(state.seed, _S_ACC, j, 3)
     return np.column_stack([q, w_B, f_B])
+
+
+# ---- the live case: one loop iteration in Python floats ----------------------------------------
+# The Drake system advances the firmware every 5 ms, one main-loop iteration at a time; there the
+# vectorised _imu_values costs ~100 numpy calls on one-element arrays. `_imu_row` is the same
+# arithmetic in the same order on floats (its results equal _imu_values' to rounding: numpy's
+# transcendentals on one-element arrays differ from its own on longer ones by an ulp too).
+
+def _q_product(a, b):
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return (aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+            aw * bw - ax * bx - ay * by - az * bz)
+
+
+def _v_cross(a, b):
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+def _q_rotate(q, v):
+    u, w = q[:3], q[3]
+    uv = _v_cross(u, v)
+    uuv = _v_cross(u, uv)
+    return tuple(v[i] + 2.0 * (w * uv[i] + uuv[i]) for i in range(3))
+
+
+_Q_C_TUPLE = tuple(float(x) for x in _Q_C)
+
+
+def _trocar_quaternion(roll, depression, heading):
+    q_d = (math.sin(depression / 2), 0.0, 0.0, math.cos(depression / 2))
+    q_h = (0.0, 0.0, math.sin(heading / 2), math.cos(heading / 2))
+    q_r = (0.0, 0.0, math.sin(roll / 2), math.cos(roll / 2))
+    return _q_product(_q_product(q_h, _Q_C_TUPLE), _q_product(q_d, q_r))
+
+
+def _noise_row(seed, stream, index, width):
+    i = int(index) + _INDEX_BIAS
+    block = i // _BLOCK
+    return _noise_block(int(seed), stream, block, "normal", float(width))[i - block * _BLOCK].tolist()
+
+
+def _imu_row(params, state, truth, b_tick: float) -> list:
+    """_imu_values for one loop iteration at board time b_tick, as a list of 10 floats."""
+    imu = params.imu
+    j = math.floor((b_tick - imu.read_time_s - state.imu0_board_s) / imu.report_period_s)
+    c = params.clock
+    t_att = (state.imu0_board_s + j * imu.report_period_s - c.offset_s) / (1.0 + c.drift_ppm * 1e-6) \
+        - imu.fusion_delay_s
+    h = _GYRO_DIFF_S
+    t = np.array([t_att, t_att + h, t_att - h])
+    roll = (np.interp(t, truth.t, truth.roll) + imu.mount_roll_rad).tolist()
+    depression = np.interp(t, truth.t, truth.depression).tolist()
+    heading = (np.interp(t, truth.t, truth.heading) + imu.heading_drift_rad_s * t).tolist()
+    q_WB, q_plus, q_minus = (_trocar_quaternion(roll[i], depression[i], heading[i]) for i in range(3))
+    v = [imu.attitude_noise_std_rad * x for x in _noise_row(state.seed, _S_ATT, j, 3)]
+    angle = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+    scale = math.sin(angle / 2) / max(angle, 1e-300) if angle > 1e-6 else 0.5 - angle ** 2 / 48.0
+    q_xyzw = _q_product(q_WB, (scale * v[0], scale * v[1], scale * v[2], math.cos(angle / 2)))
+    q = [q_xyzw[3], q_xyzw[0], q_xyzw[1], q_xyzw[2]]
+    norm = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    q = [x / norm for x in q]
+    if q[0] < 0:
+        q = [-x for x in q]
+    if imu.quaternion_quantum > 0:
+        quantum = imu.quaternion_quantum
+        q = [round(x / quantum) * quantum for x in q]
+    # Angular velocity from the central difference (_quaternion_rotvec of q_plus · q_minus*).
+    r = _q_product(q_plus, (-q_minus[0], -q_minus[1], -q_minus[2], q_minus[3]))
+    if r[3] < 0:
+        r = tuple(-x for x in r)
+    s = math.sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2])
+    angle = 2.0 * math.atan2(s, r[3])
+    scale = angle / max(s, 1e-300) if s > 1e-6 else 2.0 + angle ** 2 / 12.0
+    w_W = tuple(scale * x / (2 * h) for x in r[:3])
+    q_BW = (-q_WB[0], -q_WB[1], -q_WB[2], q_WB[3])
+    gyro = _noise_row(state.seed, _S_GYRO, j, 3)
+    w_B = [a + imu.gyro_noise_std_rad_s * n for a, n in zip(_q_rotate(q_BW, w_W), gyro)]
+    accel = _noise_row(state.seed, _S_ACC, j, 3)
+    f_B = [a + imu.accel_noise_std_m_s2 * n for a, n in zip(_q_rotate(q_BW, (0.0, 0.0, GRAVITY_M_S2)), accel)]
+    return q + w_B + f_B
+
+
+def _tof_one(params, state, truth, b_tick: float):
+    """_tof_values for one loop iteration: (the ToF value, the state updates)."""
+    tof = params.tof
+    P = tof.ranging_period_s
+    m = math.floor((b_tick - tof.read_time_s - state.tof0_board_s - tof.timing_budget_s) / P)
+    if not m > state.last_tof_read:  # no new range: the filter output is held
+        return state.tof_output, dict(last_tof_read=max(state.last_tof_read, m))
+    frac = (np.arange(_TOF_INTEGRATION_POINTS) + 0.5) / _TOF_INTEGRATION_POINTS
+    b_int = state.tof0_board_s + m * P + frac * tof.timing_budget_s
+    depth = float(truth.at("depth", host_time_of_board(params, b_int)).mean())
+    r = tof.range_scale * (params.shaft_length_m - depth) + tof.range_offset_m
+    r = r + tof.noise_std_m * _noise_row(state.seed, _S_TOF, m, 1)[0]
+    if tof.quantum_m > 0:
+        r = round(r / tof.quantum_m) * tof.quantum_m
+    memory = state.tof_memory
+    if tof.filter == "ema":
+        a = tof.ema_alpha
+        y_prev = memory[0] if memory else r
+        y = (1.0 - a) * y_prev + a * r
+        memory = (y,)
+    elif tof.filter == "moving_average":
+        n = int(tof.moving_average_samples)
+        hist = memory + (r,)
+        c = [0.0]
+        for x in hist:
+            c.append(c[-1] + x)
+        end = len(hist)
+        start = max(end - n, 0)
+        y = (c[end] - c[start]) / (end - start)
+        memory = tuple(hist[-(n - 1):]) if n > 1 else ()
+    elif tof.filter == "none":
+        y, memory = r, ()
+    else:
+        raise ValueError(f"unknown ToF firmware filter {tof.filter!r}")
+    return y, dict(last_tof_read=m, tof_memory=memory, tof_output=y)
+
+
+def _hall_one(params, state, truth, b_tick: float):
+    """_hall_values for one loop iteration: ((1, 2) values, the state updates). The window mean is a sum
+    of integer counts, exact in floats, so summing the window equals the cumulative-sum difference."""
+    hall = params.hall
+    fs = hall.sample_rate_hz
+    n_last = math.floor((b_tick - state.adc0_board_s) * fs)
+    if n_last < state.next_adc:  # no ADC sample since the last iteration: the mean is held
+        return np.column_stack([hall_aperture_from_counts([state.hall_output], hall), [state.hall_output]]), {}
+    n = np.arange(state.next_adc, n_last + 1)
+    t_adc = host_time_of_board(params, state.adc0_board_s + n / fs)
+    volts = hall_volts(truth.at("jaw", t_adc), hall)
+    volts = volts + hall.noise_std_v * counter_normal(state.seed, _S_HALL, n)[:, 0]
+    N = int(hall.window_samples)
+    hist = tuple(state.hall_memory) + tuple(hall_counts(volts, hall).tolist())
+    window = hist[-N:]
+    mean = sum(window) / len(window)
+    values = np.column_stack([hall_aperture_from_counts([mean], hall), [mean]])
+    return values, dict(next_adc=n_last + 1, hall_memory=hist[-(N - 1):] if N > 1 else (), hall_output=mean)
 
 
 def _tof_filter(tof, memory, x):
@@ -442,6 +586,45 @@ def _arrivals(params, state, ticks, b_tick, t_tick):
     return arrive, delivered
 
 
+def _uniform_one(seed, stream, index) -> float:
+    i = int(index) + _INDEX_BIAS
+    block = i // _BLOCK
+    return float(_noise_block(int(seed), stream, block, "uniform", 0.0)[i - block * _BLOCK])
+
+
+def _advance_one(params, state, truth, tick: int, b_tick: float) -> tuple[FirmwareState, Packets]:
+    """advance for exactly one loop iteration (the live case), in Python floats: the same numbers."""
+    imu = _imu_row(params, state, truth, b_tick)
+    tof, tof_updates = _tof_one(params, state, truth, b_tick)
+    hall, hall_updates = _hall_one(params, state, truth, b_tick)
+    link, c = params.link, params.clock
+    if link.kind == "usb":
+        t_tick = (b_tick - c.offset_s) / (1.0 + c.drift_ppm * 1e-6)
+        leave = math.ceil(t_tick / link.frame_s) * link.frame_s
+    elif link.kind == "ble":
+        n = math.ceil((b_tick - state.ce0_board_s) / link.frame_s)
+        if link.retransmit_probability > 0:
+            u = _uniform_one(state.seed, _S_RETX, tick)
+            # numpy's log on arrays, as _arrivals takes it (math.log can differ from it in the last bit).
+            logs = np.log([max(u, 1e-300), link.retransmit_probability]).tolist()
+            n = n + math.floor(logs[0] / logs[1])
+        leave = (state.ce0_board_s + n * link.frame_s - c.offset_s) / (1.0 + c.drift_ppm * 1e-6)
+    else:
+        raise ValueError(f"unknown link kind {link.kind!r}")
+    i = tick + _INDEX_BIAS
+    block = i // _BLOCK
+    gamma = float(_noise_block(int(state.seed), _S_JIT, block, "gamma", float(link.jitter_shape))[i - block * _BLOCK])
+    arrive = leave + link.min_delay_s + gamma * (link.jitter_mean_s / link.jitter_shape)
+    delivered = _uniform_one(state.seed, _S_LOSS, tick) >= link.loss_probability
+    last_host = max(state.last_host_s, arrive) if delivered else state.last_host_s
+    new_state = dataclasses.replace(state, next_tick=tick + 1, **tof_updates, **hall_updates,
+                                    last_host_s=last_host)
+    if not delivered:
+        return new_state, _NO_PACKETS
+    return new_state, Packets(np.array([last_host]), np.array([b_tick]), np.array([imu]),
+                              np.array([[tof]]), hall)
+
+
 def advance(params: LoggerParams, state: FirmwareState, truth: Truth, t_until_s: float
             ) -> tuple[FirmwareState, Packets]:
     """Runs every main-loop iteration with host time ≤ t_until_s not yet run.
@@ -454,9 +637,10 @@ def advance(params: LoggerParams, state: FirmwareState, truth: Truth, t_until_s:
     last = int(np.floor((float(board_time(params, t_until_s)) - state.tick0_board_s) / P))
     ticks = np.arange(state.next_tick, last + 1, dtype=np.int64)
     if len(ticks) == 0:
-        empty = np.zeros((0,))
-        return state, Packets(empty, empty, np.zeros((0, 10)), np.zeros((0, 1)), np.zeros((0, 2)))
+        return state, _NO_PACKETS
     b_tick = state.tick0_board_s + ticks * P
+    if len(ticks) == 1:
+        return _advance_one(params, state, truth, int(ticks[0]), float(b_tick[0]))
     t_tick = host_time_of_board(params, b_tick)
     imu = _imu_values(params, state, truth, b_tick)
     tof, tof_updates = _tof_values(params, state, truth, b_tick)
