@@ -360,7 +360,6 @@ def _policy_with_step_latency(control, faithful):
 
 def _add_policy_driver(builder, scenario, rig: Rig, ports, systems, names, seed: int) -> dict:
     """PhaseSource → PolicySystem (on the compensated observation) → ChunkExecutor → IK targets."""
-    from lapdrake.systems.control.chunk_executor import ChunkExecutor, tip_pose_port
     from lapdrake.systems.control.phase_source import PhaseSource
     from lapdrake.systems.control.policy_system import PolicySystem
 
@@ -395,19 +394,31 @@ def _add_policy_driver(builder, scenario, rig: Rig, ports, systems, names, seed:
         predictor = _add(builder, systems, names, "phase_predictor", PhasePredictorSystem(control.phase_checkpoint))
         builder.Connect(ports[contract.ENDOSCOPE_IMAGE], predictor.GetInputPort(contract.ENDOSCOPE_IMAGE))
         builder.Connect(predictor.GetOutputPort("predicted_phase"), phase.GetInputPort("predicted_phase"))
-    executor = _add(builder, systems, names, "chunk_executor", ChunkExecutor(control.executor, rig.trocars))
-    builder.Connect(policy.GetOutputPort("action_chunk"), executor.GetInputPort("action_chunk"))
+    executor = _add_chunk_executor(builder, control, rig, ports, systems, names, policy)
     builder.Connect(executor.GetOutputPort("next_adoption_s"), policy.GetInputPort("next_adoption_s"))
     builder.Connect(executor.GetOutputPort("planned_actions"), policy.GetInputPort("planned_actions"))
-    jaw_commands = {}
+    return _executor_driver_ports(executor, phase)
+
+
+def _add_chunk_executor(builder, control, rig: Rig, ports, systems, names, driver):
+    """The ChunkExecutor between a chunk driver (the policy, or a baseline in its place) and both arms'
+    RCM IK targets and jaw commands; `driver` becomes systems["driver"]."""
+    from lapdrake.systems.control.chunk_executor import ChunkExecutor, tip_pose_port
+
+    executor = _add(builder, systems, names, "chunk_executor", ChunkExecutor(control.executor, rig.trocars))
+    builder.Connect(driver.GetOutputPort("action_chunk"), executor.GetInputPort("action_chunk"))
     for arm in ARMS:
         ik = systems[f"{arm}_rcm_ik"]
         builder.Connect(ik.GetOutputPort("tip_pose"), executor.GetInputPort(tip_pose_port(arm)))
         builder.Connect(executor.GetOutputPort(f"{arm}_trocar_target"), ik.GetInputPort("trocar_target"))
         builder.Connect(executor.GetOutputPort(f"{arm}_jaw_command"), ports[contract.jaw_command_port(arm)])
-        jaw_commands[arm] = executor.GetOutputPort(f"{arm}_jaw_command")
-    systems["driver"] = policy
-    return {"energy_request": executor.GetOutputPort("energy_request"), "jaw_commands": jaw_commands,
+    systems["driver"] = driver
+    return executor
+
+
+def _executor_driver_ports(executor, phase) -> dict:
+    return {"energy_request": executor.GetOutputPort("energy_request"),
+            "jaw_commands": {arm: executor.GetOutputPort(f"{arm}_jaw_command") for arm in ARMS},
             "phase": phase.GetOutputPort("phase")}
 
 
@@ -425,24 +436,12 @@ def _policy_image(builder, control, ports, systems, names):
 def _add_replay_driver(builder, control, rig: Rig, ports, systems, names, phase) -> dict:
     """The open_loop_replay baseline: MeanDemonstrationReplay (on the phase alone) → the same ChunkExecutor
     and IK targets as the policy's."""
-    from lapdrake.systems.control.chunk_executor import ChunkExecutor, tip_pose_port
     from lapdrake.systems.control.mean_demonstration_replay import MeanDemonstrationReplay
 
     replay = _add(builder, systems, names, "policy", MeanDemonstrationReplay(
         control.replay_trajectory, period_s=control.policy_period_s))
     builder.Connect(phase.GetOutputPort("phase"), replay.GetInputPort("phase"))
-    executor = _add(builder, systems, names, "chunk_executor", ChunkExecutor(control.executor, rig.trocars))
-    builder.Connect(replay.GetOutputPort("action_chunk"), executor.GetInputPort("action_chunk"))
-    jaw_commands = {}
-    for arm in ARMS:
-        ik = systems[f"{arm}_rcm_ik"]
-        builder.Connect(ik.GetOutputPort("tip_pose"), executor.GetInputPort(tip_pose_port(arm)))
-        builder.Connect(executor.GetOutputPort(f"{arm}_trocar_target"), ik.GetInputPort("trocar_target"))
-        builder.Connect(executor.GetOutputPort(f"{arm}_jaw_command"), ports[contract.jaw_command_port(arm)])
-        jaw_commands[arm] = executor.GetOutputPort(f"{arm}_jaw_command")
-    systems["driver"] = replay
-    return {"energy_request": executor.GetOutputPort("energy_request"), "jaw_commands": jaw_commands,
-            "phase": phase.GetOutputPort("phase")}
+    return _executor_driver_ports(_add_chunk_executor(builder, control, rig, ports, systems, names, replay), phase)
 
 
 def oracle_phase_durations(control) -> tuple:
