@@ -10,6 +10,7 @@ from lapdrake.learning.diffusion import NoiseSchedule
 from lapdrake.learning.policy import DiffusionPolicy, PolicyRunner, load_policy
 from lapdrake.learning.synthetic import tiny_config, write_corpus
 from lapdrake.learning.train import train_policy
+from policy_inputs import fix_policy_inputs
 
 torch.set_num_threads(1)
 SHAPE = (2, 16, 11)
@@ -174,12 +175,10 @@ def test_the_executor_plans_the_steps_it_will_send_in_the_tip_frame_measured_now
 
 
 def test_an_inpainting_policy_step_continues_the_committed_steps():
-    import types
     from pydrake.common.value import AbstractValue
     from pydrake.systems.analysis import Simulator
 
     from lapdrake.chunks import PlannedActions
-    from lapdrake.contract import TimestampedImage
     from lapdrake.systems.control.policy_system import PolicySystem
 
     torch.manual_seed(0)
@@ -189,12 +188,7 @@ def test_an_inpainting_policy_step_continues_the_committed_steps():
     def chunk(inpaint, committed_until_s):
         system = PolicySystem(policy, period_s=0.1, synchronous=True, seed=3, inpaint=inpaint)
         context = system.CreateDefaultContext()
-        history = np.zeros((2, 8))
-        system.GetInputPort("observation").FixValue(context, AbstractValue.Make(
-            types.SimpleNamespace(time_s=0.0, obs=history[-1], history=history, valid=True)))
-        system.GetInputPort("endoscope_image").FixValue(context, AbstractValue.Make(
-            TimestampedImage(capture_time_s=0.0, rgb=np.full((192, 320, 3), 90, np.uint8), frame_index=0)))
-        system.GetInputPort("phase").FixValue(context, np.array([1.0, 0.5, 0.2]))
+        fix_policy_inputs(system, context)
         system.GetInputPort("planned_actions").FixValue(context, AbstractValue.Make(PlannedActions(
             time_s=0.0, action_period_s=0.1, actions=committed, committed_until_s=committed_until_s)))
         Simulator(system, context).AdvanceTo(0.05)

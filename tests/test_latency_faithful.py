@@ -6,19 +6,16 @@ after an inference delay drawn from the Context's random generator; off, both ar
 """
 
 import dataclasses
-import types
 
 import numpy as np
 import pytest
 import torch
-from pydrake.common.value import AbstractValue
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, RandomSource
 from pydrake.common import RandomDistribution, RandomGenerator
 
 from lapdrake import contract
-from lapdrake.contract import TimestampedImage
 from lapdrake.latency import policy_step_latency_ms
 from lapdrake.learning.policy import DiffusionPolicy
 from lapdrake.learning.synthetic import tiny_config
@@ -28,6 +25,7 @@ from lapdrake.stations.fr3_response import response_period_s
 from lapdrake.stations.rig import resolve_rig
 from lapdrake.stations.sim_station import make_sim_station
 from lapdrake.systems.control.policy_system import PolicySystem
+from policy_inputs import fix_policy_inputs
 
 torch.set_num_threads(1)
 STEP_RAD = 0.02
@@ -127,12 +125,7 @@ def chunk_arrival_s(policy, delay_ms, random_seed=None):
     context = simulator.get_mutable_context()
     if random_seed is not None:
         diagram.SetRandomContext(context, RandomGenerator(random_seed))
-    history = np.zeros((2, 8))
-    diagram.GetInputPort("observation").FixValue(context, AbstractValue.Make(
-        types.SimpleNamespace(time_s=0.0, obs=history[-1], history=history, valid=True)))
-    diagram.GetInputPort("endoscope_image").FixValue(context, AbstractValue.Make(
-        TimestampedImage(capture_time_s=0.0, rgb=np.full((192, 320, 3), 90, np.uint8), frame_index=0)))
-    diagram.GetInputPort("phase").FixValue(context, np.array([1.0, 0.5, 0.2]))
+    fix_policy_inputs(diagram, context)
     system_context = system.GetMyContextFromRoot(context)
     drawn = system.inference_delay_s(system_context) if delay_ms is not None else 0.0
     simulator.Initialize()
@@ -159,14 +152,9 @@ def test_no_new_step_starts_while_a_chunk_is_in_flight(policy):
     diagram, system = _policy_diagram(policy, (250.0, 250.0))  # longer than the 100 ms period
     simulator = Simulator(diagram)
     context = simulator.get_mutable_context()
-    history = np.zeros((2, 8))
     anchors = []
     for k, t in enumerate(np.arange(0.0, 0.95, 0.05)):
-        diagram.GetInputPort("observation").FixValue(context, AbstractValue.Make(
-            types.SimpleNamespace(time_s=t, obs=history[-1], history=history, valid=True)))
-        diagram.GetInputPort("endoscope_image").FixValue(context, AbstractValue.Make(
-            TimestampedImage(capture_time_s=t, rgb=np.full((192, 320, 3), 90, np.uint8), frame_index=k)))
-        diagram.GetInputPort("phase").FixValue(context, np.array([1.0, 0.5, 0.2]))
+        fix_policy_inputs(diagram, context, t, frame_index=k)
         simulator.AdvanceTo(t + 0.049)
         chunk = diagram.GetOutputPort("action_chunk").Eval(context)
         anchor = round(chunk.anchor_time_s, 3)

@@ -1,21 +1,19 @@
 """The policy's DDIM noise is the episode's (issue 21 item 1): drawn from the episode seed, or from the
 Context's random generator in one diagram, so the two build modes give the same chunks."""
 
-import types
 
 import numpy as np
 import pytest
 import torch
 from pydrake.common import RandomDistribution, RandomGenerator
-from pydrake.common.value import AbstractValue
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import RandomSource
 
-from lapdrake.contract import TimestampedImage
 from lapdrake.learning.policy import DiffusionPolicy
 from lapdrake.learning.synthetic import tiny_config
 from lapdrake.systems.control.policy_system import PolicySystem
+from policy_inputs import fix_policy_inputs
 
 torch.set_num_threads(1)
 
@@ -40,12 +38,7 @@ def _first_chunk(policy, seed=0, generator_seed=None):
     context = diagram.CreateDefaultContext()
     if generator_seed is not None:
         diagram.SetRandomContext(context, RandomGenerator(generator_seed))
-    history = np.zeros((2, 8))
-    diagram.GetInputPort("observation").FixValue(context, AbstractValue.Make(
-        types.SimpleNamespace(time_s=0.0, obs=history[-1], history=history, valid=True)))
-    diagram.GetInputPort("endoscope_image").FixValue(context, AbstractValue.Make(
-        TimestampedImage(capture_time_s=0.0, rgb=np.full((192, 320, 3), 90, np.uint8), frame_index=0)))
-    diagram.GetInputPort("phase").FixValue(context, np.array([1.0, 0.5, 0.2]))
+    fix_policy_inputs(diagram, context)
     simulator = Simulator(diagram, context)
     simulator.AdvanceTo(0.05)
     system_context = system.GetMyContextFromRoot(context)
