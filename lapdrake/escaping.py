@@ -2,6 +2,7 @@
 files a user was given, and a table is opened by LaTeX or a spreadsheet.
 
 - `latex_text`: LaTeX's special characters as text (a label `\\input{...}` is printed, never run).
+- `markdown_cell`: a table cell's `|`, backslash and line breaks as text (a label never adds a column).
 - `csv_cell`: a text cell beginning with `=`, `+`, `-`, `@` (or a tab or carriage return) is a
   formula to a spreadsheet; it is prefixed with `'` (OWASP's advice). Numbers stay numbers, so a
   negative value is not touched.
@@ -19,6 +20,10 @@ FORMULA_STARTS = ("=", "+", "-", "@", "\t", "\r")
 
 def latex_text(text) -> str:
     return _LATEX_RE.sub(lambda m: _LATEX[m.group(0)], str(text))
+
+
+def markdown_cell(text) -> str:
+    return str(text).replace("\\", "\\\\").replace("|", "\\|").replace("\r", " ").replace("\n", " ")
 
 
 def csv_cell(value):

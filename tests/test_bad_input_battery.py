@@ -805,6 +805,15 @@ def test_sweep_tables_escape_what_they_quote():
     assert any(c == "'@SUM(A1)" for c in cells[2]) and "'-c.pt" in cells[2]
 
 
+def test_a_markdown_cell_never_adds_a_column():
+    from lapdrake.escaping import markdown_cell
+    cell = markdown_cell("a | b\nc\\")
+    row = f"| {cell} | 1 |"
+    # Unescaped pipes delimit columns: exactly the row's own three.
+    assert len([i for i, ch in enumerate(row) if ch == "|" and (i == 0 or row[i - 1] != "\\")]) == 3
+    assert "\n" not in cell
+
+
 # -- The IMU's shaft axis is checked, corrected and reported ----------------------------------------
 
 def _remounted_exvivo(tmp_path, axis_quaternion_wxyz, write_rcm=True, generation="exvivo"):

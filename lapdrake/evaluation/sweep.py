@@ -93,6 +93,7 @@ from pathlib import Path
 
 import numpy as np
 
+from lapdrake.escaping import csv_cell, latex_text, markdown_cell
 from lapdrake.evaluation import stats
 from lapdrake.tasks import Cluster, Resources, TaskFailed, TaskPool
 from lapdrake.evaluation.evaluate import Evaluation, EvaluationError, configure, write_json_atomic
@@ -997,10 +998,10 @@ def markdown_table(rows: list, study_name: str = "") -> str:
     for entry in table_rows(rows):
         if "header" in entry:
             if entry["header"]:
-                lines.append(f"| *{entry['header']}* |" + " |" * 12)
+                lines.append(f"| *{markdown_cell(entry['header'])}* |" + " |" * 12)
             continue
         r, n, c = entry["row"], entry["row"]["n"], entry["row"]["counts"]
-        label = f"**{r['label']}** (reference)" if r["reference"] else r["label"]
+        label = f"**{markdown_cell(r['label'])}** (reference)" if r["reference"] else markdown_cell(r["label"])
         peak = _peak(r)
         lines.append(f"| {label} | {n} | {_errors(r)} | {_pct(c['trocar_violation'], n)} {_ci(r, 'trocar_violation')} "
                      f"| {_pct(c['lift'], n)} | {_pct(c['full_approach'], n)} {_ci(r, 'full_approach')} "
@@ -1016,7 +1017,7 @@ def markdown_table(rows: list, study_name: str = "") -> str:
                   "| Energy, jaw open (s) ↓ |", "|---|---|---|---|---|"]
         for r in extras:
             n, c = r["n"], r["counts"]
-            lines.append(f"| {r['label']} | {_pct(c['cut'], n)} | {r['rcm_within_target']}/{n} "
+            lines.append(f"| {markdown_cell(r['label'])} | {_pct(c['cut'], n)} | {r['rcm_within_target']}/{n} "
                          f"| {_mm(r['max_rcm_error_mm']['left'])} / {_mm(r['max_rcm_error_mm']['right'])} "
                          f"| {_mm(r['energy_with_jaw_open_s'])} |")
     lines += loops_table(rows)
@@ -1061,7 +1062,7 @@ def loops_table(rows: list) -> list:
             cells.append(f"{n}{errors} | {_pct(c['full_approach'], n)} {_ci(loop, 'full_approach')} "
                          f"| {_pct(c['cut'], n)} | {c['trocar_violation']}/{n} | {_k(loop, 'governor_abort')}/{n} "
                          f"| {_mm(peak['max'])} / {_mm(peak['p95'])}")
-        line = f"| {r['label']} | " + " | ".join(cells)
+        line = f"| {markdown_cell(r['label'])} | " + " | ".join(cells)
         if len(names) == 2:
             a, b = (r["loops"][name] for name in names)
             line += " | " + _fmt_p(_p(b, a, "full_approach"))
@@ -1090,7 +1091,6 @@ def _loop_csv(loop: dict, key: str):
 
 
 def csv_table(rows: list) -> str:
-    from lapdrake.escaping import csv_cell
     buf = io.StringIO()
     names = next((list(r["loops"]) for r in rows if r.get("loops")), [])
     loop_fields = tuple(f"{n}_{k}" for n in names for k in LOOP_CSV)
@@ -1131,7 +1131,6 @@ def csv_table(rows: list) -> str:
 
 def _tex(text: str) -> str:
     """Every LaTeX special of a quoted label or header as text (a label `\\input{x}` prints, never runs)."""
-    from lapdrake.escaping import latex_text
     return latex_text(text)
 
 
