@@ -173,3 +173,23 @@ def test_the_predictor_system_keeps_its_window_in_the_context():
     assert len(first.get_abstract_state(0).get_value().features) > 1
     assert fresh.get_abstract_state(0).get_value().features == ()
     assert system.GetOutputPort("predicted_phase").Eval(first)[0] == 2
+
+
+def test_train_phase_reports_a_bad_episode_and_trains_on_the_rest(corpus, tmp_path):
+    import shutil
+    data = tmp_path / "pairs"
+    shutil.copytree(corpus, data)
+    victim = sorted(data.rglob("*.npz"))[0]
+    victim.write_bytes(b"not an npz")  # a truncated or foreign file among the pairs
+    lines = []
+    result = train_phase(data, tiny_phase_config(steps=5), tmp_path / "phase.pt", progress=False, log=lines.append)
+    assert result.step == 5
+    assert any(line.startswith(f"skipped {victim}") for line in lines), lines
+    report = torch.load(tmp_path / "phase.pt", weights_only=True)["data_report"]
+    assert [p for p, _ in report["skipped"]] == [str(victim)]
+
+
+def test_train_phase_on_nothing_readable_is_one_error(tmp_path):
+    (tmp_path / "ep.npz").write_bytes(b"garbage")
+    with pytest.raises(ValueError, match="no training episode can be read"):
+        train_phase(tmp_path, tiny_phase_config(steps=2), tmp_path / "phase.pt", progress=False, log=lambda *_: None)

@@ -213,15 +213,34 @@ def train_phase(data_dir: str | os.PathLike, config: typing.Optional[PhaseConfig
     paths = episode_paths(data_dir)
     train_paths, val_paths = split_train_val(paths, config.val_fraction)
 
-    def prepare(path):
-        episode = load_episode(path, config.image_height, config.image_width)
-        raw = predictor.encoder.pooled_features(
-            torch.from_numpy(episode.frames).permute(0, 3, 1, 2)) if len(episode) else None
-        return dict(features=raw, phase=torch.as_tensor(episode.phase), timing=torch.as_tensor(episode.timing),
-                    history=history_indices(episode.t, config.window, config.frame_dt_s))
+    skipped = []
+
+    def prepare(paths):
+        """Each readable episode with frames as training data; a bad file is a verdict (named in the log
+        and kept in the checkpoint's data_report), never the end of the batch."""
+        out = []
+        for path in paths:
+            try:
+                episode = load_episode(path, config.image_height, config.image_width)
+            except (ValueError, FileNotFoundError, OSError) as e:
+                skipped.append((str(path), str(e).removeprefix(f"{path}: ")))
+                continue
+            if not len(episode):
+                skipped.append((str(path), "no frames"))
+                continue
+            raw = predictor.encoder.pooled_features(torch.from_numpy(episode.frames).permute(0, 3, 1, 2))
+            out.append(dict(features=raw, phase=torch.as_tensor(episode.phase),
+                            timing=torch.as_tensor(episode.timing),
+                            history=history_indices(episode.t, config.window, config.frame_dt_s)))
+        return out
 
     t_start = time.perf_counter()
-    train_data, val_data = [prepare(p) for p in train_paths], [prepare(p) for p in val_paths]
+    train_data, val_data = prepare(train_paths), prepare(val_paths)
+    for path, reason in skipped:
+        log(f"skipped {path}: {reason}")
+    if not train_data:
+        raise ValueError(f"{data_dir}: no training episode can be read for the phase predictor"
+                         + (f" ({skipped[0][0]}: {skipped[0][1]})" if skipped else ""))
     all_features = torch.cat([d["features"] for d in train_data])
     predictor.feature_mean.copy_(all_features.mean(0))
     predictor.feature_std.copy_(all_features.std(0).clamp_min(1e-6))
@@ -251,16 +270,19 @@ def train_phase(data_dir: str | os.PathLike, config: typing.Optional[PhaseConfig
         loss.backward()
         optimizer.step()
     predictor.eval()
-    with torch.no_grad():
-        val_items = [(k, i) for k, d in enumerate(val_data) for i in range(len(d["phase"]))]
-        features, phase, timing = gather(val_data, val_items)
-        logits, timing_hat = predictor(features)
-        accuracy = float((logits[:, -1].argmax(-1) == phase[:, -1]).float().mean())
-        timing_mae = float((timing_hat[:, -1] - timing[:, -1]).abs().mean())
+    accuracy = timing_mae = float("nan")  # no held-out episode left: no held-out figure, not a made-up one
+    if val_data:
+        with torch.no_grad():
+            val_items = [(k, i) for k, d in enumerate(val_data) for i in range(len(d["phase"]))]
+            features, phase, timing = gather(val_data, val_items)
+            logits, timing_hat = predictor(features)
+            accuracy = float((logits[:, -1].argmax(-1) == phase[:, -1]).float().mean())
+            timing_mae = float((timing_hat[:, -1] - timing[:, -1]).abs().mean())
     out_path = pathlib.Path(out_path)
     with replacing(out_path) as tmp:
         torch.save({"format": PHASE_CHECKPOINT_FORMAT, "config_yaml": config_to_yaml(config),
-                    "model": predictor.state_dict(), "step": config.steps}, tmp)
+                    "model": predictor.state_dict(), "step": config.steps,
+                    "data_report": {"skipped": [list(s) for s in skipped]}}, tmp)
     seconds = time.perf_counter() - t_start
     log(f"phase TCN: {config.steps} steps, loss {float(loss.detach()):.4f}, held-out accuracy {accuracy:.3f}, "
         f"timing MAE {timing_mae:.3f}, {seconds:.1f} s -> {out_path}")
