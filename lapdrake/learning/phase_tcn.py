@@ -236,6 +236,7 @@ def train_phase(data_dir: str | os.PathLike, config: typing.Optional[PhaseConfig
 
     t_start = time.perf_counter()
     train_data, val_data = prepare(train_paths), prepare(val_paths)
+    skipped[:] = list(dict.fromkeys(skipped))  # one corpus's only episode is both train and held out
     for path, reason in skipped:
         log(f"skipped {path}: {reason}")
     if not train_data:
