@@ -59,11 +59,12 @@ def trace_simulate(seed: int, duration_s: float, period_s: float = 0.01) -> dict
     while context.get_time() < duration_s - 1e-9:
         simulator.AdvanceTo(context.get_time() + period_s)
         rows.append([context.get_time(), *_rcm_now(monitor, context)])
-    return {"t_s": [r[0] for r in rows], "rcm_mm": {arm: [r[1 + i] for r in rows] for i, arm in enumerate(ARMS)}}
+    return {"start": start_rows, "commands": commands, "plan_start_hw_s": start_hw, "t_s": [r[0] for r in rows], "rcm_mm": {arm: [r[1 + i] for r in rows] for i, arm in enumerate(ARMS)}}
 
 
 def trace_wire(seed: int, duration_s: float, tmp: str, period_s: float = 0.01, in_order: bool = True,
-               hardware_stops_at_s: float | None = None) -> dict:
+               hardware_stops_at_s: float | None = None, startup_gap_s: float = 0.0,
+               handover: str = "fixed") -> dict:
     import os
     from pydrake.lcm import DrakeLcm
     from pydrake.systems.analysis import Simulator
@@ -91,13 +92,43 @@ def trace_wire(seed: int, duration_s: float, tmp: str, period_s: float = 0.01, i
     built = build_diagram(hardware, hardware_io=io, placement=placement_for_seed(sim.station, resolve_rig(hardware.rig), seed))
     rig.AdvanceTo(0.02)
     hw = start_on_wall_clock(built.diagram, io, clock_timeout_s=5.0)
+    if startup_gap_s > 0:
+        # The rig runs on before the hardware diagram's first step (over UDP: the backlog the hardware
+        # process drained at its start was old, the followed clock then jumps to the present).
+        rig.AdvanceTo(rig.get_context().get_time() + startup_gap_s)
     surgeon = built.systems["scripted_surgeon"]
-    rows, accepted = [], []
+    station = built.systems["station"]
+    gate = station.GetSubsystemByName("hardware_command_gate")
+    ik = {arm: built.systems[f"{arm}_rcm_ik"] for arm in ARMS}
+    rows, accepted, start_rows, commands = [], [], [], []
+
+    def record_commands():
+        # Per arm: the IK's command and the gate's (what goes out: held, ramping or the IK's), joints in rad.
+        c = hw.get_context()
+        gc = gate.GetMyContextFromRoot(c)
+        commands.append([c.get_time(), {arm: {
+            "ik": ik[arm].GetOutputPort("position_command").Eval(ik[arm].GetMyContextFromRoot(c)).tolist(),
+            "gate": np.asarray(gc.get_discrete_state(gate._arm_state[arm]).value())[2:9].tolist(),
+            "resuming": bool(gc.get_discrete_state(gate._arm_state[arm]).value()[1] > 0.5)} for arm in ARMS}])
+
+    def lock_step():
+        rig.AdvanceTo(rig.get_context().get_time() + period_s)
+        hw.AdvanceTo(max(hw.get_context().get_time(), io.clock.now()))
+        start_rows.append([rig.get_context().get_time(), hw.get_context().get_time(), *_rcm_now(rig_side.monitor, rig.get_context()),
+                           station.GetOutputPort("hardware_report").Eval(station.GetMyContextFromRoot(hw.get_context())).hold_reason])
+        record_commands()
     try:
-        # Connect for 0.5 s (the streams, the clock mapping), then the plan starts, as at a hand-over.
-        while rig.get_context().get_time() < 0.5:
-            rig.AdvanceTo(rig.get_context().get_time() + period_s)
-            hw.AdvanceTo(max(hw.get_context().get_time(), io.clock.now()))
+        if handover == "fixed":
+            # Connect for 0.5 s (the streams, the clock mapping), then the plan starts, as at a hand-over.
+            while rig.get_context().get_time() < 0.5:
+                lock_step()
+        else:  # as `lapdrake hardware` does it
+            from lapdrake.hardware_run import wait_connected
+
+            def advance(t):
+                while hw.get_context().get_time() < t - 1e-9:
+                    lock_step()
+            wait_connected(built, hw.get_context(), advance, timeout_s=5.0)
         start_hw = hw.get_context().get_time()
         surgeon.set_plan_start(surgeon.GetMyMutableContextFromRoot(hw.get_mutable_context()), start_hw)
         start_rig = rig.get_context().get_time()
@@ -107,6 +138,8 @@ def trace_wire(seed: int, duration_s: float, tmp: str, period_s: float = 0.01, i
             if hardware_stops_at_s is None or rig.get_context().get_time() - start_rig < hardware_stops_at_s:
                 hw.AdvanceTo(max(hw.get_context().get_time(), io.clock.now()))
             rows.append([rig.get_context().get_time() - start_rig, *_rcm_now(rig_side.monitor, rig.get_context())])
+            if len(rows) <= 100:
+                record_commands()
             counts = []
             for arm in ARMS:
                 latch = rig_side.latches[f"{arm}_position"]
@@ -117,7 +150,7 @@ def trace_wire(seed: int, duration_s: float, tmp: str, period_s: float = 0.01, i
     finally:
         io.close()
     a = np.asarray(accepted)
-    return {"t_s": [r[0] for r in rows], "rcm_mm": {arm: [r[1 + i] for r in rows] for i, arm in enumerate(ARMS)},
+    return {"start": start_rows, "commands": commands, "plan_start_hw_s": start_hw, "t_s": [r[0] for r in rows], "rcm_mm": {arm: [r[1 + i] for r in rows] for i, arm in enumerate(ARMS)},
             "accepted_per_window": {arm: a[:, i].tolist() for i, arm in enumerate(ARMS)},
             "windows_not_one": {arm: int(np.sum(a[:, i] != 1)) for i, arm in enumerate(ARMS)}}
 
@@ -142,6 +175,11 @@ def main(argv=None):
                         "plan's start; the rig runs on, holding the last commands")
     p.add_argument("--newest", action="store_true",
                    help="the sim-driver's latches take the newest command each period (the old path, which skips)")
+    p.add_argument("--startup-gap", type=float, default=0.0,
+                   help="the rig runs this long (sim s) after the hardware diagram's clock started and before its "
+                        "first step, as the UDP backlog makes it")
+    p.add_argument("--handover", choices=("fixed", "connected"), default="fixed",
+                   help="fixed: the plan starts 0.5 s in; connected: when `lapdrake hardware` would hand over")
     args = p.parse_args(argv)
     result = {}
     if args.side in ("both", "simulate"):
@@ -150,10 +188,11 @@ def main(argv=None):
     if args.side in ("both", "wire"):
         with tempfile.TemporaryDirectory() as tmp:
             result["wire"] = trace_wire(args.seed, args.duration, tmp, in_order=not args.newest,
-                                        hardware_stops_at_s=args.hardware_stops_at)
+                                        hardware_stops_at_s=args.hardware_stops_at, startup_gap_s=args.startup_gap,
+                                        handover=args.handover)
         print("wire", "(newest)" if args.newest else "(in order)", "peaks:", json.dumps(_peaks(result["wire"])),
               "windows with != 1 command:",
-              result["wire"]["windows_not_one"], flush=True)
+              result["wire"]["windows_not_one"], "plan start (hardware time):", result["wire"]["plan_start_hw_s"], flush=True)
     if args.out:
         with open(args.out, "w") as f:
             json.dump(result, f)

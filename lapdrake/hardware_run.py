@@ -6,7 +6,7 @@
    caller passes `real_hardware=True`; with `simulated_driver=True` the drivers are SimulatedFrankaDrivers
    on this process's `memq://` bus (and the loggers simulated unless the scenario names real ones).
 2. Builds the diagram with `build_diagram` and starts it on the wall clock (`start_on_wall_clock`).
-3. Waits (up to `connect_timeout_s`) for every stream, then runs the **hand-over check** of the paper's
+3. Waits (up to `connect_timeout_s`) until every stream has been healthy for a while (`wait_connected`), then runs the **hand-over check** of the paper's
    deployment (`handover_check`): each arm's measured joint state inside the joint limits less the
    governor's margin, the IK conditioning above the governor's minimum, the RCM error below the abort
    bound, and — with a policy — each instrument channel of the compensated observation inside the
@@ -99,6 +99,28 @@ def demonstration_band(checkpoint: str):
         return None
     offset, scale = np.asarray(offset.cpu(), float), np.asarray(scale.cpu(), float)
     return offset - scale, offset + scale
+
+
+def wait_connected(built, context, advance, timeout_s: float, healthy_for_s: float = 0.3,
+                   step_s: float = 0.1) -> None:
+    """Connect: advances (`advance(t)`) until every stream has been healthy for `healthy_for_s` (the
+    gate holding nothing but the operator's own switches, and no arm still ramping back from a hold), or
+    `timeout_s` of diagram time. Not at the first healthy tick: a stream that just recovered from a
+    start-up fault has had no time to show it stays up, and a plan (or a policy) starting at the tick
+    a hold ends starts on an arm whose command is only then coming back."""
+    t_connect = context.get_time()
+    healthy_since = None
+    while context.get_time() - t_connect < timeout_s:
+        advance(context.get_time() + step_s)
+        report = _port(built, context, "hardware_report")
+        reason = report.hold_reason
+        ok = not reason.endswith("_UNHEALTHY") and reason not in ("NO_STATE", "INITIALIZING") and not any(report.resuming)
+        if not ok:
+            healthy_since = None
+        elif healthy_since is None:
+            healthy_since = context.get_time()
+        if healthy_since is not None and context.get_time() - healthy_since >= healthy_for_s - 1e-9:
+            break
 
 
 def handover_check(built, context, scenario: Scenario, band=None) -> list[Check]:
@@ -272,13 +294,8 @@ def run_hardware(scenario: Scenario, *, simulated_driver: bool = False, real_har
     try:
         simulator = start_on_wall_clock(built.diagram, io)
         context = simulator.get_context()
-        # Connect: every stream healthy (the gate holds nothing but the operator's own switches).
         t_connect = context.get_time()
-        while context.get_time() - t_connect < connect_timeout_s:
-            advance_to(simulator, io, context.get_time() + 0.1)
-            reason = _port(built, context, "hardware_report").hold_reason
-            if not reason.endswith("_UNHEALTHY") and reason not in ("NO_STATE", "INITIALIZING"):
-                break
+        wait_connected(built, context, lambda t: advance_to(simulator, io, t), connect_timeout_s)
         summary["connected_after_s"] = context.get_time() - t_connect
         summary["connect_hold_reason"] = _port(built, context, "hardware_report").hold_reason
         checks = handover_check(built, context, scenario, demonstration_band(scenario.control.policy_checkpoint))
@@ -345,7 +362,8 @@ def run_hardware(scenario: Scenario, *, simulated_driver: bool = False, real_har
         summary["wall_lag_s"] = io.clock.now() - context.get_time()
         if getattr(io.clock, "followed", False):
             summary["clock"] = {"followed": station.sim_clock_channel, "messages": io.clock.messages,
-                                "rate": io.clock.rate, "lost": io.clock.lost()}
+                                "rate": io.clock.rate, "lost": io.clock.lost(), "epoch_s": io.clock.epoch_s,
+                                "first_messages": [list(m) for m in io.clock.first_messages]}
         summary["ran_s"] = context.get_time()
         if built.simulated_drivers:
             summary["drivers"] = {}

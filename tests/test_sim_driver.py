@@ -215,3 +215,83 @@ def test_the_loopback_mjpeg_stream_reaches_the_capture_which_survives_a_pause_an
         grabber.stop()
         server.close()
     assert time.monotonic() - t0 < 2.0 and not grabber._thread.is_alive()
+
+
+def test_a_start_up_hold_neither_runs_the_ik_away_nor_hands_over_as_it_ends(tmp_path):
+    """Issue 24 item 2: over UDP the first clock stamp the hardware process handled was old (the bus's
+    backlog) and the next 150 ms later, so both arms' status went STALE 70 ms in and held for the 0.5 s
+    recovery; the hand-over came as the hold ended and the left arm left its trocar by 3-4 mm. Here, in
+    one process, the rig runs 0.2 s on after the hardware diagram's clock started: the same start-up
+    hold. The IK's command holds with the arm while its state is unknown, and the hand-over waits for
+    healthy streams: the left arm stays on its trocar (5.1 mm before both, 0.67 with the IK's hold only)."""
+    from pydrake.lcm import DrakeLcm
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import DiagramBuilder
+
+    from lapdrake.builder import build_diagram
+    from lapdrake.geometry import rcm_error
+    from lapdrake.hardware.operator_input import ScriptedKeys
+    from lapdrake.hardware_run import wait_connected
+    from lapdrake.sim_driver import add_sim_driver
+    from lapdrake.stations.hardware_station import make_hardware_io, start_on_wall_clock
+    from lapdrake.stations.placement import placement_for_seed
+    from lapdrake.stations.rig import resolve_rig
+
+    hardware, sim = _scenarios(tmp_path)
+    hardware = hardware.with_overrides({"station.clock_lost_after_s": 2.0})
+    lcm = DrakeLcm("memq://")
+    builder = DiagramBuilder()
+    rig_side = add_sim_driver(builder, sim, hardware.station, lcm, seed=0)
+    rig = Simulator(builder.Build())
+    rig.Initialize()
+    keys = ScriptedKeys([(0.0, "a")] + ScriptedKeys.held(" ", 0.0, 30.0))
+    io = make_hardware_io(hardware.station, resolve_rig(hardware.rig), lcm=lcm, operator=keys)
+    built = build_diagram(hardware, hardware_io=io,
+                          placement=placement_for_seed(sim.station, resolve_rig(hardware.rig), 0))
+    rig.AdvanceTo(0.02)
+    hw = start_on_wall_clock(built.diagram, io, clock_timeout_s=5.0)
+    rig.AdvanceTo(0.22)  # the rig runs on before the hardware diagram's first step: its clock jumps
+    station, ik = built.systems["station"], built.systems["left_rcm_ik"]
+    gate = station.GetSubsystemByName("hardware_command_gate")
+    monitor = rig_side.monitor
+    lead = []
+
+    def left_rcm_mm():
+        mc = monitor.GetMyContextFromRoot(rig.get_context())
+        X = monitor.tip_pose(mc, "left", monitor.get_input_port(0).Eval(mc))
+        return 1e3 * rcm_error(monitor._arms["left"].p_WT, X.translation(), X.rotation().col(2))
+
+    def lock_step():
+        rig.AdvanceTo(rig.get_context().get_time() + 0.01)
+        hw.AdvanceTo(max(hw.get_context().get_time(), io.clock.now()))
+        c = hw.get_context()
+        if not station.GetOutputPort("hardware_report").Eval(station.GetMyContextFromRoot(c)).hold_reason.endswith(
+                "STATUS_UNHEALTHY"):
+            return
+        held = np.asarray(gate.GetMyContextFromRoot(c).get_discrete_state(gate._arm_state["left"]).value())[2:9]
+        lead.append(float(np.max(np.abs(ik.GetOutputPort("position_command").Eval(ik.GetMyContextFromRoot(c)) - held))))
+
+    def advance(t):
+        while hw.get_context().get_time() < t - 1e-9:
+            lock_step()
+    try:
+        wait_connected(built, hw.get_context(), advance, timeout_s=5.0)
+        context = hw.get_context()
+        status = station.GetOutputPort("left_status_report").Eval(station.GetMyContextFromRoot(context))
+        holds = station.GetOutputPort("hardware_report").Eval(station.GetMyContextFromRoot(context)).holds
+        assert [f for _, f in status.faults] == ["STALE"], status.faults  # the start-up hold, reproduced
+        hold_end = [t for t, reason in holds if reason == ""][-1]
+        assert context.get_time() - hold_end >= 0.3 - 1e-6, holds  # healthy for a while before the hand-over
+        # While the arm was held, the IK's command stayed with the held one (it had run 0.08 rad away).
+        # (The largest: the tick the hold ends, the IK stepping as the gate lets its command through.)
+        assert len(lead) > 20 and np.median(lead) < 1e-3 and max(lead) < 0.03, (len(lead), sorted(lead)[-3:])
+        surgeon = built.scripted_surgeon
+        surgeon.set_plan_start(surgeon.GetMyMutableContextFromRoot(hw.get_mutable_context()), context.get_time())
+        peak = 0.0
+        t_plan = rig.get_context().get_time()
+        while rig.get_context().get_time() < t_plan + 0.5:
+            lock_step()
+            peak = max(peak, left_rcm_mm())
+    finally:
+        io.close()
+    assert peak < 0.5, peak  # 5.1 mm before

@@ -87,6 +87,8 @@ class FollowedClock:
         self._heard = float("-inf")     # host time of the newest message, new time or not
         self.messages = 0
         self.epoch_s = 0.0
+        # (sim s, host monotonic s) of the first messages with a new time: the start-up's trace.
+        self.first_messages = []
         self._subscription = lcm.Subscribe(channel, self._handle)
 
     def _handle(self, data: bytes):
@@ -100,6 +102,8 @@ class FollowedClock:
             if not self._history:
                 self.epoch_s = sim_s  # until restart(): time since the first message, as HostClock's since construction
             self._history.append((sim_s, received))
+            if len(self.first_messages) < 400:
+                self.first_messages.append((sim_s, received))
             (s0, h0), (s1, h1) = self._history[0], self._history[-1]
             if h1 - h0 > 0.05:
                 self._rate = min(max((s1 - s0) / (h1 - h0), 1e-3), 10.0)
@@ -153,6 +157,24 @@ class FollowedClock:
         m.utime = self.wall_utime(t)
         m.frame_name = "lapdrake_hardware"
         self._lcm.Publish(HARDWARE_PROGRESS_CHANNEL, m.encode())
+
+    def settle(self, host_s: float = 0.2) -> None:
+        """Handles the bus for `host_s` (host seconds) and then forgets the times received before it.
+
+        The process subscribed long before its diagram starts (building it takes seconds), and what the
+        bus kept meanwhile is old and partial: over UDP the socket's buffer fills and drops the rest, so
+        the first stamps handled are from long ago and the next jump to the present (traced: the first
+        clock message handled 150 ms of sim time older than the second, 9 ms of host time later). A
+        diagram started on such a stamp begins in the past and then runs through the jump while the
+        status it already has is the newest: both arms' status went STALE 70 ms in and held for the
+        recovery time. After this the clock's newest stamp is the present and its rate is measured on
+        the live stream only."""
+        start = self._mono()
+        while self._mono() - start < host_s:
+            self._lcm.HandleSubscriptions(10)
+        with self._lock:
+            while len(self._history) > 1 and self._history[0][1] < start:
+                self._history.popleft()
 
     def wait_started(self, timeout_s: float) -> bool:
         """Handles the bus until the first clock message (or timeout, host seconds)."""

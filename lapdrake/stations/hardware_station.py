@@ -278,13 +278,15 @@ def start_on_wall_clock(diagram, io: HardwareIo, clock_timeout_s: float = 30.0):
     start is not a lag it carries), real-time rate 1. Returns the initialized Simulator.
 
     On a FollowedClock (station.clock: sim_driver) it first waits up to `clock_timeout_s` (host) for the
-    sim-driver's clock, and the Simulator keeps no real-time rate: `advance_to` paces it."""
+    sim-driver's clock, handles the bus for a moment (FollowedClock.settle: what the bus kept while the
+    diagram was built is old), and the Simulator keeps no real-time rate: `advance_to` paces it."""
     from pydrake.systems.analysis import Simulator
     simulator = Simulator(diagram)
     if getattr(io.clock, "followed", False):
         if not io.clock.wait_started(clock_timeout_s):
             raise ScenarioError(f"no sim-driver clock on `{io.clock.channel}` after {clock_timeout_s:.0f} s: "
                                 "is `lapdrake sim-driver` running on the same LCM URL?")
+        io.clock.settle()  # the bus's backlog handled: the clock's newest stamp is the present
     else:
         simulator.set_target_realtime_rate(1.0)
     io.clock.restart()

@@ -132,7 +132,10 @@ class RcmDifferentialIK(LeafSystem):
     stays through the trocar point p_WT (the remote centre of motion), at 1 / params.period_s Hz.
 
     Inputs: ``robot_state`` BasicVector(14), measured q then v of the 7 arm joints (optional; unconnected
-    or non-finite means "no robot" — the controller then runs on its own command); ``trocar_target``
+    means "no robot" — the controller then runs on its own command; non-finite, once the command has
+    started, means the arm's state is unknown — a hardware status stream gone unhealthy, while the
+    station holds the arm at its last command — and the command holds too, at rest, so that it has not
+    run away from the held arm when the state comes back); ``trocar_target``
     BasicVector(4), (roll, depression, heading, depth) about p_WT; ``tip_pose_target``
     AbstractValue[RigidTransform], X_WE; ``other_tip_pose`` AbstractValue[RigidTransform], the other
     arm's measured X_WE, which the instrument clearance row keeps this instrument away from (optional;
@@ -479,6 +482,12 @@ class RcmDifferentialIK(LeafSystem):
         # discrete_state arrives holding the current state (plus any initialisation just above).
         q_cmd = np.array(discrete_state.get_vector(self._q_cmd_index).get_value())
         q_meas = self._measured_q(context)
+        if q_meas is None and self._robot_state.HasValue(context):
+            # The arm's state is unknown (its stream is unhealthy; the station holds the arm): the
+            # command holds with it. Integrating on would lead the held arm by up to the whole motion of
+            # the hold, which the resync then pulls back along a joint-space line, off the trocar.
+            discrete_state.get_mutable_vector(self._v_last_index).set_value(np.zeros(NUM_ARM_JOINTS))
+            return EventStatus.Succeeded()
         e_predicted = np.array(discrete_state.get_vector(self._e_predicted_index).get_value())
         speed_scale = 1.0
         if q_meas is not None:

@@ -1,0 +1,63 @@
+"""The scripted surgeon over the real wire (issue 24, item 2): `lapdrake sim-driver` and `lapdrake hardware
+--driver scripted --auto-operator` as two processes over UDP multicast inside a private network namespace
+(tests/test_sim_driver_two_processes.py's launch), for one seed; prints each arm's peak RCM error from the
+sim-driver's summary, the hardware side's start-up (clock, status faults, holds, hand-over time) and
+keeps both summaries and logs in --out.
+
+    python benchmarks/wire_two_processes.py --seed 0 --duration 8 --out /tmp/wire_s0
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import pathlib
+import subprocess
+import sys
+import time
+
+from lapdrake.hardware.lcm_url import in_private_network
+from lapdrake.resources import diagram_file
+
+
+def run(seed: int, duration_s: float, out: pathlib.Path, stream: bool = True) -> dict:
+    out.mkdir(parents=True, exist_ok=True)
+    scenario = diagram_file("hardware_sim_driver.yaml")
+    lapdrake = f"{sys.executable} -m lapdrake.cli"
+    s_log, h_log, s_json, h_json = out / "sim_driver.log", out / "hardware.log", out / "sim_driver.json", out / "hardware.json"
+    for p in (s_json, h_json):
+        p.unlink(missing_ok=True)
+    script = (f"(cd {out}; {lapdrake} sim-driver --hardware-scenario {scenario} --seed {seed} --duration 120 "
+              f"{'' if stream else '--no-endoscope'} --summary {s_json} > {s_log} 2>&1 & S=$!; "
+              f"until grep -q serving {s_log}; do kill -0 $S || exit 97; sleep 0.2; done; "
+              f"{lapdrake} hardware --scenario {scenario} --driver scripted --seed {seed} --auto-operator "
+              f"--duration {duration_s} --summary {h_json} > {h_log} 2>&1; H=$?; kill -TERM $S; wait $S; exit $H)")
+    start = time.monotonic()
+    done = subprocess.run(in_private_network(script), capture_output=True, text=True,
+                          env=dict(os.environ, PYTHONFAULTHANDLER="1"))
+    wall = time.monotonic() - start
+    hw = json.loads(h_json.read_text()) if h_json.exists() else {}
+    sd = json.loads(s_json.read_text()) if s_json.exists() else {}
+    return {"seed": seed, "status": done.returncode, "wall_s": wall,
+            "rcm_peak": sd.get("sim_driver", {}).get("rcm_peak"),
+            "plan_start_s": hw.get("plan_start_s"), "connected_after_s": hw.get("connected_after_s"),
+            "holds": (hw.get("gate") or {}).get("holds"), "status_faults": hw.get("status_faults"),
+            "stages": (sd.get("episodes") or [{}])[0].get("stages")}
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--seed", type=int, nargs="+", default=[0])
+    p.add_argument("--duration", type=float, default=8.0)
+    p.add_argument("--out", default="/tmp/wire_two_processes")
+    p.add_argument("--no-endoscope", action="store_true")
+    args = p.parse_args(argv)
+    for i, seed in enumerate(args.seed):
+        r = run(seed, args.duration, pathlib.Path(args.out) / f"run{i}_seed{seed}", stream=not args.no_endoscope)
+        print(json.dumps(r), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
