@@ -99,6 +99,24 @@ def test_take_over_holds_and_disarms_and_the_hand_back_ramps():
     assert abs(q[-1] - 0.2) < 1e-9                               # caught up: 0.2 rad at 0.25 rad/s
 
 
+def test_the_hand_back_ramps_along_the_straight_line_in_joint_space():
+    # Joint by joint, the small moves would end first and the path leave the RCM to first order.
+    b = Bench()
+    b.set(command=np.zeros(7))
+    b.advance(0.2)
+    target = np.array([0.2, 0.05, -0.1, 0.0, 0.02, 0.15, -0.2])
+    b.set(operator=OperatorState(operator_enable=True, armed=True, take_over=True), command=target)
+    b.advance(0.3)
+    b.set(operator=OperatorState(operator_enable=True, armed=True))
+    n = len(b.sent["left"])
+    b.advance(1.5)
+    q = np.array([m.joint_position for m in b.sent["left"][n:]])
+    s = q @ target / (target @ target)                           # where along the line each command is
+    assert np.allclose(q, np.outer(s, target), atol=1e-9)        # on the line, every joint in proportion
+    assert np.all(np.diff(s) >= -1e-12) and 0.0 < s[0] < 0.2 and abs(s[-1] - 1.0) < 1e-9
+    assert np.max(np.abs(np.diff(q, axis=0))) <= RATE * PERIOD_S + 1e-9
+
+
 def test_an_unhealthy_stream_holds_and_the_e_stop_latches():
     b = Bench()
     healthy = np.ones(len(STREAMS))

@@ -73,9 +73,9 @@ class HardwareCommandGate(LeafSystem):
     has pressed the e-stop (latched) or taken over, nor while any stream of `stream_healthy` (STREAMS;
     1 = healthy) is unhealthy, nor before an arm's measured state is known. While they may not, each arm
     holds the last command that went out (before any, its measured q), the jaws hold, and energy is
-    off. When they may again, the held command ramps to the control stack's at most
-    `resume_rate_rad_s` per joint (the IK may have moved on while the arm held), so a hand-back never
-    jumps. `armed` (the station's contract output) is the operator's key switch and nothing holding.
+    off. When they may again, the held command ramps to the control stack's along the straight line
+    in joint space, the joint with the most to go at `resume_rate_rad_s` (the IK may have moved on while
+    the arm held), so a hand-back never jumps. `armed` (the station's contract output) is the operator's key switch and nothing holding.
 
     A publish event at the same rate sends, per arm, the held command through pydrake's
     PandaCommandSender (position mode) and an LcmPublisherSystem with the C++ serializer, as
@@ -173,7 +173,10 @@ class HardwareCommandGate(LeafSystem):
                 if np.all(np.isfinite(command)):
                     step = command - held
                     if s[1] > 0.5 and np.max(np.abs(step)) > self._max_step:
-                        s[2:2 + NUM_JOINTS] = held + np.clip(step, -self._max_step, self._max_step)
+                        # Along the straight joint-space line, every joint in proportion (joint by joint,
+                        # the small moves ended first and the path left the trocar to first order; a
+                        # chord between two configurations on the RCM leaves it only to second order).
+                        s[2:2 + NUM_JOINTS] = held + step * (self._max_step / np.max(np.abs(step)))
                     else:
                         s[2:2 + NUM_JOINTS], s[1] = command, 0.0
                 jaw = float(self._jaws[arm].Eval(context)[0])
