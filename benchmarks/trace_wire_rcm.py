@@ -59,7 +59,7 @@ def trace_simulate(seed: int, duration_s: float, period_s: float = 0.01) -> dict
     while context.get_time() < duration_s - 1e-9:
         simulator.AdvanceTo(context.get_time() + period_s)
         rows.append([context.get_time(), *_rcm_now(monitor, context)])
-    return {"start": start_rows, "commands": commands, "plan_start_hw_s": start_hw, "t_s": [r[0] for r in rows], "rcm_mm": {arm: [r[1 + i] for r in rows] for i, arm in enumerate(ARMS)}}
+    return {"t_s": [r[0] for r in rows], "rcm_mm": {arm: [r[1 + i] for r in rows] for i, arm in enumerate(ARMS)}}
 
 
 def trace_wire(seed: int, duration_s: float, tmp: str, period_s: float = 0.01, in_order: bool = True,

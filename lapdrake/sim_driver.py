@@ -49,6 +49,7 @@ import numpy as np
 from lapdrake import contract
 from lapdrake.contract import ARMS, NUM_JOINTS
 from lapdrake.episode_runner import run_chunks
+from lapdrake.geometry import rcm_error
 from lapdrake.hardware.lcm_url import make_lcm
 from lapdrake.scenario import Scenario, ScenarioError
 from lapdrake.stations.config import HardwareStation, SimStation
@@ -307,6 +308,7 @@ def run_sim_driver(scenario: Scenario, hardware: HardwareStation, duration_s: fl
         wall0 = time.perf_counter()
         next_status = wall0 + status_every_s
         rcm_peak = {arm: {"mm": 0.0, "at_s": None, "hardware_progress_s": None} for arm in ARMS}
+        startup_trace = []
 
         def advance(t):  # paced: never more than a step ahead of the hardware diagram's progress
             if pacer is not None:
@@ -324,6 +326,26 @@ def run_sim_driver(scenario: Scenario, hardware: HardwareStation, duration_s: fl
                     newest = pacer._tap.newest() if pacer is not None else None
                     rcm_peak[arm] = {"mm": float(rcm[i] * 1e3), "at_s": context.get_time(),
                                      "hardware_progress_s": newest[2].utime * 1e-6 if newest is not None else None}
+            newest = pacer._tap.newest() if pacer is not None else None
+            if newest is not None and len(startup_trace) < 1500:
+                # The hand-over's trace: each step of the first 3 s after the hardware diagram's first
+                # report — its progress, each arm's RCM error now (mm) and the commands each latch took.
+                if not startup_trace or context.get_time() - startup_trace[0][0] < 3.0:
+                    mc = handles.monitor.GetMyContextFromRoot(context)
+                    poses = handles.monitor.get_input_port(0).Eval(mc)
+                    row = [context.get_time(), newest[2].utime * 1e-6]
+                    for arm in ARMS:
+                        X = handles.monitor.tip_pose(mc, arm, poses)
+                        row.append(1e3 * rcm_error(handles.monitor._arms[arm].p_WT, X.translation(), X.rotation().col(2)))
+                    for arm in ARMS:
+                        latch = handles.latches[f"{arm}_position"]
+                        row.append(latch.GetOutputPort("report").Eval(latch.GetMyContextFromRoot(context)).accepted)
+                    for arm in ARMS:  # the command each latch holds, and the arm's measured q
+                        latch = handles.latches[f"{arm}_position"]
+                        row.append(latch.GetOutputPort("command").Eval(latch.GetMyContextFromRoot(context)).tolist())
+                        split = simulator.get_system().GetSubsystemByName(f"{arm}_measured_split")
+                        row.append(split.get_input_port().Eval(split.GetMyContextFromRoot(context))[:NUM_JOINTS].tolist())
+                    startup_trace.append(row)
             if stages[STAGES.index("trocar_violation")] > 0.5:
                 return "trocar violation"
             if time.perf_counter() >= next_status:
@@ -344,6 +366,9 @@ def run_sim_driver(scenario: Scenario, hardware: HardwareStation, duration_s: fl
         # (on the same clock; None: it had not reported yet, or the run is free): a peak after the
         # hardware stopped reporting is the held rig's, not the wire's.
         report["rcm_peak"] = rcm_peak
+        report["handover_trace"] = {"columns": ["t_s", "hardware_progress_s", "left_rcm_mm", "right_rcm_mm",
+                                                "left_accepted", "right_accepted", "left_command", "left_q",
+                                                "right_command", "right_q"], "rows": startup_trace}
         return {"episodes": [episode_of(handles, context, seed, wall, ended_by)],
                 "sim_driver": report,
                 "placement": json.loads(handles.placement.to_json())}

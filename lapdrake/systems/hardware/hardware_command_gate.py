@@ -72,7 +72,8 @@ class HardwareCommandGate(LeafSystem):
     Every `period_s` (the command rate) it decides whether commands may flow: not while the operator
     has pressed the e-stop (latched) or taken over, nor while any stream of `stream_healthy` (STREAMS;
     1 = healthy) is unhealthy, nor before an arm's measured state is known. While they may not, each arm
-    holds the last command that went out (before any, its measured q), the jaws hold, and energy is
+    holds the last command that went out (before any, its measured q: from the tick after it is first
+    measured, when the control stack has initialised from it), the jaws hold, and energy is
     off. When they may again, the held command ramps to the control stack's along the straight line
     in joint space, the joint with the most to go at `resume_rate_rad_s` (the IK may have moved on while
     the arm held), so a hand-back never jumps. `armed` (the station's contract output) is the operator's key switch and nothing holding.
@@ -158,9 +159,13 @@ class HardwareCommandGate(LeafSystem):
         for arm in ARMS:
             s = np.array(context.get_discrete_state(self._arm_state[arm]).value())
             x = np.asarray(self._states[arm].Eval(context), float)
-            if s[0] < 0.5 and np.all(np.isfinite(x[:NUM_JOINTS])):
-                s[0], s[2:2 + NUM_JOINTS] = 1.0, x[:NUM_JOINTS]  # the first held command: the measured q
-            known[arm] = bool(s[0] > 0.5 and np.all(np.isfinite(x[:NUM_JOINTS])))
+            first = s[0] < 0.5 and np.all(np.isfinite(x[:NUM_JOINTS]))
+            if first:  # the first held command: the measured q, and coming to the stack's ramps
+                s[0], s[1], s[2:2 + NUM_JOINTS] = 1.0, 1.0, x[:NUM_JOINTS]
+            # Not known on the tick it is first measured: the control stack initialises from that
+            # measurement on this same tick, so its command read now is not yet of it (traced over the
+            # wire: a first command 2.5 mrad off the arm's q, both arms 1-4 mm off their trocars).
+            known[arm] = bool(s[0] > 0.5 and not first and np.all(np.isfinite(x[:NUM_JOINTS])))
             arm_states[arm] = s
         reason = self._hold_reason(context, operator, known)
         flow = reason == ""
