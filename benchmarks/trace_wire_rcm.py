@@ -64,7 +64,7 @@ def trace_simulate(seed: int, duration_s: float, period_s: float = 0.01) -> dict
 
 def trace_wire(seed: int, duration_s: float, tmp: str, period_s: float = 0.01, in_order: bool = True,
                hardware_stops_at_s: float | None = None, startup_gap_s: float = 0.0,
-               handover: str = "fixed") -> dict:
+               handover: str = "fixed", hold_plan: bool = True) -> dict:
     import os
     from pydrake.lcm import DrakeLcm
     from pydrake.systems.analysis import Simulator
@@ -97,6 +97,8 @@ def trace_wire(seed: int, duration_s: float, tmp: str, period_s: float = 0.01, i
         # process drained at its start was old, the followed clock then jumps to the present).
         rig.AdvanceTo(rig.get_context().get_time() + startup_gap_s)
     surgeon = built.systems["scripted_surgeon"]
+    if hold_plan:  # as `lapdrake hardware`: the plan's first sample until the hand-over
+        surgeon.set_plan_start(surgeon.GetMyMutableContextFromRoot(hw.get_mutable_context()), float("inf"))
     station = built.systems["station"]
     gate = station.GetSubsystemByName("hardware_command_gate")
     ik = {arm: built.systems[f"{arm}_rcm_ik"] for arm in ARMS}
@@ -180,6 +182,8 @@ def main(argv=None):
                         "first step, as the UDP backlog makes it")
     p.add_argument("--handover", choices=("fixed", "connected"), default="fixed",
                    help="fixed: the plan starts 0.5 s in; connected: when `lapdrake hardware` would hand over")
+    p.add_argument("--plan-runs-while-connecting", action="store_true",
+                   help="the old start: the plan's clock runs from the diagram's t = 0 and jumps back at the hand-over")
     args = p.parse_args(argv)
     result = {}
     if args.side in ("both", "simulate"):
@@ -189,7 +193,7 @@ def main(argv=None):
         with tempfile.TemporaryDirectory() as tmp:
             result["wire"] = trace_wire(args.seed, args.duration, tmp, in_order=not args.newest,
                                         hardware_stops_at_s=args.hardware_stops_at, startup_gap_s=args.startup_gap,
-                                        handover=args.handover)
+                                        handover=args.handover, hold_plan=not args.plan_runs_while_connecting)
         print("wire", "(newest)" if args.newest else "(in order)", "peaks:", json.dumps(_peaks(result["wire"])),
               "windows with != 1 command:",
               result["wire"]["windows_not_one"], "plan start (hardware time):", result["wire"]["plan_start_hw_s"], flush=True)

@@ -294,6 +294,10 @@ def run_hardware(scenario: Scenario, *, simulated_driver: bool = False, real_har
     try:
         simulator = start_on_wall_clock(built.diagram, io)
         context = simulator.get_context()
+        surgeon = built.scripted_surgeon
+        if surgeon is not None:  # its first sample until the hand-over (its clock would run from t = 0,
+            # and jump back to the plan's start at the hand-over: the arm reversing 0.4 s of motion)
+            surgeon.set_plan_start(surgeon.GetMyMutableContextFromRoot(simulator.get_mutable_context()), math.inf)
         t_connect = context.get_time()
         wait_connected(built, context, lambda t: advance_to(simulator, io, t), connect_timeout_s)
         summary["connected_after_s"] = context.get_time() - t_connect
@@ -303,7 +307,6 @@ def run_hardware(scenario: Scenario, *, simulated_driver: bool = False, real_har
         for c in checks:
             say(c.line())
         summary["handover"] = [dataclasses.asdict(c) for c in checks]
-        surgeon = built.scripted_surgeon
         if surgeon is not None and not dry_run:  # the scripted surgeon starts at the hand-over, as a policy
             surgeon.set_plan_start(surgeon.GetMyMutableContextFromRoot(simulator.get_mutable_context()),
                                    context.get_time())

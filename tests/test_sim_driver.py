@@ -251,6 +251,8 @@ def test_a_start_up_hold_neither_runs_the_ik_away_nor_hands_over_as_it_ends(tmp_
     rig.AdvanceTo(0.02)
     hw = start_on_wall_clock(built.diagram, io, clock_timeout_s=5.0)
     rig.AdvanceTo(0.22)  # the rig runs on before the hardware diagram's first step: its clock jumps
+    surgeon = built.scripted_surgeon  # its first sample until the hand-over, as `lapdrake hardware` holds it
+    surgeon.set_plan_start(surgeon.GetMyMutableContextFromRoot(hw.get_mutable_context()), float("inf"))
     station, ik = built.systems["station"], built.systems["left_rcm_ik"]
     gate = station.GetSubsystemByName("hardware_command_gate")
     monitor = rig_side.monitor
@@ -285,7 +287,6 @@ def test_a_start_up_hold_neither_runs_the_ik_away_nor_hands_over_as_it_ends(tmp_
         # While the arm was held, the IK's command stayed with the held one (it had run 0.08 rad away).
         # (The largest: the tick the hold ends, the IK stepping as the gate lets its command through.)
         assert len(lead) > 20 and np.median(lead) < 1e-3 and max(lead) < 0.03, (len(lead), sorted(lead)[-3:])
-        surgeon = built.scripted_surgeon
         surgeon.set_plan_start(surgeon.GetMyMutableContextFromRoot(hw.get_mutable_context()), context.get_time())
         peak = 0.0
         t_plan = rig.get_context().get_time()
@@ -294,4 +295,4 @@ def test_a_start_up_hold_neither_runs_the_ik_away_nor_hands_over_as_it_ends(tmp_
             peak = max(peak, left_rcm_mm())
     finally:
         io.close()
-    assert peak < 0.5, peak  # 5.1 mm before
+    assert peak < 0.15, peak  # 5.1 mm before
