@@ -309,6 +309,7 @@ def run_sim_driver(scenario: Scenario, hardware: HardwareStation, duration_s: fl
         next_status = wall0 + status_every_s
         rcm_peak = {arm: {"mm": 0.0, "at_s": None, "hardware_progress_s": None} for arm in ARMS}
         startup_trace = []
+        window = {"next": 0.0, "accepted": {}, "periods": 0, "not_one": []}
 
         def advance(t):  # paced: never more than a step ahead of the hardware diagram's progress
             if pacer is not None:
@@ -346,6 +347,19 @@ def run_sim_driver(scenario: Scenario, hardware: HardwareStation, duration_s: fl
                         split = simulator.get_system().GetSubsystemByName(f"{arm}_measured_split")
                         row.append(split.get_input_port().Eval(split.GetMyContextFromRoot(context))[:NUM_JOINTS].tolist())
                     startup_trace.append(row)
+            if newest is not None and context.get_time() >= window["next"] - 1e-9:
+                # Commands each position latch took per command period (10 ms): a period with 0 or 2 is
+                # a command the rig held for two periods or took two of (jitter on the wire).
+                counts = []
+                for arm in ARMS:
+                    latch = handles.latches[f"{arm}_position"]
+                    n = latch.GetOutputPort("report").Eval(latch.GetMyContextFromRoot(context)).accepted
+                    counts.append(n - window["accepted"].get(arm, n))
+                    window["accepted"][arm] = n
+                window["next"] = context.get_time() + hardware.command_period_s
+                window["periods"] += 1
+                if any(c != 1 for c in counts) and len(window["not_one"]) < 1000:
+                    window["not_one"].append([round(context.get_time(), 4), *counts])
             if stages[STAGES.index("trocar_violation")] > 0.5:
                 return "trocar violation"
             if time.perf_counter() >= next_status:
@@ -366,6 +380,8 @@ def run_sim_driver(scenario: Scenario, hardware: HardwareStation, duration_s: fl
         # (on the same clock; None: it had not reported yet, or the run is free): a peak after the
         # hardware stopped reporting is the held rig's, not the wire's.
         report["rcm_peak"] = rcm_peak
+        report["command_periods"] = {"periods": window["periods"], "not_one": window["not_one"],
+                                     "columns": ["t_s", "left_accepted", "right_accepted"]}
         report["handover_trace"] = {"columns": ["t_s", "hardware_progress_s", "left_rcm_mm", "right_rcm_mm",
                                                 "left_accepted", "right_accepted", "left_command", "left_q",
                                                 "right_command", "right_q"], "rows": startup_trace}
