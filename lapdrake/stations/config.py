@@ -169,7 +169,8 @@ class SimStation:
     # Ray tasks of evaluate/demos/sweep set to 1 so that parallel episodes do not oversubscribe the cores.
     # Default 1: on the shared 2-core machine under load 7-8, 2 threads ran a 4 s episode at 0.12 and
     # 0.06x real time against 0.36 and 0.19x for 1 thread (interleaved; outcomes identical to the last
-    # digit), OpenMP's threads then waiting on each other; measure on a quiet machine before raising it.
+    # digit), OpenMP's threads then waiting on each other; on the same machine quiet, 2 threads gained
+    # only 1.09x (0.93 vs 0.85x real time). A small gain against a 3x loss under contention: 1.
     fem_threads: int = 1
     command_period_s: float = 0.01    # the driver interpolates position commands over this period
     left: SimArm = dataclasses.field(default_factory=SimArm)
