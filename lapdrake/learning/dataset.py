@@ -202,10 +202,18 @@ def relabel_episode(episode: Episode, path: str | os.PathLike, config: DataConfi
     return dataclasses.replace(episode, actions=actions, valid=valid)
 
 
-def load_episodes_reporting(paths: typing.Iterable[str | os.PathLike], config: DataConfig
+def _no_valid_row(episode: Episode) -> str | None:
+    if not np.any(episode.valid):
+        return f"no valid row among its {len(episode)} (observations or actions not finite)"
+    return None
+
+
+def load_episodes_reporting(paths: typing.Iterable[str | os.PathLike], config,
+                            unusable: typing.Callable[[Episode], str | None] = _no_valid_row,
                             ) -> tuple[list[Episode], list[tuple[str, str]]]:
-    """The readable episodes with at least one valid row, and (file, reason) for each one left out: one
-    bad file is a verdict, never the end of the batch."""
+    """The readable episodes that `unusable` finds nothing wrong with (default: at least one valid row),
+    and (file, reason) for each one left out: one bad file is a verdict, never the end of the batch.
+    `config` gives the image size (a DataConfig or a PhaseConfig)."""
     episodes, skipped = [], []
     for path in paths:
         try:
@@ -213,8 +221,9 @@ def load_episodes_reporting(paths: typing.Iterable[str | os.PathLike], config: D
         except (ValueError, FileNotFoundError, OSError) as e:
             skipped.append((str(path), str(e).removeprefix(f"{path}: ")))
             continue
-        if not np.any(episode.valid):
-            skipped.append((str(path), f"no valid row among its {len(episode)} (observations or actions not finite)"))
+        reason = unusable(episode)
+        if reason is not None:
+            skipped.append((str(path), reason))
             continue
         episodes.append(episode)
     return episodes, skipped

@@ -25,7 +25,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from lapdrake.learning.config import PhaseConfig, config_from_yaml, config_to_yaml
-from lapdrake.learning.dataset import (NUM_PHASES, TIMING_DIM, episode_paths, history_indices, load_episode,
+from lapdrake.learning.dataset import (NUM_PHASES, TIMING_DIM, episode_paths, history_indices, load_episodes_reporting,
                                        resize_rgb, split_train_val)
 from lapdrake.learning.encoders import ImageEncoder, build_encoder
 from lapdrake.learning.files import load_weights_file
@@ -218,25 +218,15 @@ def train_phase(data_dir: str | os.PathLike, config: typing.Optional[PhaseConfig
     def prepare(paths):
         """Each readable episode with frames as training data; a bad file is a verdict (named in the log
         and kept in the checkpoint's data_report), never the end of the batch."""
-        out = []
-        for path in paths:
-            try:
-                episode = load_episode(path, config.image_height, config.image_width)
-            except (ValueError, FileNotFoundError, OSError) as e:
-                skipped.append((str(path), str(e).removeprefix(f"{path}: ")))
-                continue
-            if not len(episode):
-                skipped.append((str(path), "no frames"))
-                continue
-            raw = predictor.encoder.pooled_features(torch.from_numpy(episode.frames).permute(0, 3, 1, 2))
-            out.append(dict(features=raw, phase=torch.as_tensor(episode.phase),
-                            timing=torch.as_tensor(episode.timing),
-                            history=history_indices(episode.t, config.window, config.frame_dt_s)))
-        return out
+        episodes, bad = load_episodes_reporting(paths, config,
+                                                unusable=lambda e: None if len(e) else "no frames")
+        skipped.extend(b for b in bad if b not in skipped)  # a lone episode is both train and held out
+        return [dict(features=predictor.encoder.pooled_features(torch.from_numpy(e.frames).permute(0, 3, 1, 2)),
+                     phase=torch.as_tensor(e.phase), timing=torch.as_tensor(e.timing),
+                     history=history_indices(e.t, config.window, config.frame_dt_s)) for e in episodes]
 
     t_start = time.perf_counter()
     train_data, val_data = prepare(train_paths), prepare(val_paths)
-    skipped[:] = list(dict.fromkeys(skipped))  # one corpus's only episode is both train and held out
     for path, reason in skipped:
         log(f"skipped {path}: {reason}")
     if not train_data:
