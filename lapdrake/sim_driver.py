@@ -237,6 +237,11 @@ class HardwarePacer:
         m.frame_name = "lapdrake_sim_driver"
         self._lcm.Publish(self._clock_channel, m.encode())
 
+    def hardware_progress_s(self) -> float | None:
+        """The hardware diagram's newest reported time on the followed clock (None before its first)."""
+        newest = self._tap.newest()
+        return newest[2].utime * 1e-6 if newest is not None else None
+
     def wait(self, t: float):
         start = beat = time.monotonic()
         while True:
@@ -310,6 +315,15 @@ def run_sim_driver(scenario: Scenario, hardware: HardwareStation, duration_s: fl
         rcm_peak = {arm: {"mm": 0.0, "at_s": None, "hardware_progress_s": None} for arm in ARMS}
         startup_trace = []
         window = {"next": 0.0, "accepted": {}, "periods": 0, "not_one": []}
+        # What the diagnostics below read each step, looked up once.
+        latches = {arm: (handles.latches[f"{arm}_position"],
+                         handles.latches[f"{arm}_position"].GetMyContextFromRoot(context)) for arm in ARMS}
+        splits = {arm: simulator.get_system().GetSubsystemByName(f"{arm}_measured_split") for arm in ARMS}
+        split_contexts = {arm: splits[arm].GetMyContextFromRoot(context) for arm in ARMS}
+
+        def accepted(arm) -> int:
+            latch, latch_context = latches[arm]
+            return latch.GetOutputPort("report").Eval(latch_context).accepted
 
         def advance(t):  # paced: never more than a step ahead of the hardware diagram's progress
             if pacer is not None:
@@ -322,38 +336,32 @@ def run_sim_driver(scenario: Scenario, hardware: HardwareStation, duration_s: fl
                 return "stopped"
             stages = handles.monitor.GetOutputPort("stages").Eval(monitor_context)
             rcm = handles.monitor.GetOutputPort("max_rcm_error").Eval(monitor_context)
+            progress_s = pacer.hardware_progress_s() if pacer is not None else None
             for i, arm in enumerate(ARMS):  # when each arm's peak RCM error was reached, and where the hardware was
                 if rcm[i] > rcm_peak[arm]["mm"] * 1e-3 + 1e-7:
-                    newest = pacer._tap.newest() if pacer is not None else None
                     rcm_peak[arm] = {"mm": float(rcm[i] * 1e3), "at_s": context.get_time(),
-                                     "hardware_progress_s": newest[2].utime * 1e-6 if newest is not None else None}
-            newest = pacer._tap.newest() if pacer is not None else None
-            if newest is not None and len(startup_trace) < 1500:
+                                     "hardware_progress_s": progress_s}
+            if progress_s is not None and len(startup_trace) < 1500:
                 # The hand-over's trace: each step of the first 3 s after the hardware diagram's first
                 # report — its progress, each arm's RCM error now (mm) and the commands each latch took.
                 if not startup_trace or context.get_time() - startup_trace[0][0] < 3.0:
-                    mc = handles.monitor.GetMyContextFromRoot(context)
-                    poses = handles.monitor.get_input_port(0).Eval(mc)
-                    row = [context.get_time(), newest[2].utime * 1e-6]
+                    poses = handles.monitor.get_input_port(0).Eval(monitor_context)
+                    row = [context.get_time(), progress_s]
                     for arm in ARMS:
-                        X = handles.monitor.tip_pose(mc, arm, poses)
-                        row.append(1e3 * rcm_error(handles.monitor._arms[arm].p_WT, X.translation(), X.rotation().col(2)))
-                    for arm in ARMS:
-                        latch = handles.latches[f"{arm}_position"]
-                        row.append(latch.GetOutputPort("report").Eval(latch.GetMyContextFromRoot(context)).accepted)
+                        X = handles.monitor.tip_pose(monitor_context, arm, poses)
+                        row.append(1e3 * rcm_error(handles.monitor.trocar(arm), X.translation(), X.rotation().col(2)))
+                    row += [accepted(arm) for arm in ARMS]
                     for arm in ARMS:  # the command each latch holds, and the arm's measured q
-                        latch = handles.latches[f"{arm}_position"]
-                        row.append(latch.GetOutputPort("command").Eval(latch.GetMyContextFromRoot(context)).tolist())
-                        split = simulator.get_system().GetSubsystemByName(f"{arm}_measured_split")
-                        row.append(split.get_input_port().Eval(split.GetMyContextFromRoot(context))[:NUM_JOINTS].tolist())
+                        latch, latch_context = latches[arm]
+                        row.append(latch.GetOutputPort("command").Eval(latch_context).tolist())
+                        row.append(splits[arm].get_input_port().Eval(split_contexts[arm])[:NUM_JOINTS].tolist())
                     startup_trace.append(row)
-            if newest is not None and context.get_time() >= window["next"] - 1e-9:
+            if progress_s is not None and context.get_time() >= window["next"] - 1e-9:
                 # Commands each position latch took per command period (10 ms): a period with 0 or 2 is
                 # a command the rig held for two periods or took two of (jitter on the wire).
                 counts = []
                 for arm in ARMS:
-                    latch = handles.latches[f"{arm}_position"]
-                    n = latch.GetOutputPort("report").Eval(latch.GetMyContextFromRoot(context)).accepted
+                    n = accepted(arm)
                     counts.append(n - window["accepted"].get(arm, n))
                     window["accepted"][arm] = n
                 window["next"] = context.get_time() + hardware.command_period_s

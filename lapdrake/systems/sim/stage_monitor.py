@@ -124,6 +124,10 @@ class StageMonitor(LeafSystem):
         config = self.get_input_port(1).Eval(context)
         return np.asarray(config.value(self._gid)).reshape(-1, 3)
 
+    def trocar(self, arm: str) -> np.ndarray:
+        """p_WT of `arm`'s trocar, the point its RCM error is measured from."""
+        return self._arms[arm].p_WT
+
     def tip_pose(self, context, arm: str, body_poses=None) -> RigidTransform:
         """X_WE of an arm's tip; `body_poses` is the input's value where the caller has it already (each
         Eval of the plant's body poses converts every body's pose to Python)."""
