@@ -27,6 +27,31 @@ def replacing(path):
         tmp.unlink(missing_ok=True)
 
 
+@contextlib.contextmanager
+def replacing_folder(path):
+    """Yields a fresh temporary folder beside `path` to fill; when the block ends without error it takes
+    `path`'s place whole (an existing `path` is moved aside first and removed after), and when it raises
+    it is removed and `path` is left as it was. Creates `path`'s parent."""
+    import shutil
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.partial")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir()
+    try:
+        yield tmp
+        if path.exists():
+            old = path.with_name(f".{path.name}.{os.getpid()}.old")
+            os.replace(path, old)
+            os.replace(tmp, path)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.replace(tmp, path)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
 def write_text_atomically(path, text: str) -> Path:
     with replacing(path) as tmp:
         tmp.write_text(text)

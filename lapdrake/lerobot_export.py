@@ -47,12 +47,12 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-import shutil
 from pathlib import Path
 
 import numpy as np
 
 from lapdrake import contract
+from lapdrake.atomic_files import replacing_folder
 
 CODEBASE_VERSION = "v3.0"
 VIDEO_KEY = "observation.images.endoscope"
@@ -255,9 +255,7 @@ def export_lerobot(pairs_dir: str | os.PathLike, out: str | os.PathLike, *, task
     fallback = compensation_record(latency_table, invert_lag) if latency_table is not None else None
     width, height = int(image_size[0]), int(image_size[1])
 
-    tmp = out.with_name(f".{out.name}.{os.getpid()}.partial")
-    shutil.rmtree(tmp, ignore_errors=True)
-    try:
+    with replacing_folder(out) as tmp:  # the dataset appears whole or not at all
         video_path = tmp / VIDEO_PATH.format(video_key=VIDEO_KEY, chunk_index=0, file_index=0)
         video_path.parent.mkdir(parents=True)
         (tmp / "meta/episodes/chunk-000").mkdir(parents=True)
@@ -362,17 +360,6 @@ def export_lerobot(pairs_dir: str | os.PathLike, out: str | os.PathLike, *, task
                     "skipped": [{"episode": name, "reason": reason} for name, reason in skipped],
                     "valid_frames": int(sum(int(np.sum(c["valid"])) for c in columns))}}
         (tmp / "meta/info.json").write_text(json.dumps(info, indent=4))
-
-        if out.exists():
-            old = out.with_name(f".{out.name}.{os.getpid()}.old")
-            os.replace(out, old)
-            os.replace(tmp, out)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            out.parent.mkdir(parents=True, exist_ok=True)
-            os.replace(tmp, out)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
     return LeRobotExport(out, len(episodes), total, fps, skipped)
 
 

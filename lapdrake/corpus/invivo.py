@@ -48,6 +48,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
+from lapdrake.atomic_files import replacing_folder
 from lapdrake.contract import ARMS, LoggerChannelSamples
 from lapdrake.corpus import checks
 from lapdrake.corpus.episode import (DEFAULT_SHAFT_LENGTH_M, CorpusError, Episode, ReadOptions,
@@ -508,25 +509,11 @@ def write_invivo_episode(folder: str | Path, episode: Episode, video_frames=None
     is copied). session_sides: arm -> board to claim in session.json (default the true assignment); a
     wrong one, or {} for none, reproduces the side quirk.
     """
-    import os
     folder = Path(folder)
-    folder.parent.mkdir(parents=True, exist_ok=True)
     # Written whole or not at all: into a hidden sibling (never listed as an episode), renamed into place
     # when every file is done, so an interrupted writer never leaves a half episode that --append keeps.
-    partial = folder.with_name(f".{folder.name}.{os.getpid()}.partial")
-    shutil.rmtree(partial, ignore_errors=True)
-    partial.mkdir()
-    try:
+    with replacing_folder(folder) as partial:
         _write_invivo_files(partial, episode, video_frames, fps, session_sides, link_delay_s)
-        if folder.exists():
-            old = folder.with_name(f".{folder.name}.{os.getpid()}.old")
-            os.replace(folder, old)
-            os.replace(partial, folder)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.replace(partial, folder)
-    finally:
-        shutil.rmtree(partial, ignore_errors=True)
     return folder
 
 
