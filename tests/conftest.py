@@ -6,6 +6,14 @@ os.environ.setdefault("MKL_NUM_THREADS", "1")
 
 
 import pytest  # noqa: E402
+from hypothesis import settings  # noqa: E402
+
+# The default suite draws the same examples every run (derandomized), so a commit's CI verdict does not
+# depend on luck; `pytest --hypothesis-profile=explore` draws fresh ones (run it to hunt, not to gate:
+# benchmarks/fuzz_explore.sh), and what it finds becomes a fixed test of its own.
+settings.register_profile("default", derandomize=True, print_blob=True)
+settings.register_profile("explore", derandomize=False, print_blob=True, database=None)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "default"))
 
 
 @pytest.fixture(scope="session")

@@ -31,7 +31,7 @@ import json
 import numpy as np
 import pytest
 import yaml
-from hypothesis import HealthCheck, given, settings, strategies as st
+from hypothesis import HealthCheck, example, given, settings, strategies as st
 
 from lapdrake.cli import main
 from lapdrake.corpus.invivo import write_invivo_episode
@@ -1018,6 +1018,9 @@ def fuzz_exvivo(tmp_path_factory):
        clip=st.dictionaries(st.sampled_from(["start_time", "stop_time", "fps", "frame_rate"]),
                             st.one_of(st.floats(allow_nan=True), st.integers(-10, 10**12), st.text(max_size=8),
                                       st.sampled_from(["2026-09-15T13:15:00", "x"])), max_size=3))
+# Found by a CI run: a start ~1e16 s and a stop before it made a negative frame count, then an internal error.
+@example(record={}, clip={"start_time": 1.52452430361236e+16, "fps": 605, "stop_time": 0.0})
+@example(record={}, clip={"start_time": 100.0, "stop_time": 50.0})
 def test_random_exvivo_labels_lines_and_clip_files_give_a_verdict(fuzz_exvivo, record, clip):
     from lapdrake.corpus.inventory import inventory
     root, labels = fuzz_exvivo

@@ -199,6 +199,10 @@ def _clip_facts(path: Path) -> dict:
     for key in ("start_s", "stop_s", "fps"):
         if facts.get(key) is not None and not np.isfinite(facts[key]):
             raise CorpusError(f"{what}: {key} is not finite")
+    for key in ("start_s", "stop_s"):
+        if facts.get(key) is not None and abs(facts[key]) > checks.MAX_TIME_S:
+            raise CorpusError(f"{what}: {key} {facts[key]:.3g} is not a time in seconds "
+                              f"(beyond ±{checks.MAX_TIME_S:.0e} s)")
     if facts.get("fps") is not None and not 1.0 <= facts["fps"] <= 1000.0:
         raise CorpusError(f"{what}: fps {facts['fps']} outside 1…1000")
     return facts
@@ -308,6 +312,8 @@ class ExvivoCorpus:
             n_frames = int(np.floor((clip["stop_s"] - start) * fps)) + 1
         if n_frames is None:
             raise CorpusError(f"cannot tell the number of frames of clip {name}")
+        if n_frames < 1:
+            raise CorpusError(f"clip {name}: {n_frames:g} frames (its stop is not after its start); not read")
         if n_frames > MAX_CLIP_FRAMES:
             raise CorpusError(f"clip {name}: {n_frames:g} frames claimed (more than {MAX_CLIP_FRAMES}, an hour at "
                               "60 fps); not read")
