@@ -1016,7 +1016,9 @@ def fuzz_exvivo(tmp_path_factory):
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(record=st.dictionaries(st.sampled_from(["frames", "fps", "steps"]), _JSON, max_size=3),
        clip=st.dictionaries(st.sampled_from(["start_time", "stop_time", "fps", "frame_rate"]),
-                            st.one_of(st.floats(allow_nan=True), st.integers(-10, 10**12), st.text(max_size=8),
+                            st.one_of(st.floats(allow_nan=True), st.integers(-10, 10**12),
+                                      # h5py cannot store a NUL inside a string attribute: not a file to test
+                                      st.text(st.characters(exclude_characters="\x00"), max_size=8),
                                       st.sampled_from(["2026-09-15T13:15:00", "x"])), max_size=3))
 # Found by a CI run: a start ~1e16 s and a stop before it made a negative frame count, then an internal error.
 @example(record={}, clip={"start_time": 1.52452430361236e+16, "fps": 605, "stop_time": 0.0})
