@@ -18,6 +18,7 @@
 from __future__ import annotations
 
 import dataclasses
+import logging
 
 import numpy as np
 from pydrake.geometry import Meshcat, MeshcatVisualizer, MeshcatVisualizerParams, Rgba, Role
@@ -34,6 +35,8 @@ from lapdrake.systems.control.logger_jaw import LoggerJawAperture
 from lapdrake.systems.control.rcm_differential_ik import RcmDifferentialIK
 from lapdrake.systems.control.safety_governor import SafetyGovernor
 from lapdrake.systems.sim.stage_monitor import STAGES
+
+_log = logging.getLogger(__name__)
 
 # The one control-stack input that truth may feed (the oracle phase: the StageMonitor in simulation, a
 # recording's labels in replay); phase_source "manual" or "tcn" is what runs where there is no truth.
@@ -358,6 +361,21 @@ def _policy_with_step_latency(control, faithful):
         raise ScenarioError(f"station.latency_faithful: {e}") from e
 
 
+def _background_inference(control) -> bool:
+    """control.policy_background_inference: whether a synchronous policy infers beside the simulation
+    ("auto": where Drake's Parallelism.Max() gives the process a second core; lapdrake's Ray tasks cap
+    it at one with DRAKE_NUM_THREADS). Logged, like the FEM's threads."""
+    from pydrake.common import Parallelism
+
+    if not control.policy_synchronous:
+        return False
+    choice = control.policy_background_inference
+    on = choice == "on" or (choice == "auto" and Parallelism.Max().num_threads() > 1)
+    _log.info("PolicySystem: inference %s the simulation (control.policy_background_inference: %s)",
+              "beside" if on else "inside", choice)
+    return on
+
+
 def _add_policy_driver(builder, scenario, rig: Rig, ports, systems, names, seed: int) -> dict:
     """PhaseSource → PolicySystem (on the compensated observation) → ChunkExecutor → IK targets."""
     from lapdrake.systems.control.phase_source import PhaseSource
@@ -380,7 +398,8 @@ def _add_policy_driver(builder, scenario, rig: Rig, ports, systems, names, seed:
                  and control.policy_synchronous and delay_ms is None)
     policy = _add(builder, systems, names, "policy", PolicySystem(
         checkpoint, period_s=control.policy_period_s, synchronous=control.policy_synchronous,
-        seed=seed, inference_delay_ms=delay_ms, on_demand=on_demand, inpaint=control.policy_inpaint))
+        seed=seed, inference_delay_ms=delay_ms, on_demand=on_demand, inpaint=control.policy_inpaint,
+        background_inference=_background_inference(control)))
     builder.Connect(compensator.GetOutputPort("observation"), policy.GetInputPort("observation"))
     builder.Connect(_policy_image(builder, control, ports, systems, names), policy.GetInputPort(contract.ENDOSCOPE_IMAGE))
     builder.Connect(phase.GetOutputPort("phase"), policy.GetInputPort("phase"))

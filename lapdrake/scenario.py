@@ -63,6 +63,10 @@ class ControlConfig:
     # Chunk continuation (issue 21): each policy step inpaints the actions the executor has already
     # committed to (ChunkExecutor planned_actions) as the new chunk's prefix. Off until measured.
     policy_inpaint: bool = False
+    # Synchronous inference on a background thread while the plant steps (PolicySystem
+    # background_inference: the same chunks). "auto": where the process has a second core to give it
+    # (Drake's Parallelism.Max() > 1: not inside lapdrake's Ray tasks, which keep one thread each).
+    policy_background_inference: str = "auto"   # "auto" | "on" | "off"
     # Torch intra-op threads for inference. The simulation already keeps one core busy; on two cores
     # a second torch thread oversubscribes and a policy step gets ~10× slower.
     policy_num_threads: int = 1
@@ -190,6 +194,7 @@ _CHOICES = {
     "control.driver": DRIVERS,
     "control.phase_source": ("oracle", "manual", "tcn"),
     "control.executor.timing": ("adoption", "anchor"),
+    "control.policy_background_inference": ("auto", "on", "off"),
     "station.logger_transport": ("bleak", "simulated", "sim_driver"),
     "station.clock": ("wall", "sim_driver"),
     "station.operator_input": ("terminal", "scripted", "evdev"),

@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import collections
+import concurrent.futures
 import dataclasses
+import hashlib
 import logging
 import os
 import secrets
@@ -36,7 +39,9 @@ class _Frames(ImmutableValue):
 
 @dataclasses.dataclass(frozen=True)
 class _Published(ImmutableValue):
-    chunk: ActionChunk = ActionChunk()
+    # The published chunk: an ActionChunk, or (synchronous mode) the _Request whose inference it is — a
+    # pure function of the request, resolved when the chunk is first read (PolicySystem._resolve).
+    chunk: typing.Union[ActionChunk, "_Request"] = ActionChunk()
     # A random id drawn at initialization: results of the worker from an earlier session (episode, or
     # another Context of the same system) are ignored. No counter is shared between Contexts.
     session: int = 0
@@ -44,8 +49,8 @@ class _Published(ImmutableValue):
     # `episode_seed` input when connected); each step's noise is seeded from it and the anchor time.
     noise_seed: int = 0
     error: str = ""  # the last failed inference, for inspection (the step held)
-    # Simulated inference delay: the chunk being inferred, published from `release_s` on.
-    pending: typing.Optional[ActionChunk] = None
+    # Simulated inference delay: the chunk being inferred (its request), published from `release_s` on.
+    pending: typing.Union[ActionChunk, "_Request", None] = None
     release_s: float = np.inf
 
 
@@ -59,6 +64,17 @@ class _Request:
     seed: int
     prefix: typing.Optional[np.ndarray] = None  # (16, 11) raw committed actions, inpainted where
     prefix_mask: typing.Optional[np.ndarray] = None  # (16,) is set (inpaint)
+
+    def digest(self) -> bytes:
+        """What the inference reads, hashed: two requests with one digest give one chunk."""
+        h = hashlib.blake2b(digest_size=16)
+        h.update(np.array([self.anchor_time_s, self.seed], float).tobytes())
+        for t, rgb in self.frames:
+            h.update(np.float64(t).tobytes())
+            h.update(np.ascontiguousarray(rgb).data)
+        for array in (self.history, self.phase, self.prefix, self.prefix_mask):
+            h.update(b"-" if array is None else np.ascontiguousarray(array).tobytes())
+        return h.digest()
 
 
 def _hold(anchor_time_s: float) -> ActionChunk:
@@ -114,6 +130,58 @@ class _InferenceWorker:
                 self._latest = (request.session, chunk, error)
                 self._busy = False
                 self._cv.notify_all()
+
+
+class _InferenceAhead:
+    """Synchronous mode's inference beside the simulation: a step hands its request to one background
+    thread and the Context keeps the request; whoever first reads the chunk takes the thread's result,
+    or computes it there and then when there is none. The chunk is a pure function of the request, so this
+    is a memo (keyed by the request's digest, the last few kept), not state: a cloned Context or a
+    replay gets the same chunks with or without it. Torch and the simulator's AdvanceTo release the GIL,
+    so the policy's network runs on a second core while the plant steps."""
+
+    def __init__(self, infer: typing.Callable[[_Request], tuple], background: bool, keep: int = 8):
+        self._infer, self._background, self._keep = infer, bool(background), int(keep)
+        self._lock = threading.Lock()
+        self._results: collections.OrderedDict = collections.OrderedDict()  # digest -> Future
+        self._pool: typing.Optional[concurrent.futures.ThreadPoolExecutor] = None
+
+    @property
+    def background(self) -> bool:
+        return self._background
+
+    def start(self, request: _Request) -> None:
+        if not self._background:
+            return
+        key = request.digest()
+        with self._lock:
+            if key in self._results:
+                return
+            if self._pool is None:
+                self._pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="PolicySystem-ahead")
+            self._remember(key, self._pool.submit(self._infer, request))
+
+    def result(self, request: _Request) -> tuple:
+        key = request.digest()
+        with self._lock:
+            future = self._results.get(key)
+        if future is None:
+            future = concurrent.futures.Future()
+            future.set_result(self._infer(request))
+            with self._lock:
+                self._remember(key, future)
+        return future.result()
+
+    def _remember(self, key: bytes, future) -> None:
+        self._results[key] = future
+        self._results.move_to_end(key)
+        while len(self._results) > self._keep:
+            self._results.popitem(last=False)
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
 
 
 class PolicySystem(LeafSystem):
@@ -180,6 +248,13 @@ class PolicySystem(LeafSystem):
     the arm is already doing instead of starting afresh. The prefix is taken in the tip frame measured
     at the step, not at the observation's anchor time (the endoscope's latency apart: tens of ms).
 
+    `background_inference` (synchronous only): a step's inference runs on a background thread while
+    the simulation goes on (the plant's step, the other systems), and the Context keeps the step's
+    request; the chunk is taken from the thread when it is first read — by the ChunkExecutor at its next
+    update, or, with a simulated inference delay, at `release_s` — or computed there if the thread has
+    not got it. The chunks are the ones the foreground inference gives (a pure function of the request);
+    only the wall time differs.
+
     An invalid or non-finite observation, phase or image, a failed inference or a non-finite chunk
     emits a hold: ActionChunk(valid=False). All time-varying values live in the Context's abstract state;
     the worker thread is a resource, not state (in asynchronous mode one system serves one Context).
@@ -189,7 +264,7 @@ class PolicySystem(LeafSystem):
                  image_period_s: float = 1.0 / 30.0, image_history_s: float = 1.0,
                  max_chunk_age_s: float = 1.6, device: typing.Optional[str] = None,
                  inference_delay_ms: typing.Optional[tuple[float, float]] = None, on_demand: bool = False,
-                 inpaint: bool = False):
+                 inpaint: bool = False, background_inference: bool = False):
         LeafSystem.__init__(self)
         from lapdrake.learning.policy import DiffusionPolicy, PolicyRunner, load_policy
 
@@ -204,6 +279,10 @@ class PolicySystem(LeafSystem):
         self._image_history_s, self._max_age_s = float(image_history_s), float(max_chunk_age_s)
         self._runner_lock = threading.Lock()
         self._worker = None if synchronous else _InferenceWorker(self._infer)
+        if background_inference and not synchronous:
+            raise ValueError("background_inference is synchronous mode's (asynchronous inference already "
+                             "runs on its own thread)")
+        self._ahead = _InferenceAhead(self._infer, background_inference)
         self._delay = None
         if inference_delay_ms is not None:
             if not synchronous:
@@ -258,10 +337,16 @@ class PolicySystem(LeafSystem):
         """Asynchronous mode: blocks until the worker is idle (for tests and benchmarks)."""
         return True if self._worker is None else self._worker.wait_idle(timeout_s)
 
+    @property
+    def background_inference(self) -> bool:
+        """Whether synchronous steps infer on a background thread beside the simulation."""
+        return self._ahead.background
+
     def close(self) -> None:
-        """Stops the worker thread (it is a daemon thread, so this is optional at exit)."""
+        """Stops the worker threads (optional at exit)."""
         if self._worker is not None:
             self._worker.close()
+        self._ahead.close()
 
     # -- events ------------------------------------------------------------------------------------
 
@@ -299,7 +384,7 @@ class PolicySystem(LeafSystem):
                                 published.session, published.noise_seed)
         if self._inpaint and isinstance(request, _Request) and self._planned.HasValue(context):
             request = self._with_prefix(context, request)
-        error = published.error
+        error = self._resolve(published.chunk)[1] or published.error  # the last step's, now it is done
         if self._delay is not None:
             state.get_mutable_abstract_state(self._published_index).set_value(
                 self._step_delayed(context, published, request))
@@ -310,8 +395,8 @@ class PolicySystem(LeafSystem):
                 self._next_adoption.Eval(context)[0] > context.get_time() + self._period_s + 1e-9:
             return  # the next step's chunk is the one the executor will adopt
         elif self._synchronous:
-            chunk, failure = self._infer(request)
-            error = failure or error
+            self._ahead.start(request)
+            chunk = request  # resolved when first read
         else:
             self._worker.submit(request)
             latest = self._worker.latest()
@@ -348,28 +433,38 @@ class PolicySystem(LeafSystem):
 
     def _step_delayed(self, context, published: _Published, request) -> _Published:
         t = context.get_time()
-        chunk, pending, release_s, error = published.chunk, published.pending, published.release_s, published.error
+        chunk, pending, release_s = published.chunk, published.pending, published.release_s
+        error = self._resolve(chunk)[1] or published.error
         if pending is not None and t >= release_s:  # the inference in flight has finished
             chunk, pending, release_s = pending, None, np.inf
         if pending is None:  # the (one) worker is free
             if isinstance(request, ActionChunk):  # nothing to infer from: hold at once
                 chunk = request
             else:
-                pending, failure = self._infer(request)
-                error = failure or error
+                self._ahead.start(request)
+                pending = request  # resolved at its release
                 release_s = t + self.inference_delay_s(context)
         return dataclasses.replace(published, chunk=chunk, pending=pending, release_s=release_s, error=error)
 
     def last_error(self, context) -> str:
         """The message of the last failed inference in this system's `context` ("" if none)."""
-        return context.get_abstract_state(self._published_index).get_value().error
+        published = context.get_abstract_state(self._published_index).get_value()
+        current = published.pending if published.pending is not None and \
+            context.get_time() >= published.release_s else published.chunk
+        return self._resolve(current)[1] or published.error
+
+    def _resolve(self, chunk) -> tuple[ActionChunk, str]:
+        """(chunk, error) of a published value: a chunk is itself, a request its inference's result."""
+        if isinstance(chunk, _Request):
+            return self._ahead.result(chunk)
+        return chunk, ""
 
     def _calc_chunk(self, context, output):
         published = context.get_abstract_state(self._published_index).get_value()
         if published.pending is not None and context.get_time() >= published.release_s:
-            output.set_value(published.pending)
+            output.set_value(self._resolve(published.pending)[0])
         else:
-            output.set_value(published.chunk)
+            output.set_value(self._resolve(published.chunk)[0])
 
     # -- one policy step ---------------------------------------------------------------------------
 
