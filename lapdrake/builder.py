@@ -12,7 +12,8 @@
 3. `add_simulation_only` — what only a simulator can supply: the StageMonitor (body poses, deformable
    state), the scripted surgeon (it plans from the true appendix pose), the oracle phase. A replay's
    recorded phase labels play the oracle's part on the ReplayStation.
-4. visualization and recording, when asked for (the deformable drawing is simulation-only too).
+4. visualization and recording, when asked for (the deformable drawing is simulation-only too), and
+   the DemonstrationCollector that `lapdrake demos` reads its streams from.
 """
 
 from __future__ import annotations
@@ -112,6 +113,8 @@ EXPORTED_OUTPUTS = {
     **{name: ("station", name) for name in contract.station_outputs()},
     "hardware_report": ("station", "hardware_report"),
     "logger_report": ("station", "logger_report"),
+    # The streams of a demonstration (build_diagram's collect_demonstration_s): read once at the end.
+    "demonstration": ("demonstration_collector", "demonstration"),
     **{f"{arm}_status_report": ("station", f"{arm}_status_report") for arm in contract.ARMS},
 }
 
@@ -169,7 +172,8 @@ def make_station(builder: DiagramBuilder, scenario: Scenario, seed: int, episode
 def build_diagram(scenario: Scenario, meshcat: Meshcat | None = None, seed: int | None = None,
                   record_path: str | None = None, episode=None, latency_table=None,
                   random_episodes: bool = False, driver=None, hardware_io=None,
-                  simulated_drivers: dict | None = None, placement=None) -> BuiltDiagram:
+                  simulated_drivers: dict | None = None, placement=None,
+                  collect_demonstration_s: float | None = None) -> BuiltDiagram:
     """The diagram of `scenario`: station, control stack, simulation-only systems, optional drawing and
     recording. `episode` replays an already loaded Episode on a ReplayStation (else its episode_path);
     `latency_table` (a LatencyTable) overrides the scenario's `control.latency_table`.
@@ -186,6 +190,10 @@ def build_diagram(scenario: Scenario, meshcat: Meshcat | None = None, seed: int 
     (arm → fault list, see SimulatedFrankaDriver) adds simulated FR3 drivers on the same bus; with
     control.driver "scripted" (against `lapdrake sim-driver`), `placement` (lapdrake.stations.placement)
     is what the scripted surgeon plans from.
+
+    collect_demonstration_s: adds a DemonstrationCollector gathering the station's loggers, pedal,
+    endoscope frames (and the true instrument state, where the station has it) every that many seconds;
+    the diagram exports what it gathered as `demonstration` (what `lapdrake demos` writes).
     """
     seed = scenario.seed if seed is None else seed
     if (driver is not None) != (scenario.control.driver == "external"):
@@ -225,6 +233,9 @@ def build_diagram(scenario: Scenario, meshcat: Meshcat | None = None, seed: int 
         _add_recorder(builder, record_path, ports, systems, control,
                       _recording_metadata(scenario, station.rig, plan, seed),
                       scenario.station.camera.rate_hz if isinstance(scenario.station, SimStation) else 30.0)
+
+    if collect_demonstration_s is not None:
+        _add_demonstration_collector(builder, collect_demonstration_s, ports, systems)
 
     drivers = None
     if simulated_drivers is not None:
@@ -648,3 +659,14 @@ def _add_recorder(builder, record_path, ports, systems, control, metadata, camer
     builder.Connect(ports[contract.PEDAL], recorder.GetInputPort(contract.PEDAL))
     systems["mcap_recorder"] = recorder
 
+
+def _add_demonstration_collector(builder, period_s, ports, systems):
+    from lapdrake.systems.sim.demonstration_collector import DemonstrationCollector, instrument_state_port
+    collector = builder.AddNamedSystem("demonstration_collector", DemonstrationCollector(period_s))
+    for arm in ARMS:
+        builder.Connect(ports[contract.logger_port(arm)], collector.GetInputPort(contract.logger_port(arm)))
+        if instrument_state_port(arm) in ports:  # the simulator's truth: absent on replay and hardware
+            builder.Connect(ports[instrument_state_port(arm)], collector.GetInputPort(instrument_state_port(arm)))
+    builder.Connect(ports[contract.PEDAL], collector.GetInputPort(contract.PEDAL))
+    builder.Connect(ports[contract.ENDOSCOPE_IMAGE], collector.GetInputPort(contract.ENDOSCOPE_IMAGE))
+    systems["demonstration_collector"] = collector

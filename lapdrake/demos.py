@@ -17,23 +17,25 @@ Host times are absolute (Unix epoch seconds, as in the release): demonstration `
 that stops can be resumed: an episode already on disk is not simulated again. Board clocks keep their
 own time since boot.
 
-How each stream is collected:
+How each stream is collected: by the diagram itself. record_demo builds it with a
+DemonstrationCollector (lapdrake.systems.sim.demonstration_collector), which gathers the streams into its
+Context every half camera period and is read once, as the diagram's `demonstration` output, when the
+episode ends; the episode runner's callback only reports progress and ends a trocar violation.
 
-- Logger: the station's `{arm}_logger` port holds only the newest ~2 s, so the simulator advances in
-  steps of half a camera period (well under the buffer) and each step appends the samples whose host time
-  is newer than the last one collected on that channel. A step that finds its last sample already
-  evicted raises: samples would have been lost.
+- Logger: the station's `{arm}_logger` port holds only the newest ~2 s, so each collection (well under
+  the buffer) appends the samples whose host time is newer than the last one gathered on that channel.
+  A collection that finds its last sample already evicted raises SamplesLost: samples would have been lost.
 - A sample sent before its sensor's first reading (NaN: the firmware model's first Hall value can come
   before the first ADC window) is not written; a logger file holds no NaN in these channels.
 - Ex vivo the logger logs one 60 Hz row per main-loop tick with the newest value of every channel
   (`shared_log_rows`). The ex-vivo firmware model already sends one packet per tick carrying all three
   channels, so the resampling is the identity except that the rows before the first ToF range (no
   `dist` yet) are dropped.
-- Endoscope: one frame per new `frame_index` of `endoscope_image` (a gap raises); the mp4 is written
-  with OpenCV (corpus.video.write_mp4) as soon as the episode ends, so only one episode's frames are
-  held in memory.
+- Endoscope: one frame per new `frame_index` of `endoscope_image` (a gap raises SamplesLost), kept as
+  the raw pixels; the mp4 is written with OpenCV (corpus.video.write_mp4) as soon as the episode ends, so
+  only one episode's frames are held in memory.
 - Pedal: the station's `pedal` (the energy delivered through the interlock), one entry per change of
-  state. The interlock decides every 100 ms, so a half-camera-period step cannot miss a change.
+  state. The interlock decides every 100 ms, so a half-camera-period collection cannot miss a change.
 - Phases: the surgeon plan's `phase_boundaries_s`, cut at the episode's end (a released labelling never
   runs past its recording).
 
@@ -57,8 +59,7 @@ from typing import Callable
 
 import numpy as np
 
-from lapdrake import contract
-from lapdrake.contract import ARMS, LOGGER_CHANNELS, LoggerChannelSamples
+from lapdrake.contract import ARMS, LoggerChannelSamples
 from lapdrake.corpus import exvivo, invivo
 from lapdrake.corpus.episode import Episode
 from lapdrake.logger.params import LoggerParams, load_logger_params
@@ -73,8 +74,6 @@ EPOCH_S = {"exvivo": 1783846800.0, "invivo": 1789462800.0}
 READER_MOUNT_ROLL_RAD = {"exvivo": exvivo.IMU_MOUNT_ROLL_RAD, "invivo": 0.0}
 # Least pause between two demonstrations on the host clock.
 SESSION_GAP_S = 5.0
-# Simulator step when the endoscope is off (camera on: half a frame period).
-_STEP_NO_CAMERA_S = 1.0 / 60.0
 _TROCAR_VIOLATION = "trocar_violation"
 
 
@@ -128,37 +127,13 @@ class DemoRecording:
     logger_params: LoggerParams | None = None
 
 
-class _ChannelCollector:
-    """Accumulates a bounded LoggerChannelSamples stream into the whole recording, without repeats."""
-
-    def __init__(self, channel: str, where: str):
-        self.channel, self.where = channel, where
-        self.last_host_s = -np.inf
-        self._host, self._board, self._values = [], [], []
-
-    def add(self, samples: LoggerChannelSamples):
-        if len(samples) == 0:
-            return
-        host = np.asarray(samples.host_time_s, float)
-        if np.isfinite(self.last_host_s) and host[0] > self.last_host_s:
-            raise RuntimeError(
-                f"{self.where} {self.channel}: the port buffer no longer holds the last collected sample "
-                f"(t = {self.last_host_s:.4f} s, oldest now {host[0]:.4f} s); step the simulator more often")
-        new = host > self.last_host_s
-        if new.any():
-            self._host.append(host[new])
-            self._board.append(np.asarray(samples.board_time_s, float)[new])
-            self._values.append(np.asarray(samples.values, float)[new])
-            self.last_host_s = float(host[new][-1])
-
-    def samples(self) -> LoggerChannelSamples:
-        """Everything collected, less samples that carry no value yet (NaN: sent before the sensor's
-        first reading), which a logger file does not hold."""
-        if not self._host:
-            return LoggerChannelSamples.empty(self.channel)
-        values = np.concatenate(self._values)
-        ok = np.all(np.isfinite(values), axis=1)
-        return LoggerChannelSamples(np.concatenate(self._host)[ok], np.concatenate(self._board)[ok], values[ok])
+def _sent_values(samples: LoggerChannelSamples) -> LoggerChannelSamples:
+    """A channel's samples less those that carry no value yet (NaN: sent before the sensor's first
+    reading), which a logger file does not hold."""
+    ok = np.all(np.isfinite(np.asarray(samples.values, float)), axis=1)
+    if ok.all():
+        return samples
+    return LoggerChannelSamples(samples.host_time_s[ok], samples.board_time_s[ok], samples.values[ok])
 
 
 def shared_log_rows(channels: dict, row_channel: str = "imu") -> dict:
@@ -209,50 +184,17 @@ def record_demo(scenario: Scenario, seed: int, layout: str, duration_s: float | 
     scenario = _station_scenario(scenario, layout, duration_s)
     duration_s = scenario.duration_s
     params = load_logger_params(generation=layout)
-    built = build_diagram(scenario, seed=seed)
+    # Half a camera period: every frame is gathered once, and well under the loggers' ~2 s buffers.
+    step_s = 0.5 / scenario.station.camera.rate_hz
+    built = build_diagram(scenario, seed=seed, collect_demonstration_s=step_s)
     _check_layout_facts(built, params, layout)
-    station, diagram = built.station_system, built.diagram
-    simulator = Simulator(diagram)
+    simulator = Simulator(built.diagram)
     context = simulator.get_mutable_context()
-    station_context = station.GetMyContextFromRoot(context)
     violation = STAGES.index(_TROCAR_VIOLATION)
-
-    camera = scenario.station.camera
-    has_camera = station.HasOutputPort(contract.ENDOSCOPE_IMAGE)
-    step_s = 0.5 / camera.rate_hz if has_camera else _STEP_NO_CAMERA_S
-    logger_ports = {arm: station.GetOutputPort(contract.logger_port(arm)) for arm in ARMS}
-    state_ports = {arm: station.GetOutputPort(f"{arm}_instrument_state") for arm in ARMS}
-    pedal_port = station.GetOutputPort(contract.PEDAL)
-    image_port = station.GetOutputPort(contract.ENDOSCOPE_IMAGE) if has_camera else None
-    collectors = {arm: {ch: _ChannelCollector(ch, f"{arm} logger") for ch in LOGGER_CHANNELS} for arm in ARMS}
-    frames, frame_times, last_frame = [], [], -1
-    pedal_t, pedal_p, pressed = [], [], False
-    truth_t, truth = [], {arm: [] for arm in ARMS}
     simulator.Initialize()
     wall0 = time.perf_counter()
 
-    def collect(t, _wall_s):  # every half camera period: what the released layouts keep
-        nonlocal pressed, last_frame
-        for arm in ARMS:
-            buffer = logger_ports[arm].Eval(station_context)
-            for ch, collector in collectors[arm].items():
-                collector.add(buffer.channels[ch])
-            truth[arm].append(np.array(state_ports[arm].Eval(station_context), float))
-        truth_t.append(t)
-        pedal = pedal_port.Eval(station_context)
-        if bool(pedal.pressed) != pressed:
-            pressed = bool(pedal.pressed)
-            pedal_t.append(float(pedal.host_time_s))
-            pedal_p.append(pressed)
-        if image_port is not None:
-            image = image_port.Eval(station_context)
-            if image.frame_index > last_frame:
-                if image.frame_index != last_frame + 1:
-                    raise RuntimeError(f"endoscope frames {last_frame + 1}..{image.frame_index - 1} were "
-                                       "delivered between two steps and missed")
-                frames.append(np.array(image.rgb, np.uint8, copy=True))
-                frame_times.append(float(image.capture_time_s))
-                last_frame = image.frame_index
+    def on_chunk(t, _wall_s):
         if progress is not None:
             progress(t)
         if built.output(context, "stages")[violation] > 0.5:
@@ -261,18 +203,19 @@ def record_demo(scenario: Scenario, seed: int, layout: str, duration_s: float | 
 
     with quiet_garbage_collector():
         # Drake stopping the plant ends the run as "simulator error: …": the demonstration is not kept.
-        ended_by = run_chunks(simulator, duration_s, chunk_s=step_s, on_chunk=collect,
+        ended_by = run_chunks(simulator, duration_s, chunk_s=step_s, on_chunk=on_chunk,
                               catch_interrupt=False).ended_by
     wall = time.perf_counter() - wall0
+    streams = built.output(context, "demonstration")  # gathered by the diagram, up to its last instant
 
-    loggers = {arm: {ch: c.samples() for ch, c in collectors[arm].items()} for arm in ARMS}
+    loggers = {arm: {ch: _sent_values(c) for ch, c in streams.logger[arm].items()} for arm in ARMS}
     if layout == "exvivo":
         loggers = {arm: shared_log_rows(channels) for arm, channels in loggers.items()}
-    fps = float(camera.rate_hz)
+    fps = float(scenario.station.camera.rate_hz)
     episode = Episode(
         name=f"seed_{seed}", generation=layout, loggers=loggers,
-        frame_times_s=np.asarray(frame_times, float),
-        pedal_times_s=np.asarray(pedal_t, float), pedal_pressed=np.asarray(pedal_p, bool),
+        frame_times_s=streams.frame_times_s,
+        pedal_times_s=streams.pedal_times_s, pedal_pressed=streams.pedal_pressed,
         # The labels end with the recording: a plan that runs past a short episode ends there.
         phase_boundaries_s=np.minimum(np.asarray(built.surgeon_plan.phase_boundaries_s, float),
                                       float(context.get_time())),
@@ -285,8 +228,8 @@ def record_demo(scenario: Scenario, seed: int, layout: str, duration_s: float | 
             "seed": int(seed),
             "source": "lapdrake demos",
         })
-    return DemoRecording(episode=episode, frames=frames, fps=fps, truth_time_s=np.asarray(truth_t),
-                         truth_state={arm: np.asarray(v) for arm, v in truth.items()},
+    return DemoRecording(episode=episode, frames=list(streams.frames), fps=fps,
+                         truth_time_s=streams.truth_time_s, truth_state=dict(streams.truth_state),
                          ended_by=ended_by, sim_s=float(context.get_time()), wall_s=wall,
                          logger_params=params)
 

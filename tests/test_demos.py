@@ -9,8 +9,8 @@ from lapdrake.corpus.exvivo import ExvivoCorpus
 from lapdrake.corpus.inventory import clock_check
 from lapdrake.corpus.invivo import read_invivo_episode
 from lapdrake.corpus.video import VideoFrames
-from lapdrake.demos import (EPOCH_S, SESSION_GAP_S, _ChannelCollector, episode_name, generate_demos,
-                            shared_log_rows)
+from lapdrake.demos import EPOCH_S, SESSION_GAP_S, _sent_values, episode_name, generate_demos, shared_log_rows
+from lapdrake.systems.sim.demonstration_collector import SamplesLost, new_samples
 from lapdrake.latency import default_latency_table
 from lapdrake.scenario import load_scenario
 
@@ -151,16 +151,18 @@ def test_shared_log_rows_take_each_channels_newest_value_at_each_row():
 
 
 def test_collected_samples_leave_out_values_sent_before_the_first_reading():
-    collector = _ChannelCollector("hall", "left logger")
-    collector.add(LoggerChannelSamples(np.array([0.1, 0.2]), np.array([5.1, 5.2]),
-                                       np.array([[np.nan, np.nan], [0.9, 3000.0]])))
-    collector.add(LoggerChannelSamples(np.array([0.2, 0.3]), np.array([5.2, 5.3]),
-                                       np.array([[0.9, 3000.0], [0.8, 2990.0]])))
-    got = collector.samples()
+    first = new_samples(LoggerChannelSamples(np.array([0.1, 0.2]), np.array([5.1, 5.2]),
+                                             np.array([[np.nan, np.nan], [0.9, 3000.0]])), -np.inf, "left logger hall")
+    second = new_samples(LoggerChannelSamples(np.array([0.2, 0.3]), np.array([5.2, 5.3]),
+                                              np.array([[0.9, 3000.0], [0.8, 2990.0]])), 0.2, "left logger hall")
+    np.testing.assert_array_equal(second.host_time_s, [0.3])   # 0.2 was gathered already
+    got = _sent_values(LoggerChannelSamples(*(np.concatenate([getattr(first, k), getattr(second, k)])
+                                              for k in ("host_time_s", "board_time_s", "values"))))
     np.testing.assert_array_equal(got.host_time_s, [0.2, 0.3])
     np.testing.assert_array_equal(got.values[:, 1], [3000.0, 2990.0])
-    with pytest.raises(RuntimeError, match="step the simulator more often"):
-        collector.add(LoggerChannelSamples(np.array([0.5]), np.array([5.5]), np.array([[0.7, 2980.0]])))
+    with pytest.raises(SamplesLost, match="collect more often"):
+        new_samples(LoggerChannelSamples(np.array([0.5]), np.array([5.5]), np.array([[0.7, 2980.0]])), 0.3,
+                    "left logger hall")
 
 
 def test_demos_cli_rejects_bad_arguments(tmp_path, capsys):
