@@ -207,7 +207,14 @@ def record_demo(scenario: Scenario, seed: int, layout: str, duration_s: float | 
                               catch_interrupt=False).ended_by
     wall = time.perf_counter() - wall0
     streams = built.output(context, "demonstration")  # gathered by the diagram, up to its last instant
+    return _demo_recording(built, scenario, params, seed, layout, streams, ended_by,
+                           sim_s=float(context.get_time()), wall_s=wall)
 
+
+def _demo_recording(built, scenario: Scenario, params: LoggerParams, seed: int, layout: str, streams,
+                    ended_by: str, sim_s: float, wall_s: float) -> DemoRecording:
+    """The DemoRecording of a run of `built` that ended at `sim_s`, from its collected `streams`
+    (a DemonstrationStreams): what the layout's logger keeps, the frames, the pedal, the labels."""
     loggers = {arm: {ch: _sent_values(c) for ch, c in streams.logger[arm].items()} for arm in ARMS}
     if layout == "exvivo":
         loggers = {arm: shared_log_rows(channels) for arm, channels in loggers.items()}
@@ -217,8 +224,7 @@ def record_demo(scenario: Scenario, seed: int, layout: str, duration_s: float | 
         frame_times_s=streams.frame_times_s,
         pedal_times_s=streams.pedal_times_s, pedal_pressed=streams.pedal_pressed,
         # The labels end with the recording: a plan that runs past a short episode ends there.
-        phase_boundaries_s=np.minimum(np.asarray(built.surgeon_plan.phase_boundaries_s, float),
-                                      float(context.get_time())),
+        phase_boundaries_s=np.minimum(np.asarray(built.surgeon_plan.phase_boundaries_s, float), sim_s),
         metadata={
             "shaft_length_m": {arm: float(built.station.arms[arm].geometry.board_to_tip_m) for arm in ARMS},
             "imu_mount_roll_rad": float(params.imu.mount_roll_rad),
@@ -230,8 +236,7 @@ def record_demo(scenario: Scenario, seed: int, layout: str, duration_s: float | 
         })
     return DemoRecording(episode=episode, frames=list(streams.frames), fps=fps,
                          truth_time_s=streams.truth_time_s, truth_state=dict(streams.truth_state),
-                         ended_by=ended_by, sim_s=float(context.get_time()), wall_s=wall,
-                         logger_params=params)
+                         ended_by=ended_by, sim_s=sim_s, wall_s=wall_s, logger_params=params)
 
 
 def _check_layout_facts(built, params: LoggerParams, layout: str) -> None:
