@@ -194,6 +194,25 @@ def read_dataset(group, name: str, what: str, *, ndim: int | tuple = 1, columns:
                           f"{str(e).splitlines()[0][:120]}") from None
 
 
+def read_datasets(path, names: tuple, group: str = "") -> tuple[dict, list[str]]:
+    """Equal-length 1-D numeric datasets `names` of `group` in one small file (camera.h5, energy.h5),
+    cut to the shortest (equal_length_prefix: the arrays and the truncation it reports); a missing or
+    unreadable file, group or dataset raises CorpusError naming it."""
+    path = Path(path)
+    what = f"{path.name}:{group}/" if group else path.name
+    try:
+        with open_h5(path, path.name) as f:
+            if group and group not in f:
+                raise CorpusError(f"{what}: missing")
+            g = f[group] if group else f
+            prefix = what if group else f"{path.name}:"
+            return equal_length_prefix({n: read_dataset(g, n, prefix) for n in names}, what)
+    except CorpusError:
+        raise
+    except (OSError, KeyError, ValueError) as e:
+        raise CorpusError(f"unreadable {path.name} (truncated file?): {e}") from e
+
+
 def _kinds(kinds: str) -> str:
     return ", ".join({"i": "integer", "u": "unsigned", "f": "float", "b": "bool"}[k] for k in kinds)
 
@@ -203,6 +222,17 @@ def _shape_text(allowed, columns) -> str:
 
 
 # -- Problems (strings for Episode.issues) --------------------------------------------------------------
+
+def equal_length_prefix(arrays: dict, what: str) -> tuple[dict, list[str]]:
+    """Cuts a dict of per-sample arrays to their shortest length; reports a truncation if they differ."""
+    lengths = {k: len(v) for k, v in arrays.items()}
+    n = min(lengths.values()) if lengths else 0
+    issues = []
+    if len(set(lengths.values())) > 1:
+        detail = ", ".join(f"{k} {v}" for k, v in lengths.items())
+        issues.append(f"truncated: datasets of unequal length in {what} ({detail}); kept the first {n}")
+    return {k: v[:n] for k, v in arrays.items()}, issues
+
 
 def time_problems(t, what: str, max_repeated: float = 0.0) -> list[str]:
     """Times must be finite, increasing and unique: a repeated block or a step back misaligns streams.
@@ -316,6 +346,18 @@ def segment_problems(steps, what: str, n_frames: int | None = None, span_s: tupl
 
 
 # -- Links and outputs ----------------------------------------------------------------------------------
+
+def file_inside(root: Path, path: Path, issues: list, follow_links: bool = False) -> Path | None:
+    """`path` if it exists and resolves inside `root` (a corpus's files stay in the corpus); else None,
+    with the reason appended to `issues` when it exists but resolves elsewhere (a link out of the
+    corpus is not followed unless `follow_links`)."""
+    if not path.exists():
+        return None
+    if not follow_links and not path.resolve().is_relative_to(Path(root).resolve()):
+        issues.append(f"{path.name} resolves outside the corpus folder ({path.resolve()}); not used")
+        return None
+    return path
+
 
 def links_outside(root, paths) -> list[tuple[Path, Path]]:
     """(path, target) for each of `paths` (or a folder above it, up to `root`) that resolves outside

@@ -133,18 +133,6 @@ def check_phase_boundaries(boundaries) -> np.ndarray | None:
     return b
 
 
-def equal_length_prefix(arrays: dict, what: str) -> tuple[dict, list[str]]:
-    """Cuts a dict of per-sample arrays to their shortest length; reports a truncation if they differ."""
-    lengths = {k: len(v) for k, v in arrays.items()}
-    n = min(lengths.values()) if lengths else 0
-    issues = []
-    if len(set(lengths.values())) > 1:
-        detail = ", ".join(f"{k} {v}" for k, v in lengths.items())
-        issues.append(f"truncated: datasets of unequal length in {what} ({detail}); kept the first {n}")
-    return {k: v[:n] for k, v in arrays.items()}, issues
-
-
-
 # The released corpora's phase vocabularies (CORPORA.md) onto lapdrake's four phases (contract.PHASES).
 # Ex vivo labels a `preparing` segment before the procedure; it is not a phase of the policy and is dropped.
 PHASE_VOCABULARY = {
@@ -200,15 +188,3 @@ def steps_from_boundaries(boundaries, frame_times_s, generation: str) -> list[di
                   for t in (t0, t1))
         steps.append({"step": names[phase], "f0": f0, "f1": f1, "t0": t0, "t1": t1})
     return steps
-
-
-def file_inside(root: Path, path: Path, issues: list, follow_links: bool = False) -> Path | None:
-    """`path` if it exists and resolves inside `root` (a corpus's files stay in the corpus); else None,
-    with the reason appended to `issues` when it exists but resolves elsewhere (a link out of the
-    corpus is not followed unless `follow_links`)."""
-    if not path.exists():
-        return None
-    if not follow_links and not path.resolve().is_relative_to(Path(root).resolve()):
-        issues.append(f"{path.name} resolves outside the corpus folder ({path.resolve()}); not used")
-        return None
-    return path

@@ -49,8 +49,7 @@ import numpy as np
 from lapdrake.contract import ARMS, LoggerChannelSamples
 from lapdrake.corpus import checks
 from lapdrake.corpus.episode import (DEFAULT_SHAFT_LENGTH_M, CorpusError, Episode, ReadOptions,
-                                     boundaries_from_steps, equal_length_prefix, file_inside,
-                                     steps_from_boundaries)
+                                     boundaries_from_steps, steps_from_boundaries)
 from lapdrake.corpus.invivo import row_problems
 from lapdrake.corpus.quirks import apply_shaft_axis, axis_label, check_shaft_axis
 from lapdrake.atomic_files import replacing, write_text_atomically
@@ -132,7 +131,7 @@ def _read_logger(path: Path) -> tuple[dict, dict, list[str]]:
         raise
     except (OSError, KeyError, ValueError, TypeError) as e:
         raise CorpusError(f"unreadable {what} (truncated file?): {e}") from e
-    rows, issues = equal_length_prefix(rows, what)
+    rows, issues = checks.equal_length_prefix(rows, what)
     issues += row_problems(rows, what)
     return rows, attrs, issues
 
@@ -262,7 +261,7 @@ class ExvivoCorpus:
             attrs_out[arm] = {k: (v.item() if hasattr(v, "item") else v) for k, v in attrs.items()
                               if isinstance(v, (str, int, float, np.generic))}
 
-        video = file_inside(self.folder, self.clip_path(name, ".mp4"), issues, self.options.follow_links)
+        video = checks.file_inside(self.folder, self.clip_path(name, ".mp4"), issues, self.options.follow_links)
         clip_h5 = self.clip_path(name, ".h5")
         record = self.labels.get(name)
         conflict = self.label_conflicts.get(name) or self.label_conflicts.get("*")
@@ -270,7 +269,6 @@ class ExvivoCorpus:
             issues.append(f"labels: {conflict}")
             record = None if name in self.label_conflicts else record
         record = record if isinstance(record, dict) else None
-        clip = _clip_facts(clip_h5) if (clip_h5.exists() or clip_h5.is_symlink()) else {}
         vid, video_problem = {}, None
         if video is None:
             video_problem = f"no clip Blackmagic/{self.clip_path(name, '.mp4').name} (the policy's image)"
@@ -283,6 +281,7 @@ class ExvivoCorpus:
                 issues.append(f"unreadable video: {problem}")
             else:
                 vid = {"fps": info.fps or None, "frames": info.frame_count}
+        clip = _clip_facts(clip_h5) if (clip_h5.exists() or clip_h5.is_symlink()) else {}
         labelled = {}
         for key in ("fps", "frames"):
             if record and record.get(key) is not None:

@@ -52,8 +52,7 @@ from lapdrake.atomic_files import replacing_folder
 from lapdrake.contract import ARMS, LoggerChannelSamples
 from lapdrake.corpus import checks
 from lapdrake.corpus.episode import (DEFAULT_SHAFT_LENGTH_M, CorpusError, Episode, ReadOptions,
-                                     boundaries_from_steps, equal_length_prefix, file_inside,
-                                     steps_from_boundaries)
+                                     boundaries_from_steps, steps_from_boundaries)
 from lapdrake.corpus.quirks import apply_shaft_axis, axis_label, check_shaft_axis, grasper_score, recover_hall_saturation
 from lapdrake.corpus.video import container_facts, write_mp4
 
@@ -100,10 +99,6 @@ def _read_json(path: Path, issues: list) -> dict | None:
     return value
 
 
-def _dataset(f, name: str, what: str, **kwargs):
-    return checks.read_dataset(f, name, what, **kwargs)
-
-
 # What each logger dataset must look like (CORPORA.md): ndim (1 = (N,), 2 = (N, k)) and columns.
 _ROW_SHAPES = {"timestamp": (1, None), "device_ms": (1, None), "dist": (1, None), "grip": (1, None),
                "raw_quat": (2, 4), "rcm_quat_rel": (2, 4), "rcm_position": (2, 3), "pc_recv": (1, None)}
@@ -142,8 +137,9 @@ def _read_board(path: Path, options: ReadOptions = ReadOptions()) -> tuple[dict,
                 if name not in f:
                     raise CorpusError(f"{what} has no {name} dataset (truncated recording?)")
             present = [n for n in ROW_DATASETS if n in f]
-            raw = {n: _dataset(f, n, f"{what}:", ndim=_ROW_SHAPES[n][0], columns=_ROW_SHAPES[n][1]) for n in present}
-            rows, cut = equal_length_prefix(raw, what)
+            raw = {n: checks.read_dataset(f, n, f"{what}:", ndim=_ROW_SHAPES[n][0], columns=_ROW_SHAPES[n][1])
+                   for n in present}
+            rows, cut = checks.equal_length_prefix(raw, what)
             issues += cut
             issues += row_problems(rows, what)
             n = len(rows["timestamp"])
@@ -153,9 +149,9 @@ def _read_board(path: Path, options: ReadOptions = ReadOptions()) -> tuple[dict,
             gyro = accel = np.full((n, 3), np.nan)
             if "imu" in f and "t" in f["imu"]:
                 shapes = {"t": (1, None), "rv": (2, 4), "gyro": (2, 3), "accel": (2, 3)}
-                imu, cut = equal_length_prefix({k: _dataset(f["imu"], k, f"{what}:imu/", ndim=shapes[k][0],
-                                                            columns=shapes[k][1])
-                                                for k in f["imu"] if k in shapes}, f"{what}:imu/")
+                imu, cut = checks.equal_length_prefix(
+                    {k: checks.read_dataset(f["imu"], k, f"{what}:imu/", ndim=shapes[k][0], columns=shapes[k][1])
+                     for k in f["imu"] if k in shapes}, f"{what}:imu/")
                 issues += cut
                 if "rv" not in imu:
                     raise CorpusError(f"{what}:imu/rv: missing beside imu/t")
@@ -168,7 +164,8 @@ def _read_board(path: Path, options: ReadOptions = ReadOptions()) -> tuple[dict,
             elif "imu" in f:
                 for name in ("gyro", "accel"):
                     if name in f["imu"] and len(f["imu"][name]) == n:
-                        value = _dataset(f["imu"], name, f"{what}:imu/", ndim=2, columns=3)[:, :3].astype(float)
+                        value = checks.read_dataset(f["imu"], name, f"{what}:imu/", ndim=2, columns=3)
+                        value = value[:, :3].astype(float)
                         gyro, accel = (value, accel) if name == "gyro" else (gyro, value)
             quat_wxyz = quat_xyzw[:, [3, 0, 1, 2]]
             facts["imu_shaft_axis"] = axis = check_shaft_axis(
@@ -187,9 +184,9 @@ def _read_board(path: Path, options: ReadOptions = ReadOptions()) -> tuple[dict,
                     shaft = None
             if "tof" in f:
                 g = f["tof"]
-                tof = {k: _dataset(g, k, f"{what}:tof/") for k in ("t", "range_mm")}
-                tof.update({k: _dataset(g, k, f"{what}:tof/") for k in ("mcu_us", "range_status") if k in g})
-                tof, cut = equal_length_prefix(tof, f"{what}:tof/")
+                tof = {k: checks.read_dataset(g, k, f"{what}:tof/") for k in ("t", "range_mm")}
+                tof.update({k: checks.read_dataset(g, k, f"{what}:tof/") for k in ("mcu_us", "range_status") if k in g})
+                tof, cut = checks.equal_length_prefix(tof, f"{what}:tof/")
                 issues += cut
                 issues += checks.time_problems(tof["t"], f"{what}:tof/t", LOGGER_REPEATS)
                 keep = np.ones(len(tof["t"]), bool)
@@ -218,13 +215,13 @@ def _read_board(path: Path, options: ReadOptions = ReadOptions()) -> tuple[dict,
 
             if "hall" not in f:
                 raise CorpusError(f"{what} has no hall/ group (truncated recording?)")
-            hall, cut = equal_length_prefix({k: _dataset(f["hall"], k, f"{what}:hall/") for k in ("t", "adc")},
-                                            f"{what}:hall/")
+            hall, cut = checks.equal_length_prefix(
+                {k: checks.read_dataset(f["hall"], k, f"{what}:hall/") for k in ("t", "adc")}, f"{what}:hall/")
             issues += cut
             issues += checks.time_problems(hall["t"], f"{what}:hall/t", LOGGER_REPEATS)
             hall_host = hall["t"].astype(float)
-            hall_board = (_dataset(f["hall"], "mcu_us", f"{what}:hall/")[: len(hall_host)].astype(float) / 1e6
-                          if "mcu_us" in f["hall"] else hall_host)
+            hall_board = (checks.read_dataset(f["hall"], "mcu_us", f"{what}:hall/")[: len(hall_host)].astype(float)
+                          / 1e6 if "mcu_us" in f["hall"] else hall_host)
             # The first packet at or after each Hall sample carries it (1 µs: float rounding of mapped times).
             i = np.searchsorted(rows["timestamp"], hall_host - 1e-6, side="left")
             carried = i < len(rows["timestamp"])
@@ -340,25 +337,6 @@ def _steps_from_marks(marks, frame_times_s: np.ndarray) -> tuple[list[dict], lis
     return steps, problems
 
 
-def _read_datasets(path: Path, names: tuple, issues: list, group: str = "") -> dict:
-    """Equal-length 1-D numeric datasets `names` of `group` in one small file (camera.h5, energy.h5); a
-    shorter one cuts the rest and is reported, a missing or unreadable file raises CorpusError naming it."""
-    what = f"{path.name}:{group}/" if group else path.name
-    try:
-        with checks.open_h5(path, path.name) as f:
-            if group and group not in f:
-                raise CorpusError(f"{what}: missing")
-            g = f[group] if group else f
-            prefix = what if group else f"{path.name}:"
-            arrays, cut = equal_length_prefix({n: _dataset(g, n, prefix) for n in names}, what)
-    except CorpusError:
-        raise
-    except (OSError, KeyError, ValueError) as e:
-        raise CorpusError(f"unreadable {path.name} (truncated file?): {e}") from e
-    issues += cut
-    return arrays
-
-
 def _read_energy(path: Path, issues: list) -> tuple[np.ndarray, np.ndarray]:
     """Pedal changes: the exact `event/` transitions, else the changes of the 100 Hz `state`. Both must
     be states 0/1 on increasing times (an issue otherwise, the pedal then unused)."""
@@ -370,12 +348,14 @@ def _read_energy(path: Path, issues: list) -> tuple[np.ndarray, np.ndarray]:
             has_events = "event" in f and {"timestamp", "state"} <= set(f["event"])
     except (OSError, TypeError) as e:
         raise CorpusError(f"unreadable energy.h5 (truncated file?): {e}") from e
-    e = _read_datasets(path, ("timestamp", "state"), issues)
+    e, cut = checks.read_datasets(path, ("timestamp", "state"))
+    issues += cut
     problems = checks.time_problems(e["timestamp"], "energy.h5:timestamp")
     problem = checks.enum_problem(e["state"], PEDAL_STATES, "energy.h5:state")
     problems += [problem] if problem else []
     if has_events:
-        ev = _read_datasets(path, ("timestamp", "state"), issues, group="event")
+        ev, cut = checks.read_datasets(path, ("timestamp", "state"), group="event")
+        issues += cut
         problems += checks.time_problems(ev["timestamp"], "energy.h5:event/timestamp")
         problem = checks.enum_problem(ev["state"], PEDAL_STATES, "energy.h5:event/state")
         problems += [problem] if problem else []
@@ -391,7 +371,8 @@ def _read_energy(path: Path, issues: list) -> tuple[np.ndarray, np.ndarray]:
 
 def _read_camera(folder: Path, issues: list) -> np.ndarray:
     """Frame i's capture time from camera.h5; its frame_index must number the frames 0 … F−1 once each."""
-    cam = _read_datasets(folder / "camera.h5", ("timestamp", "frame_index"), issues)
+    cam, cut = checks.read_datasets(folder / "camera.h5", ("timestamp", "frame_index"))
+    issues += cut
     index = cam["frame_index"]
     order = np.argsort(index, kind="stable")
     frame_times = cam["timestamp"][order].astype(float)
@@ -441,7 +422,7 @@ def read_invivo_episode(folder: str | Path, options: ReadOptions = ReadOptions()
     boundaries = _read_labels(labels, frame_times, issues)
     claimed = session_sides(session, sorted(boards))
     sides, side_source, derived = assign_sides(boards, claimed, boundaries)
-    video = file_inside(folder, folder / "camera.mp4", issues, options.follow_links)
+    video = checks.file_inside(folder, folder / "camera.mp4", issues, options.follow_links)
     video_problem = None
     if video is None:
         video_problem = "no camera.mp4 (the policy's image)"
