@@ -42,6 +42,11 @@ MAX_DATASET_BYTES = 8 * 2**30
 # A time in seconds (host epoch time, a board clock, a simulation's time) beyond this (the year 5138 in
 # Unix time) is not a time: the lower-envelope fit and the interpolation would run on garbage.
 MAX_TIME_S = 1e11
+# A logger's rows may repeat a stamp as often as the quality filter's stuck-clock bound allows.
+LOGGER_REPEATS = 0.01
+# Plausible insertion depth `dist` of a logger row in mm (a shaft of at most ~450 mm, negative when the
+# tip is withdrawn into the trocar).
+DIST_MM_RANGE = (-150.0, 600.0)
 
 
 def describe_kind(path: Path) -> str:
@@ -292,6 +297,29 @@ def quaternion_problem(q, what: str, tolerance: float = 0.1) -> str | None:
         return (f"{what}: {int(bad.sum())} of {len(norm)} rows are not unit quaternions "
                 f"(norm {float(np.median(norm[bad])):.3g})")
     return None
+
+
+def logger_row_problems(rows: dict, what: str) -> list[str]:
+    """The per-packet rows against their description: host times increasing and unique, depth in mm,
+    aperture 0…100, unit quaternions (the in-vivo and ex-vivo loggers' `timestamp`, `device_ms`,
+    `dist`, `grip`, `raw_quat` and, in vivo, `pc_recv`)."""
+    problems = time_problems(rows["timestamp"], f"{what}:timestamp", LOGGER_REPEATS)
+    # The board clock may repeat and step (the quality filter judges it), but it must be a clock.
+    problems += [p for p in time_problems(rows["device_ms"] / 1000.0, f"{what}:device_ms / 1000", 1.0)
+                 if not p.startswith("non-monotonic")]
+    if "pc_recv" in rows:
+        problems += [p for p in time_problems(rows["pc_recv"], f"{what}:pc_recv", 1.0)
+                     if not p.startswith("non-monotonic")]
+    if "dist" in rows:
+        problem = unit_problem(rows["dist"], f"{what}:dist", "mm", DIST_MM_RANGE[0], DIST_MM_RANGE[1],
+                               "metres", 1000.0)
+        problems += [problem] if problem else []
+    problem = unit_problem(rows["grip"], f"{what}:grip", "(0 closed … 100 open)", -5.0, 105.0,
+                           "a 0…1 fraction", 100.0)
+    problems += [problem] if problem else []
+    problem = quaternion_problem(rows["raw_quat"][:, :4], f"{what}:raw_quat")
+    problems += [problem] if problem else []
+    return problems
 
 
 def number(value, what: str) -> float:

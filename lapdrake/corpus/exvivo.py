@@ -50,7 +50,6 @@ from lapdrake.contract import ARMS, LoggerChannelSamples
 from lapdrake.corpus import checks
 from lapdrake.corpus.episode import (DEFAULT_SHAFT_LENGTH_M, CorpusError, Episode, ReadOptions,
                                      boundaries_from_steps, steps_from_boundaries)
-from lapdrake.corpus.invivo import row_problems
 from lapdrake.corpus.quirks import apply_shaft_axis, axis_label, check_shaft_axis
 from lapdrake.atomic_files import replacing, write_text_atomically
 from lapdrake.corpus.video import container_facts, write_mp4
@@ -132,7 +131,7 @@ def _read_logger(path: Path) -> tuple[dict, dict, list[str]]:
     except (OSError, KeyError, ValueError, TypeError) as e:
         raise CorpusError(f"unreadable {what} (truncated file?): {e}") from e
     rows, issues = checks.equal_length_prefix(rows, what)
-    issues += row_problems(rows, what)
+    issues += checks.logger_row_problems(rows, what)
     return rows, attrs, issues
 
 

@@ -66,13 +66,9 @@ TOF_VALID_STATUS = 0
 # more than this (an aperture drop of 0.15 is well above Hall noise, well below a real closing).
 SIDE_MARGIN = 0.15
 EPISODE_NAME = re.compile(r"\d{8}_\d{6}")
-# Plausible ranges (checks.unit_problem): insertion depth `dist` in mm (a shaft of at most ~450 mm,
-# negative when the tip is withdrawn into the trocar), the VL53L1X's range in mm (its 4 m reach).
-DIST_MM_RANGE = (-150.0, 600.0)
+# Plausible range (checks.unit_problem) of the VL53L1X's range in mm (its 4 m reach).
 RANGE_MM_MAX = 4000.0
 PEDAL_STATES = (0, 1)
-# A logger's rows may repeat a stamp as often as the quality filter's stuck-clock bound allows.
-LOGGER_REPEATS = 0.01
 
 
 def is_invivo_episode(path: Path) -> bool:
@@ -104,28 +100,6 @@ _ROW_SHAPES = {"timestamp": (1, None), "device_ms": (1, None), "dist": (1, None)
                "raw_quat": (2, 4), "rcm_quat_rel": (2, 4), "rcm_position": (2, 3), "pc_recv": (1, None)}
 
 
-def row_problems(rows: dict, what: str) -> list[str]:
-    """The per-packet rows against their description: host times increasing and unique, depth in mm,
-    aperture 0…100, unit quaternions (shared with the ex-vivo reader)."""
-    problems = checks.time_problems(rows["timestamp"], f"{what}:timestamp", LOGGER_REPEATS)
-    # The board clock may repeat and step (the quality filter judges it), but it must be a clock.
-    problems += [p for p in checks.time_problems(rows["device_ms"] / 1000.0, f"{what}:device_ms / 1000", 1.0)
-                 if not p.startswith("non-monotonic")]
-    if "pc_recv" in rows:
-        problems += [p for p in checks.time_problems(rows["pc_recv"], f"{what}:pc_recv", 1.0)
-                     if not p.startswith("non-monotonic")]
-    if "dist" in rows:
-        problem = checks.unit_problem(rows["dist"], f"{what}:dist", "mm", DIST_MM_RANGE[0], DIST_MM_RANGE[1],
-                                      "metres", 1000.0)
-        problems += [problem] if problem else []
-    problem = checks.unit_problem(rows["grip"], f"{what}:grip", "(0 closed … 100 open)", -5.0, 105.0,
-                                  "a 0…1 fraction", 100.0)
-    problems += [problem] if problem else []
-    problem = checks.quaternion_problem(rows["raw_quat"][:, :4], f"{what}:raw_quat")
-    problems += [problem] if problem else []
-    return problems
-
-
 def _read_board(path: Path, options: ReadOptions = ReadOptions()) -> tuple[dict, dict, dict, list[str]]:
     """channels, extras (per-packet arrays kept unchanged), facts and issues of one logger file."""
     issues, facts = [], {}
@@ -141,7 +115,7 @@ def _read_board(path: Path, options: ReadOptions = ReadOptions()) -> tuple[dict,
                    for n in present}
             rows, cut = checks.equal_length_prefix(raw, what)
             issues += cut
-            issues += row_problems(rows, what)
+            issues += checks.logger_row_problems(rows, what)
             n = len(rows["timestamp"])
             host = rows["timestamp"].astype(float)
             board = rows["device_ms"].astype(float) / 1000.0
@@ -155,7 +129,7 @@ def _read_board(path: Path, options: ReadOptions = ReadOptions()) -> tuple[dict,
                 issues += cut
                 if "rv" not in imu:
                     raise CorpusError(f"{what}:imu/rv: missing beside imu/t")
-                issues += checks.time_problems(imu["t"], f"{what}:imu/t", LOGGER_REPEATS)
+                issues += checks.time_problems(imu["t"], f"{what}:imu/t", checks.LOGGER_REPEATS)
                 host = board = imu["t"].astype(float)
                 quat_xyzw = imu["rv"].reshape(len(host), -1)[:, :4].astype(float)
                 n = len(host)
@@ -188,7 +162,7 @@ def _read_board(path: Path, options: ReadOptions = ReadOptions()) -> tuple[dict,
                 tof.update({k: checks.read_dataset(g, k, f"{what}:tof/") for k in ("mcu_us", "range_status") if k in g})
                 tof, cut = checks.equal_length_prefix(tof, f"{what}:tof/")
                 issues += cut
-                issues += checks.time_problems(tof["t"], f"{what}:tof/t", LOGGER_REPEATS)
+                issues += checks.time_problems(tof["t"], f"{what}:tof/t", checks.LOGGER_REPEATS)
                 keep = np.ones(len(tof["t"]), bool)
                 if "range_status" in tof:
                     keep = tof["range_status"] == TOF_VALID_STATUS
@@ -218,7 +192,7 @@ def _read_board(path: Path, options: ReadOptions = ReadOptions()) -> tuple[dict,
             hall, cut = checks.equal_length_prefix(
                 {k: checks.read_dataset(f["hall"], k, f"{what}:hall/") for k in ("t", "adc")}, f"{what}:hall/")
             issues += cut
-            issues += checks.time_problems(hall["t"], f"{what}:hall/t", LOGGER_REPEATS)
+            issues += checks.time_problems(hall["t"], f"{what}:hall/t", checks.LOGGER_REPEATS)
             hall_host = hall["t"].astype(float)
             hall_board = (checks.read_dataset(f["hall"], "mcu_us", f"{what}:hall/")[: len(hall_host)].astype(float)
                           / 1e6 if "mcu_us" in f["hall"] else hall_host)
