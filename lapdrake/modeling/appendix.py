@@ -8,9 +8,34 @@ neighbouring prisms conforming. Rings 1 × sectors 6 × layers 6 gives 108 tets;
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
 from pathlib import Path
 
 import numpy as np
+
+from lapdrake.atomic_files import write_text_atomically
+
+
+@dataclasses.dataclass(frozen=True)
+class TubeMesh:
+    """A tube's tetrahedral mesh and the VTK file Drake reads it from."""
+
+    vertices: np.ndarray   # (N, 3), the tube's frame: +x along it from its base centre
+    tets: np.ndarray       # (M, 4) vertex indices, positively oriented
+    path: Path             # the legacy ASCII VTK file of it
+
+
+def tube_mesh_file(folder, radius: float, length: float, rings: int, sectors: int, layers: int) -> TubeMesh:
+    """The tube's mesh (tube_tet_mesh) and its VTK file in `folder`, named by its content: one file per
+    distinct mesh, shared by every build and process, written only when absent and atomically (a
+    concurrent build reads the old or the whole new file)."""
+    vertices, tets = tube_tet_mesh(radius, length, rings, sectors, layers)
+    text = vtk_text(vertices, tets)
+    path = Path(folder) / f"appendix_{hashlib.sha1(text.encode()).hexdigest()[:16]}.vtk"
+    if not path.exists():
+        write_text_atomically(path, text)
+    return TubeMesh(vertices, tets, path)
 
 
 def tube_tet_mesh(radius: float, length: float, rings: int, sectors: int, layers: int):

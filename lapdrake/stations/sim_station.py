@@ -11,7 +11,6 @@ actuators (stable at any gain), with gravity compensated the way the real robot 
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import logging
 import os
 import tempfile
@@ -36,7 +35,7 @@ from pydrake.systems.primitives import (ConstantValueSource, ConstantVectorSourc
 from pydrake.systems.sensors import CameraInfo, ImageRgba8U, RgbdSensor
 
 from lapdrake import contract
-from lapdrake.modeling.appendix import tube_tet_mesh, vtk_text
+from lapdrake.modeling.appendix import tube_mesh_file
 from lapdrake.modeling.tet_mesh import boundary_faces
 from lapdrake.modeling.rig import ArmHandles, add_arm_with_instrument
 from lapdrake.systems.control.rcm_kinematics import solve_initial_configuration
@@ -49,7 +48,6 @@ from lapdrake.systems.sim.endoscope_capture import EndoscopeCapture
 from lapdrake.systems.sim.instrument_logger_model import InstrumentLoggerModel
 from lapdrake.systems.sim.pedal_mirror import PedalMirror
 from lapdrake.systems.sim.instrument_state_sensor import InstrumentStateSensor
-from lapdrake.atomic_files import write_text_atomically
 
 _log = logging.getLogger(__name__)
 
@@ -57,14 +55,6 @@ SUPPORT_TOP_Z = 0.0
 # Drake reads the appendix mesh from a file. One file per distinct mesh, named by its content, shared by
 # every episode and process (a folder per build used to be left behind each time).
 MESH_CACHE_DIR = Path(tempfile.gettempdir()) / "lapdrake_meshes"
-
-
-def _mesh_file(mesh_dir: Path, vertices, tets) -> Path:
-    text = vtk_text(vertices, tets)
-    path = mesh_dir / f"appendix_{hashlib.sha1(text.encode()).hexdigest()[:16]}.vtk"
-    if not path.exists():
-        write_text_atomically(path, text)  # a concurrent build reads the old or the whole new file
-    return path
 
 
 @dataclasses.dataclass
@@ -148,15 +138,18 @@ def _add_scene(plant: MultibodyPlant, trocars: dict):
 
 def _add_appendix(plant: MultibodyPlant, config: SimStation, appendix: AppendixInstance,
                   mesh_dir: Path) -> None:
+    """The appendix as the plant's deformable body, its FEM on `config.fem_threads` (before Finalize:
+    Drake allows it only then), its mesh from the VTK file in `mesh_dir`."""
+    set_fem_threads(plant, config.fem_threads)
     a = config.appendix
-    vertices, tets = tube_tet_mesh(a.radius_m, a.length_m, a.rings, a.sectors, a.layers)
-    path = _mesh_file(mesh_dir, vertices, tets)
+    mesh = tube_mesh_file(mesh_dir, a.radius_m, a.length_m, a.rings, a.sectors, a.layers)
+    vertices, tets = mesh.vertices, mesh.tets
     body = DeformableBodyConfig()
     body.set_youngs_modulus(appendix.youngs_modulus_pa)
     body.set_poissons_ratio(a.poissons_ratio)
     body.set_mass_density(a.mass_density_kg_m3)
     body.set_stiffness_damping_coefficient(a.stiffness_damping_s)
-    instance = GeometryInstance(appendix.X_WA, Mesh(str(path)), "appendix")
+    instance = GeometryInstance(appendix.X_WA, Mesh(str(mesh.path)), "appendix")
     props = ProximityProperties()
     props.AddProperty("material", "coulomb_friction", CoulombFriction(1.0, 1.0))
     instance.set_proximity_properties(props)
@@ -204,10 +197,11 @@ def initial_configuration(config: SimStation, rig: Rig, scene, appendix: Appendi
     """arm -> the start joint positions of a scene (`rig` carrying its trocars): each instrument through
     its trocar at the scene's start, pointing at the middle of the appendix (build-time IK)."""
     site = appendix.point_on_axis(0.5)
-    return {arm: solve_initial_configuration(rig.kinematics[arm],
-                                             initial_trocar_coordinates(config, rig, arm, site, scene.start[arm]),
-                                             np.array(getattr(config, arm).q_nominal), arm)
-            for arm in rig.arms}
+    q0 = {}
+    for arm in rig.arms:
+        start = initial_trocar_coordinates(config, rig, arm, site, scene.start[arm])
+        q0[arm] = solve_initial_configuration(rig.kinematics[arm], start, np.array(getattr(config, arm).q_nominal), arm)
+    return q0
 
 
 def add_sim_station(builder: DiagramBuilder, config: SimStation, rig: Rig, seed: int,
@@ -239,8 +233,12 @@ def add_sim_station(builder: DiagramBuilder, config: SimStation, rig: Rig, seed:
     """
     from lapdrake.stations.scene_draw import draw_scene
 
+    # Where everything is: the scene's draw, the appendix it places, the arms' start through the trocars.
     scene = draw_scene(config, rig, seed)
     rig = scene.rig(rig)  # the scene's trocars: the ports drawn, the IK's centres, the control stack's rig
+    appendix = appendix_of(config, scene)
+    q0 = initial_configuration(config, rig, scene, appendix)
+    # The plant that puts it there.
     mesh_dir = Path(mesh_dir) if mesh_dir else MESH_CACHE_DIR
     plant, scene_graph = AddMultibodyPlant(
         MultibodyPlantConfig(time_step=config.time_step_s,
@@ -252,13 +250,9 @@ def add_sim_station(builder: DiagramBuilder, config: SimStation, rig: Rig, seed:
         plant.set_gravity_enabled(arms[arm].arm, False)
         plant.set_gravity_enabled(arms[arm].instrument, False)
     _add_scene(plant, trocars)
-    appendix = appendix_of(config, scene)
     if config.appendix.enabled:
         _add_appendix(plant, config, appendix, mesh_dir)
-    if config.appendix.enabled:
-        set_fem_threads(plant, config.fem_threads)  # before Finalize: Drake allows it only then
     plant.Finalize()
-    q0 = initial_configuration(config, rig, scene, appendix)
     set_initial_arm_positions(plant, arms, q0)
 
     ports = {}

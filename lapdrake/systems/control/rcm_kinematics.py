@@ -150,6 +150,10 @@ class RcmKinematics:
         q[self._q_index] = q7
         return q
 
+    def arm_positions(self, q) -> np.ndarray:
+        """Arm joints q7 of control-plant positions q (9): the inverse of full_positions."""
+        return np.asarray(q)[self._q_index]
+
     def snapshot(self, q7) -> RcmSnapshot:
         """Pose, trocar quantities and Jacobians at q7 (cached for the last two q7)."""
         q7 = np.asarray(q7, float).reshape(-1)
@@ -266,7 +270,6 @@ def solve_initial_configuration(kinematics: RcmKinematics, coords: TrocarCoordin
     X_WE_target = geometry.tip_pose_from_trocar(kinematics.p_WT, coords)
     q_lo = kinematics.q_min + margin_rad
     q_hi = kinematics.q_max - margin_rad
-    index = kinematics.handles.arm_position_indices(plant)
 
     ik = InverseKinematics(plant, with_joint_limits=False)
     q_var = ik.q()
@@ -288,7 +291,7 @@ def solve_initial_configuration(kinematics: RcmKinematics, coords: TrocarCoordin
         q0 = q_nominal if attempt == 0 else q_nominal + rng.normal(0.0, 0.5, size=len(q_nominal))
         q0 = np.clip(q0, q_lo, q_hi)
         result = Solve(ik.prog(), kinematics.full_positions(q0))
-        q = np.clip(result.GetSolution(q_var)[index], q_lo, q_hi)
+        q = np.clip(kinematics.arm_positions(result.GetSolution(q_var)), q_lo, q_hi)
         snap = kinematics.snapshot(q)
         tip_err = float(np.linalg.norm(snap.X_WE.translation() - p))
         roll_err = abs(float(geometry.wrap_angle(snap.coords.roll - coords.roll)))
