@@ -40,7 +40,6 @@ def run(args) -> int:
     if args.one_diagram and args.record:
         print("lapdrake simulate: --record needs a diagram per episode; drop --one-diagram", file=sys.stderr)
         return 2
-    scenario = load_scenario(args.scenario)  # a ScenarioError exits 2 naming the key (lapdrake.cli)
     overrides = {}
     if args.policy:
         overrides.update({"control.driver": "policy", "control.policy_checkpoint": args.policy})
@@ -48,7 +47,7 @@ def run(args) -> int:
         overrides["control.phase_source"] = args.phase
     if args.phase_ckpt:
         overrides["control.phase_checkpoint"] = args.phase_ckpt
-    scenario = scenario.with_overrides(overrides)
+    scenario = load_scenario(args.scenario, overrides)  # a ScenarioError exits 2 naming the key (lapdrake.cli)
     if scenario.control.driver == "policy":  # read once now: a bad file exits 2 before the episode starts
         from lapdrake.learning.policy import load_checkpoint
         load_checkpoint(scenario.control.policy_checkpoint)

@@ -312,10 +312,12 @@ def shared_defaults() -> Scenario:
     return _load(SHARED_SCENARIO, "shared", Scenario())
 
 
-def load_scenario(path=None) -> Scenario:
-    """Loads and validates a scenario file (default: diagrams/sim.yaml) over the shared rig and control."""
+def load_scenario(path=None, overrides: typing.Mapping[str, typing.Any] | None = None) -> Scenario:
+    """Loads a scenario file (default: diagrams/sim.yaml) over the shared rig and control, with each
+    dotted key of `overrides` set as `Scenario.with_overrides` sets it, and validates the result once."""
     path = Path(path) if path else DEFAULT_SCENARIO
-    return validate_scenario(_load(path, "scenario", shared_defaults()))
+    scenario = _load(path, "scenario", shared_defaults())
+    return scenario.with_overrides(overrides) if overrides else validate_scenario(scenario)
 
 
 def _load(path: Path, child_name: str, defaults: Scenario) -> Scenario:
