@@ -108,3 +108,19 @@ def test_a_video_linked_from_outside_the_corpus_is_not_used(tmp_path, episode):
     back = read_invivo_episode(folder)
     assert back.video_path is None
     assert any("camera.mp4 resolves outside the corpus folder" in r for r in back.issues)
+
+
+def test_read_datasets_cuts_to_the_shortest_and_names_what_is_missing(tmp_path):
+    import h5py
+    from lapdrake.corpus import checks
+    path = tmp_path / "energy.h5"
+    with h5py.File(path, "w") as f:
+        f["timestamp"] = np.arange(5.0)
+        f["state"] = np.array([0, 1, 1, 0], np.uint8)
+    arrays, cut = checks.read_datasets(path, ("timestamp", "state"))
+    assert [len(v) for v in arrays.values()] == [4, 4]
+    assert cut and cut[0].startswith("truncated: datasets of unequal length in energy.h5")
+    with pytest.raises(CorpusError, match="energy.h5:event/: missing"):
+        checks.read_datasets(path, ("timestamp", "state"), group="event")
+    with pytest.raises(CorpusError, match="energy.h5:latency_ms: missing"):
+        checks.read_datasets(path, ("state", "latency_ms"))

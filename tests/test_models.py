@@ -91,3 +91,13 @@ def test_cut_site_material_point_is_on_the_axis_at_any_resolution_and_moves_with
     assert np.linalg.norm(v[ring].mean(axis=0) - p) <= 0.5 * 0.05 / layers + 1e-12
     with pytest.raises(ValueError, match="outside"):
         barycentric_point(v, t, [0.02, 0.01, 0.0])
+
+
+def test_tube_mesh_file_is_the_mesh_and_its_vtk_named_by_content(tmp_path):
+    mesh = appendix.tube_mesh_file(tmp_path, 0.004, 0.05, 1, 6, 6)
+    v, t = appendix.tube_tet_mesh(0.004, 0.05, 1, 6, 6)
+    np.testing.assert_array_equal(mesh.vertices, v)
+    np.testing.assert_array_equal(mesh.tets, t)
+    assert mesh.path.parent == tmp_path and mesh.path.read_text() == appendix.vtk_text(v, t)
+    assert appendix.tube_mesh_file(tmp_path, 0.004, 0.05, 1, 6, 6).path == mesh.path  # one file per mesh
+    assert appendix.tube_mesh_file(tmp_path, 0.004, 0.05, 1, 6, 7).path != mesh.path

@@ -404,3 +404,10 @@ def test_closest_points_of_segments_match_a_dense_sampling():
     assert np.linalg.norm(p - q) == pytest.approx(1.0)
     p, q = geometry.closest_points_of_segments([0, 0, 0], [0, 0, 0], [1, -1, 0], [1, 1, 0])
     np.testing.assert_allclose(q, [1, 0, 0])
+
+
+def test_arm_positions_inverts_full_positions():
+    kin, q0 = _setup()
+    full = kin.full_positions(q0)
+    assert len(full) > len(q0)
+    np.testing.assert_array_equal(kin.arm_positions(full), q0)

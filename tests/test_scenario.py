@@ -120,3 +120,13 @@ def test_validation_is_pure():
     before = copy.deepcopy(s)
     assert validate_scenario(s) is s
     assert s == before
+
+
+def test_load_scenario_with_overrides_is_the_file_edited_once_and_validated():
+    from lapdrake.scenario import load_scenario
+    overrides = {"control.driver": "none", "duration_s": 3.0}
+    assert load_scenario(DEFAULT_SCENARIO, overrides) == load_scenario(DEFAULT_SCENARIO).with_overrides(overrides)
+    with pytest.raises(ScenarioError, match=re.escape("`control.drvier` does not exist")):
+        load_scenario(DEFAULT_SCENARIO, {"control.drvier": "none"})
+    with pytest.raises(ScenarioError, match=re.escape("`control.policy_checkpoint` is required")):
+        load_scenario(DEFAULT_SCENARIO, {"control.driver": "policy"})
