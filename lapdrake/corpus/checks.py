@@ -42,6 +42,11 @@ MAX_DATASET_BYTES = 8 * 2**30
 # A time in seconds (host epoch time, a board clock, a simulation's time) beyond this (the year 5138 in
 # Unix time) is not a time: the lower-envelope fit and the interpolation would run on garbage.
 MAX_TIME_S = 1e11
+# A logger's rows may repeat a stamp as often as the quality filter's stuck-clock bound allows.
+LOGGER_REPEATS = 0.01
+# Plausible insertion depth `dist` of a logger row in mm (a shaft of at most ~450 mm, negative when the
+# tip is withdrawn into the trocar).
+DIST_MM_RANGE = (-150.0, 600.0)
 
 
 def describe_kind(path: Path) -> str:
@@ -194,6 +199,25 @@ def read_dataset(group, name: str, what: str, *, ndim: int | tuple = 1, columns:
                           f"{str(e).splitlines()[0][:120]}") from None
 
 
+def read_datasets(path, names: tuple, group: str = "") -> tuple[dict, list[str]]:
+    """Equal-length 1-D numeric datasets `names` of `group` in one small file (camera.h5, energy.h5),
+    cut to the shortest (equal_length_prefix: the arrays and the truncation it reports); a missing or
+    unreadable file, group or dataset raises CorpusError naming it."""
+    path = Path(path)
+    what = f"{path.name}:{group}/" if group else path.name
+    try:
+        with open_h5(path, path.name) as f:
+            if group and group not in f:
+                raise CorpusError(f"{what}: missing")
+            g = f[group] if group else f
+            prefix = what if group else f"{path.name}:"
+            return equal_length_prefix({n: read_dataset(g, n, prefix) for n in names}, what)
+    except CorpusError:
+        raise
+    except (OSError, KeyError, ValueError) as e:
+        raise CorpusError(f"unreadable {path.name} (truncated file?): {e}") from e
+
+
 def _kinds(kinds: str) -> str:
     return ", ".join({"i": "integer", "u": "unsigned", "f": "float", "b": "bool"}[k] for k in kinds)
 
@@ -203,6 +227,17 @@ def _shape_text(allowed, columns) -> str:
 
 
 # -- Problems (strings for Episode.issues) --------------------------------------------------------------
+
+def equal_length_prefix(arrays: dict, what: str) -> tuple[dict, list[str]]:
+    """Cuts a dict of per-sample arrays to their shortest length; reports a truncation if they differ."""
+    lengths = {k: len(v) for k, v in arrays.items()}
+    n = min(lengths.values()) if lengths else 0
+    issues = []
+    if len(set(lengths.values())) > 1:
+        detail = ", ".join(f"{k} {v}" for k, v in lengths.items())
+        issues.append(f"truncated: datasets of unequal length in {what} ({detail}); kept the first {n}")
+    return {k: v[:n] for k, v in arrays.items()}, issues
+
 
 def time_problems(t, what: str, max_repeated: float = 0.0) -> list[str]:
     """Times must be finite, increasing and unique: a repeated block or a step back misaligns streams.
@@ -264,6 +299,29 @@ def quaternion_problem(q, what: str, tolerance: float = 0.1) -> str | None:
     return None
 
 
+def logger_row_problems(rows: dict, what: str) -> list[str]:
+    """The per-packet rows against their description: host times increasing and unique, depth in mm,
+    aperture 0…100, unit quaternions (the in-vivo and ex-vivo loggers' `timestamp`, `device_ms`,
+    `dist`, `grip`, `raw_quat` and, in vivo, `pc_recv`)."""
+    problems = time_problems(rows["timestamp"], f"{what}:timestamp", LOGGER_REPEATS)
+    # The board clock may repeat and step (the quality filter judges it), but it must be a clock.
+    problems += [p for p in time_problems(rows["device_ms"] / 1000.0, f"{what}:device_ms / 1000", 1.0)
+                 if not p.startswith("non-monotonic")]
+    if "pc_recv" in rows:
+        problems += [p for p in time_problems(rows["pc_recv"], f"{what}:pc_recv", 1.0)
+                     if not p.startswith("non-monotonic")]
+    if "dist" in rows:
+        problem = unit_problem(rows["dist"], f"{what}:dist", "mm", DIST_MM_RANGE[0], DIST_MM_RANGE[1],
+                               "metres", 1000.0)
+        problems += [problem] if problem else []
+    problem = unit_problem(rows["grip"], f"{what}:grip", "(0 closed … 100 open)", -5.0, 105.0,
+                           "a 0…1 fraction", 100.0)
+    problems += [problem] if problem else []
+    problem = quaternion_problem(rows["raw_quat"][:, :4], f"{what}:raw_quat")
+    problems += [problem] if problem else []
+    return problems
+
+
 def number(value, what: str) -> float:
     """A JSON number (not a bool, not a string); CorpusError naming `what` otherwise."""
     if isinstance(value, bool) or not isinstance(value, (int, float)):
@@ -316,6 +374,18 @@ def segment_problems(steps, what: str, n_frames: int | None = None, span_s: tupl
 
 
 # -- Links and outputs ----------------------------------------------------------------------------------
+
+def file_inside(root: Path, path: Path, issues: list, follow_links: bool = False) -> Path | None:
+    """`path` if it exists and resolves inside `root` (a corpus's files stay in the corpus); else None,
+    with the reason appended to `issues` when it exists but resolves elsewhere (a link out of the
+    corpus is not followed unless `follow_links`)."""
+    if not path.exists():
+        return None
+    if not follow_links and not path.resolve().is_relative_to(Path(root).resolve()):
+        issues.append(f"{path.name} resolves outside the corpus folder ({path.resolve()}); not used")
+        return None
+    return path
+
 
 def links_outside(root, paths) -> list[tuple[Path, Path]]:
     """(path, target) for each of `paths` (or a folder above it, up to `root`) that resolves outside
