@@ -282,7 +282,7 @@ class PolicySystem(LeafSystem):
         if background_inference and not synchronous:
             raise ValueError("background_inference is synchronous mode's (asynchronous inference already "
                              "runs on its own thread)")
-        self._ahead = _InferenceAhead(self._infer, background_inference)
+        self._ahead = _InferenceAhead(lambda request: self._infer(request), background_inference)
         self._delay = None
         if inference_delay_ms is not None:
             if not synchronous:
