@@ -66,7 +66,7 @@ class ControlConfig:
     # Synchronous inference on a background thread while the plant steps (PolicySystem
     # background_inference: the same chunks). "auto": where the process has a second core to give it
     # (Drake's Parallelism.Max() > 1: not inside lapdrake's Ray tasks, which keep one thread each).
-    policy_background_inference: str = "auto"   # "auto" | "on" | "off"
+    policy_background_inference: str = "off"   # "auto" | "on" | "off" (off until measured to help)
     # Torch intra-op threads for inference. The simulation already keeps one core busy; on two cores
     # a second torch thread oversubscribes and a policy step gets ~10× slower.
     policy_num_threads: int = 1
