@@ -23,7 +23,8 @@ class CompensatedObservation(ImmutableValue):
     """The `observation` output: the latency-matched state of both arms at one endoscope frame.
 
     time_s: the frame's capture stamp (host clock) — the observation describes that moment.
-    frame_index: the frame's index (TimestampedImage.frame_index); rgb: that frame's image.
+    frame_index: the frame's index (TimestampedImage.frame_index); image: that frame (a TimestampedImage,
+        its pixels read only through it or `rgb`: a simulated endoscope renders a frame when first read).
     obs: (8,) in contract.OBS_NAMES order, per arm [cos ρ, sin ρ, θ, d/d_max].
     history: (n_obs, 8) observations at time_s − k·history_period_s, k = n_obs−1 … 0 (oldest first; each
         the newest frame at or before that time, the oldest one kept when none is).
@@ -39,7 +40,12 @@ class CompensatedObservation(ImmutableValue):
     tip_state: np.ndarray = dataclasses.field(default_factory=lambda: np.full((len(ARMS), 4), np.nan))
     jaw: np.ndarray = dataclasses.field(default_factory=lambda: np.full(len(ARMS), np.nan))
     valid: bool = False
-    rgb: np.ndarray | None = None
+    image: object = None
+
+    @property
+    def rgb(self) -> np.ndarray | None:
+        """The frame's pixels (None without a frame)."""
+        return None if self.image is None else self.image.rgb
 
 
 @dataclasses.dataclass(frozen=True)

@@ -103,6 +103,10 @@ class CameraConfig:
     # "auto": render only where something looks at the pixels (a policy, the TCN phase, a recording);
     # otherwise the same stamped frames come black. "always": render every frame.
     render: str = "auto"
+    # Where pixels are rendered: each frame when something first reads them (the plant's geometry kept
+    # from its capture; a frame nobody reads is never rendered), or false: every frame at its capture.
+    # The same pixels either way (docs/speed.md, "Render only what is read").
+    render_on_read: bool = True
 
 
 @dataclasses.dataclass

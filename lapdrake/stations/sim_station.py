@@ -45,7 +45,7 @@ from lapdrake.stations.config import SimStation
 from lapdrake.stations.rig import Rig
 from lapdrake.stations.fr3_response import add_fr3_command_response
 from lapdrake.systems.sim.command_interpolator import CommandInterpolator
-from lapdrake.systems.sim.endoscope_capture import EndoscopeCapture
+from lapdrake.systems.sim.endoscope_capture import EndoscopeCapture, EndoscopeRenderer
 from lapdrake.systems.sim.instrument_logger_model import InstrumentLoggerModel
 from lapdrake.systems.sim.pedal_mirror import PedalMirror
 from lapdrake.systems.sim.instrument_state_sensor import InstrumentStateSensor
@@ -346,13 +346,24 @@ def add_sim_station(builder: DiagramBuilder, config: SimStation, rig: Rig, seed:
         core = RenderCameraCore("vtk", CameraInfo(cam.width, cam.height, cam.fov_y_rad),
                                 ClippingRange(0.005, 2.0), RigidTransform())
         camera_pose = _camera_pose(cam)
-        sensor = builder.AddNamedSystem("endoscope", RgbdSensor(
-            scene_graph.world_frame_id(), camera_pose, ColorRenderCamera(core, False),
-            _depth_camera(core)))
-        builder.Connect(scene_graph.get_query_output_port(), sensor.query_object_input_port())
-        capture = builder.AddNamedSystem(
-            "endoscope_capture", EndoscopeCapture(cam.rate_hz, cam.capture_latency_ms / 1000.0))
-        builder.Connect(sensor.color_image_output_port(), capture.get_input_port())
+        if cam.render_on_read:
+            # Each frame keeps the plant's geometry at its capture and is rendered when first read
+            # (EndoscopeCapture, FrameRenderedOnRead): the same camera, pose and engine as the sensor.
+            renderer = EndoscopeRenderer(scene_graph, plant.get_source_id(), ColorRenderCamera(core, False),
+                                         scene_graph.world_frame_id(), camera_pose)
+            capture = builder.AddNamedSystem("endoscope_capture", EndoscopeCapture(
+                cam.rate_hz, cam.capture_latency_ms / 1000.0, renderer=renderer))
+            builder.Connect(plant.get_geometry_pose_output_port(), capture.GetInputPort("geometry_pose"))
+            builder.Connect(plant.get_deformable_body_configuration_output_port(),
+                            capture.GetInputPort("deformable_configuration"))
+        else:
+            sensor = builder.AddNamedSystem("endoscope", RgbdSensor(
+                scene_graph.world_frame_id(), camera_pose, ColorRenderCamera(core, False),
+                _depth_camera(core)))
+            builder.Connect(scene_graph.get_query_output_port(), sensor.query_object_input_port())
+            capture = builder.AddNamedSystem(
+                "endoscope_capture", EndoscopeCapture(cam.rate_hz, cam.capture_latency_ms / 1000.0))
+            builder.Connect(sensor.color_image_output_port(), capture.get_input_port())
     else:
         # The contract holds without a camera (or without a consumer of its pixels): black frames,
         # stamped at the camera's rate and latency.

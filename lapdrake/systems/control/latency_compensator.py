@@ -17,7 +17,7 @@ from lapdrake.latency import LatencyTable
 @dataclasses.dataclass(frozen=True)
 class _State(ImmutableValue):
     observation: CompensatedObservation = CompensatedObservation()
-    pending: tuple = ()  # frames seen but not yet emitted: (capture time, frame index, rgb), oldest first
+    pending: tuple = ()  # frames seen but not yet emitted: (capture time, frame index, image), oldest first
     recent: tuple = ()  # emitted (time, obs) kept for the history, oldest first
     last_seen: tuple = (-np.inf, -1)  # (capture time, frame index) of the newest frame seen
 
@@ -73,7 +73,7 @@ class LatencyCompensator(LeafSystem):
         pending, last_seen = s.pending, s.last_seen
         if np.isfinite(image.capture_time_s) and (image.frame_index, image.capture_time_s) != \
                 (last_seen[1], last_seen[0]) and image.capture_time_s > last_seen[0]:
-            pending = pending + ((image.capture_time_s, image.frame_index, image.rgb),)
+            pending = pending + ((image.capture_time_s, image.frame_index, image),)  # pixels unread
             last_seen = (image.capture_time_s, image.frame_index)
         if not pending:
             return
@@ -97,7 +97,7 @@ class LatencyCompensator(LeafSystem):
         observation = CompensatedObservation(
             time_s=t_k, frame_index=int(pending[k][1]), obs=obs,
             history=self._history(recent, t_k), tip_state=tip_state, jaw=jaw,
-            valid=bool(valid and (reached or not p.wait_for_samples)), rgb=pending[k][2])
+            valid=bool(valid and (reached or not p.wait_for_samples)), image=pending[k][2])
         state.get_mutable_abstract_state(self._state).set_value(
             _State(observation=observation, pending=pending[k + 1:], recent=recent, last_seen=last_seen))
 

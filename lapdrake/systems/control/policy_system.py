@@ -31,7 +31,7 @@ class NoObservation(ImmutableValue):
 
 @dataclasses.dataclass(frozen=True)
 class _Frames(ImmutableValue):
-    frames: tuple = ()  # (capture_time_s, rgb), oldest first
+    frames: tuple = ()  # (capture_time_s, TimestampedImage), oldest first; pixels read only to infer
 
 
 @dataclasses.dataclass(frozen=True)
@@ -114,6 +114,13 @@ class _InferenceWorker:
                 self._latest = (request.session, chunk, error)
                 self._busy = False
                 self._cv.notify_all()
+
+
+def _with_pixels(request: _Request) -> _Request:
+    """The request with its frames' pixels read ((capture_time_s, rgb) pairs, what the runner takes): a
+    simulated endoscope renders a frame only when its pixels are first read (FrameRenderedOnRead), so
+    they are read here, on the simulation's thread, for the steps that infer, and nowhere else."""
+    return dataclasses.replace(request, frames=tuple((t, image.rgb) for t, image in request.frames))
 
 
 class PolicySystem(LeafSystem):
@@ -283,7 +290,7 @@ class PolicySystem(LeafSystem):
         image = self._image.Eval(context)
         t = float(getattr(image, "capture_time_s", -np.inf))
         if np.isfinite(t) and (not frames or t > frames[-1][0]):
-            frames = tuple(f for f in frames if f[0] >= t - self._image_history_s) + ((t, image.rgb),)
+            frames = tuple(f for f in frames if f[0] >= t - self._image_history_s) + ((t, image),)
         return frames
 
     def _sample_image(self, context, state):
@@ -310,10 +317,10 @@ class PolicySystem(LeafSystem):
                 self._next_adoption.Eval(context)[0] > context.get_time() + self._period_s + 1e-9:
             return  # the next step's chunk is the one the executor will adopt
         elif self._synchronous:
-            chunk, failure = self._infer(request)
+            chunk, failure = self._infer(_with_pixels(request))
             error = failure or error
         else:
-            self._worker.submit(request)
+            self._worker.submit(_with_pixels(request))
             latest = self._worker.latest()
             chunk = published.chunk
             if latest is not None and latest[0] == published.session and \
@@ -355,7 +362,7 @@ class PolicySystem(LeafSystem):
             if isinstance(request, ActionChunk):  # nothing to infer from: hold at once
                 chunk = request
             else:
-                pending, failure = self._infer(request)
+                pending, failure = self._infer(_with_pixels(request))
                 error = failure or error
                 release_s = t + self.inference_delay_s(context)
         return dataclasses.replace(published, chunk=chunk, pending=pending, release_s=release_s, error=error)
