@@ -100,8 +100,8 @@ class CameraConfig:
     fov_y_rad: float = 1.0
     rate_hz: float = 30.0
     capture_latency_ms: float = 55.0
-    # "auto": render only where something looks at the pixels (a policy, the TCN phase, a recording);
-    # otherwise the same stamped frames come black. "always": render every frame.
+    # "auto": pixels only where something looks at them (a policy, the TCN phase, a recording);
+    # otherwise the same stamped frames come black, with no renderer. "always": pixels in every diagram.
     render: str = "auto"
     # Where pixels are rendered: each frame when something first reads them (the plant's geometry kept
     # from its capture; a frame nobody reads is never rendered), or false: every frame at its capture.
