@@ -73,19 +73,23 @@ def _policy_episode(checkpoint, render_on_read: bool, duration_s: float):
     scenario.control.phase_source = "oracle"
     scenario.station.camera.render_on_read = render_on_read
     built = build_diagram(scenario, seed=0)
-    summary = simulate_built(built, 0, duration_s)
-    return built, summary
+    context = built.diagram.CreateDefaultContext()
+    summary = simulate_built(built, 0, duration_s, context=context)
+    discrete = context.get_discrete_state()  # the plant's state (arms, appendix) and every discrete state
+    state = np.concatenate([discrete.get_vector(i).CopyToVector() for i in range(discrete.num_groups())])
+    return built, summary, state
 
 
 def test_a_policy_episode_is_the_same_when_only_its_read_frames_render(tiny_checkpoint):
     duration_s = 2.5
-    eager_built, eager = _policy_episode(tiny_checkpoint, False, duration_s)
-    lazy_built, lazy = _policy_episode(tiny_checkpoint, True, duration_s)
+    _, eager, eager_state = _policy_episode(tiny_checkpoint, False, duration_s)
+    lazy_built, lazy, lazy_state = _policy_episode(tiny_checkpoint, True, duration_s)
     for key in ("stages", "stage_times_s", "trocar_violation", "grasp_depth_mm", "energy", "ended_by"):
         assert lazy[key] == eager[key], key
     for arm in contract.ARMS:
         assert lazy["max_rcm_error_mm"][arm] == pytest.approx(eager["max_rcm_error_mm"][arm], abs=1e-9)
     assert lazy["sim_s"] == eager["sim_s"] == pytest.approx(duration_s)
+    np.testing.assert_array_equal(lazy_state, eager_state)  # the same pixels in, the same episode out
     renders = _capture(lazy_built).renderer.render_count
     frames = int(round(duration_s * 30))  # the 30 Hz camera's captures, every one rendered when eager
     # On-demand inference (n_exec 3: one step in three infers) reads n_obs = 2 frames per inference, the
