@@ -147,6 +147,8 @@ class PolicySystem(LeafSystem):
     - `endoscope_image`: contract.TimestampedImage. Every `image_period_s` the newest frame is kept in the
       Context (the last `image_history_s`); a policy step picks, for each of the n_obs observation times
       `time_s - k obs_dt`, the newest kept frame at or before it (the rule the training windows use).
+      Frames are kept unread: their pixels are read only for the steps that infer (a simulated endoscope
+      renders a frame when first read, lapdrake.systems.sim.endoscope_capture).
     - `phase`: [ordinal 0..3, phase fraction, time to boundary] (PhaseSource).
 
     With `synchronous=False` (hardware) the periodic event only submits the newest request to a worker
