@@ -34,7 +34,7 @@ class NoObservation(ImmutableValue):
 
 @dataclasses.dataclass(frozen=True)
 class _Frames(ImmutableValue):
-    frames: tuple = ()  # (capture_time_s, rgb), oldest first
+    frames: tuple = ()  # (capture_time_s, TimestampedImage), oldest first; pixels read only to infer
 
 
 @dataclasses.dataclass(frozen=True)
@@ -184,6 +184,13 @@ class _InferenceAhead:
             self._pool = None
 
 
+def _with_pixels(request: _Request) -> _Request:
+    """The request with its frames' pixels read ((capture_time_s, rgb) pairs, what the runner takes): a
+    simulated endoscope renders a frame only when its pixels are first read (FrameRenderedOnRead), so
+    they are read here, on the simulation's thread, for the steps that infer, and nowhere else."""
+    return dataclasses.replace(request, frames=tuple((t, image.rgb) for t, image in request.frames))
+
+
 class PolicySystem(LeafSystem):
     """
     .. pydrake_system::
@@ -208,6 +215,8 @@ class PolicySystem(LeafSystem):
     - `endoscope_image`: contract.TimestampedImage. Every `image_period_s` the newest frame is kept in the
       Context (the last `image_history_s`); a policy step picks, for each of the n_obs observation times
       `time_s - k obs_dt`, the newest kept frame at or before it (the rule the training windows use).
+      Frames are kept unread: their pixels are read only for the steps that infer (a simulated endoscope
+      renders a frame when first read, lapdrake.systems.sim.endoscope_capture).
     - `phase`: [ordinal 0..3, phase fraction, time to boundary] (PhaseSource).
 
     With `synchronous=False` (hardware) the periodic event only submits the newest request to a worker
@@ -368,7 +377,7 @@ class PolicySystem(LeafSystem):
         image = self._image.Eval(context)
         t = float(getattr(image, "capture_time_s", -np.inf))
         if np.isfinite(t) and (not frames or t > frames[-1][0]):
-            frames = tuple(f for f in frames if f[0] >= t - self._image_history_s) + ((t, image.rgb),)
+            frames = tuple(f for f in frames if f[0] >= t - self._image_history_s) + ((t, image),)
         return frames
 
     def _sample_image(self, context, state):
@@ -395,10 +404,11 @@ class PolicySystem(LeafSystem):
                 self._next_adoption.Eval(context)[0] > context.get_time() + self._period_s + 1e-9:
             return  # the next step's chunk is the one the executor will adopt
         elif self._synchronous:
+            request = _with_pixels(request)
             self._ahead.start(request)
             chunk = request  # resolved when first read
         else:
-            self._worker.submit(request)
+            self._worker.submit(_with_pixels(request))
             latest = self._worker.latest()
             chunk = published.chunk
             if latest is not None and latest[0] == published.session and \
@@ -441,6 +451,7 @@ class PolicySystem(LeafSystem):
             if isinstance(request, ActionChunk):  # nothing to infer from: hold at once
                 chunk = request
             else:
+                request = _with_pixels(request)
                 self._ahead.start(request)
                 pending = request  # resolved at its release
                 release_s = t + self.inference_delay_s(context)
