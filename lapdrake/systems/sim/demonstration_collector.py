@@ -183,7 +183,9 @@ class DemonstrationCollector(LeafSystem):
                 if image.frame_index != frame_index + 1:
                     raise SamplesLost(f"endoscope frames {frame_index + 1}..{image.frame_index - 1} were "
                                       "delivered within one collection period and missed")
-                frame = dataclasses.replace(image, rgb=np.array(image.rgb, np.uint8, copy=True))
+                # A plain TimestampedImage with its pixels copied (a frame rendered on read renders here).
+                frame = contract.TimestampedImage(capture_time_s=image.capture_time_s, frame_index=image.frame_index,
+                                                  rgb=np.array(image.rgb, np.uint8, copy=True))
                 frame_index = image.frame_index
         return _Collected(piece=_Piece(t, logger, truth, frame, change), before=collected,
                           logger_host_s=tuple(marks), frame_index=frame_index,
