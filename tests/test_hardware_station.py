@@ -351,3 +351,20 @@ def test_the_policy_runs_on_hardware_with_the_phase_by_keypress(tiny_checkpoint,
     names = [c.name for c in checks]
     assert "left IK conditioning" in names and any("demonstration band" in n for n in names)
     assert band is not None and band[0].shape == (len(contract.OBS_NAMES),)
+
+
+def test_simulated_drivers_start_where_an_undrawn_sim_station_starts():
+    # The simulated drivers' start and the SimStation's are one start IK (sim_station.start_configuration):
+    # with nothing drawn (the appendix at its configured pose, the configured instrument start) they agree.
+    from lapdrake.stations.config import SimStation
+    from lapdrake.stations.hardware_station import simulated_driver_start
+    from lapdrake.stations.placement import placement_for_seed
+
+    scenario = hardware_scenario()
+    sim = SimStation()
+    sim.randomization.enabled = False
+    q0 = simulated_driver_start(scenario)
+    expected = placement_for_seed(sim, resolve_rig(scenario.rig), seed=3).q0
+    assert list(q0) == list(contract.ARMS)
+    for arm in contract.ARMS:
+        np.testing.assert_array_equal(np.asarray(q0[arm]), np.asarray(expected[arm]))

@@ -242,16 +242,13 @@ def simulated_driver_start(scenario) -> dict:
     """arm → the joint positions a simulated driver starts from: the SimStation's start pose for this
     rig (the instruments through their trocars, pointing at the default appendix), a stand-in for the
     surgeon placing the instruments."""
-    from lapdrake.systems.control.rcm_kinematics import solve_initial_configuration
     from lapdrake.stations.config import SimStation
     from lapdrake.stations.rig import resolve_rig
-    from lapdrake.stations.sim_station import initial_trocar_coordinates
+    from lapdrake.stations.sim_station import start_configuration
 
-    rig = resolve_rig(scenario.rig)
     sim = SimStation()
     site = np.asarray(sim.appendix.base_xyz, float) + np.array([0.5 * sim.appendix.length_m, 0.0, 0.0])
-    return {arm: solve_initial_configuration(rig.kinematics[arm], initial_trocar_coordinates(sim, rig, arm, site),
-                                             np.array(getattr(sim, arm).q_nominal), arm) for arm in ARMS}
+    return start_configuration(sim, resolve_rig(scenario.rig), site)
 
 
 def add_simulated_drivers(builder: DiagramBuilder, config: HardwareStation, io: HardwareIo, q0: dict,

@@ -193,15 +193,22 @@ def initial_trocar_coordinates(config: SimStation, rig: Rig, arm: str, target_W,
     return TrocarCoordinates(start.roll_rad, start.depression_rad, heading, start.depth_m)
 
 
+def start_configuration(config: SimStation, rig: Rig, target_W, starts: dict | None = None) -> dict:
+    """arm -> the start joint positions (build-time IK): each instrument through its trocar at
+    `starts[arm]` (a scene_draw.ArmStart; `starts` None: the configured start of `config`), pointing at
+    `target_W`. Fails naming the arm if its trocar is unreachable."""
+    kinematics = rig.kinematics
+    q0 = {}
+    for arm in rig.arms:
+        start = initial_trocar_coordinates(config, rig, arm, target_W, None if starts is None else starts[arm])
+        q0[arm] = solve_initial_configuration(kinematics[arm], start, np.array(getattr(config, arm).q_nominal), arm)
+    return q0
+
+
 def initial_configuration(config: SimStation, rig: Rig, scene, appendix: AppendixInstance) -> dict:
     """arm -> the start joint positions of a scene (`rig` carrying its trocars): each instrument through
     its trocar at the scene's start, pointing at the middle of the appendix (build-time IK)."""
-    site = appendix.point_on_axis(0.5)
-    q0 = {}
-    for arm in rig.arms:
-        start = initial_trocar_coordinates(config, rig, arm, site, scene.start[arm])
-        q0[arm] = solve_initial_configuration(rig.kinematics[arm], start, np.array(getattr(config, arm).q_nominal), arm)
-    return q0
+    return start_configuration(config, rig, appendix.point_on_axis(0.5), scene.start)
 
 
 def add_sim_station(builder: DiagramBuilder, config: SimStation, rig: Rig, seed: int,
