@@ -156,3 +156,30 @@ def test_labels_preparing_is_dropped_and_a_line_cut_mid_write_is_skipped(corpus,
 def test_discovery_lists_every_episode_of_a_corpus_in_a_tree(corpus, episodes, tmp_path):
     assert [s.name for s in episode_sources(tmp_path)] == [f"exvivo/{n}" for n in NAMES]
     assert episode_sources(corpus)[1].load().name == NAMES[1]
+
+
+def test_a_clip_that_is_not_a_regular_file_is_not_opened(corpus, episodes):
+    name = episodes[0][0].name
+    clip = corpus / "Blackmagic" / f"episode_hyperdeck_{name}.mp4"
+    clip.unlink()
+    clip.mkdir()
+    ep = read_exvivo_episode(corpus, name)
+    assert ep.video_path is None
+    assert f"Blackmagic/{clip.name} is a folder, not a regular file; not read" in ep.issues
+    assert ep.metadata["video_problem"] == f"Blackmagic/{clip.name} is not a regular file"
+    clip.rmdir()
+    assert read_exvivo_episode(corpus, name).metadata["video_problem"] == f"no clip Blackmagic/{clip.name} (the policy's image)"
+
+
+@pytest.mark.parametrize("dataset, change, message", [
+    ("raw_quat", lambda q: q[:, :3], r":raw_quat: shape \(\d+, 3\), expected 4 columns"),
+    ("grip", lambda t: np.stack([t, t], 1), r":grip: shape \(\d+, 2\), expected \(N,\)"),
+    ("rcm_position", lambda p: p[:, 0], r":rcm_position: shape \(\d+,\), expected \(N, 3\)")])
+def test_a_logger_row_dataset_of_the_wrong_shape_is_refused_naming_it(corpus, episodes, dataset, change, message):
+    name = episodes[0][0].name
+    with h5py.File(_logger(corpus, "left", name), "a") as f:
+        value = change(f[dataset][()])
+        del f[dataset]
+        f[dataset] = value
+    with pytest.raises(CorpusError, match=f"4_left_gripper/episode_{name}.h5" + message):
+        read_exvivo_episode(corpus, name)

@@ -218,3 +218,26 @@ def test_a_video_shorter_than_its_stamps_or_corrupt_is_reported(tmp_path, episod
     (folder / "camera.mp4").write_bytes(b"\x00\x00\x00\x18ftypmp42 cut short")
     reasons = check_episode(read_invivo_episode(folder)).reasons
     assert any(r.startswith("unreadable video: cannot open video") and "camera.mp4" in r for r in reasons)
+
+
+def test_a_camera_mp4_that_is_not_a_regular_file_is_not_opened(folder):
+    (folder / "camera.mp4").mkdir()
+    back = read_invivo_episode(folder)
+    assert back.video_path is None
+    assert "camera.mp4 is a folder, not a regular file; not read" in back.issues
+    assert back.metadata["video_problem"] is None  # the in-vivo reader names it in the issues only
+    (folder / "camera.mp4").rmdir()
+    assert read_invivo_episode(folder).metadata["video_problem"] == "no camera.mp4 (the policy's image)"
+
+
+@pytest.mark.parametrize("dataset, change, message", [
+    ("raw_quat", lambda q: q[:, :3], r"D3.h5:raw_quat: shape \(\d+, 3\), expected 4 columns"),
+    ("pc_recv", lambda t: np.stack([t, t], 1), r"D3.h5:pc_recv: shape \(\d+, 2\), expected \(N,\)"),
+    ("rcm_position", lambda p: p[:, 0], r"D3.h5:rcm_position: shape \(\d+,\), expected \(N, 3\)")])
+def test_a_logger_row_dataset_of_the_wrong_shape_is_refused_naming_it(folder, dataset, change, message):
+    with h5py.File(folder / "D3.h5", "a") as f:
+        value = change(f[dataset][()])
+        del f[dataset]
+        f[dataset] = value
+    with pytest.raises(CorpusError, match=message):
+        read_invivo_episode(folder)

@@ -199,6 +199,20 @@ def read_dataset(group, name: str, what: str, *, ndim: int | tuple = 1, columns:
                           f"{str(e).splitlines()[0][:120]}") from None
 
 
+# What each per-packet logger row dataset must look like (CORPORA.md): ndim (1 = (N,), 2 = (N, k)) and
+# the least number of columns. The in-vivo and ex-vivo loggers write the same rows (the ex-vivo one
+# logs no `pc_recv`).
+LOGGER_ROW_SHAPES = {"timestamp": (1, None), "device_ms": (1, None), "dist": (1, None), "grip": (1, None),
+                     "raw_quat": (2, 4), "rcm_quat_rel": (2, 4), "rcm_position": (2, 3), "pc_recv": (1, None)}
+
+
+def read_logger_rows(f, names, what: str) -> dict:
+    """name -> array of the per-packet row datasets `names` of a logger file `f` (an open h5py.File that
+    `what` names), each checked against LOGGER_ROW_SHAPES by read_dataset before it is read."""
+    return {n: read_dataset(f, n, f"{what}:", ndim=LOGGER_ROW_SHAPES[n][0], columns=LOGGER_ROW_SHAPES[n][1])
+            for n in names}
+
+
 def read_datasets(path, names: tuple, group: str = "") -> tuple[dict, list[str]]:
     """Equal-length 1-D numeric datasets `names` of `group` in one small file (camera.h5, energy.h5),
     cut to the shortest (equal_length_prefix: the arrays and the truncation it reports); a missing or

@@ -52,7 +52,7 @@ from lapdrake.corpus.episode import (DEFAULT_SHAFT_LENGTH_M, CorpusError, Episod
                                      boundaries_from_steps, steps_from_boundaries)
 from lapdrake.corpus.quirks import apply_shaft_axis, axis_label, check_shaft_axis
 from lapdrake.atomic_files import replacing, write_text_atomically
-from lapdrake.corpus.video import container_facts, write_mp4
+from lapdrake.corpus.video import checked_video, write_mp4
 
 GENERATION = "exvivo"
 DATASETS = ("timestamp", "device_ms", "dist", "grip", "raw_quat", "rcm_quat_rel", "rcm_position")
@@ -112,10 +112,6 @@ def _read_labels(root: Path) -> tuple[dict, dict]:
     return records, conflicts
 
 
-_LOGGER_SHAPES = {"timestamp": (1, None), "device_ms": (1, None), "dist": (1, None), "grip": (1, None),
-                  "raw_quat": (2, 4), "rcm_quat_rel": (2, 4), "rcm_position": (2, 3)}
-
-
 def _read_logger(path: Path) -> tuple[dict, dict, list[str]]:
     what = f"{path.parent.name}/{path.name}"
     try:
@@ -123,8 +119,7 @@ def _read_logger(path: Path) -> tuple[dict, dict, list[str]]:
             missing = [n for n in REQUIRED if n not in f]
             if missing:
                 raise CorpusError(f"{what} lacks datasets {missing} (truncated recording?)")
-            rows = {n: checks.read_dataset(f, n, f"{what}:", ndim=_LOGGER_SHAPES[n][0], columns=_LOGGER_SHAPES[n][1])
-                    for n in DATASETS if n in f}
+            rows = checks.read_logger_rows(f, [n for n in DATASETS if n in f], what)
             attrs = dict(f.attrs)
     except CorpusError:
         raise
@@ -268,18 +263,10 @@ class ExvivoCorpus:
             issues.append(f"labels: {conflict}")
             record = None if name in self.label_conflicts else record
         record = record if isinstance(record, dict) else None
-        vid, video_problem = {}, None
-        if video is None:
-            video_problem = f"no clip Blackmagic/{self.clip_path(name, '.mp4').name} (the policy's image)"
-        elif not checks.is_regular_file(video):
-            issues.append(f"Blackmagic/{video.name} is {checks.describe_kind(video)}, not a regular file; not read")
-            video, video_problem = None, f"Blackmagic/{self.clip_path(name, '.mp4').name} is not a regular file"
-        else:
-            info, problem = container_facts(video)
-            if info is None:
-                issues.append(f"unreadable video: {problem}")
-            else:
-                vid = {"fps": info.fps or None, "frames": info.frame_count}
+        shown = f"Blackmagic/{self.clip_path(name, '.mp4').name}"
+        video, info, video_problem = checked_video(video, shown, issues, absent=f"clip {shown}",
+                                                   irregular_is_problem=True)
+        vid = {} if info is None else {"fps": info.fps or None, "frames": info.frame_count}
         clip = _clip_facts(clip_h5) if (clip_h5.exists() or clip_h5.is_symlink()) else {}
         labelled = {}
         for key in ("fps", "frames"):

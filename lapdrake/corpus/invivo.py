@@ -54,7 +54,7 @@ from lapdrake.corpus import checks
 from lapdrake.corpus.episode import (DEFAULT_SHAFT_LENGTH_M, CorpusError, Episode, ReadOptions,
                                      boundaries_from_steps, steps_from_boundaries)
 from lapdrake.corpus.quirks import apply_shaft_axis, axis_label, check_shaft_axis, grasper_score, recover_hall_saturation
-from lapdrake.corpus.video import container_facts, write_mp4
+from lapdrake.corpus.video import checked_video, write_mp4
 
 GENERATION = "invivo"
 NOT_BOARD_FILES = ("camera.h5", "energy.h5")
@@ -95,11 +95,6 @@ def _read_json(path: Path, issues: list) -> dict | None:
     return value
 
 
-# What each logger dataset must look like (CORPORA.md): ndim (1 = (N,), 2 = (N, k)) and columns.
-_ROW_SHAPES = {"timestamp": (1, None), "device_ms": (1, None), "dist": (1, None), "grip": (1, None),
-               "raw_quat": (2, 4), "rcm_quat_rel": (2, 4), "rcm_position": (2, 3), "pc_recv": (1, None)}
-
-
 def _read_board(path: Path, options: ReadOptions = ReadOptions()) -> tuple[dict, dict, dict, list[str]]:
     """channels, extras (per-packet arrays kept unchanged), facts and issues of one logger file."""
     issues, facts = [], {}
@@ -111,8 +106,7 @@ def _read_board(path: Path, options: ReadOptions = ReadOptions()) -> tuple[dict,
                 if name not in f:
                     raise CorpusError(f"{what} has no {name} dataset (truncated recording?)")
             present = [n for n in ROW_DATASETS if n in f]
-            raw = {n: checks.read_dataset(f, n, f"{what}:", ndim=_ROW_SHAPES[n][0], columns=_ROW_SHAPES[n][1])
-                   for n in present}
+            raw = checks.read_logger_rows(f, present, what)
             rows, cut = checks.equal_length_prefix(raw, what)
             issues += cut
             issues += checks.logger_row_problems(rows, what)
@@ -396,23 +390,15 @@ def read_invivo_episode(folder: str | Path, options: ReadOptions = ReadOptions()
     boundaries = _read_labels(labels, frame_times, issues)
     claimed = session_sides(session, sorted(boards))
     sides, side_source, derived = assign_sides(boards, claimed, boundaries)
-    video = checks.file_inside(folder, folder / "camera.mp4", issues, options.follow_links)
-    video_problem = None
-    if video is None:
-        video_problem = "no camera.mp4 (the policy's image)"
-    elif not checks.is_regular_file(video):
-        issues.append(f"camera.mp4 is {checks.describe_kind(video)}, not a regular file; not read")
-        video = None
-    else:
-        info, problem = container_facts(video)
-        if info is None:
-            issues.append(f"unreadable video: {problem}")
-        elif info.frame_count < len(frame_times):
-            issues.append(f"truncated: camera.mp4 has {info.frame_count} of the {len(frame_times)} frames "
-                          "camera.h5 stamps")
-        elif info.frame_count > len(frame_times):
-            issues.append(f"misaligned: camera.h5 stamps {len(frame_times)} of the {info.frame_count} frames of "
-                          "camera.mp4 (which frames the stamps belong to is unknown)")
+    video, info, video_problem = checked_video(
+        checks.file_inside(folder, folder / "camera.mp4", issues, options.follow_links), "camera.mp4", issues,
+        absent="camera.mp4")
+    if info is not None and info.frame_count < len(frame_times):
+        issues.append(f"truncated: camera.mp4 has {info.frame_count} of the {len(frame_times)} frames "
+                      "camera.h5 stamps")
+    elif info is not None and info.frame_count > len(frame_times):
+        issues.append(f"misaligned: camera.h5 stamps {len(frame_times)} of the {info.frame_count} frames of "
+                      "camera.mp4 (which frames the stamps belong to is unknown)")
     return Episode(
         name=folder.name,
         generation=GENERATION,
