@@ -4,38 +4,35 @@ through a transport at bleak's interface that replays the firmware model (no ada
 import time
 
 import numpy as np
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
 
 from lapdrake.logger.ble_fake import FakeBleTransport, FakePeripheral, firmware_payloads
 from lapdrake.logger.ble_link import BleLoggerThread, LinkParams, LoggerLink, wait_until
 from lapdrake.logger.ble_packet import PACKET_SIZE, PacketDecoder, encode_packet
-
-
-def _imu():
-    return np.array([0.5, 0.5, -0.5, 0.5, 0.1, -0.2, 0.3, 1.0, -2.0, 9.81])
+from logger_packets import decode_stream, packet_streams, sample_imu
 
 
 def test_a_packet_round_trips_within_its_fixed_point_quanta():
-    data = encode_packet(7, 12.345678, _imu(), 0.1234, np.array([0.42, 2300.0]))
+    data = encode_packet(7, 12.345678, sample_imu(), 0.1234, np.array([0.42, 2300.0]))
     assert len(data) == PACKET_SIZE
     p = PacketDecoder().decode(data)
     assert p.seq == 7 and abs(p.board_time_s - 12.345678) < 1e-6
     # Q14 quaternion, Q9 gyro, Q8 accel: half a quantum each.
-    np.testing.assert_allclose(p.imu[:4], _imu()[:4], atol=0.5 / 2 ** 14)
-    np.testing.assert_allclose(p.imu[4:7], _imu()[4:7], atol=0.5 / 2 ** 9)
-    np.testing.assert_allclose(p.imu[7:], _imu()[7:], atol=0.5 / 2 ** 8)
+    np.testing.assert_allclose(p.imu[:4], sample_imu()[:4], atol=0.5 / 2 ** 14)
+    np.testing.assert_allclose(p.imu[4:7], sample_imu()[4:7], atol=0.5 / 2 ** 9)
+    np.testing.assert_allclose(p.imu[7:], sample_imu()[7:], atol=0.5 / 2 ** 8)
     assert abs(p.range_m - 0.1234) <= 0.5e-4 and abs(p.hall[0] - 0.42) < 1e-4 and p.hall[1] == 2300
 
 
 def test_values_that_do_not_exist_yet_decode_as_nan():
-    p = PacketDecoder().decode(encode_packet(0, 0.0, _imu(), np.nan, np.array([np.nan, np.nan])))
+    p = PacketDecoder().decode(encode_packet(0, 0.0, sample_imu(), np.nan, np.array([np.nan, np.nan])))
     assert np.isnan(p.range_m) and np.all(np.isnan(p.hall))
 
 
 def test_duplicates_are_dropped_by_sequence_number_and_counted():
     d = PacketDecoder()
-    a = encode_packet(1, 0.01, _imu(), 0.1, np.array([0.5, 2000]))
-    b = encode_packet(2, 0.02, _imu(), 0.1, np.array([0.5, 2000]))
+    a = encode_packet(1, 0.01, sample_imu(), 0.1, np.array([0.5, 2000]))
+    b = encode_packet(2, 0.02, sample_imu(), 0.1, np.array([0.5, 2000]))
     assert [d.decode(x) is not None for x in (a, a, b, b, a)] == [True, False, True, False, False]
     assert d.dropped["duplicate"] == 3 and d.accepted == 2
 
@@ -44,29 +41,15 @@ def test_the_board_clock_is_unwrapped_across_its_32_bit_microsecond_wrap():
     d = PacketDecoder()
     wrap_s = 2 ** 32 * 1e-6
     times = [wrap_s - 0.02, wrap_s - 0.01, wrap_s + 0.0, wrap_s + 0.01]
-    out = [d.decode(encode_packet(i, t, _imu(), 0.1, np.array([0.5, 2000]))).board_time_s for i, t in enumerate(times)]
+    out = [d.decode(encode_packet(i, t, sample_imu(), 0.1, np.array([0.5, 2000]))).board_time_s for i, t in enumerate(times)]
     np.testing.assert_allclose(np.diff(out), 0.01, atol=2e-6)
 
 
 @settings(max_examples=200, deadline=None)
-@given(st.lists(st.one_of(
-    st.binary(max_size=80),                                                     # noise, truncated, oversized
-    st.tuples(st.integers(0, 2 ** 16 - 1), st.integers(0, PACKET_SIZE - 1), st.integers(1, 255)),  # bit flips
-    st.integers(0, 2 ** 16 - 1)), max_size=40))                                 # valid packets, any order
+@given(packet_streams(PACKET_SIZE))
 def test_the_decoder_never_raises_and_counts_every_packet_it_drops(items):
     d = PacketDecoder()
-    n = 0
-    for item in items:
-        if isinstance(item, bytes):
-            data = item
-        elif isinstance(item, tuple):
-            seq, index, flip = item
-            data = bytearray(encode_packet(seq, seq * 0.005, _imu(), 0.1, np.array([0.5, 2000])))
-            data[index] ^= flip
-        else:
-            data = encode_packet(item, item * 0.005, _imu(), 0.1, np.array([0.5, 2000]))
-        d.decode(data)
-        n += 1
+    n = decode_stream(d, items)
     assert d.accepted + sum(d.dropped.values()) == n
 
 

@@ -6,7 +6,7 @@ import time
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
 
 from lapdrake.logger.ble_fake import FakeBleTransport, FakePeripheral, firmware_payloads
 from lapdrake.logger.ble_link import DEFAULT_CHARACTERISTIC_UUID, BleLoggerThread, LinkParams, LoggerLink, wait_until
@@ -14,12 +14,9 @@ from lapdrake.logger.ble_packet import PACKET_SIZE, PacketDecoder, encode_packet
 from lapdrake.logger.firmware_description import (DEFAULT_FIRMWARE, FirmwareDescriptionError, load_firmware,
                                                   shipped_firmware_descriptions)
 from lapdrake.resources import diagram_file
+from logger_packets import decode_stream, packet_streams, sample_imu
 
 SHIPPED = shipped_firmware_descriptions()
-
-
-def _imu():
-    return np.array([0.5, 0.5, -0.5, 0.5, 0.1, -0.2, 0.3, 1.0, -2.0, 9.81])
 
 
 def test_lapdrake_s_own_firmware_is_the_default_and_ships_as_package_data():
@@ -35,21 +32,21 @@ def test_lapdrake_s_own_firmware_is_the_default_and_ships_as_package_data():
 def test_a_packet_round_trips_within_its_described_quanta(name):
     layout = load_firmware(name)
     fw = layout.firmware
-    data = encode_packet(7, 12.345678, _imu(), 0.1234, np.array([0.42, 2300.0]), layout)
+    data = encode_packet(7, 12.345678, sample_imu(), 0.1234, np.array([0.42, 2300.0]), layout)
     assert len(data) == layout.size
     p = PacketDecoder(layout).decode(data)
     assert p.seq == 7 and abs(p.board_time_s - 12.345678) <= fw.clock_unit_s
     for i, q in enumerate(("qw", "qx", "qy", "qz", "gx", "gy", "gz", "ax", "ay", "az")):
         field = layout.field(q)
         tolerance = 1e-6 if field.type == "f32" else 0.5 * abs(field.scale) + 1e-12
-        assert abs(p.imu[i] - _imu()[i]) <= tolerance, (q, p.imu[i])
+        assert abs(p.imu[i] - sample_imu()[i]) <= tolerance, (q, p.imu[i])
     assert abs(p.range_m - 0.1234) <= 0.5 * layout.field("range").scale + 1e-12
     assert p.hall[1] == 2300
     if layout.field("jaw_aperture") is not None:
         assert abs(p.hall[0] - 0.42) <= layout.field("jaw_aperture").scale
     else:
         assert np.isnan(p.hall[0])  # this firmware sends no aperture: "no sample", never a made-up value
-    missing = PacketDecoder(layout).decode(encode_packet(0, 0.0, _imu(), np.nan, np.array([np.nan, np.nan]), layout))
+    missing = PacketDecoder(layout).decode(encode_packet(0, 0.0, sample_imu(), np.nan, np.array([np.nan, np.nan]), layout))
     assert np.isnan(missing.range_m) and np.all(np.isnan(missing.hall))
 
 
@@ -62,7 +59,7 @@ def test_the_board_clock_and_the_counter_unwrap_at_their_described_widths(name):
     period = 0.01
     times = wrap_s - 0.05 + period * np.arange(10)
     seqs = (1 << fw.sequence_bits) - 5 + np.arange(10)  # the counter wraps too
-    out = [d.decode(encode_packet(int(s), float(t), _imu(), 0.1, np.array([0.5, 2000]), layout))
+    out = [d.decode(encode_packet(int(s), float(t), sample_imu(), 0.1, np.array([0.5, 2000]), layout))
            for s, t in zip(seqs, times)]
     assert all(p is not None for p in out), d.dropped
     np.testing.assert_allclose(np.diff([p.board_time_s for p in out]), period, atol=2 * fw.clock_unit_s)
@@ -74,26 +71,10 @@ def test_the_decoder_never_raises_and_counts_every_packet_it_drops_on_every_ship
     layout = load_firmware(name)
 
     @settings(max_examples=150, deadline=None)
-    @given(st.lists(st.one_of(
-        st.binary(max_size=2 * layout.size),                                      # noise, truncated, oversized
-        st.tuples(st.integers(0, 2 ** 16 - 1), st.integers(0, layout.size - 1), st.integers(1, 255)),  # bit flips
-        st.integers(0, 2 ** 16 - 1)), max_size=40))                               # valid packets, any order
+    @given(packet_streams(layout.size))
     def fuzz(items):
         d = PacketDecoder(layout)
-        n = 0
-        for item in items:
-            if isinstance(item, bytes):
-                data = item
-            elif isinstance(item, tuple):
-                seq, index, flip = item
-                data = bytearray(encode_packet(seq, seq * 0.005, _imu(), 0.1, np.array([0.5, 2000]), layout))
-                data[index] ^= flip
-            else:
-                data = encode_packet(item, item * 0.005, _imu(), 0.1, np.array([0.5, 2000]), layout)
-            p = d.decode(data)
-            n += 1
-            if p is not None:  # whatever got through is a packet of finite time and the right shapes
-                assert np.isfinite(p.board_time_s) and p.imu.shape == (10,) and p.hall.shape == (2,)
+        n = decode_stream(d, items, layout)
         assert d.accepted + sum(d.dropped.values()) == n
 
     fuzz()
