@@ -32,29 +32,29 @@ def test_generation_yaml_loads_and_round_trips(generation):
         p.tof.ema_alpha = 0.3
 
 
+def _depth_step(generation, duration_s, step_s):
+    """A noise-free logger of `generation` under a 10 mm insertion step (0.12 → 0.13 m at `step_s`):
+    its parameters, its ToF samples and the depth they decode to."""
+    p = load_logger_params(generation=generation)
+    p = replace(replace(p, "tof.noise_std_m", 0.0), "tof.quantum_m", 0.0)
+    t = np.arange(0.0, duration_s, 1 / RATE)
+    x = _still(t)
+    x[3] = np.where(t >= step_s, 0.13, 0.12)
+    tof = _run(p, x, t)["tof"]
+    return p, tof, decode.depth_from_range(tof.values[:, 0], p.shaft_length_m, p.tof.range_offset_m)
+
+
 def test_exvivo_depth_step_response_is_the_firmware_ema():
     # A 10 mm depth step: the EMA (α = 0.1 per 34 ms range) reaches 63 % after ≈ −P/ln(1−α) ≈ 323 ms
     # plus the integration/read/transport delays (≈ 20 ms); one range period of slack for the phases.
-    p = load_logger_params(generation="exvivo")
-    p = replace(replace(p, "tof.noise_std_m", 0.0), "tof.quantum_m", 0.0)
-    t = np.arange(0.0, 5.0, 1 / RATE)
-    x = _still(t)
-    x[3] = np.where(t >= 2.0, 0.13, 0.12)
-    tof = _run(p, x, t)["tof"]
-    depth = decode.depth_from_range(tof.values[:, 0], p.shaft_length_m, p.tof.range_offset_m)
+    p, tof, depth = _depth_step("exvivo", 5.0, 2.0)
     t63 = tof.host_time_s[np.argmax(depth >= 0.12 + 0.0063)] - 2.0
     T = -p.tof.ranging_period_s / np.log(1 - p.tof.ema_alpha)
     assert abs(t63 - (T + 0.02)) < p.tof.ranging_period_s
 
 
 def test_invivo_depth_moving_average_settles_after_five_ranges():
-    p = load_logger_params(generation="invivo")
-    p = replace(replace(p, "tof.noise_std_m", 0.0), "tof.quantum_m", 0.0)
-    t = np.arange(0.0, 3.0, 1 / RATE)
-    x = _still(t)
-    x[3] = np.where(t >= 1.0, 0.13, 0.12)
-    tof = _run(p, x, t)["tof"]
-    depth = decode.depth_from_range(tof.values[:, 0], p.shaft_length_m, p.tof.range_offset_m)
+    _, tof, depth = _depth_step("invivo", 3.0, 1.0)
     settled = tof.host_time_s[np.argmax(depth >= 0.13 - 1e-9)] - 1.0
     # 5 ranges of 20 ms + integration (20 ms) + read, hold and link: 100–150 ms.
     assert 0.10 < settled < 0.15
