@@ -125,6 +125,17 @@ def trocar_from_tip_position(p_WT: np.ndarray, p_WE: np.ndarray, roll: float) ->
     return TrocarCoordinates(roll, depression, heading, depth)
 
 
+def look_at(p_WC, target_W) -> np.ndarray:
+    """R_WC of a camera at p_WC looking at target_W: z along the view direction, x horizontal (z × world
+    +z), y = z × x, down in the image (Drake's RgbdSensor convention). The view must not be vertical."""
+    z = np.asarray(target_W, float) - p_WC
+    z /= np.linalg.norm(z)
+    x = np.cross(z, [0.0, 0.0, 1.0])
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    return np.column_stack([x, y, z])
+
+
 def rcm_error(p_WT: np.ndarray, p_WS: np.ndarray, s_W: np.ndarray) -> float:
     """Distance from the trocar point to the shaft line through p_WS along unit s_W (metres)."""
     r = np.asarray(p_WT, float) - np.asarray(p_WS, float)

@@ -8,7 +8,7 @@ from pydrake.math import RigidTransform, RotationMatrix
 
 from lapdrake.geometry import (TrocarCoordinates, rotation_from_trocar, rotations_from_trocar,
                                tip_deltas_in_anchor_frame, tip_deltas_in_anchor_frames, tip_pose_from_trocar,
-                               trocar_from_rotation, trocar_from_rotations, wrap_angle)
+                               look_at, trocar_from_rotation, trocar_from_rotations, wrap_angle)
 
 # Depression stays 0.05 rad away from ±π/2, where the shaft is vertical and heading is undefined;
 # there the round trip loses heading to float rounding.
@@ -71,3 +71,14 @@ def test_scalar_round_trip_through_a_drake_pose(roll, depression, heading):
     X = RigidTransform(rotation_from_trocar(roll, depression, heading), [0.1, -0.2, 0.3])
     got = trocar_from_rotation(X.rotation())
     np.testing.assert_allclose(wrap_angle(np.subtract(got, [roll, depression, heading])), 0.0, atol=1e-9)
+
+
+def test_a_camera_looks_at_its_target_with_image_y_down():
+    p_WC = np.array([0.3, -0.2, 0.5])
+    target = [0.5, 0.1, 0.1]
+    R_WC = look_at(p_WC, target)
+    np.testing.assert_allclose(R_WC.T @ R_WC, np.eye(3), atol=1e-12)
+    assert np.linalg.det(R_WC) > 0
+    view = (np.asarray(target) - p_WC) / np.linalg.norm(np.asarray(target) - p_WC)
+    np.testing.assert_allclose(R_WC[:, 2], view, atol=1e-12)  # z along the view
+    assert abs(R_WC[2, 0]) < 1e-12 and R_WC[2, 1] < 0  # x horizontal, y pointing down in the world

@@ -10,6 +10,7 @@ IMU's angular speed (`identification.endoscope_lag_s`).
 
 import numpy as np
 
+from lapdrake.geometry import look_at
 from lapdrake.logger.firmware import counter_gamma, counter_normal, rotations_from_trocar
 from lapdrake.logger.params import EndoscopeParams
 
@@ -20,15 +21,6 @@ _SHAFT_VISIBLE_M = 0.06
 _JAW_LENGTH_M = 0.015
 _JAW_HALF_OPENING_M = 0.008
 _S_FRAME_JITTER, _S_FRAME_NOISE = 20, 21
-
-
-def _look_at(p_WC, target):
-    z = np.asarray(target, float) - p_WC
-    z /= np.linalg.norm(z)
-    x = np.cross(z, [0.0, 0.0, 1.0])
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    return np.column_stack([x, y, z])  # R_WC
 
 
 def camera_pose_for(coords):
@@ -42,7 +34,7 @@ def camera_pose_for(coords):
     heading = np.arctan2(R[:, 1, 2].mean(), R[:, 0, 2].mean())
     side = np.array([np.sin(heading), -np.cos(heading), 0.0])
     p_WC = tip + 0.13 * side + np.array([0.0, 0.0, 0.07])
-    return p_WC, _look_at(p_WC, tip)
+    return p_WC, look_at(p_WC, tip)
 
 
 def _project(p_W, camera):

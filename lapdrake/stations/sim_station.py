@@ -39,7 +39,7 @@ from lapdrake.modeling.appendix import tube_mesh_file
 from lapdrake.modeling.tet_mesh import boundary_faces
 from lapdrake.modeling.rig import ArmHandles, add_arm_with_instrument
 from lapdrake.systems.control.rcm_kinematics import solve_initial_configuration
-from lapdrake.geometry import TrocarCoordinates
+from lapdrake.geometry import TrocarCoordinates, look_at
 from lapdrake.stations.config import SimStation
 from lapdrake.stations.rig import Rig
 from lapdrake.stations.fr3_response import add_fr3_command_response
@@ -174,12 +174,7 @@ def _add_appendix(plant: MultibodyPlant, config: SimStation, appendix: AppendixI
 def _camera_pose(cfg) -> RigidTransform:
     """Camera frame C: z along the view direction, y down in the image (Drake's RgbdSensor convention)."""
     p = np.array(cfg.xyz, float)
-    z = np.array(cfg.target_xyz, float) - p
-    z /= np.linalg.norm(z)
-    x = np.cross(z, [0.0, 0.0, 1.0])
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    return RigidTransform(RotationMatrix(np.column_stack([x, y, z])), p)
+    return RigidTransform(RotationMatrix(look_at(p, cfg.target_xyz)), p)
 
 
 def initial_trocar_coordinates(config: SimStation, rig: Rig, arm: str, target_W, start=None) -> TrocarCoordinates:
