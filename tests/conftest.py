@@ -27,6 +27,17 @@ def local_ray():
     ray.shutdown()
 
 
+@pytest.fixture(scope="module")
+def policy():
+    """An untrained tiny DiffusionPolicy (torch seed 0, eval mode): the policy the PolicySystem tests
+    step (their chunks, not its skill, are what they test)."""
+    import torch
+    from lapdrake.learning.policy import DiffusionPolicy
+    from lapdrake.learning.synthetic import tiny_config
+    torch.manual_seed(0)
+    return DiffusionPolicy(tiny_config()).eval()
+
+
 @pytest.fixture(scope="session")
 def tiny_checkpoint(tmp_path_factory):
     """A policy checkpoint trained for one step on a tiny synthetic corpus: real weights and config for

@@ -17,8 +17,6 @@ from pydrake.common import RandomDistribution, RandomGenerator
 
 from lapdrake import contract
 from lapdrake.latency import policy_step_latency_ms
-from lapdrake.learning.policy import DiffusionPolicy
-from lapdrake.learning.synthetic import tiny_config
 from lapdrake.scenario import DEFAULT_SCENARIO, ScenarioError, load_scenario
 from lapdrake.stations.config import LatencyFaithfulConfig
 from lapdrake.stations.fr3_response import response_period_s
@@ -97,12 +95,6 @@ def test_fr3_response_reaches_63_percent_after_85_plus_205_ms(step_responses):
 def test_response_period_divides_the_delay():
     assert response_period_s(0.085) == pytest.approx(0.005)
     assert response_period_s(0.087) * round(0.087 / response_period_s(0.087)) == pytest.approx(0.087)
-
-
-@pytest.fixture(scope="module")
-def policy():
-    torch.manual_seed(0)
-    return DiffusionPolicy(tiny_config()).eval()
 
 
 def _policy_diagram(policy, delay_ms):

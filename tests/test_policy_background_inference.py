@@ -9,18 +9,10 @@ import pytest
 import torch
 from pydrake.systems.analysis import Simulator
 
-from lapdrake.learning.policy import DiffusionPolicy
-from lapdrake.learning.synthetic import tiny_config
 from lapdrake.systems.control.policy_system import PolicySystem
 from policy_inputs import fix_policy_inputs
 
 torch.set_num_threads(1)
-
-
-@pytest.fixture(scope="module")
-def policy():
-    torch.manual_seed(0)
-    return DiffusionPolicy(tiny_config()).eval()
 
 
 def _chunks(policy, background: bool, **kwargs):

@@ -10,18 +10,10 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import RandomSource
 
-from lapdrake.learning.policy import DiffusionPolicy
-from lapdrake.learning.synthetic import tiny_config
 from lapdrake.systems.control.policy_system import PolicySystem
 from policy_inputs import fix_policy_inputs
 
 torch.set_num_threads(1)
-
-
-@pytest.fixture(scope="module")
-def policy():
-    torch.manual_seed(0)
-    return DiffusionPolicy(tiny_config()).eval()
 
 
 def _first_chunk(policy, seed=0, generator_seed=None):

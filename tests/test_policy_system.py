@@ -10,17 +10,9 @@ from pydrake.systems.analysis import Simulator
 
 from lapdrake.chunks import ActionChunk
 from lapdrake.contract import TimestampedImage
-from lapdrake.learning.policy import DiffusionPolicy
-from lapdrake.learning.synthetic import tiny_config
 from lapdrake.systems.control.policy_system import PolicySystem
 
 torch.set_num_threads(1)
-
-
-@pytest.fixture(scope="module")
-def policy():
-    torch.manual_seed(0)
-    return DiffusionPolicy(tiny_config()).eval()
 
 
 def observation(time_s=0.0, valid=True, history=None):
