@@ -39,7 +39,7 @@ from lapdrake.modeling.appendix import tube_mesh_file
 from lapdrake.modeling.tet_mesh import boundary_faces
 from lapdrake.modeling.rig import ArmHandles, add_arm_with_instrument
 from lapdrake.systems.control.rcm_kinematics import solve_initial_configuration
-from lapdrake.geometry import TrocarCoordinates
+from lapdrake.geometry import TrocarCoordinates, look_at
 from lapdrake.stations.config import SimStation
 from lapdrake.stations.rig import Rig
 from lapdrake.stations.fr3_response import add_fr3_command_response
@@ -174,12 +174,7 @@ def _add_appendix(plant: MultibodyPlant, config: SimStation, appendix: AppendixI
 def _camera_pose(cfg) -> RigidTransform:
     """Camera frame C: z along the view direction, y down in the image (Drake's RgbdSensor convention)."""
     p = np.array(cfg.xyz, float)
-    z = np.array(cfg.target_xyz, float) - p
-    z /= np.linalg.norm(z)
-    x = np.cross(z, [0.0, 0.0, 1.0])
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    return RigidTransform(RotationMatrix(np.column_stack([x, y, z])), p)
+    return RigidTransform(RotationMatrix(look_at(p, cfg.target_xyz)), p)
 
 
 def initial_trocar_coordinates(config: SimStation, rig: Rig, arm: str, target_W, start=None) -> TrocarCoordinates:
@@ -193,15 +188,22 @@ def initial_trocar_coordinates(config: SimStation, rig: Rig, arm: str, target_W,
     return TrocarCoordinates(start.roll_rad, start.depression_rad, heading, start.depth_m)
 
 
+def start_configuration(config: SimStation, rig: Rig, target_W, starts: dict | None = None) -> dict:
+    """arm -> the start joint positions (build-time IK): each instrument through its trocar at
+    `starts[arm]` (a scene_draw.ArmStart; `starts` None: the configured start of `config`), pointing at
+    `target_W`. Fails naming the arm if its trocar is unreachable."""
+    kinematics = rig.kinematics
+    q0 = {}
+    for arm in rig.arms:
+        start = initial_trocar_coordinates(config, rig, arm, target_W, None if starts is None else starts[arm])
+        q0[arm] = solve_initial_configuration(kinematics[arm], start, np.array(getattr(config, arm).q_nominal), arm)
+    return q0
+
+
 def initial_configuration(config: SimStation, rig: Rig, scene, appendix: AppendixInstance) -> dict:
     """arm -> the start joint positions of a scene (`rig` carrying its trocars): each instrument through
     its trocar at the scene's start, pointing at the middle of the appendix (build-time IK)."""
-    site = appendix.point_on_axis(0.5)
-    q0 = {}
-    for arm in rig.arms:
-        start = initial_trocar_coordinates(config, rig, arm, site, scene.start[arm])
-        q0[arm] = solve_initial_configuration(rig.kinematics[arm], start, np.array(getattr(config, arm).q_nominal), arm)
-    return q0
+    return start_configuration(config, rig, appendix.point_on_axis(0.5), scene.start)
 
 
 def add_sim_station(builder: DiagramBuilder, config: SimStation, rig: Rig, seed: int,
