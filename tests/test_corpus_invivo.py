@@ -225,7 +225,7 @@ def test_a_camera_mp4_that_is_not_a_regular_file_is_not_opened(folder):
     back = read_invivo_episode(folder)
     assert back.video_path is None
     assert "camera.mp4 is a folder, not a regular file; not read" in back.issues
-    assert back.metadata["video_problem"] is None  # the in-vivo reader names it in the issues only
+    assert back.metadata["video_problem"] == "camera.mp4 is not a regular file"  # as the ex-vivo reader says
     (folder / "camera.mp4").rmdir()
     assert read_invivo_episode(folder).metadata["video_problem"] == "no camera.mp4 (the policy's image)"
 

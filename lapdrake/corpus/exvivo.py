@@ -264,8 +264,7 @@ class ExvivoCorpus:
             record = None if name in self.label_conflicts else record
         record = record if isinstance(record, dict) else None
         shown = f"Blackmagic/{self.clip_path(name, '.mp4').name}"
-        video, info, video_problem = checked_video(video, shown, issues, absent=f"clip {shown}",
-                                                   irregular_is_problem=True)
+        video, info, video_problem = checked_video(video, shown, issues, absent=f"clip {shown}")
         vid = {} if info is None else {"fps": info.fps or None, "frames": info.frame_count}
         clip = _clip_facts(clip_h5) if (clip_h5.exists() or clip_h5.is_symlink()) else {}
         labelled = {}

@@ -217,15 +217,15 @@ def container_facts(path: str | Path) -> tuple[VideoInfo | None, str | None]:
         frames.close()
 
 
-def checked_video(video: Path | None, shown: str, issues: list, *, absent: str,
-                  irregular_is_problem: bool = False) -> tuple[Path | None, VideoInfo | None, str | None]:
+def checked_video(video: Path | None, shown: str, issues: list, *,
+                  absent: str) -> tuple[Path | None, VideoInfo | None, str | None]:
     """An episode's video (the policy's image) as the corpus readers take it: `video` (what
     checks.file_inside made of the file's path) when it is a regular file, and what its container says.
 
     Returns (video or None, its VideoInfo or None, the episode's `video_problem` or None). No file: the
     problem `no {absent} (the policy's image)`. Not a regular file (a FIFO, a folder): not opened, an
-    issue `{shown} is …, not a regular file; not read` and, if `irregular_is_problem`, the problem
-    `{shown} is not a regular file`. A container OpenCV cannot open: the issue `unreadable video: …`
+    issue `{shown} is …, not a regular file; not read` and the problem `{shown} is not a regular file`
+    (the episode has no image either way). A container OpenCV cannot open: the issue `unreadable video: …`
     (the video is still returned; its VideoInfo is None).
     """
     from lapdrake.corpus import checks
@@ -233,7 +233,7 @@ def checked_video(video: Path | None, shown: str, issues: list, *, absent: str,
         return None, None, f"no {absent} (the policy's image)"
     if not checks.is_regular_file(video):
         issues.append(f"{shown} is {checks.describe_kind(video)}, not a regular file; not read")
-        return None, None, f"{shown} is not a regular file" if irregular_is_problem else None
+        return None, None, f"{shown} is not a regular file"
     info, problem = container_facts(video)
     if info is None:
         issues.append(f"unreadable video: {problem}")
