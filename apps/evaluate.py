@@ -22,7 +22,8 @@ from lapdrake.scenario import load_scenario
 
 def add_arguments(parser):
     parser.add_argument("--out", required=True, metavar="DIR", help="output folder (resumed if it holds this evaluation)")
-    parser.add_argument("--policy", default=None, metavar="CKPT.pt", help="a trained policy (default: scripted surgeon)")
+    parser.add_argument("--policy", type=arguments.policy_checkpoint, default=None, metavar="CKPT.pt",
+                        help="a trained policy (default: scripted surgeon; `selected`: the selected policy that ships)")
     parser.add_argument("--episodes", type=arguments.positive_int, default=16, help="episodes, seeds FIRST, FIRST+1, ... (default 16)")
     parser.add_argument("--duration", type=arguments.duration_s, default=15.0, help="seconds per episode (default 15)")
     parser.add_argument("--seed", type=arguments.non_negative_int, default=0, help="first seed (default 0)")

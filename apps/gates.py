@@ -22,7 +22,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     from lapdrake.learning.gates import GateParams
 
     defaults = GateParams()
-    parser.add_argument("--ckpt", required=True, help="policy checkpoint")
+    parser.add_argument("--ckpt", type=arguments.policy_checkpoint, required=True,
+                        help="policy checkpoint (`selected`: the selected policy that ships)")
     parser.add_argument("--data", required=True, help="folder of exported episode .npz files")
     parser.add_argument("--json", default=None, help="also write the report as JSON to this file")
     parser.add_argument("--anchor-period-s", type=arguments.positive, default=defaults.anchor_period_s,

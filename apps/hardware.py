@@ -18,7 +18,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="simulated FR3 drivers and BLE loggers in this process (memq://)")
     parser.add_argument("--real-hardware", action="store_true",
                         help="command real robots (the scenario must also say station.real_hardware: true)")
-    parser.add_argument("--policy", default=None, help="policy checkpoint (control.driver: policy)")
+    parser.add_argument("--policy", type=arguments.policy_checkpoint, default=None,
+                        help="policy checkpoint (control.driver: policy; `selected`: the selected policy that ships)")
     parser.add_argument("--driver", choices=("scripted",), default=None,
                         help="scripted: the scripted surgeon drives (only against `lapdrake sim-driver`, "
                              "station.clock: sim_driver), planning from the rig the sim-driver was seeded with")

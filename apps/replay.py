@@ -30,7 +30,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="latency table YAML (default: diagrams/latency_<generation>.yaml values)")
     parser.add_argument("--export", type=Path, default=None, metavar="OUT",
                         help="write OUT/<episode>.npz training pairs")
-    parser.add_argument("--policy", type=Path, default=None, metavar="CKPT.pt",
+    parser.add_argument("--policy", type=lambda text: Path(arguments.policy_checkpoint(text)), default=None,
+                        metavar="CKPT.pt",
                         help="run the policy open loop on each episode; with --export, its actions beside the recorded ones")
     parser.add_argument("--meshcat", action="store_true", help="play each episode in Meshcat")
     parser.add_argument("--meshcat-open", action="store_true",

@@ -22,7 +22,8 @@ def add_arguments(parser):
                         help="let Meshcat listen on all network interfaces (default: localhost only)")
     parser.add_argument("--record", default=None, metavar="RUN.mcap", help="record an MCAP of the run")
     parser.add_argument("--summary", default=None, metavar="OUT.json", help="write the summary JSON")
-    parser.add_argument("--policy", default=None, metavar="CKPT.pt", help="drive with a trained policy")
+    parser.add_argument("--policy", type=arguments.policy_checkpoint, default=None, metavar="CKPT.pt",
+                        help="drive with a trained policy (`selected`: the selected policy that ships, docs/selection.md)")
     parser.add_argument("--profile", action="store_true",
                         help="print where the wall time went: each Python system's callbacks and the C++ rest")
     parser.add_argument("--profile-json", default=None, metavar="PROFILE.json",

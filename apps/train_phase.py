@@ -17,7 +17,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--data", required=True, help="folder of exported episode .npz files")
     parser.add_argument("--out", required=True, help="phase predictor checkpoint, e.g. phase.pt")
     parser.add_argument("--config", default=None, help="PhaseConfig YAML (default: built-in defaults)")
-    parser.add_argument("--encoder-ckpt", default=None, help="policy checkpoint whose encoder to freeze and use")
+    parser.add_argument("--encoder-ckpt", type=arguments.policy_checkpoint, default=None,
+                        help="policy checkpoint whose encoder to freeze and use (`selected`: the shipped one)")
     parser.add_argument("--steps", type=arguments.positive_int, default=None, help="optimiser steps (overrides config)")
     parser.add_argument("--no-progress", action="store_true", help="no tqdm progress bar")
 

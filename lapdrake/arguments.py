@@ -61,3 +61,15 @@ def non_negative_int(text: str) -> int:
     if value < 0:
         raise argparse.ArgumentTypeError(f"{text} must be >= 0")
     return value
+
+
+def policy_checkpoint(text: str) -> str:
+    """A policy checkpoint argument (--policy, --ckpt): `selected` is the selected policy that ships
+    in models/policy_selected (lapdrake.resources.selected_policy; $LAPDRAKE_SELECTED_POLICY_DIR names
+    another folder), anything else the file it names (checked when it is loaded). No selected policy
+    shipped is this argument's error, naming the commands that make one."""
+    from lapdrake import resources
+    try:
+        return resources.policy_checkpoint(text)
+    except resources.NoSelectedPolicy as e:
+        raise argparse.ArgumentTypeError(f"{text}: {e}") from None

@@ -54,6 +54,12 @@ def checkpoint_facts(path: str) -> dict:
             "phase_durations_s": None if durations is None else [float(d) for d in durations]}
 
 
+def _randomization(scenario) -> dict | None:
+    """The scene's `station.randomization` as a dict (None for a station without one)."""
+    randomization = getattr(scenario.station, "randomization", None)
+    return dataclasses.asdict(randomization) if dataclasses.is_dataclass(randomization) else None
+
+
 def fisher_rows(cells: dict) -> dict:
     """Each blind row's full approach against each policy column: Fisher p, and whether it is blind."""
     out = {}
@@ -134,6 +140,8 @@ def run_selection(scenario, policy: str, replay_pairs: str, out_dir, episodes: i
                  f"{cluster.workers or 'the cluster'} worker(s), {wall:.0f} s wall"),
         "checkpoint": facts,
         "protocol": {"episodes": episodes, "first_seed": first_seed, "duration_s": duration_s,
+                     # The scene every cell ran on, for the model card (benchmarks/ship_policy.py).
+                     "scenario": scenario_name, "randomization": _randomization(scenario),
                      "replay_pairs": str(Path(replay_pairs).resolve()) if replay else None,
                      "cells": {cell: ev.info for cell, ev in evaluations.items()},
                      "wall_s": wall, "workers": cluster.workers},

@@ -2,10 +2,12 @@
 
 `train_policy` is what `lapdrake train` calls. Its checkpoint (a `torch.save` dict, written atomically)
 holds the config YAML, the raw and EMA weights (normaliser included), optimiser, LR schedule, step, the
-torch / numpy RNG states, the loss history and `phase_durations_s` (the median phase durations of its
-training episodes, the clock the simulator's oracle phase then runs on), so `--resume` continues the same
-run bit for bit on CPU (batches are drawn from a numpy generator whose state is saved; augmentation and
-noise use torch's global RNG, also saved). A loss-curve PNG is written beside it.
+torch / numpy RNG states, the loss history, `phase_durations_s` (the median phase durations of its
+training episodes, the clock the simulator's oracle phase then runs on) and `train_wall_s` with
+`train_device` (the wall time spent training, summed over resumes: what the model card reports), so
+`--resume` continues the same run bit for bit on CPU (batches are drawn from a numpy generator whose
+state is saved; augmentation and noise use torch's global RNG, also saved). A loss-curve PNG is written
+beside it.
 
 LR: linear warm-up over `warmup_steps`, then cosine from `lr` to 0.1 `lr` at `steps`. On CUDA the forward
 pass runs under bf16 autocast when `train.amp`.
@@ -196,7 +198,12 @@ def train_policy(data_dir: str | os.PathLike, config: typing.Optional[PolicyConf
     batch_rng = np.random.default_rng(tc.seed)
     history = {"step": [], "loss": [], "val_step": [], "val_mae": []}
     step = 0
+    prior_wall_s = 0.0
     if checkpoint is not None:
+        if "model" not in checkpoint or "optimizer" not in checkpoint:
+            raise ValueError(f"{out_path}: a shipped checkpoint (EMA weights only, no optimiser state: "
+                             "benchmarks/ship_policy.py) does not resume; resume the checkpoint it was shipped from")
+        prior_wall_s = float(checkpoint.get("train_wall_s") or 0.0)
         policy.load_state_dict(checkpoint["model"])
         ema.load_state_dict({"model": checkpoint["ema"], "step": checkpoint["ema_step"]})
         optimizer.load_state_dict(checkpoint["optimizer"])
@@ -228,6 +235,7 @@ def train_policy(data_dir: str | os.PathLike, config: typing.Optional[PolicyConf
             "history": history,
             "phase_durations_s": None if phase_durations is None else [float(d) for d in phase_durations],
             "data": {"train": [str(p) for p in train_paths], "val": [str(p) for p in val_paths]},
+            "train_wall_s": prior_wall_s + (time.perf_counter() - t_start), "train_device": str(device),
         })
         if path == out_path:
             write_loss_curve(curve, history)
