@@ -1,11 +1,12 @@
 """`lapdrake evaluate`: the paper's closed-loop protocol (16 seeded 15 s episodes), one Ray task per episode.
 
-    lapdrake evaluate [--policy CKPT] [--episodes 16] [--duration 15] [--seed FIRST] [--phase oracle|manual|tcn]
+    lapdrake evaluate [--policy CKPT|selected] [--episodes 16] [--duration 15] [--seed FIRST] [--phase oracle|manual|tcn]
                       [--cell instant|latency_faithful|blind_image|open_loop_replay [--replay-pairs DIR]]
                       [--workers N] [--ray-address ADDR] --out DIR
     lapdrake evaluate --selection --policy CKPT --replay-pairs PAIRS [--scenario S] [--episodes 16] --out DIR
 
-Without --policy it evaluates the scripted surgeon. Writes DIR/episodes/seed_<n>.json as each episode
+Without --policy it evaluates the scripted surgeon; `--policy selected` the selected policy that ships
+(models/policy_selected, docs/selection.md). Writes DIR/episodes/seed_<n>.json as each episode
 finishes, DIR/summary.json (the `lapdrake simulate` summary plus counts, Wilson 95 % intervals and the
 full approach) and DIR/timeline.png. Run again with the same options to resume. See
 lapdrake.evaluation.evaluate. `--cell` runs one protocol cell of a policy (lapdrake.evaluation.baselines);

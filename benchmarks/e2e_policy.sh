@@ -3,7 +3,8 @@
 # quality check → compensated training pairs → the default policy → gates → the selection in the
 # deployed loop (`lapdrake evaluate --selection`: the four cells instant, latency_faithful, blind_image
 # and open_loop_replay on the same 16 seeds, OUT/selection_deployed.json with each blind row's Fisher p
-# on full approach) → the TCN phase predictor and the same 16 episodes with it. Resumable: rerun the
+# on full approach) → the fp16 checkpoint and its card in OUT/policy_selected (benchmarks/ship_policy.py)
+# → the TCN phase predictor and the same 16 episodes with it. Resumable: rerun the
 # same command after a stop and finished stages are kept (the corpus is appended to, training continues
 # from its last checkpoint, episodes already evaluated are not run again).
 #
@@ -42,6 +43,10 @@ lapdrake evaluate --selection --policy "$OUT/ckpt.pt" --replay-pairs "$OUT/pairs
   --episodes 16 --duration 15 --workers "$WORKERS" --out "$OUT/selection" \
   --note "benchmarks/e2e_policy.sh $* ($EPISODES demonstrations on $SCENARIO)"
 cp "$OUT/selection/selection_deployed.json" "$OUT/selection_deployed.json"
+# The shippable folder and its card (docs/selection.md, "Shipping the selected policy"); rerun with
+# --out models/policy_selected to make it the package's `--policy selected`.
+python benchmarks/ship_policy.py "$OUT/ckpt.pt" --selection "$OUT/selection_deployed.json" \
+  --gates "$OUT/gates.json" --out "$OUT/policy_selected"
 lapdrake train-phase --data "$OUT/pairs" --out "$OUT/phase.pt" --encoder-ckpt "$OUT/ckpt.pt" --no-progress
 lapdrake evaluate --policy "$OUT/ckpt.pt" --phase tcn --phase-ckpt "$OUT/phase.pt" --episodes 16 --duration 15 \
   --scenario "$SCENARIO" --workers "$WORKERS" --out "$OUT/closed_loop_tcn"

@@ -129,6 +129,14 @@ def test_selection_writes_the_four_cells_on_the_same_seeds(tiny_checkpoint, tmp_
         for against in ("vs_instant", "vs_latency_faithful"):
             assert 0.0 <= result["fisher_full_approach"][blind][against]["p"] <= 1.0
     assert result["checkpoint"]["steps"] == 1 and result["protocol"]["replay_pairs"]
+    assert result["protocol"]["scenario"] == "the scenario"  # run_selection's default scenario_name
+    assert result["protocol"]["randomization"]["appendix_yaw_rad"] == load_scenario().station.randomization.appendix_yaw_rad
+    # What benchmarks/ship_policy.py reads: the card of this very selection.
+    from lapdrake.learning.ship import CELL_NAMES, ship_policy
+    card = ship_policy(tiny_checkpoint, tmp_path / "sel" / RESULT_NAME, tmp_path / "shipped").card
+    assert list(card["selection"]["cells"]) == list(CELL_NAMES)
+    assert card["selection"]["cells"]["instant"]["full_approach"]["n"] == 2
+    assert card["scene"]["scenario"] == "the scenario"
     # Resumed: nothing runs again.
     again = run_selection(load_scenario(), str(tiny_checkpoint), str(tmp_path / "pairs"), tmp_path / "sel",
                           episodes=2, first_seed=3, duration_s=0.3, progress=False)

@@ -40,8 +40,9 @@ MAX_SHIPPED_MB = 50.0
 # maps each channel's range onto [-1, 1], so 0.02 is 1 % of every channel's range, and about half the
 # validation MAE (mean, not max) of the best checkpoint so far (0.036: 14000 steps, 200 demonstrations).
 # Measured on 32 windows x 5 DDIM seeds: max 0.0039-0.0047 (mean 1.6e-4) for the CPU default config,
-# max 0.0057-0.0070 (mean 2e-4) for the tests' tiny config. The max comes from DDIM's first steps,
-# where the x0 estimate divides the predicted noise by sqrt(alpha_bar) of the last train step.
+# max 0.0057-0.0070 (mean 2e-4) for the tests' tiny config, both one training step in. Likely where
+# the max comes from: DDIM's first x0 estimate divides the predicted noise by sqrt(alpha_bar) of the
+# last training step, magnifying any change in it before clip_sample bounds it.
 DEFAULT_TOLERANCE = 0.02
 DEFAULT_WINDOWS = 8
 CELL_NAMES = ("instant", "latency_faithful", "blind_image", "open_loop_replay")
