@@ -113,6 +113,10 @@ def test_card_lists_the_four_cells_with_wilson_and_fisher(shipped):
     fisher = card["selection"]["fisher_full_approach"]["open_loop_replay"]["vs_latency_faithful"]
     assert fisher["p"] == pytest.approx(stats.fisher_p(0, 16, 13, 16)) and fisher["blind_below_at_0.05"]
     assert card["gates"]["verdict"] == "ACCEPTED"
+    met = {t["target"]: t["met"] for t in card["targets"]}
+    assert met["latency_faithful full approach ≥ 13/16"] and met["instant full approach ≥ 14/16"]
+    assert met["latency_faithful peak RCM ≤ 0.8 mm, both arms, every episode"]
+    assert met["gates ACCEPTED"] and all(met.values())
     assert card["training"]["steps"] == 1 and card["training"]["wall_s"] > 0
     assert card["corpus"]["episodes"] == 2
     assert card["scene"]["scenario"] == "diagrams/sim.yaml"
@@ -121,6 +125,19 @@ def test_card_lists_the_four_cells_with_wilson_and_fisher(shipped):
     for name in ship.CELL_NAMES:
         assert f"| {name} |" in readme
     assert "13/16 [" in readme and "ACCEPTED" in readme and "appendix_yaw_rad" in readme
+    assert "## Against issue 21's targets" in readme and "**no**" not in readme
+
+
+def test_card_says_which_targets_are_missed(tiny_checkpoint, tmp_path):
+    selection = write_selection(tmp_path / "sel.json", tiny_checkpoint)
+    lf = selection["cells"]["latency_faithful"]
+    lf["counts"]["full_approach"], lf["max_rcm_error_mm"]["left"] = 12, 1.2
+    (tmp_path / "sel.json").write_text(json.dumps(selection))
+    card = ship.ship_policy(tiny_checkpoint, tmp_path / "sel.json", tmp_path / "out").card
+    missed = [t["target"] for t in card["targets"] if not t["met"]]
+    assert missed == ["latency_faithful full approach ≥ 13/16",
+                      "latency_faithful peak RCM ≤ 0.8 mm, both arms, every episode"]
+    assert "| latency_faithful full approach ≥ 13/16 | 12/16 | **no** |" in (tmp_path / "out" / ship.CARD_MD).read_text()
 
 
 def test_policy_selected_resolves_to_the_shipped_checkpoint(shipped, monkeypatch, tmp_path):

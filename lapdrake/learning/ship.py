@@ -230,6 +230,42 @@ def training_record(checkpoint: dict, config) -> dict:
             "phase_durations_s": checkpoint.get("phase_durations_s")}
 
 
+# Issue 21's targets for the selected policy (16 seeded 15 s episodes): a fraction of the episodes, k/16.
+TARGET_FRACTIONS = {("latency_faithful", "full_approach"): 13, ("latency_faithful", "cut"): 12,
+                    ("instant", "full_approach"): 14, ("instant", "cut"): 12}
+
+
+def targets(cells: dict, fisher: dict, gates: typing.Optional[dict]) -> list[dict]:
+    """Each of issue 21's targets with the figure it is read on and whether it is met. `cells` as
+    make_card's (cell_figures), `fisher` as selection.fisher_rows."""
+    from lapdrake.evaluation.stats import RCM_TARGET_MM
+
+    rows = []
+    for (cell, key), k16 in TARGET_FRACTIONS.items():
+        c = cells[cell][key]
+        rows.append({"target": f"{cell} {key.replace('_', ' ')} ≥ {k16}/16", "figure": f"{c['k']}/{c['n']}",
+                     "met": c["n"] > 0 and c["k"] / c["n"] >= k16 / 16})
+    lf = cells["latency_faithful"]
+    violations = lf["trocar_violation"]["k"]
+    rows.append({"target": "latency_faithful 0 trocar violations", "figure": str(violations), "met": violations == 0})
+    peak = lf["peak_rcm_mm"]["max"]
+    rows.append({"target": f"latency_faithful peak RCM ≤ {RCM_TARGET_MM} mm, both arms, every episode",
+                 "figure": f"{peak:.2f} mm", "met": math.isfinite(peak) and peak <= RCM_TARGET_MM})
+    open_s = lf["energy_with_jaw_open_s"]
+    rows.append({"target": "latency_faithful no energy with the cutting jaw open", "figure": f"{open_s} s",
+                 "met": open_s == 0})
+    aborts = lf["governor_abort"]
+    rows.append({"target": "latency_faithful no governor abort", "figure": str(aborts), "met": aborts == 0})
+    for blind, row in fisher.items():
+        for against, r in row.items():
+            rows.append({"target": f"{blind} below {against.removeprefix('vs_')} on full approach, Fisher p ≤ 0.05",
+                         "figure": f"{r['blind']} vs {r['policy']}, p = {r['p']:.3g}", "met": r["blind_below_at_0.05"]})
+    if gates is not None:
+        verdict = gates.get("verdict", "ACCEPTED" if gates.get("passed") else "REJECTED")
+        rows.append({"target": "gates ACCEPTED", "figure": verdict, "met": verdict == "ACCEPTED"})
+    return rows
+
+
 def make_card(checkpoint: dict, config, selection: dict, gates: typing.Optional[dict], scene: dict,
               files: dict, check: dict) -> dict:
     from lapdrake.evaluation.selection import fisher_rows
@@ -246,6 +282,7 @@ def make_card(checkpoint: dict, config, selection: dict, gates: typing.Optional[
         "selection": {"note": selection.get("note"), "episodes": protocol.get("episodes"),
                       "first_seed": protocol.get("first_seed"), "duration_s": protocol.get("duration_s"),
                       "cells": cells, "fisher_full_approach": fisher},
+        "targets": targets(cells, fisher, gates),
         "gates": None if gates is None else {
             "verdict": gates.get("verdict", "ACCEPTED" if gates.get("passed") else "REJECTED"),
             "passed": bool(gates.get("passed")),
@@ -289,7 +326,8 @@ def card_markdown(card: dict) -> str:
         "",
         "## Training",
         "",
-        f"- {training['steps']} steps (config: {training['configured_steps']}), encoder `{training['encoder']}`",
+        f"- training steps: {training['steps']} (config: {training['configured_steps']}), encoder "
+        f"`{training['encoder']}`",
         "- training time: " + ("not recorded (trained before lapdrake kept it)" if wall is None
                                else f"{wall:.1f} s ({wall / 3600:.2f} h) on {training['device']}"),
         f"- validation MAE (normalised actions): {_number(training['val_mae_normalised'], '{:.4f}')}",
@@ -314,6 +352,8 @@ def card_markdown(card: dict) -> str:
                          f"p = {r['p']:.3g}, {verdict}")
     if selection.get("note"):
         lines += ["", f"Selection: {selection['note']}"]
+    lines += ["", "## Against issue 21's targets", "", "| target | figure | met |", "|---|---|---|"]
+    lines += [f"| {t['target']} | {t['figure']} | {'yes' if t['met'] else '**no**'} |" for t in card["targets"]]
     gates = card["gates"]
     lines += ["", "## Gates", ""]
     if gates is None:
