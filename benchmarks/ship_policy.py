@@ -11,7 +11,7 @@ card: corpus, scene and its randomisation ranges, training steps and time, valid
 cells with Wilson 95 % and the blind rows' Fisher p, the gates' verdict, the fp16 check). The folder is
 written whole or not at all, after the fp16 file loaded back and its actions on observation windows of
 the checkpoint's held-out pairs (or --pairs) matched the fp32 checkpoint's within --tolerance, and it
-is at most --max-mb. lapdrake.learning.ship says what is kept and why. benchmarks/e2e_policy.sh makes
+is at most --max-mb. lapdrake.evaluation.ship says what is kept and why. benchmarks/e2e_policy.sh makes
 CKPT, the selection and the gates in one command; docs/selection.md ("Shipping the selected policy").
 
 Exit status: 0 shipped; 2 an input that does not load or fit (one line naming the file and key), or a
@@ -25,7 +25,7 @@ import sys
 from pathlib import Path
 
 from lapdrake import arguments
-from lapdrake.learning import ship
+from lapdrake.evaluation import ship
 
 
 class _Parser(argparse.ArgumentParser):

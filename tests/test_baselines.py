@@ -132,7 +132,7 @@ def test_selection_writes_the_four_cells_on_the_same_seeds(tiny_checkpoint, tmp_
     assert result["protocol"]["scenario"] == "the scenario"  # run_selection's default scenario_name
     assert result["protocol"]["randomization"]["appendix_yaw_rad"] == load_scenario().station.randomization.appendix_yaw_rad
     # What benchmarks/ship_policy.py reads: the card of this very selection.
-    from lapdrake.learning.ship import CELL_NAMES, ship_policy
+    from lapdrake.evaluation.ship import CELL_NAMES, ship_policy
     card = ship_policy(tiny_checkpoint, tmp_path / "sel" / RESULT_NAME, tmp_path / "shipped").card
     assert list(card["selection"]["cells"]) == list(CELL_NAMES)
     assert card["selection"]["cells"]["instant"]["full_approach"]["n"] == 2

@@ -1,4 +1,4 @@
-"""Shipping the selected policy (benchmarks/ship_policy.py, lapdrake.learning.ship) and `--policy selected`."""
+"""Shipping the selected policy (benchmarks/ship_policy.py, lapdrake.evaluation.ship) and `--policy selected`."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ import torch
 from lapdrake import cli, resources
 from lapdrake.contract import ACTION_NAMES
 from lapdrake.evaluation import selection as sel
-from lapdrake.learning import ship
+from lapdrake.evaluation import ship
 from lapdrake.learning.policy import load_checkpoint, load_policy
 
 ROOT = Path(__file__).resolve().parent.parent

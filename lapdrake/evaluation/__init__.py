@@ -18,4 +18,6 @@ Fisher's exact test (both from scipy, `stats`).
 - `timeline`: the stage-timeline plot of an evaluation.
 - `sweep`: `lapdrake sweep`, a study of configurations (train or reuse a checkpoint, evaluate it), one
   task per cell, and the Table-2 layout as Markdown, CSV and LaTeX.
+- `ship`: the selected checkpoint as the package ships it (fp16 weights, checked) with its card, from
+  its selection_deployed.json (benchmarks/ship_policy.py; `--policy selected` runs it).
 """
