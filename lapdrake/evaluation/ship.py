@@ -379,7 +379,7 @@ def card_markdown(card: dict) -> str:
 
 # -- shipping ----------------------------------------------------------------------------------------
 
-def scene_record(selection: dict, scenario: typing.Optional[str]) -> dict:
+def scene_record(selection: dict, scenario: typing.Optional[str], selection_path="the selection") -> dict:
     """The scene the selection ran on: `--scenario` if given, else the selection's own record."""
     protocol = selection.get("protocol") or {}
     if scenario is not None:
@@ -389,8 +389,8 @@ def scene_record(selection: dict, scenario: typing.Optional[str]) -> dict:
         return {"scenario": str(scenario), "randomization": _randomization(load_scenario(scenario)),
                 "origin": "--scenario" + (f"; the selection records {recorded}" if recorded else "")}
     if protocol.get("scenario") is None:
-        raise ShipError("the selection records no scene (protocol.scenario; written before lapdrake kept it): "
-                        "give --scenario SCENE.yaml, the scene it ran on")
+        raise ShipError(f"{selection_path}: protocol.scenario missing (written before the selection recorded its "
+                        "scene): give --scenario SCENE.yaml, the scene it ran on")
     return {"scenario": protocol["scenario"], "randomization": protocol.get("randomization"),
             "origin": "the selection's record"}
 
@@ -411,7 +411,7 @@ def ship_policy(checkpoint_path, selection_path, out_dir, gates_path=None, scena
     source_sha = _sha256(checkpoint_path)
     selection = read_selection(selection_path, source_sha[:16])
     gates = read_gates(gates_path) if gates_path is not None else None
-    scene = scene_record(selection, scenario)
+    scene = scene_record(selection, scenario, selection_path)
     try:
         reference = policy_from_checkpoint(checkpoint)
     except (RuntimeError, KeyError, TypeError) as e:
