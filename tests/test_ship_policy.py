@@ -167,13 +167,18 @@ def test_policy_selected_without_one_exits_2_naming_the_commands(monkeypatch, tm
     assert not (tmp_path / "ev").exists()
 
 
-def test_ship_refuses_a_file_over_the_size_limit(tiny_checkpoint, tmp_path, capsys):
+@pytest.mark.parametrize("flag, value, message", [
+    ("--max-mb", "0.001", "exceeds the 0.001 MB"),          # the size bound
+    ("--tolerance", "1e-9", "beyond the tolerance 1e-09"),  # the fp16 actions' bound
+])
+def test_ship_refuses_what_exceeds_its_bounds_and_leaves_nothing(tiny_checkpoint, tmp_path, capsys, flag, value,
+                                                                  message):
     write_selection(tmp_path / "sel.json", tiny_checkpoint)
     out = tmp_path / "policy_selected"
     assert _ship_script()([str(tiny_checkpoint), "--selection", str(tmp_path / "sel.json"), "--out", str(out),
-                           "--max-mb", "0.001"]) == 2
+                           flag, value]) == 2
     err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and "exceeds the 0.001 MB" in err
+    assert len(err.splitlines()) == 1 and message in err
     assert not out.exists() and not list(tmp_path.glob(".policy_selected*"))
     assert ship.MAX_SHIPPED_MB == 50.0  # the issue's bound on a shipped checkpoint
 
@@ -205,13 +210,3 @@ def test_shipped_checkpoint_does_not_resume_training(shipped, tmp_path):
     copy.write_bytes((root / "policy_selected" / ship.POLICY_FILE).read_bytes())
     with pytest.raises(ValueError, match="shipped checkpoint"):
         train_policy(tmp_path / "data", None, copy, steps=2, resume=True, progress=False, log=lambda *_: None)
-
-
-def test_ship_refuses_fp16_actions_beyond_the_tolerance(tiny_checkpoint, tmp_path, capsys):
-    write_selection(tmp_path / "sel.json", tiny_checkpoint)
-    out = tmp_path / "policy_selected"
-    assert _ship_script()([str(tiny_checkpoint), "--selection", str(tmp_path / "sel.json"), "--out", str(out),
-                           "--tolerance", "1e-9"]) == 2
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and "beyond the tolerance 1e-09" in err
-    assert not out.exists()

@@ -31,6 +31,7 @@ from lapdrake.corpus.quirks import axis_label
 from lapdrake.escaping import csv_cell
 from lapdrake.corpus.quality import QualityThresholds, check_episode, packet_loss
 from lapdrake.atomic_files import write_text_atomically
+from lapdrake.json_values import finite_json
 
 
 @dataclasses.dataclass
@@ -200,19 +201,8 @@ def to_csv(rows: list[EpisodeRow]) -> str:
     return buffer.getvalue()
 
 
-def _finite(value):
-    """JSON has no NaN: non-finite floats become null, recursively."""
-    if isinstance(value, float):
-        return value if np.isfinite(value) else None
-    if isinstance(value, dict):
-        return {k: _finite(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_finite(v) for v in value]
-    return value
-
-
 def to_json(rows: list[EpisodeRow]) -> str:
-    return json.dumps(_finite({"totals": totals(rows), "episodes": [dataclasses.asdict(r) for r in rows]}),
+    return json.dumps(finite_json({"totals": totals(rows), "episodes": [dataclasses.asdict(r) for r in rows]}),
                       indent=1, default=lambda x: x.item() if hasattr(x, "item") else str(x))
 
 

@@ -35,6 +35,8 @@ import typing
 
 import numpy as np
 
+from lapdrake.json_values import finite_json
+
 MAX_SHIPPED_MB = 50.0
 # The largest difference the fp16 actions may have, in normalised action units: min/max normalisation
 # maps each channel's range onto [-1, 1], so 0.02 is 1 % of every channel's range, and about half the
@@ -180,17 +182,6 @@ def action_difference(reference, shipped, batch: dict, seed: int) -> dict:
 
 # -- the card ----------------------------------------------------------------------------------------
 
-def _clean(value):
-    """JSON without NaN: a non-finite float is null."""
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {k: _clean(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_clean(v) for v in value]
-    return value
-
-
 def cell_figures(cell: dict) -> dict:
     """One cell's card row: full approach, cut and violations with Wilson 95 % (lapdrake's statistics,
     recomputed from the counts), the peak RCM error per arm."""
@@ -273,7 +264,7 @@ def make_card(checkpoint: dict, config, selection: dict, gates: typing.Optional[
     cells = {name: cell_figures(selection["cells"][name]) for name in CELL_NAMES}
     fisher = fisher_rows({name: selection["cells"][name] for name in CELL_NAMES})
     protocol = selection.get("protocol") or {}
-    return _clean({
+    return finite_json({
         "format": "lapdrake.policy_card/1",
         "files": files,
         "corpus": corpus_record(checkpoint),
