@@ -79,6 +79,14 @@ def tip_pose_from_trocar(p_WT: np.ndarray, coords: TrocarCoordinates) -> RigidTr
     return RigidTransform(R_WE, p_WE)
 
 
+def tip_position_from_trocar(p_WT: np.ndarray, depression: float, heading: float, depth: float) -> np.ndarray:
+    """p_WE of tip_pose_from_trocar (roll does not move the tip), bit for bit: the shaft direction in
+    the scalar `math` of rotation_from_trocar, without the rotation the IK's target does not need."""
+    cd = math.cos(depression)
+    s_W = np.array([cd * math.cos(heading), cd * math.sin(heading), -math.sin(depression)])
+    return np.asarray(p_WT, float) + depth * s_W
+
+
 def trocar_from_rotations(R_WE) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(roll, depression, heading) arrays (...) of tip-frame rotation matrices R_WE (..., 3, 3).
 

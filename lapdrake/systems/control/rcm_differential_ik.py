@@ -191,6 +191,9 @@ class RcmDifferentialIK(LeafSystem):
         self._W = np.diag([1.0, 1.0, 1.0, params.roll_weight_m ** 2])
         self._w = np.diag(self._W).copy()   # J_task.T @ W as a column scaling (W is diagonal): the same numbers
         self._damping = params.damping_weight * np.eye(NUM_ARM_JOINTS)
+        self._neg_v_max = -self._v_max
+        # The depth row's bounds, rewritten in place each tick (UpdateCoefficients copies them).
+        self._depth_lo, self._depth_hi = np.zeros(1), np.zeros(1)
 
         self._robot_state = self.DeclareVectorInputPort("robot_state", 2 * NUM_ARM_JOINTS)
         self._trocar_target = self.DeclareVectorInputPort("trocar_target", 4)
@@ -291,7 +294,7 @@ class RcmDifferentialIK(LeafSystem):
         J_rcm = snap.J_rcm
         # Null-space projector of the task and RCM rows (1-D for 7 joints and 6 rows).
         _, sigma, Vt = np.linalg.svd(np.vstack([J_task, J_rcm]))
-        rank = int(np.sum(sigma > 1e-6 * max(sigma[0], 1e-12)))
+        rank = int(np.count_nonzero(sigma > 1e-6 * max(sigma[0], 1e-12)))
         N = Vt[rank:].T
         P_null = N @ N.T
         v_post = p.posture_gain_per_s * (q_posture - q)
@@ -306,12 +309,12 @@ class RcmDifferentialIK(LeafSystem):
         self._rcm.evaluator().UpdateCoefficients(J_rcm, snap.R_perp @ rcm_rate)
 
         depth = snap.coords.depth
-        depth_lo = min((self._min_depth - depth) / dt, 0.0)
-        depth_hi = max((self._max_depth - depth) / dt, 0.0)
+        self._depth_lo[0] = min((self._min_depth - depth) / dt, 0.0)
+        self._depth_hi[0] = max((self._max_depth - depth) / dt, 0.0)
         self._depth.evaluator().UpdateCoefficients((snap.s_W @ snap.Jv_WE).reshape(1, n),
-                                                    [depth_lo], [depth_hi])
+                                                    self._depth_lo, self._depth_hi)
 
-        lo = np.maximum(-self._v_max, np.minimum((self._q_lo - q) / dt, 0.0))
+        lo = np.maximum(self._neg_v_max, np.minimum((self._q_lo - q) / dt, 0.0))
         hi = np.minimum(self._v_max, np.maximum((self._q_hi - q) / dt, 0.0))
         self._bounds.evaluator().set_bounds(lo, hi)
         if self._clearance is not None:
@@ -360,7 +363,7 @@ class RcmDifferentialIK(LeafSystem):
         if not self._result.is_success():
             return None
         v = self._result.GetSolution(self._v)
-        if not np.all(np.isfinite(v)):
+        if not np.isfinite(v).all():
             return None
         return v
 
@@ -380,10 +383,10 @@ class RcmDifferentialIK(LeafSystem):
             target = TipTarget(snap.X_WE.translation(), snap.coords.roll)
         drift_W = None
         if (self._params.rcm_drift_compensation and e_predicted_W is not None
-                and np.all(np.isfinite(e_predicted_W))):
+                and np.isfinite(e_predicted_W).all()):
             drift_W = snap.e_W - e_predicted_W
             drift_W -= (drift_W @ snap.s_W) * snap.s_W
-            norm = float(np.linalg.norm(drift_W))
+            norm = math.sqrt(drift_W.dot(drift_W))  # np.linalg.norm's arithmetic, without its checks
             if norm > self._params.max_rcm_drift_m:
                 drift_W *= self._params.max_rcm_drift_m / norm
         self.update_qp(snap, target, q_posture, drift_W, speed_scale, v_guess, X_WE_other)
@@ -397,25 +400,25 @@ class RcmDifferentialIK(LeafSystem):
     def _clamped(self, p_WE: np.ndarray, roll: float) -> TipTarget:
         """The target with its depth (distance from the trocar) within [min_depth, max_depth]."""
         r = p_WE - self._kin.p_WT
-        depth = float(np.linalg.norm(r))
+        depth = math.sqrt(r.dot(r))  # np.linalg.norm's arithmetic, without its checks
         if depth < 1e-9:
             return TipTarget(p_WE, roll)  # Direction undefined; the QP's depth bound takes over.
-        clamped = float(np.clip(depth, self._min_depth, self._max_depth))
+        clamped = min(max(depth, self._min_depth), self._max_depth)
         return TipTarget(self._kin.p_WT + r * (clamped / depth), roll)
 
     def target(self, context) -> TipTarget | None:
         """The tip target of this tick (trocar_target wins over tip_pose_target), or None to hold."""
         if self._trocar_target.HasValue(context):
             x = self._trocar_target.Eval(context)
-            if np.all(np.isfinite(x)):
-                coords = geometry.TrocarCoordinates.from_array(x)
-                X_WE = geometry.tip_pose_from_trocar(self._kin.p_WT, coords)
-                return self._clamped(X_WE.translation(), coords.roll)
+            if np.isfinite(x).all():
+                roll, depression, heading, depth = x.tolist()
+                return self._clamped(
+                    geometry.tip_position_from_trocar(self._kin.p_WT, depression, heading, depth), roll)
             return None
         if self._tip_pose_target.HasValue(context):
             X_WE = self._tip_pose_target.Eval(context)
             p_WE = X_WE.translation()
-            if not np.all(np.isfinite(p_WE)):
+            if not np.isfinite(p_WE).all():
                 return None
             roll, _, _ = geometry.trocar_from_rotation(X_WE.rotation())
             return self._clamped(np.array(p_WE), roll)
@@ -425,13 +428,13 @@ class RcmDifferentialIK(LeafSystem):
         if self._clearance is None or not self._other_tip_pose.HasValue(context):
             return None
         X = self._other_tip_pose.Eval(context)
-        return X if np.all(np.isfinite(X.GetAsMatrix4())) else None
+        return X if np.isfinite(X.GetAsMatrix4()).all() else None
 
     def _measured_q(self, context) -> np.ndarray | None:
         if not self._robot_state.HasValue(context):
             return None
         q = self._robot_state.Eval(context)[:NUM_ARM_JOINTS]
-        return np.array(q) if np.all(np.isfinite(q)) else None
+        return np.array(q) if np.isfinite(q).all() else None
 
     def _reported_q(self, context) -> np.ndarray:
         q = self._measured_q(context)
@@ -458,8 +461,9 @@ class RcmDifferentialIK(LeafSystem):
     def is_initialised(self, context) -> bool:
         return bool(context.get_discrete_state(self._status_index).GetAtIndex(_INITIALISED))
 
-    def _try_initialise(self, context, discrete_state) -> bool:
-        status = discrete_state.get_mutable_vector(self._status_index)
+    def _try_initialise(self, context, discrete_state, status=None) -> bool:
+        if status is None:
+            status = discrete_state.get_mutable_vector(self._status_index)
         if status.GetAtIndex(_INITIALISED):
             return True
         q = self._measured_q(context)
@@ -476,9 +480,9 @@ class RcmDifferentialIK(LeafSystem):
         return EventStatus.Succeeded()
 
     def _update(self, context, discrete_state):
-        if not self._try_initialise(context, discrete_state):
-            return EventStatus.DidNothing()  # No command and no measurement yet: nothing to hold.
         status = discrete_state.get_mutable_vector(self._status_index)
+        if not self._try_initialise(context, discrete_state, status):
+            return EventStatus.DidNothing()  # No command and no measurement yet: nothing to hold.
         # discrete_state arrives holding the current state (plus any initialisation just above).
         q_cmd = np.array(discrete_state.get_vector(self._q_cmd_index).get_value())
         q_meas = self._measured_q(context)
@@ -493,13 +497,13 @@ class RcmDifferentialIK(LeafSystem):
         if q_meas is not None:
             p = self._params
             lead = q_cmd - q_meas
-            gap = float(np.max(np.abs(lead)))
+            gap = float(np.abs(lead).max())
             if gap > p.resync_tolerance_rad:
                 q_cmd = q_meas + lead * (p.resync_tolerance_rad / gap)
                 status.SetAtIndex(_RESYNCS, status.GetAtIndex(_RESYNCS) + 1)
                 e_predicted[:] = np.nan  # The command jumped: the last prediction says nothing.
             span = max(p.resync_tolerance_rad - p.slowdown_tolerance_rad, 1e-9)
-            speed_scale = float(np.clip((p.resync_tolerance_rad - gap) / span, 0.0, 1.0))
+            speed_scale = min(max((p.resync_tolerance_rad - gap) / span, 0.0), 1.0)  # np.clip of a float
         q_posture = np.array(discrete_state.get_vector(self._posture_index).get_value())
         v_last = np.array(discrete_state.get_vector(self._v_last_index).get_value())
         q_next, ok, e_next = self.step(q_cmd, self.target(context), q_posture, e_predicted, speed_scale,
@@ -516,13 +520,16 @@ class RcmDifferentialIK(LeafSystem):
         output.SetFromVector(context.get_discrete_state(self._q_cmd_index).get_value())
 
     def _calc_rcm_error(self, context, output: BasicVector):
-        if self._measured_q(context) is None and not self.is_initialised(context):
-            # Nothing measured and nothing commanded yet (a hardware arm before its first status, a
-            # replay of hand-held demonstrations): unknown, not the error of a default posture. The
-            # governor holds on NaN; it would latch an abort on the default posture's error.
-            output.SetAtIndex(0, np.nan)
-            return
-        output.SetAtIndex(0, self._kin.rcm_error(self._reported_q(context)))
+        q = self._measured_q(context)  # once: _reported_q would evaluate and check the input again
+        if q is None:
+            if not self.is_initialised(context):
+                # Nothing measured and nothing commanded yet (a hardware arm before its first status, a
+                # replay of hand-held demonstrations): unknown, not the error of a default posture. The
+                # governor holds on NaN; it would latch an abort on the default posture's error.
+                output.SetAtIndex(0, np.nan)
+                return
+            q = context.get_discrete_state(self._q_cmd_index).get_value()
+        output.SetAtIndex(0, self._kin.rcm_error(q))
 
     def _calc_tip_pose(self, context, output):
         output.set_value(self._kin.tip_pose(self._reported_q(context)))

@@ -99,6 +99,12 @@ def _read_only(a: np.ndarray) -> np.ndarray:
     return a
 
 
+def _same_q(a: np.ndarray, b: np.ndarray) -> bool:
+    """np.array_equal for the cache's 1-D float arrays, without its argument handling (it runs for
+    every cached query, several per control tick)."""
+    return a.shape == b.shape and bool((a == b).all())
+
+
 class RcmKinematics:
     """Kinematics of one arm + instrument about the trocar point p_WT (see module docstring).
 
@@ -158,7 +164,7 @@ class RcmKinematics:
         """Pose, trocar quantities and Jacobians at q7 (cached for the last two q7)."""
         q7 = np.asarray(q7, float).reshape(-1)
         for cached in self._cache:
-            if np.array_equal(cached.q, q7):
+            if _same_q(cached.q, q7):
                 return cached
         plant, context = self.plant, self._context
         plant.SetPositions(context, self.full_positions(q7))
@@ -192,10 +198,10 @@ class RcmKinematics:
         """[q, X_WE, coords or None] at q7: from a snapshot when one is cached, else one pose pass."""
         q7 = np.asarray(q7, float).reshape(-1)
         for cached in self._cache:
-            if np.array_equal(cached.q, q7):
+            if _same_q(cached.q, q7):
                 return [cached.q, cached.X_WE, cached.coords]
         for entry in self._pose_cache:
-            if np.array_equal(entry[0], q7):
+            if _same_q(entry[0], q7):
                 return entry
         self.plant.SetPositions(self._context, self.full_positions(q7))
         entry = [q7.copy(), self._tip_frame.CalcPoseInWorld(self._context), None]
