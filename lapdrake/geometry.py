@@ -152,7 +152,8 @@ def rcm_error(p_WT: np.ndarray, p_WS: np.ndarray, s_W: np.ndarray) -> float:
 
 def skew(a: np.ndarray) -> np.ndarray:
     """The cross-product matrix [a]×: skew(a) @ b = a × b."""
-    return np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
+    x, y, z = np.asarray(a, float).tolist()  # floats: indexing numpy nine times cost more than the matrix
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
 
 
 def wrap_angle(a):

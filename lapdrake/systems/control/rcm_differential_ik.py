@@ -239,6 +239,8 @@ class RcmDifferentialIK(LeafSystem):
         self._clearance = (prog.AddLinearConstraint(np.zeros((1, n)), [-np.inf], [np.inf], self._v)
                            if self._params.instrument_clearance_m > 0.0 else None)
         self._prog = prog
+        # solve_qp reads the solution as the whole decision vector: v must be all of it, in order.
+        assert list(prog.FindDecisionVariableIndices(self._v)) == list(range(n)) == list(range(prog.num_vars()))
         self._options = SolverOptions()
         if self._params.solver == "osqp":
             self._solver = OsqpSolver()
@@ -362,7 +364,7 @@ class RcmDifferentialIK(LeafSystem):
         self._solver.Solve(self._prog, v_guess, self._options, self._result)
         if not self._result.is_success():
             return None
-        v = self._result.GetSolution(self._v)
+        v = self._result.get_x_val()  # = GetSolution(self._v): v is the program's only variable, in order
         if not np.isfinite(v).all():
             return None
         return v

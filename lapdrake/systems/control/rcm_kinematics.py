@@ -174,13 +174,16 @@ class RcmKinematics:
         Jw_WE = J[:3, self._v_index]
         Jv_WE = J[3:, self._v_index]
         p_WE = X_WE.translation()
-        s_W = X_WE.rotation().col(2)
+        R_WE = X_WE.rotation()
+        s_W = R_WE.col(2)
         along = float((self.p_WT - p_WE) @ s_W)
         p_WS = p_WE + along * s_W
         e_W = self.p_WT - p_WS
         # v_S = v_E + ω × p_ES for the instrument-fixed point at S.
         Jv_WS = Jv_WE - geometry.skew(p_WS - p_WE) @ Jw_WE
-        coords = geometry.trocar_from_tip_pose(self.p_WT, X_WE)
+        # geometry.trocar_from_tip_pose without recomputing its depth (p_WE − p_WT)·s_W: that is −along,
+        # bit for bit (negating both operands of a subtraction and of a rounded sum negates the result).
+        coords = TrocarCoordinates(*geometry.trocar_from_rotation(R_WE), -along)
         # Roll ρ: ρ̇ = ω·s + sinθ ψ̇ (the reference axis h turns with the heading ψ; θ = depression),
         # with ṡ = ω × s and ψ = atan2(s_y, s_x).
         Js = -geometry.skew(s_W) @ Jw_WE
