@@ -288,7 +288,7 @@ class RcmDifferentialIK(LeafSystem):
             v_tip *= p.max_tip_speed_m_s / speed
         droll = (target.roll - snap.coords.roll + math.pi) % (2 * math.pi) - math.pi  # geometry.wrap_angle
         roll_rate = min(max(p.roll_gain_per_s * droll, -p.max_roll_rate_rad_s), p.max_roll_rate_rad_s)
-        V_des = speed_scale * np.array([v_tip[0], v_tip[1], v_tip[2], roll_rate])
+        V_des = speed_scale * np.array([*v_tip.tolist(), roll_rate])
 
         J_task = snap.J_task
         if v_last is not None and (p.max_tip_accel_m_s2 > 0.0 or p.max_roll_accel_rad_s2 > 0.0):
@@ -298,11 +298,11 @@ class RcmDifferentialIK(LeafSystem):
         _, sigma, Vt = np.linalg.svd(np.vstack([J_task, J_rcm]))
         rank = int(np.count_nonzero(sigma > 1e-6 * max(sigma[0], 1e-12)))
         N = Vt[rank:].T
-        P_null = N @ N.T
+        wP_null = p.posture_weight * (N @ N.T)   # once for H and g (`w * P @ v` is `(w * P) @ v`)
         v_post = p.posture_gain_per_s * (q_posture - q)
         JtW = J_task.T * self._w
-        H = JtW @ J_task + p.posture_weight * P_null + self._damping
-        g = -(JtW @ V_des + p.posture_weight * P_null @ v_post)
+        H = JtW @ J_task + wP_null + self._damping
+        g = -(JtW @ V_des + wP_null @ v_post)
         self._cost.evaluator().UpdateCoefficients(2.0 * H, 2.0 * g, 0.0, True)
 
         rcm_rate = p.rcm_gain_per_s * snap.e_W
