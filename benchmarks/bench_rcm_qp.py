@@ -16,16 +16,17 @@ Target: QP solve median ≤ 0.3 ms.
 
 Against an older checkout (issue 23 item 4: the Python around the QP):
 
-    python benchmarks/bench_rcm_qp.py --baseline /tmp/base [--rounds 5] [--steps 2000] [--out JSON]
+    python benchmarks/bench_rcm_qp.py --baseline /tmp/base [--rounds 3] [--steps 2000] [--block 100] [--out JSON]
 
-runs `episode_like` for each checkout, per round, in a fresh subprocess with PYTHONPATH and cwd at it
-(the order alternates between rounds): OSQP with the default scenario's `control.rcm_ik` (100 Hz), the
-measured state one tick behind the command (a tracking arm), and the two outputs an episode reads at
-the measured q (`rcm_error`, `tip_pose`). Per update it records the wall (perf_counter) and the
-thread's CPU time of the framework's discrete update and the outputs' wall; then, in a second pass over
-the same motion, the `solve_qp` call and OSQP's own time inside it (its `run_time`: setup + solve +
-polish). Rows carry /proc/loadavg before and after; the summary has medians of the rounds' medians,
-baseline / current ratios per round (median), and the largest difference between the checkouts' joint
+runs `EpisodeLikeLoop` for both checkouts in two live subprocesses (PYTHONPATH and cwd at each), advanced
+`--block` updates in turn, the order alternating, so that a swing of the machine's load lands on both:
+OSQP with the default scenario's `control.rcm_ik` (100 Hz), the measured state one tick behind the
+command (a tracking arm), and the two outputs an episode reads at the measured q (`rcm_error`,
+`tip_pose`). Per update: the wall (perf_counter) and the thread's CPU time of the framework's discrete
+update, the outputs' wall; in a second loop over the same motion, the `solve_qp` call, OSQP's own time
+inside it (its `run_time`: setup + solve + polish) and the rest of the update (update − solve_qp: the
+Python around the QP plus the framework). Rows carry /proc/loadavg; the summary has medians over rounds,
+baseline / current ratios (median over rounds), and the largest difference between the checkouts' joint
 commands (0.0: the QP was given the same numbers).
 """
 
@@ -99,55 +100,54 @@ def bench(solver: str, steps: int, kin: RcmKinematics, q0: np.ndarray) -> dict:
             "failures": ik.qp_failure_count(context)}
 
 
-def episode_like(steps: int, kin: RcmKinematics, q0: np.ndarray) -> dict:
-    """The IK as an episode runs it (see the module docstring); per-update times in seconds."""
-    from lapdrake.scenario import DEFAULT_SCENARIO, load_scenario
-    params = load_scenario(DEFAULT_SCENARIO).control.rcm_ik
-    out = {}
-    for timed_qp in (False, True):
-        ik = RcmDifferentialIK(kin, params)
-        context = ik.CreateDefaultContext()
-        ik.set_initial_command(context, q0)
-        state_port, target_port = ik.GetInputPort("robot_state"), ik.GetInputPort("trocar_target")
-        command = ik.GetOutputPort("position_command")
-        readers = [ik.GetOutputPort(name) for name in ("rcm_error", "tip_pose")]
-        wall, cpu, outputs, qp, osqp, commands = [], [], [], [], [], []
+class EpisodeLikeLoop:
+    """The IK as an episode runs it (see the module docstring), advanced `run(n)` updates at a time;
+    per-update times in seconds. timed_qp: also time the solve_qp call and OSQP's own time in it (a
+    second loop over the same motion, so the plain loop's update times carry no timer)."""
+
+    def __init__(self, kin: RcmKinematics, q0: np.ndarray, timed_qp: bool):
+        from lapdrake.scenario import DEFAULT_SCENARIO, load_scenario
+        self.params = load_scenario(DEFAULT_SCENARIO).control.rcm_ik
+        self.ik = ik = RcmDifferentialIK(kin, self.params)
+        self.context = ik.CreateDefaultContext()
+        ik.set_initial_command(self.context, q0)
+        self.state_port, self.target_port = ik.GetInputPort("robot_state"), ik.GetInputPort("trocar_target")
+        self.command = ik.GetOutputPort("position_command")
+        self.readers = [ik.GetOutputPort(name) for name in ("rcm_error", "tip_pose")]
+        self.wall, self.cpu, self.outputs, self.qp, self.osqp, self.commands = [], [], [], [], [], []
+        self.k, self.q_last = 0, q0
         if timed_qp:
             solve_qp = ik.solve_qp
 
             def timed_solve_qp(v_guess=None):
                 start = time.perf_counter()
                 v = solve_qp(v_guess)
-                qp.append(time.perf_counter() - start)
-                osqp.append(ik._result.get_solver_details().run_time)  # bench only: OSQP's own seconds
+                self.qp.append(time.perf_counter() - start)
+                self.osqp.append(ik._result.get_solver_details().run_time)  # bench only: OSQP's own seconds
                 return v
 
             ik.solve_qp = timed_solve_qp
-        q_last = q0
-        for k in range(steps):
-            t = k * params.period_s
+
+    def run(self, n: int) -> None:
+        ik, context = self.ik, self.context
+        for _ in range(n):
+            t = self.k * self.params.period_s
+            self.k += 1
             context.SetTime(t)
-            q = command.Eval(context).copy()
-            state_port.FixValue(context, np.concatenate([q_last, np.zeros(7)]))  # the arm one tick behind
-            q_last = q
-            target_port.FixValue(context, target_at(t))
+            q = self.command.Eval(context).copy()
+            self.state_port.FixValue(context, np.concatenate([self.q_last, np.zeros(7)]))  # one tick behind
+            self.q_last = q
+            self.target_port.FixValue(context, target_at(t))
             wall0, cpu0 = time.perf_counter(), time.thread_time()
             discrete = ik.EvalUniquePeriodicDiscreteUpdate(context)
-            cpu.append(time.thread_time() - cpu0)
-            wall.append(time.perf_counter() - wall0)
+            self.cpu.append(time.thread_time() - cpu0)
+            self.wall.append(time.perf_counter() - wall0)
             context.SetDiscreteState(discrete)
             start = time.perf_counter()
-            for reader in readers:
+            for reader in self.readers:
                 reader.Eval(context)
-            outputs.append(time.perf_counter() - start)
-            commands.append(q)
-        skip = min(50, steps // 10)  # Warm-up (first calls allocate).
-        if timed_qp:
-            out.update(qp=qp[skip:], osqp=osqp[skip:])
-        else:
-            out.update(update_wall=wall[skip:], update_cpu=cpu[skip:], outputs=outputs[skip:],
-                       commands=np.array(commands), failures=ik.qp_failure_count(context))
-    return out
+            self.outputs.append(time.perf_counter() - start)
+            self.commands.append(q)
 
 
 def _load() -> list[float]:
@@ -155,56 +155,76 @@ def _load() -> list[float]:
         return [float(x) for x in f.read().split()[:3]]
 
 
-def _child(steps: int, commands_path: str) -> None:
+def _child(commands_path: str) -> None:
+    """Serves `run N` lines on stdin (answering `ok`), then `done`: prints the RESULT row."""
     kin = RcmKinematics.build("left", X_WB, "grasper", P_WT)
     q0 = solve_initial_configuration(kin, START, None, "left")
-    r = episode_like(steps, kin, q0)
-    np.save(commands_path, r.pop("commands"))
-    row = {f"{key}_median_us": 1e6 * statistics.median(r[key])
-           for key in ("update_wall", "update_cpu", "outputs", "qp", "osqp")}
-    row["failures"] = r["failures"]
-    print("RESULT " + json.dumps(row))
+    plain, timed = EpisodeLikeLoop(kin, q0, False), EpisodeLikeLoop(kin, q0, True)
+    print("ready", flush=True)
+    for line in sys.stdin:
+        if line.startswith("run "):
+            plain.run(int(line.split()[1]))
+            timed.run(int(line.split()[1]))
+            print("ok", flush=True)
+        else:
+            break
+    skip = 50  # Warm-up (first calls allocate).
+    np.save(commands_path, np.array(plain.commands))
+    samples = {"update_wall": plain.wall, "update_cpu": plain.cpu, "outputs": plain.outputs,
+               "qp": timed.qp, "osqp": timed.osqp}
+    row = {f"{key}_median_us": 1e6 * statistics.median(v[skip:]) for key, v in samples.items()}
+    row["python_median_us"] = 1e6 * statistics.median(np.subtract(timed.wall, timed.qp)[skip:])
+    row["failures"] = plain.ik.qp_failure_count(plain.context)
+    print("RESULT " + json.dumps(row), flush=True)
 
 
-def compare(baseline: Path, rounds: int, steps: int, out: Path) -> dict:
+def compare(baseline: Path, rounds: int, steps: int, block: int, out: Path) -> dict:
+    """Both checkouts' loops in two live subprocesses, advanced `block` updates in turn (the order
+    alternating), so a load swing lands on both; `rounds` such pairs of processes."""
     checkouts = {"baseline": baseline.resolve(), "current": Path(__file__).resolve().parents[1]}
     rows, max_dq = [], 0.0
     with tempfile.TemporaryDirectory() as tmp:
         for r in range(rounds):
+            load0, procs = _load(), {}
+            for label, checkout in checkouts.items():
+                procs[label] = subprocess.Popen(
+                    [sys.executable, str(Path(__file__).resolve()), "--child", str(Path(tmp) / f"{label}_{r}.npy")],
+                    cwd=checkout, env=dict(os.environ, PYTHONPATH=str(checkout)), text=True,
+                    stdin=subprocess.PIPE, stdout=subprocess.PIPE)
+            for proc in procs.values():
+                if proc.stdout.readline().strip() != "ready":
+                    raise RuntimeError("a child failed to start")
+            for b in range(steps // block):
+                for label in (list(procs) if b % 2 == 0 else list(reversed(procs))):
+                    procs[label].stdin.write(f"run {block}\n")
+                    procs[label].stdin.flush()
+                    if procs[label].stdout.readline().strip() != "ok":
+                        raise RuntimeError(f"{label}: child failed")
             commands = {}
-            for label in (list(checkouts) if r % 2 == 0 else list(reversed(checkouts))):
-                path = str(Path(tmp) / f"{label}_{r}.npy")
-                load0 = _load()
-                proc = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--child", path,
-                                       "--steps", str(steps)], cwd=checkouts[label], capture_output=True,
-                                      text=True, env=dict(os.environ, PYTHONPATH=str(checkouts[label])))
-                lines = [line for line in proc.stdout.splitlines() if line.startswith("RESULT ")]
-                if proc.returncode != 0 or not lines:
-                    raise RuntimeError(f"{label}: run failed:\n{proc.stderr[-2000:]}")
-                row = json.loads(lines[-1][len("RESULT "):])
+            for label, proc in procs.items():
+                stdout, _ = proc.communicate("done\n")
+                line = [x for x in stdout.splitlines() if x.startswith("RESULT ")][-1]
+                row = json.loads(line[len("RESULT "):])
                 row.update(label=label, round=r, load_before=load0, load_after=_load())
                 rows.append(row)
-                commands[label] = np.load(path)
+                commands[label] = np.load(Path(tmp) / f"{label}_{r}.npy")
                 print(f"round {r} {label:8s} update wall {row['update_wall_median_us']:6.1f} us, cpu "
                       f"{row['update_cpu_median_us']:6.1f} us | solve_qp {row['qp_median_us']:5.1f} us, OSQP's "
-                      f"own {row['osqp_median_us']:5.1f} us | outputs {row['outputs_median_us']:5.1f} us | "
-                      f"load {load0[0]:.2f}->{row['load_after'][0]:.2f}", flush=True)
+                      f"own {row['osqp_median_us']:5.1f} us, the rest {row['python_median_us']:5.1f} us | outputs "
+                      f"{row['outputs_median_us']:5.1f} us | load {load0[0]:.2f}->{row['load_after'][0]:.2f}",
+                      flush=True)
             max_dq = max(max_dq, float(np.max(np.abs(commands["baseline"] - commands["current"]))))
     keys = [key for key in rows[0] if key.endswith("_median_us")]
     summary = {label: {key: statistics.median(x[key] for x in rows if x["label"] == label) for key in keys}
                for label in checkouts}
-
-    def ratio(key):
-        return statistics.median(
-            next(x[key] for x in rows if x["label"] == "baseline" and x["round"] == r)
-            / next(x[key] for x in rows if x["label"] == "current" and x["round"] == r) for r in range(rounds))
-
-    summary["update_wall_ratio_baseline_over_current"] = ratio("update_wall_median_us")
-    summary["update_cpu_ratio_baseline_over_current"] = ratio("update_cpu_median_us")
-    summary["outputs_ratio_baseline_over_current"] = ratio("outputs_median_us")
+    for key in ("update_wall", "update_cpu", "python", "qp", "osqp", "outputs"):
+        summary[f"{key}_ratio_baseline_over_current"] = statistics.median(
+            next(x[f"{key}_median_us"] for x in rows if x["label"] == "baseline" and x["round"] == r)
+            / next(x[f"{key}_median_us"] for x in rows if x["label"] == "current" and x["round"] == r)
+            for r in range(rounds))
     summary["max_abs_q_command_difference_rad"] = max_dq
-    result = {"baseline": str(checkouts["baseline"]), "steps": steps, "rounds": rounds, "summary": summary,
-              "rows": rows}
+    result = {"baseline": str(checkouts["baseline"]), "steps": steps, "block": block, "rounds": rounds,
+              "summary": summary, "rows": rows}
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=1) + "\n")
     print(json.dumps(summary, indent=1))
@@ -216,14 +236,15 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=2000)
     parser.add_argument("--baseline", type=Path, help="an older checkout to compare against, interleaved")
-    parser.add_argument("--rounds", type=int, default=5)
+    parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--block", type=int, default=100, help="updates per turn of each checkout")
     parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "results" / "rcm_qp.json")
     parser.add_argument("--child", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.child:
-        return _child(args.steps, args.child)
+        return _child(args.child)
     if args.baseline:
-        return compare(args.baseline, args.rounds, args.steps, args.out)
+        return compare(args.baseline, args.rounds, args.steps, args.block, args.out)
     kin = RcmKinematics.build("left", X_WB, "grasper", P_WT)
     q0 = solve_initial_configuration(kin, START, None, "left")
     tip_speed = np.max(np.linalg.norm(np.diff([geometry.tip_pose_from_trocar(
