@@ -99,6 +99,12 @@ def _read_only(a: np.ndarray) -> np.ndarray:
     return a
 
 
+def _same_q(a: np.ndarray, b: np.ndarray) -> bool:
+    """np.array_equal for the cache's 1-D float arrays, without its argument handling (it runs for
+    every cached query, several per control tick)."""
+    return a.shape == b.shape and bool((a == b).all())
+
+
 class RcmKinematics:
     """Kinematics of one arm + instrument about the trocar point p_WT (see module docstring).
 
@@ -158,7 +164,7 @@ class RcmKinematics:
         """Pose, trocar quantities and Jacobians at q7 (cached for the last two q7)."""
         q7 = np.asarray(q7, float).reshape(-1)
         for cached in self._cache:
-            if np.array_equal(cached.q, q7):
+            if _same_q(cached.q, q7):
                 return cached
         plant, context = self.plant, self._context
         plant.SetPositions(context, self.full_positions(q7))
@@ -168,13 +174,16 @@ class RcmKinematics:
         Jw_WE = J[:3, self._v_index]
         Jv_WE = J[3:, self._v_index]
         p_WE = X_WE.translation()
-        s_W = X_WE.rotation().col(2)
+        R_WE = X_WE.rotation()
+        s_W = R_WE.col(2)
         along = float((self.p_WT - p_WE) @ s_W)
         p_WS = p_WE + along * s_W
         e_W = self.p_WT - p_WS
         # v_S = v_E + ω × p_ES for the instrument-fixed point at S.
         Jv_WS = Jv_WE - geometry.skew(p_WS - p_WE) @ Jw_WE
-        coords = geometry.trocar_from_tip_pose(self.p_WT, X_WE)
+        # geometry.trocar_from_tip_pose without recomputing its depth (p_WE − p_WT)·s_W: that is −along,
+        # bit for bit (negating both operands of a subtraction and of a rounded sum negates the result).
+        coords = TrocarCoordinates(*geometry.trocar_from_rotation(R_WE), -along)
         # Roll ρ: ρ̇ = ω·s + sinθ ψ̇ (the reference axis h turns with the heading ψ; θ = depression),
         # with ṡ = ω × s and ψ = atan2(s_y, s_x).
         Js = -geometry.skew(s_W) @ Jw_WE
@@ -192,10 +201,10 @@ class RcmKinematics:
         """[q, X_WE, coords or None] at q7: from a snapshot when one is cached, else one pose pass."""
         q7 = np.asarray(q7, float).reshape(-1)
         for cached in self._cache:
-            if np.array_equal(cached.q, q7):
+            if _same_q(cached.q, q7):
                 return [cached.q, cached.X_WE, cached.coords]
         for entry in self._pose_cache:
-            if np.array_equal(entry[0], q7):
+            if _same_q(entry[0], q7):
                 return entry
         self.plant.SetPositions(self._context, self.full_positions(q7))
         entry = [q7.copy(), self._tip_frame.CalcPoseInWorld(self._context), None]
