@@ -33,12 +33,14 @@ another lapdrake installed, refuses the task in one line instead of running othe
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import hashlib
 import logging
 import os
 import pathlib
+import time
 import traceback
 import typing
 
@@ -95,8 +97,9 @@ class TaskFailed:
     traceback: str
 
 
-# Ray copies the driver's environment to nothing by default; these keep a task at one thread per CPU it
-# asked for (BLAS, torch), as the tests and the 2-core machines need.
+# These keep a task at one thread per CPU it asked for (BLAS, torch), as the tests and the 2-core machines
+# need: a cluster's workers get them as the job's runtime_env, a local Ray's by inheriting the environment
+# its raylet was started in (_start_ray).
 # DRAKE_NUM_THREADS caps the SimStation's FEM threads (station.fem_threads: 0 = auto) at one per task.
 _TASK_ENV = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "DRAKE_NUM_THREADS": "1"}
 
@@ -151,13 +154,34 @@ def _start_ray(cluster: Cluster) -> bool:
         _check_reachable(cluster.address)
     if ray.is_initialized():
         return False
-    runtime_env = {"env_vars": {k: os.environ.get(k, v) for k, v in _TASK_ENV.items()}}
+    env = {k: os.environ.get(k, v) for k, v in _TASK_ENV.items()}
     if cluster.address is not None:
-        ray.init(address=cluster.address, runtime_env=runtime_env, log_to_driver=False)
+        ray.init(address=cluster.address, runtime_env={"env_vars": env}, log_to_driver=False)
     else:
-        ray.init(address="local", num_cpus=int(cluster.workers or 1), include_dashboard=False,
-                 runtime_env=runtime_env, log_to_driver=False, logging_level=logging.WARNING)
+        # A local Ray's raylet and the workers it starts inherit this process's environment, so the task
+        # environment is set for the length of ray.init instead of as a job runtime_env: with one, Ray
+        # cannot use the workers it prestarts (one per CPU, started during ray.init) and starts new ones
+        # through its runtime-env agent when the first tasks arrive (~2 s later on the loaded 2-core
+        # machine; benchmarks/results/protocol_overhead.json).
+        with _environment(env):
+            ray.init(address="local", num_cpus=int(cluster.workers or 1), include_dashboard=False,
+                     log_to_driver=False, logging_level=logging.WARNING)
     return True
+
+
+@contextlib.contextmanager
+def _environment(env: dict):
+    """os.environ with `env` set, restored afterwards (this process's own threads were fixed at import)."""
+    saved = {k: os.environ.get(k) for k in env}
+    os.environ.update(env)
+    try:
+        yield
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
 
 
 class TaskPool:
@@ -177,11 +201,14 @@ class TaskPool:
         self._remotes: dict = {}
         self._refused: list = []   # (tag, TaskFailed) of tasks no node of the cluster can place
         self._started = False
+        self.start_s = 0.0  # wall seconds __enter__ took (Ray's start-up, when it starts one)
 
     def __enter__(self):
+        t0 = time.perf_counter()
         if not self.cluster.in_process:
             code_digest()  # the driver's sources, before any task can start a worker
             self._started = _start_ray(self.cluster)
+        self.start_s = time.perf_counter() - t0
         return self
 
     def __exit__(self, *exc):

@@ -173,6 +173,23 @@ def test_a_local_ray_starts_no_dashboard(monkeypatch):
     assert seen["address"] == "local" and seen["include_dashboard"] is False
 
 
+def test_a_local_rays_workers_inherit_the_task_environment_and_the_driver_keeps_its_own():
+    """The local Ray gets one thread per task through the environment its raylet starts in, not a job
+    runtime_env (which would leave the workers Ray prestarts unused); a fresh process, so no Ray of another
+    test is running."""
+    pytest.importorskip("ray")
+    import subprocess
+    import sys
+    code = ("import os; from lapdrake.tasks import Cluster, run_tasks; "
+            "names = ('OMP_NUM_THREADS', 'MKL_NUM_THREADS', 'DRAKE_NUM_THREADS'); "
+            "seen = dict(run_tasks(os.getenv, [(n,) for n in names], Cluster(workers=2))); "
+            "print([seen[i] for i in range(3)], [os.environ.get(n) for n in names])")
+    env = {k: v for k, v in os.environ.items() if k not in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "DRAKE_NUM_THREADS")}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.splitlines()[-1] == "['1', '1', '1'] [None, None, None]"
+
+
 # -- Data is never lost ------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("argv, status", [

@@ -30,7 +30,7 @@ import time
 from pathlib import Path
 
 from lapdrake.evaluation import stats
-from lapdrake.tasks import Cluster, Resources, TaskFailed, run_tasks
+from lapdrake.tasks import Cluster, Resources, TaskFailed, TaskPool
 from lapdrake.scenario import Scenario
 
 PHASES = ("oracle", "manual", "tcn")
@@ -112,16 +112,44 @@ def write_json_atomic(path: Path, obj) -> None:
     write_text_atomically(path, json.dumps(obj, indent=2))
 
 
+def _process_started_unix() -> float | None:
+    """When this process started (Unix time, from /proc: Linux only), or None."""
+    try:
+        ticks = int(Path("/proc/self/stat").read_text().rpartition(")")[2].split()[19])
+        boot = next(float(line.split()[1]) for line in Path("/proc/stat").read_text().splitlines()
+                    if line.startswith("btime"))
+        return boot + ticks / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError, StopIteration):
+        return None
+
+
 def episode_task(scenario: Scenario, seed: int, duration_s: float, profile: bool = False) -> dict:
     """One protocol episode, as a task runs it: the episode summary and where and how long it ran;
     with `profile`, also where its wall time went (lapdrake.profiling.SystemProfiler's report, shares of
     the episode's simulation wall time)."""
-    from lapdrake.profiling import run_profiled
-    from lapdrake.simulation import run_episode
-
+    started_unix = time.time()
     t0 = time.perf_counter()
-    episode, report = run_profiled(lambda: run_episode(scenario, seed, duration_s), lambda e: e["wall_s"], profile)
-    task = {"wall_s": time.perf_counter() - t0, "host": socket.gethostname(), "pid": os.getpid(), "node": None}
+    from lapdrake.builder import build_diagram
+    from lapdrake.profiling import run_profiled
+    from lapdrake.simulation import simulate_built
+
+    phases = {}
+
+    def run():  # simulation.run_episode, with its two phases timed
+        t = time.perf_counter()
+        built = build_diagram(scenario, seed=seed)
+        phases["build_s"] = time.perf_counter() - t
+        return simulate_built(built, seed, duration_s)
+
+    t_import = time.perf_counter()
+    episode, report = run_profiled(run, lambda e: e["wall_s"], profile)
+    wall = time.perf_counter() - t0
+    # Where the task's wall went: imports (a worker's first task pays pydrake's), build_diagram, the
+    # simulation's AdvanceTo (the episode's wall_s), and the rest (Simulator Initialize, the summary).
+    phases.update(import_s=t_import - t0, advance_s=episode["wall_s"],
+                  worker_started_unix=_process_started_unix(), started_unix=started_unix)
+    phases["other_s"] = wall - phases["import_s"] - phases["build_s"] - phases["advance_s"]
+    task = {"wall_s": wall, "host": socket.gethostname(), "pid": os.getpid(), "node": None, "phases": phases}
     if report is not None:
         task["profile"] = report
     if "ray" in sys.modules:  # in a Ray worker: which node of the cluster ran it
@@ -176,6 +204,7 @@ class Evaluation:
         self.kept = sorted(records)
         self.ran: list = []
         self.failed: dict = {}
+        self.phases: dict = {}  # the driver's wall times (evaluate): Ray start, first result, stop, finish
 
     @classmethod
     def open(cls, scenario: Scenario, out_dir, episodes: int = 16, first_seed: int = 0,
@@ -225,7 +254,8 @@ class Evaluation:
             **stats.scored_statistics(done),
             "run": {"workers": cluster.workers, "ray_address": cluster.address,
                     "in_process": cluster.in_process, "ran": len(self.ran), "kept": len(self.kept),
-                    "wall_s": wall_s, "task_wall_s": [self.records[s]["task"]["wall_s"] for s in self.ran]},
+                    "wall_s": wall_s, "task_wall_s": [self.records[s]["task"]["wall_s"] for s in self.ran],
+                    "phases": dict(self.phases)},
         }
         write_json_atomic(self.out_dir / "summary.json", summary)
         if plot and done:
@@ -252,14 +282,23 @@ def evaluate(scenario: Scenario, out_dir, episodes: int = 16, first_seed: int = 
               desc=f"evaluate ({'in process' if cluster.in_process else 'Ray'})") as bar:
         if ev.kept:
             bar.write(f"{len(ev.kept)} episode(s) already in {ev.out_dir / 'episodes'}; kept")
-        for i, result in run_tasks(episode_task, [ev.task(s, profile)[1] for s in todo], cluster,
-                                   Resources(num_cpus=1)):
-            ev.record(todo[i], result)
-            if isinstance(result, TaskFailed):
-                bar.write(f"seed {todo[i]}: failed: {result.message}")
-            bar.update(1)
+        with TaskPool(cluster) as pool:
+            ev.phases["pool_start_s"] = pool.start_s
+            for seed in todo:
+                pool.submit(seed, *ev.task(seed, profile), Resources(num_cpus=1))
+            while pool.pending():
+                seed, result = pool.next()
+                ev.phases.setdefault("first_result_s", time.perf_counter() - t0)
+                ev.record(seed, result)
+                if isinstance(result, TaskFailed):
+                    bar.write(f"seed {seed}: failed: {result.message}")
+                bar.update(1)
+            t_stop = time.perf_counter()
+        ev.phases["pool_stop_s"] = time.perf_counter() - t_stop
     wall = time.perf_counter() - t0
+    t_finish = time.perf_counter()
     summary = ev.finish(cluster, wall, plot=plot)
+    ev.phases["finish_s"] = time.perf_counter() - t_finish  # summary.json and timeline.png
     profiler = None
     if profile:
         from lapdrake.profiling import SystemProfiler
