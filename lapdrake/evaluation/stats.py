@@ -7,8 +7,6 @@ come from scipy (`binomtest(k, n).proportion_ci(method="wilson")`, `fisher_exact
 
 from __future__ import annotations
 
-from scipy import stats as _scipy_stats
-
 from lapdrake.contract import ARMS
 from lapdrake.episode_runner import SIMULATOR_ERROR
 from lapdrake.systems.sim.stage_monitor import STAGES
@@ -23,12 +21,17 @@ def wilson_interval(k: int, n: int, confidence: float = CONFIDENCE) -> tuple[flo
     """The Wilson score interval of k successes in n trials; (0, 1) when n is 0."""
     if n == 0:
         return (0.0, 1.0)
+    from scipy import stats as _scipy_stats  # here: scipy.stats costs ~1.2 s to import, and every Ray
+    # worker imports this module (evaluate's episode_task) before its first episode, which needs none of it
+
     ci = _scipy_stats.binomtest(int(k), int(n)).proportion_ci(confidence_level=confidence, method="wilson")
     return (float(ci.low), float(ci.high))
 
 
 def fisher_p(k_a: int, n_a: int, k_b: int, n_b: int) -> float:
     """Two-sided Fisher exact p-value of k_a/n_a against k_b/n_b."""
+    from scipy import stats as _scipy_stats
+
     table = [[int(k_a), int(n_a - k_a)], [int(k_b), int(n_b - k_b)]]
     return float(_scipy_stats.fisher_exact(table, alternative="two-sided").pvalue)
 

@@ -99,6 +99,25 @@ def _read_only(a: np.ndarray) -> np.ndarray:
     return a
 
 
+_CONTROL_PLANTS: dict = {}
+
+
+def control_plant(name: str, X_WB: RigidTransform, instrument: str) -> tuple[MultibodyPlant, ArmHandles]:
+    """The finalized control plant of one arm + instrument welded at X_WB, and its handles: built once per
+    process for each (name, X_WB to the last bit, instrument) and shared, read-only, by the RcmKinematics
+    of every diagram built from them (each holds its own Context of it). Parsing the arm and instrument
+    models and finalizing is ~0.1 s per arm, paid by every episode's build_diagram before this cache (a
+    Ray worker builds one diagram per protocol episode); a finalized plant is not changed by its users,
+    whose state lives in their own Contexts."""
+    key = (name, X_WB.GetAsMatrix34().tobytes(), instrument)
+    if key not in _CONTROL_PLANTS:
+        plant = MultibodyPlant(0.0)
+        handles = add_arm_with_instrument(plant, name, X_WB, instrument)
+        plant.Finalize()
+        _CONTROL_PLANTS[key] = (plant, handles)
+    return _CONTROL_PLANTS[key]
+
+
 class RcmKinematics:
     """Kinematics of one arm + instrument about the trocar point p_WT (see module docstring).
 
@@ -134,11 +153,10 @@ class RcmKinematics:
 
     @staticmethod
     def build(name: str, X_WB: RigidTransform, instrument: str, p_WT) -> "RcmKinematics":
-        """Builds the control plant (one arm + instrument welded at X_WB) and its kinematics."""
-        plant = MultibodyPlant(0.0)
-        handles = add_arm_with_instrument(plant, name, X_WB, instrument)
-        plant.Finalize()
-        return RcmKinematics(plant, handles, p_WT)
+        """The kinematics of the control plant (one arm + instrument welded at X_WB) about p_WT; a new
+        RcmKinematics (its own scratch context and caches) on the process's one control plant of those
+        arguments (`control_plant`)."""
+        return RcmKinematics(*control_plant(name, X_WB, instrument), p_WT)
 
     @property
     def num_joints(self) -> int:
