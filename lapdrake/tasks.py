@@ -9,7 +9,8 @@ task function is the same either way, so a result cannot depend on the path take
 of the cluster can place (more GPUs than it has) fails at once rather than waiting forever.
 
 - `Cluster(workers=N)`: a private local Ray with N CPUs (`ray.init(address="local")`: never another
-  user's cluster that happens to run on the machine), shut down again afterwards.
+  user's cluster that happens to run on the machine), shut down again afterwards. Its workers run at
+  the niceness of the command that started it (Ray's default would renice them to 15).
 - `Cluster(address="HOST:PORT")` (or "auto"): connect to a running cluster (`ray start --head` on one
   machine, `ray start --address=HOST:PORT` on the others). Every node needs the same lapdrake installed
   and the input files (scenario, checkpoints) at the same paths; results come back to the driver, which
@@ -162,8 +163,11 @@ def _start_ray(cluster: Cluster) -> bool:
         # environment is set for the length of ray.init instead of as a job runtime_env: with one, Ray
         # cannot use the workers it prestarts (one per CPU, started during ray.init) and starts new ones
         # through its runtime-env agent when the first tasks arrive (~2 s later on the loaded 2-core
-        # machine; benchmarks/results/protocol_overhead.json).
-        with _environment(env):
+        # machine; benchmarks/results/protocol_overhead_4x15_cuts.json). RAY_worker_niceness 0: Ray renices
+        # its workers to 15 by default, so an evaluation's episodes ran at the background corpus's
+        # priority and yielded to everything else on the machine; now they run at the command's niceness
+        # (`nice -n 10 lapdrake evaluate` still yields).
+        with _environment({**env, "RAY_worker_niceness": os.environ.get("RAY_worker_niceness", "0")}):
             ray.init(address="local", num_cpus=int(cluster.workers or 1), include_dashboard=False,
                      log_to_driver=False, logging_level=logging.WARNING)
     return True

@@ -173,21 +173,25 @@ def test_a_local_ray_starts_no_dashboard(monkeypatch):
     assert seen["address"] == "local" and seen["include_dashboard"] is False
 
 
-def test_a_local_rays_workers_inherit_the_task_environment_and_the_driver_keeps_its_own():
+def test_a_local_rays_workers_inherit_the_task_environment_and_the_commands_niceness():
     """The local Ray gets one thread per task through the environment its raylet starts in, not a job
-    runtime_env (which would leave the workers Ray prestarts unused); a fresh process, so no Ray of another
-    test is running."""
+    runtime_env (which would leave the workers Ray prestarts unused), and its workers run at the command's
+    niceness (Ray's default renices them to 15, the background corpus's level); the driver's own
+    environment is left as it was. A fresh process at nice 3, so no Ray of another test is running."""
     pytest.importorskip("ray")
     import subprocess
     import sys
+    names = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "DRAKE_NUM_THREADS", "RAY_worker_niceness")
     code = ("import os; from lapdrake.tasks import Cluster, run_tasks; "
-            "names = ('OMP_NUM_THREADS', 'MKL_NUM_THREADS', 'DRAKE_NUM_THREADS'); "
+            f"names = {names[:3]!r}; "
             "seen = dict(run_tasks(os.getenv, [(n,) for n in names], Cluster(workers=2))); "
-            "print([seen[i] for i in range(3)], [os.environ.get(n) for n in names])")
-    env = {k: v for k, v in os.environ.items() if k not in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "DRAKE_NUM_THREADS")}
-    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
+            "nice = dict(run_tasks(os.nice, [(0,)], Cluster(workers=2))); "
+            f"print([seen[i] for i in range(3)], nice[0], os.nice(0), [os.environ.get(n) for n in {names!r}])")
+    env = {k: v for k, v in os.environ.items() if k not in names}
+    out = subprocess.run(["nice", "-n", "3", sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                         timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
-    assert out.stdout.splitlines()[-1] == "['1', '1', '1'] [None, None, None]"
+    assert out.stdout.splitlines()[-1] == f"['1', '1', '1'] {os.nice(0) + 3} {os.nice(0) + 3} [None, None, None, None]"
 
 
 # -- Data is never lost ------------------------------------------------------------------------------
