@@ -34,7 +34,6 @@ import functools
 import math
 
 import numpy as np
-from scipy.signal import lfilter
 from scipy.spatial.transform import Rotation
 
 from lapdrake import geometry
@@ -501,6 +500,10 @@ def _tof_filter(tof, memory, x):
     if tof.filter == "ema":
         a = tof.ema_alpha
         y_prev = memory[0] if memory else x[0]  # the firmware seeds the EMA with its first range.
+        # Imported here: scipy.signal takes ~2 s to import on the loaded machine, the first build_diagram
+        # of every Ray worker paid it, and only the ex-vivo logger's EMA filter needs it.
+        from scipy.signal import lfilter
+
         y, _ = lfilter([a], [1.0, -(1.0 - a)], x, zi=[(1.0 - a) * y_prev])
         return y, (float(y[-1]),)
     if tof.filter == "moving_average":
