@@ -89,7 +89,8 @@ def run_once(name: str, tree: Path, args) -> dict:
         "steal_pct": 100.0 * (steal1 - steal0) / max(1, total1 - total0),
         "outcomes": [outcome(r["episode"]) for r in records],
     }
-    print(f"{name}: command {wall:.1f} s, outside the last worker's tasks {run['outside_busiest_worker_tasks_s']:.1f} s, "
+    print(f"{name}: command {wall:.1f} s, "
+          f"outside the last worker's tasks {run['outside_busiest_worker_tasks_s']:.1f} s, "
           f"its builds etc. {run['busiest_worker_in_task_overhead_s']:.1f} s, evaluate {run['evaluate_wall_s']:.1f} s, "
           f"tasks Σ {run['task_wall_s_sum']:.1f} s, AdvanceTo Σ {run['advance_s_sum']:.1f} s "
           f"(busiest worker {run['busiest_worker_advance_s']:.1f} s), load {load_before} → {run['load_after']}",
