@@ -1,7 +1,8 @@
 # sim.yaml's appendectomy on a scene that varies toward what differs between animals (issue 21): the
 # appendix's position and yaw, the trocars' placement and the instruments' start vary by far more than
 # sim.yaml's ±3 mm / ±0.12 rad, so that a policy must look to find the appendix (the ranges and the
-# reason for each: docs/scene_randomisation.md). Everything else is sim.yaml's; only `randomization:` differs.
+# reason for each: docs/scene_randomisation.md). Everything else is sim.yaml's but `randomization:` and the
+# scripted surgeon's `cut_aim: look` (it re-aims the cut at the site it sees: the plan's model misses by ~3 mm here).
 # Loaded by lapdrake.scenario.load_scenario into typed dataclasses (unknown keys fail).
 scenario:
   duration_s: 15.0
@@ -46,3 +47,6 @@ scenario:
       arm_delay_ms: 85.0        # the FR3's measured response (paper): pure delay
       arm_lag_ms: 205.0         # ... and first-order lag
       inference_device: cpu     # whose measured step latency to draw (diagrams/policy_latency.yaml)
+  control:
+    surgeon:
+      cut_aim: look             # the dissector's last approach re-aimed at the seen cut site (docs/scene_randomisation.md)

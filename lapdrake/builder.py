@@ -558,7 +558,9 @@ def add_simulation_only(builder: DiagramBuilder, scenario: Scenario, station: St
     plan = plan_for_seed(seed)
     random_episodes = "episode_seed" in ports
     _add_scripted_surgeon(builder, plan, systems, control, plan_for_seed if random_episodes else None,
-                          ports["episode_seed"] if random_episodes else None)
+                          ports["episode_seed"] if random_episodes else None, looks=cfg.surgeon.cut_aim == "look")
+    if cfg.surgeon.cut_aim == "look":  # the simulated surgeon looks at the deformed cut site
+        builder.Connect(monitor.GetOutputPort("cut_site"), systems["scripted_surgeon"].GetInputPort("cut_site"))
     return plan
 
 
@@ -578,9 +580,10 @@ def add_scripted_surgeon_on_hardware(builder: DiagramBuilder, scenario: Scenario
     return plan
 
 
-def _add_scripted_surgeon(builder, plan, systems, control, plan_for_seed=None, seed_port=None):
+def _add_scripted_surgeon(builder, plan, systems, control, plan_for_seed=None, seed_port=None, looks=False):
     from lapdrake.systems.sim.scripted_surgeon import ScriptedSurgeon
-    driver = builder.AddNamedSystem("scripted_surgeon", ScriptedSurgeon(plan, plan_for_seed=plan_for_seed))
+    driver = builder.AddNamedSystem("scripted_surgeon", ScriptedSurgeon(plan, plan_for_seed=plan_for_seed,
+                                                                        looks=looks))
     if seed_port is not None:
         builder.Connect(seed_port, driver.GetInputPort("episode_seed"))
     for arm in ARMS:

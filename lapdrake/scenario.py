@@ -193,6 +193,7 @@ _CHOICES = {
     "rig.right.instrument": ("grasper", "dissector"),
     "control.driver": DRIVERS,
     "control.phase_source": ("oracle", "manual", "tcn"),
+    "control.surgeon.cut_aim": ("plan", "look"),   # "look": SimStation only (it sees the deformed appendix)
     "control.executor.timing": ("adoption", "anchor"),
     "control.policy_background_inference": ("auto", "on", "off"),
     "station.logger_transport": ("bleak", "simulated", "sim_driver"),

@@ -97,8 +97,14 @@ def simulate_built(built, seed: int, duration_s: float, context=None, progress=N
     log = built.output(context, "energy_log")
     energy = {"granted_s": float(log.granted_s), "granted_with_jaw_open_s": float(log.granted_with_jaw_open_s),
               "denials": {reason: int(n) for reason, n in log.denial_counts}}
-    return episode_summary(lambda name: built.output(context, name), seed, sim_s, wall, ended_by, energy,
-                           governor_status(built, context))
+    summary = episode_summary(lambda name: built.output(context, name), seed, sim_s, wall, ended_by, energy,
+                              governor_status(built, context))
+    surgeon = built.scripted_surgeon
+    if surgeon is not None and surgeon.plan_in(surgeon.GetMyContextFromRoot(context)).reaim is not None:
+        # cut_aim "look": how far the seen cut site lay from the plan's model of it (None: no look yet).
+        offset = surgeon.cut_reaim(surgeon.GetMyContextFromRoot(context))
+        summary["surgeon_cut_reaim_mm"] = None if offset is None else [float(x * 1e3) for x in offset]
+    return summary
 
 
 def governor_status(built, root_context) -> dict:

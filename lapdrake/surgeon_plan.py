@@ -24,6 +24,31 @@ class Waypoint:
     jaw: float
 
 
+@dataclasses.dataclass(frozen=True)
+class CutReaim:
+    """The surgeon's one look at the lifted cut site (`SurgeonConfig.cut_aim` "look"): at `look_s`, with
+    the dissector paused 15 mm back on its shaft line, it sees the cut site `p_WS` and shifts the rest of
+    the dissector's plan by p_WS − `p_WS_model` (the plan's model of the lifted site), blended in by a
+    minimum-jerk ramp over the last approach segment [look_s, ramp_end_s]; the shifted target stays at or
+    above `min_target_z` (the plan's clearance above the bed)."""
+    look_s: float
+    ramp_end_s: float
+    p_WS_model: np.ndarray
+    target_z: float
+    min_target_z: float
+
+    def offset(self, p_WS_seen: np.ndarray) -> np.ndarray:
+        """The shift of the dissector's plan for the site seen at `p_WS_seen`."""
+        d = np.asarray(p_WS_seen, float) - self.p_WS_model
+        d[2] = max(d[2], self.min_target_z - self.target_z)
+        return d
+
+    def ramp(self, t: float) -> float:
+        """0 before the look, 1 from ramp_end_s on, minimum-jerk between."""
+        tau = min(max((t - self.look_s) / max(self.ramp_end_s - self.look_s, 1e-9), 0.0), 1.0)
+        return tau ** 3 * (10 - 15 * tau + 6 * tau ** 2)
+
+
 @dataclasses.dataclass
 class SurgeonPlan:
     waypoints: dict                  # arm -> list[Waypoint], increasing time
@@ -31,6 +56,7 @@ class SurgeonPlan:
     phase_boundaries_s: np.ndarray   # len(PHASES) + 1
     trocars: dict
     tremor: dict                     # arm -> (amplitudes (3, k), frequencies (k,), phases (3, k))
+    reaim: CutReaim | None = None    # the dissector's re-aim at the seen cut site (cut_aim "look")
 
     def sample(self, arm: str, t: float):
         """(p_WE, roll, jaw) of an arm at time t: minimum-jerk between waypoints, plus tremor."""
@@ -84,6 +110,11 @@ class SurgeonConfig:
     # A clamp held on tissue is the plant's most expensive contact (issue 10: released, a 15 s episode
     # ran 1.14x faster; the 16-seed protocol's stages were unchanged).
     release_retract_m: float = 0.008
+    # Where the dissector aims the cut: "plan" at the plan's model of the lifted cut site (the cantilever
+    # raise and traction above, fitted on sim.yaml's scene); "look" re-aims its last approach at the cut
+    # site it sees (the simulated deformed appendix) when it pauses 15 mm back on the shaft line. On
+    # sim_wide.yaml's scene the model is off by ~3 mm in some seeds (docs/scene_randomisation.md).
+    cut_aim: str = "plan"
 
 
 def _min_jerk_duration(distance: float, peak_speed: float, minimum: float = 0.35) -> float:
@@ -131,6 +162,8 @@ def plan_appendectomy(appendix, trocars: dict, start: dict, config: SurgeonConfi
         + UP * (0.0012 + config.lift_m * r * r * (3 - r) / 2) \
         + axis * (r * config.lift_traction_m + config.cut_lead_m)
 
+    approach_times = {}
+
     def approach(arm, target, t0, roll0):
         """Waypoints: turn and move to a point 15 mm back along the shaft line, then go in along it."""
         p_WT = trocars[arm]
@@ -146,6 +179,7 @@ def plan_appendectomy(appendix, trocars: dict, start: dict, config: SurgeonConfi
         t2 = t1 + pause(0.1, 0.3)
         t3 = t2 + _min_jerk_duration(0.015, 0.4 * speed())
         wps[arm] += [Waypoint(t1, pre, roll, 1.0), Waypoint(t2, pre, roll, 1.0), Waypoint(t3, target, roll, 1.0)]
+        approach_times[arm] = (t2, t3, target, clearance)
         return t3, roll
 
     wps = {arm: [Waypoint(0.0, np.asarray(p, float), float(roll), 1.0)] for arm, (p, roll) in start.items()}
@@ -187,5 +221,18 @@ def plan_appendectomy(appendix, trocars: dict, start: dict, config: SurgeonConfi
         k = 3
         tremor[arm] = (rng.uniform(0.3, 1.0, (3, k)) * config.tremor_amplitude_m / k,
                        rng.uniform(8.0, 12.0, k), rng.uniform(0, 2 * np.pi, (3, k)))
+    reaim = None
+    if config.cut_aim == "look":  # no random draw: the plan is the same, only the look is added
+        t2, t3, target, clearance = approach_times["right"]
+        reaim = CutReaim(look_s=t2, ramp_end_s=t3, p_WS_model=lifted_cut_site(appendix, config),
+                         target_z=float(target[2]), min_target_z=float(clearance))
     return SurgeonPlan(waypoints=wps, energy_intervals=energy, phase_boundaries_s=boundaries,
-                       trocars=trocars, tremor=tremor)
+                       trocars=trocars, tremor=tremor, reaim=reaim)
+
+
+def lifted_cut_site(appendix, config: SurgeonConfig) -> np.ndarray:
+    """The plan's model of where the lift puts the material cut site (the point on the axis at
+    `cut_fraction`, the StageMonitor's): a cantilever raise and the traction along the axis."""
+    r = config.cut_fraction / config.grasp_fraction
+    return appendix.point_on_axis(config.cut_fraction) + UP * (config.lift_m * r * r * (3 - r) / 2) \
+        + appendix.axis_W * (r * config.lift_traction_m)

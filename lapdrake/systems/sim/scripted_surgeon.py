@@ -3,6 +3,7 @@
 from typing import Callable
 
 from pydrake.common.value import AbstractValue
+import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem, NumericParameterIndex, ValueProducer
 
 from lapdrake.contract import ARMS, ImmutableValue
@@ -26,6 +27,7 @@ class ScriptedSurgeon(LeafSystem):
         name: ScriptedSurgeon
         input_ports:
         - episode_seed (optional)
+        - cut_site (optional)
         output_ports:
         - left_trocar_target
         - right_trocar_target
@@ -43,9 +45,19 @@ class ScriptedSurgeon(LeafSystem):
     The plan's clock starts at the numeric parameter `plan_start_s` (default 0; before it, the plan's
     first sample): on hardware the surgeon starts at the hand-over, as a policy would
     (`set_plan_start`), not while the station is still connecting.
+
+    With `looks` (the plan's `cut_aim` "look", SimStation only), `cut_site` is the simulator's p_WS of
+    the deformed appendix's cut site (the StageMonitor's `cut_site`): the surgeon is the simulated human
+    and may look at the scene; no system of the control stack reads it. A 100 Hz update latches, at the
+    first tick at or after the plan's `reaim.look_s`, the shift of the dissector's remaining plan
+    (`CutReaim.offset`) into the discrete state `cut_reaim` [dx, dy, dz, looked]; the right arm's samples
+    add it, ramped in over the last approach segment. Unconnected, or a plan without `reaim`: no shift.
     """
 
-    def __init__(self, plan: SurgeonPlan, plan_for_seed: Callable[[int], SurgeonPlan] | None = None):
+    LOOK_PERIOD_S = 0.01
+
+    def __init__(self, plan: SurgeonPlan, plan_for_seed: Callable[[int], SurgeonPlan] | None = None,
+                 looks: bool = False):
         super().__init__()
         self._plan = plan
         self._plan_for_seed = plan_for_seed
@@ -57,6 +69,12 @@ class ScriptedSurgeon(LeafSystem):
         self._start = self.DeclareNumericParameter(BasicVector([0.0]))
         depends = {self.time_ticket(), self.abstract_state_ticket(self._plan_index),
                    self.numeric_parameter_ticket(NumericParameterIndex(self._start))}
+        self._site = self._reaim = None
+        if looks:
+            self._site = self.DeclareVectorInputPort("cut_site", 3)
+            self._reaim = self.DeclareDiscreteState(np.zeros(4))
+            self.DeclarePeriodicDiscreteUpdateEvent(self.LOOK_PERIOD_S, 0.0, self._look)
+            depends.add(self.discrete_state_ticket(self._reaim))
         # Both arms' plan samples at the Context's time, once for every output that reads them (the
         # trocar targets and jaw commands are read at each control tick).
         self._samples = self.DeclareCacheEntry(
@@ -101,9 +119,29 @@ class ScriptedSurgeon(LeafSystem):
     def _plan_time(self, context) -> float:
         return max(0.0, context.get_time() - self.plan_start(context))
 
+    def _look(self, context, discrete_state):
+        plan, t = self.plan_in(context), self._plan_time(context)
+        x = context.get_discrete_state(self._reaim).value()
+        if x[3] > 0.5 or plan.reaim is None or t < plan.reaim.look_s or not self._site.HasValue(context):
+            return
+        offset = plan.reaim.offset(self._site.Eval(context))
+        discrete_state.get_mutable_vector(self._reaim).SetFromVector([*offset, 1.0])
+
+    def cut_reaim(self, context) -> np.ndarray | None:
+        """The dissector's latched shift p_WS seen − modelled (m), or None (no look yet, or none planned)."""
+        if self._reaim is None:
+            return None
+        x = context.get_discrete_state(self._reaim).value()
+        return x[:3].copy() if x[3] > 0.5 else None
+
     def _calc_samples(self, context, value):
         plan, t = self.plan_in(context), self._plan_time(context)
-        value.set_value({arm: plan.sample(arm, t) for arm in ARMS})
+        samples = {arm: plan.sample(arm, t) for arm in ARMS}
+        offset = self.cut_reaim(context)
+        if offset is not None:
+            p, roll, jaw = samples["right"]
+            samples["right"] = (p + plan.reaim.ramp(t) * offset, roll, jaw)
+        value.set_value(samples)
 
     def _trocar(self, context, output: BasicVector, arm: str):
         p, roll, _ = self._samples.Eval(context)[arm]

@@ -58,6 +58,7 @@ class StageMonitor(LeafSystem):
         - max_rcm_error
         - grasp_depth
         - oracle_phase
+        - cut_site
 
     At `period_s` (100 Hz): tissue is *held* by a jaw when appendix vertices lie between its jaws (in the
     tip frame) with the aperture below `jaw_closed_on_tissue_max`. grasp = the left jaw holds tissue;
@@ -69,7 +70,8 @@ class StageMonitor(LeafSystem):
     `stages` is a 0/1 vector in STAGES order, `stage_times` a dict of first times, `max_rcm_error`
     [left, right] in metres, `grasp_depth` [left, right] in metres: the largest mean depth of the held
     tissue between an arm's jaws over the episode, each point's depth measured from the jaws' distal end
-    (0 when a jaw never closed on tissue; lapdrake's reading of the paper's Table 2 "grasp depth"), `oracle_phase` [ordinal, fraction, time_to_boundary] from the stages.
+    (0 when a jaw never closed on tissue; lapdrake's reading of the paper's Table 2 "grasp depth"), `oracle_phase` [ordinal, fraction, time_to_boundary] from the stages, `cut_site` p_WS of the
+    (deformed) cut site now, from `deformable_configuration` (what the scripted surgeon looks at).
     """
 
     def __init__(self, params: StageMonitorParams, arms: dict, appendix_geometry_id,
@@ -118,11 +120,17 @@ class StageMonitor(LeafSystem):
             c.get_discrete_state(self._depth).value()))
         self.DeclareVectorOutputPort("oracle_phase", 3, self._oracle_phase,
                                      prerequisites_of_calc={self.time_ticket(), self.all_state_ticket()})
+        self.DeclareVectorOutputPort("cut_site", 3, lambda c, o: o.SetFromVector(self.cut_site(c)),
+                                     prerequisites_of_calc={self.input_port_ticket(self.get_input_port(1).get_index())})
 
     # Geometry helpers, public so tests and the surgeon's evaluation can use them.
     def vertices(self, context) -> np.ndarray:
         config = self.get_input_port(1).Eval(context)
         return np.asarray(config.value(self._gid)).reshape(-1, 3)
+
+    def cut_site(self, context) -> np.ndarray:
+        """p_WS of the material cut site in the deformed appendix now."""
+        return self._cut_weights @ self.vertices(context)[self._cut_site]
 
     def trocar(self, arm: str) -> np.ndarray:
         """p_WT of `arm`'s trocar, the point its RCM error is measured from."""
