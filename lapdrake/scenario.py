@@ -153,6 +153,7 @@ _RANGES = {
     "control.trocar_violation_m": (1e-4, 0.1),
     "control.surgeon.max_speed_m_s": (0.005, 0.3),
     "control.surgeon.release_retract_m": (0.0, 0.03),      # 0: the dissector stays clamped after the cut
+    "control.surgeon.look_depth_past_m": (-0.002, 0.003),  # within the dissector's jaw half-length
     "control.policy_period_s": (0.02, 1.0),
     "duration_s": (0.0, MAX_DURATION_S),
     # Safety parameters: ranges that keep every gate meaningful (docs/design.md §6; docs/safety.md,

@@ -14,6 +14,8 @@ import numpy as np
 from lapdrake.geometry import rotation_from_trocar, trocar_from_rotation, trocar_from_tip_position, wrap_angle
 
 UP = np.array([0.0, 0.0, 1.0])
+# The plan aims the cut this far above its model of the lifted site (its open jaws press the site down).
+CUT_AIM_ABOVE_SITE_M = 0.0012
 
 
 @dataclasses.dataclass(frozen=True)
@@ -36,10 +38,16 @@ class CutReaim:
     p_WS_model: np.ndarray
     target_z: float
     min_target_z: float
+    # Added to the seen − modelled shift: the plan aims 1.2 mm above its model of the site, which its
+    # open jaws then press down (plan aim on sim_wide seed 0: the site ended 0.5 mm proximal of the jaws'
+    # centre); aimed at the seen site the jaws do not press it, so the aim drops the 1.2 mm and goes this
+    # far past the site along the shaft instead (with the 1.2 mm kept, the site sat 1.2 mm distal of the
+    # centre and squeezed out of the jaw tips: seed 0's cut lost).
+    aim_correction_W: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(3))
 
     def offset(self, p_WS_seen: np.ndarray) -> np.ndarray:
         """The shift of the dissector's plan for the site seen at `p_WS_seen`."""
-        d = np.asarray(p_WS_seen, float) - self.p_WS_model
+        d = np.asarray(p_WS_seen, float) - self.p_WS_model + self.aim_correction_W
         d[2] = max(d[2], self.min_target_z - self.target_z)
         return d
 
@@ -115,6 +123,8 @@ class SurgeonConfig:
     # site it sees (the simulated deformed appendix) when it pauses 15 mm back on the shaft line. On
     # sim_wide.yaml's scene the model is off by ~3 mm in some seeds (docs/scene_randomisation.md).
     cut_aim: str = "plan"
+    # cut_aim "look": the dissector's jaws centre this far past the seen site along the shaft (distal).
+    look_depth_past_m: float = 0.0005
 
 
 def _min_jerk_duration(distance: float, peak_speed: float, minimum: float = 0.35) -> float:
@@ -159,7 +169,7 @@ def plan_appendectomy(appendix, trocars: dict, start: dict, config: SurgeonConfi
     r = config.cut_fraction / config.grasp_fraction
     spread = config.cut_fraction_spread
     cut = appendix.point_on_axis(config.cut_fraction + rng.uniform(-spread, spread)) \
-        + UP * (0.0012 + config.lift_m * r * r * (3 - r) / 2) \
+        + UP * (CUT_AIM_ABOVE_SITE_M + config.lift_m * r * r * (3 - r) / 2) \
         + axis * (r * config.lift_traction_m + config.cut_lead_m)
 
     approach_times = {}
@@ -224,8 +234,10 @@ def plan_appendectomy(appendix, trocars: dict, start: dict, config: SurgeonConfi
     reaim = None
     if config.cut_aim == "look":  # no random draw: the plan is the same, only the look is added
         t2, t3, target, clearance = approach_times["right"]
+        s = (target - trocars["right"]) / np.linalg.norm(target - trocars["right"])  # distal along the shaft
         reaim = CutReaim(look_s=t2, ramp_end_s=t3, p_WS_model=lifted_cut_site(appendix, config),
-                         target_z=float(target[2]), min_target_z=float(clearance))
+                         target_z=float(target[2]), min_target_z=float(clearance),
+                         aim_correction_W=-UP * CUT_AIM_ABOVE_SITE_M + s * config.look_depth_past_m)
     return SurgeonPlan(waypoints=wps, energy_intervals=energy, phase_boundaries_s=boundaries,
                        trocars=trocars, tremor=tremor, reaim=reaim)
 
