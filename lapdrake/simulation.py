@@ -101,7 +101,7 @@ def simulate_built(built, seed: int, duration_s: float, context=None, progress=N
                               governor_status(built, context))
     surgeon = built.scripted_surgeon
     if surgeon is not None and surgeon.plan_in(surgeon.GetMyContextFromRoot(context)).reaim is not None:
-        # cut_aim "look": how far the seen cut site lay from the plan's model of it (None: no look yet).
+        # cut_aim "look": the shift the look applied, seen − modelled site + the aim correction (None: no look).
         offset = surgeon.cut_reaim(surgeon.GetMyContextFromRoot(context))
         summary["surgeon_cut_reaim_mm"] = None if offset is None else [float(x * 1e3) for x in offset]
     return summary

@@ -105,7 +105,7 @@ def test_looking_surgeon_shifts_the_dissector_by_the_seen_site():
 @pytest.mark.slow
 def test_wide_seed_2_site_is_off_the_model_and_the_reaim_lands_on_it():
     """Seed 2 of sim_wide.yaml (~2 min): at the look the seen site lies > 2 mm above the plan's model
-    (the cause of the missed cut), and after the re-aimed approach the dissector's jaws (1.75 mm
+    (the cause of the missed cut), and when the re-aimed dissector is about to close its jaws (1.75 mm
     half-width) are centred on it within 1.75 mm across the shaft and 2 mm along it (the open jaws press
     it 1.6 mm distal here; the 12 mm jaws hold it within 6 mm)."""
     from lapdrake.builder import build_diagram
@@ -119,7 +119,7 @@ def test_wide_seed_2_site_is_off_the_model_and_the_reaim_lands_on_it():
     mc = monitor.GetMyContextFromRoot(root)
     simulator.AdvanceTo(r.look_s + 0.02)
     assert monitor.cut_site(mc)[2] - r.p_WS_model[2] > 0.002
-    simulator.AdvanceTo(r.ramp_end_s)
+    simulator.AdvanceTo(built.surgeon_plan.waypoints["right"][5].time_s)  # in place, about to close
     X_WE = monitor.tip_pose(mc, "right")
     p_ES = X_WE.rotation().matrix().T @ (monitor.cut_site(mc) - X_WE.translation())
     assert np.abs(p_ES[:2]).max() < 0.00175 and abs(p_ES[2]) < 0.002

@@ -2,8 +2,8 @@
 
 from typing import Callable
 
-from pydrake.common.value import AbstractValue
 import numpy as np
+from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem, NumericParameterIndex, ValueProducer
 
 from lapdrake.contract import ARMS, ImmutableValue
