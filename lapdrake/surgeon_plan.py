@@ -121,7 +121,7 @@ class SurgeonConfig:
     # Where the dissector aims the cut: "plan" at the plan's model of the lifted cut site (the cantilever
     # raise and traction above, fitted on sim.yaml's scene); "look" re-aims its last approach at the cut
     # site it sees (the simulated deformed appendix) when it pauses 15 mm back on the shaft line. On
-    # sim_wide.yaml's scene the lifted site lies 2.8–3.8 mm above the model (docs/scene_randomisation.md).
+    # sim_wide.yaml's scene the lifted site lies 2.5–3.8 mm above the model (docs/scene_randomisation.md).
     cut_aim: str = "plan"
     # cut_aim "look": the dissector's jaws centre this far past the seen site along the shaft (distal).
     look_depth_past_m: float = 0.0005
