@@ -104,7 +104,7 @@ def test_looking_surgeon_shifts_the_dissector_by_the_seen_site():
 
 @pytest.mark.slow
 def test_wide_seed_2_site_is_off_the_model_and_the_reaim_lands_on_it():
-    """Seed 2 of sim_wide.yaml (~2 min): at the look the seen site lies > 2 mm above the plan's model
+    """Seed 2 of sim_wide.yaml (~30 s): at the look the seen site lies > 2 mm above the plan's model
     (the cause of the missed cut), and when the re-aimed dissector is about to close its jaws (1.75 mm
     half-width) are centred on it within 1.75 mm across the shaft and 2 mm along it (the open jaws press
     it 1.6 mm distal here; the 12 mm jaws hold it within 6 mm)."""
