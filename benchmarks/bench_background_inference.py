@@ -14,6 +14,7 @@ request).
 """
 import argparse
 import json
+import os
 import pathlib
 import statistics
 import subprocess
@@ -72,6 +73,11 @@ def main() -> None:
         return _child(args)
     if args.out is None:
         parser.error("--out is required")
+    if args.checkpoint and not pathlib.Path(args.checkpoint).is_file():
+        parser.error(f"--checkpoint {args.checkpoint}: no such file")
+    folder = args.out.resolve().parent
+    if not (folder.is_dir() and os.access(folder, os.W_OK)):
+        parser.error(f"--out {args.out}: its folder {folder} does not exist or is not writable")
     scratch = pathlib.Path(tempfile.mkdtemp(prefix="bench_background_"))
     checkpoint = args.checkpoint or _default_checkpoint(scratch)
     rows = []
@@ -83,8 +89,10 @@ def main() -> None:
                                "--loop", loop, "--seed", str(seed), "--duration", str(args.duration)]
                     out = subprocess.run(command, capture_output=True, text=True, cwd=REPO)
                     line = next((l for l in out.stdout.splitlines() if l.startswith("RESULT ")), None)
-                    if line is None:
-                        raise SystemExit(f"row failed: {' '.join(command)}\n{out.stderr[-3000:]}")
+                    if line is None:  # the child's own last line says why
+                        last = (out.stderr.strip().splitlines() or ["no output"])[-1]
+                        raise SystemExit(f"bench_background_inference.py: a row failed ({loop}, seed {seed}, "
+                                         f"{choice}): {last}")
                     row = {"round": round_, "seed": seed, "loop": loop, "choice": choice, **json.loads(line[7:])}
                     rows.append(row)
                     print(f"{loop:16s} seed {seed} {choice:3s} wall {row['wall_s']:.1f} s rtf {row['rtf']:.3f} "
@@ -104,7 +112,6 @@ def main() -> None:
     result = {"benchmark": "policy inference inside vs beside the simulation (issue 23 item 6)",
               "command": " ".join(sys.argv), "checkpoint": args.checkpoint or "policy_default.yaml, 1 step",
               "duration_s": args.duration, "summary": summary, "rows": rows}
-    args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=1))
     print(json.dumps(summary, indent=1))
 

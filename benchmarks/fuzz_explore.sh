@@ -4,6 +4,7 @@
 # into a fixed test before the fix.   Usage: benchmarks/fuzz_explore.sh [ROUNDS] [test files...]
 set -u
 rounds=${1:-5}
+case "$rounds" in ''|*[!0-9]*) echo "fuzz_explore.sh: ROUNDS must be a whole number, not '$rounds'" >&2; exit 2;; esac
 shift || true
 files=("$@")
 [ ${#files[@]} -eq 0 ] && files=(tests/)

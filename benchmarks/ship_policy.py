@@ -64,7 +64,7 @@ def main(argv=None) -> int:
         result = ship.ship_policy(args.checkpoint, args.selection, out, gates_path=args.gates,
                                   scenario=args.scenario, pairs=args.pairs, windows=args.windows, seed=args.seed,
                                   max_mb=args.max_mb, tolerance=args.tolerance)
-    except (ValueError, FileNotFoundError, IsADirectoryError, PermissionError) as e:
+    except (ValueError, OSError) as e:  # OSError: a missing input or an unwritable --out
         print(f"ship_policy.py: {' '.join(str(e).split())}", file=sys.stderr)
         return 2
     card = result.card
