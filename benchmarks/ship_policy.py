@@ -20,19 +20,12 @@ refusal: the file exceeds --max-mb, or the fp16 actions are beyond --tolerance (
 
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
-from lapdrake import arguments
+from lapdrake import arguments, resources
+from lapdrake.cli import _Parser, _input_errors, _one_line  # lapdrake's own one-line error policy
 from lapdrake.evaluation import ship
-
-
-class _Parser(argparse.ArgumentParser):
-    """Usage errors in one line, as lapdrake's own commands give them (lapdrake.cli)."""
-
-    def error(self, message):
-        self.exit(2, f"{self.prog}: {message} (see {self.prog} --help)\n")
 
 
 def main(argv=None) -> int:
@@ -59,13 +52,13 @@ def main(argv=None) -> int:
         args = parser.parse_args(argv)
     except SystemExit as e:
         return e.code if isinstance(e.code, int) else 0
-    out = Path(args.out) if args.out else Path(__file__).resolve().parent.parent / "models" / "policy_selected"
+    out = Path(args.out) if args.out else resources.selected_policy_dir()  # where --policy selected looks
     try:
         result = ship.ship_policy(args.checkpoint, args.selection, out, gates_path=args.gates,
                                   scenario=args.scenario, pairs=args.pairs, windows=args.windows, seed=args.seed,
                                   max_mb=args.max_mb, tolerance=args.tolerance)
-    except (ValueError, OSError) as e:  # OSError: a missing input or an unwritable --out
-        print(f"ship_policy.py: {' '.join(str(e).split())}", file=sys.stderr)
+    except _input_errors() + (OSError,) as e:  # OSError: an unwritable --out too
+        print(f"ship_policy.py: {_one_line(e)}", file=sys.stderr)
         return 2
     card = result.card
     check = card["fp16_check"]

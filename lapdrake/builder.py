@@ -205,7 +205,8 @@ def build_diagram(scenario: Scenario, meshcat: Meshcat | None = None, seed: int 
         raise ValueError("a recording is one episode's: build per episode to record")
     builder = DiagramBuilder()
     station = make_station(builder, scenario, seed, episode, random_episodes, hardware_io,
-                           render_endoscope=endoscope_pixels_needed(scenario, record_path, driver is not None))
+                           render_endoscope=endoscope_pixels_needed(scenario, record_path, driver is not None)
+                           or collect_demonstration_s is not None)  # the collector keeps every frame's pixels
     ports = station.ports()
     missing = [p for p in contract.station_outputs() + contract.station_inputs() if p not in ports]
     if missing:

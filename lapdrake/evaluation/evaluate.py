@@ -296,9 +296,7 @@ def evaluate(scenario: Scenario, out_dir, episodes: int = 16, first_seed: int = 
             t_stop = time.perf_counter()
         ev.phases["pool_stop_s"] = time.perf_counter() - t_stop
     wall = time.perf_counter() - t0
-    t_finish = time.perf_counter()
     summary = ev.finish(cluster, wall, plot=plot)
-    ev.phases["finish_s"] = time.perf_counter() - t_finish  # summary.json and timeline.png
     profiler = None
     if profile:
         from lapdrake.profiling import SystemProfiler

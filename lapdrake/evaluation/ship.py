@@ -35,6 +35,7 @@ import typing
 
 import numpy as np
 
+from lapdrake import resources
 from lapdrake.json_values import finite_json
 
 MAX_SHIPPED_MB = 50.0
@@ -48,7 +49,7 @@ MAX_SHIPPED_MB = 50.0
 DEFAULT_TOLERANCE = 0.02
 DEFAULT_WINDOWS = 8
 CELL_NAMES = ("instant", "latency_faithful", "blind_image", "open_loop_replay")
-POLICY_FILE, CARD_JSON, CARD_MD = "policy.pt", "card.json", "README.md"
+POLICY_FILE, CARD_JSON, CARD_MD = resources.SELECTED_POLICY_FILE, "card.json", "README.md"
 DROPPED = ("model", "optimizer")
 
 
@@ -70,13 +71,14 @@ class ShipResult:
 # -- inputs ------------------------------------------------------------------------------------------
 
 def _read_json(path, what: str) -> dict:
+    from lapdrake.corpus import checks
+    from lapdrake.corpus.episode import CorpusError
+
     path = pathlib.Path(path)
-    if not path.is_file():
-        raise ShipError(f"{path}: no such file ({what})")
-    try:
-        data = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise ShipError(f"{path}: not a readable {what} ({str(e).splitlines()[0]})") from None
+    try:  # the readers' bounded JSON: a regular file, its size and nesting capped, named when it fails
+        data = checks.read_json(path, f"{path} ({what})")
+    except CorpusError as e:
+        raise ShipError(str(e)) from None
     if not isinstance(data, dict):
         raise ShipError(f"{path}: not a {what} (a JSON object expected)")
     return data
@@ -86,7 +88,8 @@ def read_selection(path, checkpoint_sha16: str) -> dict:
     """selection_deployed.json (lapdrake.evaluation.selection), checked: the four cells with n, counts,
     peak RCM and episodes, and the checkpoint it evaluated is the one being shipped."""
     selection = _read_json(path, "selection_deployed.json")
-    evaluated = (selection.get("checkpoint") or {}).get("sha256")
+    facts = selection.get("checkpoint")
+    evaluated = facts.get("sha256") if isinstance(facts, dict) else None
     if evaluated is None:
         raise ShipError(f"{path}: no checkpoint.sha256 (not written by lapdrake evaluate --selection)")
     if evaluated != checkpoint_sha16:
@@ -102,6 +105,13 @@ def read_selection(path, checkpoint_sha16: str) -> dict:
         for key in ("n", "counts", "max_rcm_error_mm", "episodes"):
             if key not in cell:
                 raise ShipError(f"{path}: cells.{name}.{key} missing")
+        if not (isinstance(cell["n"], int) and cell["n"] > 0):
+            raise ShipError(f"{path}: cells.{name}.n must be a positive integer, not {cell['n']!r}")
+        rcm = cell["max_rcm_error_mm"]
+        if not (isinstance(cell["counts"], dict) and isinstance(rcm, dict)
+                and all(isinstance(v, (int, float)) for v in rcm.values())):
+            raise ShipError(f"{path}: cells.{name}: counts must be an object and max_rcm_error_mm an object "
+                            "of numbers (arm -> mm)")
         for key in ("full_approach", "cut", "trocar_violation"):
             if not isinstance(cell["counts"].get(key), int):
                 raise ShipError(f"{path}: cells.{name}.counts.{key} missing or not an integer")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import collections
 import concurrent.futures
 import dataclasses
+import functools
 import hashlib
 import logging
 import os
@@ -65,8 +66,10 @@ class _Request:
     prefix: typing.Optional[np.ndarray] = None  # (16, 11) raw committed actions, inpainted where
     prefix_mask: typing.Optional[np.ndarray] = None  # (16,) is set (inpaint)
 
+    @functools.cached_property
     def digest(self) -> bytes:
-        """What the inference reads, hashed: two requests with one digest give one chunk."""
+        """What the inference reads, hashed once per request: two requests with one digest give one
+        chunk. (The request is shared, never copied, between the Contexts that hold it.)"""
         h = hashlib.blake2b(digest_size=16)
         h.update(np.array([self.anchor_time_s, self.seed], float).tobytes())
         for t, rgb in self.frames:
@@ -153,7 +156,7 @@ class _InferenceAhead:
     def start(self, request: _Request) -> None:
         if not self._background:
             return
-        key = request.digest()
+        key = request.digest
         with self._lock:
             if key in self._results:
                 return
@@ -162,7 +165,7 @@ class _InferenceAhead:
             self._remember(key, self._pool.submit(self._infer, request))
 
     def result(self, request: _Request) -> tuple:
-        key = request.digest()
+        key = request.digest
         with self._lock:
             future = self._results.get(key)
         if future is None:
@@ -404,9 +407,8 @@ class PolicySystem(LeafSystem):
                 self._next_adoption.Eval(context)[0] > context.get_time() + self._period_s + 1e-9:
             return  # the next step's chunk is the one the executor will adopt
         elif self._synchronous:
-            request = _with_pixels(request)
-            self._ahead.start(request)
-            chunk = request  # resolved when first read
+            chunk, failure = self._launch(_with_pixels(request))
+            error = failure or error
         else:
             self._worker.submit(_with_pixels(request))
             latest = self._worker.latest()
@@ -451,9 +453,8 @@ class PolicySystem(LeafSystem):
             if isinstance(request, ActionChunk):  # nothing to infer from: hold at once
                 chunk = request
             else:
-                request = _with_pixels(request)
-                self._ahead.start(request)
-                pending = request  # resolved at its release
+                pending, failure = self._launch(_with_pixels(request))
+                error = failure or error
                 release_s = t + self.inference_delay_s(context)
         return dataclasses.replace(published, chunk=chunk, pending=pending, release_s=release_s, error=error)
 
@@ -463,6 +464,14 @@ class PolicySystem(LeafSystem):
         current = published.pending if published.pending is not None and \
             context.get_time() >= published.release_s else published.chunk
         return self._resolve(current)[1] or published.error
+
+    def _launch(self, request: _Request) -> tuple:
+        """A synchronous step's inference: (chunk, error) at once, or with background inference (the
+        request, ""), its chunk resolved when first read."""
+        if self._ahead.background:
+            self._ahead.start(request)
+            return request, ""
+        return self._infer(request)
 
     def _resolve(self, chunk) -> tuple[ActionChunk, str]:
         """(chunk, error) of a published value: a chunk is itself, a request its inference's result."""

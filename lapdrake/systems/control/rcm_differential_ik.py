@@ -188,8 +188,8 @@ class RcmDifferentialIK(LeafSystem):
         self._min_depth = params.min_depth_m
         self._max_depth = (params.max_depth_m if params.max_depth_m > 0
                            else kinematics.geometry.shaft_length_m - 0.03)
-        self._W = np.diag([1.0, 1.0, 1.0, params.roll_weight_m ** 2])
-        self._w = np.diag(self._W).copy()   # J_task.T @ W as a column scaling (W is diagonal): the same numbers
+        # The task weights W = diag(w): J_task.T @ W as a column scaling by w.
+        self._w = np.array([1.0, 1.0, 1.0, params.roll_weight_m ** 2])
         self._damping = params.damping_weight * np.eye(NUM_ARM_JOINTS)
         self._neg_v_max = -self._v_max
         # The depth row's bounds, rewritten in place each tick (UpdateCoefficients copies them).
