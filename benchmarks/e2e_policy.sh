@@ -8,7 +8,7 @@
 # same command after a stop and finished stages are kept (the corpus is appended to, training continues
 # from its last checkpoint, episodes already evaluated are not run again).
 #
-#   benchmarks/e2e_policy.sh OUT_DIR [EPISODES] [WORKERS] [STEPS] [SCENARIO]
+#   benchmarks/e2e_policy.sh OUT_DIR [EPISODES] [WORKERS] [STEPS] [SCENARIO] [CONFIG]
 #
 # EPISODES (default 40) demonstrations from seed 100, of 15 s: the evaluation's length (with 13 s the
 # policy was never shown the 2 s after the cut, and its largest RCM errors came there). WORKERS
@@ -17,16 +17,19 @@
 # 14000. Given a larger STEPS than a finished checkpoint has, training resumes to it (the LR schedule
 # restarts over the longer span). SCENARIO (default diagrams/sim.yaml): the scene the demonstrations are
 # drawn over and every cell is evaluated on; diagrams/sim_wide.yaml is the widened one
-# (docs/scene_randomisation.md): the demonstrations and the selection must share it. On the 2-core
+# (docs/scene_randomisation.md): the demonstrations and the selection must share it. CONFIG (default
+# diagrams/policy_default.yaml): the policy config; diagrams/policy_relabelled.yaml trains on
+# demonstrations relabelled through the FR3's response (docs/latency-execution.md). On the 2-core
 # machine a demonstration takes ~45 s of one core, 6000 training steps ~20–30 min on one thread, one
 # cell's 16 episodes ~8 min with 2 workers (the selection's four ~35 min); 200 episodes ≈ 75 min of
 # corpus with 2 workers.
 set -euo pipefail
-OUT=${1:?usage: e2e_policy.sh OUT_DIR [EPISODES] [WORKERS] [STEPS] [SCENARIO]}
+OUT=${1:?usage: e2e_policy.sh OUT_DIR [EPISODES] [WORKERS] [STEPS] [SCENARIO] [CONFIG]}
 EPISODES=${2:-40}
 WORKERS=${3:-2}
 STEPS=${4:+--steps $4}
 SCENARIO=${5:-diagrams/sim.yaml}
+CONFIG=${6:-diagrams/policy_default.yaml}
 cd "$(dirname "$0")/.."
 mkdir -p "$OUT"
 APPEND=""
@@ -37,7 +40,7 @@ lapdrake corpus check "$OUT/demos" | tee "$OUT/corpus_check.txt" || true  # the 
 lapdrake replay "$OUT/demos" --export "$OUT/pairs"
 RESUME=""
 [ -f "$OUT/ckpt.pt" ] && RESUME="--resume"
-lapdrake train --data "$OUT/pairs" --config diagrams/policy_default.yaml --out "$OUT/ckpt.pt" --no-progress $RESUME $STEPS
+lapdrake train --data "$OUT/pairs" --config "$CONFIG" --out "$OUT/ckpt.pt" --no-progress $RESUME $STEPS
 lapdrake gates --ckpt "$OUT/ckpt.pt" --data "$OUT/pairs" --json "$OUT/gates.json" || true  # a REJECTED policy is still evaluated
 lapdrake evaluate --selection --policy "$OUT/ckpt.pt" --replay-pairs "$OUT/pairs" --scenario "$SCENARIO" \
   --episodes 16 --duration 15 --workers "$WORKERS" --out "$OUT/selection" \

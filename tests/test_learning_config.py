@@ -60,3 +60,11 @@ def test_training_values_out_of_range_are_refused_naming_the_key(tmp_path, text,
     path.write_text(text)
     with pytest.raises(ValueError, match=key.replace(".", r"\.")):
         load_config(path)
+
+
+def test_relabelled_yaml_is_the_default_but_the_arm_relabel():
+    default = load_config(REPO / "diagrams" / "policy_default.yaml")
+    relabelled = load_config(REPO / "diagrams" / "policy_relabelled.yaml")
+    assert relabelled.data.relabel_arm_response and not default.data.relabel_arm_response
+    relabelled.data.relabel_arm_response = False
+    assert relabelled == default

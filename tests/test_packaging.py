@@ -33,7 +33,7 @@ def test_shipped_data_dirs_map_to_packages():
 
 def test_data_files_are_found_as_package_data():
     for name in ("sim.yaml", "replay.yaml", "latency_exvivo.yaml", "latency_invivo.yaml",
-                 "logger_exvivo.yaml", "logger_invivo.yaml", "policy_default.yaml"):
+                 "logger_exvivo.yaml", "logger_invivo.yaml", "policy_default.yaml", "policy_relabelled.yaml"):
         assert diagram_file(name).is_file()
     for parts in (("fr3", "fr3.sdf"), ("instruments", "grasper.sdf"), ("instruments", "dissector.sdf")):
         assert model_file(*parts).is_file()
