@@ -276,6 +276,10 @@ def run_hardware(scenario: Scenario, *, simulated_driver: bool = False, real_har
         overrides["control.driver"] = "none"
     scenario = scenario.with_overrides(overrides)  # a copy: the caller's scenario is never changed
     station = scenario.station
+    if scenario.control.driver == "policy" and not station.capture_device:
+        # The policy's observation is made at endoscope frames: without a camera it would never act.
+        raise ScenarioError("control.driver policy needs the endoscope: scenario key `station.capture_device` "
+                            "is empty (give the camera, a video file or the sim-driver's stream URL)")
     duration_s = scenario.duration_s if duration_s is None else duration_s
     io = make_hardware_io(station, resolve_rig(scenario.rig), duration_s=duration_s + connect_timeout_s,
                           operator=operator)
@@ -359,6 +363,14 @@ def run_hardware(scenario: Scenario, *, simulated_driver: bool = False, real_har
                                 "granted_with_jaw_open_s": log.granted_with_jaw_open_s}
         summary["governor"] = {arm: dataclasses.asdict(_port(built, context, f"{arm}_governor_status"))
                                for arm in ARMS}
+        if built.policy is not None and not built.policy.synchronous:
+            # The inference time on this machine, as the arms waited for it (seconds per adopted chunk).
+            times = np.asarray(built.policy.inference_wall_s(built.policy.GetMyContextFromRoot(context)), float)
+            summary["policy"] = {"chunks_adopted": int(times.size),
+                                 "inference_wall_s": ({"median": float(np.median(times)),
+                                                       "p95": float(np.percentile(times, 95)),
+                                                       "max": float(times.max())} if times.size else None),
+                                 "last_error": built.policy.last_error(built.policy.GetMyContextFromRoot(context))}
         if io.grabber is not None:
             summary["endoscope"] = {"source": io.grabber.source, "frames": io.grabber.frames,
                                     "reconnects": io.grabber.reconnects}

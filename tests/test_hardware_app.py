@@ -51,3 +51,37 @@ def test_a_hardware_recording_carries_the_phase_labels_the_surgeon_pressed(tmp_p
     assert list(episode.phase_boundaries_s) == [0.0, 0.3, 0.5, 0.7, summary["ran_s"]]
     assert not episode.issues
     assert keypress_phase_boundaries([(0.4, "n")], 2.0) == [0.0, 0.4]  # incomplete: recorded as pressed
+
+
+def _endoscope_file(path, seconds: float = 4.0, fps: int = 30):
+    import cv2
+    import numpy as np
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps, (320, 192))
+    for i in range(int(seconds * fps)):
+        writer.write(np.full((192, 320, 3), 40 + i % 100, np.uint8))
+    writer.release()
+    return path
+
+
+def test_a_policy_run_reports_its_inference_time_on_this_machine(tiny_checkpoint, tmp_path):
+    from lapdrake.resources import diagram_file
+    video = _endoscope_file(tmp_path / "endoscope.mp4")
+    scenario = tmp_path / "hardware.yaml"
+    text = diagram_file("hardware.yaml").read_text()
+    assert 'capture_device: ""' in text
+    scenario.write_text(text.replace('capture_device: ""', f'capture_device: "{video}"'))
+    summary = tmp_path / "hw.json"
+    assert main(["hardware", "--scenario", str(scenario), "--simulated-driver", "--auto-operator", "--policy",
+                 str(tiny_checkpoint), "--duration", "2.0", "--summary", str(summary)]) == 0
+    policy = json.loads(summary.read_text())["policy"]
+    # Asynchronous inference: each chunk the arms were given counted once, with its host seconds.
+    assert policy["chunks_adopted"] >= 1 and policy["last_error"] == ""
+    times = policy["inference_wall_s"]
+    assert 0.0 < times["median"] <= times["p95"] <= times["max"] < 2.0
+
+
+def test_a_policy_without_an_endoscope_is_refused_in_one_line(tiny_checkpoint, capsys):
+    assert main(["hardware", "--simulated-driver", "--auto-operator", "--policy", str(tiny_checkpoint),
+                 "--duration", "0.5"]) == 2
+    err = capsys.readouterr().err
+    assert "station.capture_device" in err and "Traceback" not in err

@@ -116,6 +116,10 @@ def test_asynchronous_mode_publishes_the_worker_result_at_a_later_tick(policy):
     simulator.AdvanceTo(0.15)  # the t = 0.1 tick publishes the finished chunk
     chunk = system.GetOutputPort("action_chunk").Eval(simulator.get_context())
     assert chunk.valid and chunk.anchor_time_s == 0.0
+    # The adopted chunk's inference time on this machine, once (the hardware run reports them).
+    simulator.AdvanceTo(0.25)
+    times = system.inference_wall_s(simulator.get_context())
+    assert len(times) in (1, 2) and all(0.0 < t < 30.0 for t in times)
     system.close()
 
 

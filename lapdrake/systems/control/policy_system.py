@@ -11,6 +11,7 @@ import logging
 import os
 import secrets
 import threading
+import time
 import typing
 
 import numpy as np
@@ -53,6 +54,9 @@ class _Published(ImmutableValue):
     # Simulated inference delay: the chunk being inferred (its request), published from `release_s` on.
     pending: typing.Union[ActionChunk, "_Request", None] = None
     release_s: float = np.inf
+    # Asynchronous mode: the host seconds each adopted chunk's inference took, in adoption order (the
+    # hardware run reports them: the inference time on the machine that drove the arms).
+    inference_wall_s: tuple = ()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -91,7 +95,7 @@ class _InferenceWorker:
         self._infer = infer
         self._cv = threading.Condition()
         self._pending: typing.Optional[_Request] = None
-        self._latest: typing.Optional[tuple[int, ActionChunk, str]] = None
+        self._latest: typing.Optional[tuple[int, ActionChunk, str, float]] = None
         self._closed = False
         self._busy = False
         self._thread: typing.Optional[threading.Thread] = None
@@ -104,7 +108,8 @@ class _InferenceWorker:
             self._pending = request
             self._cv.notify()
 
-    def latest(self) -> typing.Optional[tuple[int, ActionChunk, str]]:
+    def latest(self) -> typing.Optional[tuple[int, ActionChunk, str, float]]:
+        """(session, chunk, error, host seconds its inference took) of the newest finished request."""
         with self._cv:
             return self._latest
 
@@ -128,9 +133,11 @@ class _InferenceWorker:
                     return
                 request, self._pending = self._pending, None
                 self._busy = True
+            start = time.perf_counter()
             chunk, error = self._infer(request)
+            wall_s = time.perf_counter() - start
             with self._cv:
-                self._latest = (request.session, chunk, error)
+                self._latest = (request.session, chunk, error, wall_s)
                 self._busy = False
                 self._cv.notify_all()
 
@@ -397,6 +404,7 @@ class PolicySystem(LeafSystem):
         if self._inpaint and isinstance(request, _Request) and self._planned.HasValue(context):
             request = self._with_prefix(context, request)
         error = self._resolve(published.chunk)[1] or published.error  # the last step's, now it is done
+        inference_wall_s = published.inference_wall_s
         if self._delay is not None:
             state.get_mutable_abstract_state(self._published_index).set_value(
                 self._step_delayed(context, published, request))
@@ -415,12 +423,15 @@ class PolicySystem(LeafSystem):
             chunk = published.chunk
             if latest is not None and latest[0] == published.session and \
                     latest[1].anchor_time_s >= chunk.anchor_time_s:
+                if latest[1] is not chunk:  # newly adopted: keep its inference time
+                    inference_wall_s = published.inference_wall_s + (latest[3],)
                 chunk, error = latest[1], latest[2] or error
             if chunk.valid and request.anchor_time_s - chunk.anchor_time_s > self._max_age_s:
                 chunk = _hold(request.anchor_time_s)
-        if chunk is not published.chunk or error != published.error:
+        if chunk is not published.chunk or error != published.error or \
+                inference_wall_s is not published.inference_wall_s:
             state.get_mutable_abstract_state(self._published_index).set_value(
-                dataclasses.replace(published, chunk=chunk, error=error))
+                dataclasses.replace(published, chunk=chunk, error=error, inference_wall_s=inference_wall_s))
 
     def _with_prefix(self, context, request: _Request) -> _Request:
         planned = self._planned.Eval(context)
@@ -457,6 +468,10 @@ class PolicySystem(LeafSystem):
                 error = failure or error
                 release_s = t + self.inference_delay_s(context)
         return dataclasses.replace(published, chunk=chunk, pending=pending, release_s=release_s, error=error)
+
+    def inference_wall_s(self, context) -> tuple:
+        """Asynchronous mode: the host seconds each chunk adopted so far in `context` took to infer."""
+        return context.get_abstract_state(self._published_index).get_value().inference_wall_s
 
     def last_error(self, context) -> str:
         """The message of the last failed inference in this system's `context` ("" if none)."""
