@@ -51,7 +51,7 @@ def run(seed: int, duration_s: float, out: pathlib.Path, stream: bool = True, po
             "plan_start_s": hw.get("plan_start_s"), "connected_after_s": hw.get("connected_after_s"),
             "holds": (hw.get("gate") or {}).get("holds"), "status_faults": hw.get("status_faults"),
             "stages": (sd.get("episodes") or [{}])[0].get("stages"),
-            "policy": hw.get("policy"), "skipped_late": hw.get("skipped_late"),
+            "policy": hw.get("policy"), "late_skipped": (hw.get("gate") or {}).get("late_skipped"),
             "hardware_summary": hw, "sim_driver_summary": sd}
 
 
