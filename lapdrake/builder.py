@@ -27,7 +27,7 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import Adder, ConstantVectorSource
 
 from lapdrake import contract
-from lapdrake.contract import ARMS
+from lapdrake.contract import ARMS, instrument_state_port
 from lapdrake.scenario import Scenario, ScenarioError
 from lapdrake.stations.config import HardwareStation, ReplayStation, SimStation
 from lapdrake.stations.rig import Rig, resolve_rig
@@ -518,7 +518,7 @@ def add_stage_monitor(builder: DiagramBuilder, scenario: Scenario, sim, ports: d
     builder.Connect(ports["body_poses"], monitor.GetInputPort("body_poses"))
     builder.Connect(ports["deformable_configuration"], monitor.GetInputPort("deformable_configuration"))
     for arm in ARMS:
-        builder.Connect(ports[f"{arm}_instrument_state"], monitor.GetInputPort(f"{arm}_instrument_state"))
+        builder.Connect(ports[instrument_state_port(arm)], monitor.GetInputPort(instrument_state_port(arm)))
     builder.Connect(ports["energy_state"], monitor.GetInputPort("energy_state"))
     return monitor
 
@@ -684,7 +684,7 @@ def _add_recorder(builder, record_path, ports, systems, control, metadata, camer
 
 
 def _add_demonstration_collector(builder, period_s, ports, systems):
-    from lapdrake.systems.sim.demonstration_collector import DemonstrationCollector, instrument_state_port
+    from lapdrake.systems.sim.demonstration_collector import DemonstrationCollector
     collector = builder.AddNamedSystem("demonstration_collector", DemonstrationCollector(period_s))
     for arm in ARMS:
         builder.Connect(ports[contract.logger_port(arm)], collector.GetInputPort(contract.logger_port(arm)))

@@ -25,6 +25,12 @@ def logger_port(arm: str) -> str:
     return f"{arm}_logger"
 
 
+def instrument_state_port(arm: str) -> str:
+    """BasicVector(5) [roll, depression, heading, depth_m, jaw]: a SimStation's true instrument state
+    (SIM_ONLY_OUTPUTS: the control stack never reads it)."""
+    return f"{arm}_instrument_state"
+
+
 def robot_state_port(arm: str) -> str:
     """BasicVector(14): measured q (7) then v (7); NaN in replay of hand-held demonstrations."""
     return f"{arm}_robot_state"

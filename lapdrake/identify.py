@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from lapdrake.contract import instrument_state_port
 from lapdrake.episode_runner import DURATION, run_chunks
 from lapdrake.logger.protocol import TRUTH_RATE_HZ, SweepProtocol, commanded_motion, protocol_duration_s
 
@@ -90,7 +91,7 @@ def fr3_swept_sine_ground_truth(generation: str, seed: int, protocol: SweepProto
         builder.Connect(no_energy.get_output_port(), stack["energy_request_input"])
         # Ground truth: what the arm did (the simulator's instrument state, a sim-only port).
         logs["truth"] = builder.AddNamedSystem("truth_log", VectorLogSink(5, publish_period=1.0 / TRUTH_RATE_HZ))
-        builder.Connect(ports[f"{ARM}_instrument_state"], logs["truth"].get_input_port())
+        builder.Connect(ports[instrument_state_port(ARM)], logs["truth"].get_input_port())
         return no_energy.get_output_port()
 
     built = build_diagram(scenario, seed=seed, driver=sweep)

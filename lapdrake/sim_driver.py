@@ -47,7 +47,7 @@ import time
 import numpy as np
 
 from lapdrake import contract
-from lapdrake.contract import ARMS, NUM_JOINTS
+from lapdrake.contract import ARMS, NUM_JOINTS, instrument_state_port
 from lapdrake.episode_runner import run_chunks
 from lapdrake.geometry import rcm_error
 from lapdrake.hardware.lcm_url import make_lcm
@@ -174,7 +174,7 @@ def add_sim_driver(builder, scenario: Scenario, hardware: HardwareStation, lcm, 
     monitor = add_stage_monitor(builder, scenario, sim, ports)
     tally = builder.AddNamedSystem("energy_tally", EnergyTally(scenario.control.interlock.jaw_closed_max))
     builder.Connect(ports["energy_state"], tally.GetInputPort("energy_state"))
-    builder.Connect(ports["right_instrument_state"], tally.GetInputPort("cutting_instrument_state"))
+    builder.Connect(ports[instrument_state_port("right")], tally.GetInputPort("cutting_instrument_state"))
     if stream is not None:
         builder.AddNamedSystem("endoscope_stream", EndoscopeStreamPublisher(stream, 0.5 / config.camera.rate_hz))
         builder.Connect(ports[contract.ENDOSCOPE_IMAGE], builder.GetSubsystemByName("endoscope_stream").get_input_port())

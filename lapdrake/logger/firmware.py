@@ -324,7 +324,12 @@ class Packets(ImmutableValue):
         }
 
 
-_NO_PACKETS = Packets(np.zeros(0), np.zeros(0), np.zeros((0, 10)), np.zeros((0, 1)), np.zeros((0, 2)))
+def empty_packets() -> Packets:
+    """No packets (the arrays of each field, zero rows)."""
+    return Packets(np.zeros(0), np.zeros(0), np.zeros((0, 10)), np.zeros((0, 1)), np.zeros((0, 2)))
+
+
+_NO_PACKETS = empty_packets()
 
 
 def _imu_values(params, state, truth, b_tick):

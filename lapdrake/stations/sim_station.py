@@ -303,7 +303,7 @@ def add_sim_station(builder: DiagramBuilder, config: SimStation, rig: Rig, seed:
             InstrumentStateSensor(h.tip_frame.body().index(), X_BE, trocars[arm], h_max))
         builder.Connect(plant.get_body_poses_output_port(), sensor.get_input_port(0))
         builder.Connect(plant.get_state_output_port(h.instrument), sensor.get_input_port(1))
-        ports[f"{arm}_instrument_state"] = sensor.get_output_port()
+        ports[contract.instrument_state_port(arm)] = sensor.get_output_port()
         # The instrument-state logger on the shaft: its firmware, link and host stamps (docs/design.md §3).
         stream = int(arm == "right")
         logger = builder.AddNamedSystem(f"{arm}_instrument_logger", InstrumentLoggerModel(

@@ -11,14 +11,9 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
 from lapdrake import contract
-from lapdrake.contract import ImmutableValue, LoggerChannelSamples
+from lapdrake.contract import ImmutableValue, LoggerChannelSamples, instrument_state_port
 
 DEMONSTRATION = "demonstration"
-
-
-def instrument_state_port(arm: str) -> str:
-    """BasicVector(5) [roll, depression, heading, depth_m, jaw]: the simulator's true instrument state."""
-    return f"{arm}_instrument_state"
 
 
 class SamplesLost(Exception):

@@ -31,12 +31,7 @@ def _take(p: firmware.Packets, mask) -> firmware.Packets:
     return firmware.Packets(*[getattr(p, f.name)[mask] for f in dataclasses.fields(firmware.Packets)])
 
 
-def _empty_packets() -> firmware.Packets:
-    z = np.zeros(0)
-    return firmware.Packets(z, z, np.zeros((0, 10)), np.zeros((0, 1)), np.zeros((0, 2)))
-
-
-_EMPTY_PACKETS = _empty_packets()
+_EMPTY_PACKETS = firmware.empty_packets()
 
 
 class InstrumentLoggerModel(LeafSystem):
@@ -89,7 +84,7 @@ class InstrumentLoggerModel(LeafSystem):
         initial = _ModelState(
             firmware=firmware.initial_state(params, seed, start_time_s),
             truth=firmware.Truth.empty(),
-            in_flight=_empty_packets(),
+            in_flight=firmware.empty_packets(),
             buffer=LoggerBuffer(generation=params.generation))
         self._state_index = self.DeclareAbstractState(AbstractValue.Make(initial))
         self.DeclareVectorInputPort("instrument_state", 5)
@@ -101,7 +96,7 @@ class InstrumentLoggerModel(LeafSystem):
             "logger", lambda: AbstractValue.Make(LoggerBuffer(generation=params.generation)),
             self._calc_logger, prerequisites_of_calc={self.abstract_state_ticket(self._state_index)})
         self.DeclareAbstractOutputPort(
-            "arrived_packets", lambda: AbstractValue.Make((-np.inf, np.zeros(0, np.int64), _empty_packets())),
+            "arrived_packets", lambda: AbstractValue.Make((-np.inf, np.zeros(0, np.int64), firmware.empty_packets())),
             self._calc_arrived, prerequisites_of_calc={self.abstract_state_ticket(self._state_index)})
         self.DeclarePeriodicUnrestrictedUpdateEvent(self._update_period_s, 0.0, self._update)
 
@@ -147,4 +142,4 @@ class InstrumentLoggerModel(LeafSystem):
 
     def _calc_arrived(self, context, output):
         arrived = context.get_abstract_state(self._state_index).get_value().arrived
-        output.set_value(arrived if arrived else (-np.inf, np.zeros(0, np.int64), _empty_packets()))
+        output.set_value(arrived if arrived else (-np.inf, np.zeros(0, np.int64), firmware.empty_packets()))

@@ -10,7 +10,7 @@ from pydrake.geometry import GeometryConfigurationVector
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
-from lapdrake.contract import ARMS
+from lapdrake.contract import ARMS, instrument_state_port
 from lapdrake.geometry import rcm_error
 from lapdrake.phases import NOMINAL_PHASE_DURATIONS_S
 
@@ -97,7 +97,7 @@ class StageMonitor(LeafSystem):
         self.DeclareAbstractInputPort("deformable_configuration",
                                       AbstractValue.Make(GeometryConfigurationVector()))
         for arm in ARMS:
-            self.DeclareVectorInputPort(f"{arm}_instrument_state", 5)
+            self.DeclareVectorInputPort(instrument_state_port(arm), 5)
         self.DeclareVectorInputPort("energy_state", 1)
         # Discrete state: stage flags (6), first times (6), max RCM (2), cut energy time (1),
         # time each phase began (4).
