@@ -21,14 +21,19 @@ SCORED_STAGES = STAGES[:5]
 
 
 def run_episode(scenario: Scenario, seed: int, duration_s: float | None = None, meshcat=None,
-                record_path: str | None = None, progress=None, realtime_rate: float = 0.0) -> dict:
+                record_path: str | None = None, progress=None, realtime_rate: float = 0.0,
+                timings: dict | None = None) -> dict:
     """Simulates one episode; returns its summary (the `episodes[i]` object of the summary JSON).
 
     A trocar violation (RCM error > control.trocar_violation_m) ends the episode early, as in the
-    paper's protocol. `progress` is an optional callable(sim_time_s) for a progress bar.
+    paper's protocol. `progress` is an optional callable(sim_time_s) for a progress bar; `timings`, a
+    dict given, receives `build_s` (the wall seconds of build_diagram).
     """
     duration_s = scenario.duration_s if duration_s is None else duration_s
+    t0 = time.perf_counter()
     built = build_diagram(scenario, meshcat=meshcat, seed=seed, record_path=record_path)
+    if timings is not None:
+        timings["build_s"] = time.perf_counter() - t0
     return simulate_built(built, seed, duration_s, progress=progress, realtime_rate=realtime_rate)
 
 

@@ -129,20 +129,13 @@ def episode_task(scenario: Scenario, seed: int, duration_s: float, profile: bool
     the episode's simulation wall time)."""
     started_unix = time.time()
     t0 = time.perf_counter()
-    from lapdrake.builder import build_diagram
     from lapdrake.profiling import run_profiled
-    from lapdrake.simulation import simulate_built
+    from lapdrake.simulation import run_episode
 
     phases = {}
-
-    def run():  # simulation.run_episode, with its two phases timed
-        t = time.perf_counter()
-        built = build_diagram(scenario, seed=seed)
-        phases["build_s"] = time.perf_counter() - t
-        return simulate_built(built, seed, duration_s)
-
     t_import = time.perf_counter()
-    episode, report = run_profiled(run, lambda e: e["wall_s"], profile)
+    episode, report = run_profiled(lambda: run_episode(scenario, seed, duration_s, timings=phases),
+                                   lambda e: e["wall_s"], profile)
     wall = time.perf_counter() - t0
     # Where the task's wall went: imports (a worker's first task pays pydrake's), build_diagram, the
     # simulation's AdvanceTo (the episode's wall_s), and the rest (Simulator Initialize, the summary).
