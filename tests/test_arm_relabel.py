@@ -118,3 +118,20 @@ def test_the_data_option_relabels_the_tip_actions_and_keeps_jaw_and_energy(tmp_p
     _write_episode(tmp_path / "b.npz", with_tip_state=False)
     with pytest.raises(ValueError, match="b.npz: data.relabel_arm_response needs the episode's `tip_state`"):
         load_episodes([tmp_path / "b.npz"], config)
+
+
+def test_training_and_the_gates_read_the_relabelled_actions(tmp_path):
+    """What train and gates load (load_episodes_reporting) is relabelled as load_episodes is: before,
+    only load_episodes relabelled, so a checkpoint trained with the option learned the raw actions."""
+    from lapdrake.learning.dataset import load_episodes_reporting
+    _write_episode(tmp_path / "a.npz")
+    _write_episode(tmp_path / "b.npz", with_tip_state=False)
+    config = DataConfig(image_height=48, image_width=80, relabel_arm_response=True)
+    expected, = load_episodes([tmp_path / "a.npz"], config)
+    read, skipped = load_episodes_reporting([tmp_path / "a.npz", tmp_path / "b.npz"], config)
+    assert len(read) == 1
+    np.testing.assert_array_equal(read[0].actions, expected.actions)
+    np.testing.assert_array_equal(read[0].valid, expected.valid)
+    # An episode that cannot be relabelled is a verdict, named, not the end of the batch.
+    assert skipped == [(str(tmp_path / "b.npz"), "data.relabel_arm_response needs the episode's `tip_state` "
+                        "(export it again with lapdrake replay --export)")]

@@ -181,10 +181,16 @@ def _load_episode(path: pathlib.Path, height: int, width: int) -> Episode:
 def load_episodes(paths: typing.Iterable[str | os.PathLike], config: DataConfig) -> list[Episode]:
     """The episodes of `paths`, resized as `config` says; with `config.relabel_arm_response` their tip
     actions relabelled through the inverse of the FR3's response (lapdrake.learning.arm_relabel)."""
-    episodes = [load_episode(p, config.image_height, config.image_width) for p in paths]
-    if config.relabel_arm_response:
-        episodes = [relabel_episode(e, p, config) for e, p in zip(episodes, paths)]
-    return episodes
+    return [_load_as_configured(p, config) for p in paths]
+
+
+def _load_as_configured(path: str | os.PathLike, config) -> Episode:
+    """One episode as `config` (a DataConfig or a PhaseConfig) reads it: resized, and relabelled when
+    the config says `relabel_arm_response` (a PhaseConfig has no actions to relabel)."""
+    episode = load_episode(path, config.image_height, config.image_width)
+    if getattr(config, "relabel_arm_response", False):
+        episode = relabel_episode(episode, path, config)
+    return episode
 
 
 def relabel_episode(episode: Episode, path: str | os.PathLike, config: DataConfig) -> Episode:
@@ -213,11 +219,12 @@ def load_episodes_reporting(paths: typing.Iterable[str | os.PathLike], config,
                             ) -> tuple[list[Episode], list[tuple[str, str]]]:
     """The readable episodes that `unusable` finds nothing wrong with (default: at least one valid row),
     and (file, reason) for each one left out: one bad file is a verdict, never the end of the batch.
-    `config` gives the image size (a DataConfig or a PhaseConfig)."""
+    `config` gives the image size and, a DataConfig, whether the tip actions are relabelled through the
+    FR3's response (`relabel_arm_response`: what training and the gates read)."""
     episodes, skipped = [], []
     for path in paths:
         try:
-            episode = load_episode(path, config.image_height, config.image_width)
+            episode = _load_as_configured(path, config)
         except (ValueError, FileNotFoundError, OSError) as e:
             skipped.append((str(path), str(e).removeprefix(f"{path}: ")))
             continue
