@@ -31,6 +31,9 @@ STEPS=${4:+--steps $4}
 SCENARIO=${5:-diagrams/sim.yaml}
 CONFIG=${6:-diagrams/policy_default.yaml}
 cd "$(dirname "$0")/.."
+for f in "$SCENARIO" "$CONFIG"; do
+  [ -f "$f" ] || { echo "e2e_policy.sh: $f: no such file" >&2; exit 2; }
+done
 mkdir -p "$OUT"
 APPEND=""
 [ -d "$OUT/demos" ] && APPEND="--append"

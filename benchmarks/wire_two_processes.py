@@ -65,6 +65,12 @@ def main(argv=None):
     p.add_argument("--sim-scenario", default=None, help="the rig's scenario (default: the shipped sim.yaml)")
     p.add_argument("--json", default=None, help="also write every run's record here, with the machine's load")
     args = p.parse_args(argv)
+    # Bad input is one line and exit 2, before either process starts.
+    for flag, path in (("--policy", args.policy), ("--sim-scenario", args.sim_scenario)):
+        if path is not None and not pathlib.Path(path).is_file():
+            p.exit(2, f"wire_two_processes.py: {flag} {path}: no such file\n")
+    if args.json is not None and not os.access(pathlib.Path(args.json).resolve().parent, os.W_OK):
+        p.exit(2, f"wire_two_processes.py: --json {args.json}: its folder is not writable\n")
     runs = []
     for i, seed in enumerate(args.seed):
         load = os.getloadavg()
