@@ -365,12 +365,13 @@ def run_hardware(scenario: Scenario, *, simulated_driver: bool = False, real_har
                                for arm in ARMS}
         if built.policy is not None and not built.policy.synchronous:
             # The inference time on this machine, as the arms waited for it (seconds per adopted chunk).
-            times = np.asarray(built.policy.inference_wall_s(built.policy.GetMyContextFromRoot(context)), float)
+            policy_context = built.policy.GetMyContextFromRoot(context)
+            times = np.asarray(built.policy.inference_wall_s(policy_context), float)
             summary["policy"] = {"chunks_adopted": int(times.size),
                                  "inference_wall_s": ({"median": float(np.median(times)),
                                                        "p95": float(np.percentile(times, 95)),
                                                        "max": float(times.max())} if times.size else None),
-                                 "last_error": built.policy.last_error(built.policy.GetMyContextFromRoot(context))}
+                                 "last_error": built.policy.last_error(policy_context)}
         if io.grabber is not None:
             summary["endoscope"] = {"source": io.grabber.source, "frames": io.grabber.frames,
                                     "reconnects": io.grabber.reconnects}
