@@ -22,6 +22,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=arguments.non_negative_int, default=None, help="the rig's seed: appendix pose and stiffness (default: the scenario's)")
     parser.add_argument("--summary", default=None, help="write the `lapdrake simulate` summary JSON here when it stops")
     parser.add_argument("--placement", default=None, help="write the placement JSON (appendix pose, start q) here at start")
+    parser.add_argument("--arm-response", action="store_true",
+                        help="the rig's arms answer commands as the FR3 does (station.latency_faithful's measured "
+                             "85 ms delay + 205 ms lag; no simulated inference: the hardware side's is real). "
+                             "Default: as the scenario says (the shipped ones: an instant arm)")
     parser.add_argument("--no-endoscope", action="store_true", help="serve no endoscope stream")
     parser.add_argument("--free-run", action="store_true",
                         help="let the rig's time run however far the hardware diagram lags (default: at most "
@@ -31,13 +35,26 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "capture_device when it names http://127.0.0.1:PORT/..., else a free one, printed)")
 
 
+def rig_scenario(path: str | None, arm_response: bool = False):
+    """The rig's scenario: `path` (default: the shipped sim.yaml), with `arm_response` its arms answering
+    as the FR3 does and no simulated inference (the hardware process infers for real)."""
+    from lapdrake.resources import diagram_file
+
+    scenario = load_scenario(path or diagram_file("sim.yaml"))
+    if arm_response:
+        scenario = scenario.with_overrides({"station.latency_faithful.enabled": True,
+                                            "station.latency_faithful.inference_delay": False,
+                                            "station.latency_faithful.arm_response": True})
+    return scenario
+
+
 def run(args: argparse.Namespace) -> int:
     from lapdrake.atomic_files import write_text_atomically
     from lapdrake.resources import diagram_file
     from lapdrake.sim_driver import run_sim_driver
     from lapdrake.stations.config import HardwareStation
 
-    scenario = load_scenario(args.scenario or diagram_file("sim.yaml"))
+    scenario = rig_scenario(args.scenario, args.arm_response)
     hardware = load_scenario(args.hardware_scenario or diagram_file("hardware.yaml")).station
     if not isinstance(hardware, HardwareStation):
         raise ScenarioError("--hardware-scenario must name a !HardwareStation scenario")

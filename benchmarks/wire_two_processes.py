@@ -25,11 +25,12 @@ from lapdrake.resources import diagram_file
 
 
 def run(seed: int, duration_s: float, out: pathlib.Path, stream: bool = True, policy: str | None = None,
-        sim_scenario: str | None = None) -> dict:
+        sim_scenario: str | None = None, arm_response: bool = False) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     scenario = diagram_file("hardware_sim_driver.yaml")
     lapdrake = f"{sys.executable} -m lapdrake.cli"
     rig = f"--scenario {pathlib.Path(sim_scenario).resolve()} " if sim_scenario else ""
+    rig += "--arm-response " if arm_response else ""
     driver = f"--policy {pathlib.Path(policy).resolve()}" if policy else "--driver scripted"
     sim_side = f"--sim-scenario {pathlib.Path(sim_scenario).resolve()} " if sim_scenario else ""
     s_log, h_log, s_json, h_json = out / "sim_driver.log", out / "hardware.log", out / "sim_driver.json", out / "hardware.json"
@@ -63,6 +64,8 @@ def main(argv=None):
     p.add_argument("--no-endoscope", action="store_true")
     p.add_argument("--policy", default=None, help="a policy checkpoint drives (default: the scripted surgeon)")
     p.add_argument("--sim-scenario", default=None, help="the rig's scenario (default: the shipped sim.yaml)")
+    p.add_argument("--arm-response", action="store_true",
+                   help="the rig's arms answer as the FR3 does (lapdrake sim-driver --arm-response)")
     p.add_argument("--json", default=None, help="also write every run's record here, with the machine's load")
     args = p.parse_args(argv)
     # Bad input is one line and exit 2, before either process starts.
@@ -75,7 +78,7 @@ def main(argv=None):
     for i, seed in enumerate(args.seed):
         load = os.getloadavg()
         r = run(seed, args.duration, pathlib.Path(args.out) / f"run{i}_seed{seed}", stream=not args.no_endoscope,
-                policy=args.policy, sim_scenario=args.sim_scenario)
+                policy=args.policy, sim_scenario=args.sim_scenario, arm_response=args.arm_response)
         r["loadavg_before"] = load
         short = {k: v for k, v in r.items() if not k.endswith("_summary")}
         print(json.dumps(short), flush=True)

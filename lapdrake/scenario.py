@@ -148,6 +148,7 @@ _RANGES = {
     "control.rcm_ik.max_tip_speed_m_s": (0.001, 0.5),
     "control.rcm_ik.max_tip_accel_m_s2": (0.0, 50.0),      # 0: no bound
     "control.rcm_ik.max_roll_accel_rad_s2": (0.0, 1000.0),
+    "control.rcm_ik.max_joint_accel_rad_s2": (0.0, 1000.0),  # 0: no bound; the FR3's is 10
     "control.rcm_ik.instrument_clearance_m": (0.0, 0.05),  # 0: no clearance row
     "control.rcm_ik.clearance_gain_per_s": (0.1, 100.0),
     "control.trocar_violation_m": (1e-4, 0.1),

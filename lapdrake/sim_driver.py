@@ -271,7 +271,6 @@ def run_sim_driver(scenario: Scenario, hardware: HardwareStation, duration_s: fl
     its commands, which on the rig would mean a host too slow for the robot — a fact about the host
     that the wall-clock tests measure, not one this test should invent. With it off (`--free-run`) the
     rig's time runs regardless of the hardware, as a real robot's does."""
-    from pydrake.lcm import DrakeLcm
     from pydrake.systems.analysis import Simulator
     from pydrake.systems.framework import DiagramBuilder
     from lapdrake.systems.sim.stage_monitor import STAGES

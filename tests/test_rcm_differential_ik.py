@@ -355,6 +355,28 @@ def test_acceleration_bound_smooths_stepped_targets_and_still_reaches_them():
     assert data["rcm_error"].data().max() <= RCM_BOUND_M
 
 
+def test_joint_acceleration_bound_holds_every_joint_and_still_reaches_the_target():
+    bound = 10.0  # the FR3's published joint acceleration limit, rad/s²
+
+    def joint_accelerations(params):
+        kin, ik, ik_context, data = _run(SteppedTargets(), 1.0, params)
+        q = data["position_command"].data()
+        return np.abs(np.diff(q, 2, axis=1)) / PERIOD_S ** 2, data, ik, ik_context
+
+    free, *_ = joint_accelerations(RcmIkParams(period_s=PERIOD_S))
+    bounded, data, ik, ik_context = joint_accelerations(RcmIkParams(period_s=PERIOD_S, max_joint_accel_rad_s2=bound))
+    assert free.max() > 5 * bound  # the staircase asks the joints for a lurch at every step
+    assert bounded.max() <= bound * (1 + 1e-6) + 1e-9
+    assert data["rcm_error"].data().max() <= RCM_BOUND_M and ik.qp_failure_count(ik_context) == 0
+    jump = TrocarCoordinates(START.roll, START.depression + 0.1, START.heading + 0.1, START.depth)
+    kin, ik, ik_context, data = _run(TrocarScript([START, jump, jump], [0.005, 1.0]), 1.0,
+                                     RcmIkParams(period_s=PERIOD_S, max_joint_accel_rad_s2=bound))
+    tip = _tip_positions(kin, data["position_command"].data())
+    goal = geometry.tip_pose_from_trocar(kin.p_WT, jump).translation()
+    assert np.linalg.norm(tip[-1] - goal) < 1e-3
+    assert data["rcm_error"].data().max() <= RCM_BOUND_M
+
+
 def test_instrument_clearance_stops_short_of_the_other_instrument_and_never_pushes():
     kin, q0 = _setup()
     goal = TrocarCoordinates(START.roll, START.depression + 0.3, START.heading + 0.3, START.depth)

@@ -128,6 +128,23 @@ def test_the_sim_driver_app_refuses_a_memq_bus_in_one_line(capsys):
     assert err.count("\n") == 1 and "memq://" in err
 
 
+def test_the_sim_driver_arm_response_puts_the_fr3_response_in_front_of_the_rig_arms():
+    from pydrake.systems.framework import DiagramBuilder
+    from apps.sim_driver import rig_scenario
+    from lapdrake.stations.rig import resolve_rig
+    from lapdrake.stations.sim_station import add_sim_station
+
+    plain, fr3 = rig_scenario(None), rig_scenario(None, arm_response=True)
+    assert not plain.station.latency_faithful.enabled
+    lf = fr3.station.latency_faithful
+    assert (lf.enabled, lf.arm_response, lf.inference_delay) == (True, True, False)
+    for scenario, expected in ((plain, False), (fr3, True)):
+        builder = DiagramBuilder()
+        add_sim_station(builder, scenario.station, resolve_rig(scenario.rig), 0)
+        names = {s.get_name() for s in builder.GetSystems()}
+        assert all((f"{arm}_fr3_response_delay" in names) == expected for arm in ARMS), names
+
+
 class _Host:
     def __init__(self):
         self.t = 100.0

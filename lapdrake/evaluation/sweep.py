@@ -138,6 +138,7 @@ class CellConfig:
     max_tip_speed_m_s: typing.Optional[float] = None
     max_tip_accel_m_s2: typing.Optional[float] = None       # control.rcm_ik's, 0 = off
     max_roll_accel_rad_s2: typing.Optional[float] = None
+    max_joint_accel_rad_s2: typing.Optional[float] = None   # control.rcm_ik's, 0 = off; the FR3's 10
     instrument_clearance_m: typing.Optional[float] = None   # control.rcm_ik's, 0 = off
     latency_faithful: typing.Optional[bool] = None   # the SimStation's station.latency_faithful.enabled
     # A blind row (lapdrake.evaluation.baselines): "blind_image" (the policy shown the episode's first
@@ -565,7 +566,8 @@ def run_settings(c: CellConfig) -> dict:
     overrides = {}
     if c.n_exec is not None:
         overrides["control.executor.n_exec"] = int(c.n_exec)
-    for key in ("max_tip_speed_m_s", "max_tip_accel_m_s2", "max_roll_accel_rad_s2", "instrument_clearance_m"):
+    for key in ("max_tip_speed_m_s", "max_tip_accel_m_s2", "max_roll_accel_rad_s2", "max_joint_accel_rad_s2",
+                "instrument_clearance_m"):
         if getattr(c, key) is not None:
             overrides[f"control.rcm_ik.{key}"] = float(getattr(c, key))
     return overrides

@@ -36,7 +36,6 @@ import math
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from lapdrake import geometry
 from lapdrake.contract import ImmutableValue, LOGGER_CHANNELS, LoggerChannelSamples
 from lapdrake.logger.params import LoggerParams
 

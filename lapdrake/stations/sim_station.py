@@ -17,8 +17,7 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
-from pydrake.geometry import (Box, PerceptionProperties, RenderLabel, Rgba, CollisionFilterDeclaration, Cylinder, GeometryInstance,
-                              GeometrySet, IllustrationProperties, MakePhongIllustrationProperties,
+from pydrake.geometry import (Box, PerceptionProperties, RenderLabel, Rgba, Cylinder, GeometryInstance,
                               Mesh, ProximityProperties, RenderEngineVtkParams, MakeRenderEngineVtk,
                               SceneGraph, AddContactMaterial)
 from pydrake.geometry import ColorRenderCamera, RenderCameraCore, ClippingRange, DepthRange
@@ -26,7 +25,7 @@ from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 from pydrake.multibody.fem import DeformableBodyConfig
 from pydrake.multibody.plant import (AddMultibodyPlant, CoulombFriction, MultibodyPlant,
                                      MultibodyPlantConfig)
-from pydrake.multibody.tree import PdControllerGains, SpatialInertia
+from pydrake.multibody.tree import PdControllerGains
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.common.value import AbstractValue
 from pydrake.common import Parallelism, RandomDistribution

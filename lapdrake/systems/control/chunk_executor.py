@@ -7,7 +7,7 @@ import dataclasses
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
-from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.systems.framework import LeafSystem
 
 from lapdrake.chunks import ACTION_INDEX, ActionChunk, PlannedActions
 from lapdrake.contract import ARMS, CHUNK_LENGTH, ImmutableValue, jaw_command_port

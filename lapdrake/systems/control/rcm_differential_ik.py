@@ -65,6 +65,13 @@ class RcmIkParams:
         5 ms step; the PD-tracked arm lags each joint differently in such a lurch, and its shaft left the
         trocar by 1–4 mm for ~50 ms, while the scripted surgeon's minimum-jerk motions (≤ 0.5 m/s²) stay
         within 0.06 mm.
+    max_joint_accel_rad_s2: bound on how much each joint's commanded velocity may change per second
+        (|v − v_last| ≤ a·period_s, inside the velocity and position bounds, which win where they
+        conflict); ≤ 0 is no bound. The FR3's published limit is 10 rad/s² per joint. Why: a target
+        step (a policy's chunk switch) asked joint 5 for 0.07 → 1.75 rad/s in 35 ms (~50 rad/s²); the
+        simulated arm's 12 N·m wrist lagged the command by 46 mrad and the shaft left the trocar by
+        7 mm (the instant loop's 5 mm aborts); a real FR3 rejects or rate-limits such a command. A QP
+        made infeasible by the bound is solved again without it.
     instrument_clearance_m, clearance_gain_per_s: with `other_tip_pose` connected, the distance between
         the two instruments' distal axes (from clearance_distal_m beyond each tip to clearance_shaft_m up
         each shaft) may shrink at most at clearance_gain_per_s × (distance − instrument_clearance_m), and
@@ -97,6 +104,7 @@ class RcmIkParams:
     max_rcm_drift_m: float = 2e-4
     max_tip_accel_m_s2: float = 0.0
     max_roll_accel_rad_s2: float = 0.0
+    max_joint_accel_rad_s2: float = 0.0
     instrument_clearance_m: float = 0.0
     clearance_gain_per_s: float = 10.0
     clearance_distal_m: float = 0.006
@@ -155,6 +163,7 @@ class RcmDifferentialIK(LeafSystem):
         s.t. R_perp J_S v = R_perp (k_rcm e_W + δ̂/dt)    (2 rows: RCM, existing error decays)
              d_min ≤ depth + dt s·J_E v ≤ d_max            (insertion depth)
              q_min + m ≤ q + v dt ≤ q_max − m, |v| ≤ f v_max
+             |v − v_last| ≤ a_max dt                          (joint acceleration, when bounded)
              n·J_C v ≥ min(−k_c (d − d_c), 0)                  (instrument clearance, when connected)
 
     J_task = [tip translation; trocar-coordinate roll rate], V_des = gains × error clipped to the speed
@@ -318,6 +327,13 @@ class RcmDifferentialIK(LeafSystem):
 
         lo = np.maximum(self._neg_v_max, np.minimum((self._q_lo - q) / dt, 0.0))
         hi = np.minimum(self._v_max, np.maximum((self._q_hi - q) / dt, 0.0))
+        self._velocity_box = (lo, hi)
+        if v_last is not None and p.max_joint_accel_rad_s2 > 0.0:
+            step = p.max_joint_accel_rad_s2 * dt
+            lo_a, hi_a = np.maximum(lo, v_last - step), np.minimum(hi, v_last + step)
+            # Where the acceleration band misses the position and velocity bounds, those win.
+            conflict = lo_a > hi_a
+            lo, hi = np.where(conflict, lo, lo_a), np.where(conflict, hi, hi_a)
         self._bounds.evaluator().set_bounds(lo, hi)
         if self._clearance is not None:
             self._update_clearance(snap, X_WE_other)
@@ -393,6 +409,9 @@ class RcmDifferentialIK(LeafSystem):
                 drift_W *= self._params.max_rcm_drift_m / norm
         self.update_qp(snap, target, q_posture, drift_W, speed_scale, v_guess, X_WE_other)
         v = self.solve_qp(v_guess)
+        if v is None and v_guess is not None and self._params.max_joint_accel_rad_s2 > 0.0:
+            self._bounds.evaluator().set_bounds(*self._velocity_box)  # infeasible within the band
+            v = self.solve_qp(v_guess)
         if v is None:
             return np.array(q_cmd, float), False, snap.e_W.copy()
         e_linear_W = snap.e_W - self._dt * snap.R_perp.T @ (snap.J_rcm @ v)

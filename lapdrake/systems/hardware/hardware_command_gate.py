@@ -5,7 +5,7 @@ import dataclasses
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import BasicVector, DiagramBuilder, LeafSystem, TriggerType
+from pydrake.systems.framework import DiagramBuilder, LeafSystem, TriggerType
 
 from lapdrake.contract import ARMS, ENERGY_COMMAND, ImmutableValue, NUM_JOINTS, jaw_command_port, position_command_port
 from lapdrake.hardware.operator_input import OperatorState
