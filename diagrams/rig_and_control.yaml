@@ -23,6 +23,7 @@ shared:
     rcm_ik:
       period_s: 0.01
       max_tip_speed_m_s: 0.15
+      max_joint_accel_rad_s2: 10.0  # the FR3's published limit: a target step no longer lurches the joints (RcmIkParams)
     governor:
       period_s: 0.01           # at the IK rate, so commands are not re-sampled to a coarser staircase
       abort_rcm_error_m: 0.005

@@ -24,6 +24,14 @@ def test_default_scenario_loads_with_its_values():
     assert s.control.governor.abort_rcm_error_m == 0.005
 
 
+@pytest.mark.parametrize("name", ["sim.yaml", "sim_wide.yaml", "replay.yaml", "hardware.yaml",
+                                  "hardware_sim_driver.yaml"])
+def test_every_shipped_scenario_bounds_joint_acceleration_within_the_fr3s(name):
+    # The FR3 publishes 10 rad/s² per joint; a command beyond it lurched the simulated wrist 7 mm off its
+    # trocar, and a real arm rejects it (docs/scenarios.md).
+    assert 0.0 < load_scenario(diagram_file(name)).control.rcm_ik.max_joint_accel_rad_s2 <= 10.0
+
+
 @pytest.mark.parametrize("text,key", [
     ("scenario:\n  station:\n    bogus: 1\n", "station.bogus"),
     ("scenario:\n  station:\n    time_step_s: fast\n", "station.time_step_s"),
