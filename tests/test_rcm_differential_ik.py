@@ -346,9 +346,13 @@ def test_acceleration_bound_smooths_stepped_targets_and_still_reaches_them():
     assert np.percentile(bounded, 90) <= 1.1 * bound and bounded.max() <= 2.0 * bound
     assert data["rcm_error"].data().max() <= RCM_BOUND_M and ik.qp_failure_count(ik_context) == 0
     # A held target is still reached: a 12 mm jump at 1 m/s² takes ~0.25 s (bang-bang: 2·sqrt(d/a)).
+    _assert_reaches_a_held_jump(RcmIkParams(period_s=PERIOD_S, max_tip_accel_m_s2=bound))
+
+
+def _assert_reaches_a_held_jump(params):
+    """A target jumping 0.1 rad in depression and heading and then held is reached within 1 s, on the RCM."""
     jump = TrocarCoordinates(START.roll, START.depression + 0.1, START.heading + 0.1, START.depth)
-    kin, ik, ik_context, data = _run(TrocarScript([START, jump, jump], [0.005, 1.0]), 1.0,
-                                     RcmIkParams(period_s=PERIOD_S, max_tip_accel_m_s2=bound))
+    kin, ik, ik_context, data = _run(TrocarScript([START, jump, jump], [0.005, 1.0]), 1.0, params)
     tip = _tip_positions(kin, data["position_command"].data())
     goal = geometry.tip_pose_from_trocar(kin.p_WT, jump).translation()
     assert np.linalg.norm(tip[0] - goal) > 0.01 and np.linalg.norm(tip[-1] - goal) < 1e-3
@@ -368,13 +372,7 @@ def test_joint_acceleration_bound_holds_every_joint_and_still_reaches_the_target
     assert free.max() > 5 * bound  # the staircase asks the joints for a lurch at every step
     assert bounded.max() <= bound * (1 + 1e-6) + 1e-9
     assert data["rcm_error"].data().max() <= RCM_BOUND_M and ik.qp_failure_count(ik_context) == 0
-    jump = TrocarCoordinates(START.roll, START.depression + 0.1, START.heading + 0.1, START.depth)
-    kin, ik, ik_context, data = _run(TrocarScript([START, jump, jump], [0.005, 1.0]), 1.0,
-                                     RcmIkParams(period_s=PERIOD_S, max_joint_accel_rad_s2=bound))
-    tip = _tip_positions(kin, data["position_command"].data())
-    goal = geometry.tip_pose_from_trocar(kin.p_WT, jump).translation()
-    assert np.linalg.norm(tip[-1] - goal) < 1e-3
-    assert data["rcm_error"].data().max() <= RCM_BOUND_M
+    _assert_reaches_a_held_jump(RcmIkParams(period_s=PERIOD_S, max_joint_accel_rad_s2=bound))
 
 
 def test_instrument_clearance_stops_short_of_the_other_instrument_and_never_pushes():
