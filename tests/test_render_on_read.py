@@ -88,10 +88,11 @@ def test_a_policy_episode_is_the_same_when_only_its_read_frames_render(tiny_chec
         assert lazy[key] == eager[key], key
     for arm in contract.ARMS:
         assert lazy["max_rcm_error_mm"][arm] == pytest.approx(eager["max_rcm_error_mm"][arm], abs=1e-9)
-    assert lazy["sim_s"] == eager["sim_s"] == pytest.approx(duration_s)
+    # Both end together (the one-step policy's random reach may end it early by a trocar violation).
+    assert lazy["sim_s"] == eager["sim_s"] >= 1.0
     np.testing.assert_array_equal(lazy_state, eager_state)  # the same pixels in, the same episode out
     renders = _capture(lazy_built).renderer.render_count
-    frames = int(round(duration_s * 30))  # the 30 Hz camera's captures, every one rendered when eager
+    frames = int(round(eager["sim_s"] * 30))  # the 30 Hz camera's captures, every one rendered when eager
     # On-demand inference (n_exec 3: one step in three infers) reads n_obs = 2 frames per inference, the
     # older of which the step before may have read: far fewer renders than frames, and some.
     assert 0 < renders <= frames / 3 + 2, renders

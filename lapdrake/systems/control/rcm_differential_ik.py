@@ -67,7 +67,8 @@ class RcmIkParams:
         within 0.06 mm.
     max_joint_accel_rad_s2: bound on how much each joint's commanded velocity may change per second
         (|v − v_last| ≤ a·period_s, inside the velocity and position bounds, which win where they
-        conflict); ≤ 0 is no bound. The FR3's published limit is 10 rad/s² per joint. Why: a target
+        conflict; near a position limit the speed is also held to what can brake to rest before it,
+        √(2a·distance)); ≤ 0 is no bound. The FR3's published limit is 10 rad/s² per joint. Why: a target
         step (a policy's chunk switch) asked joint 5 for 0.07 → 1.75 rad/s in 35 ms (~50 rad/s²); the
         simulated arm's 12 N·m wrist lagged the command by 46 mrad and the shaft left the trocar by
         7 mm (the instant loop's 5 mm aborts); a real FR3 rejects or rate-limits such a command. A QP
@@ -329,7 +330,12 @@ class RcmDifferentialIK(LeafSystem):
         hi = np.minimum(self._v_max, np.maximum((self._q_hi - q) / dt, 0.0))
         self._velocity_box = (lo, hi)
         if v_last is not None and p.max_joint_accel_rad_s2 > 0.0:
-            step = p.max_joint_accel_rad_s2 * dt
+            a = p.max_joint_accel_rad_s2
+            step = a * dt
+            # Near a position limit, only the speed the bound can still brake to rest before it: a joint
+            # the limit stopped in one step left the others to jump (the RCM rows) beyond their band.
+            lo = np.maximum(lo, -np.sqrt(2.0 * a * np.maximum(q - self._q_lo, 0.0)))
+            hi = np.minimum(hi, np.sqrt(2.0 * a * np.maximum(self._q_hi - q, 0.0)))
             lo_a, hi_a = np.maximum(lo, v_last - step), np.minimum(hi, v_last + step)
             # Where the acceleration band misses the position and velocity bounds, those win.
             conflict = lo_a > hi_a
