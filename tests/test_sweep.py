@@ -67,7 +67,8 @@ def test_a_cell_sets_the_executor_and_the_controller_limit_of_its_scenario(study
     text = STUDY.format(duration=0.5) + "  - name: Controller limit\n    cells:\n" \
         "    - {label: slow, max_tip_speed_m_s: 0.05}\n    - {label: absurd, max_tip_speed_m_s: 9.0}\n" \
         "    - {label: faithful, latency_faithful: true}\n" \
-        "    - {label: smooth, max_tip_accel_m_s2: 1.0, max_roll_accel_rad_s2: 20.0, instrument_clearance_m: 0.01}\n" \
+        "    - {label: smooth, max_tip_accel_m_s2: 1.0, max_roll_accel_rad_s2: 20.0, instrument_clearance_m: 0.01,\n" \
+        "       max_joint_accel_rad_s2: 5.0}\n" \
         "    - {label: backwards, max_tip_accel_m_s2: -1.0}\n"
     (study_dir / "limits.yaml").write_text(text)
     reference, n_exec_1, slow, absurd, faithful, smooth, backwards = resolve_cells(
@@ -86,6 +87,7 @@ def test_a_cell_sets_the_executor_and_the_controller_limit_of_its_scenario(study
     s = cell_scenario(base, smooth, str(checkpoint), tmp_path)
     ik = s.control.rcm_ik
     assert (ik.max_tip_accel_m_s2, ik.max_roll_accel_rad_s2, ik.instrument_clearance_m) == (1.0, 20.0, 0.01)
+    assert ik.max_joint_accel_rad_s2 == 5.0 and base.control.rcm_ik.max_joint_accel_rad_s2 == 10.0
     assert ik.period_s == base.control.rcm_ik.period_s
     with pytest.raises(ScenarioError, match="max_tip_accel_m_s2"):
         cell_scenario(base, backwards, str(checkpoint), tmp_path)
