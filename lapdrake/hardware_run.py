@@ -391,6 +391,10 @@ def run_hardware(scenario: Scenario, *, simulated_driver: bool = False, real_har
                                            "command_age_p99_s": float(np.percentile(ages, 99)) if ages.size else None}
     finally:
         io.close()
+        if built.policy is not None:
+            # Join the inference thread before the interpreter exits: a daemon thread still inside torch
+            # at exit aborted the process after its summary ("terminate called without an active exception").
+            built.policy.close()
         if "rig_lost" in summary:
             summary["rig_lost"]["host_time_s"]["closed"] = time.time()
         if built.recorder is not None:

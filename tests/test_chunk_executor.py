@@ -334,3 +334,25 @@ def test_interpolated_tip_and_roll_move_linearly_between_steps_and_hold_on_the_l
         assert dz == pytest.approx(expected_index * 1e-3, abs=1e-9), t
         assert target.roll - roll_anchor == pytest.approx(expected_index * 0.01, abs=1e-9), t
         assert rig.jaw("right") == pytest.approx(jaw_index / 20), t  # the jaw stays on its step
+
+
+def test_an_arm_not_yet_measured_holds_until_its_first_pose_then_starts_there():
+    # A hardware arm before its first status: its tip pose is unknown (NaN). Its target must be unknown
+    # too (the RCM IK holds on NaN), not zeros or a default posture's tip, which the IK would drive to.
+    unknown = RigidTransform(np.vstack([np.full((3, 4), np.nan), [0.0, 0.0, 0.0, 1.0]]))
+    executor = ChunkExecutor(PARAMS, P_WT)
+    context = executor.CreateDefaultContext()
+    executor.GetInputPort("action_chunk").FixValue(context, ActionChunk())
+    executor.GetInputPort("left_tip_pose").FixValue(context, unknown)
+    executor.GetInputPort("right_tip_pose").FixValue(context, _X_WE("right"))
+    executor.ExecuteInitializationEvents(context)
+    assert np.isnan(executor.GetOutputPort("left_trocar_target").Eval(context)).all()
+    executor.ExecuteForcedEvents(context)
+    assert np.isnan(executor.GetOutputPort("left_trocar_target").Eval(context)).all()
+    np.testing.assert_allclose(executor.GetOutputPort("right_trocar_target").Eval(context),
+                               TIP["right"].as_array(), atol=1e-9)
+    executor.GetInputPort("left_tip_pose").FixValue(context, _X_WE("left"))
+    context.SetTime(0.01)
+    executor.ExecuteForcedEvents(context)
+    np.testing.assert_allclose(executor.GetOutputPort("left_trocar_target").Eval(context),
+                               TIP["left"].as_array(), atol=1e-9)

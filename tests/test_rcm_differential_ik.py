@@ -431,3 +431,18 @@ def test_arm_positions_inverts_full_positions():
     full = kin.full_positions(q0)
     assert len(full) > len(q0)
     np.testing.assert_array_equal(kin.arm_positions(full), q0)
+
+
+def test_an_arm_not_yet_measured_reports_an_unknown_tip_not_the_default_posture():
+    kin, q0 = _setup()
+    ik = RcmDifferentialIK(kin, RcmIkParams(period_s=PERIOD_S))
+    context = ik.CreateDefaultContext()
+    ik.GetInputPort("robot_state").FixValue(context, np.full(14, np.nan))  # no status yet
+    ik.ExecuteInitializationEvents(context)
+    assert not ik.is_initialised(context)
+    assert np.isnan(ik.GetOutputPort("tip_pose").Eval(context).GetAsMatrix4()[:3]).all()
+    assert np.isnan(ik.GetOutputPort("trocar_state").Eval(context)).all()
+    assert np.isnan(ik.GetOutputPort("rcm_error").Eval(context)).all()
+    ik.GetInputPort("robot_state").FixValue(context, np.concatenate([q0, np.zeros(7)]))  # the first status
+    X = ik.GetOutputPort("tip_pose").Eval(context)
+    np.testing.assert_allclose(X.GetAsMatrix4(), kin.tip_pose(q0).GetAsMatrix4(), atol=1e-12)

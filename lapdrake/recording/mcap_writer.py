@@ -157,7 +157,10 @@ class McapWriter:
     # --- typed helpers ------------------------------------------------------------------------------
 
     def write_pose(self, topic: str, X_FE, time_s: float, frame_id: str = "world") -> bool:
-        """foxglove.PoseInFrame of a RigidTransform X_FE (pose of E in frame `frame_id` = F)."""
+        """foxglove.PoseInFrame of a RigidTransform X_FE (pose of E in frame `frame_id` = F); a
+        non-finite pose (an arm not yet measured) is not written (False)."""
+        if not np.isfinite(X_FE.GetAsMatrix4()).all():
+            return False
         p, q = _position_quaternion(X_FE)
         return self.write(topic, schemas.POSE_IN_FRAME, {
             "timestamp": foxglove_time(time_s), "frame_id": frame_id,
@@ -165,7 +168,10 @@ class McapWriter:
 
     def write_transform(self, parent_frame_id: str, child_frame_id: str, X_PC, time_s: float,
                         topic: str = "/tf") -> bool:
-        """foxglove.FrameTransform: the pose X_PC of the child frame C in the parent P."""
+        """foxglove.FrameTransform: the pose X_PC of the child frame C in the parent P (not written,
+        False, when non-finite)."""
+        if not np.isfinite(X_PC.GetAsMatrix4()).all():
+            return False
         p, q = _position_quaternion(X_PC)
         return self.write(topic, schemas.FRAME_TRANSFORM, {
             "timestamp": foxglove_time(time_s), "parent_frame_id": parent_frame_id,

@@ -166,7 +166,8 @@ class ChunkExecutor(LeafSystem):
 
     Hold: before any chunk, for a chunk with `valid=False`, any non-finite action anywhere in it (a
     policy that emits a NaN is not trusted for any of its chunk), or a non-finite anchor pose, the
-    targets stay at their last value (the first tick initialises them from the measured poses), the
+    targets stay at their last value (initialised from the measured poses, an arm not yet measured at
+    its first finite pose, NaN until then: the IK holds), the
     jaws are unchanged and the energy request is 0. Outputs come from state only (no feedthrough).
 
     `next_adoption_s` (BasicVector 1): the earliest time at which a usable newer chunk would be adopted,
@@ -353,8 +354,8 @@ class ChunkExecutor(LeafSystem):
 
     def _measured_targets(self, context, old: np.ndarray | None) -> np.ndarray:
         """Trocar coordinates of the measured tip poses; an arm with a non-finite pose keeps `old`
-        (zeros when there is none)."""
-        targets = np.zeros((len(ARMS), 4)) if old is None else np.array(old)
+        (NaN when there is none: the RCM IK then holds, where zeros would be a target far from the arm)."""
+        targets = np.full((len(ARMS), 4), np.nan) if old is None else np.array(old)
         for i, (arm, X_WE) in enumerate(zip(ARMS, self._measured_poses(context))):
             if _is_finite_pose(X_WE):
                 targets[i] = trocar_from_tip_pose(self._p_WT[arm], X_WE).as_array()
@@ -390,8 +391,9 @@ class ChunkExecutor(LeafSystem):
                 until = max(until, t + self._params.n_exec * self._params.action_period_s)
             s = dataclasses.replace(s, chunk=chunk, received_s=t, usable=usable, X_WE_anchor=poses,
                                     energy_until_s=until)
-        if s.targets is None:
-            s = dataclasses.replace(s, targets=self._frozen(self._measured_targets(context, None)))
+        if s.targets is None or not np.isfinite(s.targets).all():
+            # Not yet measured (a hardware arm before its first status): from its first measured pose.
+            s = dataclasses.replace(s, targets=self._frozen(self._measured_targets(context, s.targets)))
 
         if not s.usable:
             s = dataclasses.replace(s, energy=0.0, energy_until_s=-np.inf)

@@ -17,6 +17,9 @@ from lapdrake.systems.control.rcm_kinematics import RcmKinematics, RcmSnapshot
 NUM_ARM_JOINTS = 7
 MAX_PERIOD_S = 0.01  # The controller must run at 100 Hz or faster.
 
+# The tip pose of an arm not yet measured nor commanded: unknown.
+_UNKNOWN_POSE = RigidTransform(np.vstack([np.full((3, 4), np.nan), [0.0, 0.0, 0.0, 1.0]]))
+
 # Status discrete-state slots.
 _INITIALISED, _QP_FAILURES, _RESYNCS = range(3)
 
@@ -156,7 +159,7 @@ class RcmDifferentialIK(LeafSystem):
     BasicVector(1), metres; ``tip_pose`` AbstractValue[RigidTransform], X_WE; ``trocar_state``
     BasicVector(4), (roll, depression, heading, depth); ``inverse_condition`` BasicVector(1)
     (RcmKinematics.inverse_condition). The last four come from the measured q (from the command where
-    there is no robot).
+    there is no robot); they are NaN while a connected arm has been neither measured nor initialised.
 
     Each update solves one QP in the joint velocity v (7), built once and updated in place:
 
@@ -463,9 +466,16 @@ class RcmDifferentialIK(LeafSystem):
         q = self._robot_state.Eval(context)[:NUM_ARM_JOINTS]
         return np.array(q) if np.isfinite(q).all() else None
 
-    def _reported_q(self, context) -> np.ndarray:
+    def _reported_q(self, context) -> np.ndarray | None:
+        """The measured q, else the command once there is one; None before either (a hardware arm
+        before its first status): the outputs are then NaN, not those of the default posture, which
+        the chunk executor would take for the tip's start and the IK then drive to."""
         q = self._measured_q(context)
-        return q if q is not None else context.get_discrete_state(self._q_cmd_index).get_value()
+        if q is not None:
+            return q
+        if self._robot_state.HasValue(context) and not self.is_initialised(context):
+            return None
+        return context.get_discrete_state(self._q_cmd_index).get_value()
 
     # ---------------------------------------------------------------- state
     def set_initial_command(self, context, q0) -> None:
@@ -559,10 +569,13 @@ class RcmDifferentialIK(LeafSystem):
         output.SetAtIndex(0, self._kin.rcm_error(q))
 
     def _calc_tip_pose(self, context, output):
-        output.set_value(self._kin.tip_pose(self._reported_q(context)))
+        q = self._reported_q(context)
+        output.set_value(_UNKNOWN_POSE if q is None else self._kin.tip_pose(q))
 
     def _calc_trocar_state(self, context, output: BasicVector):
-        output.SetFromVector(self._kin.trocar_coordinates(self._reported_q(context)).as_array())
+        q = self._reported_q(context)
+        output.SetFromVector(np.full(4, np.nan) if q is None else self._kin.trocar_coordinates(q).as_array())
 
     def _calc_inverse_condition(self, context, output: BasicVector):
-        output.SetAtIndex(0, self._kin.inverse_condition(self._reported_q(context)))
+        q = self._reported_q(context)
+        output.SetAtIndex(0, np.nan if q is None else self._kin.inverse_condition(q))
