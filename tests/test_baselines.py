@@ -141,3 +141,16 @@ def test_selection_writes_the_four_cells_on_the_same_seeds(tiny_checkpoint, tmp_
     again = run_selection(load_scenario(), str(tiny_checkpoint), str(tmp_path / "pairs"), tmp_path / "sel",
                           episodes=2, first_seed=3, duration_s=0.3, progress=False)
     assert again.result["cells"]["instant"]["episodes"] == result["cells"]["instant"]["episodes"]
+
+
+def test_a_blind_row_against_a_cell_with_no_finished_episode_is_no_verdict_not_an_error():
+    # Every task of a cell can fail (a worker with other sources refuses its tasks): the selection must
+    # still be written, the comparison saying it has nothing to compare.
+    from lapdrake.evaluation.selection import fisher_rows, format_selection
+    done = {"n": 16, "counts": {"full_approach": 4}, "max_rcm_error_mm": {"left": 0.3, "right": 0.2}}
+    empty = {"n": 0, "counts": {"full_approach": 0}, "max_rcm_error_mm": {"left": 0.0, "right": 0.0}}
+    rows = fisher_rows({"instant": done, "latency_faithful": done, "blind_image": empty, "open_loop_replay": done})
+    r = rows["blind_image"]["vs_latency_faithful"]
+    assert r["blind"] == "0/0" and np.isnan(r["p"]) and r["blind_below_at_0.05"] is False
+    assert rows["open_loop_replay"]["vs_instant"]["p"] == 1.0
+    assert any("nan" in line for line in format_selection({"cells": {}, "fisher_full_approach": rows}))

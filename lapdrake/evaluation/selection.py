@@ -73,9 +73,13 @@ def fisher_rows(cells: dict) -> dict:
                 continue
             a = cells[policy]
             k_b, k_a = b["counts"]["full_approach"], a["counts"]["full_approach"]
-            p = stats.fisher_p(k_b, b["n"], k_a, a["n"])
+            if not (b["n"] and a["n"]):  # a cell none of whose episodes finished: nothing to compare
+                p, below = float("nan"), False
+            else:
+                p = stats.fisher_p(k_b, b["n"], k_a, a["n"])
+                below = bool(k_b / b["n"] < k_a / a["n"] and p <= SIGNIFICANCE)
             row[f"vs_{policy}"] = {"blind": f"{k_b}/{b['n']}", "policy": f"{k_a}/{a['n']}", "p": p,
-                                   "blind_below_at_0.05": bool(k_b / b["n"] < k_a / a["n"] and p <= SIGNIFICANCE)}
+                                   "blind_below_at_0.05": below}
         out[blind] = row
     return out
 
