@@ -329,9 +329,7 @@ class RcmDifferentialIK(LeafSystem):
         self._depth.evaluator().UpdateCoefficients((snap.s_W @ snap.Jv_WE).reshape(1, n),
                                                     self._depth_lo, self._depth_hi)
 
-        lo = np.maximum(self._neg_v_max, np.minimum((self._q_lo - q) / dt, 0.0))
-        hi = np.minimum(self._v_max, np.maximum((self._q_hi - q) / dt, 0.0))
-        self._velocity_box = (lo, hi)
+        lo, hi = self._velocity_box(q)
         if v_last is not None and p.max_joint_accel_rad_s2 > 0.0:
             a = p.max_joint_accel_rad_s2
             step = a * dt
@@ -346,6 +344,14 @@ class RcmDifferentialIK(LeafSystem):
         self._bounds.evaluator().set_bounds(lo, hi)
         if self._clearance is not None:
             self._update_clearance(snap, X_WE_other)
+
+    def _velocity_box(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The joint velocity bounds at q from the velocity and position limits (a limit already passed
+        is relaxed to allow v = 0), without the acceleration band."""
+        dt = self._dt
+        lo = np.maximum(self._neg_v_max, np.minimum((self._q_lo - q) / dt, 0.0))
+        hi = np.minimum(self._v_max, np.maximum((self._q_hi - q) / dt, 0.0))
+        return lo, hi
 
     def instrument_axis(self, X_WE: RigidTransform) -> tuple[np.ndarray, np.ndarray]:
         """The distal axis segment of an instrument at tip pose X_WE (E's z points distally)."""
@@ -419,7 +425,7 @@ class RcmDifferentialIK(LeafSystem):
         self.update_qp(snap, target, q_posture, drift_W, speed_scale, v_guess, X_WE_other)
         v = self.solve_qp(v_guess)
         if v is None and v_guess is not None and self._params.max_joint_accel_rad_s2 > 0.0:
-            self._bounds.evaluator().set_bounds(*self._velocity_box)  # infeasible within the band
+            self._bounds.evaluator().set_bounds(*self._velocity_box(snap.q))  # infeasible within the band
             v = self.solve_qp(v_guess)
         if v is None:
             return np.array(q_cmd, float), False, snap.e_W.copy()
