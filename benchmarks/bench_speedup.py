@@ -44,7 +44,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 
 _EPISODE = r"""
-import hashlib, json, sys, time
+import contextlib, hashlib, json, sys, time
 import numpy as np
 import lapdrake
 from lapdrake.builder import build_diagram
@@ -73,17 +73,16 @@ def fingerprint(plan):
     return h.hexdigest()
 
 
-t_build = time.perf_counter()
-built = build_diagram(scenario, seed=seed)
-build_s = time.perf_counter() - t_build
-cpu0 = time.process_time()
 profiler = None
 if profile:
     from lapdrake.profiling import SystemProfiler
     profiler = SystemProfiler()
-    with profiler:
-        r = simulate_built(built, seed, duration)
-else:
+# The profiler wraps a system's callbacks as they are declared: the diagram is built inside it.
+with profiler if profiler is not None else contextlib.nullcontext():
+    t_build = time.perf_counter()
+    built = build_diagram(scenario, seed=seed)
+    build_s = time.perf_counter() - t_build
+    cpu0 = time.process_time()
     r = simulate_built(built, seed, duration)
 out = {"sim_s": r["sim_s"], "wall_s": r["wall_s"], "rtf": r["realtime_factor"], "build_s": build_s,
        "cpu_s": time.process_time() - cpu0, "stages": [k for k, v in r["stages"].items() if v],

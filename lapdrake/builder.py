@@ -106,6 +106,7 @@ EXPORTED_OUTPUTS = {
     "stage_times": ("stage_monitor", "stage_times"),
     "max_rcm_error": ("stage_monitor", "max_rcm_error"),
     "grasp_depth": ("stage_monitor", "grasp_depth"),
+    "cut_site_approach": ("stage_monitor", "cut_site_approach"),
     "energy_log": ("energy_interlock", "log"),
     "observation": ("latency_compensator", "observation"),
     "phase": ("phase_source", "phase"),

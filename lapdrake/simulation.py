@@ -8,6 +8,8 @@ import json
 import time
 from pathlib import Path
 
+import numpy as np
+
 from pydrake.systems.analysis import Simulator
 
 from lapdrake.builder import build_diagram
@@ -126,13 +128,14 @@ def governor_status(built, root_context) -> dict:
 def episode_summary(read_monitor, seed: int, sim_s: float, wall_s: float, ended_by: str,
                     energy: dict, governor: dict | None = None) -> dict:
     """One episode of the summary schema (`episodes[i]`), from the StageMonitor's outputs now
-    (`read_monitor(port_name)`: stages, stage_times, max_rcm_error, grasp_depth), the energy record
+    (`read_monitor(port_name)`: stages, stage_times, max_rcm_error, grasp_depth, cut_site_approach), the energy record
     ({granted_s, granted_with_jaw_open_s, denials}) and the governors' final status (governor_status);
     `lapdrake simulate` and `lapdrake sim-driver` write it."""
     flags = read_monitor("stages")
     times = read_monitor("stage_times")
     rcm = read_monitor("max_rcm_error")
     depth = read_monitor("grasp_depth")
+    closest, closest_at, at_bite = read_monitor("cut_site_approach")
     return {
         "seed": int(seed),
         "stages": {name: bool(flags[i] > 0.5) for i, name in enumerate(SCORED_STAGES)},
@@ -140,6 +143,9 @@ def episode_summary(read_monitor, seed: int, sim_s: float, wall_s: float, ended_
         "trocar_violation": bool(flags[STAGES.index("trocar_violation")] > 0.5),
         "max_rcm_error_mm": {arm: float(rcm[i] * 1e3) for i, arm in enumerate(ARMS)},
         "grasp_depth_mm": {arm: float(depth[i] * 1e3) for i, arm in enumerate(ARMS)},
+        # How near the cutting tip came to the cut site (None: it never did / its jaw never held tissue).
+        "cut_site_approach": {"closest_mm": _mm_or_none(closest), "closest_at_s": _mm_or_none(closest_at, 1.0),
+                              "at_bite_mm": _mm_or_none(at_bite)},
         "energy": energy,
         "governor": governor or {},
         "sim_s": float(sim_s),
@@ -147,6 +153,11 @@ def episode_summary(read_monitor, seed: int, sim_s: float, wall_s: float, ended_
         "realtime_factor": float(sim_s / wall_s) if wall_s > 0 else float("inf"),
         "ended_by": ended_by,
     }
+
+
+def _mm_or_none(value: float, scale: float = 1e3):
+    """A finite reading scaled (m to mm by default), None where there is none (NaN, inf, a negative time)."""
+    return float(value * scale) if np.isfinite(value) and value >= 0 else None
 
 
 def run_episodes(scenario: Scenario, seeds, duration_s=None, meshcat=None, record_path=None,

@@ -95,7 +95,7 @@ def test_evaluate_writes_the_simulate_schema_and_the_protocol(in_process):
     summary = json.loads((out / "summary.json").read_text())
     assert [e["seed"] for e in summary["episodes"]] == list(SEEDS)
     simulate_fields = {"seed", "stages", "stage_times_s", "trocar_violation", "max_rcm_error_mm", "grasp_depth_mm",
-                       "energy", "governor", "sim_s", "wall_s", "realtime_factor", "ended_by"}
+                       "cut_site_approach", "energy", "governor", "sim_s", "wall_s", "realtime_factor", "ended_by"}
     for e in summary["episodes"]:
         assert set(e) == simulate_fields
         assert {g["mode"] for g in e["governor"].values()} <= {"OK", "HOLD"}  # the scripted surgeon never aborts

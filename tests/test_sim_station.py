@@ -80,6 +80,11 @@ def test_short_episode_keeps_both_trocars_and_reports_a_summary(scenario):
     assert ep["energy"]["granted_with_jaw_open_s"] == 0.0
     assert set(ep["stages"]) == {"grasp", "lift", "at_site", "jaw_on_tissue", "cut"}
     assert ep["grasp_depth_mm"] == {"left": 0.0, "right": 0.0}  # no jaw has closed on tissue yet
+    approach = ep["cut_site_approach"]
+    # The dissector is on its way: some centimetres from the site, nearest at some time in the episode,
+    # and no bite yet.
+    assert 6.0 < approach["closest_mm"] < 150.0 and 0.0 <= approach["closest_at_s"] <= 1.5
+    assert approach["at_bite_mm"] is None
 
 
 def test_scripted_surgeon_is_seeded_and_within_its_speed(scenario):
@@ -138,6 +143,10 @@ def test_full_fifteen_second_episode(scenario):
     # The grasper held tissue somewhere between its jaws: deeper than nothing, no deeper than the jaws.
     jaw_mm = 1e3 * build_jaw_length_m(scenario, "left")
     assert 0.0 < ep["grasp_depth_mm"]["left"] <= jaw_mm
+    # The scripted dissector reached the site and bit the tissue there.
+    approach = ep["cut_site_approach"]
+    assert ep["stages"]["at_site"] == (approach["closest_mm"] <= 6.0)
+    assert approach["at_bite_mm"] is not None and approach["closest_mm"] <= approach["at_bite_mm"] + 1e-9
 
 
 def test_station_logger_streams_arrive_with_host_and_board_stamps(scenario):

@@ -59,6 +59,7 @@ class StageMonitor(LeafSystem):
         - grasp_depth
         - oracle_phase
         - cut_site
+        - cut_site_approach
 
     At `period_s` (100 Hz): tissue is *held* by a jaw when appendix vertices lie between its jaws (in the
     tip frame) with the aperture below `jaw_closed_on_tissue_max`. grasp = the left jaw holds tissue;
@@ -71,7 +72,10 @@ class StageMonitor(LeafSystem):
     [left, right] in metres, `grasp_depth` [left, right] in metres: the largest mean depth of the held
     tissue between an arm's jaws over the episode, each point's depth measured from the jaws' distal end
     (0 when a jaw never closed on tissue; lapdrake's reading of the paper's Table 2 "grasp depth"), `oracle_phase` [ordinal, fraction, time_to_boundary] from the stages, `cut_site` p_WS of the
-    (deformed) cut site now, from `deformable_configuration` (what the scripted surgeon looks at).
+    (deformed) cut site now, from `deformable_configuration` (what the scripted surgeon looks at). `cut_site_approach` [closest m, its time s, at bite m] says how
+    near the cutting (right) tip came to that site: the smallest distance over the episode and when, and
+    the distance when its jaw first held tissue (NaN until then) — whether a missed cut bit the appendix
+    elsewhere or never came near it.
     """
 
     def __init__(self, params: StageMonitorParams, arms: dict, appendix_geometry_id,
@@ -107,6 +111,7 @@ class StageMonitor(LeafSystem):
         self._rcm = self.DeclareDiscreteState(np.zeros(2))
         self._cut_time = self.DeclareDiscreteState(np.zeros(1))
         self._depth = self.DeclareDiscreteState(np.zeros(2))
+        self._approach = self.DeclareDiscreteState(np.array([np.inf, -1.0, np.nan]))
         # Unrestricted, like the loggers' updates at the same ticks: the Simulator applies unrestricted
         # updates before it computes discrete ones, which invalidates every cache in between; in one
         # phase the instrument-state sensors and the plant's body poses are computed once per tick.
@@ -118,6 +123,8 @@ class StageMonitor(LeafSystem):
             c.get_discrete_state(self._rcm).value()))
         self.DeclareVectorOutputPort("grasp_depth", 2, lambda c, o: o.SetFromVector(
             c.get_discrete_state(self._depth).value()))
+        self.DeclareVectorOutputPort("cut_site_approach", 3, lambda c, o: o.SetFromVector(
+            c.get_discrete_state(self._approach).value()))
         self.DeclareVectorOutputPort("oracle_phase", 3, self._oracle_phase,
                                      prerequisites_of_calc={self.time_ticket(), self.all_state_ticket()})
         self.DeclareVectorOutputPort("cut_site", 3, lambda c, o: o.SetFromVector(self.cut_site(c)),
@@ -188,8 +195,14 @@ class StageMonitor(LeafSystem):
         now[1] = now[0] and np.mean(points[held_left, 2] - self._ref[held_left, 2]) >= self._p.lift_m
         X_right = tips["right"]
         site = self._cut_weights @ v[self._cut_site]
-        now[2] = np.linalg.norm(X_right.translation() - site) <= self._p.at_site_radius_m
+        distance = float(np.linalg.norm(X_right.translation() - site))
+        now[2] = distance <= self._p.at_site_radius_m
         held_right, depth_right = self._held(context, "right", points, poses)
+        approach = context.get_discrete_state(self._approach).value().copy()
+        if distance < approach[0]:
+            approach[:2] = distance, t
+        if len(held_right) and np.isnan(approach[2]):
+            approach[2] = distance
         depth = context.get_discrete_state(self._depth).value().copy()
         for i, d in enumerate((depth_left, depth_right)):
             if len(d):  # the mean over the held points: a tip bite is shallow, a full bite half the jaw
@@ -208,6 +221,7 @@ class StageMonitor(LeafSystem):
         discrete_state.get_mutable_vector(self._rcm).SetFromVector(rcm)
         discrete_state.get_mutable_vector(self._cut_time).SetFromVector([cut_time])
         discrete_state.get_mutable_vector(self._depth).SetFromVector(depth)
+        discrete_state.get_mutable_vector(self._approach).SetFromVector(approach)
         if now[5]:
             # The protocol ends the episode here; the Simulator stops after this step (no per-step
             # monitor callback needed).
