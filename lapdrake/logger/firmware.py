@@ -280,6 +280,11 @@ def host_time_of_board(params: LoggerParams, b):
     return (np.asarray(b, float) - c.offset_s) / (1.0 + c.drift_ppm * 1e-6)
 
 
+def _host_time_of_board_scalar(clock, b: float) -> float:
+    """host_time_of_board of one float, in Python floats (the live path's; the same arithmetic)."""
+    return (b - clock.offset_s) / (1.0 + clock.drift_ppm * 1e-6)
+
+
 def initial_state(params: LoggerParams, seed: int, t_start_s: float) -> FirmwareState:
     """Board boot at host time t_start_s with random phases of the loop, ranging, hub, ADC and radio."""
     g = np.random.default_rng([int(seed), 99])
@@ -393,18 +398,22 @@ def _trocar_quaternion(roll, depression, heading):
     return _q_product(_q_product(q_h, _Q_C_TUPLE), _q_product(q_d, q_r))
 
 
-def _noise_row(seed, stream, index, width):
+def _noise_at(seed, stream, index, kind: str, parameter: float = 0.0):
+    """The draw of event `index` (one row of its block: an array for "normal", else a float)."""
     i = int(index) + _INDEX_BIAS
     block = i // _BLOCK
-    return _noise_block(int(seed), stream, block, "normal", float(width))[i - block * _BLOCK].tolist()
+    return _noise_block(int(seed), stream, block, kind, parameter)[i - block * _BLOCK]
+
+
+def _noise_row(seed, stream, index, width):
+    return _noise_at(seed, stream, index, "normal", float(width)).tolist()
 
 
 def _imu_row(params, state, truth, b_tick: float) -> list:
     """_imu_values for one loop iteration at board time b_tick, as a list of 10 floats."""
     imu = params.imu
     j = math.floor((b_tick - imu.read_time_s - state.imu0_board_s) / imu.report_period_s)
-    c = params.clock
-    t_att = (state.imu0_board_s + j * imu.report_period_s - c.offset_s) / (1.0 + c.drift_ppm * 1e-6) \
+    t_att = _host_time_of_board_scalar(params.clock, state.imu0_board_s + j * imu.report_period_s) \
         - imu.fusion_delay_s
     h = _GYRO_DIFF_S
     t = np.array([t_att, t_att + h, t_att - h])
@@ -594,9 +603,7 @@ def _arrivals(params, state, ticks, b_tick, t_tick):
 
 
 def _uniform_one(seed, stream, index) -> float:
-    i = int(index) + _INDEX_BIAS
-    block = i // _BLOCK
-    return float(_noise_block(int(seed), stream, block, "uniform", 0.0)[i - block * _BLOCK])
+    return float(_noise_at(seed, stream, index, "uniform"))
 
 
 def _advance_one(params, state, truth, tick: int, b_tick: float) -> tuple[FirmwareState, Packets]:
@@ -606,7 +613,7 @@ def _advance_one(params, state, truth, tick: int, b_tick: float) -> tuple[Firmwa
     hall, hall_updates = _hall_one(params, state, truth, b_tick)
     link, c = params.link, params.clock
     if link.kind == "usb":
-        t_tick = (b_tick - c.offset_s) / (1.0 + c.drift_ppm * 1e-6)
+        t_tick = _host_time_of_board_scalar(c, b_tick)
         leave = math.ceil(t_tick / link.frame_s) * link.frame_s
     elif link.kind == "ble":
         n = math.ceil((b_tick - state.ce0_board_s) / link.frame_s)
@@ -615,12 +622,10 @@ def _advance_one(params, state, truth, tick: int, b_tick: float) -> tuple[Firmwa
             # numpy's log on arrays, as _arrivals takes it (math.log can differ from it in the last bit).
             logs = np.log([max(u, 1e-300), link.retransmit_probability]).tolist()
             n = n + math.floor(logs[0] / logs[1])
-        leave = (state.ce0_board_s + n * link.frame_s - c.offset_s) / (1.0 + c.drift_ppm * 1e-6)
+        leave = _host_time_of_board_scalar(c, state.ce0_board_s + n * link.frame_s)
     else:
         raise ValueError(f"unknown link kind {link.kind!r}")
-    i = tick + _INDEX_BIAS
-    block = i // _BLOCK
-    gamma = float(_noise_block(int(state.seed), _S_JIT, block, "gamma", float(link.jitter_shape))[i - block * _BLOCK])
+    gamma = float(_noise_at(state.seed, _S_JIT, tick, "gamma", float(link.jitter_shape)))
     arrive = leave + link.min_delay_s + gamma * (link.jitter_mean_s / link.jitter_shape)
     delivered = _uniform_one(state.seed, _S_LOSS, tick) >= link.loss_probability
     last_host = max(state.last_host_s, arrive) if delivered else state.last_host_s
