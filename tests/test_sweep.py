@@ -499,3 +499,17 @@ def test_a_training_resumed_past_a_step_it_did_not_keep_is_refused_not_silently_
                      corpus=str(study_dir / "data"), snapshot_steps=(2,))
     with pytest.raises(SweepError, match=r"resumed past step\(s\) 2"):
         train_task(spec)
+
+
+def test_cut_site_approach_summarises_the_episodes_that_have_the_record():
+    from lapdrake.evaluation.stats import cut_site_approach
+    episodes = [{"cut_site_approach": {"closest_mm": 4.0, "closest_at_s": 9.1, "at_bite_mm": 5.0}},
+                {"cut_site_approach": {"closest_mm": 30.0, "closest_at_s": 14.9, "at_bite_mm": None}},
+                {"cut_site_approach": {"closest_mm": 12.0, "closest_at_s": 11.0, "at_bite_mm": 17.0}},
+                {"stages": {}}]  # written before the record: left out, not counted as a miss
+    summary = cut_site_approach(episodes)
+    assert summary["episodes"] == 3 and summary["bites"] == 2
+    assert summary["closest_mm_median"] == pytest.approx(12.0)
+    assert summary["at_bite_mm_median"] == pytest.approx(11.0)
+    empty = cut_site_approach([{"stages": {}}])
+    assert empty["episodes"] == 0 and np.isnan(empty["closest_mm_median"])

@@ -322,4 +322,9 @@ def format_summary(summary: dict) -> list[str]:
                  f"{extras['rcm_within_target']}/{n} episodes within {stats.RCM_TARGET_MM} mm on both arms")
     lines.append(f"  energy granted   {extras['energy_granted_s']:.2f} s per episode; "
                  f"{extras['energy_with_jaw_open_s']:.2f} s with the cutting jaw open (the most)")
+    approach = stats.cut_site_approach(summary["episodes"])
+    if approach["episodes"]:
+        lines.append(f"  cut site         the cutting tip came within {approach['closest_mm_median']:.1f} mm of it "
+                     f"(median); its jaw bit tissue in {approach['bites']}/{approach['episodes']} episodes, "
+                     f"{approach['at_bite_mm_median']:.1f} mm from the site (median)")
     return lines

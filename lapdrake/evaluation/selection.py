@@ -88,6 +88,7 @@ def cell_record(summary: dict) -> dict:
     """A cell as the closed-loop results hold it: statistics, extras, per-episode records."""
     episodes = summary["episodes"]
     return {**stats.scored_statistics(episodes), **stats.closed_loop_extras(episodes),
+            "cut_site_approach_mm": stats.cut_site_approach(episodes),
             "fingerprint": summary["protocol"]["fingerprint"], "seeds_missing": summary["protocol"]["seeds_missing"],
             "episodes": episodes}
 

@@ -116,3 +116,16 @@ def closed_loop_extras(episodes: list) -> dict:
             "rcm_within_target": within,
             "energy_granted_s": sum(granted) / len(granted) if granted else float("nan"),
             "energy_with_jaw_open_s": max(open_s) if open_s else float("nan")}
+
+
+def cut_site_approach(episodes: list) -> dict:
+    """How near the cutting tip came to the cut site over a cell's episodes (the StageMonitor's
+    `cut_site_approach`): the episodes with a record, the median of their closest approach, the episodes
+    whose jaw bit tissue and the median distance of those first bites from the site (mm; NaN without)."""
+    import numpy as np
+
+    records = [e["cut_site_approach"] for e in episodes if e.get("cut_site_approach")]
+    closest = [r["closest_mm"] for r in records if r.get("closest_mm") is not None]
+    bites = [r["at_bite_mm"] for r in records if r.get("at_bite_mm") is not None]
+    return {"episodes": len(records), "closest_mm_median": float(np.median(closest)) if closest else float("nan"),
+            "bites": len(bites), "at_bite_mm_median": float(np.median(bites)) if bites else float("nan")}
