@@ -356,3 +356,46 @@ def test_an_arm_not_yet_measured_holds_until_its_first_pose_then_starts_there():
     executor.ExecuteForcedEvents(context)
     np.testing.assert_allclose(executor.GetOutputPort("left_trocar_target").Eval(context),
                                TIP["left"].as_array(), atol=1e-9)
+
+
+@pytest.mark.parametrize("anchor_pose", ["observation", "adoption"])
+def test_a_chunk_is_unwound_from_the_tip_pose_at_its_anchor_time(anchor_pose):
+    # The arm moves in depth while the policy infers: the chunk's deltas describe the motion from the
+    # observation's instant, so unwound from the pose measured then ("observation"), its step-j0 target
+    # is the anchor pose moved by that step's delta; unwound from the pose at adoption, the motion since
+    # the anchor is counted twice.
+    executor = ChunkExecutor(ChunkExecutorParams(anchor_pose=anchor_pose), P_WT)
+    rig = Rig(executor)
+    depth = {t: 0.08 + 0.02 * t for t in np.round(np.arange(0.0, 0.51, 0.01), 2)}  # 20 mm/s deeper
+    for t, d in depth.items():
+        if t < 0.5:
+            rig.tick(t, poses={arm: _X_WE(arm, TrocarCoordinates(TIP[arm].roll, TIP[arm].depression,
+                                                               TIP[arm].heading, d)) for arm in ARMS})
+    dz = 0.004  # step j0 holds +4 mm along the tip's z
+    columns = {f"{arm}_dz": np.arange(CHUNK_LENGTH) * dz / PARAMS.j0_tip for arm in ARMS}
+    poses_now = {arm: _X_WE(arm, TrocarCoordinates(TIP[arm].roll, TIP[arm].depression, TIP[arm].heading,
+                                                   depth[0.5])) for arm in ARMS}
+    rig.tick(0.5, _chunk(0.2, **columns), poses=poses_now)
+    base_t = 0.2 if anchor_pose == "observation" else 0.5
+    for arm in ARMS:
+        X_base = _X_WE(arm, TrocarCoordinates(TIP[arm].roll, TIP[arm].depression, TIP[arm].heading, depth[base_t]))
+        expected = trocar_from_tip_pose(P_WT[arm], X_base.multiply(RigidTransform([0.0, 0.0, dz])))
+        np.testing.assert_allclose(rig.target(arm), expected.as_array(), atol=1e-9)
+
+
+def test_an_anchor_older_than_the_pose_history_takes_its_oldest_pose():
+    executor = ChunkExecutor(ChunkExecutorParams(pose_history_s=0.1), P_WT)
+    rig = Rig(executor)
+    for k in range(31):  # 0 … 0.3 s, the depth growing by 1 mm per tick
+        t = round(0.01 * k, 2)
+        rig.tick(t, poses={arm: _X_WE(arm, TrocarCoordinates(TIP[arm].roll, TIP[arm].depression,
+                                                           TIP[arm].heading, 0.08 + 0.001 * k)) for arm in ARMS})
+    rig.tick(0.31, _chunk(0.0))  # all-zero deltas: the target is the anchor pose itself
+    for arm in ARMS:
+        # History kept from 0.21 s (0.31 − 0.1): the oldest pose is the depth of tick 21.
+        assert rig.target(arm)[3] == pytest.approx(0.08 + 0.001 * 21, abs=1e-9)
+
+
+def test_anchor_pose_must_be_known():
+    with pytest.raises(ValueError, match="anchor_pose"):
+        ChunkExecutor(ChunkExecutorParams(anchor_pose="later"), P_WT)

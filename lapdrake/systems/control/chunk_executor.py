@@ -82,6 +82,17 @@ class ChunkExecutorParams:
     lead_lag: "anchor" timing: lead the tip and roll waypoints by the lag too (its low-frequency delay).
     jaw_lead_s: "anchor" timing: how early the jaw and energy steps are sent (the jaw is the
         instrument's own actuator, not the FR3: 0 by default).
+    anchor_pose: the tip frame a chunk's deltas are unwound from. "observation" (the default): the tip
+        pose measured at the chunk's anchor time, the instant of the observation the policy saw, which is
+        the frame the training labels are in (lapdrake.corpus.export: Δ from the anchor frame's tip). It
+        is looked up in the executor's own history of measured poses (its Context). "adoption": the pose
+        measured when the chunk is adopted (lapdrake before issue 21's third pass). The chunk arrives
+        after its observation (capture latency, waiting for the loggers' channels, inference) and is
+        adopted after the current commitment, so by then the arm has already moved on by part of the
+        motion the deltas describe: unwound from there, that part was counted twice, and with j0 = 2,
+        n_exec = 3 the instant loop ran the demonstrations ~4/3 as fast, every chunk re-based ahead of
+        the last.
+    pose_history_s: how far back that history reaches; an anchor older than it takes the oldest pose.
     """
 
     period_s: float = 0.01
@@ -103,9 +114,12 @@ class ChunkExecutorParams:
     arm_lag_s: float = 0.205
     lead_lag: bool = False
     jaw_lead_s: float = 0.0
+    anchor_pose: str = "observation"
+    pose_history_s: float = 1.0
 
 
 TIMINGS = ("adoption", "anchor")
+ANCHOR_POSES = ("observation", "adoption")
 GROUPS = ("tip", "roll", "jaw", "energy")
 
 
@@ -119,6 +133,8 @@ class _ExecutorState(ImmutableValue):
     jaw: tuple = ()  # Per arm jaw commands.
     energy: float = 0.0
     energy_until_s: float = -np.inf  # energy_latch: the request is committed until this time.
+    # anchor_pose "observation": (time, per-arm measured tip poses) of the last pose_history_s, oldest first.
+    pose_history: tuple = ()
 
 
 def _is_finite_pose(X: RigidTransform) -> bool:
@@ -147,9 +163,10 @@ class ChunkExecutor(LeafSystem):
     a new anchor time is adopted when the current one's committed steps are over (n_exec action periods
     after its adoption), or at once when there is no usable current chunk, when the new one is not
     usable (it holds: see Hold), or with `preempt`; a policy faster than that is simply sampled at the
-    end of each commitment. On adoption it latches the measured tip poses X_WE (`{arm}_tip_pose`) as
-    the chunk's anchor frames, so the chunk is unwound in the robot's own measured tip frame and the
-    demonstration trocar needs no registration. At time t it uses, per channel group g (tip, roll, jaw, energy),
+    end of each commitment. On adoption it latches the measured tip poses X_WE (`{arm}_tip_pose`) at
+    the chunk's anchor time (the observation's instant, from its own history of measured poses; with
+    `anchor_pose: adoption`, those measured at adoption) as the chunk's anchor frames, so the chunk is
+    unwound in the robot's own measured tip frame and the demonstration trocar needs no registration. At time t it uses, per channel group g (tip, roll, jaw, energy),
     step `j0_g + min(floor((t − t_received) / action_period_s), n_exec − 1)`; with `timing: anchor`
     (UMI's rules, ChunkExecutorParams.timing) step `floor((t + lead_g − t_anchor) / action_period_s)`,
     clipped to the chunk: the steps already past on arrival are dropped and the arm's waypoints are sent
@@ -196,6 +213,10 @@ class ChunkExecutor(LeafSystem):
                              "closed-jaw bound in [0, 1)")
         if p.timing not in TIMINGS:
             raise ValueError(f"timing {p.timing!r} is not one of {TIMINGS}")
+        if p.anchor_pose not in ANCHOR_POSES:
+            raise ValueError(f"anchor_pose {p.anchor_pose!r} is not one of {ANCHOR_POSES}")
+        if not (p.period_s <= p.pose_history_s <= 10.0):
+            raise ValueError(f"pose_history_s={p.pose_history_s}: need period_s ≤ it ≤ 10 s")
         if not (0.0 <= p.arm_delay_s <= 1.0 and 0.0 <= p.arm_lag_s <= 2.0 and 0.0 <= p.jaw_lead_s <= 1.0):
             raise ValueError(f"arm_delay_s={p.arm_delay_s}, arm_lag_s={p.arm_lag_s}, jaw_lead_s={p.jaw_lead_s}: "
                              "need delays in [0, 1] s (lag [0, 2] s)")
@@ -378,12 +399,17 @@ class ChunkExecutor(LeafSystem):
         chunk = self._chunk_port.Eval(context)
         s = old
         adopt = False
-        if chunk.anchor_time_s != old.chunk.anchor_time_s:
+        measured = None
+        if self._params.anchor_pose == "observation":
             measured = self._measured_poses(context)
-            usable = chunk.is_usable() and all(_is_finite_pose(X) for X in measured)
+            s = dataclasses.replace(s, pose_history=self._history_with(old.pose_history, t, measured))
+        if chunk.anchor_time_s != old.chunk.anchor_time_s:
+            measured = self._measured_poses(context) if measured is None else measured
+            anchor = self._pose_at(s.pose_history, chunk.anchor_time_s, measured)
+            usable = chunk.is_usable() and all(_is_finite_pose(X) for X in (*measured, *anchor))
             adopt = not usable or self._commitment_over(old, t)  # a usable newer chunk waits
         if adopt:
-            poses = tuple(RigidTransform(X) for X in measured)  # copied only when latched
+            poses = tuple(RigidTransform(X) for X in anchor)  # copied only when latched
             until = old.energy_until_s
             # "On" is the request as it stands (not t < until: a committing executor adopts exactly when
             # the commitment ends, which would lose the hysteresis).
@@ -422,6 +448,27 @@ class ChunkExecutor(LeafSystem):
             s = dataclasses.replace(s, targets=self._frozen(np.array(targets)), jaw=tuple(jaw),
                                     energy=energy)
         state.get_mutable_abstract_state(self._state_index).set_value(s)
+
+    def _history_with(self, history: tuple, t: float, measured: list) -> tuple:
+        """`history` with the poses measured at t appended (copied), trimmed to pose_history_s."""
+        keep_from = t - self._params.pose_history_s - 1e-9
+        first = 0
+        while first < len(history) and history[first][0] < keep_from:
+            first += 1
+        return history[first:] + ((t, tuple(RigidTransform(X) for X in measured)),)
+
+    def _pose_at(self, history: tuple, anchor_time_s: float, measured: list) -> list:
+        """The tip poses to unwind a chunk anchored at `anchor_time_s` from (ChunkExecutorParams.anchor_pose):
+        the newest in `history` measured at or before the anchor (the oldest if the anchor is older than
+        all of it), or `measured` (now) with "adoption", an empty history, or a non-finite anchor time."""
+        if self._params.anchor_pose != "observation" or not history or not np.isfinite(anchor_time_s):
+            return measured
+        chosen = history[0][1]
+        for t_k, poses in history:
+            if t_k > anchor_time_s + 1e-9:
+                break
+            chosen = poses
+        return list(chosen)
 
     def _state(self, context) -> _ExecutorState:
         return context.get_abstract_state(self._state_index).get_value()
