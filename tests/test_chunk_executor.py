@@ -384,7 +384,7 @@ def test_a_chunk_is_unwound_from_the_tip_pose_at_its_anchor_time(anchor_pose):
 
 
 def test_an_anchor_older_than_the_pose_history_takes_its_oldest_pose():
-    executor = ChunkExecutor(ChunkExecutorParams(pose_history_s=0.1), P_WT)
+    executor = ChunkExecutor(ChunkExecutorParams(anchor_pose="observation", pose_history_s=0.1), P_WT)
     rig = Rig(executor)
     for k in range(31):  # 0 … 0.3 s, the depth growing by 1 mm per tick
         t = round(0.01 * k, 2)

@@ -82,16 +82,17 @@ class ChunkExecutorParams:
     lead_lag: "anchor" timing: lead the tip and roll waypoints by the lag too (its low-frequency delay).
     jaw_lead_s: "anchor" timing: how early the jaw and energy steps are sent (the jaw is the
         instrument's own actuator, not the FR3: 0 by default).
-    anchor_pose: the tip frame a chunk's deltas are unwound from. "observation" (the default): the tip
-        pose measured at the chunk's anchor time, the instant of the observation the policy saw, which is
-        the frame the training labels are in (lapdrake.corpus.export: Δ from the anchor frame's tip). It
-        is looked up in the executor's own history of measured poses (its Context). "adoption": the pose
-        measured when the chunk is adopted (lapdrake before issue 21's third pass). The chunk arrives
-        after its observation (capture latency, waiting for the loggers' channels, inference) and is
-        adopted after the current commitment, so by then the arm has already moved on by part of the
-        motion the deltas describe: unwound from there, that part was counted twice, and with j0 = 2,
-        n_exec = 3 the instant loop ran the demonstrations ~4/3 as fast, every chunk re-based ahead of
-        the last.
+    anchor_pose: the tip frame a chunk's deltas are unwound from. "adoption" (the default): the pose
+        measured when the chunk is adopted. "observation": the tip pose measured at the chunk's anchor
+        time, the instant of the observation the policy saw, which is the frame the training labels are
+        in (lapdrake.corpus.export: Δ from the anchor frame's tip), looked up in the executor's own
+        history of measured poses (its Context). The chunk arrives after its observation (capture
+        latency, waiting for the loggers' channels, inference) and is adopted after the current
+        commitment, so by then the arm has moved on by part of the motion the deltas describe: unwound
+        from the pose at adoption, that part is counted twice (with j0 = 2, n_exec = 3 and an instant
+        arm, every chunk re-based ahead of the last: ~4/3 of the demonstrations' speed). "observation"
+        is the consistent frame, UMI's; measured with the selected checkpoint it did not do better
+        (docs/latency-execution.md), so the default stays the rule that checkpoint was selected with.
     pose_history_s: how far back that history reaches; an anchor older than it takes the oldest pose.
     """
 
@@ -114,7 +115,7 @@ class ChunkExecutorParams:
     arm_lag_s: float = 0.205
     lead_lag: bool = False
     jaw_lead_s: float = 0.0
-    anchor_pose: str = "observation"
+    anchor_pose: str = "adoption"
     pose_history_s: float = 1.0
 
 
@@ -163,10 +164,10 @@ class ChunkExecutor(LeafSystem):
     a new anchor time is adopted when the current one's committed steps are over (n_exec action periods
     after its adoption), or at once when there is no usable current chunk, when the new one is not
     usable (it holds: see Hold), or with `preempt`; a policy faster than that is simply sampled at the
-    end of each commitment. On adoption it latches the measured tip poses X_WE (`{arm}_tip_pose`) at
-    the chunk's anchor time (the observation's instant, from its own history of measured poses; with
-    `anchor_pose: adoption`, those measured at adoption) as the chunk's anchor frames, so the chunk is
-    unwound in the robot's own measured tip frame and the demonstration trocar needs no registration. At time t it uses, per channel group g (tip, roll, jaw, energy),
+    end of each commitment. On adoption it latches the measured tip poses X_WE (`{arm}_tip_pose`) as
+    the chunk's anchor frames — those measured at adoption, or with `anchor_pose: observation` those at
+    the chunk's anchor time, from its own history of measured poses — so the chunk is unwound in the
+    robot's own measured tip frame and the demonstration trocar needs no registration. At time t it uses, per channel group g (tip, roll, jaw, energy),
     step `j0_g + min(floor((t − t_received) / action_period_s), n_exec − 1)`; with `timing: anchor`
     (UMI's rules, ChunkExecutorParams.timing) step `floor((t + lead_g − t_anchor) / action_period_s)`,
     clipped to the chunk: the steps already past on arrival are dropped and the arm's waypoints are sent
