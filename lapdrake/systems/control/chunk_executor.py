@@ -89,10 +89,9 @@ class ChunkExecutorParams:
         history of measured poses (its Context). The chunk arrives after its observation (capture
         latency, waiting for the loggers' channels, inference) and is adopted after the current
         commitment, so by then the arm has moved on by part of the motion the deltas describe: unwound
-        from the pose at adoption, that part is counted twice (with j0 = 2, n_exec = 3 and an instant
-        arm, every chunk re-based ahead of the last: ~4/3 of the demonstrations' speed). "observation"
-        is the consistent frame, UMI's; measured with the selected checkpoint it did not do better
-        (docs/latency-execution.md), so the default stays the rule that checkpoint was selected with.
+        from the pose at adoption, that part is counted twice. "observation" is the consistent frame,
+        UMI's; measured with the selected checkpoint it did not do better (docs/latency-execution.md),
+        so the default stays the rule that checkpoint was selected with.
     pose_history_s: how far back that history reaches; an anchor older than it takes the oldest pose.
     """
 
