@@ -89,7 +89,20 @@ def main(argv=None) -> int:
     parser.add_argument("--duration", type=float, default=15.0)
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args(argv)
+    if args.episodes < 1 or not args.duration > 0 or not 0.0 <= args.lead_s <= 1.0:
+        print("--episodes must be ≥ 1, --duration > 0 and --lead-s in [0, 1] s", file=sys.stderr)
+        return 2
+    if not args.out.parent.is_dir():
+        print(f"--out {args.out}: no such folder {args.out.parent}", file=sys.stderr)
+        return 2
+    try:
+        return _run(args, argv)
+    except (ValueError, OSError) as e:  # a bad scenario, an executor setting out of range, an unwritable --out
+        print(f"{type(e).__name__}: {str(e).splitlines()[0]}", file=sys.stderr)
+        return 2
 
+
+def _run(args, argv) -> int:
     from lapdrake.builder import build_diagram
     from lapdrake.demos import episode_name
     from lapdrake.scenario import load_scenario

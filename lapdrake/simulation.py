@@ -144,8 +144,8 @@ def episode_summary(read_monitor, seed: int, sim_s: float, wall_s: float, ended_
         "max_rcm_error_mm": {arm: float(rcm[i] * 1e3) for i, arm in enumerate(ARMS)},
         "grasp_depth_mm": {arm: float(depth[i] * 1e3) for i, arm in enumerate(ARMS)},
         # How near the cutting tip came to the cut site (None: it never did / its jaw never held tissue).
-        "cut_site_approach": {"closest_mm": _mm_or_none(closest), "closest_at_s": _mm_or_none(closest_at, 1.0),
-                              "at_bite_mm": _mm_or_none(at_bite)},
+        "cut_site_approach": {"closest_mm": _reading_or_none(closest), "closest_at_s": _reading_or_none(closest_at, 1.0),
+                              "at_bite_mm": _reading_or_none(at_bite)},
         "energy": energy,
         "governor": governor or {},
         "sim_s": float(sim_s),
@@ -155,7 +155,7 @@ def episode_summary(read_monitor, seed: int, sim_s: float, wall_s: float, ended_
     }
 
 
-def _mm_or_none(value: float, scale: float = 1e3):
+def _reading_or_none(value: float, scale: float = 1e3):
     """A finite reading scaled (m to mm by default), None where there is none (NaN, inf, a negative time)."""
     return float(value * scale) if np.isfinite(value) and value >= 0 else None
 
